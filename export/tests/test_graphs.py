@@ -1,0 +1,67 @@
+"""The committed tiny graphs against the PyTorch model, per graph and end to end (issue: parity).
+
+Errors are printed (run pytest with -s to see the table) and judged against 1e-4 relative.
+"""
+
+import json
+
+import onnx
+import pytest
+
+from wint3r_export import parity
+from wint3r_export.graphs import specs
+from wint3r_export.manifest import SCHEMA, SCHEMA_VERSION
+
+TOL = 1e-4
+
+
+def _report(rows):
+    for r in rows:
+        print(r)
+    bad = [str(r) for r in rows if not r.ok]
+    assert not bad, "\n".join(bad)
+
+
+def test_each_graph_at_shapes_other_than_the_export_shape(tiny_model, tiny_graphs):
+    _report(parity.graph_parity(tiny_model, tiny_graphs, TOL))
+
+
+def test_incremental_camera_head_equals_the_masked_pool(tiny_model, tiny_graphs):
+    _report(parity.camera_incremental_vs_pool(tiny_model, tiny_graphs, TOL))
+
+
+@pytest.mark.parametrize("n", parity.SEQUENCE_LENGTHS)
+def test_sequence_onnx_vs_torch(tiny_model, tiny_graphs, n):
+    _report(parity.sequence_parity(tiny_model, tiny_graphs, TOL, lengths=(n,)))
+
+
+def test_portrait_sequence(tiny_model, tiny_graphs):
+    _report(parity.sequence_parity(tiny_model, tiny_graphs, TOL, size=(96, 64), lengths=(5,)))
+
+
+def test_manifest_declares_the_graphs_as_exported(repo, tiny_model):
+    d = repo / "onnx" / "tiny"
+    m = json.loads((d / "manifest.json").read_text())
+    assert m["schema"] == SCHEMA and m["schema_version"] == SCHEMA_VERSION
+    assert m["config"]["name"] == "tiny" and m["source"]["checkpoint"] == "random:0"
+    for spec in specs(tiny_model.cfg):
+        g = m["graphs"][spec.name]
+        model = onnx.load(str(d / g["file"]))
+        meta = {p.key: p.value for p in model.metadata_props}
+        assert meta["wint3r.graph"] == spec.name
+        assert meta["wint3r.schema_version"] == str(SCHEMA_VERSION)
+        ins = [
+            (i.name, [d.dim_param or d.dim_value for d in i.type.tensor_type.shape.dim])
+            for i in model.graph.input
+        ]
+        outs = [
+            (o.name, [d.dim_param or d.dim_value for d in o.type.tensor_type.shape.dim])
+            for o in model.graph.output
+        ]
+        assert ins == [(t["name"], t["shape"]) for t in g["inputs"]]
+        assert outs == [(t["name"], t["shape"]) for t in g["outputs"]]
+
+
+def test_tiny_graphs_fit_in_5_mb(repo):
+    d = repo / "onnx" / "tiny"
+    assert sum(p.stat().st_size for p in d.glob("*.onnx")) <= 5 * 2**20

@@ -1,0 +1,90 @@
+"""The streaming loop's pieces: schedule, block-causal camera head, merge and re-anchoring."""
+
+import numpy as np
+import pytest
+import torch
+
+from wint3r_export.reference import _Merger, quat_to_mat, relative_to_first, schedule
+
+
+@pytest.mark.parametrize(
+    "n,windows",
+    [
+        (0, []),
+        (1, [[0, 0, 0, 0]]),
+        (2, [[0, 1, 1, 1]]),
+        (3, [[0, 1, 2, 2]]),
+        (4, [[0, 1, 2, 3]]),
+        (5, [[0, 1, 2, 3], [2, 3, 4, 4]]),
+        (6, [[0, 1, 2, 3], [2, 3, 4, 5]]),
+        (7, [[0, 1, 2, 3], [2, 3, 4, 5], [4, 5, 6, 6]]),
+        (8, [[0, 1, 2, 3], [2, 3, 4, 5], [4, 5, 6, 7]]),
+    ],
+)
+def test_schedule(n, windows):
+    assert schedule(n) == windows
+
+
+def test_camera_head_is_block_causal(tiny_model):
+    """A window's poses do not depend on later windows, but do on its own window mates."""
+    head = tiny_model.cam_head
+    pool = torch.randn(12, tiny_model.cfg.cam_dim, generator=torch.Generator().manual_seed(0))
+    full = head.forward_pool(pool)[-1]
+    prefix = head.forward_pool(pool[:8])[-1]
+    assert torch.allclose(full[:8], prefix, rtol=0, atol=1e-6)
+    changed = pool.clone()
+    changed[9] = torch.randn(pool.shape[1], generator=torch.Generator().manual_seed(5))
+    other = head.forward_pool(changed)[-1]
+    assert torch.allclose(other[:8], full[:8], atol=1e-6)
+    assert (other[8] - full[8]).abs().max() > 1e-4  # window mate of slot 9
+
+
+def test_incremental_camera_head_equals_pool(tiny_model):
+    cfg = tiny_model.cfg
+    head = tiny_model.cam_head
+    pool = torch.randn(40, cfg.cam_dim, generator=torch.Generator().manual_seed(1))
+    ref = head.forward_pool(pool)
+    shape = (0, cfg.cam_iters * cfg.cam_depth, cfg.cam_heads, cfg.cam_dim // cfg.cam_heads)
+    k, v = torch.zeros(shape), torch.zeros(shape)
+    got = []
+    for w in range(10):
+        poses, nk, nv = head.forward_window(pool[4 * w : 4 * w + 4], k, v)
+        k, v = torch.cat((k, nk)), torch.cat((v, nv))
+        got.append(poses)
+    got = torch.cat(got, dim=1)
+    for it in range(cfg.cam_iters):
+        assert (got[it] - ref[it]).abs().max() <= 1e-6 * ref[it].abs().max(), it
+
+
+def test_merge_picks_largest_conf_sum_earliest_on_ties_and_newest_pose():
+    m = _Merger(2)
+    pose = np.array([0, 0, 0, 0, 0, 0, 1], np.float32)
+    ones = np.ones((2, 2), np.float32)
+    m.offer(0, (0, 0), np.zeros((2, 2, 3)), ones, pose)
+    m.offer(1, (0, 1), np.full((2, 2, 3), 1.0), ones, pose)
+    m.offer(1, (1, 0), np.full((2, 2, 3), 2.0), ones, pose + 1)  # tie: keep the earliest
+    m.offer(0, (1, 1), np.full((2, 2, 3), 3.0), ones * 2, pose * 2)  # larger sum wins
+    r = m.result()
+    assert r.point_slot.tolist() == [[1, 1], [0, 1]]
+    assert r.pose_slot.tolist() == [[1, 1], [1, 0]]
+    assert r.points_local[1, 0, 0, 0] == 1.0 and r.points_local[0, 0, 0, 0] == 3.0
+
+
+def test_relative_to_first():
+    gen = torch.Generator().manual_seed(2)
+    poses = torch.randn(5, 7, generator=gen)
+    rel = relative_to_first(poses)
+    q0 = poses[0, 3:]
+    assert torch.allclose(rel[0, :3], torch.zeros(3), atol=1e-6)
+    assert torch.allclose(rel[0, 3:], torch.tensor([0, 0, 0, float((q0 * q0).sum())]), atol=1e-5)
+
+    # T_rel = T0^-1 T_i as matrices (rotations of the normalised quaternions).
+    def mat(p):
+        m = torch.eye(4)
+        m[:3, :3] = quat_to_mat(p[3:])
+        m[:3, 3] = p[:3]
+        return m
+
+    for i in range(5):
+        want = torch.linalg.inv(mat(poses[0])) @ mat(poses[i])
+        assert torch.allclose(mat(rel[i]), want, atol=1e-5)

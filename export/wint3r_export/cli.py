@@ -1,0 +1,140 @@
+"""Command line: `export`, `verify`, `fixtures` (python -m wint3r_export.cli or `wint3r-export`)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import resource
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from .checkpoint import CheckpointError, load_strict, sha256_file
+from .config import CONFIGS, get_config
+from .init import randomize
+from .model import WinT3R
+
+REPO = Path(__file__).resolve().parents[2]
+
+
+def _peak_rss_gb() -> float:
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+def build_model(config: str, checkpoint: Path | None, seed: int | None) -> tuple[WinT3R, str]:
+    model = WinT3R(get_config(config))
+    if checkpoint is not None:
+        return model.eval(), f"sha256:{load_strict(model, checkpoint)}"
+    return randomize(model, seed).eval(), f"random:{seed}"
+
+
+def cmd_export(args) -> int:
+    t0 = time.time()
+    model, source = build_model(args.config, args.checkpoint, args.random_init)
+    from .export import export_model
+
+    export_model(model, args.out, source)
+    if args.quantize:
+        from .quantize import quantize_dir
+
+        quantize_dir(args.out, args.out.with_name(args.out.name + f"-{args.quantize}"), args.quantize)
+    print(
+        f"exported {args.config} ({source}) to {args.out} in {time.time() - t0:.0f} s, "
+        f"peak RSS {_peak_rss_gb():.1f} GiB"
+    )
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from . import parity
+    from .reference import OnnxGraphs
+
+    manifest = json.loads((args.model_dir / "manifest.json").read_text())
+    cfg_name = manifest["config"]["name"]
+    source = manifest["source"]["checkpoint"]
+    if source.startswith("random:"):
+        model, _ = build_model(cfg_name, None, int(source.split(":", 1)[1]))
+    else:
+        if args.checkpoint is None:
+            print(f"{args.model_dir} was exported from {source}: pass --checkpoint FILE", file=sys.stderr)
+            return 2
+        digest = sha256_file(args.checkpoint)
+        if f"sha256:{digest}" != source:
+            print(f"{args.checkpoint}: sha256 {digest} is not the exported one ({source})", file=sys.stderr)
+            return 2
+        model, _ = build_model(cfg_name, args.checkpoint, None)
+    precision = manifest.get("precision", "fp32")
+    tol = args.tolerance or {"tiny": 1e-4, "full": 1e-3}.get(cfg_name, 1e-3)
+    if precision != "fp32":
+        tol = args.tolerance or 1.0  # quantised graphs: the deviation is reported, not judged
+    graphs = OnnxGraphs(args.model_dir, threads=args.threads)
+    quick = args.quick or cfg_name == "full"
+    rows = []
+    rows += parity.graph_parity(
+        model, graphs, tol, parity.QUICK_GRAPH_SHAPES if quick else parity.GRAPH_SHAPES
+    )
+    rows += parity.camera_incremental_vs_pool(model, graphs, tol)
+    rows += parity.sequence_parity(model, graphs, tol)
+    for r in rows:
+        print(r)
+    bad = [r for r in rows if not r.ok]
+    print(f"{len(rows) - len(bad)} passed, {len(bad)} failed ({precision}, tolerance {tol:.0e} relative)")
+    return 1 if bad else 0
+
+
+def cmd_fixtures(args) -> int:
+    from . import fixtures
+
+    if args.check:
+        problems = fixtures.check(args.root, args.room)
+        for p in problems:
+            print(f"out of sync: {p}", file=sys.stderr)
+        if problems:
+            print("regenerate with: make fixtures", file=sys.stderr)
+            return 1
+        print("fixtures in sync")
+        return 0
+    fixtures.generate(args.root, args.room)
+    return 0
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(prog="wint3r-export", description=__doc__)
+    sub = p.add_subparsers(dest="cmd", required=True)
+
+    e = sub.add_parser("export", help="export the four graphs, the initial state and manifest.json")
+    src = e.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", type=Path, help="pytorch_model.bin or .safetensors (loaded strictly)")
+    src.add_argument("--random-init", type=int, metavar="SEED", help="seeded random weights instead")
+    e.add_argument("--config", choices=sorted(CONFIGS), default="full")
+    e.add_argument("--out", type=Path, required=True, help="model directory to write")
+    e.add_argument("--quantize", choices=["int8"], help="also write DIR-int8: dynamic int8, s8 weights")
+    e.set_defaults(fn=cmd_export)
+
+    v = sub.add_parser("verify", help="check a model directory against PyTorch")
+    v.add_argument("model_dir", type=Path)
+    v.add_argument("--checkpoint", type=Path, help="the checkpoint it was exported from")
+    v.add_argument("--threads", type=int, default=2)
+    v.add_argument("--quick", action="store_true", help="small shapes only")
+    v.add_argument("--tolerance", type=float, help="override the relative tolerance")
+    v.set_defaults(fn=cmd_verify)
+
+    f = sub.add_parser("fixtures", help="regenerate (or --check) every committed fixture")
+    f.add_argument("--root", type=Path, default=REPO)
+    f.add_argument("--room", type=Path, default=REPO.parent / "shared" / "data" / "room" / "rgb")
+    f.add_argument("--check", action="store_true")
+    f.set_defaults(fn=cmd_fixtures)
+
+    args = p.parse_args(argv)
+    torch.set_grad_enabled(False)
+    try:
+        return args.fn(args)
+    except CheckpointError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,165 @@
+"""Exports the four graphs and the initial state of a WinT3R model into a model directory.
+
+Graphs use the torch.export-based ONNX exporter with named dynamic axes: one encoder for every
+height and width that are multiples of 16, any number of frames for the heads, any camera pool.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import logging
+import subprocess
+import warnings
+from pathlib import Path
+
+import numpy as np
+import onnx
+import torch
+from torch.export import Dim
+
+from . import __version__, manifest
+from .checkpoint import sha256_file
+from .config import Config
+from .graphs import GraphSpec, example_inputs, specs
+from .model import WinT3R
+
+MAX_GRID = 64  # rows/cols of patches: images up to 1024 px on a side
+
+
+def dynamic_shapes(spec: GraphSpec) -> dict:
+    rows, cols = Dim("rows", min=1, max=MAX_GRID), Dim("cols", min=1, max=MAX_GRID)
+    frames = Dim("frames", min=1, max=1024)
+    past = Dim("past", min=0, max=1 << 24)
+    table = {
+        "encoder": {"images": {0: frames, 2: 16 * rows, 3: 16 * cols}},
+        "decoder_step": {"tokens": {1: rows, 2: cols}, "state": None},
+        "point_head": {
+            "feat_global": {0: frames, 1: rows, 2: cols},
+            "feat_final": {0: frames, 1: rows, 2: cols},
+        },
+        "camera_head": {"camera": None, "past_keys": {0: past}, "past_values": {0: past}},
+    }
+    return table[spec.name]
+
+
+def _name_dims(model: onnx.ModelProto, spec: GraphSpec) -> None:
+    """Gives graph inputs/outputs the contract's symbolic dim names (the exporter invents its own)."""
+    for values, tensors in ((model.graph.input, spec.inputs), (model.graph.output, spec.outputs)):
+        by_name = {t.name: t for t in tensors}
+        for v in values:
+            t = by_name[v.name]
+            dims = v.type.tensor_type.shape.dim
+            if len(dims) != len(t.shape):
+                raise RuntimeError(f"{spec.name}.{v.name}: rank {len(dims)}, contract says {len(t.shape)}")
+            for d, s in zip(dims, t.shape, strict=True):
+                if isinstance(s, str):
+                    d.Clear()
+                    d.dim_param = s
+                elif d.HasField("dim_value") and d.dim_value != s:
+                    raise RuntimeError(f"{spec.name}.{v.name}: dim {d.dim_value}, contract says {s}")
+
+
+def _strip_debug_info(model: onnx.ModelProto) -> None:
+    """Drops per-node stack traces and doc strings: they are most of a small graph's bytes."""
+    for node in model.graph.node:
+        del node.metadata_props[:]
+        node.doc_string = ""
+    del model.graph.value_info[:]
+
+
+def _set_metadata(model: onnx.ModelProto, cfg: Config, spec: GraphSpec, precision: str) -> None:
+    meta = {
+        "wint3r.schema": manifest.SCHEMA,
+        "wint3r.schema_version": str(manifest.SCHEMA_VERSION),
+        "wint3r.graph": spec.name,
+        "wint3r.config": cfg.name,
+        "wint3r.precision": precision,
+        "wint3r.window_size": str(cfg.window_size),
+        "wint3r.window_stride": str(cfg.window_stride),
+        "wint3r.enc_dim": str(cfg.enc_dim),
+        "wint3r.dec_dim": str(cfg.dec_dim),
+        "wint3r.state_size": str(cfg.state_size),
+        "wint3r.cam_dim": str(cfg.cam_dim),
+    }
+    del model.metadata_props[:]
+    for k, v in meta.items():
+        model.metadata_props.add(key=k, value=v)
+    model.producer_name = "wint3r-export"
+    model.producer_version = __version__
+
+
+def export_graph(spec: GraphSpec, model: WinT3R, cfg: Config, path: Path, verbose: bool = False) -> None:
+    wrapper = spec.wrapper(model).eval()
+    args = example_inputs(spec, cfg)
+    quiet = contextlib.nullcontext() if verbose else contextlib.redirect_stdout(io.StringIO())
+    with torch.no_grad(), warnings.catch_warnings(), quiet:
+        warnings.simplefilter("ignore")
+        logging.getLogger("torch").setLevel(logging.ERROR)
+        program = torch.onnx.export(
+            wrapper,
+            args,
+            dynamo=True,
+            external_data=False,
+            input_names=[t.name for t in spec.inputs],
+            output_names=[t.name for t in spec.outputs],
+            dynamic_shapes=dynamic_shapes(spec),
+            opset_version=manifest.OPSET,
+            optimize=True,
+            verify=False,
+        )
+    proto = program.model_proto
+    _name_dims(proto, spec)
+    _strip_debug_info(proto)
+    _set_metadata(proto, cfg, spec, "fp32")
+    tmp = path.with_suffix(".onnx.tmp")
+    onnx.save_model(proto, str(tmp))
+    tmp.replace(path)
+
+
+def git_commit() -> str:
+    try:
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            check=True,
+            cwd=Path(__file__).parent,
+        )
+        return out.stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        return "unknown"
+
+
+def write_initial_state(model: WinT3R, path: Path) -> dict:
+    with torch.no_grad():
+        state = model.initial_state().numpy().astype(np.float32)
+    tmp = path.with_suffix(".npy.tmp")
+    with open(tmp, "wb") as f:
+        np.save(f, state)
+    tmp.replace(path)
+    return {"file": path.name, "sha256": sha256_file(path), "dtype": "float32", "shape": list(state.shape)}
+
+
+def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print) -> dict:
+    """Writes the four graphs, initial_state.npy and manifest.json; returns the manifest."""
+    cfg = model.cfg
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    model.eval()
+    graphs = {}
+    for spec in specs(cfg):
+        log(f"exporting {spec.name} -> {out_dir / spec.file}")
+        export_graph(spec, model, cfg, out_dir / spec.file)
+        graphs[spec.name] = manifest.graph_entry(spec, sha256_file(out_dir / spec.file), "fp32")
+    state = write_initial_state(model, out_dir / "initial_state.npy")
+    source = {
+        "checkpoint": checkpoint,
+        "exporter_version": __version__,
+        "exporter_commit": git_commit(),
+        "torch": torch.__version__.split("+")[0],
+        "onnx": onnx.__version__,
+    }
+    m = manifest.build(cfg, graphs, state, source, "fp32")
+    manifest.write(out_dir / "manifest.json", m)
+    return m

@@ -1,0 +1,75 @@
+"""manifest.json: the contract between a model directory and the runtime.
+
+The runtime refuses a schema version it does not know, a file whose sha256 differs, and
+inputs/outputs other than those declared here.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from .config import Config
+from .graphs import GraphSpec
+
+SCHEMA = "wint3r-onnx"
+SCHEMA_VERSION = 1
+OPSET = 18
+
+PREPROCESS = {
+    "long_edge": 512,
+    "patch_size": 16,
+    "mean": [0.485, 0.456, 0.406],
+    "std": [0.229, 0.224, 0.225],
+    # (width, height) of the landscape buckets; portrait images use the transposes.
+    "buckets": [[512, 384], [512, 336], [512, 288], [512, 256], [512, 224]],
+    "resample": {"shrink": "lanczos", "enlarge": "bicubic"},
+}
+
+# Fields that change with every commit or machine and are excluded from fixture sync checks.
+VOLATILE = ("exporter_commit",)
+
+
+def tensor_entry(t) -> dict:
+    return {"name": t.name, "dtype": t.dtype, "shape": list(t.shape)}
+
+
+def graph_entry(spec: GraphSpec, sha256: str, precision: str) -> dict:
+    return {
+        "file": spec.file,
+        "sha256": sha256,
+        "opset": OPSET,
+        "precision": precision,
+        "inputs": [tensor_entry(t) for t in spec.inputs],
+        "outputs": [tensor_entry(t) for t in spec.outputs],
+    }
+
+
+def build(cfg: Config, graphs: dict, initial_state: dict, source: dict, precision: str) -> dict:
+    return {
+        "schema": SCHEMA,
+        "schema_version": SCHEMA_VERSION,
+        "config": cfg.to_dict(),
+        "window": {"size": cfg.window_size, "stride": cfg.window_stride},
+        "preprocess": PREPROCESS,
+        "precision": precision,
+        "initial_state": initial_state,
+        "graphs": graphs,
+        "source": source,
+    }
+
+
+def write(path: Path, manifest: dict) -> None:
+    tmp = path.with_suffix(".json.tmp")
+    tmp.write_text(json.dumps(manifest, indent=2) + "\n")
+    tmp.replace(path)
+
+
+def read(path: Path) -> dict:
+    m = json.loads(Path(path).read_text())
+    if m.get("schema") != SCHEMA or m.get("schema_version") != SCHEMA_VERSION:
+        raise ValueError(
+            f"{path}: schema {m.get('schema')!r} version {m.get('schema_version')!r}; "
+            f"this exporter reads {SCHEMA!r} version {SCHEMA_VERSION}"
+        )
+    return m

@@ -1,0 +1,5 @@
+"""The PyTorch WinT3R, written from the checkpoint's module tree."""
+
+from .wint3r import WinT3R
+
+__all__ = ["WinT3R"]
