@@ -26,7 +26,7 @@ import torch
 from PIL import Image
 
 from . import manifest as manifest_mod
-from . import preprocess, samples
+from . import preprocess
 from .config import TINY
 from .export import export_model
 from .init import randomize
@@ -92,6 +92,8 @@ def generate(root: Path, room_dir: Path, log=print) -> None:
     """Writes every fixture under the repository root `root`."""
     torch.manual_seed(SEED)
     torch.set_num_threads(1)  # one thread: the same summation order on every machine
+    from . import samples
+
     root = Path(root)
     log("samples -> samples/")
     samples.write_samples(root / "samples")

@@ -1,0 +1,583 @@
+//! Pose arithmetic, point-map transforms and focal estimation, matching upstream WinT3R.
+//!
+//! Quaternions are (x, y, z, w), scalar last, and not normalised: the model's raw output.
+//! The f32 functions repeat the PyTorch reference's formulas operation by operation (Rust
+//! never fuses or reorders float arithmetic), so that they round as the CPU reference does.
+//! Where PyTorch sums through a matrix kernel (`einsum`), we add the terms left to right;
+//! that kernel's order is not specified, so those results agree to rounding only.
+//! The f64 functions are for writers, which want clean unit rotations.
+
+use ndarray::{Array3, ArrayView2, ArrayView3, Axis, Zip};
+
+use crate::error::{Error, Result};
+use crate::frame::Pose;
+
+/// Rotation matrix of a quaternion, normalising through `2 / |q|²` (upstream `quat_to_mat`).
+///
+/// A zero quaternion has no rotation; its matrix is NaN, as upstream's.
+pub fn quat_to_mat(q: [f32; 4]) -> [[f32; 3]; 3] {
+    let [i, j, k, r] = q;
+    // PyTorch's `(q * q).sum(-1)` over 4 contiguous values adds them left to right.
+    let two_s = 2.0 / (((i * i + j * j) + k * k) + r * r);
+    [
+        [
+            1.0 - two_s * (j * j + k * k),
+            two_s * (i * j - k * r),
+            two_s * (i * k + j * r),
+        ],
+        [
+            two_s * (i * j + k * r),
+            1.0 - two_s * (i * i + k * k),
+            two_s * (j * k - i * r),
+        ],
+        [
+            two_s * (i * k - j * r),
+            two_s * (j * k + i * r),
+            1.0 - two_s * (i * i + j * j),
+        ],
+    ]
+}
+
+/// Hamilton product `a ⊗ b` in (x, y, z, w) order (upstream `quaternion_multiply_xyzw`).
+pub fn quat_mul(a: [f32; 4], b: [f32; 4]) -> [f32; 4] {
+    let [x1, y1, z1, w1] = a;
+    let [x2, y2, z2, w2] = b;
+    let w = w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2;
+    let x = w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2;
+    let y = w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2;
+    let z = w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2;
+    [x, y, z, w]
+}
+
+/// `m · v`, adding the three products left to right.
+fn mat_vec(m: &[[f32; 3]; 3], v: [f32; 3]) -> [f32; 3] {
+    m.map(|row| row[0] * v[0] + row[1] * v[1] + row[2] * v[2])
+}
+
+/// `pose` re-anchored to `reference` (upstream `compute_relative_poses`, reference = frame 0).
+///
+/// The inverse of the reference quaternion is its plain conjugate, not divided by `|q|²`,
+/// so the relative quaternion carries a factor `|q_ref|²`: frame 0 relative to itself is
+/// `t = 0, q = (0, 0, 0, |q0|²)`. Its rotation is still right, as every consumer normalises.
+pub fn relative_to(reference: &Pose, pose: &Pose) -> Pose {
+    let [x, y, z, w] = reference.q;
+    let q_ref_inv = [-x, -y, -z, w];
+    let q = quat_mul(q_ref_inv, pose.q);
+    let delta = [
+        pose.t[0] - reference.t[0],
+        pose.t[1] - reference.t[1],
+        pose.t[2] - reference.t[2],
+    ];
+    // quat_to_mat normalises, so this is R_ref^T (t - t_ref).
+    let t = mat_vec(&quat_to_mat(q_ref_inv), delta);
+    Pose { t, q }
+}
+
+/// World points `R(q) · p + t` of a camera-frame point map of shape (H, W, 3).
+///
+/// Each pixel is computed on its own, in one thread: the work is tiny next to the graphs,
+/// and the result is the same bits however it is scheduled. Fails unless the last axis is 3.
+pub fn transform_points(pose: &Pose, local: ArrayView3<f32>) -> Result<Array3<f32>> {
+    let (h, w, c) = local.dim();
+    if c != 3 {
+        return Err(Error::Invalid(format!(
+            "point map has shape ({h}, {w}, {c}); expected (H, W, 3)"
+        )));
+    }
+    let r = quat_to_mat(pose.q);
+    let t = pose.t;
+    let mut world = Array3::<f32>::zeros((h, w, 3));
+    Zip::from(world.lanes_mut(Axis(2)))
+        .and(local.lanes(Axis(2)))
+        .for_each(|mut out, p| {
+            let rotated = mat_vec(&r, [p[0], p[1], p[2]]);
+            for i in 0..3 {
+                out[i] = rotated[i] + t[i];
+            }
+        });
+    Ok(world)
+}
+
+/// The unit quaternion of `q` in f64, with `w >= 0` (both signs are the same rotation).
+/// A zero quaternion gives NaN.
+pub fn unit_quat(q: [f32; 4]) -> [f64; 4] {
+    let q = q.map(f64::from);
+    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    let sign = if q[3] < 0.0 { -1.0 } else { 1.0 };
+    q.map(|v| sign * v / norm)
+}
+
+/// Rotation of a unit quaternion (x, y, z, w) in f64.
+fn unit_quat_to_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
+    let [i, j, k, r] = q;
+    [
+        [
+            1.0 - 2.0 * (j * j + k * k),
+            2.0 * (i * j - k * r),
+            2.0 * (i * k + j * r),
+        ],
+        [
+            2.0 * (i * j + k * r),
+            1.0 - 2.0 * (i * i + k * k),
+            2.0 * (j * k - i * r),
+        ],
+        [
+            2.0 * (i * k - j * r),
+            2.0 * (j * k + i * r),
+            1.0 - 2.0 * (i * i + j * j),
+        ],
+    ]
+}
+
+/// The 4×4 camera-to-world matrix of `pose` in f64.
+pub fn c2w_matrix(pose: &Pose) -> [[f64; 4]; 4] {
+    let r = unit_quat_to_mat(unit_quat(pose.q));
+    let t = pose.t.map(f64::from);
+    [
+        [r[0][0], r[0][1], r[0][2], t[0]],
+        [r[1][0], r[1][1], r[1][2], t[1]],
+        [r[2][0], r[2][1], r[2][2], t[2]],
+        [0.0, 0.0, 0.0, 1.0],
+    ]
+}
+
+/// World-to-camera rotation and translation in f64 (COLMAP's convention): `R^T, -R^T t`.
+pub fn w2c(pose: &Pose) -> ([[f64; 3]; 3], [f64; 3]) {
+    let r = unit_quat_to_mat(unit_quat(pose.q));
+    let rt = [0, 1, 2].map(|i| [r[0][i], r[1][i], r[2][i]]);
+    let t = pose.t.map(f64::from);
+    let t_w2c = rt.map(|row| -(row[0] * t[0] + row[1] * t[1] + row[2] * t[2]));
+    (rt, t_w2c)
+}
+
+/// World-to-camera rotation as a unit quaternion in COLMAP's order (w, x, y, z), `w >= 0`.
+pub fn w2c_quat_wxyz(pose: &Pose) -> [f64; 4] {
+    // The inverse of a unit rotation is its conjugate; negating w keeps the sign canonical.
+    let [x, y, z, w] = unit_quat(pose.q);
+    [w, -x, -y, -z]
+}
+
+/// Fewest usable pixels for a focal estimate; below this the fit means little.
+pub const MIN_FOCAL_PIXELS: usize = 16;
+
+/// Weiszfeld iterations after the closed-form start: at least DUSt3R's 10, then on until
+/// the focal settles. Ten are plenty when outliers stay near the image's field of view, but
+/// wild ones (rays far outside it) drag the L2 start so low that ten leave the estimate a
+/// few percent short; continuing changes nothing where DUSt3R has already converged.
+const WEISZFELD_MIN_ITERATIONS: usize = 10;
+const WEISZFELD_MAX_ITERATIONS: usize = 100;
+/// Relative change of the focal below which it has settled.
+const WEISZFELD_TOLERANCE: f64 = 1e-9;
+
+/// Focal length in pixels of a camera-frame point map (H, W, 3) at its own resolution.
+///
+/// DUSt3R's `estimate_focal_knowing_depth(focal_mode="weiszfeld")`: pixel `(u, v)` is at
+/// integer coordinates `u = 0..W`, `v = 0..H`, the principal point is `(W/2, H/2)`, and `f`
+/// minimises `Σ |(u − cx, v − cy) − f · (x/z, y/z)|` by iteratively reweighted least squares,
+/// from the L2 solution, weights `1 / max(residual, 1e-8)`; at least DUSt3R's 10 iterations,
+/// more until the focal settles (see `WEISZFELD_MIN_ITERATIONS`). Unlike DUSt3R, only pixels
+/// with finite coordinates and `z > 0` take part (DUSt3R also fits points behind the camera).
+///
+/// `conf`, when given, must be (H, W); it multiplies each pixel's weight, and pixels whose
+/// confidence is not finite and positive are left out. Computed in f64.
+///
+/// None when the shapes do not fit, fewer than [`MIN_FOCAL_PIXELS`] pixels are usable, or the
+/// fit is degenerate (all points on the optical axis, or a focal that is not positive).
+pub fn estimate_focal(points: ArrayView3<f32>, conf: Option<ArrayView2<f32>>) -> Option<f64> {
+    let (h, w, c) = points.dim();
+    if c != 3 || conf.is_some_and(|conf| conf.dim() != (h, w)) {
+        return None;
+    }
+    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+
+    // Per usable pixel: its centred pixel coordinates, the ray (x/z, y/z) and its weight.
+    struct Sample {
+        px: [f64; 2],
+        ray: [f64; 2],
+        weight: f64,
+    }
+    let mut samples = Vec::new();
+    Zip::indexed(points.lanes(Axis(2))).for_each(|(v, u), p| {
+        let weight = match conf {
+            Some(conf) => f64::from(conf[[v, u]]),
+            None => 1.0,
+        };
+        let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+        let usable = x.is_finite() && y.is_finite() && z.is_finite() && z > 0.0;
+        if usable && weight.is_finite() && weight > 0.0 {
+            samples.push(Sample {
+                px: [u as f64 - cx, v as f64 - cy],
+                ray: [x / z, y / z],
+                weight,
+            });
+        }
+    });
+    if samples.len() < MIN_FOCAL_PIXELS {
+        return None;
+    }
+
+    let dot = |a: [f64; 2], b: [f64; 2]| a[0] * b[0] + a[1] * b[1];
+    // The weighted L2 solution of min Σ w |px − f ray|²: f = Σ w ray·px / Σ w ray·ray.
+    let solve = |residual_weight: &dyn Fn(&Sample) -> f64| {
+        let (mut num, mut den) = (0.0, 0.0);
+        for s in &samples {
+            let k = s.weight * residual_weight(s);
+            num += k * dot(s.ray, s.px);
+            den += k * dot(s.ray, s.ray);
+        }
+        num / den
+    };
+    let mut focal = solve(&|_| 1.0);
+    for iteration in 1..=WEISZFELD_MAX_ITERATIONS {
+        if !focal.is_finite() {
+            break;
+        }
+        let f = focal;
+        focal = solve(&|s| {
+            let residual = (s.px[0] - f * s.ray[0]).hypot(s.px[1] - f * s.ray[1]);
+            1.0 / residual.max(1e-8)
+        });
+        let settled = (focal - f).abs() <= WEISZFELD_TOLERANCE * f.abs();
+        if iteration >= WEISZFELD_MIN_ITERATIONS && settled {
+            break;
+        }
+    }
+    (focal.is_finite() && focal > 0.0).then_some(focal)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::Array2;
+
+    /// Small deterministic generator (xorshift64*), so the tests need no extra crate.
+    struct Rng(u64);
+
+    impl Rng {
+        fn next_f32(&mut self) -> f32 {
+            self.0 ^= self.0 >> 12;
+            self.0 ^= self.0 << 25;
+            self.0 ^= self.0 >> 27;
+            let bits = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 40;
+            bits as f32 / (1u64 << 24) as f32
+        }
+
+        fn range(&mut self, lo: f32, hi: f32) -> f32 {
+            lo + (hi - lo) * self.next_f32()
+        }
+
+        fn quat(&mut self) -> [f32; 4] {
+            [0; 4].map(|_| self.range(-1.5, 1.5))
+        }
+
+        fn vec3(&mut self) -> [f32; 3] {
+            [0; 3].map(|_| self.range(-3.0, 3.0))
+        }
+    }
+
+    fn mat_mul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+        [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+    }
+
+    fn to_f64(m: [[f32; 3]; 3]) -> [[f64; 3]; 3] {
+        m.map(|row| row.map(f64::from))
+    }
+
+    fn assert_close(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3], tol: f64) {
+        for i in 0..3 {
+            for j in 0..3 {
+                assert!((a[i][j] - b[i][j]).abs() <= tol, "{a:?} vs {b:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn quat_to_mat_is_a_rotation_whatever_the_norm() {
+        let mut rng = Rng(7);
+        for _ in 0..200 {
+            let q = rng.quat();
+            let r = to_f64(quat_to_mat(q));
+            let rt = [0, 1, 2].map(|i| [r[0][i], r[1][i], r[2][i]]);
+            let identity = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+            assert_close(&mat_mul(&r, &rt), &identity, 1e-5);
+            // Scaling the quaternion leaves the rotation unchanged.
+            let scaled = quat_to_mat(q.map(|v| 3.0 * v));
+            assert_close(&to_f64(scaled), &r, 1e-5);
+        }
+    }
+
+    #[test]
+    fn quat_to_mat_matches_known_rotations() {
+        // 90° about z, unnormalised (norm 2): x → y.
+        let h = std::f32::consts::FRAC_1_SQRT_2 * 2.0;
+        let r = quat_to_mat([0.0, 0.0, h, h]);
+        assert_close(
+            &to_f64(r),
+            &[[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+            1e-6,
+        );
+        assert_eq!(
+            quat_to_mat([0.0, 0.0, 0.0, 5.0]),
+            [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]]
+        );
+    }
+
+    #[test]
+    fn quat_to_mat_repeats_the_reference_arithmetic() {
+        // Bit-for-bit the float32 formula of upstream's quat_to_mat, spelled out.
+        let q = [0.1f32, -0.7, 0.3, 1.9];
+        let [i, j, k, r] = q;
+        let n = i * i + j * j;
+        let n = n + k * k;
+        let n = n + r * r;
+        let two_s = 2.0f32 / n;
+        let m = quat_to_mat(q);
+        assert_eq!(
+            m[0][0].to_bits(),
+            (1.0f32 - two_s * (j * j + k * k)).to_bits()
+        );
+        assert_eq!(m[1][2].to_bits(), (two_s * (j * k - i * r)).to_bits());
+        assert_eq!(m[2][0].to_bits(), (two_s * (i * k - j * r)).to_bits());
+    }
+
+    #[test]
+    fn quat_mul_composes_rotations() {
+        let mut rng = Rng(11);
+        for _ in 0..200 {
+            let (a, b) = (rng.quat(), rng.quat());
+            let composed = to_f64(quat_to_mat(quat_mul(a, b)));
+            let product = mat_mul(&to_f64(quat_to_mat(a)), &to_f64(quat_to_mat(b)));
+            assert_close(&composed, &product, 1e-5);
+        }
+        // i ⊗ j = k in xyzw order.
+        assert_eq!(
+            quat_mul([1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]),
+            [0.0, 0.0, 1.0, 0.0]
+        );
+    }
+
+    #[test]
+    fn frame_zero_relative_to_itself() {
+        let q0 = [0.3f32, -0.2, 0.5, 0.9];
+        let p0 = Pose {
+            t: [1.0, -2.0, 0.5],
+            q: q0,
+        };
+        let rel = relative_to(&p0, &p0);
+        assert_eq!(rel.t, [0.0; 3]);
+        let [x, y, z, w] = q0;
+        // Same order as quat_mul's w: w·w − (−x)·x − (−y)·y − (−z)·z.
+        let norm2 = w * w - (-x) * x - (-y) * y - (-z) * z;
+        assert_eq!(rel.q, [0.0, 0.0, 0.0, norm2]);
+        assert!((norm2 - (x * x + y * y + z * z + w * w)).abs() < 1e-6);
+    }
+
+    #[test]
+    fn relative_pose_is_reference_inverse_times_pose() {
+        let mut rng = Rng(3);
+        for _ in 0..100 {
+            let a = Pose {
+                t: rng.vec3(),
+                q: rng.quat(),
+            };
+            let b = Pose {
+                t: rng.vec3(),
+                q: rng.quat(),
+            };
+            let rel = relative_to(&a, &b);
+            let ra = to_f64(quat_to_mat(a.q));
+            let rat = [0, 1, 2].map(|i| [ra[0][i], ra[1][i], ra[2][i]]);
+            assert_close(
+                &to_f64(quat_to_mat(rel.q)),
+                &mat_mul(&rat, &to_f64(quat_to_mat(b.q))),
+                1e-5,
+            );
+            for (row, got) in rat.iter().zip(rel.t) {
+                let expected: f64 = (0..3).map(|k| row[k] * f64::from(b.t[k] - a.t[k])).sum();
+                assert!((f64::from(got) - expected).abs() < 1e-4);
+            }
+        }
+    }
+
+    #[test]
+    fn transform_points_applies_rotation_then_translation() {
+        let pose = Pose {
+            t: [1.0, 2.0, 3.0],
+            q: [0.0, 0.0, 2.0, 2.0],
+        }; // 90° about z
+        let mut local = Array3::<f32>::zeros((2, 3, 3));
+        local[[1, 2, 0]] = 1.0;
+        local[[0, 1, 1]] = 1.0;
+        let world = transform_points(&pose, local.view()).expect("valid shape");
+        assert_eq!(world.dim(), (2, 3, 3));
+        let close = |a: f32, b: f32| (a - b).abs() < 1e-6;
+        // x → y, y → −x, then + t.
+        assert!(close(world[[1, 2, 0]], 1.0) && close(world[[1, 2, 1]], 3.0));
+        assert!(close(world[[0, 1, 0]], 0.0) && close(world[[0, 1, 1]], 2.0));
+        assert!(close(world[[0, 0, 2]], 3.0));
+    }
+
+    #[test]
+    fn transform_points_ignores_memory_layout() {
+        let mut rng = Rng(5);
+        let pose = Pose {
+            t: rng.vec3(),
+            q: rng.quat(),
+        };
+        let local = Array3::from_shape_fn((4, 5, 3), |_| rng.range(-2.0, 2.0));
+        let direct = transform_points(&pose, local.view()).expect("valid shape");
+        // The same map stored (W, H, 3) and viewed transposed.
+        let stored = local.view().permuted_axes([1, 0, 2]).to_owned();
+        let permuted = stored.view().permuted_axes([1, 0, 2]);
+        let strided = transform_points(&pose, permuted).expect("valid shape");
+        assert_eq!(direct, strided);
+        // And with the identity pose nothing moves.
+        let same = transform_points(&Pose::IDENTITY, local.view()).expect("valid shape");
+        assert_eq!(same, local);
+    }
+
+    #[test]
+    fn transform_points_refuses_wrong_shape() {
+        let bad = Array3::<f32>::zeros((2, 2, 4));
+        assert!(transform_points(&Pose::IDENTITY, bad.view()).is_err());
+    }
+
+    #[test]
+    fn writer_conventions() {
+        let q = [0.2f32, -0.4, 0.1, -0.8];
+        let u = unit_quat(q);
+        assert!(u[3] >= 0.0);
+        assert!((u.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-12);
+        let pose = Pose {
+            t: [0.5, -1.0, 2.0],
+            q,
+        };
+        let c2w = c2w_matrix(&pose);
+        let r_c2w = [0, 1, 2].map(|i| [c2w[i][0], c2w[i][1], c2w[i][2]]);
+        assert_close(&r_c2w, &to_f64(quat_to_mat(q)), 1e-6);
+        assert_eq!(c2w[3], [0.0, 0.0, 0.0, 1.0]);
+        assert_eq!([c2w[0][3], c2w[1][3], c2w[2][3]], [0.5, -1.0, 2.0]);
+        // w2c ∘ c2w = identity on a point.
+        let (r, t) = w2c(&pose);
+        let p = [0.3, 0.7, -1.1];
+        let world = [0, 1, 2].map(|i| (0..3).map(|k| c2w[i][k] * p[k]).sum::<f64>() + c2w[i][3]);
+        let back = [0, 1, 2].map(|i| (0..3).map(|k| r[i][k] * world[k]).sum::<f64>() + t[i]);
+        for i in 0..3 {
+            assert!((back[i] - p[i]).abs() < 1e-12);
+        }
+        // The COLMAP quaternion is the w2c rotation.
+        let [qw, qx, qy, qz] = w2c_quat_wxyz(&pose);
+        assert!(qw >= 0.0);
+        assert_close(&unit_quat_to_mat([qx, qy, qz, qw]), &r, 1e-12);
+    }
+
+    /// A camera-frame point map of a pinhole camera with focal `f` and principal point
+    /// (W/2, H/2), at random depths; a fraction `outliers` of the pixels get random points
+    /// instead: rays within 1.5 times the field of view, or anywhere in front (`wild`).
+    fn pinhole_map(
+        h: usize,
+        w: usize,
+        f: f32,
+        outliers: f32,
+        wild: bool,
+        seed: u64,
+    ) -> Array3<f32> {
+        let mut rng = Rng(seed);
+        let mut map = Array3::<f32>::zeros((h, w, 3));
+        let (cx, cy) = (w as f32 / 2.0, h as f32 / 2.0);
+        for v in 0..h {
+            for u in 0..w {
+                let z = rng.range(0.5, 10.0);
+                let mut p = [(u as f32 - cx) * z / f, (v as f32 - cy) * z / f, z];
+                if rng.next_f32() < outliers {
+                    p = if wild {
+                        [
+                            rng.range(-5.0, 5.0),
+                            rng.range(-5.0, 5.0),
+                            rng.range(0.1, 10.0),
+                        ]
+                    } else {
+                        let (x, y) = (rng.range(-1.5, 1.5) * cx, rng.range(-1.5, 1.5) * cy);
+                        [x * z / f, y * z / f, z]
+                    };
+                }
+                for c in 0..3 {
+                    map[[v, u, c]] = p[c];
+                }
+            }
+        }
+        map
+    }
+
+    #[test]
+    fn focal_of_a_clean_pinhole_map() {
+        for (h, w) in [(384, 512), (512, 384)] {
+            for f in [300.0f32, 500.0, 1000.0] {
+                let map = pinhole_map(h, w, f, 0.0, false, 17);
+                let got = estimate_focal(map.view(), None).expect("enough pixels");
+                let err = (got - f64::from(f)).abs() / f64::from(f);
+                assert!(err < 1e-3, "{h}x{w} f = {f}: got {got}");
+            }
+        }
+    }
+
+    #[test]
+    fn focal_with_outliers() {
+        for (h, w) in [(384, 512), (512, 384)] {
+            for f in [300.0f32, 500.0, 1000.0] {
+                for wild in [false, true] {
+                    let map = pinhole_map(h, w, f, 0.05, wild, 23);
+                    let got = estimate_focal(map.view(), None).expect("enough pixels");
+                    let err = (got - f64::from(f)).abs() / f64::from(f);
+                    assert!(err < 1e-2, "{h}x{w} f = {f} wild {wild}: got {got}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn focal_confidence_weights_and_masks() {
+        let (h, w, f) = (48, 64, 200.0f32);
+        let mut map = pinhole_map(h, w, f, 0.0, false, 29);
+        let mut conf = Array2::<f32>::ones((h, w));
+        // Corrupt a third of the map, but give it no confidence: it must not count.
+        for v in 0..h / 3 {
+            for u in 0..w {
+                map[[v, u, 0]] *= 3.0;
+                conf[[v, u]] = 0.0;
+            }
+        }
+        let got = estimate_focal(map.view(), Some(conf.view())).expect("enough pixels");
+        assert!(
+            (got - f64::from(f)).abs() / f64::from(f) < 1e-3,
+            "got {got}"
+        );
+        // A confidence map of the wrong shape is refused.
+        let wrong = Array2::<f32>::ones((w, h));
+        assert_eq!(estimate_focal(map.view(), Some(wrong.view())), None);
+    }
+
+    #[test]
+    fn focal_needs_usable_pixels() {
+        let (h, w) = (8, 8);
+        let mut map = pinhole_map(h, w, 100.0, 0.0, false, 31);
+        // Behind the camera, or not finite: none of these take part.
+        for v in 0..h {
+            for u in 0..w {
+                let keep = v == 0 && u < MIN_FOCAL_PIXELS - 1;
+                if !keep {
+                    map[[v, u, 2]] = if (u + v) % 2 == 0 { -1.0 } else { f32::NAN };
+                }
+            }
+        }
+        assert_eq!(estimate_focal(map.view(), None), None);
+        assert_eq!(
+            estimate_focal(Array3::<f32>::zeros((4, 4, 2)).view(), None),
+            None
+        );
+        // All points on the optical axis: no focal can be told.
+        let mut axis = Array3::<f32>::zeros((8, 8, 3));
+        axis.index_axis_mut(Axis(2), 2).fill(1.0);
+        assert_eq!(estimate_focal(axis.view(), None), None);
+    }
+}

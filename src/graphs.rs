@@ -1,0 +1,219 @@
+//! The four graph calls as a trait, and its ONNX Runtime implementation.
+//!
+//! The stream only sees [`Graphs`]; tests drive it with a fake that records calls. Tensors are
+//! bound by name (the names of the contract), never by position.
+
+use std::path::Path;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use ndarray::{Array2, Array4, ArrayD, ArrayView2, ArrayView4, Dimension, Ix2, Ix3, Ix4};
+use ort::session::Session;
+use ort::value::TensorRef;
+
+use crate::contract::{GRAPHS, Manifest};
+use crate::runtime::{self, SessionOptions};
+use crate::{Error, Result};
+
+/// Output of one decoder step over a window.
+#[derive(Clone, Debug)]
+pub struct DecoderOut {
+    /// (state_size, dec_dim): replaces the carried state.
+    pub state: Array2<f32>,
+    /// (window, rows, cols, dec_dim): final, normalised tokens.
+    pub feat_final: Array4<f32>,
+    /// (window, rows, cols, dec_dim): last layer after its global stage.
+    pub feat_global: Array4<f32>,
+    /// (window, cam_dim): one camera token per frame of the window.
+    pub camera: Array2<f32>,
+}
+
+/// Output of the point head for F frames.
+#[derive(Clone, Debug)]
+pub struct PointsOut {
+    /// (F, H, W, 3) camera-frame points.
+    pub points: Array4<f32>,
+    /// (F, H, W).
+    pub conf: ndarray::Array3<f32>,
+}
+
+/// Output of the incremental camera head for one window.
+#[derive(Clone, Debug)]
+pub struct CameraOut {
+    /// (window, 7): last refinement iteration, `[t, q xyzw]`, camera-to-world.
+    pub poses: Array2<f32>,
+    /// (window, layers, heads, head_dim): this window's keys/values, to append to the cache.
+    pub keys: Array4<f32>,
+    pub values: Array4<f32>,
+}
+
+/// The four graph calls. Implementations must be pure functions of their inputs.
+pub trait Graphs: Send + Sync {
+    /// (F, 3, H, W) normalised images -> (F, rows, cols, enc_dim) tokens.
+    fn encode(&self, images: ArrayView4<'_, f32>) -> Result<Array4<f32>>;
+    /// One window's encoder tokens and the carried state.
+    fn decode(&self, tokens: ArrayView4<'_, f32>, state: ArrayView2<'_, f32>) -> Result<DecoderOut>;
+    fn point_head(&self, feat_global: ArrayView4<'_, f32>, feat_final: ArrayView4<'_, f32>) -> Result<PointsOut>;
+    /// This window's camera tokens against the cached keys/values of all earlier windows
+    /// ((past, layers, heads, head_dim), slot-major).
+    fn camera_head(
+        &self,
+        camera: ArrayView2<'_, f32>,
+        past_keys: ArrayView4<'_, f32>,
+        past_values: ArrayView4<'_, f32>,
+    ) -> Result<CameraOut>;
+}
+
+/// Time spent inside `Session::run`, per graph (the rest of the wall time is orchestration).
+#[derive(Clone, Copy, Debug, Default)]
+pub struct RunTimes {
+    pub encoder: Duration,
+    pub decoder_step: Duration,
+    pub point_head: Duration,
+    pub camera_head: Duration,
+}
+
+impl RunTimes {
+    pub fn total(&self) -> Duration {
+        self.encoder + self.decoder_step + self.point_head + self.camera_head
+    }
+}
+
+/// The four ONNX Runtime sessions of a model directory.
+pub struct OrtGraphs {
+    sessions: [Mutex<Session>; 4],
+    times: Mutex<RunTimes>,
+}
+
+fn graph_err(graph: &str, reason: impl std::fmt::Display) -> Error {
+    Error::Graph { graph: graph.into(), reason: reason.to_string() }
+}
+
+impl OrtGraphs {
+    /// Opens the graphs named in `manifest` and checks each session's I/O names and dtypes.
+    pub fn open(dir: &Path, manifest: &Manifest, env: &ort::environment::Environment, opts: &SessionOptions) -> Result<OrtGraphs> {
+        let mut sessions = Vec::with_capacity(4);
+        for (name, inputs, outputs) in GRAPHS {
+            let entry = &manifest.graphs[name];
+            let file = manifest.file(dir, &entry.file);
+            if !file.is_file() {
+                return Err(Error::ModelDir { dir: dir.into(), reason: format!("graph `{name}`: {} is missing", file.display()) });
+            }
+            let session = runtime::open_session(env, &file, opts)?;
+            let got_in: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
+            let got_out: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
+            if got_in != inputs || got_out != outputs {
+                return Err(graph_err(
+                    name,
+                    format!("{} has inputs {got_in:?} and outputs {got_out:?}; the contract says {inputs:?} and {outputs:?}", file.display()),
+                ));
+            }
+            for o in session.inputs().iter().chain(session.outputs()) {
+                let dtype = format!("{:?}", o.dtype());
+                if !dtype.contains("Float32") {
+                    return Err(graph_err(name, format!("tensor `{}` has type {dtype}; the contract says float32", o.name())));
+                }
+            }
+            sessions.push(Mutex::new(session));
+        }
+        let sessions: [Mutex<Session>; 4] = sessions.try_into().map_err(|_| graph_err("(all)", "four graphs expected"))?;
+        Ok(OrtGraphs { sessions, times: Mutex::new(RunTimes::default()) })
+    }
+
+    /// Time spent inside ONNX Runtime so far.
+    pub fn times(&self) -> RunTimes {
+        self.times.lock().map(|t| *t).unwrap_or_default()
+    }
+
+    fn run(&self, index: usize, inputs: Vec<(&'static str, TensorRef<'_, f32>)>) -> Result<Vec<ArrayD<f32>>> {
+        let (name, _, outputs) = GRAPHS[index];
+        let mut session = self.sessions[index].lock().map_err(|_| graph_err(name, "a previous call panicked"))?;
+        let start = Instant::now();
+        let mut out = session
+            .run(inputs.into_iter().map(|(k, v)| (std::borrow::Cow::Borrowed(k), ort::session::SessionInputValue::from(v))).collect::<Vec<_>>())
+            .map_err(|e| graph_err(name, format!("run failed: {e}")))?;
+        let elapsed = start.elapsed();
+        let mut arrays = Vec::with_capacity(outputs.len());
+        for o in outputs {
+            let value = out.remove(*o).ok_or_else(|| graph_err(name, format!("output `{o}` missing")))?;
+            let view = value.try_extract_array::<f32>().map_err(|e| graph_err(name, format!("output `{o}`: {e}")))?;
+            arrays.push(view.to_owned());
+        }
+        drop(out);
+        if let Ok(mut t) = self.times.lock() {
+            match index {
+                0 => t.encoder += elapsed,
+                1 => t.decoder_step += elapsed,
+                2 => t.point_head += elapsed,
+                _ => t.camera_head += elapsed,
+            }
+        }
+        Ok(arrays)
+    }
+}
+
+fn view<'a, D: Dimension + 'static>(graph: &str, name: &str, a: ndarray::ArrayView<'a, f32, D>) -> Result<TensorRef<'a, f32>> {
+    TensorRef::from_array_view(a).map_err(|e| graph_err(graph, format!("input `{name}`: {e}")))
+}
+
+fn dim<D: Dimension>(graph: &str, name: &str, a: ArrayD<f32>) -> Result<ndarray::Array<f32, D>> {
+    let shape = a.shape().to_vec();
+    a.into_dimensionality::<D>().map_err(|_| graph_err(graph, format!("output `{name}` has shape {shape:?}")))
+}
+
+impl Graphs for OrtGraphs {
+    fn encode(&self, images: ArrayView4<'_, f32>) -> Result<Array4<f32>> {
+        let images = images.as_standard_layout();
+        let mut out = self.run(0, vec![("images", view("encoder", "images", images.view())?)])?;
+        dim::<Ix4>("encoder", "tokens", out.remove(0))
+    }
+
+    fn decode(&self, tokens: ArrayView4<'_, f32>, state: ArrayView2<'_, f32>) -> Result<DecoderOut> {
+        let (tokens, state) = (tokens.as_standard_layout(), state.as_standard_layout());
+        let out = self.run(
+            1,
+            vec![("tokens", view("decoder_step", "tokens", tokens.view())?), ("state", view("decoder_step", "state", state.view())?)],
+        )?;
+        let [s, ff, fg, c]: [ArrayD<f32>; 4] = out.try_into().map_err(|_| graph_err("decoder_step", "four outputs expected"))?;
+        Ok(DecoderOut {
+            state: dim::<Ix2>("decoder_step", "state_out", s)?,
+            feat_final: dim::<Ix4>("decoder_step", "feat_final", ff)?,
+            feat_global: dim::<Ix4>("decoder_step", "feat_global", fg)?,
+            camera: dim::<Ix2>("decoder_step", "camera", c)?,
+        })
+    }
+
+    fn point_head(&self, feat_global: ArrayView4<'_, f32>, feat_final: ArrayView4<'_, f32>) -> Result<PointsOut> {
+        let (fg, ff) = (feat_global.as_standard_layout(), feat_final.as_standard_layout());
+        let out = self.run(
+            2,
+            vec![("feat_global", view("point_head", "feat_global", fg.view())?), ("feat_final", view("point_head", "feat_final", ff.view())?)],
+        )?;
+        let [p, c]: [ArrayD<f32>; 2] = out.try_into().map_err(|_| graph_err("point_head", "two outputs expected"))?;
+        Ok(PointsOut { points: dim::<Ix4>("point_head", "points", p)?, conf: dim::<Ix3>("point_head", "conf", c)? })
+    }
+
+    fn camera_head(
+        &self,
+        camera: ArrayView2<'_, f32>,
+        past_keys: ArrayView4<'_, f32>,
+        past_values: ArrayView4<'_, f32>,
+    ) -> Result<CameraOut> {
+        let camera = camera.as_standard_layout();
+        let (k, v) = (past_keys.as_standard_layout(), past_values.as_standard_layout());
+        let out = self.run(
+            3,
+            vec![
+                ("camera", view("camera_head", "camera", camera.view())?),
+                ("past_keys", view("camera_head", "past_keys", k.view())?),
+                ("past_values", view("camera_head", "past_values", v.view())?),
+            ],
+        )?;
+        let [p, k, v]: [ArrayD<f32>; 3] = out.try_into().map_err(|_| graph_err("camera_head", "three outputs expected"))?;
+        Ok(CameraOut {
+            poses: dim::<Ix2>("camera_head", "poses", p)?,
+            keys: dim::<Ix4>("camera_head", "present_keys", k)?,
+            values: dim::<Ix4>("camera_head", "present_values", v)?,
+        })
+    }
+}

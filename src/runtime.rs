@@ -1,0 +1,127 @@
+//! ONNX Runtime: finding the library, the one process-wide environment, and session options.
+//!
+//! The library is loaded at run time (ort's `load-dynamic`): from an explicit path, else
+//! `ORT_DYLIB_PATH`, else a `libonnxruntime.so*` next to the executable. A missing library or one
+//! of the wrong version is an error, never a panic.
+
+use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
+
+use ort::environment::Environment;
+use ort::session::Session;
+use ort::session::builder::GraphOptimizationLevel;
+
+use crate::{Error, Result};
+
+/// The ONNX Runtime version this build's API level needs at least.
+pub const MIN_VERSION: &str = "1.31";
+
+static ENV: OnceLock<Result<Environment, String>> = OnceLock::new();
+
+/// How sessions are configured; one place for every knob.
+#[derive(Clone, Debug)]
+pub struct SessionOptions {
+    /// Threads inside one operator (default 2: the target machine's cores).
+    pub intra_threads: usize,
+    /// Threads across independent operators (default 1: the graphs are sequential).
+    pub inter_threads: usize,
+    pub optimization: Optimization,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Optimization {
+    Disable,
+    Basic,
+    Extended,
+    All,
+}
+
+impl Default for SessionOptions {
+    fn default() -> Self {
+        SessionOptions { intra_threads: 2, inter_threads: 1, optimization: Optimization::All }
+    }
+}
+
+fn candidates(explicit: Option<&Path>) -> Vec<(PathBuf, &'static str)> {
+    let mut out = Vec::new();
+    if let Some(p) = explicit {
+        out.push((p.to_path_buf(), "--ort-lib"));
+        return out;
+    }
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+        out.push((PathBuf::from(p), "ORT_DYLIB_PATH"));
+        return out;
+    }
+    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
+        if let Ok(entries) = std::fs::read_dir(&dir) {
+            let mut libs: Vec<PathBuf> = entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| {
+                    p.file_name()
+                        .and_then(|n| n.to_str())
+                        .is_some_and(|n| n.starts_with("libonnxruntime.so"))
+                })
+                .collect();
+            libs.sort();
+            out.extend(libs.into_iter().rev().map(|p| (p, "next to the executable")));
+        }
+    }
+    out
+}
+
+/// Loads the library and builds the environment once per process; later calls return it.
+/// `explicit` wins over `ORT_DYLIB_PATH`, which wins over a library next to the executable.
+pub fn environment(explicit: Option<&Path>) -> Result<&'static Environment> {
+    let env = ENV.get_or_init(|| {
+        let found = candidates(explicit);
+        let Some((path, origin)) = found.into_iter().next() else {
+            return Err(format!(
+                "no ONNX Runtime library found: pass --ort-lib PATH, set ORT_DYLIB_PATH, or put \
+                 libonnxruntime.so next to the executable (`scripts/fetch-onnxruntime.sh` \
+                 downloads version {MIN_VERSION}.x from PyPI)"
+            ));
+        };
+        if !path.is_file() {
+            return Err(format!("{} (from {origin}) does not exist", path.display()));
+        }
+        let builder = ort::init_from(&path)
+            .map_err(|e| format!("cannot load {} (from {origin}): {e}", path.display()))?;
+        builder
+            .with_name("wint3r")
+            .build()
+            .map_err(|e| format!("{} (from {origin}): {e}", path.display()))
+    });
+    env.as_ref().map_err(|e| Error::Runtime(e.clone()))
+}
+
+/// The version string of the loaded library, e.g. "1.31.1".
+pub fn version() -> String {
+    ort::info()
+        .split(',')
+        .find_map(|part| part.trim().strip_prefix("git-branch=rel-"))
+        .unwrap_or("unknown")
+        .to_string()
+}
+
+/// Opens one graph file as a session with the project's options.
+pub fn open_session(env: &Environment, file: &Path, opts: &SessionOptions) -> Result<Session> {
+    let err = |e: &dyn std::fmt::Display| Error::Graph {
+        graph: file.display().to_string(),
+        reason: format!("ONNX Runtime refused it: {e}"),
+    };
+    let level = match opts.optimization {
+        Optimization::Disable => GraphOptimizationLevel::Disable,
+        Optimization::Basic => GraphOptimizationLevel::Level1,
+        Optimization::Extended => GraphOptimizationLevel::Level2,
+        Optimization::All => GraphOptimizationLevel::All,
+    };
+    let mut builder = Session::builder(env)
+        .map_err(|e| err(&e))?
+        .with_intra_threads(opts.intra_threads)
+        .map_err(|e| err(&e))?
+        .with_inter_threads(opts.inter_threads)
+        .map_err(|e| err(&e))?
+        .with_optimization_level(level)
+        .map_err(|e| err(&e))?;
+    builder.commit_from_file(file).map_err(|e| err(&e))
+}

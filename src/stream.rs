@@ -1,0 +1,288 @@
+//! `Stream`: everything that belongs to one sequence, fed one frame at a time.
+//!
+//! The stream keeps the encoder tokens of frames a later window still needs (each frame is
+//! encoded exactly once), the carried state, the camera head's key/value cache (the only thing
+//! that grows: one entry per slot) and the frames not final yet. `push` returns the frames that
+//! became final, `finish` the rest. It knows nothing of files or formats.
+
+use std::collections::BTreeMap;
+use std::time::Instant;
+
+use ndarray::{Array2, Array3, ArrayView2, ArrayView3, ArrayView4, Axis};
+
+use crate::frame::{FrameResult, Pose};
+use crate::graphs::Graphs;
+use crate::merge::PendingFrame;
+use crate::schedule::{Schedule, Window};
+use crate::{Error, Result};
+
+/// The per-model constants a stream needs (from the manifest).
+#[derive(Clone, Debug)]
+pub struct StreamSpec {
+    pub window: usize,
+    pub stride: usize,
+    pub patch_size: usize,
+    /// Camera-head cache entry per slot: (layers = iterations × blocks, heads, head_dim).
+    pub cache_layers: usize,
+    pub cache_heads: usize,
+    pub cache_head_dim: usize,
+    /// (state_size, dec_dim): the state before the first window.
+    pub initial_state: Array2<f32>,
+}
+
+impl StreamSpec {
+    /// Bytes the camera cache grows by per slot (keys and values).
+    pub fn cache_bytes_per_slot(&self) -> usize {
+        2 * self.cache_layers * self.cache_heads * self.cache_head_dim * std::mem::size_of::<f32>()
+    }
+}
+
+/// Counters of one stream, for reports and tests.
+#[derive(Clone, Debug, Default)]
+pub struct StreamStats {
+    pub frames_pushed: usize,
+    pub frames_encoded: usize,
+    pub windows: usize,
+    pub frames_emitted: usize,
+    /// Wall time of the stream's own work outside the graph calls (stacking, caching, merge).
+    pub orchestration: std::time::Duration,
+    pub merge: std::time::Duration,
+}
+
+pub struct Stream<'g, G: Graphs + ?Sized> {
+    graphs: &'g G,
+    spec: &'g StreamSpec,
+    schedule: Schedule,
+    /// (height, width) of the sequence, fixed by the first frame.
+    shape: Option<(usize, usize)>,
+    /// Frames pushed but not encoded yet (encoded in one batch when their window runs).
+    images: BTreeMap<usize, Array3<f32>>,
+    /// Encoder tokens (rows, cols, enc_dim) of frames a later window still needs.
+    tokens: BTreeMap<usize, Array3<f32>>,
+    state: Array2<f32>,
+    cache_keys: Vec<f32>,
+    cache_values: Vec<f32>,
+    cache_slots: usize,
+    pending: BTreeMap<usize, PendingFrame>,
+    anchor: Option<Pose>,
+    next_emit: usize,
+    finished: bool,
+    stats: StreamStats,
+}
+
+impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
+    pub fn new(graphs: &'g G, spec: &'g StreamSpec) -> Result<Stream<'g, G>> {
+        Ok(Stream {
+            graphs,
+            spec,
+            schedule: Schedule::new(spec.window, spec.stride)?,
+            shape: None,
+            images: BTreeMap::new(),
+            tokens: BTreeMap::new(),
+            state: spec.initial_state.clone(),
+            cache_keys: Vec::new(),
+            cache_values: Vec::new(),
+            cache_slots: 0,
+            pending: BTreeMap::new(),
+            anchor: None,
+            next_emit: 0,
+            finished: false,
+            stats: StreamStats::default(),
+        })
+    }
+
+    pub fn stats(&self) -> &StreamStats {
+        &self.stats
+    }
+
+    /// Slots in the camera cache (4 per window run).
+    pub fn cache_slots(&self) -> usize {
+        self.cache_slots
+    }
+
+    /// Bytes held by the camera cache.
+    pub fn cache_bytes(&self) -> usize {
+        (self.cache_keys.capacity() + self.cache_values.capacity()) * std::mem::size_of::<f32>()
+    }
+
+    /// Adds the next frame: a normalised (3, H, W) image. Returns the frames that became final.
+    ///
+    /// Every frame must have the first frame's size, a multiple of the patch size.
+    pub fn push(&mut self, image: ArrayView3<'_, f32>) -> Result<Vec<FrameResult>> {
+        if self.finished {
+            return Err(Error::Invalid("push after finish".into()));
+        }
+        let index = self.stats.frames_pushed;
+        let (c, h, w) = image.dim();
+        let p = self.spec.patch_size;
+        if c != 3 || h == 0 || w == 0 || h % p != 0 || w % p != 0 {
+            return Err(Error::Frame {
+                index,
+                reason: format!("image tensor is {c}x{h}x{w}; expected 3xHxW with H, W multiples of {p}"),
+            });
+        }
+        match self.shape {
+            None => self.shape = Some((h, w)),
+            Some((h0, w0)) if (h0, w0) != (h, w) => {
+                return Err(Error::Frame {
+                    index,
+                    reason: format!("image is {w}x{h}; this sequence is {w0}x{h0} (set by frame 0)"),
+                });
+            }
+            Some(_) => {}
+        }
+        self.images.insert(index, image.to_owned());
+        self.pending.insert(index, PendingFrame::new());
+        self.stats.frames_pushed += 1;
+        match self.schedule.on_arrival(self.stats.frames_pushed) {
+            Some(window) => self.run_window(&window, None),
+            None => Ok(Vec::new()),
+        }
+    }
+
+    /// Ends the sequence: runs the padded windows left and returns every frame not yet final.
+    pub fn finish(&mut self) -> Result<Vec<FrameResult>> {
+        if self.finished {
+            return Ok(Vec::new());
+        }
+        self.finished = true;
+        let n = self.stats.frames_pushed;
+        let mut out = Vec::new();
+        for window in self.schedule.on_finish(n, self.stats.windows)? {
+            out.extend(self.run_window(&window, Some(n))?);
+        }
+        out.extend(self.emit_upto(n)?);
+        Ok(out)
+    }
+
+    fn run_window(&mut self, window: &Window, n_known: Option<usize>) -> Result<Vec<FrameResult>> {
+        let start = Instant::now();
+        let graph_time = std::time::Duration::ZERO;
+        let mut graph_time = graph_time;
+        let mut timed = |f: &mut dyn FnMut() -> Result<()>| -> Result<()> {
+            let t = Instant::now();
+            let r = f();
+            graph_time += t.elapsed();
+            r
+        };
+
+        // Encode the frames this window sees for the first time, in one batch.
+        let mut fresh: Vec<usize> = window.frames.iter().copied().filter(|f| !self.tokens.contains_key(f)).collect();
+        fresh.dedup();
+        if !fresh.is_empty() {
+            let views: Vec<ArrayView3<f32>> = fresh
+                .iter()
+                .map(|f| self.images.get(f).map(|a| a.view()).ok_or_else(|| missing(*f, "image")))
+                .collect::<Result<_>>()?;
+            let batch = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
+            let mut encoded = None;
+            timed(&mut || {
+                encoded = Some(self.graphs.encode(batch.view())?);
+                Ok(())
+            })?;
+            let encoded = encoded.ok_or_else(|| missing(fresh[0], "tokens"))?;
+            if encoded.shape()[0] != fresh.len() {
+                return Err(Error::Graph { graph: "encoder".into(), reason: format!("{} frames in, {} out", fresh.len(), encoded.shape()[0]) });
+            }
+            for (i, f) in fresh.iter().enumerate() {
+                self.tokens.insert(*f, encoded.index_axis(Axis(0), i).to_owned());
+                self.images.remove(f);
+            }
+            self.stats.frames_encoded += fresh.len();
+        }
+
+        let views: Vec<ArrayView3<f32>> = window
+            .frames
+            .iter()
+            .map(|f| self.tokens.get(f).map(|a| a.view()).ok_or_else(|| missing(*f, "tokens")))
+            .collect::<Result<_>>()?;
+        let tokens = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
+
+        let (mut dec, mut pts, mut cam) = (None, None, None);
+        timed(&mut || {
+            let d = self.graphs.decode(tokens.view(), self.state.view())?;
+            pts = Some(self.graphs.point_head(d.feat_global.view(), d.feat_final.view())?);
+            let shape = (self.cache_slots, self.spec.cache_layers, self.spec.cache_heads, self.spec.cache_head_dim);
+            let keys = ArrayView4::from_shape(shape, &self.cache_keys).map_err(|e| Error::Invalid(e.to_string()))?;
+            let values = ArrayView4::from_shape(shape, &self.cache_values).map_err(|e| Error::Invalid(e.to_string()))?;
+            cam = Some(self.graphs.camera_head(d.camera.view(), keys, values)?);
+            dec = Some(d);
+            Ok(())
+        })?;
+        let (dec, pts, cam) = match (dec, pts, cam) {
+            (Some(d), Some(p), Some(c)) => (d, p, c),
+            _ => return Err(Error::Invalid("graph outputs missing".into())),
+        };
+        let w = self.spec.window;
+        let entry = self.spec.cache_layers * self.spec.cache_heads * self.spec.cache_head_dim;
+        if cam.keys.len() != w * entry || cam.values.len() != w * entry || cam.poses.dim() != (w, 7) {
+            return Err(Error::Graph {
+                graph: "camera_head".into(),
+                reason: format!("outputs {:?} {:?} {:?} do not fit the manifest", cam.poses.dim(), cam.keys.dim(), cam.values.dim()),
+            });
+        }
+        // The state is replaced once per window; the cache grows by this window's slots.
+        self.state = dec.state;
+        self.cache_keys.extend(cam.keys.as_standard_layout().iter());
+        self.cache_values.extend(cam.values.as_standard_layout().iter());
+        self.cache_slots += w;
+
+        let merge_start = Instant::now();
+        for (frame, slot) in window.slots() {
+            let j = slot.position;
+            let pose = Pose::from_slice(cam.poses.row(j).as_slice().unwrap_or(&[0.0; 7]));
+            let points = pts.points.index_axis(Axis(0), j).to_owned();
+            let conf = pts.conf.index_axis(Axis(0), j).to_owned();
+            self.pending.get_mut(&frame).ok_or_else(|| missing(frame, "pending slot list"))?.add(slot, points, conf, pose)?;
+        }
+        if window.index == 0 {
+            // Frame 0 appears only in window 0: its raw pose is the anchor of every pose.
+            self.anchor = self.pending.get(&0).and_then(|p| p.pose());
+        }
+        self.stats.windows += 1;
+        let next_start = (window.index + 1) * self.spec.stride;
+        self.tokens.retain(|f, _| *f >= next_start);
+        let upto = match n_known {
+            Some(n) => self.schedule.final_after(window.index, Some(n)).end,
+            None => next_start,
+        };
+        let out = self.emit_upto(upto)?;
+        self.stats.merge += merge_start.elapsed();
+        self.stats.orchestration += start.elapsed().saturating_sub(graph_time);
+        Ok(out)
+    }
+
+    fn emit_upto(&mut self, upto: usize) -> Result<Vec<FrameResult>> {
+        let mut out = Vec::new();
+        let Some(anchor) = self.anchor else { return Ok(out) };
+        while self.next_emit < upto.min(self.stats.frames_pushed) {
+            let f = self.next_emit;
+            let pending = self.pending.remove(&f).ok_or_else(|| missing(f, "pending slot list"))?;
+            out.push(pending.finish(f, &anchor)?);
+            self.next_emit += 1;
+            self.stats.frames_emitted += 1;
+        }
+        Ok(out)
+    }
+}
+
+fn missing(frame: usize, what: &str) -> Error {
+    Error::Frame { index: frame, reason: format!("internal: {what} missing") }
+}
+
+/// A view of the carried state (for tests and diagnostics).
+impl<G: Graphs + ?Sized> Stream<'_, G> {
+    pub fn state(&self) -> ArrayView2<'_, f32> {
+        self.state.view()
+    }
+
+    /// Frames whose tokens are held for a later window.
+    pub fn cached_token_frames(&self) -> Vec<usize> {
+        self.tokens.keys().copied().collect()
+    }
+
+    pub fn pending_frames(&self) -> usize {
+        self.pending.len()
+    }
+}
+
