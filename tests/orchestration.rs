@@ -1,0 +1,286 @@
+//! The stream over a fake graph set that records every call: windows, padding, slots, carry-over
+//! of the state, camera-pool growth, emission order and timing, each frame encoded once.
+//! No ONNX file is involved; the real graphs are exercised by `tests/parity.rs`.
+
+use std::sync::Mutex;
+
+use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView4};
+use wint3r::graphs::{CameraOut, DecoderOut, Graphs, PointsOut};
+use wint3r::stream::{Stream, StreamSpec};
+
+const ROWS: usize = 1;
+const COLS: usize = 2;
+const P: usize = 16;
+
+#[derive(Default)]
+struct Calls {
+    encoded: Vec<Vec<usize>>,
+    windows: Vec<Vec<usize>>,
+    states_in: Vec<f32>,
+    past_lengths: Vec<usize>,
+}
+
+/// Each image is filled with its frame index; every graph passes identities through so the test
+/// can see which frames, windows and slots produced each output.
+#[derive(Default)]
+struct Fake {
+    calls: Mutex<Calls>,
+}
+
+/// The fake point head's confidence for frame `f` in window `t`: varies, so the choice varies.
+fn fake_conf(f: usize, t: usize) -> f32 {
+    1.0 + ((f * 7 + t * 3) % 5) as f32
+}
+
+impl Graphs for Fake {
+    fn encode(&self, images: ArrayView4<'_, f32>) -> wint3r::Result<Array4<f32>> {
+        let ids: Vec<usize> = (0..images.shape()[0]).map(|i| images[[i, 0, 0, 0]] as usize).collect();
+        let mut out = Array4::zeros((ids.len(), ROWS, COLS, 1));
+        for (i, id) in ids.iter().enumerate() {
+            out.slice_mut(ndarray::s![i, .., .., ..]).fill(*id as f32);
+        }
+        self.calls.lock().unwrap().encoded.push(ids);
+        Ok(out)
+    }
+
+    fn decode(&self, tokens: ArrayView4<'_, f32>, state: ArrayView2<'_, f32>) -> wint3r::Result<DecoderOut> {
+        let ids: Vec<usize> = (0..4).map(|j| tokens[[j, 0, 0, 0]] as usize).collect();
+        let window = state[[0, 0]];
+        let mut calls = self.calls.lock().unwrap();
+        calls.windows.push(ids.clone());
+        calls.states_in.push(window);
+        let mut feat = Array4::zeros((4, ROWS, COLS, 2));
+        let mut camera = Array2::zeros((4, 4));
+        for (j, id) in ids.iter().enumerate() {
+            feat.slice_mut(ndarray::s![j, .., .., 0]).fill(*id as f32);
+            feat.slice_mut(ndarray::s![j, .., .., 1]).fill(window);
+            camera.row_mut(j).assign(&ndarray::arr1(&[*id as f32, window, j as f32, 0.0]));
+        }
+        Ok(DecoderOut { state: state.to_owned() + 1.0, feat_final: feat.clone(), feat_global: feat, camera })
+    }
+
+    fn point_head(&self, fg: ArrayView4<'_, f32>, _ff: ArrayView4<'_, f32>) -> wint3r::Result<PointsOut> {
+        let f = fg.shape()[0];
+        let (h, w) = (ROWS * P, COLS * P);
+        let mut points = Array4::zeros((f, h, w, 3));
+        let mut conf = Array3::zeros((f, h, w));
+        for j in 0..f {
+            let (id, t) = (fg[[j, 0, 0, 0]] as usize, fg[[j, 0, 0, 1]] as usize);
+            points.slice_mut(ndarray::s![j, .., .., 0]).fill(id as f32);
+            points.slice_mut(ndarray::s![j, .., .., 1]).fill(t as f32);
+            points.slice_mut(ndarray::s![j, .., .., 2]).fill(1.0);
+            conf.slice_mut(ndarray::s![j, .., ..]).fill(fake_conf(id, t));
+        }
+        Ok(PointsOut { points, conf })
+    }
+
+    fn camera_head(
+        &self,
+        camera: ArrayView2<'_, f32>,
+        past_keys: ArrayView4<'_, f32>,
+        _past_values: ArrayView4<'_, f32>,
+    ) -> wint3r::Result<CameraOut> {
+        self.calls.lock().unwrap().past_lengths.push(past_keys.shape()[0]);
+        let mut poses = Array2::zeros((4, 7));
+        for j in 0..4 {
+            // t = (frame, window, position), identity rotation.
+            poses.row_mut(j).assign(&ndarray::arr1(&[camera[[j, 0]], camera[[j, 1]], camera[[j, 2]], 0.0, 0.0, 0.0, 1.0]));
+        }
+        let window = camera[[0, 1]];
+        let kv = Array4::from_elem((4, 1, 1, 1), window);
+        Ok(CameraOut { poses, keys: kv.clone(), values: kv })
+    }
+}
+
+fn spec() -> StreamSpec {
+    StreamSpec {
+        window: 4,
+        stride: 2,
+        patch_size: P,
+        cache_layers: 1,
+        cache_heads: 1,
+        cache_head_dim: 1,
+        initial_state: Array2::zeros((3, 2)),
+    }
+}
+
+fn frame(i: usize) -> Array3<f32> {
+    Array3::from_elem((3, ROWS * P, COLS * P), i as f32)
+}
+
+/// Upstream's windows (wint3r.md §4.1), written out for N = 1..9.
+fn expected_windows(n: usize) -> Vec<Vec<usize>> {
+    match n {
+        1 => vec![vec![0, 0, 0, 0]],
+        2 => vec![vec![0, 1, 1, 1]],
+        3 => vec![vec![0, 1, 2, 2]],
+        4 => vec![vec![0, 1, 2, 3]],
+        5 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 4]],
+        6 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 5]],
+        7 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 5], vec![4, 5, 6, 6]],
+        8 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 5], vec![4, 5, 6, 7]],
+        9 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 5], vec![4, 5, 6, 7], vec![6, 7, 8, 8]],
+        _ => unreachable!(),
+    }
+}
+
+struct Run {
+    calls: Calls,
+    /// (frame index, number of frames pushed when it came out; n + 1 means at finish)
+    emitted: Vec<(usize, usize)>,
+    results: Vec<wint3r::FrameResult>,
+    max_cached_tokens: usize,
+}
+
+fn run(n: usize) -> Run {
+    let fake = Fake::default();
+    let spec = spec();
+    let mut stream = Stream::new(&fake, &spec).unwrap();
+    let (mut emitted, mut results, mut max_cached_tokens) = (Vec::new(), Vec::new(), 0);
+    for i in 0..n {
+        for r in stream.push(frame(i).view()).unwrap() {
+            emitted.push((r.index, i + 1));
+            results.push(r);
+        }
+        max_cached_tokens = max_cached_tokens.max(stream.cached_token_frames().len());
+    }
+    for r in stream.finish().unwrap() {
+        emitted.push((r.index, n + 1));
+        results.push(r);
+    }
+    assert_eq!(stream.stats().frames_encoded, n);
+    assert_eq!(stream.pending_frames(), 0);
+    drop(stream);
+    Run { calls: fake.calls.into_inner().unwrap(), emitted, results, max_cached_tokens }
+}
+
+#[test]
+fn windows_and_padding_match_upstream_for_1_to_9_frames() {
+    for n in 1..=9 {
+        let r = run(n);
+        assert_eq!(r.calls.windows, expected_windows(n), "N={n}");
+    }
+}
+
+#[test]
+fn every_frame_is_encoded_exactly_once() {
+    for n in 1..=20 {
+        let r = run(n);
+        let mut all: Vec<usize> = r.calls.encoded.concat();
+        all.sort();
+        assert_eq!(all, (0..n).collect::<Vec<_>>(), "N={n}");
+        // The first window encodes its four frames in one batch, later windows their two new ones.
+        if n >= 4 {
+            assert_eq!(r.calls.encoded[0], vec![0, 1, 2, 3], "N={n}");
+        }
+    }
+}
+
+#[test]
+fn state_is_carried_and_replaced_once_per_window() {
+    for n in 1..=12 {
+        let r = run(n);
+        let want: Vec<f32> = (0..r.calls.windows.len()).map(|t| t as f32).collect();
+        assert_eq!(r.calls.states_in, want, "N={n}");
+    }
+}
+
+#[test]
+fn camera_pool_grows_by_one_window_per_window() {
+    for n in 1..=12 {
+        let r = run(n);
+        let want: Vec<usize> = (0..r.calls.windows.len()).map(|t| 4 * t).collect();
+        assert_eq!(r.calls.past_lengths, want, "N={n}");
+    }
+}
+
+#[test]
+fn frames_come_out_in_order_once_and_at_most_one_window_late() {
+    for n in 1..=20 {
+        let r = run(n);
+        let order: Vec<usize> = r.emitted.iter().map(|e| e.0).collect();
+        assert_eq!(order, (0..n).collect::<Vec<_>>(), "N={n}");
+        for &(f, pushed) in &r.emitted {
+            // Frame f's last window is window f/2, which runs when frame 2*(f/2)+3 arrives;
+            // past the end of the stream it runs at finish.
+            let last_window_ready = 2 * (f / 2) + 4;
+            let expect = if last_window_ready <= n { last_window_ready } else { n + 1 };
+            assert_eq!(pushed, expect, "N={n} frame {f}");
+        }
+    }
+}
+
+#[test]
+fn token_cache_holds_only_overlap_frames() {
+    for n in 4..=20 {
+        // Between windows only the two overlap frames are kept (plus one waiting frame's image).
+        assert!(run(n).max_cached_tokens <= 2, "N={n}");
+    }
+}
+
+#[test]
+fn merge_takes_points_by_conf_sum_and_pose_from_the_newest_slot() {
+    for n in 1..=12 {
+        let r = run(n);
+        let windows = expected_windows_any(n);
+        for res in &r.results {
+            let f = res.index;
+            let slots: Vec<(usize, usize)> = windows
+                .iter()
+                .enumerate()
+                .flat_map(|(t, fr)| fr.iter().enumerate().filter(move |(_, x)| **x == f).map(move |(j, _)| (t, j)))
+                .collect();
+            // Largest confidence sum, the earliest slot on ties.
+            let mut best = slots[0];
+            for &s in &slots[1..] {
+                if fake_conf(f, s.0) > fake_conf(f, best.0) {
+                    best = s;
+                }
+            }
+            let newest = *slots.iter().max().unwrap();
+            assert_eq!((res.point_slot.window, res.point_slot.position), best, "N={n} frame {f}");
+            assert_eq!((res.pose_slot.window, res.pose_slot.position), newest, "N={n} frame {f}");
+            assert_eq!(res.points_local[[0, 0, 1]], best.0 as f32, "N={n} frame {f}: kept map");
+            // Rotations are identities, so re-anchoring subtracts frame 0's translation, which is
+            // (0, 0, p) for its newest slot (0, p): p = 3 when N = 1 (padding), else 0.
+            let anchor_p = if n == 1 { 3.0 } else { 0.0 };
+            let want = [f as f32, newest.0 as f32, newest.1 as f32 - anchor_p];
+            assert_eq!(res.pose.t, want, "N={n} frame {f}");
+            // World points = local points moved by the pose.
+            assert_eq!(res.points_world[[0, 0, 0]], res.points_local[[0, 0, 0]] + want[0]);
+        }
+    }
+}
+
+fn expected_windows_any(n: usize) -> Vec<Vec<usize>> {
+    let mut idx: Vec<usize> = (0..n).collect();
+    if n < 4 {
+        idx.resize(4, n - 1);
+    } else if n % 2 == 1 {
+        idx.push(n - 1);
+    }
+    (0..=idx.len() - 4).step_by(2).map(|s| idx[s..s + 4].to_vec()).collect()
+}
+
+#[test]
+fn bad_frames_are_refused_with_their_index() {
+    let fake = Fake::default();
+    let spec = spec();
+    let mut stream = Stream::new(&fake, &spec).unwrap();
+    stream.push(frame(0).view()).unwrap();
+    let err = stream.push(Array3::zeros((3, 32, 16)).view()).unwrap_err().to_string();
+    assert!(err.contains("frame 1") && err.contains("set by frame 0"), "{err}");
+    let err = stream.push(Array3::zeros((3, 17, 32)).view()).unwrap_err().to_string();
+    assert!(err.contains("multiples of 16"), "{err}");
+    stream.finish().unwrap();
+    assert!(stream.push(frame(1).view()).is_err());
+}
+
+#[test]
+fn empty_stream_finishes_with_nothing() {
+    let fake = Fake::default();
+    let spec = spec();
+    let mut stream = Stream::new(&fake, &spec).unwrap();
+    assert!(stream.finish().unwrap().is_empty());
+    assert!(fake.calls.lock().unwrap().windows.is_empty());
+}
