@@ -6,9 +6,11 @@
 
 pub mod contract;
 pub mod error;
+pub mod filter;
 pub mod frame;
 pub mod geometry;
 pub mod graphs;
+pub mod inputs;
 pub mod merge;
 pub mod model;
 pub mod npy;

@@ -1,0 +1,44 @@
+# The front door. `make demo` reconstructs the built-in sample sequence with the committed tiny
+# model; `make test` runs every test (Rust and Python). Both set up what they need.
+
+ORT_LIB := .cache/onnxruntime/libonnxruntime.so.1.31.1
+export ORT_DYLIB_PATH := $(abspath $(ORT_LIB))
+PY := .venv/bin/python
+CARGO ?= cargo
+
+.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort
+
+ort: $(ORT_LIB)
+$(ORT_LIB):
+	scripts/fetch-onnxruntime.sh
+
+venv:
+	scripts/setup-python.sh
+
+## Reconstruct samples/scene with onnx/tiny into out/ (random weights: a structural demo).
+demo: ort
+	$(CARGO) build --release --quiet
+	target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out --ort-lib $(ORT_LIB)
+
+## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
+test: ort venv
+	$(CARGO) test --all-targets
+	$(PY) -m pytest -q export/tests
+
+lint: venv
+	$(CARGO) fmt --check
+	$(CARGO) clippy --all-targets -- -D warnings
+	.venv/bin/ruff check export
+	.venv/bin/ruff format --check export
+
+## Regenerate every committed fixture (samples, preprocess fixtures, onnx/tiny, goldens).
+fixtures: venv
+	$(PY) -m wint3r_export.cli fixtures
+
+check-fixtures: venv
+	$(PY) -m wint3r_export.cli fixtures --check
+
+bench: ort
+	$(CARGO) bench --bench stages
+
+ci: lint test check-fixtures demo
