@@ -18,7 +18,9 @@ venv:
 ## Reconstruct samples/scene with onnx/tiny into out/ (random weights: a structural demo).
 demo: ort
 	$(CARGO) build --release --quiet
-	target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out --ort-lib $(ORT_LIB)
+	# Random tiny weights give noise depth, which the upstream edge filter removes entirely.
+	target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out --ort-lib $(ORT_LIB) \
+		--no-edge-filter --max-points 200000
 
 ## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
 test: ort venv

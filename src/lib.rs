@@ -15,6 +15,7 @@ pub mod merge;
 pub mod model;
 pub mod npy;
 pub mod preprocess;
+pub mod reconstruct;
 pub mod runtime;
 pub mod schedule;
 pub mod stream;

@@ -17,6 +17,7 @@ use crate::{Error, Result};
 pub const MIN_VERSION: &str = "1.31";
 
 static ENV: OnceLock<Result<Environment, String>> = OnceLock::new();
+static LOADED: OnceLock<PathBuf> = OnceLock::new();
 
 /// How sessions are configured; one place for every knob.
 #[derive(Clone, Debug)]
@@ -86,6 +87,7 @@ pub fn environment(explicit: Option<&Path>) -> Result<&'static Environment> {
         }
         let builder = ort::init_from(&path)
             .map_err(|e| format!("cannot load {} (from {origin}): {e}", path.display()))?;
+        let _ = LOADED.set(path.clone());
         builder
             .with_name("wint3r")
             .build()
@@ -94,13 +96,17 @@ pub fn environment(explicit: Option<&Path>) -> Result<&'static Environment> {
     env.as_ref().map_err(|e| Error::Runtime(e.clone()))
 }
 
-/// The version string of the loaded library, e.g. "1.31.1".
+/// The loaded library's version, from its file name (`libonnxruntime.so.1.31.1` → "1.31.1"),
+/// and its build id; the C API's own version string is not exposed by the `ort` crate.
 pub fn version() -> String {
-    ort::info()
+    let Some(path) = LOADED.get() else { return "not loaded".into() };
+    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let version = name.strip_prefix("libonnxruntime.so.").unwrap_or("unknown");
+    let commit = ort::info()
         .split(',')
-        .find_map(|part| part.trim().strip_prefix("git-branch=rel-"))
-        .unwrap_or("unknown")
-        .to_string()
+        .find_map(|part| part.trim().strip_prefix("git-commit-id="))
+        .unwrap_or("?");
+    format!("{version} (commit {commit})")
 }
 
 /// Opens one graph file as a session with the project's options.

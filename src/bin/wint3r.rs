@@ -1,0 +1,257 @@
+//! The `wint3r` command line: `reconstruct` a sequence of images, `info` about a model directory.
+//!
+//! Exit codes: 0 done, 1 the run failed (model, runtime, I/O), 2 bad arguments or inputs,
+//! 130 stopped by SIGINT/SIGTERM (outputs valid for every finished frame, `run.json` incomplete).
+
+use std::io::{IsTerminal, Write};
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use wint3r::filter::FilterOptions;
+use wint3r::reconstruct::{self, BadFrame, Progress, ReconstructOptions};
+use wint3r::runtime::SessionOptions;
+use wint3r::writers::OutputSelection;
+use wint3r::{Error, Model, ModelOptions};
+
+#[derive(Parser)]
+#[command(name = "wint3r", version, about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Output {
+    /// points.ply: filtered world points with colour and confidence
+    Ply,
+    /// cameras.json: per-frame pose, intrinsics, source slots
+    Cameras,
+    /// trajectory.tum: timestamp tx ty tz qx qy qz qw
+    Tum,
+    /// depth/ and conf/: float32 .npy maps and 16-bit PNG previews
+    Depth,
+    /// colmap/sparse/0/: cameras.txt, images.txt, points3D.txt
+    Colmap,
+    /// run.json: timings, counts, model contract
+    Run,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum OnBadFrame {
+    /// stop the run at the first unreadable frame (default: a silently shorter sequence changes every pose)
+    Fail,
+    /// leave the frame out, record it in run.json and go on
+    Skip,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Reconstruct a sequence: a folder of images (natural order), a glob, or a text file of paths.
+    Reconstruct {
+        /// Folder, glob (e.g. 'frames/*.jpg') or a text file with one image path per line
+        input: PathBuf,
+        /// Model directory (manifest.json and four graphs), e.g. onnx/tiny
+        #[arg(long)]
+        models: PathBuf,
+        /// Output directory (created if needed)
+        #[arg(long)]
+        out: PathBuf,
+        /// ONNX Runtime intra-op threads
+        #[arg(long, default_value_t = 2)]
+        threads: usize,
+        /// Keep only pixels with confidence at least this (upstream keeps all)
+        #[arg(long)]
+        conf_threshold: Option<f32>,
+        /// Keep pixels on depth edges (upstream drops them: 3x3 depth range / depth > 0.05)
+        #[arg(long)]
+        no_edge_filter: bool,
+        /// Drop points at depth >= this (upstream: 500); 0 disables the filter
+        #[arg(long, default_value_t = 500.0)]
+        max_depth: f32,
+        /// Take every N-th image of the input
+        #[arg(long, default_value_t = 1)]
+        stride: usize,
+        /// Stop after this many images (after --stride)
+        #[arg(long)]
+        max_frames: Option<usize>,
+        /// Outputs to write (comma-separated); default all
+        #[arg(long, value_delimiter = ',', value_enum)]
+        outputs: Option<Vec<Output>>,
+        /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (voxel grid)
+        #[arg(long)]
+        max_points: Option<usize>,
+        /// What to do with an unreadable image in the middle of the sequence
+        #[arg(long, value_enum, default_value_t = OnBadFrame::Fail)]
+        on_bad_frame: OnBadFrame,
+        /// Do not hash the graph files against manifest.json at load (faster for large models)
+        #[arg(long)]
+        skip_hash_check: bool,
+        /// No progress bar on stderr
+        #[arg(long, short)]
+        quiet: bool,
+        /// The ONNX Runtime library (else ORT_DYLIB_PATH, else next to this executable)
+        #[arg(long)]
+        ort_lib: Option<PathBuf>,
+    },
+    /// Print a model directory's contract and each graph's inputs, outputs and size.
+    Info {
+        #[arg(long)]
+        models: PathBuf,
+        #[arg(long)]
+        ort_lib: Option<PathBuf>,
+    },
+}
+
+struct Bar {
+    enabled: bool,
+}
+
+impl Progress for Bar {
+    fn frame_done(&mut self, done: usize, total: usize, elapsed: Duration) {
+        if !self.enabled {
+            return;
+        }
+        let fps = done as f64 / elapsed.as_secs_f64().max(1e-9);
+        let left = (total - done) as f64 / fps.max(1e-9);
+        let width = 30;
+        let filled = (done * width).checked_div(total).unwrap_or(width);
+        eprint!(
+            "\r[{}{}] {done}/{total} frames  {fps:.2} fps  {left:.0} s left ",
+            "#".repeat(filled),
+            "-".repeat(width - filled)
+        );
+        let _ = std::io::stderr().flush();
+    }
+
+    fn finish(&mut self) {
+        if self.enabled {
+            eprintln!();
+        }
+    }
+}
+
+fn exit_code(e: &Error) -> u8 {
+    match e {
+        Error::Invalid(_) | Error::Image { .. } => 2,
+        Error::Io { .. } => 1,
+        _ => 1,
+    }
+}
+
+fn selection(outputs: Option<Vec<Output>>, max_points: Option<usize>) -> OutputSelection {
+    let mut s = match outputs {
+        None => OutputSelection::all(),
+        Some(list) => {
+            let mut s = OutputSelection::none();
+            for o in list {
+                match o {
+                    Output::Ply => s.points_ply = true,
+                    Output::Cameras => s.cameras_json = true,
+                    Output::Tum => s.trajectory_tum = true,
+                    Output::Depth => s.depth = true,
+                    Output::Colmap => s.colmap = true,
+                    Output::Run => s.run_json = true,
+                }
+            }
+            s
+        }
+    };
+    s.max_points = max_points;
+    s
+}
+
+fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
+    let opts = ModelOptions { ort_lib, ..Default::default() };
+    let model = Model::open(&models, &opts)?;
+    let m = model.manifest();
+    let mut out = std::io::stdout().lock();
+    let w = |out: &mut dyn Write, s: String| writeln!(out, "{s}").map_err(|e| Error::io("stdout", e));
+    w(&mut out, format!("model directory  {}", models.display()))?;
+    w(&mut out, format!("schema           {} v{}", m.schema, m.schema_version))?;
+    w(&mut out, format!("config           {} (precision {})", m.config.name, m.precision))?;
+    w(&mut out, format!("source           {}", m.source))?;
+    w(&mut out, format!("window           {} frames, stride {}", m.window.size, m.window.stride))?;
+    w(&mut out, format!("onnx runtime     {}", wint3r::runtime::version()))?;
+    let spec = model.spec();
+    w(&mut out, format!("camera cache     {} bytes per frame slot", spec.cache_bytes_per_slot()))?;
+    for (name, g) in &m.graphs {
+        let size = std::fs::metadata(models.join(&g.file)).map(|md| md.len()).unwrap_or(0);
+        w(&mut out, format!("graph {name:<13} {} ({:.1} MB, opset {}, sha256 {})", g.file, size as f64 / 1e6, g.opset, &g.sha256[..12]))?;
+        for t in &g.inputs {
+            w(&mut out, format!("  in   {:<15} {} {}", t.name, t.dtype, serde_json::to_string(&t.shape).unwrap_or_default()))?;
+        }
+        for t in &g.outputs {
+            w(&mut out, format!("  out  {:<15} {} {}", t.name, t.dtype, serde_json::to_string(&t.shape).unwrap_or_default()))?;
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Info { models, ort_lib } => info(models, ort_lib).map(|_| 0u8),
+        Command::Reconstruct {
+            input,
+            models,
+            out,
+            threads,
+            conf_threshold,
+            no_edge_filter,
+            max_depth,
+            stride,
+            max_frames,
+            outputs,
+            max_points,
+            on_bad_frame,
+            skip_hash_check,
+            quiet,
+            ort_lib,
+        } => {
+            let mut opts = ReconstructOptions::new(input, models, out);
+            opts.model = ModelOptions {
+                ort_lib,
+                session: SessionOptions { intra_threads: threads.max(1), ..SessionOptions::default() },
+                skip_hash_check,
+            };
+            opts.filter = FilterOptions {
+                max_depth: (max_depth > 0.0).then_some(max_depth),
+                edge_rtol: (!no_edge_filter).then_some(0.05),
+                min_conf: conf_threshold,
+            };
+            opts.frame_stride = stride;
+            opts.max_frames = max_frames;
+            opts.outputs = selection(outputs, max_points);
+            opts.on_bad_frame = if on_bad_frame == OnBadFrame::Skip { BadFrame::Skip } else { BadFrame::Fail };
+            let stop = Arc::new(AtomicBool::new(false));
+            let flag = stop.clone();
+            if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)) {
+                eprintln!("warning: cannot handle Ctrl-C: {e}");
+            }
+            let mut bar = Bar { enabled: !quiet && std::io::stderr().is_terminal() };
+            reconstruct::run(&opts, &stop, &mut bar).map(|report| {
+                println!(
+                    "{} frames, {} windows, {:.1} s ({:.2} frames/s) -> {}{}",
+                    report.frames_written,
+                    report.windows,
+                    report.wall_seconds,
+                    report.frames_written as f64 / report.wall_seconds.max(1e-9),
+                    report.out.display(),
+                    if report.skipped.is_empty() { String::new() } else { format!(" ({} skipped)", report.skipped.len()) }
+                );
+                if report.complete { 0 } else { 130 }
+            })
+        }
+    };
+    match result {
+        Ok(code) => ExitCode::from(code),
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(exit_code(&e))
+        }
+    }
+}

@@ -1,0 +1,645 @@
+//! Image preprocessing: upstream `load_images_for_eval(size=512, crop=True)`, Pillow-exact.
+//!
+//! Per image, the same steps as the Python reference `wint3r_export.preprocess`:
+//!
+//! 1. Decode (PNG or JPEG only), apply the EXIF orientation (JPEG APP1 or PNG `eXIf`) and convert
+//!    to RGB8 the way Pillow's `convert("RGB")` does: alpha is dropped (not composited), palettes
+//!    are expanded, 16-bit RGB / RGBA / gray+alpha keep the high byte, and 16-bit grayscale is
+//!    *clipped* to 255 (Pillow's `I;16` → `RGB`), so such images come out nearly white.
+//! 2. Resize so that the long edge `S = max(w, h)` becomes [`LONG_EDGE`]: each side becomes
+//!    `round(x * 512 / S)` (ties to even, as Python's `round`), with Lanczos when `S > 512`, else
+//!    bicubic (upsampling too; no resize when the size is unchanged). The resampler reproduces
+//!    Pillow's `ImagingResample` bit for bit: separable, horizontal pass then vertical pass, 8-bit
+//!    intermediate, coefficients in 22-bit fixed point.
+//! 3. Choose the target `(W, H)` among [`BUCKETS`] from the aspect of the resized image (see
+//!    [`bucket_for_resized`]); portrait images use the transposed bucket, square ones are landscape.
+//! 4. Centre crop the box `(cx - W/2, cy - H/2)` of size `W × H`, `cx, cy = w/2, h/2` (integer
+//!    halves) of the resized image; where the box leaves the image the pixels are black (Pillow's
+//!    `crop`), which happens for aspects beyond 2.2857 (e.g. 1242×375 → 512×155 → 512×224).
+//! 5. Normalise: `(u8 as f32 / 255 - MEAN) / STD` in f32, channel-first (torchvision's `ToTensor`
+//!    and `Normalize`, bit-exact).
+//!
+//! **Sequences.** All frames of a sequence share one resolution: the target of the FIRST frame
+//! ([`load_sequence`], or pass `Some(target)` to [`load`]). A later frame is still resized by its
+//! own long-edge-512 rule and then centre-cropped / black-padded to that target, even when its
+//! own bucket differs: a portrait 384×512 frame in a 512×384 sequence keeps rows 64..448 and gets
+//! 64 black columns on each side. Upstream picks a bucket per frame; the model needs one size.
+//!
+//! **Limits and errors.** Images above [`PIXEL_LIMIT`] pixels are refused from the header
+//! dimensions, before any pixel is decoded (a decompression-bomb guard; Pillow's own guard is
+//! 2 × 89.5 Mpx). Tiny images are accepted, as upstream (a 1×1 image becomes a flat 512×384
+//! frame); only images so elongated (beyond 1024:1) that a side would round to 0 pixels are
+//! refused, where upstream fails inside Pillow. Empty, truncated, corrupt, non-image and
+//! unsupported files give [`Error::Image`] naming the file and the problem; nothing panics.
+
+use std::io::Cursor;
+use std::path::Path;
+
+use image::{DynamicImage, ImageDecoder, ImageFormat, ImageReader, Limits};
+use ndarray::{Array3, ArrayView3};
+use rayon::prelude::*;
+
+use crate::error::{Error, Result};
+
+/// Long edge of every resized image.
+pub const LONG_EDGE: usize = 512;
+/// Landscape target sizes `(W, H)`, in the order they are tried.
+pub const BUCKETS: [(usize, usize); 5] = [(512, 384), (512, 336), (512, 288), (512, 256), (512, 224)];
+/// ImageNet channel means (RGB), as torchvision gets them: f64 values rounded to f32.
+pub const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
+/// ImageNet channel standard deviations (RGB).
+pub const STD: [f32; 3] = [0.229, 0.224, 0.225];
+/// Largest accepted image, in pixels (width × height from the header).
+pub const PIXEL_LIMIT: u64 = 100_000_000;
+
+/// Where the model's pixels come from. Sizes after EXIF orientation; the crop box is in pixels of
+/// the resized image and may start at a negative offset (black padding).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct CropGeometry {
+    pub orig_w: usize,
+    pub orig_h: usize,
+    pub resized_w: usize,
+    pub resized_h: usize,
+    pub crop_x: i64,
+    pub crop_y: i64,
+    pub target_w: usize,
+    pub target_h: usize,
+}
+
+impl CropGeometry {
+    /// Maps a continuous model-image position (pixel centres at `i + 0.5`) to the oriented
+    /// original image, through the crop offset and the per-axis resize scale (Pillow's resize
+    /// maps pixel centres linearly: `x_in + 0.5 = (x_out + 0.5) * in / out`).
+    pub fn model_to_original(&self, u: f64, v: f64) -> (f64, f64) {
+        let sx = self.orig_w as f64 / self.resized_w as f64;
+        let sy = self.orig_h as f64 / self.resized_h as f64;
+        ((u + self.crop_x as f64) * sx, (v + self.crop_y as f64) * sy)
+    }
+}
+
+/// One preprocessed frame.
+#[derive(Clone, Debug)]
+pub struct Preprocessed {
+    /// Normalised model input (3, H, W).
+    pub tensor: Array3<f32>,
+    /// The cropped RGB image (H, W, 3) that the tensor was made from.
+    pub rgb: Array3<u8>,
+    pub geometry: CropGeometry,
+}
+
+/// Size of a (w, h) image after the long-edge resize; `None` when a side would be 0 pixels.
+pub fn resized_size(w: usize, h: usize) -> Option<(usize, usize)> {
+    let s = w.max(h);
+    if s == 0 {
+        return None;
+    }
+    // Python: int(round(x * 512 / S)); x * 512 is exact in f64, the division is correctly rounded.
+    let side = |x: usize| ((x * LONG_EDGE) as f64 / s as f64).round_ties_even() as usize;
+    let (rw, rh) = (side(w), side(h));
+    (rw > 0 && rh > 0).then_some((rw, rh))
+}
+
+/// Target (W, H) of a resized image: the first bucket whose ratio exceeds `long / short - 0.001`,
+/// else the last (512×224); transposed for portrait images.
+pub fn bucket_for_resized(rw: usize, rh: usize) -> (usize, usize) {
+    let portrait = rh > rw;
+    let aspect = if portrait { rh as f64 / rw as f64 } else { rw as f64 / rh as f64 };
+    let (bw, bh) = BUCKETS
+        .iter()
+        .copied()
+        .find(|&(bw, bh)| bw as f64 / bh as f64 > aspect - 0.001)
+        .unwrap_or(BUCKETS[BUCKETS.len() - 1]);
+    if portrait { (bh, bw) } else { (bw, bh) }
+}
+
+/// Target (W, H) of an image of size (w, h) after EXIF orientation. Images too elongated to be
+/// resized (see [`resized_size`]) get the widest bucket, the one their aspect would choose.
+pub fn target_for(w: usize, h: usize) -> (usize, usize) {
+    match resized_size(w, h) {
+        Some((rw, rh)) => bucket_for_resized(rw, rh),
+        None if h > w => bucket_for_resized(1, LONG_EDGE),
+        None => bucket_for_resized(LONG_EDGE, 1),
+    }
+}
+
+/// Reads and preprocesses one image file; `target` (W, H) overrides the image's own bucket.
+pub fn load(path: &Path, target: Option<(usize, usize)>) -> Result<Preprocessed> {
+    let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+    from_bytes(&bytes, path, target)
+}
+
+/// Preprocesses an encoded image held in memory; `name` is used in error messages only.
+pub fn from_bytes(bytes: &[u8], name: &Path, target: Option<(usize, usize)>) -> Result<Preprocessed> {
+    let img = decode_rgb(bytes, name)?;
+    let (rgb, geometry) = resize_crop(&img, target).map_err(|reason| image_error(name, reason))?;
+    Ok(Preprocessed { tensor: normalise(rgb.view()), rgb, geometry })
+}
+
+/// Loads a sequence at the target of its first frame (see the module docs); frames after the
+/// first are decoded in parallel, and the result keeps the input order.
+pub fn load_sequence<P: AsRef<Path> + Sync>(paths: &[P]) -> Result<Vec<Preprocessed>> {
+    let Some(first) = paths.first() else {
+        return Err(Error::Invalid("load_sequence: no images".into()));
+    };
+    let first = load(first.as_ref(), None)?;
+    let target = Some((first.geometry.target_w, first.geometry.target_h));
+    let rest = paths[1..]
+        .par_iter()
+        .map(|p| load(p.as_ref(), target))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(std::iter::once(first).chain(rest).collect())
+}
+
+/// Step 5: (H, W, 3) u8 → (3, H, W) f32, `(v / 255 - mean) / std` with f32 operations in
+/// torchvision's order, so the result is bit-identical to `Normalize(ToTensor(img))`.
+pub fn normalise(rgb: ArrayView3<u8>) -> Array3<f32> {
+    let (h, w, _) = rgb.dim();
+    Array3::from_shape_fn((3, h, w), |(c, y, x)| (rgb[[y, x, c]] as f32 / 255.0 - MEAN[c]) / STD[c])
+}
+
+fn image_error(name: &Path, reason: impl Into<String>) -> Error {
+    Error::Image { path: name.to_path_buf(), reason: reason.into() }
+}
+
+/// Step 1: decode, orient and convert to RGB8 as Pillow does.
+pub fn decode_rgb(bytes: &[u8], name: &Path) -> Result<image::RgbImage> {
+    let fail = |reason: String| image_error(name, reason);
+    if bytes.is_empty() {
+        return Err(fail("empty file (0 bytes)".into()));
+    }
+    let format = image::guess_format(bytes)
+        .map_err(|_| fail("not a PNG or JPEG image (unrecognised content)".into()))?;
+    let kind = match format {
+        ImageFormat::Png => "PNG",
+        ImageFormat::Jpeg => "JPEG",
+        other => {
+            return Err(fail(format!(
+                "unsupported image format {}: only PNG and JPEG are read",
+                other.extensions_str().first().copied().unwrap_or("?")
+            )));
+        }
+    };
+    let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
+    // The decoder may allocate the largest accepted image at 16-bit RGBA, and no more.
+    let mut limits = Limits::default();
+    limits.max_alloc = Some(PIXEL_LIMIT * 8);
+    reader.limits(limits);
+    let mut decoder = reader
+        .into_decoder()
+        .map_err(|e| fail(format!("cannot read the {kind} header: {e}")))?;
+    let (w, h) = decoder.dimensions();
+    let pixels = u64::from(w) * u64::from(h);
+    if pixels > PIXEL_LIMIT {
+        return Err(fail(format!(
+            "{w}x{h} = {pixels} pixels exceeds the limit of {PIXEL_LIMIT} (decompression-bomb guard)"
+        )));
+    }
+    if pixels == 0 {
+        return Err(fail(format!("{kind} header says {w}x{h}: no pixels")));
+    }
+    let orientation = decoder
+        .orientation()
+        .map_err(|e| fail(format!("cannot read the {kind} metadata: {e}")))?;
+    let mut img = DynamicImage::from_decoder(decoder)
+        .map_err(|e| fail(format!("truncated or corrupt {kind} data: {e}")))?;
+    img.apply_orientation(orientation);
+    to_rgb8_like_pillow(img, png_is_gray16(bytes)).map_err(fail)
+}
+
+/// Whether a PNG's IHDR says 16-bit grayscale: with a tRNS chunk the decoder hands it over as
+/// gray+alpha, but Pillow still opens it as `I;16` (clipped), unlike a true 16-bit gray+alpha.
+fn png_is_gray16(bytes: &[u8]) -> bool {
+    // Signature (8), chunk length (4), "IHDR" (4), width (4), height (4), bit depth, colour type.
+    bytes.len() > 25 && &bytes[12..16] == b"IHDR" && bytes[24] == 16 && bytes[25] == 0
+}
+
+/// Pillow's `convert("RGB")` on what Pillow would have opened.
+fn to_rgb8_like_pillow(img: DynamicImage, gray16: bool) -> std::result::Result<image::RgbImage, String> {
+    let (w, h) = (img.width(), img.height());
+    let gray = |f: &dyn Fn(u32, u32) -> u8| image::RgbImage::from_fn(w, h, |x, y| image::Rgb([f(x, y); 3]));
+    // Pillow's 16-bit PNG rawmodes (RGB;16B, RGBA;16B, LA;16B) keep the most significant byte;
+    // I;16 → RGB clips at 255 instead.
+    let high = |v: u16| (v >> 8) as u8;
+    let clip = |v: u16| v.min(255) as u8;
+    Ok(match img {
+        DynamicImage::ImageRgb8(im) => im,
+        DynamicImage::ImageRgba8(im) => {
+            image::RgbImage::from_fn(w, h, |x, y| {
+                let p = im.get_pixel(x, y).0;
+                image::Rgb([p[0], p[1], p[2]])
+            })
+        }
+        DynamicImage::ImageLuma8(im) => gray(&|x, y| im.get_pixel(x, y).0[0]),
+        DynamicImage::ImageLumaA8(im) => gray(&|x, y| im.get_pixel(x, y).0[0]),
+        DynamicImage::ImageLuma16(im) => gray(&|x, y| clip(im.get_pixel(x, y).0[0])),
+        DynamicImage::ImageLumaA16(im) if gray16 => gray(&|x, y| clip(im.get_pixel(x, y).0[0])),
+        DynamicImage::ImageLumaA16(im) => gray(&|x, y| high(im.get_pixel(x, y).0[0])),
+        DynamicImage::ImageRgb16(im) => image::RgbImage::from_fn(w, h, |x, y| {
+            let p = im.get_pixel(x, y).0;
+            image::Rgb([high(p[0]), high(p[1]), high(p[2])])
+        }),
+        DynamicImage::ImageRgba16(im) => image::RgbImage::from_fn(w, h, |x, y| {
+            let p = im.get_pixel(x, y).0;
+            image::Rgb([high(p[0]), high(p[1]), high(p[2])])
+        }),
+        other => return Err(format!("unsupported pixel format {:?}", other.color())),
+    })
+}
+
+/// Steps 2-4 on an RGB8 image: the (H, W, 3) model image and its geometry. `target` (W, H) must
+/// be even and non-zero; `None` takes the image's own bucket.
+pub fn resize_crop(
+    img: &image::RgbImage,
+    target: Option<(usize, usize)>,
+) -> std::result::Result<(Array3<u8>, CropGeometry), String> {
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    let (rw, rh) = resized_size(w, h).ok_or_else(|| {
+        format!("a {w}x{h} image is too elongated: resizing its long edge to {LONG_EDGE} leaves a side of 0 pixels")
+    })?;
+    let (tw, th) = target.unwrap_or_else(|| bucket_for_resized(rw, rh));
+    if tw == 0 || th == 0 || tw % 2 == 1 || th % 2 == 1 {
+        return Err(format!("target size {tw}x{th} must be even and non-zero"));
+    }
+    let filter = if w.max(h) > LONG_EDGE { Filter::Lanczos } else { Filter::Bicubic };
+    let resized = resample(img.as_raw(), w, h, rw, rh, filter);
+    let (x0, y0) = ((rw / 2) as i64 - (tw / 2) as i64, (rh / 2) as i64 - (th / 2) as i64);
+    let rgb = crop_or_pad(&resized, rw, rh, x0, y0, tw, th);
+    let geometry = CropGeometry {
+        orig_w: w,
+        orig_h: h,
+        resized_w: rw,
+        resized_h: rh,
+        crop_x: x0,
+        crop_y: y0,
+        target_w: tw,
+        target_h: th,
+    };
+    Ok((rgb, geometry))
+}
+
+/// The `tw × th` window at (x0, y0) of a packed RGB8 image, black outside it (Pillow's `crop`).
+fn crop_or_pad(src: &[u8], w: usize, h: usize, x0: i64, y0: i64, tw: usize, th: usize) -> Array3<u8> {
+    let mut out = Array3::<u8>::zeros((th, tw, 3));
+    // Columns of the window that fall inside the source.
+    let xs = x0.max(0)..(x0 + tw as i64).min(w as i64);
+    if xs.is_empty() {
+        return out;
+    }
+    let dst = out.as_slice_mut().expect("fresh array is contiguous");
+    for ty in 0..th {
+        let sy = y0 + ty as i64;
+        if sy < 0 || sy >= h as i64 {
+            continue;
+        }
+        let (a, b) = (xs.start as usize, xs.end as usize);
+        let s = (sy as usize * w + a) * 3;
+        let d = (ty * tw + (xs.start - x0) as usize) * 3;
+        dst[d..d + (b - a) * 3].copy_from_slice(&src[s..s + (b - a) * 3]);
+    }
+    out
+}
+
+/// The two Pillow filters that upstream uses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Filter {
+    Bicubic,
+    Lanczos,
+}
+
+impl Filter {
+    fn support(self) -> f64 {
+        match self {
+            Filter::Bicubic => 2.0,
+            Filter::Lanczos => 3.0,
+        }
+    }
+
+    // The kernels are written as in Pillow (same operations, same order) so that the f64
+    // coefficients, and thus their fixed-point roundings, are identical.
+    fn eval(self, x: f64) -> f64 {
+        match self {
+            Filter::Bicubic => {
+                const A: f64 = -0.5;
+                let x = x.abs();
+                if x < 1.0 {
+                    ((A + 2.0) * x - (A + 3.0)) * x * x + 1.0
+                } else if x < 2.0 {
+                    (((x - 5.0) * x + 8.0) * x - 4.0) * A
+                } else {
+                    0.0
+                }
+            }
+            Filter::Lanczos => {
+                if (-3.0..3.0).contains(&x) {
+                    sinc(x) * sinc(x / 3.0)
+                } else {
+                    0.0
+                }
+            }
+        }
+    }
+}
+
+fn sinc(x: f64) -> f64 {
+    if x == 0.0 {
+        return 1.0;
+    }
+    let x = x * std::f64::consts::PI;
+    x.sin() / x
+}
+
+/// Fractional bits of the fixed-point coefficients: 32 bits less 8 for the pixel value and 2 for
+/// the overshoot of filters with negative lobes.
+const PRECISION_BITS: u32 = 32 - 8 - 2;
+
+/// Per output pixel: first input index, the coefficients (fixed point) for the inputs from there.
+struct Coeffs {
+    bounds: Vec<(usize, usize)>,
+    ksize: usize,
+    kk: Vec<i32>,
+}
+
+/// Pillow's `precompute_coeffs` + `normalize_coeffs_8bpc` for the full input range.
+fn precompute_coeffs(in_size: usize, out_size: usize, filter: Filter) -> Coeffs {
+    let scale = in_size as f64 / out_size as f64;
+    let filterscale = scale.max(1.0);
+    let support = filter.support() * filterscale;
+    let ksize = support.ceil() as usize * 2 + 1;
+    let inv_filterscale = 1.0 / filterscale;
+    let mut bounds = Vec::with_capacity(out_size);
+    let mut kk = vec![0i32; out_size * ksize];
+    let mut k = vec![0f64; ksize];
+    for xx in 0..out_size {
+        let center = (xx as f64 + 0.5) * scale;
+        // C's (int) cast truncates toward zero; negative starts are clamped to 0 anyway.
+        let xmin = ((center - support + 0.5) as i64).max(0);
+        let xmax = ((center + support + 0.5) as i64).min(in_size as i64) - xmin;
+        let n = xmax.max(0) as usize;
+        let mut ww = 0.0;
+        for (x, kx) in k.iter_mut().enumerate().take(n) {
+            let w = filter.eval(((x as i64 + xmin) as f64 - center + 0.5) * inv_filterscale);
+            *kx = w;
+            ww += w;
+        }
+        let row = &mut kk[xx * ksize..xx * ksize + n];
+        for (dst, &kx) in row.iter_mut().zip(&k[..n]) {
+            let kx = if ww != 0.0 { kx / ww } else { kx };
+            let scaled = kx * (1u32 << PRECISION_BITS) as f64;
+            *dst = if kx < 0.0 { (-0.5 + scaled) as i32 } else { (0.5 + scaled) as i32 };
+        }
+        bounds.push((xmin as usize, n));
+    }
+    Coeffs { bounds, ksize, kk }
+}
+
+#[inline]
+fn clip8(acc: i32) -> u8 {
+    (acc >> PRECISION_BITS).clamp(0, 255) as u8
+}
+
+const HALF: i32 = 1 << (PRECISION_BITS - 1);
+
+/// Pillow's `ImagingResample` (Pillow 13, the pinned reference) for a packed RGB8 image,
+/// bit-exact. Two separable passes through an 8-bit intermediate; a pass whose size does not
+/// change is skipped, and no change at all is a copy. The horizontal pass runs first (only over
+/// the rows the vertical pass reads) unless the height shrinks by more than twice as many pixels
+/// as the width, then the vertical pass runs first. Pillow ≤ 12 always ran horizontal first;
+/// the order changes the 8-bit rounding of the intermediate, so it matters for exactness.
+pub fn resample(src: &[u8], w: usize, h: usize, out_w: usize, out_h: usize, filter: Filter) -> Vec<u8> {
+    assert_eq!(src.len(), w * h * 3, "resample: buffer is not {w}x{h} RGB");
+    let (need_h, need_v) = (out_w != w, out_h != h);
+    if !need_h && !need_v {
+        return src.to_vec();
+    }
+    let (dw, dh) = (w as i64 - out_w as i64, h as i64 - out_h as i64);
+    let horizontal_first = !(dh > 0 && dh > dw * 2);
+    let horiz = need_h.then(|| precompute_coeffs(w, out_w, filter));
+    let vert = precompute_coeffs(h, out_h, filter);
+    if horizontal_first {
+        let (rows, offset) = match &horiz {
+            Some(horiz) => {
+                // Only the source rows that the vertical pass reads.
+                let first = vert.bounds[0].0;
+                let (last, n) = vert.bounds[out_h - 1];
+                (horizontal_pass(src, w, first..last + n, out_w, horiz), first)
+            }
+            None => (src.to_vec(), 0),
+        };
+        if !need_v {
+            return rows;
+        }
+        vertical_pass(&rows, out_w, offset, out_h, &vert)
+    } else {
+        let cols = vertical_pass(src, w, 0, out_h, &vert);
+        match &horiz {
+            Some(horiz) => horizontal_pass(&cols, w, 0..out_h, out_w, horiz),
+            None => cols,
+        }
+    }
+}
+
+/// Horizontal pass over source rows `rows` of a packed RGB8 image of width `w`.
+fn horizontal_pass(src: &[u8], w: usize, rows: std::ops::Range<usize>, out_w: usize, c: &Coeffs) -> Vec<u8> {
+    let mut out = vec![0u8; rows.len() * out_w * 3];
+    out.par_chunks_mut(out_w * 3).enumerate().for_each(|(r, line)| {
+        let y = rows.start + r;
+        let input = &src[y * w * 3..(y + 1) * w * 3];
+        for (xx, px) in line.chunks_exact_mut(3).enumerate() {
+            let (xmin, n) = c.bounds[xx];
+            let k = &c.kk[xx * c.ksize..xx * c.ksize + n];
+            let mut acc = [HALF; 3];
+            for (p, &kx) in input[xmin * 3..(xmin + n) * 3].chunks_exact(3).zip(k) {
+                for ch in 0..3 {
+                    acc[ch] = acc[ch].wrapping_add((p[ch] as i32).wrapping_mul(kx));
+                }
+            }
+            for ch in 0..3 {
+                px[ch] = clip8(acc[ch]);
+            }
+        }
+    });
+    out
+}
+
+/// Vertical pass of a packed RGB8 image of width `w` whose row 0 is source row `offset`.
+fn vertical_pass(src: &[u8], w: usize, offset: usize, out_h: usize, c: &Coeffs) -> Vec<u8> {
+    let stride = w * 3;
+    let mut out = vec![0u8; out_h * stride];
+    out.par_chunks_mut(stride).enumerate().for_each(|(yy, line)| {
+        let (ymin, n) = c.bounds[yy];
+        let k = &c.kk[yy * c.ksize..yy * c.ksize + n];
+        let base = (ymin - offset) * stride;
+        for (i, px) in line.iter_mut().enumerate() {
+            let mut acc = HALF;
+            for (j, &ky) in k.iter().enumerate() {
+                acc = acc.wrapping_add((src[base + j * stride + i] as i32).wrapping_mul(ky));
+            }
+            *px = clip8(acc);
+        }
+    });
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn buckets_of_the_spec_examples() {
+        let cases = [
+            ((1920, 1080), (512, 288)),
+            ((640, 480), (512, 384)),
+            ((800, 600), (512, 384)),
+            ((512, 512), (512, 384)),
+            ((1000, 1000), (512, 384)),
+            ((1024, 640), (512, 288)),
+            ((300, 200), (512, 336)),
+            ((2048, 1024), (512, 256)),
+            ((1080, 1920), (288, 512)),
+            ((1242, 375), (512, 224)),
+            ((1, 1), (512, 384)),
+        ];
+        for ((w, h), want) in cases {
+            assert_eq!(target_for(w, h), want, "{w}x{h}");
+        }
+        assert_eq!(resized_size(1242, 375), Some((512, 155)));
+        assert_eq!(resized_size(300, 200), Some((512, 341)));
+        assert_eq!(resized_size(1, 2000), None);
+        assert_eq!(target_for(1, 2000), (224, 512));
+    }
+
+    #[test]
+    fn rounding_is_ties_to_even() {
+        // 3 * 512 / 4 = 384 exactly; 1 * 512 / 1024 = 0.5 rounds to 0 (even), 3 * 512 / 1024 = 1.5 to 2.
+        assert_eq!(resized_size(4, 3), Some((512, 384)));
+        assert_eq!(resized_size(1024, 1), None);
+        assert_eq!(resized_size(1024, 3), Some((512, 2)));
+    }
+
+    #[test]
+    fn crop_pads_with_black() {
+        let src: Vec<u8> = (0..4 * 2 * 3).map(|v| v as u8 + 1).collect();
+        let out = crop_or_pad(&src, 4, 2, -1, -1, 6, 4);
+        assert_eq!(out.dim(), (4, 6, 3));
+        assert!(out.slice(ndarray::s![0, .., ..]).iter().all(|&v| v == 0));
+        assert!(out.slice(ndarray::s![.., 0, ..]).iter().all(|&v| v == 0));
+        assert_eq!(out[[1, 1, 0]], 1);
+        assert_eq!(out[[2, 4, 2]], src[(4 + 3) * 3 + 2]);
+    }
+
+    #[test]
+    fn model_to_original_maps_pixel_centres() {
+        let g = CropGeometry {
+            orig_w: 1024,
+            orig_h: 640,
+            resized_w: 512,
+            resized_h: 320,
+            crop_x: 0,
+            crop_y: 16,
+            target_w: 512,
+            target_h: 288,
+        };
+        assert_eq!(g.model_to_original(0.0, 0.0), (0.0, 32.0));
+        assert_eq!(g.model_to_original(512.0, 288.0), (1024.0, 608.0));
+    }
+
+    fn encode(img: &image::RgbImage, format: ImageFormat) -> Vec<u8> {
+        let mut out = Cursor::new(Vec::new());
+        img.write_to(&mut out, format).expect("encode");
+        out.into_inner()
+    }
+
+    fn reason(bytes: &[u8]) -> String {
+        match from_bytes(bytes, Path::new("x.img"), None) {
+            Err(Error::Image { path, reason }) => {
+                assert_eq!(path, Path::new("x.img"));
+                reason
+            }
+            Err(other) => panic!("wrong error kind: {other}"),
+            Ok(p) => panic!("accepted: {:?}", p.geometry),
+        }
+    }
+
+    fn picture(w: u32, h: u32) -> image::RgbImage {
+        image::RgbImage::from_fn(w, h, |x, y| image::Rgb([(x * 7) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8]))
+    }
+
+    /// A PNG made of its signature and an IHDR only: enough for the header check.
+    fn png_header_only(w: u32, h: u32) -> Vec<u8> {
+        let mut png = encode(&picture(8, 8), ImageFormat::Png);
+        png[16..20].copy_from_slice(&w.to_be_bytes());
+        png[20..24].copy_from_slice(&h.to_be_bytes());
+        let crc = crc32(&png[12..29]);
+        png[29..33].copy_from_slice(&crc.to_be_bytes());
+        png
+    }
+
+    fn crc32(data: &[u8]) -> u32 {
+        let mut crc = !0u32;
+        for &b in data {
+            crc ^= u32::from(b);
+            for _ in 0..8 {
+                crc = if crc & 1 == 1 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+            }
+        }
+        !crc
+    }
+
+    #[test]
+    fn bad_inputs_are_named_errors() {
+        assert!(reason(b"").contains("empty file"));
+        assert!(reason(b"hello, this is text and no image").contains("not a PNG or JPEG"));
+        assert!(reason(b"GIF89a\x01\x00\x01\x00\x00\x00\x00;").contains("unsupported image format gif"));
+        assert!(reason(b"BM\x00\x00\x00\x00\x00\x00\x00\x00").contains("unsupported image format bmp"));
+        let png = encode(&picture(64, 48), ImageFormat::Png);
+        for cut in [10, 30, png.len() / 2, png.len() - 13] {
+            let r = reason(&png[..cut]);
+            assert!(r.contains("PNG"), "cut at {cut}: {r}");
+        }
+        let jpg = encode(&picture(64, 48), ImageFormat::Jpeg);
+        for cut in [4, 100] {
+            let r = reason(&jpg[..cut]);
+            assert!(r.contains("JPEG"), "cut at {cut}: {r}");
+        }
+    }
+
+    #[test]
+    fn pixel_limit_is_checked_from_the_header() {
+        // 20000 x 20000 = 4e8 pixels: refused before any pixel data is looked at (there is none).
+        let r = reason(&png_header_only(20_000, 20_000));
+        assert!(r.contains("exceeds the limit of 100000000"), "{r}");
+        // Within the limit, the same header-only file fails later, on its missing data.
+        let r = reason(&png_header_only(100, 100));
+        assert!(r.contains("PNG") && !r.contains("limit"), "{r}");
+    }
+
+    #[test]
+    fn tiny_images_are_accepted_and_elongated_ones_refused() {
+        let one = encode(&image::RgbImage::from_pixel(1, 1, image::Rgb([10, 20, 30])), ImageFormat::Png);
+        let p = from_bytes(&one, Path::new("one.png"), None).expect("1x1");
+        assert_eq!((p.geometry.target_w, p.geometry.target_h), (512, 384));
+        assert!(p.rgb.outer_iter().all(|row| row.outer_iter().all(|px| px.to_vec() == [10, 20, 30])));
+        let r = reason(&encode(&picture(1100, 1), ImageFormat::Png));
+        assert!(r.contains("too elongated"), "{r}");
+        let err = from_bytes(&one, Path::new("one.png"), Some((511, 384))).unwrap_err();
+        assert!(err.to_string().contains("must be even"), "{err}");
+    }
+
+    #[test]
+    fn normalise_matches_the_formula() {
+        let rgb = Array3::from_shape_fn((2, 3, 3), |(y, x, c)| (y * 100 + x * 30 + c * 7) as u8);
+        let t = normalise(rgb.view());
+        assert_eq!(t.dim(), (3, 2, 3));
+        for ((c, y, x), &v) in t.indexed_iter() {
+            let want = (f32::from(rgb[[y, x, c]]) / 255.0 - MEAN[c]) / STD[c];
+            assert_eq!(v.to_bits(), want.to_bits());
+        }
+        assert_eq!(normalise(Array3::<u8>::zeros((1, 1, 3)).view())[[0, 0, 0]], -0.485 / 0.229);
+    }
+
+    #[test]
+    fn identity_resize_is_a_copy() {
+        let src: Vec<u8> = (0..5 * 3 * 3).map(|v| (v * 7) as u8).collect();
+        assert_eq!(resample(&src, 5, 3, 5, 3, Filter::Lanczos), src);
+    }
+}

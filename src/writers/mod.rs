@@ -1,0 +1,525 @@
+//! Output writers: the [`Sink`] trait, the per-frame context the writers need, and
+//! [`Writers`], which builds the selected sinks for one output directory.
+//!
+//! Layout of an output directory (each output can be switched off in [`OutputSelection`]):
+//!
+//! ```text
+//! points.ply                 kept world points of all frames (binary little-endian PLY)
+//! cameras.json               per-frame pose, intrinsics of the original image, slots
+//! trajectory.tum             timestamp tx ty tz qx qy qz qw, camera-to-world
+//! depth/NNNNNN.npy           float32 H×W local z, model resolution
+//! depth/NNNNNN.png           16-bit preview of the same depth (mapping in `depth.rs`)
+//! conf/NNNNNN.npy            float32 H×W confidence
+//! colmap/sparse/0/{cameras,images,points3D}.txt
+//! run.json                   timings, counts, contract summary, completeness
+//! ```
+//!
+//! Every file is replaced atomically ([`atomic`]), so a crash mid-run leaves complete files
+//! from the last write (per-frame maps, checkpoints) and no half-written ones.
+
+pub mod atomic;
+mod cameras_json;
+mod colmap;
+mod depth;
+mod intrinsics;
+mod ply;
+mod points;
+mod pose;
+mod run_json;
+mod tum;
+
+use std::collections::BTreeMap;
+use std::fs;
+use std::path::{Path, PathBuf};
+
+use ndarray::{Array2, Array3};
+
+use crate::{Error, FrameResult, Result};
+
+pub use cameras_json::CamerasJson;
+pub use colmap::Colmap;
+pub use depth::DepthMaps;
+pub use intrinsics::{FocalSource, Intrinsics};
+pub use points::{PointCloud, SUBSAMPLE_SEED};
+pub use run_json::RunJson;
+pub use tum::Trajectory;
+
+/// A consumer of the frame stream. Calls come in the order `begin`, `frame`* (interleaved with
+/// any number of `checkpoint`s), `finish`.
+pub trait Sink {
+    fn begin(&mut self, seq: &SequenceInfo) -> Result<()>;
+    fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()>;
+    /// A progress checkpoint: sinks that are cheap to rewrite (small JSON and text files)
+    /// rewrite their file so that a killed run still leaves something useful.
+    fn checkpoint(&mut self, _summary: &RunSummary) -> Result<()> {
+        Ok(())
+    }
+    fn finish(&mut self, summary: &RunSummary) -> Result<()>;
+}
+
+/// What is known about the sequence before the first frame.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct SequenceInfo {
+    /// Model resolution; every frame's maps must have this size. 0 means "not checked".
+    pub model_width: usize,
+    pub model_height: usize,
+    /// How many frames the caller expects, if known (informational).
+    pub expected_frames: Option<usize>,
+}
+
+/// How a model-resolution image was cut from the original one.
+///
+/// The original image (`orig_w` × `orig_h`) was resized to `resized_w` × `resized_h`, then the
+/// model image was taken with its top-left corner at (`crop_x`, `crop_y`) of the resized image.
+/// A negative offset means the model image extends past the resized one (black padding).
+///
+/// With `s_x = resized_w / orig_w` and `s_y = resized_h / orig_h`, a model pixel coordinate
+/// (u, v) is original coordinate `((u + crop_x) / s_x, (v + crop_y) / s_y)`. Coordinates are
+/// continuous with the image spanning `[0, width] × [0, height]` (pixel centres at +0.5, the
+/// COLMAP convention), which is what makes this mapping exact for a pure resize.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct CropGeometry {
+    pub resized_w: u32,
+    pub resized_h: u32,
+    pub crop_x: i32,
+    pub crop_y: i32,
+    pub orig_w: u32,
+    pub orig_h: u32,
+}
+
+impl CropGeometry {
+    /// No resize, no crop: model image = original image.
+    pub fn identity(width: u32, height: u32) -> CropGeometry {
+        CropGeometry {
+            resized_w: width,
+            resized_h: height,
+            crop_x: 0,
+            crop_y: 0,
+            orig_w: width,
+            orig_h: height,
+        }
+    }
+
+    pub fn original_size(&self) -> (u32, u32) {
+        (self.orig_w, self.orig_h)
+    }
+
+    /// (s_x, s_y): resized pixels per original pixel.
+    pub fn scale(&self) -> (f64, f64) {
+        (
+            f64::from(self.resized_w) / f64::from(self.orig_w),
+            f64::from(self.resized_h) / f64::from(self.orig_h),
+        )
+    }
+
+    /// Model coordinate → original coordinate.
+    pub fn model_to_original(&self, u: f64, v: f64) -> (f64, f64) {
+        let (sx, sy) = self.scale();
+        (
+            (u + f64::from(self.crop_x)) / sx,
+            (v + f64::from(self.crop_y)) / sy,
+        )
+    }
+
+    /// Original coordinate → model coordinate.
+    pub fn original_to_model(&self, x: f64, y: f64) -> (f64, f64) {
+        let (sx, sy) = self.scale();
+        (
+            x * sx - f64::from(self.crop_x),
+            y * sy - f64::from(self.crop_y),
+        )
+    }
+
+    fn validate(&self) -> std::result::Result<(), String> {
+        if self.resized_w == 0 || self.resized_h == 0 || self.orig_w == 0 || self.orig_h == 0 {
+            return Err(format!("crop geometry has a zero size: {self:?}"));
+        }
+        Ok(())
+    }
+}
+
+/// Per-frame facts the writers need and the model does not know.
+#[derive(Clone, Debug)]
+pub struct FrameContext {
+    /// Name written into cameras.json and COLMAP images.txt (usually the input file name).
+    pub image_name: String,
+    /// Maps model pixels back to the original image; also holds the original size.
+    pub crop: CropGeometry,
+    /// RGB colours at model resolution (H, W, 3).
+    pub colors: Array3<u8>,
+    /// Focal length in model pixels. When absent, it is estimated from the frame's local point
+    /// map (see [`FocalSource`]).
+    pub focal: Option<f64>,
+    /// Pixels whose points go into the point cloud (H, W). Absent: all pixels with finite
+    /// points. Also restricts the pixels used to estimate a missing focal length.
+    pub keep: Option<Array2<bool>>,
+    /// Seconds, for trajectory.tum and cameras.json. Absent: the frame index.
+    pub timestamp: Option<f64>,
+}
+
+impl FrameContext {
+    /// A context with no focal, mask or timestamp.
+    pub fn new(
+        image_name: impl Into<String>,
+        crop: CropGeometry,
+        colors: Array3<u8>,
+    ) -> FrameContext {
+        FrameContext {
+            image_name: image_name.into(),
+            crop,
+            colors,
+            focal: None,
+            keep: None,
+            timestamp: None,
+        }
+    }
+
+    pub fn original_size(&self) -> (u32, u32) {
+        self.crop.original_size()
+    }
+}
+
+/// A frame that was not reconstructed, and why.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct SkippedFrame {
+    pub index: usize,
+    pub name: String,
+    pub reason: String,
+}
+
+/// Whole-run facts for run.json, supplied by the caller.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct RunSummary {
+    pub frames: usize,
+    pub windows: usize,
+    /// Stage name → seconds spent in it.
+    pub stage_seconds: BTreeMap<String, f64>,
+    /// Wall-clock seconds of the run so far; frames per second is `frames / wall_seconds`.
+    pub wall_seconds: f64,
+    pub threads: usize,
+    pub ort_version: String,
+    /// Summary of the model contract (graph names, shapes, hashes), as the caller builds it.
+    pub contract: serde_json::Value,
+    /// False for progress checkpoints and for runs that stopped early.
+    pub complete: bool,
+    pub skipped: Vec<SkippedFrame>,
+}
+
+/// Which outputs to write.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct OutputSelection {
+    pub points_ply: bool,
+    pub cameras_json: bool,
+    pub trajectory_tum: bool,
+    /// depth/NNNNNN.{npy,png} and conf/NNNNNN.npy.
+    pub depth: bool,
+    pub colmap: bool,
+    pub run_json: bool,
+    /// Cap on the points in points.ply and points3D.txt (a seeded uniform random subsample,
+    /// see [`PointCloud`]). None: all kept points.
+    pub max_points: Option<usize>,
+}
+
+impl OutputSelection {
+    pub fn all() -> OutputSelection {
+        OutputSelection {
+            points_ply: true,
+            cameras_json: true,
+            trajectory_tum: true,
+            depth: true,
+            colmap: true,
+            run_json: true,
+            max_points: None,
+        }
+    }
+
+    pub fn none() -> OutputSelection {
+        OutputSelection {
+            points_ply: false,
+            cameras_json: false,
+            trajectory_tum: false,
+            depth: false,
+            colmap: false,
+            run_json: false,
+            max_points: None,
+        }
+    }
+}
+
+impl Default for OutputSelection {
+    fn default() -> Self {
+        OutputSelection::all()
+    }
+}
+
+/// The selected sinks for one output directory; itself a [`Sink`] that forwards every call.
+pub struct Writers {
+    dir: PathBuf,
+    sinks: Vec<Box<dyn Sink + Send>>,
+    /// Model resolution from `begin`, checked against every frame.
+    model_size: (usize, usize),
+}
+
+impl Writers {
+    /// Creates `dir` and the subdirectories the selection needs, then the sinks.
+    pub fn new(dir: &Path, selection: &OutputSelection) -> Result<Writers> {
+        create_dir(dir)?;
+        let colmap_dir = dir.join("colmap").join("sparse").join("0");
+        let mut sinks: Vec<Box<dyn Sink + Send>> = Vec::new();
+        if selection.points_ply || selection.colmap {
+            if selection.colmap {
+                create_dir(&colmap_dir)?;
+            }
+            let ply = selection.points_ply.then(|| dir.join("points.ply"));
+            let points3d = selection.colmap.then(|| colmap_dir.join("points3D.txt"));
+            sinks.push(Box::new(PointCloud::new(
+                dir,
+                ply,
+                points3d,
+                selection.max_points,
+            )?));
+        }
+        if selection.cameras_json {
+            sinks.push(Box::new(CamerasJson::new(dir.join("cameras.json"))));
+        }
+        if selection.trajectory_tum {
+            sinks.push(Box::new(Trajectory::new(dir.join("trajectory.tum"))));
+        }
+        if selection.depth {
+            let (depth_dir, conf_dir) = (dir.join("depth"), dir.join("conf"));
+            create_dir(&depth_dir)?;
+            create_dir(&conf_dir)?;
+            sinks.push(Box::new(DepthMaps::new(depth_dir, conf_dir)));
+        }
+        if selection.colmap {
+            sinks.push(Box::new(Colmap::new(colmap_dir)));
+        }
+        if selection.run_json {
+            sinks.push(Box::new(RunJson::new(dir.join("run.json"))));
+        }
+        Ok(Writers {
+            dir: dir.to_path_buf(),
+            sinks,
+            model_size: (0, 0),
+        })
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    /// Adds a caller-made sink; it receives the same calls as the built-in ones.
+    pub fn push(&mut self, sink: Box<dyn Sink + Send>) {
+        self.sinks.push(sink);
+    }
+
+    /// Calls `op` on every sink even when one fails (so that, say, a full disk for the point
+    /// cloud still lets run.json record the run), and returns the first error.
+    fn each(&mut self, mut op: impl FnMut(&mut dyn Sink) -> Result<()>) -> Result<()> {
+        let mut first = None;
+        for sink in &mut self.sinks {
+            if let Err(e) = op(sink.as_mut()) {
+                first.get_or_insert(e);
+            }
+        }
+        first.map_or(Ok(()), Err)
+    }
+}
+
+impl Sink for Writers {
+    fn begin(&mut self, seq: &SequenceInfo) -> Result<()> {
+        self.model_size = (seq.model_height, seq.model_width);
+        self.each(|s| s.begin(seq))
+    }
+
+    fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()> {
+        // Checked once here so that no sink writes anything for a malformed frame.
+        let (h, w) = check_frame(f, ctx)?;
+        let (mh, mw) = self.model_size;
+        if (mh != 0 && mh != h) || (mw != 0 && mw != w) {
+            let reason =
+                format!("maps are {h}×{w} (H×W), the sequence's model resolution is {mh}×{mw}");
+            return Err(Error::Frame {
+                index: f.index,
+                reason,
+            });
+        }
+        self.each(|s| s.frame(f, ctx))
+    }
+
+    fn checkpoint(&mut self, summary: &RunSummary) -> Result<()> {
+        self.each(|s| s.checkpoint(summary))
+    }
+
+    fn finish(&mut self, summary: &RunSummary) -> Result<()> {
+        self.each(|s| s.finish(summary))
+    }
+}
+
+fn create_dir(dir: &Path) -> Result<()> {
+    fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
+}
+
+/// Checks that all maps of a frame agree in size, so the writers can zip them without panics.
+/// Returns (H, W).
+pub(crate) fn check_frame(f: &FrameResult, ctx: &FrameContext) -> Result<(usize, usize)> {
+    let bad = |reason: String| Error::Frame {
+        index: f.index,
+        reason,
+    };
+    let (h, w, c) = f.points_world.dim();
+    if c != 3 {
+        return Err(bad(format!(
+            "points_world has shape {:?}, expected (H, W, 3)",
+            f.points_world.shape()
+        )));
+    }
+    let expect = |name: &str, shape: &[usize], want: &[usize]| {
+        if shape == want {
+            Ok(())
+        } else {
+            Err(bad(format!(
+                "{name} has shape {shape:?}, expected {want:?}"
+            )))
+        }
+    };
+    expect("points_local", f.points_local.shape(), &[h, w, 3])?;
+    expect("conf", f.conf.shape(), &[h, w])?;
+    expect("colors", ctx.colors.shape(), &[h, w, 3])?;
+    if let Some(keep) = &ctx.keep {
+        expect("keep mask", keep.shape(), &[h, w])?;
+    }
+    ctx.crop.validate().map_err(bad)?;
+    Ok((h, w))
+}
+
+/// The file-name stem of per-frame files: the frame index, zero-padded to six digits.
+pub(crate) fn frame_stem(index: usize) -> String {
+    format!("{index:06}")
+}
+
+#[cfg(test)]
+pub(crate) mod test_util;
+
+#[cfg(test)]
+mod tests {
+    use super::test_util::{context, frame};
+    use super::*;
+
+    #[test]
+    fn crop_geometry_maps_both_ways() {
+        // 1024×768 resized to 512×384, then a 512×336 centre crop (24 px off the top).
+        let g = CropGeometry {
+            resized_w: 512,
+            resized_h: 384,
+            crop_x: 0,
+            crop_y: 24,
+            orig_w: 1024,
+            orig_h: 768,
+        };
+        assert_eq!(g.model_to_original(0.0, 0.0), (0.0, 48.0));
+        assert_eq!(g.model_to_original(256.0, 168.0), (512.0, 384.0));
+        let (u, v) = g.original_to_model(100.0, 300.0);
+        assert_eq!(g.model_to_original(u, v), (100.0, 300.0));
+        // Padding: negative offsets put model pixel 0 outside the original image.
+        let p = CropGeometry { crop_x: -16, ..g };
+        assert_eq!(p.model_to_original(16.0, 0.0).0, 0.0);
+    }
+
+    #[test]
+    fn writers_build_the_selected_layout() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out");
+        let mut w = Writers::new(&out, &OutputSelection::all()).unwrap();
+        w.begin(&SequenceInfo {
+            model_width: 4,
+            model_height: 3,
+            expected_frames: Some(2),
+        })
+        .unwrap();
+        for i in 0..2 {
+            w.frame(&frame(i, 3, 4), &context(i, 3, 4)).unwrap();
+        }
+        let summary = RunSummary {
+            frames: 2,
+            complete: true,
+            ..RunSummary::default()
+        };
+        w.checkpoint(&RunSummary {
+            complete: false,
+            ..summary.clone()
+        })
+        .unwrap();
+        w.finish(&summary).unwrap();
+        let mut found = Vec::new();
+        collect(&out, &out, &mut found);
+        found.sort();
+        let expected = [
+            "cameras.json",
+            "colmap/sparse/0/cameras.txt",
+            "colmap/sparse/0/images.txt",
+            "colmap/sparse/0/points3D.txt",
+            "conf/000000.npy",
+            "conf/000001.npy",
+            "depth/000000.npy",
+            "depth/000000.png",
+            "depth/000001.npy",
+            "depth/000001.png",
+            "points.ply",
+            "run.json",
+            "trajectory.tum",
+        ];
+        assert_eq!(found, expected);
+    }
+
+    #[test]
+    fn none_selected_writes_nothing_but_the_dir() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = Writers::new(dir.path(), &OutputSelection::none()).unwrap();
+        w.begin(&SequenceInfo::default()).unwrap();
+        w.frame(&frame(0, 2, 2), &context(0, 2, 2)).unwrap();
+        w.finish(&RunSummary::default()).unwrap();
+        assert_eq!(fs::read_dir(dir.path()).unwrap().count(), 0);
+    }
+
+    #[test]
+    fn mismatched_maps_are_rejected_before_writing() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut w = Writers::new(dir.path(), &OutputSelection::all()).unwrap();
+        let mut ctx = context(0, 3, 4);
+        ctx.colors = Array3::zeros((3, 5, 3));
+        let err = w.frame(&frame(0, 3, 4), &ctx).unwrap_err();
+        assert!(err.to_string().contains("colors"), "{err}");
+        assert!(
+            fs::read_dir(dir.path().join("depth"))
+                .unwrap()
+                .next()
+                .is_none()
+        );
+    }
+
+    #[test]
+    fn unwritable_directory_names_the_path() {
+        let dir = tempfile::tempdir().unwrap();
+        let file = dir.path().join("plain-file");
+        fs::write(&file, b"x").unwrap();
+        let err = Writers::new(&file.join("out"), &OutputSelection::all())
+            .err()
+            .unwrap();
+        assert!(
+            matches!(&err, Error::Io { path, .. } if path.starts_with(&file)),
+            "{err}"
+        );
+    }
+
+    fn collect(root: &Path, dir: &Path, out: &mut Vec<String>) {
+        for e in fs::read_dir(dir).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                collect(root, &p, out);
+            } else {
+                out.push(p.strip_prefix(root).unwrap().to_string_lossy().into_owned());
+            }
+        }
+    }
+}

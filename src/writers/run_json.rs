@@ -1,0 +1,125 @@
+//! run.json: what the run did and how long it took, rewritten atomically at every checkpoint
+//! (with `complete: false`) and at finish.
+
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+use serde::Serialize;
+
+use super::{FrameContext, RunSummary, SequenceInfo, Sink, SkippedFrame, atomic};
+use crate::{Error, FrameResult, Result};
+
+/// Writes run.json.
+pub struct RunJson {
+    path: PathBuf,
+}
+
+#[derive(Serialize)]
+struct File<'a> {
+    format: &'static str,
+    version: u32,
+    complete: bool,
+    frames: usize,
+    windows: usize,
+    wall_seconds: f64,
+    /// `frames / wall_seconds`; null before any time has passed.
+    frames_per_second: Option<f64>,
+    stage_seconds: &'a BTreeMap<String, f64>,
+    threads: usize,
+    ort_version: &'a str,
+    contract: &'a serde_json::Value,
+    skipped_frames: &'a [SkippedFrame],
+}
+
+impl RunJson {
+    pub fn new(path: PathBuf) -> RunJson {
+        RunJson { path }
+    }
+
+    /// Writes `summary` now; also what [`Sink::checkpoint`] and [`Sink::finish`] do.
+    pub fn write(&self, s: &RunSummary) -> Result<()> {
+        let fps = (s.wall_seconds > 0.0 && s.wall_seconds.is_finite())
+            .then(|| s.frames as f64 / s.wall_seconds);
+        let file = File {
+            format: "wint3r-run",
+            version: 1,
+            complete: s.complete,
+            frames: s.frames,
+            windows: s.windows,
+            wall_seconds: s.wall_seconds,
+            frames_per_second: fps,
+            stage_seconds: &s.stage_seconds,
+            threads: s.threads,
+            ort_version: &s.ort_version,
+            contract: &s.contract,
+            skipped_frames: &s.skipped,
+        };
+        let mut bytes = serde_json::to_vec_pretty(&file)
+            .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
+        bytes.push(b'\n');
+        atomic::write_bytes(&self.path, &bytes)
+    }
+}
+
+impl Sink for RunJson {
+    fn begin(&mut self, _seq: &SequenceInfo) -> Result<()> {
+        Ok(())
+    }
+
+    fn frame(&mut self, _f: &FrameResult, _ctx: &FrameContext) -> Result<()> {
+        Ok(())
+    }
+
+    fn checkpoint(&mut self, summary: &RunSummary) -> Result<()> {
+        self.write(summary)
+    }
+
+    fn finish(&mut self, summary: &RunSummary) -> Result<()> {
+        self.write(summary)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::{Value, json};
+
+    #[test]
+    fn checkpoint_then_final() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("run.json");
+        let mut r = RunJson::new(path.clone());
+        let mut s = RunSummary {
+            frames: 10,
+            windows: 3,
+            stage_seconds: [("encoder".to_string(), 1.5), ("decoder".to_string(), 2.0)].into(),
+            wall_seconds: 0.0,
+            threads: 2,
+            ort_version: "1.22.0".into(),
+            contract: json!({"graphs": ["encoder", "decoder_step"]}),
+            complete: false,
+            skipped: vec![SkippedFrame {
+                index: 4,
+                name: "x.jpg".into(),
+                reason: "unreadable".into(),
+            }],
+        };
+        r.checkpoint(&s).unwrap();
+        let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert_eq!(v["complete"], false);
+        assert_eq!(v["frames_per_second"], Value::Null);
+        s.complete = true;
+        s.wall_seconds = 4.0;
+        r.finish(&s).unwrap();
+        let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert_eq!(v["complete"], true);
+        assert_eq!(v["frames_per_second"], 2.5);
+        assert_eq!(v["stage_seconds"]["decoder"], 2.0);
+        assert_eq!(v["threads"], 2);
+        assert_eq!(v["ort_version"], "1.22.0");
+        assert_eq!(v["contract"]["graphs"][1], "decoder_step");
+        assert_eq!(v["skipped_frames"][0]["index"], 4);
+        assert_eq!(v["windows"], 3);
+        assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
+    }
+}
