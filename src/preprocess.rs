@@ -8,9 +8,9 @@
 //!    *clipped* to 255 (Pillow's `I;16` → `RGB`), so such images come out nearly white.
 //! 2. Resize so that the long edge `S = max(w, h)` becomes [`LONG_EDGE`]: each side becomes
 //!    `round(x * 512 / S)` (ties to even, as Python's `round`), with Lanczos when `S > 512`, else
-//!    bicubic (upsampling too; no resize when the size is unchanged). The resampler reproduces
-//!    Pillow's `ImagingResample` bit for bit: separable, horizontal pass then vertical pass, 8-bit
-//!    intermediate, coefficients in 22-bit fixed point.
+//!    bicubic (upsampling too; no resize when the size is unchanged). [`resample`] reproduces
+//!    Pillow 13's `ImagingResample` bit for bit (separable passes through an 8-bit intermediate,
+//!    22-bit fixed-point coefficients, Pillow's choice of which pass runs first).
 //! 3. Choose the target `(W, H)` among [`BUCKETS`] from the aspect of the resized image (see
 //!    [`bucket_for_resized`]); portrait images use the transposed bucket, square ones are landscape.
 //! 4. Centre crop the box `(cx - W/2, cy - H/2)` of size `W × H`, `cx, cy = w/2, h/2` (integer
@@ -31,6 +31,13 @@
 //! frame); only images so elongated (beyond 1024:1) that a side would round to 0 pixels are
 //! refused, where upstream fails inside Pillow. Empty, truncated, corrupt, non-image and
 //! unsupported files give [`Error::Image`] naming the file and the problem; nothing panics.
+//! A JPEG must reach its end-of-image marker (Pillow refuses truncated files; the decoder here
+//! would fill them in).
+//!
+//! **Exactness.** PNG input gives exactly Pillow's bytes. JPEG decoding (zune-jpeg, through the
+//! `image` crate) differs from Pillow's libjpeg-turbo in IDCT, chroma upsampling and YCbCr→RGB
+//! rounding: after the resize, about 0.3 levels of 255 on average and up to 4-5 levels on a few
+//! pixels of chroma-subsampled (4:2:0, 4:2:2) files, 1-2 levels for 4:4:4 files.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -44,7 +51,8 @@ use crate::error::{Error, Result};
 /// Long edge of every resized image.
 pub const LONG_EDGE: usize = 512;
 /// Landscape target sizes `(W, H)`, in the order they are tried.
-pub const BUCKETS: [(usize, usize); 5] = [(512, 384), (512, 336), (512, 288), (512, 256), (512, 224)];
+pub const BUCKETS: [(usize, usize); 5] =
+    [(512, 384), (512, 336), (512, 288), (512, 256), (512, 224)];
 /// ImageNet channel means (RGB), as torchvision gets them: f64 values rounded to f32.
 pub const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 /// ImageNet channel standard deviations (RGB).
@@ -103,7 +111,11 @@ pub fn resized_size(w: usize, h: usize) -> Option<(usize, usize)> {
 /// else the last (512×224); transposed for portrait images.
 pub fn bucket_for_resized(rw: usize, rh: usize) -> (usize, usize) {
     let portrait = rh > rw;
-    let aspect = if portrait { rh as f64 / rw as f64 } else { rw as f64 / rh as f64 };
+    let aspect = if portrait {
+        rh as f64 / rw as f64
+    } else {
+        rw as f64 / rh as f64
+    };
     let (bw, bh) = BUCKETS
         .iter()
         .copied()
@@ -129,10 +141,18 @@ pub fn load(path: &Path, target: Option<(usize, usize)>) -> Result<Preprocessed>
 }
 
 /// Preprocesses an encoded image held in memory; `name` is used in error messages only.
-pub fn from_bytes(bytes: &[u8], name: &Path, target: Option<(usize, usize)>) -> Result<Preprocessed> {
+pub fn from_bytes(
+    bytes: &[u8],
+    name: &Path,
+    target: Option<(usize, usize)>,
+) -> Result<Preprocessed> {
     let img = decode_rgb(bytes, name)?;
     let (rgb, geometry) = resize_crop(&img, target).map_err(|reason| image_error(name, reason))?;
-    Ok(Preprocessed { tensor: normalise(rgb.view()), rgb, geometry })
+    Ok(Preprocessed {
+        tensor: normalise(rgb.view()),
+        rgb,
+        geometry,
+    })
 }
 
 /// Loads a sequence at the target of its first frame (see the module docs); frames after the
@@ -154,11 +174,16 @@ pub fn load_sequence<P: AsRef<Path> + Sync>(paths: &[P]) -> Result<Vec<Preproces
 /// torchvision's order, so the result is bit-identical to `Normalize(ToTensor(img))`.
 pub fn normalise(rgb: ArrayView3<u8>) -> Array3<f32> {
     let (h, w, _) = rgb.dim();
-    Array3::from_shape_fn((3, h, w), |(c, y, x)| (rgb[[y, x, c]] as f32 / 255.0 - MEAN[c]) / STD[c])
+    Array3::from_shape_fn((3, h, w), |(c, y, x)| {
+        (rgb[[y, x, c]] as f32 / 255.0 - MEAN[c]) / STD[c]
+    })
 }
 
 fn image_error(name: &Path, reason: impl Into<String>) -> Error {
-    Error::Image { path: name.to_path_buf(), reason: reason.into() }
+    Error::Image {
+        path: name.to_path_buf(),
+        reason: reason.into(),
+    }
 }
 
 /// Step 1: decode, orient and convert to RGB8 as Pillow does.
@@ -179,6 +204,10 @@ pub fn decode_rgb(bytes: &[u8], name: &Path) -> Result<image::RgbImage> {
             )));
         }
     };
+    if format == ImageFormat::Jpeg && !jpeg_reaches_eoi(bytes) {
+        // The JPEG decoder would fill the missing part in; Pillow refuses such files.
+        return Err(fail("truncated JPEG data: no end-of-image marker".into()));
+    }
     let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
     // The decoder may allocate the largest accepted image at 16-bit RGBA, and no more.
     let mut limits = Limits::default();
@@ -206,6 +235,60 @@ pub fn decode_rgb(bytes: &[u8], name: &Path) -> Result<image::RgbImage> {
     to_rgb8_like_pillow(img, png_is_gray16(bytes)).map_err(fail)
 }
 
+/// Whether the JPEG marker structure reaches its end-of-image marker: segments are skipped by
+/// their lengths and entropy-coded data up to the next real marker, so an EOI inside an EXIF
+/// thumbnail does not count. Bytes after the EOI are allowed, as by libjpeg.
+fn jpeg_reaches_eoi(b: &[u8]) -> bool {
+    if !b.starts_with(&[0xFF, 0xD8]) {
+        return false;
+    }
+    let mut i = 2;
+    loop {
+        // libjpeg skips stray bytes and fill 0xFFs before a marker.
+        while i < b.len() && b[i] != 0xFF {
+            i += 1;
+        }
+        while i < b.len() && b[i] == 0xFF {
+            i += 1;
+        }
+        let Some(&marker) = b.get(i) else {
+            return false;
+        };
+        i += 1;
+        match marker {
+            0xD9 => return true,
+            // Standalone markers: restart markers, TEM, and a stuffed 0x00 seen out of a scan.
+            0xD0..=0xD7 | 0x01 | 0x00 => continue,
+            _ => {}
+        }
+        let Some(len) = b
+            .get(i..i + 2)
+            .map(|l| usize::from(u16::from_be_bytes([l[0], l[1]])))
+        else {
+            return false;
+        };
+        if len < 2 || i + len > b.len() {
+            return false;
+        }
+        i += len;
+        if marker == 0xDA {
+            // Entropy-coded data runs to the next 0xFF that is neither stuffing (FF 00), a restart
+            // marker (FF D0-D7) nor a fill byte.
+            loop {
+                match (b.get(i), b.get(i + 1)) {
+                    (Some(0xFF), Some(&next))
+                        if next != 0x00 && next != 0xFF && !(0xD0..=0xD7).contains(&next) =>
+                    {
+                        break;
+                    }
+                    (Some(_), Some(_)) => i += 1,
+                    _ => return false,
+                }
+            }
+        }
+    }
+}
+
 /// Whether a PNG's IHDR says 16-bit grayscale: with a tRNS chunk the decoder hands it over as
 /// gray+alpha, but Pillow still opens it as `I;16` (clipped), unlike a true 16-bit gray+alpha.
 fn png_is_gray16(bytes: &[u8]) -> bool {
@@ -214,21 +297,24 @@ fn png_is_gray16(bytes: &[u8]) -> bool {
 }
 
 /// Pillow's `convert("RGB")` on what Pillow would have opened.
-fn to_rgb8_like_pillow(img: DynamicImage, gray16: bool) -> std::result::Result<image::RgbImage, String> {
+fn to_rgb8_like_pillow(
+    img: DynamicImage,
+    gray16: bool,
+) -> std::result::Result<image::RgbImage, String> {
     let (w, h) = (img.width(), img.height());
-    let gray = |f: &dyn Fn(u32, u32) -> u8| image::RgbImage::from_fn(w, h, |x, y| image::Rgb([f(x, y); 3]));
+    let gray = |f: &dyn Fn(u32, u32) -> u8| {
+        image::RgbImage::from_fn(w, h, |x, y| image::Rgb([f(x, y); 3]))
+    };
     // Pillow's 16-bit PNG rawmodes (RGB;16B, RGBA;16B, LA;16B) keep the most significant byte;
     // I;16 → RGB clips at 255 instead.
     let high = |v: u16| (v >> 8) as u8;
     let clip = |v: u16| v.min(255) as u8;
     Ok(match img {
         DynamicImage::ImageRgb8(im) => im,
-        DynamicImage::ImageRgba8(im) => {
-            image::RgbImage::from_fn(w, h, |x, y| {
-                let p = im.get_pixel(x, y).0;
-                image::Rgb([p[0], p[1], p[2]])
-            })
-        }
+        DynamicImage::ImageRgba8(im) => image::RgbImage::from_fn(w, h, |x, y| {
+            let p = im.get_pixel(x, y).0;
+            image::Rgb([p[0], p[1], p[2]])
+        }),
         DynamicImage::ImageLuma8(im) => gray(&|x, y| im.get_pixel(x, y).0[0]),
         DynamicImage::ImageLumaA8(im) => gray(&|x, y| im.get_pixel(x, y).0[0]),
         DynamicImage::ImageLuma16(im) => gray(&|x, y| clip(im.get_pixel(x, y).0[0])),
@@ -260,9 +346,16 @@ pub fn resize_crop(
     if tw == 0 || th == 0 || tw % 2 == 1 || th % 2 == 1 {
         return Err(format!("target size {tw}x{th} must be even and non-zero"));
     }
-    let filter = if w.max(h) > LONG_EDGE { Filter::Lanczos } else { Filter::Bicubic };
+    let filter = if w.max(h) > LONG_EDGE {
+        Filter::Lanczos
+    } else {
+        Filter::Bicubic
+    };
     let resized = resample(img.as_raw(), w, h, rw, rh, filter);
-    let (x0, y0) = ((rw / 2) as i64 - (tw / 2) as i64, (rh / 2) as i64 - (th / 2) as i64);
+    let (x0, y0) = (
+        (rw / 2) as i64 - (tw / 2) as i64,
+        (rh / 2) as i64 - (th / 2) as i64,
+    );
     let rgb = crop_or_pad(&resized, rw, rh, x0, y0, tw, th);
     let geometry = CropGeometry {
         orig_w: w,
@@ -278,7 +371,15 @@ pub fn resize_crop(
 }
 
 /// The `tw × th` window at (x0, y0) of a packed RGB8 image, black outside it (Pillow's `crop`).
-fn crop_or_pad(src: &[u8], w: usize, h: usize, x0: i64, y0: i64, tw: usize, th: usize) -> Array3<u8> {
+fn crop_or_pad(
+    src: &[u8],
+    w: usize,
+    h: usize,
+    x0: i64,
+    y0: i64,
+    tw: usize,
+    th: usize,
+) -> Array3<u8> {
     let mut out = Array3::<u8>::zeros((th, tw, 3));
     // Columns of the window that fall inside the source.
     let xs = x0.max(0)..(x0 + tw as i64).min(w as i64);
@@ -385,7 +486,11 @@ fn precompute_coeffs(in_size: usize, out_size: usize, filter: Filter) -> Coeffs 
         for (dst, &kx) in row.iter_mut().zip(&k[..n]) {
             let kx = if ww != 0.0 { kx / ww } else { kx };
             let scaled = kx * (1u32 << PRECISION_BITS) as f64;
-            *dst = if kx < 0.0 { (-0.5 + scaled) as i32 } else { (0.5 + scaled) as i32 };
+            *dst = if kx < 0.0 {
+                (-0.5 + scaled) as i32
+            } else {
+                (0.5 + scaled) as i32
+            };
         }
         bounds.push((xmin as usize, n));
     }
@@ -405,8 +510,21 @@ const HALF: i32 = 1 << (PRECISION_BITS - 1);
 /// the rows the vertical pass reads) unless the height shrinks by more than twice as many pixels
 /// as the width, then the vertical pass runs first. Pillow ≤ 12 always ran horizontal first;
 /// the order changes the 8-bit rounding of the intermediate, so it matters for exactness.
-pub fn resample(src: &[u8], w: usize, h: usize, out_w: usize, out_h: usize, filter: Filter) -> Vec<u8> {
+///
+/// Panics if `src` is not `w * h * 3` bytes or an output side is 0.
+pub fn resample(
+    src: &[u8],
+    w: usize,
+    h: usize,
+    out_w: usize,
+    out_h: usize,
+    filter: Filter,
+) -> Vec<u8> {
     assert_eq!(src.len(), w * h * 3, "resample: buffer is not {w}x{h} RGB");
+    assert!(
+        out_w > 0 && out_h > 0,
+        "resample: empty output {out_w}x{out_h}"
+    );
     let (need_h, need_v) = (out_w != w, out_h != h);
     if !need_h && !need_v {
         return src.to_vec();
@@ -421,7 +539,10 @@ pub fn resample(src: &[u8], w: usize, h: usize, out_w: usize, out_h: usize, filt
                 // Only the source rows that the vertical pass reads.
                 let first = vert.bounds[0].0;
                 let (last, n) = vert.bounds[out_h - 1];
-                (horizontal_pass(src, w, first..last + n, out_w, horiz), first)
+                (
+                    horizontal_pass(src, w, first..last + n, out_w, horiz),
+                    first,
+                )
             }
             None => (src.to_vec(), 0),
         };
@@ -439,25 +560,33 @@ pub fn resample(src: &[u8], w: usize, h: usize, out_w: usize, out_h: usize, filt
 }
 
 /// Horizontal pass over source rows `rows` of a packed RGB8 image of width `w`.
-fn horizontal_pass(src: &[u8], w: usize, rows: std::ops::Range<usize>, out_w: usize, c: &Coeffs) -> Vec<u8> {
+fn horizontal_pass(
+    src: &[u8],
+    w: usize,
+    rows: std::ops::Range<usize>,
+    out_w: usize,
+    c: &Coeffs,
+) -> Vec<u8> {
     let mut out = vec![0u8; rows.len() * out_w * 3];
-    out.par_chunks_mut(out_w * 3).enumerate().for_each(|(r, line)| {
-        let y = rows.start + r;
-        let input = &src[y * w * 3..(y + 1) * w * 3];
-        for (xx, px) in line.chunks_exact_mut(3).enumerate() {
-            let (xmin, n) = c.bounds[xx];
-            let k = &c.kk[xx * c.ksize..xx * c.ksize + n];
-            let mut acc = [HALF; 3];
-            for (p, &kx) in input[xmin * 3..(xmin + n) * 3].chunks_exact(3).zip(k) {
+    out.par_chunks_mut(out_w * 3)
+        .enumerate()
+        .for_each(|(r, line)| {
+            let y = rows.start + r;
+            let input = &src[y * w * 3..(y + 1) * w * 3];
+            for (xx, px) in line.chunks_exact_mut(3).enumerate() {
+                let (xmin, n) = c.bounds[xx];
+                let k = &c.kk[xx * c.ksize..xx * c.ksize + n];
+                let mut acc = [HALF; 3];
+                for (p, &kx) in input[xmin * 3..(xmin + n) * 3].chunks_exact(3).zip(k) {
+                    for ch in 0..3 {
+                        acc[ch] = acc[ch].wrapping_add((p[ch] as i32).wrapping_mul(kx));
+                    }
+                }
                 for ch in 0..3 {
-                    acc[ch] = acc[ch].wrapping_add((p[ch] as i32).wrapping_mul(kx));
+                    px[ch] = clip8(acc[ch]);
                 }
             }
-            for ch in 0..3 {
-                px[ch] = clip8(acc[ch]);
-            }
-        }
-    });
+        });
     out
 }
 
@@ -465,18 +594,20 @@ fn horizontal_pass(src: &[u8], w: usize, rows: std::ops::Range<usize>, out_w: us
 fn vertical_pass(src: &[u8], w: usize, offset: usize, out_h: usize, c: &Coeffs) -> Vec<u8> {
     let stride = w * 3;
     let mut out = vec![0u8; out_h * stride];
-    out.par_chunks_mut(stride).enumerate().for_each(|(yy, line)| {
-        let (ymin, n) = c.bounds[yy];
-        let k = &c.kk[yy * c.ksize..yy * c.ksize + n];
-        let base = (ymin - offset) * stride;
-        for (i, px) in line.iter_mut().enumerate() {
-            let mut acc = HALF;
-            for (j, &ky) in k.iter().enumerate() {
-                acc = acc.wrapping_add((src[base + j * stride + i] as i32).wrapping_mul(ky));
+    out.par_chunks_mut(stride)
+        .enumerate()
+        .for_each(|(yy, line)| {
+            let (ymin, n) = c.bounds[yy];
+            let k = &c.kk[yy * c.ksize..yy * c.ksize + n];
+            let base = (ymin - offset) * stride;
+            for (i, px) in line.iter_mut().enumerate() {
+                let mut acc = HALF;
+                for (j, &ky) in k.iter().enumerate() {
+                    acc = acc.wrapping_add((src[base + j * stride + i] as i32).wrapping_mul(ky));
+                }
+                *px = clip8(acc);
             }
-            *px = clip8(acc);
-        }
-    });
+        });
     out
 }
 
@@ -561,7 +692,9 @@ mod tests {
     }
 
     fn picture(w: u32, h: u32) -> image::RgbImage {
-        image::RgbImage::from_fn(w, h, |x, y| image::Rgb([(x * 7) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8]))
+        image::RgbImage::from_fn(w, h, |x, y| {
+            image::Rgb([(x * 7) as u8, (y * 5) as u8, ((x ^ y) * 3) as u8])
+        })
     }
 
     /// A PNG made of its signature and an IHDR only: enough for the header check.
@@ -579,7 +712,11 @@ mod tests {
         for &b in data {
             crc ^= u32::from(b);
             for _ in 0..8 {
-                crc = if crc & 1 == 1 { (crc >> 1) ^ 0xEDB8_8320 } else { crc >> 1 };
+                crc = if crc & 1 == 1 {
+                    (crc >> 1) ^ 0xEDB8_8320
+                } else {
+                    crc >> 1
+                };
             }
         }
         !crc
@@ -589,18 +726,35 @@ mod tests {
     fn bad_inputs_are_named_errors() {
         assert!(reason(b"").contains("empty file"));
         assert!(reason(b"hello, this is text and no image").contains("not a PNG or JPEG"));
-        assert!(reason(b"GIF89a\x01\x00\x01\x00\x00\x00\x00;").contains("unsupported image format gif"));
-        assert!(reason(b"BM\x00\x00\x00\x00\x00\x00\x00\x00").contains("unsupported image format bmp"));
+        assert!(
+            reason(b"GIF89a\x01\x00\x01\x00\x00\x00\x00;").contains("unsupported image format gif")
+        );
+        assert!(
+            reason(b"BM\x00\x00\x00\x00\x00\x00\x00\x00").contains("unsupported image format bmp")
+        );
         let png = encode(&picture(64, 48), ImageFormat::Png);
         for cut in [10, 30, png.len() / 2, png.len() - 13] {
             let r = reason(&png[..cut]);
             assert!(r.contains("PNG"), "cut at {cut}: {r}");
         }
         let jpg = encode(&picture(64, 48), ImageFormat::Jpeg);
-        for cut in [4, 100] {
+        for cut in [
+            2,
+            4,
+            100,
+            jpg.len() / 2,
+            jpg.len() - 20,
+            jpg.len() - 2,
+            jpg.len() - 1,
+        ] {
             let r = reason(&jpg[..cut]);
             assert!(r.contains("JPEG"), "cut at {cut}: {r}");
         }
+        // Bytes after the end-of-image marker are fine, as in Pillow.
+        let mut trailing = jpg.clone();
+        trailing.extend_from_slice(b"trailing bytes");
+        assert!(from_bytes(&trailing, Path::new("t.jpg"), None).is_ok());
+        assert!(from_bytes(&jpg, Path::new("t.jpg"), None).is_ok());
     }
 
     #[test]
@@ -615,10 +769,17 @@ mod tests {
 
     #[test]
     fn tiny_images_are_accepted_and_elongated_ones_refused() {
-        let one = encode(&image::RgbImage::from_pixel(1, 1, image::Rgb([10, 20, 30])), ImageFormat::Png);
+        let one = encode(
+            &image::RgbImage::from_pixel(1, 1, image::Rgb([10, 20, 30])),
+            ImageFormat::Png,
+        );
         let p = from_bytes(&one, Path::new("one.png"), None).expect("1x1");
         assert_eq!((p.geometry.target_w, p.geometry.target_h), (512, 384));
-        assert!(p.rgb.outer_iter().all(|row| row.outer_iter().all(|px| px.to_vec() == [10, 20, 30])));
+        assert!(
+            p.rgb
+                .outer_iter()
+                .all(|row| row.outer_iter().all(|px| px.to_vec() == [10, 20, 30]))
+        );
         let r = reason(&encode(&picture(1100, 1), ImageFormat::Png));
         assert!(r.contains("too elongated"), "{r}");
         let err = from_bytes(&one, Path::new("one.png"), Some((511, 384))).unwrap_err();
@@ -634,7 +795,10 @@ mod tests {
             let want = (f32::from(rgb[[y, x, c]]) / 255.0 - MEAN[c]) / STD[c];
             assert_eq!(v.to_bits(), want.to_bits());
         }
-        assert_eq!(normalise(Array3::<u8>::zeros((1, 1, 3)).view())[[0, 0, 0]], -0.485 / 0.229);
+        assert_eq!(
+            normalise(Array3::<u8>::zeros((1, 1, 3)).view())[[0, 0, 0]],
+            -0.485 / 0.229
+        );
     }
 
     #[test]
