@@ -86,9 +86,21 @@ pub struct TensorEntry {
 /// The four graphs and the names of their tensors, as this runtime calls them.
 pub const GRAPHS: [(&str, &[&str], &[&str]); 4] = [
     ("encoder", &["images"], &["tokens"]),
-    ("decoder_step", &["tokens", "state"], &["state_out", "feat_final", "feat_global", "camera"]),
-    ("point_head", &["feat_global", "feat_final"], &["points", "conf"]),
-    ("camera_head", &["camera", "past_keys", "past_values"], &["poses", "present_keys", "present_values"]),
+    (
+        "decoder_step",
+        &["tokens", "state"],
+        &["state_out", "feat_final", "feat_global", "camera"],
+    ),
+    (
+        "point_head",
+        &["feat_global", "feat_final"],
+        &["points", "conf"],
+    ),
+    (
+        "camera_head",
+        &["camera", "past_keys", "past_values"],
+        &["poses", "present_keys", "present_values"],
+    ),
 ];
 
 impl Manifest {
@@ -96,22 +108,29 @@ impl Manifest {
     pub fn load(dir: &Path, verify_hashes: bool) -> Result<Manifest> {
         let path = dir.join("manifest.json");
         if !dir.is_dir() {
-            return Err(Error::ModelDir { dir: dir.into(), reason: "not a directory".into() });
+            return Err(Error::ModelDir {
+                dir: dir.into(),
+                reason: "not a directory".into(),
+            });
         }
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let value: serde_json::Value = serde_json::from_str(&text).map_err(|e| Error::Manifest {
-            path: path.clone(),
-            field: "(file)".into(),
-            expected: "JSON".into(),
-            found: e.to_string(),
-        })?;
+        let value: serde_json::Value =
+            serde_json::from_str(&text).map_err(|e| Error::Manifest {
+                path: path.clone(),
+                field: "(file)".into(),
+                expected: "JSON".into(),
+                found: e.to_string(),
+            })?;
         let bad = |field: &str, expected: String, found: String| Error::Manifest {
             path: path.clone(),
             field: field.into(),
             expected,
             found,
         };
-        let schema = value.get("schema").and_then(|v| v.as_str()).unwrap_or("(missing)");
+        let schema = value
+            .get("schema")
+            .and_then(|v| v.as_str())
+            .unwrap_or("(missing)");
         if schema != SCHEMA {
             return Err(bad("schema", format!("{SCHEMA:?}"), format!("{schema:?}")));
         }
@@ -124,7 +143,11 @@ impl Manifest {
             ));
         }
         let m: Manifest = serde_json::from_value(value).map_err(|e| {
-            bad("(structure)", "the schema version 1 layout".into(), e.to_string())
+            bad(
+                "(structure)",
+                "the schema version 1 layout".into(),
+                e.to_string(),
+            )
         })?;
         m.check(&path)?;
         if verify_hashes {
@@ -145,10 +168,17 @@ impl Manifest {
                 .graphs
                 .get(name)
                 .ok_or_else(|| bad(format!("graphs.{name}"), "an entry".into(), "none".into()))?;
-            for (kind, want, got) in [("inputs", inputs, &g.inputs), ("outputs", outputs, &g.outputs)] {
+            for (kind, want, got) in [
+                ("inputs", inputs, &g.inputs),
+                ("outputs", outputs, &g.outputs),
+            ] {
                 let names: Vec<&str> = got.iter().map(|t| t.name.as_str()).collect();
                 if names != *want {
-                    return Err(bad(format!("graphs.{name}.{kind}"), format!("{want:?}"), format!("{names:?}")));
+                    return Err(bad(
+                        format!("graphs.{name}.{kind}"),
+                        format!("{want:?}"),
+                        format!("{names:?}"),
+                    ));
                 }
                 for t in got {
                     if t.dtype != "float32" {
@@ -163,23 +193,58 @@ impl Manifest {
         }
         let d = &self.config;
         let w = self.window.size;
-        let cam_hd = if d.cam_heads > 0 { d.cam_dim / d.cam_heads } else { 0 };
+        if d.cam_heads == 0 || !d.cam_dim.is_multiple_of(d.cam_heads) {
+            return Err(bad(
+                "config.cam_heads".into(),
+                format!("a positive divisor of cam_dim = {}", d.cam_dim),
+                d.cam_heads.to_string(),
+            ));
+        }
+        let cam_hd = d.cam_dim / d.cam_heads;
         let layers = d.cam_iters * d.cam_depth;
         let n = |x: usize| serde_json::Value::from(x);
         let s = |x: &str| serde_json::Value::from(x);
         // The fixed dims each tensor must have, derived from `config` and `window`.
         let expect: [(&str, &str, Vec<serde_json::Value>); 11] = [
-            ("encoder", "tokens", vec![s("frames"), s("rows"), s("cols"), n(d.enc_dim)]),
-            ("decoder_step", "tokens", vec![n(w), s("rows"), s("cols"), n(d.enc_dim)]),
+            (
+                "encoder",
+                "tokens",
+                vec![s("frames"), s("rows"), s("cols"), n(d.enc_dim)],
+            ),
+            (
+                "decoder_step",
+                "tokens",
+                vec![n(w), s("rows"), s("cols"), n(d.enc_dim)],
+            ),
             ("decoder_step", "state", vec![n(d.state_size), n(d.dec_dim)]),
-            ("decoder_step", "state_out", vec![n(d.state_size), n(d.dec_dim)]),
+            (
+                "decoder_step",
+                "state_out",
+                vec![n(d.state_size), n(d.dec_dim)],
+            ),
             ("decoder_step", "camera", vec![n(w), n(d.cam_dim)]),
-            ("point_head", "feat_final", vec![s("frames"), s("rows"), s("cols"), n(d.dec_dim)]),
-            ("point_head", "points", vec![s("frames"), s("height"), s("width"), n(3)]),
+            (
+                "point_head",
+                "feat_final",
+                vec![s("frames"), s("rows"), s("cols"), n(d.dec_dim)],
+            ),
+            (
+                "point_head",
+                "points",
+                vec![s("frames"), s("height"), s("width"), n(3)],
+            ),
             ("camera_head", "camera", vec![n(w), n(d.cam_dim)]),
-            ("camera_head", "past_keys", vec![s("past"), n(layers), n(d.cam_heads), n(cam_hd)]),
+            (
+                "camera_head",
+                "past_keys",
+                vec![s("past"), n(layers), n(d.cam_heads), n(cam_hd)],
+            ),
             ("camera_head", "poses", vec![n(w), n(7)]),
-            ("camera_head", "present_values", vec![n(w), n(layers), n(d.cam_heads), n(cam_hd)]),
+            (
+                "camera_head",
+                "present_values",
+                vec![n(w), n(layers), n(d.cam_heads), n(cam_hd)],
+            ),
         ];
         for (graph, tensor, shape) in expect {
             let g = &self.graphs[graph];
@@ -194,17 +259,30 @@ impl Manifest {
             }
         }
         if d.cam_dim != 2 * d.dec_dim {
-            return Err(bad("config.cam_dim".into(), format!("2 * dec_dim = {}", 2 * d.dec_dim), d.cam_dim.to_string()));
+            return Err(bad(
+                "config.cam_dim".into(),
+                format!("2 * dec_dim = {}", 2 * d.dec_dim),
+                d.cam_dim.to_string(),
+            ));
         }
-        if self.initial_state.shape != [d.state_size, d.dec_dim] || self.initial_state.dtype != "float32" {
+        if self.initial_state.shape != [d.state_size, d.dec_dim]
+            || self.initial_state.dtype != "float32"
+        {
             return Err(bad(
                 "initial_state".into(),
                 format!("float32 [{}, {}]", d.state_size, d.dec_dim),
-                format!("{} {:?}", self.initial_state.dtype, self.initial_state.shape),
+                format!(
+                    "{} {:?}",
+                    self.initial_state.dtype, self.initial_state.shape
+                ),
             ));
         }
         if w == 0 || self.window.stride == 0 || self.window.stride > w {
-            return Err(bad("window".into(), "0 < stride <= size".into(), format!("{:?}", self.window)));
+            return Err(bad(
+                "window".into(),
+                "0 < stride <= size".into(),
+                format!("{:?}", self.window),
+            ));
         }
         if self.preprocess.patch_size != d.patch_size || d.patch_size == 0 {
             return Err(bad(
@@ -217,8 +295,16 @@ impl Manifest {
     }
 
     fn check_files(&self, dir: &Path, path: &Path) -> Result<()> {
-        let files = std::iter::once(("initial_state".to_string(), &self.initial_state.file, &self.initial_state.sha256))
-            .chain(self.graphs.iter().map(|(n, g)| (format!("graphs.{n}"), &g.file, &g.sha256)));
+        let files = std::iter::once((
+            "initial_state".to_string(),
+            &self.initial_state.file,
+            &self.initial_state.sha256,
+        ))
+        .chain(
+            self.graphs
+                .iter()
+                .map(|(n, g)| (format!("graphs.{n}"), &g.file, &g.sha256)),
+        );
         for (field, file, sha) in files {
             let p = self.file(dir, file);
             let got = sha256_file(&p)?;

@@ -39,7 +39,11 @@ pub enum Optimization {
 
 impl Default for SessionOptions {
     fn default() -> Self {
-        SessionOptions { intra_threads: 2, inter_threads: 1, optimization: Optimization::All }
+        SessionOptions {
+            intra_threads: 2,
+            inter_threads: 1,
+            optimization: Optimization::All,
+        }
     }
 }
 
@@ -53,19 +57,24 @@ fn candidates(explicit: Option<&Path>) -> Vec<(PathBuf, &'static str)> {
         out.push((PathBuf::from(p), "ORT_DYLIB_PATH"));
         return out;
     }
-    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
-        if let Ok(entries) = std::fs::read_dir(&dir) {
-            let mut libs: Vec<PathBuf> = entries
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|p| {
-                    p.file_name()
-                        .and_then(|n| n.to_str())
-                        .is_some_and(|n| n.starts_with("libonnxruntime.so"))
-                })
-                .collect();
-            libs.sort();
-            out.extend(libs.into_iter().rev().map(|p| (p, "next to the executable")));
-        }
+    let exe_dir = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf));
+    if let Some(entries) = exe_dir.and_then(|dir| std::fs::read_dir(dir).ok()) {
+        let mut libs: Vec<PathBuf> = entries
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("libonnxruntime.so"))
+            })
+            .collect();
+        libs.sort();
+        out.extend(
+            libs.into_iter()
+                .rev()
+                .map(|p| (p, "next to the executable")),
+        );
     }
     out
 }
@@ -99,8 +108,13 @@ pub fn environment(explicit: Option<&Path>) -> Result<&'static Environment> {
 /// The loaded library's version, from its file name (`libonnxruntime.so.1.31.1` → "1.31.1"),
 /// and its build id; the C API's own version string is not exposed by the `ort` crate.
 pub fn version() -> String {
-    let Some(path) = LOADED.get() else { return "not loaded".into() };
-    let name = path.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+    let Some(path) = LOADED.get() else {
+        return "not loaded".into();
+    };
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
     let version = name.strip_prefix("libonnxruntime.so.").unwrap_or("unknown");
     let commit = ort::info()
         .split(',')

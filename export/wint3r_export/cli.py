@@ -82,7 +82,7 @@ def cmd_verify(args) -> int:
     bad = [r for r in rows if not r.ok]
     if precision != "fp32":
         # Quantized graphs are not expected to match fp32; the table above is their deviation.
-        print(f"deviation of {precision} from the fp32 PyTorch model reported above ({len(bad)} slot changes)")
+        print(f"{precision}: deviation from the fp32 PyTorch model above ({len(bad)} rows over tolerance)")
         return 0
     print(f"{len(rows) - len(bad)} passed, {len(bad)} failed ({precision}, tolerance {tol:.0e} relative)")
     return 1 if bad else 0
