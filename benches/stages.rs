@@ -25,7 +25,10 @@ fn models() -> Vec<(String, PathBuf)> {
     let mut out = vec![("tiny".to_string(), root.join("onnx/tiny"))];
     if let Some(dir) = std::env::var_os("WINT3R_BENCH_MODELS") {
         for d in std::env::split_paths(&dir) {
-            let name = d.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
+            let name = d
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
             out.push((name, d));
         }
     }
@@ -33,13 +36,22 @@ fn models() -> Vec<(String, PathBuf)> {
 }
 
 fn open(dir: &std::path::Path) -> Model {
-    let threads = std::env::var("WINT3R_BENCH_THREADS").ok().and_then(|t| t.parse().ok()).unwrap_or(2);
+    let threads = std::env::var("WINT3R_BENCH_THREADS")
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(2);
     let lib = std::env::var_os("ORT_DYLIB_PATH")
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(env!("CARGO_MANIFEST_DIR")).join(".cache/onnxruntime/libonnxruntime.so.1.31.1"));
+        .unwrap_or_else(|| {
+            PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+                .join(".cache/onnxruntime/libonnxruntime.so.1.31.1")
+        });
     let opts = ModelOptions {
         ort_lib: Some(lib),
-        session: SessionOptions { intra_threads: threads, ..Default::default() },
+        session: SessionOptions {
+            intra_threads: threads,
+            ..Default::default()
+        },
         skip_hash_check: true,
     };
     Model::open(dir, &opts).unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
@@ -47,10 +59,14 @@ fn open(dir: &std::path::Path) -> Model {
 
 /// Deterministic pseudo-random values in [-1, 1).
 fn noise(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
     (0..n)
         .map(|_| {
-            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
         })
         .collect()
@@ -62,24 +78,49 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) {
     let spec = model.spec();
     let (rows, cols) = (H / m.patch_size, W / m.patch_size);
     let frame = Array4::from_shape_vec((1, 3, H, W), noise(3 * H * W, 1)).unwrap();
-    let tokens = Array4::from_shape_vec((4, rows, cols, m.enc_dim), noise(4 * rows * cols * m.enc_dim, 2)).unwrap();
+    let tokens = Array4::from_shape_vec(
+        (4, rows, cols, m.enc_dim),
+        noise(4 * rows * cols * m.enc_dim, 2),
+    )
+    .unwrap();
     let state = spec.initial_state.clone();
     let dec = g.decode(tokens.view(), state.view()).expect("decoder");
     let mut group = c.benchmark_group(name);
-    group.sample_size(10).warm_up_time(Duration::from_secs(1)).measurement_time(Duration::from_secs(if name == "tiny" { 3 } else { 30 }));
-    group.bench_function("encoder_frame", |b| b.iter(|| g.encode(frame.view()).unwrap()));
-    group.bench_function("decoder_window", |b| b.iter(|| g.decode(tokens.view(), state.view()).unwrap()));
-    group.bench_function("point_head_window", |b| b.iter(|| g.point_head(dec.feat_global.view(), dec.feat_final.view()).unwrap()));
+    group
+        .sample_size(10)
+        .warm_up_time(Duration::from_secs(1))
+        .measurement_time(Duration::from_secs(if name == "tiny" { 3 } else { 30 }));
+    group.bench_function("encoder_frame", |b| {
+        b.iter(|| g.encode(frame.view()).unwrap())
+    });
+    group.bench_function("decoder_window", |b| {
+        b.iter(|| g.decode(tokens.view(), state.view()).unwrap())
+    });
+    group.bench_function("point_head_window", |b| {
+        b.iter(|| {
+            g.point_head(dec.feat_global.view(), dec.feat_final.view())
+                .unwrap()
+        })
+    });
     let entry = (spec.cache_layers, spec.cache_heads, spec.cache_head_dim);
     for pool in [8usize, 512, 4096] {
-        let k = Array4::from_shape_vec((pool, entry.0, entry.1, entry.2), noise(pool * entry.0 * entry.1 * entry.2, 3)).unwrap();
+        let k = Array4::from_shape_vec(
+            (pool, entry.0, entry.1, entry.2),
+            noise(pool * entry.0 * entry.1 * entry.2, 3),
+        )
+        .unwrap();
         group.bench_with_input(BenchmarkId::new("camera_head_pool", pool), &pool, |b, _| {
-            b.iter(|| g.camera_head(dec.camera.view(), k.view(), k.view()).unwrap())
+            b.iter(|| {
+                g.camera_head(dec.camera.view(), k.view(), k.view())
+                    .unwrap()
+            })
         });
     }
     // Steady state: a stream already past its first window; each iteration pushes the two new
     // frames of one window (throughput is reported per frame).
-    let frames: Vec<Array3<f32>> = (0..8).map(|i| Array3::from_shape_vec((3, H, W), noise(3 * H * W, 10 + i)).unwrap()).collect();
+    let frames: Vec<Array3<f32>> = (0..8)
+        .map(|i| Array3::from_shape_vec((3, H, W), noise(3 * H * W, 10 + i)).unwrap())
+        .collect();
     let mut stream = model.stream().unwrap();
     for f in &frames[..4] {
         stream.push(f.view()).unwrap();
@@ -105,7 +146,12 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) {
     let wall = t.elapsed();
     let inside = model.run_times().total() - before;
     let share = 1.0 - inside.as_secs_f64() / wall.as_secs_f64();
-    println!("{name}/orchestration_share: {:.3}% of wall time outside Session::run ({} frames, {:.3} s)", 100.0 * share, frames.len(), wall.as_secs_f64());
+    println!(
+        "{name}/orchestration_share: {:.3}% of wall time outside Session::run ({} frames, {:.3} s)",
+        100.0 * share,
+        frames.len(),
+        wall.as_secs_f64()
+    );
 }
 
 fn benches(c: &mut Criterion) {

@@ -26,7 +26,12 @@ pub enum Error {
     ModelDir { dir: PathBuf, reason: String },
 
     #[error("manifest {path}: field `{field}`: expected {expected}, found {found}")]
-    Manifest { path: PathBuf, field: String, expected: String, found: String },
+    Manifest {
+        path: PathBuf,
+        field: String,
+        expected: String,
+        found: String,
+    },
 
     #[error("graph `{graph}`: {reason}")]
     Graph { graph: String, reason: String },
@@ -40,6 +45,9 @@ pub enum Error {
 
 impl Error {
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Error {
-        Error::Io { path: path.into(), source }
+        Error::Io {
+            path: path.into(),
+            source,
+        }
     }
 }

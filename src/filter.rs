@@ -13,7 +13,11 @@ pub struct FilterOptions {
 
 impl Default for FilterOptions {
     fn default() -> Self {
-        FilterOptions { max_depth: Some(500.0), edge_rtol: Some(0.05), min_conf: None }
+        FilterOptions {
+            max_depth: Some(500.0),
+            edge_rtol: Some(0.05),
+            min_conf: None,
+        }
     }
 }
 
@@ -37,11 +41,17 @@ pub fn depth_edge(depth: ArrayView2<f32>, rtol: f32) -> Array2<bool> {
 }
 
 /// Pixels to keep, from the camera-frame points (H, W, 3) and confidence (H, W).
-pub fn keep_mask(points_local: ArrayView3<f32>, conf: ArrayView2<f32>, opts: &FilterOptions) -> Array2<bool> {
+pub fn keep_mask(
+    points_local: ArrayView3<f32>,
+    conf: ArrayView2<f32>,
+    opts: &FilterOptions,
+) -> Array2<bool> {
     let depth = points_local.index_axis(ndarray::Axis(2), 2);
     let mut keep = Array2::from_shape_fn(depth.dim(), |(y, x)| {
         let d = depth[[y, x]];
-        let finite = points_local[[y, x, 0]].is_finite() && points_local[[y, x, 1]].is_finite() && d.is_finite();
+        let finite = points_local[[y, x, 0]].is_finite()
+            && points_local[[y, x, 1]].is_finite()
+            && d.is_finite();
         finite
             && opts.max_depth.is_none_or(|m| d < m)
             && opts.min_conf.is_none_or(|c| conf[[y, x]] >= c)
@@ -62,7 +72,10 @@ mod tests {
     fn edges_around_a_step() {
         let d = array![[1.0f32, 1.0, 1.0, 2.0], [1.0, 1.0, 1.0, 2.0]];
         let e = depth_edge(d.view(), 0.05);
-        assert_eq!(e, array![[false, false, true, true], [false, false, true, true]]);
+        assert_eq!(
+            e,
+            array![[false, false, true, true], [false, false, true, true]]
+        );
     }
 
     #[test]
@@ -71,7 +84,14 @@ mod tests {
         p[[0, 0, 2]] = 600.0;
         p[[1, 1, 0]] = f32::NAN;
         let conf = array![[5.0f32, 5.0], [1.0, 5.0]];
-        let opts = FilterOptions { edge_rtol: None, min_conf: Some(2.0), ..Default::default() };
-        assert_eq!(keep_mask(p.view(), conf.view(), &opts), array![[false, true], [false, false]]);
+        let opts = FilterOptions {
+            edge_rtol: None,
+            min_conf: Some(2.0),
+            ..Default::default()
+        };
+        assert_eq!(
+            keep_mask(p.view(), conf.view(), &opts),
+            array![[false, true], [false, false]]
+        );
     }
 }

@@ -19,11 +19,17 @@ pub struct Pose {
 }
 
 impl Pose {
-    pub const IDENTITY: Pose = Pose { t: [0.0; 3], q: [0.0, 0.0, 0.0, 1.0] };
+    pub const IDENTITY: Pose = Pose {
+        t: [0.0; 3],
+        q: [0.0, 0.0, 0.0, 1.0],
+    };
 
     /// From the model's 7-vector `[tx, ty, tz, qx, qy, qz, qw]`.
     pub fn from_slice(v: &[f32]) -> Pose {
-        Pose { t: [v[0], v[1], v[2]], q: [v[3], v[4], v[5], v[6]] }
+        Pose {
+            t: [v[0], v[1], v[2]],
+            q: [v[3], v[4], v[5], v[6]],
+        }
     }
 }
 

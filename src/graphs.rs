@@ -52,8 +52,13 @@ pub trait Graphs: Send + Sync {
     /// (F, 3, H, W) normalised images -> (F, rows, cols, enc_dim) tokens.
     fn encode(&self, images: ArrayView4<'_, f32>) -> Result<Array4<f32>>;
     /// One window's encoder tokens and the carried state.
-    fn decode(&self, tokens: ArrayView4<'_, f32>, state: ArrayView2<'_, f32>) -> Result<DecoderOut>;
-    fn point_head(&self, feat_global: ArrayView4<'_, f32>, feat_final: ArrayView4<'_, f32>) -> Result<PointsOut>;
+    fn decode(&self, tokens: ArrayView4<'_, f32>, state: ArrayView2<'_, f32>)
+    -> Result<DecoderOut>;
+    fn point_head(
+        &self,
+        feat_global: ArrayView4<'_, f32>,
+        feat_final: ArrayView4<'_, f32>,
+    ) -> Result<PointsOut>;
     /// This window's camera tokens against the cached keys/values of all earlier windows
     /// ((past, layers, heads, head_dim), slot-major).
     fn camera_head(
@@ -86,18 +91,29 @@ pub struct OrtGraphs {
 }
 
 fn graph_err(graph: &str, reason: impl std::fmt::Display) -> Error {
-    Error::Graph { graph: graph.into(), reason: reason.to_string() }
+    Error::Graph {
+        graph: graph.into(),
+        reason: reason.to_string(),
+    }
 }
 
 impl OrtGraphs {
     /// Opens the graphs named in `manifest` and checks each session's I/O names and dtypes.
-    pub fn open(dir: &Path, manifest: &Manifest, env: &ort::environment::Environment, opts: &SessionOptions) -> Result<OrtGraphs> {
+    pub fn open(
+        dir: &Path,
+        manifest: &Manifest,
+        env: &ort::environment::Environment,
+        opts: &SessionOptions,
+    ) -> Result<OrtGraphs> {
         let mut sessions = Vec::with_capacity(4);
         for (name, inputs, outputs) in GRAPHS {
             let entry = &manifest.graphs[name];
             let file = manifest.file(dir, &entry.file);
             if !file.is_file() {
-                return Err(Error::ModelDir { dir: dir.into(), reason: format!("graph `{name}`: {} is missing", file.display()) });
+                return Err(Error::ModelDir {
+                    dir: dir.into(),
+                    reason: format!("graph `{name}`: {} is missing", file.display()),
+                });
             }
             let session = runtime::open_session(env, &file, opts)?;
             let got_in: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
@@ -105,19 +121,33 @@ impl OrtGraphs {
             if got_in != inputs || got_out != outputs {
                 return Err(graph_err(
                     name,
-                    format!("{} has inputs {got_in:?} and outputs {got_out:?}; the contract says {inputs:?} and {outputs:?}", file.display()),
+                    format!(
+                        "{} has inputs {got_in:?} and outputs {got_out:?}; the contract says {inputs:?} and {outputs:?}",
+                        file.display()
+                    ),
                 ));
             }
             for o in session.inputs().iter().chain(session.outputs()) {
                 let dtype = format!("{:?}", o.dtype());
                 if !dtype.contains("Float32") {
-                    return Err(graph_err(name, format!("tensor `{}` has type {dtype}; the contract says float32", o.name())));
+                    return Err(graph_err(
+                        name,
+                        format!(
+                            "tensor `{}` has type {dtype}; the contract says float32",
+                            o.name()
+                        ),
+                    ));
                 }
             }
             sessions.push(Mutex::new(session));
         }
-        let sessions: [Mutex<Session>; 4] = sessions.try_into().map_err(|_| graph_err("(all)", "four graphs expected"))?;
-        Ok(OrtGraphs { sessions, times: Mutex::new(RunTimes::default()) })
+        let sessions: [Mutex<Session>; 4] = sessions
+            .try_into()
+            .map_err(|_| graph_err("(all)", "four graphs expected"))?;
+        Ok(OrtGraphs {
+            sessions,
+            times: Mutex::new(RunTimes::default()),
+        })
     }
 
     /// Time spent inside ONNX Runtime so far.
@@ -125,18 +155,38 @@ impl OrtGraphs {
         self.times.lock().map(|t| *t).unwrap_or_default()
     }
 
-    fn run(&self, index: usize, inputs: Vec<(&'static str, TensorRef<'_, f32>)>) -> Result<Vec<ArrayD<f32>>> {
+    fn run(
+        &self,
+        index: usize,
+        inputs: Vec<(&'static str, TensorRef<'_, f32>)>,
+    ) -> Result<Vec<ArrayD<f32>>> {
         let (name, _, outputs) = GRAPHS[index];
-        let mut session = self.sessions[index].lock().map_err(|_| graph_err(name, "a previous call panicked"))?;
+        let mut session = self.sessions[index]
+            .lock()
+            .map_err(|_| graph_err(name, "a previous call panicked"))?;
         let start = Instant::now();
         let mut out = session
-            .run(inputs.into_iter().map(|(k, v)| (std::borrow::Cow::Borrowed(k), ort::session::SessionInputValue::from(v))).collect::<Vec<_>>())
+            .run(
+                inputs
+                    .into_iter()
+                    .map(|(k, v)| {
+                        (
+                            std::borrow::Cow::Borrowed(k),
+                            ort::session::SessionInputValue::from(v),
+                        )
+                    })
+                    .collect::<Vec<_>>(),
+            )
             .map_err(|e| graph_err(name, format!("run failed: {e}")))?;
         let elapsed = start.elapsed();
         let mut arrays = Vec::with_capacity(outputs.len());
         for o in outputs {
-            let value = out.remove(*o).ok_or_else(|| graph_err(name, format!("output `{o}` missing")))?;
-            let view = value.try_extract_array::<f32>().map_err(|e| graph_err(name, format!("output `{o}`: {e}")))?;
+            let value = out
+                .remove(*o)
+                .ok_or_else(|| graph_err(name, format!("output `{o}` missing")))?;
+            let view = value
+                .try_extract_array::<f32>()
+                .map_err(|e| graph_err(name, format!("output `{o}`: {e}")))?;
             arrays.push(view.to_owned());
         }
         drop(out);
@@ -152,29 +202,46 @@ impl OrtGraphs {
     }
 }
 
-fn view<'a, D: Dimension + 'static>(graph: &str, name: &str, a: ndarray::ArrayView<'a, f32, D>) -> Result<TensorRef<'a, f32>> {
+fn view<'a, D: Dimension + 'static>(
+    graph: &str,
+    name: &str,
+    a: ndarray::ArrayView<'a, f32, D>,
+) -> Result<TensorRef<'a, f32>> {
     TensorRef::from_array_view(a).map_err(|e| graph_err(graph, format!("input `{name}`: {e}")))
 }
 
 fn dim<D: Dimension>(graph: &str, name: &str, a: ArrayD<f32>) -> Result<ndarray::Array<f32, D>> {
     let shape = a.shape().to_vec();
-    a.into_dimensionality::<D>().map_err(|_| graph_err(graph, format!("output `{name}` has shape {shape:?}")))
+    a.into_dimensionality::<D>()
+        .map_err(|_| graph_err(graph, format!("output `{name}` has shape {shape:?}")))
 }
 
 impl Graphs for OrtGraphs {
     fn encode(&self, images: ArrayView4<'_, f32>) -> Result<Array4<f32>> {
         let images = images.as_standard_layout();
-        let mut out = self.run(0, vec![("images", view("encoder", "images", images.view())?)])?;
+        let mut out = self.run(
+            0,
+            vec![("images", view("encoder", "images", images.view())?)],
+        )?;
         dim::<Ix4>("encoder", "tokens", out.remove(0))
     }
 
-    fn decode(&self, tokens: ArrayView4<'_, f32>, state: ArrayView2<'_, f32>) -> Result<DecoderOut> {
+    fn decode(
+        &self,
+        tokens: ArrayView4<'_, f32>,
+        state: ArrayView2<'_, f32>,
+    ) -> Result<DecoderOut> {
         let (tokens, state) = (tokens.as_standard_layout(), state.as_standard_layout());
         let out = self.run(
             1,
-            vec![("tokens", view("decoder_step", "tokens", tokens.view())?), ("state", view("decoder_step", "state", state.view())?)],
+            vec![
+                ("tokens", view("decoder_step", "tokens", tokens.view())?),
+                ("state", view("decoder_step", "state", state.view())?),
+            ],
         )?;
-        let [s, ff, fg, c]: [ArrayD<f32>; 4] = out.try_into().map_err(|_| graph_err("decoder_step", "four outputs expected"))?;
+        let [s, ff, fg, c]: [ArrayD<f32>; 4] = out
+            .try_into()
+            .map_err(|_| graph_err("decoder_step", "four outputs expected"))?;
         Ok(DecoderOut {
             state: dim::<Ix2>("decoder_step", "state_out", s)?,
             feat_final: dim::<Ix4>("decoder_step", "feat_final", ff)?,
@@ -183,14 +250,29 @@ impl Graphs for OrtGraphs {
         })
     }
 
-    fn point_head(&self, feat_global: ArrayView4<'_, f32>, feat_final: ArrayView4<'_, f32>) -> Result<PointsOut> {
-        let (fg, ff) = (feat_global.as_standard_layout(), feat_final.as_standard_layout());
+    fn point_head(
+        &self,
+        feat_global: ArrayView4<'_, f32>,
+        feat_final: ArrayView4<'_, f32>,
+    ) -> Result<PointsOut> {
+        let (fg, ff) = (
+            feat_global.as_standard_layout(),
+            feat_final.as_standard_layout(),
+        );
         let out = self.run(
             2,
-            vec![("feat_global", view("point_head", "feat_global", fg.view())?), ("feat_final", view("point_head", "feat_final", ff.view())?)],
+            vec![
+                ("feat_global", view("point_head", "feat_global", fg.view())?),
+                ("feat_final", view("point_head", "feat_final", ff.view())?),
+            ],
         )?;
-        let [p, c]: [ArrayD<f32>; 2] = out.try_into().map_err(|_| graph_err("point_head", "two outputs expected"))?;
-        Ok(PointsOut { points: dim::<Ix4>("point_head", "points", p)?, conf: dim::<Ix3>("point_head", "conf", c)? })
+        let [p, c]: [ArrayD<f32>; 2] = out
+            .try_into()
+            .map_err(|_| graph_err("point_head", "two outputs expected"))?;
+        Ok(PointsOut {
+            points: dim::<Ix4>("point_head", "points", p)?,
+            conf: dim::<Ix3>("point_head", "conf", c)?,
+        })
     }
 
     fn camera_head(
@@ -200,7 +282,10 @@ impl Graphs for OrtGraphs {
         past_values: ArrayView4<'_, f32>,
     ) -> Result<CameraOut> {
         let camera = camera.as_standard_layout();
-        let (k, v) = (past_keys.as_standard_layout(), past_values.as_standard_layout());
+        let (k, v) = (
+            past_keys.as_standard_layout(),
+            past_values.as_standard_layout(),
+        );
         let out = self.run(
             3,
             vec![
@@ -209,7 +294,9 @@ impl Graphs for OrtGraphs {
                 ("past_values", view("camera_head", "past_values", v.view())?),
             ],
         )?;
-        let [p, k, v]: [ArrayD<f32>; 3] = out.try_into().map_err(|_| graph_err("camera_head", "three outputs expected"))?;
+        let [p, k, v]: [ArrayD<f32>; 3] = out
+            .try_into()
+            .map_err(|_| graph_err("camera_head", "three outputs expected"))?;
         Ok(CameraOut {
             poses: dim::<Ix2>("camera_head", "poses", p)?,
             keys: dim::<Ix4>("camera_head", "present_keys", k)?,

@@ -32,9 +32,14 @@ impl Model {
         let state_path = manifest.file(dir, &manifest.initial_state.file);
         let state = npy::read_f32(&state_path)?;
         let want = [manifest.config.state_size, manifest.config.dec_dim];
-        let initial_state = state.into_dimensionality::<ndarray::Ix2>().ok().filter(|s| s.shape() == want).ok_or_else(|| {
-            Error::ModelDir { dir: dir.into(), reason: format!("{} is not a float32 {want:?} array", state_path.display()) }
-        })?;
+        let initial_state = state
+            .into_dimensionality::<ndarray::Ix2>()
+            .ok()
+            .filter(|s| s.shape() == want)
+            .ok_or_else(|| Error::ModelDir {
+                dir: dir.into(),
+                reason: format!("{} is not a float32 {want:?} array", state_path.display()),
+            })?;
         let graphs = OrtGraphs::open(dir, &manifest, env, &options.session)?;
         let d = &manifest.config;
         let spec = StreamSpec {
@@ -46,7 +51,12 @@ impl Model {
             cache_head_dim: d.cam_dim / d.cam_heads,
             initial_state,
         };
-        Ok(Model { dir: dir.into(), manifest, graphs, spec })
+        Ok(Model {
+            dir: dir.into(),
+            manifest,
+            graphs,
+            spec,
+        })
     }
 
     pub fn dir(&self) -> &Path {

@@ -118,7 +118,9 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         if c != 3 || h == 0 || w == 0 || h % p != 0 || w % p != 0 {
             return Err(Error::Frame {
                 index,
-                reason: format!("image tensor is {c}x{h}x{w}; expected 3xHxW with H, W multiples of {p}"),
+                reason: format!(
+                    "image tensor is {c}x{h}x{w}; expected 3xHxW with H, W multiples of {p}"
+                ),
             });
         }
         match self.shape {
@@ -126,7 +128,9 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             Some((h0, w0)) if (h0, w0) != (h, w) => {
                 return Err(Error::Frame {
                     index,
-                    reason: format!("image is {w}x{h}; this sequence is {w0}x{h0} (set by frame 0)"),
+                    reason: format!(
+                        "image is {w}x{h}; this sequence is {w0}x{h0} (set by frame 0)"
+                    ),
                 });
             }
             Some(_) => {}
@@ -167,14 +171,25 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         };
 
         // Encode the frames this window sees for the first time, in one batch.
-        let mut fresh: Vec<usize> = window.frames.iter().copied().filter(|f| !self.tokens.contains_key(f)).collect();
+        let mut fresh: Vec<usize> = window
+            .frames
+            .iter()
+            .copied()
+            .filter(|f| !self.tokens.contains_key(f))
+            .collect();
         fresh.dedup();
         if !fresh.is_empty() {
             let views: Vec<ArrayView3<f32>> = fresh
                 .iter()
-                .map(|f| self.images.get(f).map(|a| a.view()).ok_or_else(|| missing(*f, "image")))
+                .map(|f| {
+                    self.images
+                        .get(f)
+                        .map(|a| a.view())
+                        .ok_or_else(|| missing(*f, "image"))
+                })
                 .collect::<Result<_>>()?;
-            let batch = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
+            let batch =
+                ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
             let mut encoded = None;
             timed(&mut || {
                 encoded = Some(self.graphs.encode(batch.view())?);
@@ -182,10 +197,14 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             })?;
             let encoded = encoded.ok_or_else(|| missing(fresh[0], "tokens"))?;
             if encoded.shape()[0] != fresh.len() {
-                return Err(Error::Graph { graph: "encoder".into(), reason: format!("{} frames in, {} out", fresh.len(), encoded.shape()[0]) });
+                return Err(Error::Graph {
+                    graph: "encoder".into(),
+                    reason: format!("{} frames in, {} out", fresh.len(), encoded.shape()[0]),
+                });
             }
             for (i, f) in fresh.iter().enumerate() {
-                self.tokens.insert(*f, encoded.index_axis(Axis(0), i).to_owned());
+                self.tokens
+                    .insert(*f, encoded.index_axis(Axis(0), i).to_owned());
                 self.images.remove(f);
             }
             self.stats.frames_encoded += fresh.len();
@@ -194,17 +213,32 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         let views: Vec<ArrayView3<f32>> = window
             .frames
             .iter()
-            .map(|f| self.tokens.get(f).map(|a| a.view()).ok_or_else(|| missing(*f, "tokens")))
+            .map(|f| {
+                self.tokens
+                    .get(f)
+                    .map(|a| a.view())
+                    .ok_or_else(|| missing(*f, "tokens"))
+            })
             .collect::<Result<_>>()?;
         let tokens = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
 
         let (mut dec, mut pts, mut cam) = (None, None, None);
         timed(&mut || {
             let d = self.graphs.decode(tokens.view(), self.state.view())?;
-            pts = Some(self.graphs.point_head(d.feat_global.view(), d.feat_final.view())?);
-            let shape = (self.cache_slots, self.spec.cache_layers, self.spec.cache_heads, self.spec.cache_head_dim);
-            let keys = ArrayView4::from_shape(shape, &self.cache_keys).map_err(|e| Error::Invalid(e.to_string()))?;
-            let values = ArrayView4::from_shape(shape, &self.cache_values).map_err(|e| Error::Invalid(e.to_string()))?;
+            pts = Some(
+                self.graphs
+                    .point_head(d.feat_global.view(), d.feat_final.view())?,
+            );
+            let shape = (
+                self.cache_slots,
+                self.spec.cache_layers,
+                self.spec.cache_heads,
+                self.spec.cache_head_dim,
+            );
+            let keys = ArrayView4::from_shape(shape, &self.cache_keys)
+                .map_err(|e| Error::Invalid(e.to_string()))?;
+            let values = ArrayView4::from_shape(shape, &self.cache_values)
+                .map_err(|e| Error::Invalid(e.to_string()))?;
             cam = Some(self.graphs.camera_head(d.camera.view(), keys, values)?);
             dec = Some(d);
             Ok(())
@@ -215,16 +249,23 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         };
         let w = self.spec.window;
         let entry = self.spec.cache_layers * self.spec.cache_heads * self.spec.cache_head_dim;
-        if cam.keys.len() != w * entry || cam.values.len() != w * entry || cam.poses.dim() != (w, 7) {
+        if cam.keys.len() != w * entry || cam.values.len() != w * entry || cam.poses.dim() != (w, 7)
+        {
             return Err(Error::Graph {
                 graph: "camera_head".into(),
-                reason: format!("outputs {:?} {:?} {:?} do not fit the manifest", cam.poses.dim(), cam.keys.dim(), cam.values.dim()),
+                reason: format!(
+                    "outputs {:?} {:?} {:?} do not fit the manifest",
+                    cam.poses.dim(),
+                    cam.keys.dim(),
+                    cam.values.dim()
+                ),
             });
         }
         // The state is replaced once per window; the cache grows by this window's slots.
         self.state = dec.state;
         self.cache_keys.extend(cam.keys.as_standard_layout().iter());
-        self.cache_values.extend(cam.values.as_standard_layout().iter());
+        self.cache_values
+            .extend(cam.values.as_standard_layout().iter());
         self.cache_slots += w;
 
         let merge_start = Instant::now();
@@ -233,7 +274,10 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             let pose = Pose::from_slice(cam.poses.row(j).as_slice().unwrap_or(&[0.0; 7]));
             let points = pts.points.index_axis(Axis(0), j).to_owned();
             let conf = pts.conf.index_axis(Axis(0), j).to_owned();
-            self.pending.get_mut(&frame).ok_or_else(|| missing(frame, "pending slot list"))?.add(slot, points, conf, pose)?;
+            self.pending
+                .get_mut(&frame)
+                .ok_or_else(|| missing(frame, "pending slot list"))?
+                .add(slot, points, conf, pose)?;
         }
         if window.index == 0 {
             // Frame 0 appears only in window 0: its raw pose is the anchor of every pose.
@@ -254,10 +298,15 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
 
     fn emit_upto(&mut self, upto: usize) -> Result<Vec<FrameResult>> {
         let mut out = Vec::new();
-        let Some(anchor) = self.anchor else { return Ok(out) };
+        let Some(anchor) = self.anchor else {
+            return Ok(out);
+        };
         while self.next_emit < upto.min(self.stats.frames_pushed) {
             let f = self.next_emit;
-            let pending = self.pending.remove(&f).ok_or_else(|| missing(f, "pending slot list"))?;
+            let pending = self
+                .pending
+                .remove(&f)
+                .ok_or_else(|| missing(f, "pending slot list"))?;
             out.push(pending.finish(f, &anchor)?);
             self.next_emit += 1;
             self.stats.frames_emitted += 1;
@@ -267,7 +316,10 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
 }
 
 fn missing(frame: usize, what: &str) -> Error {
-    Error::Frame { index: frame, reason: format!("internal: {what} missing") }
+    Error::Frame {
+        index: frame,
+        reason: format!("internal: {what} missing"),
+    }
 }
 
 /// A view of the carried state (for tests and diagnostics).
@@ -285,4 +337,3 @@ impl<G: Graphs + ?Sized> Stream<'_, G> {
         self.pending.len()
     }
 }
-

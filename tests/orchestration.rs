@@ -34,7 +34,9 @@ fn fake_conf(f: usize, t: usize) -> f32 {
 
 impl Graphs for Fake {
     fn encode(&self, images: ArrayView4<'_, f32>) -> wint3r::Result<Array4<f32>> {
-        let ids: Vec<usize> = (0..images.shape()[0]).map(|i| images[[i, 0, 0, 0]] as usize).collect();
+        let ids: Vec<usize> = (0..images.shape()[0])
+            .map(|i| images[[i, 0, 0, 0]] as usize)
+            .collect();
         let mut out = Array4::zeros((ids.len(), ROWS, COLS, 1));
         for (i, id) in ids.iter().enumerate() {
             out.slice_mut(ndarray::s![i, .., .., ..]).fill(*id as f32);
@@ -43,7 +45,11 @@ impl Graphs for Fake {
         Ok(out)
     }
 
-    fn decode(&self, tokens: ArrayView4<'_, f32>, state: ArrayView2<'_, f32>) -> wint3r::Result<DecoderOut> {
+    fn decode(
+        &self,
+        tokens: ArrayView4<'_, f32>,
+        state: ArrayView2<'_, f32>,
+    ) -> wint3r::Result<DecoderOut> {
         let ids: Vec<usize> = (0..4).map(|j| tokens[[j, 0, 0, 0]] as usize).collect();
         let window = state[[0, 0]];
         let mut calls = self.calls.lock().unwrap();
@@ -54,12 +60,23 @@ impl Graphs for Fake {
         for (j, id) in ids.iter().enumerate() {
             feat.slice_mut(ndarray::s![j, .., .., 0]).fill(*id as f32);
             feat.slice_mut(ndarray::s![j, .., .., 1]).fill(window);
-            camera.row_mut(j).assign(&ndarray::arr1(&[*id as f32, window, j as f32, 0.0]));
+            camera
+                .row_mut(j)
+                .assign(&ndarray::arr1(&[*id as f32, window, j as f32, 0.0]));
         }
-        Ok(DecoderOut { state: state.to_owned() + 1.0, feat_final: feat.clone(), feat_global: feat, camera })
+        Ok(DecoderOut {
+            state: state.to_owned() + 1.0,
+            feat_final: feat.clone(),
+            feat_global: feat,
+            camera,
+        })
     }
 
-    fn point_head(&self, fg: ArrayView4<'_, f32>, _ff: ArrayView4<'_, f32>) -> wint3r::Result<PointsOut> {
+    fn point_head(
+        &self,
+        fg: ArrayView4<'_, f32>,
+        _ff: ArrayView4<'_, f32>,
+    ) -> wint3r::Result<PointsOut> {
         let f = fg.shape()[0];
         let (h, w) = (ROWS * P, COLS * P);
         let mut points = Array4::zeros((f, h, w, 3));
@@ -69,7 +86,8 @@ impl Graphs for Fake {
             points.slice_mut(ndarray::s![j, .., .., 0]).fill(id as f32);
             points.slice_mut(ndarray::s![j, .., .., 1]).fill(t as f32);
             points.slice_mut(ndarray::s![j, .., .., 2]).fill(1.0);
-            conf.slice_mut(ndarray::s![j, .., ..]).fill(fake_conf(id, t));
+            conf.slice_mut(ndarray::s![j, .., ..])
+                .fill(fake_conf(id, t));
         }
         Ok(PointsOut { points, conf })
     }
@@ -80,15 +98,31 @@ impl Graphs for Fake {
         past_keys: ArrayView4<'_, f32>,
         _past_values: ArrayView4<'_, f32>,
     ) -> wint3r::Result<CameraOut> {
-        self.calls.lock().unwrap().past_lengths.push(past_keys.shape()[0]);
+        self.calls
+            .lock()
+            .unwrap()
+            .past_lengths
+            .push(past_keys.shape()[0]);
         let mut poses = Array2::zeros((4, 7));
         for j in 0..4 {
             // t = (frame, window, position), identity rotation.
-            poses.row_mut(j).assign(&ndarray::arr1(&[camera[[j, 0]], camera[[j, 1]], camera[[j, 2]], 0.0, 0.0, 0.0, 1.0]));
+            poses.row_mut(j).assign(&ndarray::arr1(&[
+                camera[[j, 0]],
+                camera[[j, 1]],
+                camera[[j, 2]],
+                0.0,
+                0.0,
+                0.0,
+                1.0,
+            ]));
         }
         let window = camera[[0, 1]];
         let kv = Array4::from_elem((4, 1, 1, 1), window);
-        Ok(CameraOut { poses, keys: kv.clone(), values: kv })
+        Ok(CameraOut {
+            poses,
+            keys: kv.clone(),
+            values: kv,
+        })
     }
 }
 
@@ -119,7 +153,12 @@ fn expected_windows(n: usize) -> Vec<Vec<usize>> {
         6 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 5]],
         7 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 5], vec![4, 5, 6, 6]],
         8 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 5], vec![4, 5, 6, 7]],
-        9 => vec![vec![0, 1, 2, 3], vec![2, 3, 4, 5], vec![4, 5, 6, 7], vec![6, 7, 8, 8]],
+        9 => vec![
+            vec![0, 1, 2, 3],
+            vec![2, 3, 4, 5],
+            vec![4, 5, 6, 7],
+            vec![6, 7, 8, 8],
+        ],
         _ => unreachable!(),
     }
 }
@@ -151,7 +190,12 @@ fn run(n: usize) -> Run {
     assert_eq!(stream.stats().frames_encoded, n);
     assert_eq!(stream.pending_frames(), 0);
     drop(stream);
-    Run { calls: fake.calls.into_inner().unwrap(), emitted, results, max_cached_tokens }
+    Run {
+        calls: fake.calls.into_inner().unwrap(),
+        emitted,
+        results,
+        max_cached_tokens,
+    }
 }
 
 #[test]
@@ -204,7 +248,11 @@ fn frames_come_out_in_order_once_and_at_most_one_window_late() {
             // Frame f's last window is window f/2, which runs when frame 2*(f/2)+3 arrives;
             // past the end of the stream it runs at finish.
             let last_window_ready = 2 * (f / 2) + 4;
-            let expect = if last_window_ready <= n { last_window_ready } else { n + 1 };
+            let expect = if last_window_ready <= n {
+                last_window_ready
+            } else {
+                n + 1
+            };
             assert_eq!(pushed, expect, "N={n} frame {f}");
         }
     }
@@ -228,7 +276,12 @@ fn merge_takes_points_by_conf_sum_and_pose_from_the_newest_slot() {
             let slots: Vec<(usize, usize)> = windows
                 .iter()
                 .enumerate()
-                .flat_map(|(t, fr)| fr.iter().enumerate().filter(move |(_, x)| **x == f).map(move |(j, _)| (t, j)))
+                .flat_map(|(t, fr)| {
+                    fr.iter()
+                        .enumerate()
+                        .filter(move |(_, x)| **x == f)
+                        .map(move |(j, _)| (t, j))
+                })
                 .collect();
             // Largest confidence sum, the earliest slot on ties.
             let mut best = slots[0];
@@ -238,16 +291,31 @@ fn merge_takes_points_by_conf_sum_and_pose_from_the_newest_slot() {
                 }
             }
             let newest = *slots.iter().max().unwrap();
-            assert_eq!((res.point_slot.window, res.point_slot.position), best, "N={n} frame {f}");
-            assert_eq!((res.pose_slot.window, res.pose_slot.position), newest, "N={n} frame {f}");
-            assert_eq!(res.points_local[[0, 0, 1]], best.0 as f32, "N={n} frame {f}: kept map");
+            assert_eq!(
+                (res.point_slot.window, res.point_slot.position),
+                best,
+                "N={n} frame {f}"
+            );
+            assert_eq!(
+                (res.pose_slot.window, res.pose_slot.position),
+                newest,
+                "N={n} frame {f}"
+            );
+            assert_eq!(
+                res.points_local[[0, 0, 1]],
+                best.0 as f32,
+                "N={n} frame {f}: kept map"
+            );
             // Rotations are identities, so re-anchoring subtracts frame 0's translation, which is
             // (0, 0, p) for its newest slot (0, p): p = 3 when N = 1 (padding), else 0.
             let anchor_p = if n == 1 { 3.0 } else { 0.0 };
             let want = [f as f32, newest.0 as f32, newest.1 as f32 - anchor_p];
             assert_eq!(res.pose.t, want, "N={n} frame {f}");
             // World points = local points moved by the pose.
-            assert_eq!(res.points_world[[0, 0, 0]], res.points_local[[0, 0, 0]] + want[0]);
+            assert_eq!(
+                res.points_world[[0, 0, 0]],
+                res.points_local[[0, 0, 0]] + want[0]
+            );
         }
     }
 }
@@ -259,7 +327,10 @@ fn expected_windows_any(n: usize) -> Vec<Vec<usize>> {
     } else if n % 2 == 1 {
         idx.push(n - 1);
     }
-    (0..=idx.len() - 4).step_by(2).map(|s| idx[s..s + 4].to_vec()).collect()
+    (0..=idx.len() - 4)
+        .step_by(2)
+        .map(|s| idx[s..s + 4].to_vec())
+        .collect()
 }
 
 #[test]
@@ -268,9 +339,18 @@ fn bad_frames_are_refused_with_their_index() {
     let spec = spec();
     let mut stream = Stream::new(&fake, &spec).unwrap();
     stream.push(frame(0).view()).unwrap();
-    let err = stream.push(Array3::zeros((3, 32, 16)).view()).unwrap_err().to_string();
-    assert!(err.contains("frame 1") && err.contains("set by frame 0"), "{err}");
-    let err = stream.push(Array3::zeros((3, 17, 32)).view()).unwrap_err().to_string();
+    let err = stream
+        .push(Array3::zeros((3, 32, 16)).view())
+        .unwrap_err()
+        .to_string();
+    assert!(
+        err.contains("frame 1") && err.contains("set by frame 0"),
+        "{err}"
+    );
+    let err = stream
+        .push(Array3::zeros((3, 17, 32)).view())
+        .unwrap_err()
+        .to_string();
     assert!(err.contains("multiples of 16"), "{err}");
     stream.finish().unwrap();
     assert!(stream.push(frame(1).view()).is_err());

@@ -21,15 +21,31 @@ fn check(name: &str) {
     }
     results.extend(stream.finish().expect("finish"));
     assert_eq!(results.len(), g.meta.frames, "{name}: frames out");
-    assert_eq!(stream.stats().frames_encoded, g.meta.frames, "{name}: each frame encoded once");
+    assert_eq!(
+        stream.stats().frames_encoded,
+        g.meta.frames,
+        "{name}: each frame encoded once"
+    );
 
     let st = g.meta.pixel_stride;
     let mut worst = [(0f64, 0f64); 4];
     for (i, r) in results.iter().enumerate() {
         assert_eq!(r.index, i, "{name}: emission order");
-        assert_eq!([r.point_slot.window, r.point_slot.position], g.meta.point_slot[i], "{name} frame {i}: point slot");
-        assert_eq!([r.pose_slot.window, r.pose_slot.position], g.meta.pose_slot[i], "{name} frame {i}: pose slot");
-        assert_eq!(r.conf.dim(), (g.meta.height, g.meta.width), "{name} frame {i}: size");
+        assert_eq!(
+            [r.point_slot.window, r.point_slot.position],
+            g.meta.point_slot[i],
+            "{name} frame {i}: point slot"
+        );
+        assert_eq!(
+            [r.pose_slot.window, r.pose_slot.position],
+            g.meta.pose_slot[i],
+            "{name} frame {i}: pose slot"
+        );
+        assert_eq!(
+            r.conf.dim(),
+            (g.meta.height, g.meta.width),
+            "{name} frame {i}: size"
+        );
         let local = r.points_local.slice(s![..;st, ..;st, ..]);
         let conf = r.conf.slice(s![..;st, ..;st]);
         let world = r.points_world.slice(s![..;st, ..;st, ..]);
@@ -53,7 +69,10 @@ fn check(name: &str) {
         println!("{name:<10} {n:<13} max_abs {abs:9.2e}  rel {rel:9.2e}  (tol {TOL:.0e})");
     }
     for (n, (_, rel)) in names.iter().zip(worst) {
-        assert!(rel <= TOL, "{name}: {n} relative error {rel:.2e} > {TOL:.0e}");
+        assert!(
+            rel <= TOL,
+            "{name}: {n} relative error {rel:.2e} > {TOL:.0e}"
+        );
     }
 }
 
