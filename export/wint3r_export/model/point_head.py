@@ -40,10 +40,11 @@ def _count(n) -> torch.Tensor:
 
 
 def linspace_centres(n, span: torch.Tensor) -> torch.Tensor:
-    """n values from -span*(n-1)/n to +span*(n-1)/n, computed as torch.linspace does in float32.
+    """n values from -span*(n-1)/n to +span*(n-1)/n, exactly as torch.linspace computes them.
 
-    torch.linspace fills the first half as start + step*i and the second half as end - step*(n-1-i);
-    the ends are rounded from float64 to float32 first, as torch converts its Python-float ends.
+    torch.linspace fills the first half as start + step*i and the second half as
+    end - step*(n-1-i), each with a single rounding to float32 (computed here in float64, which
+    is exact for these sizes, then rounded); its ends are rounded from float64 first.
     """
     n_f = _count(n)
     end = (span * (n_f - 1) / n_f).to(torch.float32)
@@ -51,8 +52,8 @@ def linspace_centres(n, span: torch.Tensor) -> torch.Tensor:
     i = torch.arange(n, dtype=torch.float32)
     n32 = n_f.to(torch.float32)
     step = (end - start) / torch.clamp(n32 - 1, min=1)
-    head = start + step * i
-    tail = end - step * (n32 - 1 - i)
+    head = (start.double() + step.double() * i.double()).float()
+    tail = (end.double() - step.double() * (n32 - 1 - i).double()).float()
     return torch.where(i < torch.floor(n32 / 2), head, tail)
 
 
@@ -101,8 +102,10 @@ class PointHead(nn.Module):
         rows, cols = feat_global.shape[1], feat_global.shape[2]
         img_h, img_w = rows * self.patch, cols * self.patch
         aspect = _count(cols) / _count(rows)  # = img_w / img_h
-        x = self.projects[0](feat_global.permute(0, 3, 1, 2)) + self.projects[1](
-            feat_final.permute(0, 3, 1, 2)
+        # Contiguous NCHW, as upstream feeds the projections: the CPU conv kernel (and so the
+        # summation order) depends on the memory layout.
+        x = self.projects[0](feat_global.permute(0, 3, 1, 2).contiguous()) + self.projects[1](
+            feat_final.permute(0, 3, 1, 2).contiguous()
         )
         for block in self.upsample_blocks:
             x = block(self._with_uv(x, aspect))
