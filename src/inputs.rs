@@ -28,7 +28,11 @@ pub fn natural_cmp(a: &str, b: &str) -> Ordering {
                 let da = a.iter().take_while(|c| c.is_ascii_digit()).count();
                 let db = b.iter().take_while(|c| c.is_ascii_digit()).count();
                 let (na, nb) = (trim_zeros(&a[..da]), trim_zeros(&b[..db]));
-                let ord = na.len().cmp(&nb.len()).then_with(|| na.cmp(nb)).then_with(|| da.cmp(&db));
+                let ord = na
+                    .len()
+                    .cmp(&nb.len())
+                    .then_with(|| na.cmp(nb))
+                    .then_with(|| da.cmp(&db));
                 if ord != Ordering::Equal {
                     return ord;
                 }
@@ -59,7 +63,9 @@ fn sort_natural(paths: &mut [PathBuf]) {
 fn glob_match(pattern: &[u8], name: &[u8]) -> bool {
     match (pattern.first(), name.first()) {
         (None, None) => true,
-        (Some(b'*'), _) => glob_match(&pattern[1..], name) || (!name.is_empty() && glob_match(pattern, &name[1..])),
+        (Some(b'*'), _) => {
+            glob_match(&pattern[1..], name) || (!name.is_empty() && glob_match(pattern, &name[1..]))
+        }
         (Some(b'?'), Some(_)) => glob_match(&pattern[1..], &name[1..]),
         (Some(p), Some(n)) if p == n => glob_match(&pattern[1..], &name[1..]),
         _ => false,
@@ -84,14 +90,25 @@ fn read_dir_sorted(dir: &Path) -> Result<Vec<PathBuf>> {
 pub fn list(input: &Path) -> Result<Vec<PathBuf>> {
     let text = input.to_string_lossy();
     if text.contains(['*', '?']) {
-        let name = input.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
-        let dir = input.parent().filter(|d| !d.as_os_str().is_empty()).unwrap_or(Path::new("."));
+        let name = input
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        let dir = input
+            .parent()
+            .filter(|d| !d.as_os_str().is_empty())
+            .unwrap_or(Path::new("."));
         if dir.to_string_lossy().contains(['*', '?']) {
-            return Err(Error::Invalid(format!("{text}: wildcards are only supported in the file name")));
+            return Err(Error::Invalid(format!(
+                "{text}: wildcards are only supported in the file name"
+            )));
         }
         let files: Vec<PathBuf> = read_dir_sorted(dir)?
             .into_iter()
-            .filter(|p| p.file_name().is_some_and(|n| glob_match(name.as_bytes(), n.as_encoded_bytes())))
+            .filter(|p| {
+                p.file_name()
+                    .is_some_and(|n| glob_match(name.as_bytes(), n.as_encoded_bytes()))
+            })
             .collect();
         if files.is_empty() {
             return Err(Error::Invalid(format!("{text}: no file matches")));
@@ -102,8 +119,15 @@ pub fn list(input: &Path) -> Result<Vec<PathBuf>> {
         let all = read_dir_sorted(input)?;
         let files: Vec<PathBuf> = all.iter().filter(|p| is_image(p)).cloned().collect();
         if files.is_empty() {
-            let what = if all.is_empty() { "is empty" } else { "has no .jpg, .jpeg or .png files" };
-            return Err(Error::Invalid(format!("{}: the folder {what}", input.display())));
+            let what = if all.is_empty() {
+                "is empty"
+            } else {
+                "has no .jpg, .jpeg or .png files"
+            };
+            return Err(Error::Invalid(format!(
+                "{}: the folder {what}",
+                input.display()
+            )));
         }
         return Ok(files);
     }
@@ -118,14 +142,23 @@ pub fn list(input: &Path) -> Result<Vec<PathBuf>> {
             .map(|l| base.join(l))
             .collect();
         if files.is_empty() {
-            return Err(Error::Invalid(format!("{}: the list names no files", input.display())));
+            return Err(Error::Invalid(format!(
+                "{}: the list names no files",
+                input.display()
+            )));
         }
         return Ok(files);
     }
     if input.is_file() {
         return Ok(vec![input.to_path_buf()]);
     }
-    Err(Error::io(input, std::io::Error::new(std::io::ErrorKind::NotFound, "no such file or folder")))
+    // Bad input (exit code 2), not a failed run.
+    let what = if input.exists() {
+        "not a regular file or a folder"
+    } else {
+        "no such file or folder"
+    };
+    Err(Error::Invalid(format!("{}: {what}", input.display())))
 }
 
 #[cfg(test)]
@@ -134,9 +167,16 @@ mod tests {
 
     #[test]
     fn natural_order() {
-        let mut v = vec!["10.png", "2.png", "1.png", "a02.png", "a1.png", "b.png", "01.png"];
+        let mut v = vec![
+            "10.png", "2.png", "1.png", "a02.png", "a1.png", "b.png", "01.png",
+        ];
         v.sort_by(|a, b| natural_cmp(a, b));
-        assert_eq!(v, ["1.png", "01.png", "2.png", "10.png", "a1.png", "a02.png", "b.png"]);
+        assert_eq!(
+            v,
+            [
+                "1.png", "01.png", "2.png", "10.png", "a1.png", "a02.png", "b.png"
+            ]
+        );
     }
 
     #[test]
@@ -152,15 +192,44 @@ mod tests {
         for n in ["10.png", "2.PNG", "1.jpg", "notes.txt"] {
             std::fs::write(dir.path().join(n), b"x").unwrap();
         }
-        let names = |v: Vec<PathBuf>| v.iter().map(|p| p.file_name().unwrap().to_string_lossy().into_owned()).collect::<Vec<_>>();
-        assert_eq!(names(list(dir.path()).unwrap()), ["1.jpg", "2.PNG", "10.png"]);
+        let names = |v: Vec<PathBuf>| {
+            v.iter()
+                .map(|p| p.file_name().unwrap().to_string_lossy().into_owned())
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(
+            names(list(dir.path()).unwrap()),
+            ["1.jpg", "2.PNG", "10.png"]
+        );
         assert_eq!(names(list(&dir.path().join("*.png")).unwrap()), ["10.png"]);
-        std::fs::write(dir.path().join("list.txt"), "# order kept\n10.png\n\n1.jpg\n").unwrap();
-        assert_eq!(names(list(&dir.path().join("list.txt")).unwrap()), ["10.png", "1.jpg"]);
+        std::fs::write(
+            dir.path().join("list.txt"),
+            "# order kept\n10.png\n\n1.jpg\n",
+        )
+        .unwrap();
+        assert_eq!(
+            names(list(&dir.path().join("list.txt")).unwrap()),
+            ["10.png", "1.jpg"]
+        );
         let empty = tempfile::tempdir().unwrap();
-        assert!(list(empty.path()).unwrap_err().to_string().contains("is empty"));
+        assert!(
+            list(empty.path())
+                .unwrap_err()
+                .to_string()
+                .contains("is empty")
+        );
         std::fs::write(empty.path().join("a.txt"), "").unwrap();
-        assert!(list(empty.path()).unwrap_err().to_string().contains("no .jpg"));
-        assert!(list(&dir.path().join("absent")).unwrap_err().to_string().contains("no such file"));
+        assert!(
+            list(empty.path())
+                .unwrap_err()
+                .to_string()
+                .contains("no .jpg")
+        );
+        assert!(
+            list(&dir.path().join("absent"))
+                .unwrap_err()
+                .to_string()
+                .contains("no such file")
+        );
     }
 }

@@ -14,7 +14,9 @@ use crate::filter::{FilterOptions, keep_mask};
 use crate::model::{Model, ModelOptions};
 use crate::preprocess::{self, CropGeometry};
 use crate::runtime::SessionOptions;
-use crate::writers::{self, FrameContext, OutputSelection, RunSummary, SequenceInfo, Sink, SkippedFrame, Writers};
+use crate::writers::{
+    self, FrameContext, OutputSelection, RunSummary, SequenceInfo, Sink, SkippedFrame, Writers,
+};
 use crate::{Error, FrameResult, Result, geometry, inputs};
 
 /// What to do with a frame that cannot be read.
@@ -41,12 +43,19 @@ pub struct ReconstructOptions {
 }
 
 impl ReconstructOptions {
-    pub fn new(input: impl Into<PathBuf>, models: impl Into<PathBuf>, out: impl Into<PathBuf>) -> Self {
+    pub fn new(
+        input: impl Into<PathBuf>,
+        models: impl Into<PathBuf>,
+        out: impl Into<PathBuf>,
+    ) -> Self {
         ReconstructOptions {
             input: input.into(),
             models: models.into(),
             out: out.into(),
-            model: ModelOptions { session: SessionOptions::default(), ..Default::default() },
+            model: ModelOptions {
+                session: SessionOptions::default(),
+                ..Default::default()
+            },
             filter: FilterOptions::default(),
             frame_stride: 1,
             max_frames: None,
@@ -94,15 +103,46 @@ impl Clock {
     }
 }
 
-fn name_of(p: &Path) -> String {
-    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_else(|| p.display().to_string())
+/// Reads one frame. A frame that cannot be read (missing, no permission) is bad input like one
+/// that cannot be decoded (exit code 2, naming the file); anything but a regular file (a FIFO, a
+/// device, a folder named in a list) is refused before it is opened, as reading it could block
+/// forever.
+fn load_frame(path: &Path, target: Option<(usize, usize)>) -> Result<preprocess::Preprocessed> {
+    if let Ok(md) = std::fs::metadata(path)
+        && !md.is_file()
+    {
+        return Err(Error::Image {
+            path: path.into(),
+            reason: "not a regular file".into(),
+        });
+    }
+    preprocess::load(path, target).map_err(|e| match e {
+        Error::Io { path, source } => Error::Image {
+            path,
+            reason: format!("cannot read the file: {source}"),
+        },
+        other => other,
+    })
 }
 
-pub fn run(opts: &ReconstructOptions, stop: &AtomicBool, progress: &mut dyn Progress) -> Result<RunReport> {
+fn name_of(p: &Path) -> String {
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| p.display().to_string())
+}
+
+pub fn run(
+    opts: &ReconstructOptions,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Result<RunReport> {
     let start = Instant::now();
     let mut paths = inputs::list(&opts.input)?;
     if opts.frame_stride == 0 {
         return Err(Error::Invalid("--stride must be at least 1".into()));
+    }
+    if opts.max_frames == Some(0) {
+        return Err(Error::Invalid("--max-frames must be at least 1".into()));
     }
     paths = paths.into_iter().step_by(opts.frame_stride).collect();
     if let Some(m) = opts.max_frames {
@@ -117,9 +157,18 @@ pub fn run(opts: &ReconstructOptions, stop: &AtomicBool, progress: &mut dyn Prog
     let (mut written, mut target, mut began) = (0usize, None, false);
     progress.start(paths.len());
 
-    let summary = |written: usize, windows: usize, clock: &Clock, skipped: &[SkippedFrame], complete: bool, model: &Model| {
+    let summary = |written: usize,
+                   windows: usize,
+                   clock: &Clock,
+                   skipped: &[SkippedFrame],
+                   complete: bool,
+                   model: &Model| {
         let times = model.run_times();
-        let mut stages: BTreeMap<String, f64> = clock.stages.iter().map(|(k, v)| (k.clone(), v.as_secs_f64())).collect();
+        let mut stages: BTreeMap<String, f64> = clock
+            .stages
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_secs_f64()))
+            .collect();
         stages.insert("encoder".into(), times.encoder.as_secs_f64());
         stages.insert("decoder_step".into(), times.decoder_step.as_secs_f64());
         stages.insert("point_head".into(), times.point_head.as_secs_f64());
@@ -137,9 +186,16 @@ pub fn run(opts: &ReconstructOptions, stop: &AtomicBool, progress: &mut dyn Prog
         }
     };
 
-    let emit = |results: Vec<FrameResult>, pending: &mut VecDeque<Pushed>, sinks: &mut Writers, clock: &mut Clock, written: &mut usize| -> Result<()> {
+    let emit = |results: Vec<FrameResult>,
+                pending: &mut VecDeque<Pushed>,
+                sinks: &mut Writers,
+                clock: &mut Clock,
+                written: &mut usize|
+     -> Result<()> {
         for r in results {
-            let meta = pending.pop_front().ok_or_else(|| Error::Invalid("internal: result without frame".into()))?;
+            let meta = pending
+                .pop_front()
+                .ok_or_else(|| Error::Invalid("internal: result without frame".into()))?;
             let t = Instant::now();
             let keep = keep_mask(r.points_local.view(), r.conf.view(), &opts.filter);
             let focal = geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()));
@@ -172,10 +228,14 @@ pub fn run(opts: &ReconstructOptions, stop: &AtomicBool, progress: &mut dyn Prog
             break;
         }
         let t = Instant::now();
-        let frame = match preprocess::load(path, target) {
+        let frame = match load_frame(path, target) {
             Ok(f) => f,
             Err(e) if opts.on_bad_frame == BadFrame::Skip => {
-                skipped.push(SkippedFrame { index: i, name: path.display().to_string(), reason: e.to_string() });
+                skipped.push(SkippedFrame {
+                    index: i,
+                    name: path.display().to_string(),
+                    reason: e.to_string(),
+                });
                 continue;
             }
             Err(e) => {
@@ -186,11 +246,19 @@ pub fn run(opts: &ReconstructOptions, stop: &AtomicBool, progress: &mut dyn Prog
         clock.add("preprocess", t.elapsed());
         if !began {
             let (w, h) = (frame.geometry.target_w, frame.geometry.target_h);
-            sinks.begin(&SequenceInfo { model_width: w, model_height: h, expected_frames: Some(paths.len()) })?;
+            sinks.begin(&SequenceInfo {
+                model_width: w,
+                model_height: h,
+                expected_frames: Some(paths.len()),
+            })?;
             target = Some((w, h));
             began = true;
         }
-        pending.push_back(Pushed { name: name_of(path), rgb: frame.rgb, geometry: frame.geometry });
+        pending.push_back(Pushed {
+            name: name_of(path),
+            rgb: frame.rgb,
+            geometry: frame.geometry,
+        });
         let results = match stream.push(frame.tensor.view()) {
             Ok(r) => r,
             Err(e) => {
@@ -204,7 +272,14 @@ pub fn run(opts: &ReconstructOptions, stop: &AtomicBool, progress: &mut dyn Prog
             break;
         }
         if got {
-            sinks.checkpoint(&summary(written, stream.stats().windows, &clock, &skipped, false, &model))?;
+            sinks.checkpoint(&summary(
+                written,
+                stream.stats().windows,
+                &clock,
+                &skipped,
+                false,
+                &model,
+            ))?;
         }
         progress.frame_done(i + 1, paths.len(), start.elapsed());
     }
@@ -220,11 +295,26 @@ pub fn run(opts: &ReconstructOptions, stop: &AtomicBool, progress: &mut dyn Prog
     }
     progress.finish();
     if !began {
-        return Err(failure.unwrap_or_else(|| Error::Invalid(format!("{}: no frame could be read", opts.input.display()))));
+        return Err(failure.unwrap_or_else(|| {
+            let why = skipped.first().map_or(String::new(), |s| {
+                format!(" ({} skipped, the first: {})", skipped.len(), s.reason)
+            });
+            Error::Invalid(format!(
+                "{}: no frame could be read{why}",
+                opts.input.display()
+            ))
+        }));
     }
     let complete = complete && failure.is_none();
     // Whatever happened, the frames already finished get valid, complete files.
-    let s = summary(written, stream.stats().windows, &clock, &skipped, complete, &model);
+    let s = summary(
+        written,
+        stream.stats().windows,
+        &clock,
+        &skipped,
+        complete,
+        &model,
+    );
     sinks.finish(&s)?;
     if let Some(e) = failure {
         return Err(e);

@@ -18,7 +18,11 @@ use wint3r::writers::OutputSelection;
 use wint3r::{Error, Model, ModelOptions};
 
 #[derive(Parser)]
-#[command(name = "wint3r", version, about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime")]
+#[command(
+    name = "wint3r",
+    version,
+    about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,
@@ -81,7 +85,7 @@ enum Command {
         /// Outputs to write (comma-separated); default all
         #[arg(long, value_delimiter = ',', value_enum)]
         outputs: Option<Vec<Output>>,
-        /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (voxel grid)
+        /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (seeded uniform random sample)
         #[arg(long)]
         max_points: Option<usize>,
         /// What to do with an unreadable image in the middle of the sequence
@@ -165,27 +169,82 @@ fn selection(outputs: Option<Vec<Output>>, max_points: Option<usize>) -> OutputS
 }
 
 fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
-    let opts = ModelOptions { ort_lib, ..Default::default() };
+    let opts = ModelOptions {
+        ort_lib,
+        ..Default::default()
+    };
     let model = Model::open(&models, &opts)?;
     let m = model.manifest();
     let mut out = std::io::stdout().lock();
-    let w = |out: &mut dyn Write, s: String| writeln!(out, "{s}").map_err(|e| Error::io("stdout", e));
+    let w =
+        |out: &mut dyn Write, s: String| writeln!(out, "{s}").map_err(|e| Error::io("stdout", e));
     w(&mut out, format!("model directory  {}", models.display()))?;
-    w(&mut out, format!("schema           {} v{}", m.schema, m.schema_version))?;
-    w(&mut out, format!("config           {} (precision {})", m.config.name, m.precision))?;
+    w(
+        &mut out,
+        format!("schema           {} v{}", m.schema, m.schema_version),
+    )?;
+    w(
+        &mut out,
+        format!(
+            "config           {} (precision {})",
+            m.config.name, m.precision
+        ),
+    )?;
     w(&mut out, format!("source           {}", m.source))?;
-    w(&mut out, format!("window           {} frames, stride {}", m.window.size, m.window.stride))?;
-    w(&mut out, format!("onnx runtime     {}", wint3r::runtime::version()))?;
+    w(
+        &mut out,
+        format!(
+            "window           {} frames, stride {}",
+            m.window.size, m.window.stride
+        ),
+    )?;
+    w(
+        &mut out,
+        format!("onnx runtime     {}", wint3r::runtime::version()),
+    )?;
     let spec = model.spec();
-    w(&mut out, format!("camera cache     {} bytes per frame slot", spec.cache_bytes_per_slot()))?;
+    w(
+        &mut out,
+        format!(
+            "camera cache     {} bytes per frame slot",
+            spec.cache_bytes_per_slot()
+        ),
+    )?;
     for (name, g) in &m.graphs {
-        let size = std::fs::metadata(models.join(&g.file)).map(|md| md.len()).unwrap_or(0);
-        w(&mut out, format!("graph {name:<13} {} ({:.1} MB, opset {}, sha256 {})", g.file, size as f64 / 1e6, g.opset, &g.sha256[..12]))?;
+        let size = std::fs::metadata(models.join(&g.file))
+            .map(|md| md.len())
+            .unwrap_or(0);
+        w(
+            &mut out,
+            format!(
+                "graph {name:<13} {} ({:.1} MB, opset {}, sha256 {})",
+                g.file,
+                size as f64 / 1e6,
+                g.opset,
+                &g.sha256[..12]
+            ),
+        )?;
         for t in &g.inputs {
-            w(&mut out, format!("  in   {:<15} {} {}", t.name, t.dtype, serde_json::to_string(&t.shape).unwrap_or_default()))?;
+            w(
+                &mut out,
+                format!(
+                    "  in   {:<15} {} {}",
+                    t.name,
+                    t.dtype,
+                    serde_json::to_string(&t.shape).unwrap_or_default()
+                ),
+            )?;
         }
         for t in &g.outputs {
-            w(&mut out, format!("  out  {:<15} {} {}", t.name, t.dtype, serde_json::to_string(&t.shape).unwrap_or_default()))?;
+            w(
+                &mut out,
+                format!(
+                    "  out  {:<15} {} {}",
+                    t.name,
+                    t.dtype,
+                    serde_json::to_string(&t.shape).unwrap_or_default()
+                ),
+            )?;
         }
     }
     Ok(())
@@ -215,7 +274,10 @@ fn main() -> ExitCode {
             let mut opts = ReconstructOptions::new(input, models, out);
             opts.model = ModelOptions {
                 ort_lib,
-                session: SessionOptions { intra_threads: threads.max(1), ..SessionOptions::default() },
+                session: SessionOptions {
+                    intra_threads: threads.max(1),
+                    ..SessionOptions::default()
+                },
                 skip_hash_check,
             };
             opts.filter = FilterOptions {
@@ -226,13 +288,19 @@ fn main() -> ExitCode {
             opts.frame_stride = stride;
             opts.max_frames = max_frames;
             opts.outputs = selection(outputs, max_points);
-            opts.on_bad_frame = if on_bad_frame == OnBadFrame::Skip { BadFrame::Skip } else { BadFrame::Fail };
+            opts.on_bad_frame = if on_bad_frame == OnBadFrame::Skip {
+                BadFrame::Skip
+            } else {
+                BadFrame::Fail
+            };
             let stop = Arc::new(AtomicBool::new(false));
             let flag = stop.clone();
             if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)) {
                 eprintln!("warning: cannot handle Ctrl-C: {e}");
             }
-            let mut bar = Bar { enabled: !quiet && std::io::stderr().is_terminal() };
+            let mut bar = Bar {
+                enabled: !quiet && std::io::stderr().is_terminal(),
+            };
             reconstruct::run(&opts, &stop, &mut bar).map(|report| {
                 println!(
                     "{} frames, {} windows, {:.1} s ({:.2} frames/s) -> {}{}",
@@ -241,7 +309,11 @@ fn main() -> ExitCode {
                     report.wall_seconds,
                     report.frames_written as f64 / report.wall_seconds.max(1e-9),
                     report.out.display(),
-                    if report.skipped.is_empty() { String::new() } else { format!(" ({} skipped)", report.skipped.len()) }
+                    if report.skipped.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" ({} skipped)", report.skipped.len())
+                    }
                 );
                 if report.complete { 0 } else { 130 }
             })
