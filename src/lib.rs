@@ -1,8 +1,37 @@
 //! Streaming WinT3R reconstruction in Rust over four separately exported ONNX graphs.
 //!
-//! The trip of one frame: [`preprocess`] → [`Stream::push`](stream::Stream::push) →
-//! [`schedule`] says a window is full → [`graphs`] (encoder, decoder step, point head,
-//! camera head) → [`merge`] → [`FrameResult`] → [`writers`].
+//! The trip of one frame: [`preprocess`] → [`Stream::push`] → [`schedule`] says a window is
+//! full → [`graphs`] (encoder for the frames new to the window, decoder step, point head,
+//! incremental camera head) → [`merge`] → [`FrameResult`] → [`writers`].
+//!
+//! [`Model`] holds the checked contract ([`contract::Manifest`]) and the four ONNX Runtime
+//! sessions and never changes; a [`Stream`] owns everything of one sequence: the encoder tokens
+//! of the two overlap frames, the carried state, the camera head's key/value cache and the
+//! frames that are not final yet.
+//!
+//! ```no_run
+//! use wint3r::{Model, ModelOptions};
+//!
+//! # fn main() -> wint3r::Result<()> {
+//! let model = Model::open("onnx/tiny".as_ref(), &ModelOptions::default())?;
+//! let mut stream = model.stream()?;
+//! for path in ["a.jpg", "b.jpg", "c.jpg", "d.jpg", "e.jpg"] {
+//!     let frame = wint3r::preprocess::load(path.as_ref(), None)?;
+//!     for done in stream.push(frame.tensor.view())? {
+//!         println!("frame {}: pose {:?} from window {}", done.index, done.pose, done.pose_slot.window);
+//!     }
+//! }
+//! for done in stream.finish()? {
+//!     println!("frame {}: {} points", done.index, done.points_world.len() / 3);
+//! }
+//! # Ok(())
+//! # }
+//! ```
+//!
+//! Memory is bounded per sequence except for the camera cache, which grows by
+//! [`StreamSpec::cache_bytes_per_slot`](stream::StreamSpec::cache_bytes_per_slot) per slot, two
+//! slots per frame: 8 KiB per slot for `tiny`, 192 KiB for `full` (2 × 16 layers × 16 heads ×
+//! 96 × 4 bytes), i.e. 384 KiB per frame. Finished frames are handed to the caller and dropped.
 
 pub mod contract;
 pub mod error;
