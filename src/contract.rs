@@ -114,23 +114,30 @@ impl Manifest {
             });
         }
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let value: serde_json::Value =
-            serde_json::from_str(&text).map_err(|e| Error::Manifest {
-                path: path.clone(),
-                field: "(file)".into(),
-                expected: "JSON".into(),
-                found: e.to_string(),
-            })?;
+        let m = Manifest::parse(&text, &path)?;
+        if verify_hashes {
+            m.check_files(dir, &path)?;
+        }
+        Ok(m)
+    }
+
+    /// Parses and checks a manifest's text (everything but the files it names); `path` is only
+    /// used in errors.
+    pub fn parse(text: &str, path: &Path) -> Result<Manifest> {
+        let path = path.to_path_buf();
+        let value: serde_json::Value = serde_json::from_str(text).map_err(|e| Error::Manifest {
+            path: path.clone(),
+            field: "(file)".into(),
+            expected: "JSON".into(),
+            found: e.to_string(),
+        })?;
         let bad = |field: &str, expected: String, found: String| Error::Manifest {
             path: path.clone(),
             field: field.into(),
             expected,
             found,
         };
-        let schema = value
-            .get("schema")
-            .and_then(|v| v.as_str())
-            .unwrap_or("(missing)");
+        let schema = value.get("schema").and_then(|v| v.as_str()).unwrap_or("(missing)");
         if schema != SCHEMA {
             return Err(bad("schema", format!("{SCHEMA:?}"), format!("{schema:?}")));
         }
@@ -143,16 +150,9 @@ impl Manifest {
             ));
         }
         let m: Manifest = serde_json::from_value(value).map_err(|e| {
-            bad(
-                "(structure)",
-                "the schema version 1 layout".into(),
-                e.to_string(),
-            )
+            bad("(structure)", "the schema version 1 layout".into(), e.to_string())
         })?;
         m.check(&path)?;
-        if verify_hashes {
-            m.check_files(dir, &path)?;
-        }
         Ok(m)
     }
 
@@ -192,6 +192,23 @@ impl Manifest {
             }
         }
         let d = &self.config;
+        // Bounds first, so that no product below can overflow.
+        for (field, v) in [
+            ("patch_size", d.patch_size),
+            ("enc_dim", d.enc_dim),
+            ("dec_dim", d.dec_dim),
+            ("state_size", d.state_size),
+            ("cam_dim", d.cam_dim),
+            ("cam_depth", d.cam_depth),
+            ("cam_heads", d.cam_heads),
+            ("cam_iters", d.cam_iters),
+            ("window.size", self.window.size),
+            ("window.stride", self.window.stride),
+        ] {
+            if v == 0 || v > 1 << 16 {
+                return Err(bad(format!("config.{field}"), "1..=65536".into(), v.to_string()));
+            }
+        }
         let w = self.window.size;
         if d.cam_heads == 0 || !d.cam_dim.is_multiple_of(d.cam_heads) {
             return Err(bad(
@@ -307,6 +324,12 @@ impl Manifest {
         );
         for (field, file, sha) in files {
             let p = self.file(dir, file);
+            if !p.is_file() {
+                return Err(Error::ModelDir {
+                    dir: dir.into(),
+                    reason: format!("{field}: {} is missing", p.display()),
+                });
+            }
             let got = sha256_file(&p)?;
             if &got != sha {
                 return Err(Error::Manifest {
