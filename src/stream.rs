@@ -6,7 +6,7 @@
 //! became final, `finish` the rest. It knows nothing of files or formats.
 
 use std::collections::BTreeMap;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use ndarray::{Array2, Array3, ArrayView2, ArrayView3, ArrayView4, Axis};
 
@@ -45,8 +45,8 @@ pub struct StreamStats {
     pub windows: usize,
     pub frames_emitted: usize,
     /// Wall time of the stream's own work outside the graph calls (stacking, caching, merge).
-    pub orchestration: std::time::Duration,
-    pub merge: std::time::Duration,
+    pub orchestration: Duration,
+    pub merge: Duration,
 }
 
 pub struct Stream<'g, G: Graphs + ?Sized> {
@@ -159,57 +159,58 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         Ok(out)
     }
 
+    /// Encodes, in one batch, the frames of `window` that no earlier window had.
+    fn encode_new(&mut self, window: &Window) -> Result<Duration> {
+        let mut fresh: Vec<usize> = window.frames.clone();
+        fresh.dedup(); // padded copies of the last frame are adjacent
+        fresh.retain(|f| !self.tokens.contains_key(f));
+        if fresh.is_empty() {
+            return Ok(Duration::ZERO);
+        }
+        let views: Vec<ArrayView3<f32>> = fresh
+            .iter()
+            .map(|f| {
+                self.images
+                    .get(f)
+                    .map(|a| a.view())
+                    .ok_or_else(|| missing(*f, "image"))
+            })
+            .collect::<Result<_>>()?;
+        let batch = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
+        let t = Instant::now();
+        let encoded = self.graphs.encode(batch.view())?;
+        let elapsed = t.elapsed();
+        if encoded.shape()[0] != fresh.len() {
+            return Err(Error::Graph {
+                graph: "encoder".into(),
+                reason: format!("{} frames in, {} out", fresh.len(), encoded.shape()[0]),
+            });
+        }
+        for (i, f) in fresh.iter().enumerate() {
+            self.tokens
+                .insert(*f, encoded.index_axis(Axis(0), i).to_owned());
+            self.images.remove(f);
+        }
+        self.stats.frames_encoded += fresh.len();
+        Ok(elapsed)
+    }
+
+    /// The camera cache as the graph's (past, layers, heads, head_dim) input.
+    fn cache_view<'a>(&self, data: &'a [f32]) -> Result<ArrayView4<'a, f32>> {
+        let s = self.spec;
+        let shape = (
+            self.cache_slots,
+            s.cache_layers,
+            s.cache_heads,
+            s.cache_head_dim,
+        );
+        ArrayView4::from_shape(shape, data)
+            .map_err(|e| Error::Invalid(format!("camera cache: {e}")))
+    }
+
     fn run_window(&mut self, window: &Window, n_known: Option<usize>) -> Result<Vec<FrameResult>> {
         let start = Instant::now();
-        let graph_time = std::time::Duration::ZERO;
-        let mut graph_time = graph_time;
-        let mut timed = |f: &mut dyn FnMut() -> Result<()>| -> Result<()> {
-            let t = Instant::now();
-            let r = f();
-            graph_time += t.elapsed();
-            r
-        };
-
-        // Encode the frames this window sees for the first time, in one batch.
-        let mut fresh: Vec<usize> = window
-            .frames
-            .iter()
-            .copied()
-            .filter(|f| !self.tokens.contains_key(f))
-            .collect();
-        fresh.dedup();
-        if !fresh.is_empty() {
-            let views: Vec<ArrayView3<f32>> = fresh
-                .iter()
-                .map(|f| {
-                    self.images
-                        .get(f)
-                        .map(|a| a.view())
-                        .ok_or_else(|| missing(*f, "image"))
-                })
-                .collect::<Result<_>>()?;
-            let batch =
-                ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
-            let mut encoded = None;
-            timed(&mut || {
-                encoded = Some(self.graphs.encode(batch.view())?);
-                Ok(())
-            })?;
-            let encoded = encoded.ok_or_else(|| missing(fresh[0], "tokens"))?;
-            if encoded.shape()[0] != fresh.len() {
-                return Err(Error::Graph {
-                    graph: "encoder".into(),
-                    reason: format!("{} frames in, {} out", fresh.len(), encoded.shape()[0]),
-                });
-            }
-            for (i, f) in fresh.iter().enumerate() {
-                self.tokens
-                    .insert(*f, encoded.index_axis(Axis(0), i).to_owned());
-                self.images.remove(f);
-            }
-            self.stats.frames_encoded += fresh.len();
-        }
-
+        let mut in_graphs = self.encode_new(window)?;
         let views: Vec<ArrayView3<f32>> = window
             .frames
             .iter()
@@ -222,31 +223,18 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             .collect::<Result<_>>()?;
         let tokens = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
 
-        let (mut dec, mut pts, mut cam) = (None, None, None);
-        timed(&mut || {
-            let d = self.graphs.decode(tokens.view(), self.state.view())?;
-            pts = Some(
-                self.graphs
-                    .point_head(d.feat_global.view(), d.feat_final.view())?,
-            );
-            let shape = (
-                self.cache_slots,
-                self.spec.cache_layers,
-                self.spec.cache_heads,
-                self.spec.cache_head_dim,
-            );
-            let keys = ArrayView4::from_shape(shape, &self.cache_keys)
-                .map_err(|e| Error::Invalid(e.to_string()))?;
-            let values = ArrayView4::from_shape(shape, &self.cache_values)
-                .map_err(|e| Error::Invalid(e.to_string()))?;
-            cam = Some(self.graphs.camera_head(d.camera.view(), keys, values)?);
-            dec = Some(d);
-            Ok(())
-        })?;
-        let (dec, pts, cam) = match (dec, pts, cam) {
-            (Some(d), Some(p), Some(c)) => (d, p, c),
-            _ => return Err(Error::Invalid("graph outputs missing".into())),
-        };
+        let t = Instant::now();
+        let dec = self.graphs.decode(tokens.view(), self.state.view())?;
+        let pts = self
+            .graphs
+            .point_head(dec.feat_global.view(), dec.feat_final.view())?;
+        let (keys, values) = (
+            self.cache_view(&self.cache_keys)?,
+            self.cache_view(&self.cache_values)?,
+        );
+        let cam = self.graphs.camera_head(dec.camera.view(), keys, values)?;
+        in_graphs += t.elapsed();
+
         let w = self.spec.window;
         let entry = self.spec.cache_layers * self.spec.cache_heads * self.spec.cache_head_dim;
         if cam.keys.len() != w * entry || cam.values.len() != w * entry || cam.poses.dim() != (w, 7)
@@ -263,15 +251,15 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         }
         // The state is replaced once per window; the cache grows by this window's slots.
         self.state = dec.state;
-        self.cache_keys.extend(cam.keys.as_standard_layout().iter());
-        self.cache_values
-            .extend(cam.values.as_standard_layout().iter());
+        self.cache_keys.extend(cam.keys.iter());
+        self.cache_values.extend(cam.values.iter());
         self.cache_slots += w;
 
         let merge_start = Instant::now();
         for (frame, slot) in window.slots() {
             let j = slot.position;
-            let pose = Pose::from_slice(cam.poses.row(j).as_slice().unwrap_or(&[0.0; 7]));
+            let row: Vec<f32> = cam.poses.row(j).to_vec();
+            let pose = Pose::from_slice(&row);
             let points = pts.points.index_axis(Axis(0), j).to_owned();
             let conf = pts.conf.index_axis(Axis(0), j).to_owned();
             self.pending
@@ -292,7 +280,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         };
         let out = self.emit_upto(upto)?;
         self.stats.merge += merge_start.elapsed();
-        self.stats.orchestration += start.elapsed().saturating_sub(graph_time);
+        self.stats.orchestration += start.elapsed().saturating_sub(in_graphs);
         Ok(out)
     }
 
