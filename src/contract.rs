@@ -137,7 +137,10 @@ impl Manifest {
             expected,
             found,
         };
-        let schema = value.get("schema").and_then(|v| v.as_str()).unwrap_or("(missing)");
+        let schema = value
+            .get("schema")
+            .and_then(|v| v.as_str())
+            .unwrap_or("(missing)");
         if schema != SCHEMA {
             return Err(bad("schema", format!("{SCHEMA:?}"), format!("{schema:?}")));
         }
@@ -150,7 +153,11 @@ impl Manifest {
             ));
         }
         let m: Manifest = serde_json::from_value(value).map_err(|e| {
-            bad("(structure)", "the schema version 1 layout".into(), e.to_string())
+            bad(
+                "(structure)",
+                "the schema version 1 layout".into(),
+                e.to_string(),
+            )
         })?;
         m.check(&path)?;
         Ok(m)
@@ -206,7 +213,11 @@ impl Manifest {
             ("window.stride", self.window.stride),
         ] {
             if v == 0 || v > 1 << 16 {
-                return Err(bad(format!("config.{field}"), "1..=65536".into(), v.to_string()));
+                return Err(bad(
+                    format!("config.{field}"),
+                    "1..=65536".into(),
+                    v.to_string(),
+                ));
             }
         }
         let w = self.window.size;

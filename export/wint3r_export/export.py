@@ -61,7 +61,9 @@ def _name_dims(model: onnx.ModelProto, spec: GraphSpec) -> None:
 
 
 def _strip_debug_info(model: onnx.ModelProto) -> None:
-    """Drops per-node stack traces and doc strings: they are most of a small graph's bytes."""
+    """Drops per-node stack traces, doc strings and the exporter's graph-level notes: they are most
+    of a small graph's bytes, and the notes list symbolic ranges in hash order (not reproducible)."""
+    del model.graph.metadata_props[:]
     for node in model.graph.node:
         del node.metadata_props[:]
         node.doc_string = ""
