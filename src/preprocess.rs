@@ -5,7 +5,15 @@
 //! 1. Decode (PNG or JPEG only), apply the EXIF orientation (JPEG APP1 or PNG `eXIf`) and convert
 //!    to RGB8 the way Pillow's `convert("RGB")` does: alpha is dropped (not composited), palettes
 //!    are expanded, 16-bit RGB / RGBA / gray+alpha keep the high byte, and 16-bit grayscale is
-//!    *clipped* to 255 (Pillow's `I;16` → `RGB`), so such images come out nearly white.
+//!    *clipped* to 255 (Pillow's `I;16` → `RGB`), so such images come out nearly white. JPEG
+//!    files go through libjpeg-turbo's own decoder (the `mozjpeg` crate: the mozjpeg fork of
+//!    libjpeg-turbo, built from its C source, no SIMD) with the settings Pillow uses, libjpeg's
+//!    defaults (ISLOW integer IDCT, fancy upsampling, block smoothing), so the decoded pixels are
+//!    Pillow's: 1 component is gray, 3 are RGB (YCbCr or RGB as the JFIF / Adobe markers say), 4
+//!    are Adobe-inverted CMYK turned into RGB by Pillow's formula. Arithmetic-coded files are
+//!    read; 12-bit and lossless ones are refused (Pillow refuses 12-bit ones too). The JPEG
+//!    orientation follows Pillow's `getexif`: the Exif APP1 segments concatenated (the first
+//!    one's IFD0 decides), and only without an orientation tag there, the XMP `tiff:Orientation`.
 //! 2. Resize so that the long edge `S = max(w, h)` becomes [`LONG_EDGE`]: each side becomes
 //!    `round(x * 512 / S)` (ties to even, as Python's `round`), with Lanczos when `S > 512`, else
 //!    bicubic (upsampling too; no resize when the size is unchanged). [`resample`] reproduces
@@ -30,14 +38,15 @@
 //! 2 × 89.5 Mpx). Tiny images are accepted, as upstream (a 1×1 image becomes a flat 512×384
 //! frame); only images so elongated (beyond 1024:1) that a side would round to 0 pixels are
 //! refused, where upstream fails inside Pillow. Empty, truncated, corrupt, non-image and
-//! unsupported files give [`Error::Image`] naming the file and the problem; nothing panics.
-//! A JPEG must reach its end-of-image marker (Pillow refuses truncated files; the decoder here
-//! would fill them in).
+//! unsupported files give [`Error::Image`] naming the file and the problem; nothing panics
+//! (libjpeg's fatal errors unwind out of the C decoder and are caught here). A JPEG must reach
+//! its end-of-image marker (Pillow refuses truncated files; libjpeg would fill them in); damage
+//! inside the entropy-coded data is only a libjpeg warning, ignored as Pillow ignores it.
 //!
-//! **Exactness.** PNG input gives exactly Pillow's bytes. JPEG decoding (zune-jpeg, through the
-//! `image` crate) differs from Pillow's libjpeg-turbo in IDCT, chroma upsampling and YCbCr→RGB
-//! rounding: after the resize, about 0.3 levels of 255 on average and up to 4-5 levels on a few
-//! pixels of chroma-subsampled (4:2:0, 4:2:2) files, 1-2 levels for 4:4:4 files.
+//! **Exactness.** PNG and JPEG input give exactly Pillow 13's bytes (libjpeg-turbo 3.2 inside
+//! it): the decoded RGB, and so the resized, cropped and normalised result. Checked on every
+//! fixture of tests/preprocess_parity.rs and on the samples/ frames; the zune-jpeg decoder of
+//! the `image` crate, used before, was off by up to 4-9 levels of 255 after the resize.
 
 use std::io::Cursor;
 use std::path::Path;
@@ -194,45 +203,213 @@ pub fn decode_rgb(bytes: &[u8], name: &Path) -> Result<image::RgbImage> {
     }
     let format = image::guess_format(bytes)
         .map_err(|_| fail("not a PNG or JPEG image (unrecognised content)".into()))?;
-    let kind = match format {
-        ImageFormat::Png => "PNG",
-        ImageFormat::Jpeg => "JPEG",
-        other => {
-            return Err(fail(format!(
-                "unsupported image format {}: only PNG and JPEG are read",
-                other.extensions_str().first().copied().unwrap_or("?")
-            )));
+    match format {
+        ImageFormat::Png => decode_png(bytes).map_err(fail),
+        // libjpeg would fill the missing part in; Pillow refuses such files.
+        ImageFormat::Jpeg if !jpeg_reaches_eoi(bytes) => {
+            Err(fail("truncated JPEG data: no end-of-image marker".into()))
         }
-    };
-    if format == ImageFormat::Jpeg && !jpeg_reaches_eoi(bytes) {
-        // The JPEG decoder would fill the missing part in; Pillow refuses such files.
-        return Err(fail("truncated JPEG data: no end-of-image marker".into()));
+        ImageFormat::Jpeg => decode_jpeg(bytes).map_err(fail),
+        other => Err(fail(format!(
+            "unsupported image format {}: only PNG and JPEG are read",
+            other.extensions_str().first().copied().unwrap_or("?")
+        ))),
     }
-    let mut reader = ImageReader::with_format(Cursor::new(bytes), format);
+}
+
+fn check_pixels(w: u32, h: u32, kind: &str) -> std::result::Result<(), String> {
+    let pixels = u64::from(w) * u64::from(h);
+    if pixels > PIXEL_LIMIT {
+        return Err(format!(
+            "{w}x{h} = {pixels} pixels exceeds the limit of {PIXEL_LIMIT} (decompression-bomb guard)"
+        ));
+    }
+    if pixels == 0 {
+        return Err(format!("{kind} header says {w}x{h}: no pixels"));
+    }
+    Ok(())
+}
+
+/// A PNG file through the `image` crate, oriented, and converted as Pillow does.
+fn decode_png(bytes: &[u8]) -> std::result::Result<image::RgbImage, String> {
+    let mut reader = ImageReader::with_format(Cursor::new(bytes), ImageFormat::Png);
     // The decoder may allocate the largest accepted image at 16-bit RGBA, and no more.
     let mut limits = Limits::default();
     limits.max_alloc = Some(PIXEL_LIMIT * 8);
     reader.limits(limits);
     let mut decoder = reader
         .into_decoder()
-        .map_err(|e| fail(format!("cannot read the {kind} header: {e}")))?;
+        .map_err(|e| format!("cannot read the PNG header: {e}"))?;
     let (w, h) = decoder.dimensions();
-    let pixels = u64::from(w) * u64::from(h);
-    if pixels > PIXEL_LIMIT {
-        return Err(fail(format!(
-            "{w}x{h} = {pixels} pixels exceeds the limit of {PIXEL_LIMIT} (decompression-bomb guard)"
-        )));
-    }
-    if pixels == 0 {
-        return Err(fail(format!("{kind} header says {w}x{h}: no pixels")));
-    }
+    check_pixels(w, h, "PNG")?;
     let orientation = decoder
         .orientation()
-        .map_err(|e| fail(format!("cannot read the {kind} metadata: {e}")))?;
+        .map_err(|e| format!("cannot read the PNG metadata: {e}"))?;
     let mut img = DynamicImage::from_decoder(decoder)
-        .map_err(|e| fail(format!("truncated or corrupt {kind} data: {e}")))?;
+        .map_err(|e| format!("truncated or corrupt PNG data: {e}"))?;
     img.apply_orientation(orientation);
-    to_rgb8_like_pillow(img, png_is_gray16(bytes)).map_err(fail)
+    to_rgb8_like_pillow(img, png_is_gray16(bytes))
+}
+
+/// A JPEG file as Pillow 13 decodes it, oriented, as RGB8: libjpeg-turbo's decoder (the mozjpeg
+/// fork, plain C) with the settings Pillow leaves at libjpeg's defaults (ISLOW integer IDCT,
+/// fancy upsampling, block smoothing, colour space guessed from the JFIF / Adobe markers), the
+/// output chosen by the number of components as Pillow does (1: gray, 3: RGB, 4: CMYK read as
+/// Adobe-inverted), then Pillow's own CMYK → RGB formula and its orientation rule
+/// ([`jpeg_orientation`]).
+fn decode_jpeg(bytes: &[u8]) -> std::result::Result<image::RgbImage, String> {
+    // libjpeg stops on a fatal error by unwinding out of the decoder (mozjpeg's error manager,
+    // which also silences warnings, as Pillow does); `stage` says what was being read. The
+    // decompressor is dropped, and its memory freed, on the way out.
+    let stage = std::cell::Cell::new("header");
+    let decoded = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        decode_jpeg_unwinding(bytes, &stage)
+    }));
+    decoded.unwrap_or_else(|payload| {
+        let message = payload
+            .downcast_ref::<String>()
+            .map(String::as_str)
+            .or_else(|| payload.downcast_ref::<&str>().copied())
+            .unwrap_or("unknown libjpeg error");
+        let message = message.trim_start_matches("libjpeg fatal error: ");
+        Err(match stage.get() {
+            "header" => format!("cannot read the JPEG header: {message}"),
+            _ => format!("truncated or corrupt JPEG data: {message}"),
+        })
+    })
+}
+
+fn decode_jpeg_unwinding(
+    bytes: &[u8],
+    stage: &std::cell::Cell<&'static str>,
+) -> std::result::Result<image::RgbImage, String> {
+    use mozjpeg::{ColorSpace, Decompress, Marker};
+    // Reads the markers up to the first scan; nothing of the image is allocated yet.
+    let dec = Decompress::with_markers(&[Marker::APP(1)])
+        .from_mem(bytes)
+        .map_err(|e| format!("cannot read the JPEG header: {e}"))?;
+    let (w, h) = (dec.width() as u32, dec.height() as u32);
+    check_pixels(w, h, "JPEG")?;
+    let orientation = jpeg_orientation(dec.markers().map(|m| m.data));
+    let components = dec.components().len();
+    let out_space = match components {
+        1 => ColorSpace::JCS_GRAYSCALE,
+        3 => ColorSpace::JCS_RGB,
+        4 => ColorSpace::JCS_CMYK,
+        n => return Err(format!("cannot handle a {n}-component JPEG")),
+    };
+    stage.set("data");
+    let corrupt = |e: std::io::Error| format!("truncated or corrupt JPEG data: {e}");
+    let mut started = dec.to_colorspace(out_space).map_err(corrupt)?;
+    let samples: Vec<u8> = started.read_scanlines().map_err(corrupt)?;
+    started.finish().map_err(corrupt)?;
+    let n = w as usize * h as usize;
+    if samples.len() != n * components {
+        return Err(format!(
+            "truncated or corrupt JPEG data: {} of {} samples decoded",
+            samples.len(),
+            n * components
+        ));
+    }
+    let rgb: Vec<u8> = match components {
+        1 => samples.iter().flat_map(|&v| [v; 3]).collect(),
+        3 => samples,
+        _ => samples.chunks_exact(4).flat_map(cmyk_to_rgb).collect(),
+    };
+    let img = image::RgbImage::from_raw(w, h, rgb).expect("buffer is w * h * 3 bytes");
+    let mut img = DynamicImage::ImageRgb8(img);
+    img.apply_orientation(orientation);
+    Ok(img.into_rgb8())
+}
+
+/// The orientation that Pillow's `ImageOps.exif_transpose` applies, from a JPEG's APP1 segments:
+/// the Exif segments concatenated (the first one's TIFF block, later ones appended, as Pillow's
+/// `info["exif"]`), tag 0x0112 of IFD0; only when that tag is absent, `tiff:Orientation` in the
+/// last XMP segment (Pillow's `getexif` fallback). Values other than 1-8 mean no transform.
+fn jpeg_orientation<'a>(app1: impl Iterator<Item = &'a [u8]>) -> image::metadata::Orientation {
+    const EXIF: &[u8] = b"Exif\0\0";
+    const XMP: &[u8] = b"http://ns.adobe.com/xap/1.0/\0";
+    let (mut exif, mut xmp) = (None::<Vec<u8>>, None);
+    for data in app1 {
+        if let Some(rest) = data.strip_prefix(EXIF) {
+            match &mut exif {
+                Some(e) => e.extend_from_slice(rest),
+                None => exif = Some(data.to_vec()),
+            }
+        } else if let Some(rest) = data.strip_prefix(XMP) {
+            xmp = Some(rest);
+        }
+    }
+    let tag = exif.and_then(|e| {
+        // Pillow strips the "Exif\0\0" header once or twice.
+        let tiff = e.strip_prefix(EXIF).unwrap_or(&e);
+        exif_orientation_tag(tiff.strip_prefix(EXIF).unwrap_or(tiff))
+    });
+    let value = tag.or_else(|| xmp.and_then(xmp_orientation).map(u16::from));
+    value
+        .and_then(|v| image::metadata::Orientation::from_exif(v.min(255) as u8))
+        .unwrap_or(image::metadata::Orientation::NoTransforms)
+}
+
+/// Tag 0x0112 of IFD0 of a TIFF block: its value when one SHORT (what the `image` crate reads),
+/// 0 (no transform) when present in another form, `None` when absent or unreadable.
+fn exif_orientation_tag(tiff: &[u8]) -> Option<u16> {
+    let big = match tiff.get(..4)? {
+        [0x49, 0x49, 42, 0] => false,
+        [0x4D, 0x4D, 0, 42] => true,
+        _ => return None,
+    };
+    let bytes = |i: usize, n: usize| tiff.get(i..i.checked_add(n)?);
+    let u16_at = |i: usize| {
+        let b: [u8; 2] = bytes(i, 2)?.try_into().ok()?;
+        Some(if big {
+            u16::from_be_bytes(b)
+        } else {
+            u16::from_le_bytes(b)
+        })
+    };
+    let u32_at = |i: usize| {
+        let b: [u8; 4] = bytes(i, 4)?.try_into().ok()?;
+        Some(if big {
+            u32::from_be_bytes(b)
+        } else {
+            u32::from_le_bytes(b)
+        })
+    };
+    let ifd = usize::try_from(u32_at(4)?).ok()?;
+    for k in 0..usize::from(u16_at(ifd)?) {
+        let entry = ifd.checked_add(2 + 12 * k)?;
+        if u16_at(entry)? == 0x0112 {
+            let one_short = u16_at(entry + 2)? == 3 && u32_at(entry + 4)? == 1;
+            return Some(if one_short { u16_at(entry + 8)? } else { 0 });
+        }
+    }
+    None
+}
+
+/// Pillow's `re.search(rb'tiff:Orientation(="|>)([0-9])', xmp)`.
+fn xmp_orientation(xmp: &[u8]) -> Option<u8> {
+    const KEY: &[u8] = b"tiff:Orientation";
+    xmp.windows(KEY.len())
+        .enumerate()
+        .filter(|(_, w)| *w == KEY)
+        .find_map(|(i, _)| match &xmp[i + KEY.len()..] {
+            [b'=', b'"', d, ..] | [b'>', d, ..] if d.is_ascii_digit() => Some(d - b'0'),
+            _ => None,
+        })
+}
+
+/// One libjpeg CMYK pixel to RGB as Pillow does: its "CMYK;I" rawmode inverts the four values
+/// (Adobe's convention, assumed for every 4-component JPEG), then `cmyk2rgb` gives
+/// `nk - MULDIV255(c, nk)` with `nk = 255 - k`.
+fn cmyk_to_rgb(p: &[u8]) -> [u8; 3] {
+    let nk = i32::from(p[3]);
+    let muldiv255 = |a: i32, b: i32| {
+        let t = a * b + 128;
+        ((t >> 8) + t) >> 8
+    };
+    let ch = |v: u8| (nk - muldiv255(255 - i32::from(v), nk)).clamp(0, 255) as u8;
+    [ch(p[0]), ch(p[1]), ch(p[2])]
 }
 
 /// Whether the JPEG marker structure reaches its end-of-image marker: segments are skipped by
@@ -755,6 +932,96 @@ mod tests {
         trailing.extend_from_slice(b"trailing bytes");
         assert!(from_bytes(&trailing, Path::new("t.jpg"), None).is_ok());
         assert!(from_bytes(&jpg, Path::new("t.jpg"), None).is_ok());
+    }
+
+    /// A baseline JPEG whose SOF0 segment `edit` changes (`sof[0]` is the precision, then height
+    /// and width, big-endian).
+    fn jpeg_with_sof(edit: impl Fn(&mut [u8])) -> Vec<u8> {
+        let mut jpg = encode(&picture(64, 48), ImageFormat::Jpeg);
+        let at = jpg
+            .windows(2)
+            .position(|w| w == [0xFF, 0xC0])
+            .expect("SOF0");
+        edit(&mut jpg[at + 4..at + 9]);
+        jpg
+    }
+
+    #[test]
+    fn jpeg_header_errors_are_named() {
+        // 20000 x 20000: refused from the header, before libjpeg allocates anything.
+        let r = reason(&jpeg_with_sof(|sof| {
+            sof[1..5].copy_from_slice(&[0x4E, 0x20, 0x4E, 0x20]);
+        }));
+        assert!(r.contains("exceeds the limit of 100000000"), "{r}");
+        // libjpeg's fatal error unwinds out of the C decoder and becomes a named error.
+        let r = reason(&jpeg_with_sof(|sof| sof[0] = 12));
+        assert!(
+            r.starts_with("cannot read the JPEG header:") && r.contains("precision 12"),
+            "{r}"
+        );
+        let r = reason(&jpeg_with_sof(|sof| sof[1..3].fill(0)));
+        assert!(r.starts_with("cannot read the JPEG header:"), "{r}");
+    }
+
+    #[test]
+    fn cmyk_converts_as_pillow() {
+        // libjpeg's CMYK output → Pillow's "CMYK;I" + convert("RGB"), values from Pillow 13.
+        let cases = [
+            ([0, 0, 0, 0], [0, 0, 0]),
+            ([255, 255, 255, 255], [255, 255, 255]),
+            ([10, 200, 128, 77], [3, 60, 39]),
+            ([255, 0, 30, 128], [128, 0, 15]),
+            ([3, 250, 99, 254], [3, 249, 99]),
+        ];
+        for (cmyk, rgb) in cases {
+            assert_eq!(cmyk_to_rgb(&cmyk), rgb, "{cmyk:?}");
+        }
+    }
+
+    /// "Exif\0\0" + a little-endian TIFF block whose IFD0 holds `entries` (tag, type, count, value).
+    fn exif_segment(entries: &[(u16, u16, u32, u16)]) -> Vec<u8> {
+        let mut v = b"Exif\0\0II\x2a\0\x08\0\0\0".to_vec();
+        v.extend_from_slice(&(entries.len() as u16).to_le_bytes());
+        for &(tag, kind, count, value) in entries {
+            v.extend_from_slice(&tag.to_le_bytes());
+            v.extend_from_slice(&kind.to_le_bytes());
+            v.extend_from_slice(&count.to_le_bytes());
+            v.extend_from_slice(&u32::from(value).to_le_bytes());
+        }
+        v.extend_from_slice(&0u32.to_le_bytes());
+        v
+    }
+
+    #[test]
+    fn jpeg_orientation_follows_pillow() {
+        use image::metadata::Orientation as O;
+        let orient = |segments: &[&[u8]]| jpeg_orientation(segments.iter().copied());
+        let six = exif_segment(&[(0x010F, 2, 1, 0), (0x0112, 3, 1, 6)]);
+        let three = exif_segment(&[(0x0112, 3, 1, 3)]);
+        let none = exif_segment(&[(0x010F, 2, 1, 0)]);
+        let bad = exif_segment(&[(0x0112, 3, 1, 9)]);
+        let xmp = b"http://ns.adobe.com/xap/1.0/\0<x tiff:Orientation=\"8\"/>".as_slice();
+        let xmp_elem = b"http://ns.adobe.com/xap/1.0/\0<tiff:Orientation>5</tiff:Orientation>";
+        assert_eq!(orient(&[]), O::NoTransforms);
+        assert_eq!(orient(&[&six]), O::Rotate90);
+        // The first Exif segment's IFD0 decides (Pillow appends later ones to it).
+        assert_eq!(orient(&[&six, &three]), O::Rotate90);
+        assert_eq!(orient(&[&three, &six]), O::Rotate180);
+        // A doubled "Exif\0\0" header is stripped, as Pillow does.
+        let doubled = [b"Exif\0\0".as_slice(), &six].concat();
+        assert_eq!(orient(&[&doubled]), O::Rotate90);
+        // XMP only when the Exif data has no orientation tag.
+        assert_eq!(orient(&[xmp]), O::Rotate270);
+        assert_eq!(orient(&[&none, xmp]), O::Rotate270);
+        assert_eq!(orient(&[xmp_elem]), O::Rotate90FlipH);
+        assert_eq!(orient(&[&three, xmp]), O::Rotate180);
+        assert_eq!(orient(&[&bad, xmp]), O::NoTransforms);
+        // Unreadable Exif data is no orientation, not an error.
+        assert_eq!(orient(&[&six[..12]]), O::NoTransforms);
+        assert_eq!(
+            orient(&[b"Exif\0\0MM\0\x2a\xff\xff\xff\xff"]),
+            O::NoTransforms
+        );
     }
 
     #[test]

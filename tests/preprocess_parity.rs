@@ -3,6 +3,11 @@
 //! tests/fixtures/preprocess/ is written by `python -m wint3r_export.preprocess fixtures`; the
 //! room frames are read from ../shared/data/room/rgb beside the repository. A missing fixture is
 //! a failure that says how to regenerate it, never a skip.
+//!
+//! Every fixture, PNG or JPEG, must give exactly Pillow's bytes. JPEG files are decoded by
+//! libjpeg-turbo's own decoder (the mozjpeg fork, built from C) with Pillow's settings, so the
+//! decoded RGB is Pillow's and the exact resampler keeps it so. (The `image` crate's zune-jpeg,
+//! used before, left up to 4 levels of 255, mean up to 0.19, on the JPEG fixtures.)
 
 use std::path::{Path, PathBuf};
 
@@ -11,15 +16,6 @@ use wint3r::preprocess::{self, CropGeometry};
 
 const REGENERATE: &str = "regenerate with `.venv/bin/python -m wint3r_export.preprocess fixtures` \
                           (from the repository root)";
-/// Acceptance bar per channel, in u8 levels of 255, for JPEG sources: mean ≤ 0.5 and max ≤ 4.
-/// PNG sources must be bit-exact. JPEG decoding is not: the `image` crate decodes with
-/// zune-jpeg, whose IDCT, chroma upsampling (two roundings where libjpeg-turbo's "fancy"
-/// upsampling has one) and YCbCr→RGB rounding differ from the libjpeg-turbo inside Pillow by up
-/// to 4 levels on a few pixels of chroma-subsampled files (the project's bar of 3 is met by
-/// 4:4:4 files only; the textured 4:2:0 frames of samples/scene reach 5 on the blue channel at a
-/// mean of 0.33). The resize after the decode is exact.
-const JPEG_MAX_MEAN: f64 = 0.5;
-const JPEG_MAX_ABS: u8 = 4;
 
 fn root() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR"))
@@ -143,17 +139,11 @@ fn fixtures_match_pillow() {
             max[2]
         );
         match entry["format"].as_str() {
-            Some("PNG") if n != 0 => failures.push(format!(
-                "{name}: PNG source not bit-exact ({n} values differ)"
+            Some(format @ ("PNG" | "JPEG")) if n != 0 => failures.push(format!(
+                "{name}: {format} source not bit-exact ({n} values differ, mean {mean:?} max \
+                 {max:?} levels of 255)"
             )),
-            Some("PNG") => {}
-            Some("JPEG")
-                if mean.iter().any(|&v| v > JPEG_MAX_MEAN)
-                    || max.iter().any(|&v| v > JPEG_MAX_ABS) =>
-            {
-                failures.push(format!("{name}: mean {mean:?} max {max:?} (levels of 255)"))
-            }
-            Some("JPEG") => {}
+            Some("PNG" | "JPEG") => {}
             other => panic!("{name}: format {other:?}; {REGENERATE}"),
         }
     }
