@@ -43,4 +43,10 @@ check-fixtures: venv
 bench: ort
 	$(CARGO) bench --bench stages
 
+## Measure everything in docs/performance.md and regenerate it (models/full and its int8 variant
+## when models/full exists, else the tiny model only; ~45 min for full on 2 cores).
+.PHONY: bench-report
+bench-report: ort venv
+	$(PY) scripts/perf_report.py
+
 ci: lint test check-fixtures demo

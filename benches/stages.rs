@@ -2,7 +2,8 @@
 //!
 //! Always the committed tiny graphs; also a full-size model directory when WINT3R_BENCH_MODELS
 //! names one (e.g. `models/full` exported with random weights, see README). Inputs are built
-//! outside the timed loops. Resolution 512x384 (the most common bucket).
+//! outside the timed loops. Resolution 512x384 (the most common bucket). WINT3R_BENCH_SECS sets
+//! criterion's measurement time for the non-tiny models (default 30 s).
 //!
 //! Groups: `<model>/encoder_frame`, `decoder_window`, `point_head_window`,
 //! `camera_head_pool/{8,512,4096}`, `steady_state_2_frames` (one window's two new frames in a running stream),
@@ -57,6 +58,19 @@ fn open(dir: &std::path::Path) -> Model {
     Model::open(dir, &opts).unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
 }
 
+/// Criterion's measurement time per bench: 3 s for tiny; for the other models 30 s unless
+/// WINT3R_BENCH_SECS says otherwise (a full-size stage takes seconds per iteration, so criterion
+/// runs its minimum of 10 samples anyway and a shorter target only trims the faster stages).
+fn measurement_secs(name: &str) -> u64 {
+    if name == "tiny" {
+        return 3;
+    }
+    std::env::var("WINT3R_BENCH_SECS")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(30)
+}
+
 /// Deterministic pseudo-random values in [-1, 1).
 fn noise(n: usize, seed: u64) -> Vec<f32> {
     let mut s = seed
@@ -89,7 +103,7 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) {
     group
         .sample_size(10)
         .warm_up_time(Duration::from_secs(1))
-        .measurement_time(Duration::from_secs(if name == "tiny" { 3 } else { 30 }));
+        .measurement_time(Duration::from_secs(measurement_secs(name)));
     group.bench_function("encoder_frame", |b| {
         b.iter(|| g.encode(frame.view()).unwrap())
     });

@@ -1020,7 +1020,12 @@ fn missing_graph_file() {
     let model = tiny_copy(dir.path());
     std::fs::remove_file(model.join("encoder.onnx")).unwrap();
     let path = model.join("encoder.onnx").display().to_string();
-    bad_model(&model, dir.path(), &[], &[&path, "No such file"]);
+    bad_model(
+        &model,
+        dir.path(),
+        &[],
+        &["graphs.encoder", &path, "is missing"],
+    );
     bad_model(
         &model,
         dir.path(),
@@ -1128,7 +1133,12 @@ fn manifest_not_json_and_missing() {
     ]);
     run.assert_fails(1, &[&path, "JSON"]);
     std::fs::remove_file(model.join("manifest.json")).unwrap();
-    bad_model(&model, dir.path(), &[], &[&path, "No such file"]);
+    bad_model(
+        &model,
+        dir.path(),
+        &[],
+        &["graphs.encoder", &path, "is missing"],
+    );
     let absent = dir.path().join("no-model");
     bad_model(
         &absent,

@@ -1,0 +1,144 @@
+//! Soak: streams generated frames through a model and samples the process's resident memory.
+//!
+//! ```sh
+//! cargo run --release --example soak -- --models onnx/tiny --frames 2000 --height 64 --width 96
+//! ```
+//!
+//! Frames are deterministic noise (no image decoding), results are dropped as they come out, so
+//! what grows is the stream itself (the camera cache: two slots per frame) plus whatever the
+//! runtime and the allocator keep. Prints one JSON object on stdout: VmRSS (from
+//! /proc/self/status) every `--every` frames and at `--at`, the camera cache's bytes and slots,
+//! and the wall time. `scripts/perf_report.py` reads it.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use ndarray::Array3;
+use wint3r::runtime::SessionOptions;
+use wint3r::{Model, ModelOptions};
+
+struct Args {
+    models: PathBuf,
+    frames: usize,
+    height: usize,
+    width: usize,
+    at: usize,
+    every: usize,
+    threads: usize,
+}
+
+fn parse() -> Result<Args, String> {
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
+    let mut a = Args {
+        models: root.join("onnx/tiny"),
+        frames: 2000,
+        height: 64,
+        width: 96,
+        at: 100,
+        every: 100,
+        threads: 2,
+    };
+    let mut it = std::env::args().skip(1);
+    while let Some(flag) = it.next() {
+        let mut value = || it.next().ok_or_else(|| format!("{flag} needs a value"));
+        let num = |v: String| v.parse::<usize>().map_err(|e| format!("{flag} {v}: {e}"));
+        match flag.as_str() {
+            "--models" => a.models = PathBuf::from(value()?),
+            "--frames" => a.frames = num(value()?)?,
+            "--height" => a.height = num(value()?)?,
+            "--width" => a.width = num(value()?)?,
+            "--at" => a.at = num(value()?)?,
+            "--every" => a.every = num(value()?)?.max(1),
+            "--threads" => a.threads = num(value()?)?,
+            other => return Err(format!("unknown argument {other}")),
+        }
+    }
+    Ok(a)
+}
+
+/// VmRSS of this process in KiB.
+fn vm_rss_kib() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        })
+        .unwrap_or(0)
+}
+
+/// Deterministic pseudo-random values in [-1, 1).
+fn noise(n: usize, seed: u64) -> Vec<f32> {
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    (0..n)
+        .map(|_| {
+            s = s
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+fn main() -> Result<(), Box<dyn std::error::Error>> {
+    let a = parse()?;
+    let opts = ModelOptions {
+        ort_lib: std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from),
+        session: SessionOptions {
+            intra_threads: a.threads,
+            ..Default::default()
+        },
+        skip_hash_check: true,
+    };
+    let model = Model::open(&a.models, &opts)?;
+    let mut stream = model.stream()?;
+    let (h, w) = (a.height, a.width);
+    let rss_start = vm_rss_kib();
+    let mut samples = Vec::new();
+    let mut rss_at = None;
+    let mut emitted = 0usize;
+    let start = Instant::now();
+    for i in 0..a.frames {
+        let frame = Array3::from_shape_vec((3, h, w), noise(3 * h * w, i as u64))?;
+        emitted += stream.push(frame.view())?.len();
+        let n = i + 1;
+        if n == a.at {
+            rss_at = Some(vm_rss_kib());
+        }
+        if n % a.every == 0 || n == a.frames {
+            samples.push(serde_json::json!({
+                "frames": n,
+                "rss_kib": vm_rss_kib(),
+                "cache_slots": stream.cache_slots(),
+                "cache_bytes": stream.cache_bytes(),
+                "seconds": start.elapsed().as_secs_f64(),
+            }));
+        }
+    }
+    let rss_end = vm_rss_kib();
+    let slots = stream.cache_slots();
+    let cache_bytes = stream.cache_bytes();
+    emitted += stream.finish()?.len();
+    let out = serde_json::json!({
+        "models": a.models.display().to_string(),
+        "frames": a.frames,
+        "height": h,
+        "width": w,
+        "threads": a.threads,
+        "emitted": emitted,
+        "at": a.at,
+        "rss_start_kib": rss_start,
+        "rss_at_kib": rss_at,
+        "rss_end_kib": rss_end,
+        "cache_slots": slots,
+        "cache_bytes": cache_bytes,
+        "cache_bytes_per_slot": model.spec().cache_bytes_per_slot(),
+        "wall_seconds": start.elapsed().as_secs_f64(),
+        "samples": samples,
+    });
+    println!("{out}");
+    Ok(())
+}
