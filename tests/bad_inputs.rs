@@ -1133,12 +1133,7 @@ fn manifest_not_json_and_missing() {
     ]);
     run.assert_fails(1, &[&path, "JSON"]);
     std::fs::remove_file(model.join("manifest.json")).unwrap();
-    bad_model(
-        &model,
-        dir.path(),
-        &[],
-        &["graphs.encoder", &path, "is missing"],
-    );
+    bad_model(&model, dir.path(), &[], &[&path, "No such file"]);
     let absent = dir.path().join("no-model");
     bad_model(
         &absent,
