@@ -1,0 +1,1941 @@
+#!/usr/bin/env python3
+"""Measure the runtime and write docs/performance.md (`make bench-report`).
+
+Everything in the report is measured by this script in one run, on this machine:
+
+- the Rust criterion benches (benches/stages.rs) for the fp32 model and its int8 variant:
+  milliseconds per stage, steady state per frame, the orchestration share;
+- FLOPs per stage from the manifest's dims (formulas in the report) and the achieved rates;
+- the fp32 and int8 GEMM rates of ONNX Runtime (a MatMul graph, same threads);
+- the PyTorch reference loop (wint3r_export.reference.run_torch) on the same frames size;
+- peak RSS of `wint3r reconstruct` (under /usr/bin/time -v) and its run.json;
+- a 2,000-frame soak of the tiny model (examples/soak.rs): RSS growth per frame;
+- the int8 deviation from fp32 (`wint3r_export.cli verify --quick`);
+- ONNX Runtime's per-node profile of the stages that miss their targets.
+
+Without models/full it says how to export it and reports the committed tiny model only.
+Heavy measurements run in subprocesses of this script (`--worker ...`), one at a time; raw
+results go to target/perf-report/results.json (`--render-only` rewrites the markdown from it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import importlib.metadata
+import json
+import math
+import os
+import re
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+WORK = REPO / "target" / "perf-report"
+RESULTS = WORK / "results.json"
+ORT_LIB = REPO / ".cache" / "onnxruntime" / "libonnxruntime.so.1.31.1"
+PY = sys.executable
+HEIGHT, WIDTH = 384, 512
+STAGES = ("encoder", "decoder_step", "point_head", "camera_head")
+STEPS = ("build", "gemm", "bench", "soak", "rss", "torch", "verify", "profile")
+
+
+def log(msg: str) -> None:
+    print(
+        f"[perf_report {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True
+    )
+
+
+def loadavg() -> float:
+    return float(Path("/proc/loadavg").read_text().split()[0])
+
+
+def wait_for_quiet(max_wait: float, threshold: float) -> float:
+    """Waits (up to max_wait s) for the 1-minute load average to fall below threshold."""
+    t0 = time.time()
+    while loadavg() > threshold and time.time() - t0 < max_wait:
+        time.sleep(10)
+    return loadavg()
+
+
+def run(
+    cmd: list[str], timeout: float, env: dict | None = None, **kw
+) -> subprocess.CompletedProcess:
+    log("$ " + " ".join(str(c) for c in cmd))
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run(
+        [str(c) for c in cmd],
+        check=False,
+        cwd=REPO,
+        env=full_env,
+        timeout=timeout,
+        text=True,
+        **kw,
+    )
+
+
+def worker(name: str, params: dict, timeout: float) -> dict:
+    """Runs `--worker name` in a fresh interpreter and returns its JSON result."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out.json"
+        cmd = [
+            PY,
+            __file__,
+            "--worker",
+            name,
+            "--params",
+            json.dumps(params),
+            "--out",
+            out,
+        ]
+        p = run(cmd, timeout)
+        if p.returncode != 0 or not out.is_file():
+            raise RuntimeError(f"worker {name} failed (exit {p.returncode})")
+        return json.loads(out.read_text())
+
+
+# ----------------------------------------------------------------------------------------------
+# FLOPs from the manifest's dims. 2 flops per multiply-add; linear layers, attention QK^T and AV,
+# convolutions (incl. transposed). Norms, softmax, activations, RoPE, resizes, casts and
+# residual adds are not counted.
+# ----------------------------------------------------------------------------------------------
+
+
+def flop_terms(
+    cfg: dict, h: int, w: int, pool: int = 8
+) -> dict[str, list[tuple[str, str, float]]]:
+    """Per stage: [(term, formula, flops)]; decoder, point head and camera head per window."""
+    p = cfg["patch_size"]
+    rows, cols = h // p, w // p
+    P = rows * cols
+    E, Le, r = cfg["enc_dim"], cfg["enc_depth"], cfg["mlp_ratio"]
+    D, Ld, S = cfg["dec_dim"], cfg["dec_depth"], cfg["state_size"]
+    win = cfg["window_size"]
+    T = win * (1 + P)
+    C, I, Lc = cfg["cam_dim"], cfg["cam_iters"], cfg["cam_depth"]
+    n = win
+    Cp, up, R, Cl = (
+        cfg["pts_proj_dim"],
+        cfg["pts_upsample"],
+        cfg["pts_res_blocks"],
+        cfg["pts_last_conv"],
+    )
+    F = win
+    enc = [
+        ("patch embedding (p×p conv, 3→E)", "2·P·3p²·E", 2 * P * 3 * p * p * E),
+        ("qkv + output projections", "L_e·2·P·E·4E", Le * 2 * P * E * 4 * E),
+        ("attention QKᵀ + AV", "L_e·4·P²·E", Le * 4 * P * P * E),
+        ("MLP", "L_e·2·2·P·E·rE", Le * 4 * P * E * r * E),
+    ]
+    dec = [
+        ("decoder_embed (E→D, 4P tokens)", "2·4P·E·D", 2 * win * P * E * D),
+        (
+            "image: cross-attn projections (q, out on T; k, v on S)",
+            "L_d·(4·T·D² + 4·S·D²)",
+            Ld * (4 * T * D * D + 4 * S * D * D),
+        ),
+        ("image: cross-attn QKᵀ + AV (T × S)", "L_d·4·T·S·D", Ld * 4 * T * S * D),
+        ("image: global self-attn projections", "L_d·8·T·D²", Ld * 8 * T * D * D),
+        ("image: global self-attn QKᵀ + AV (T × T)", "L_d·4·T²·D", Ld * 4 * T * T * D),
+        ("image: MLP", "L_d·4r·T·D²", Ld * 4 * r * T * D * D),
+        ("image: local self-attn projections", "L_d·8·T·D²", Ld * 8 * T * D * D),
+        (
+            "image: local self-attn QKᵀ + AV (4 × (1+P)²)",
+            "L_d·4·4·(1+P)²·D",
+            Ld * 16 * (1 + P) ** 2 * D,
+        ),
+        ("image: MLP1", "L_d·4r·T·D²", Ld * 4 * r * T * D * D),
+        ("state: self-attn projections", "L_d·8·S·D²", Ld * 8 * S * D * D),
+        ("state: self-attn QKᵀ + AV (S × S)", "L_d·4·S²·D", Ld * 4 * S * S * D),
+        (
+            "state: cross-attn projections (q, out on S; k, v on T)",
+            "L_d·(4·S·D² + 4·T·D²)",
+            Ld * (4 * S * D * D + 4 * T * D * D),
+        ),
+        ("state: cross-attn QKᵀ + AV (S × T)", "L_d·4·S·T·D", Ld * 4 * S * T * D),
+        ("state: MLP", "L_d·4r·S·D²", Ld * 4 * r * S * D * D),
+    ]
+    cam = [
+        (
+            "pose embedding + AdaLN modulation",
+            "I·(2·n·7·C + 2·n·C·3C)",
+            I * (2 * n * 7 * C + 2 * n * C * 3 * C),
+        ),
+        ("trunk qkv + output projections", "I·L_c·8·n·C²", I * Lc * 8 * n * C * C),
+        (
+            "trunk attention QKᵀ + AV (n × (pool+n))",
+            "I·L_c·4·n·(pool+n)·C",
+            I * Lc * 4 * n * (pool + n) * C,
+        ),
+        ("trunk MLP", "I·L_c·4r·n·C²", I * Lc * 4 * r * n * C * C),
+        (
+            "pose MLP (C→C/2→7)",
+            "I·(2·n·C·C/2 + 2·n·C/2·7)",
+            I * (n * C * C + n * C * 7),
+        ),
+    ]
+    pts = [("1×1 projections ×2 (D→Cp)", "F·2·2·P·D·Cp", F * 4 * P * D * Cp)]
+    cin = Cp
+    for k, cout in enumerate(up, start=1):
+        nk = (rows << k) * (cols << k)
+        pts += [
+            (
+                f"stage {k}: ConvTranspose k2 s2 ({cin}+2→{cout}, {rows << k}×{cols << k})",
+                f"F·2·n_{k}·(c_in+2)·c_{k}",
+                F * 2 * nk * (cin + 2) * cout,
+            ),
+            (
+                f"stage {k}: 3×3 conv ({cout}→{cout})",
+                f"F·2·n_{k}·9·c_{k}²",
+                F * 2 * nk * 9 * cout * cout,
+            ),
+            (
+                f"stage {k}: {R} residual blocks × two 3×3 convs",
+                f"F·R·2·2·n_{k}·9·c_{k}²",
+                F * R * 4 * nk * 9 * cout * cout,
+            ),
+        ]
+        cin = cout
+    pts += [
+        (
+            f"output 3×3 conv ({cin}+2→{Cl}, {h}×{w})",
+            "F·2·H·W·9·(c_3+2)·C_l",
+            F * 2 * h * w * 9 * (cin + 2) * Cl,
+        ),
+        (f"output 1×1 conv ({Cl}→4)", "F·2·H·W·C_l·4", F * 2 * h * w * Cl * 4),
+    ]
+    return {"encoder": enc, "decoder_step": dec, "point_head": pts, "camera_head": cam}
+
+
+def flops(cfg: dict, h: int, w: int, pool: int = 8) -> dict[str, float]:
+    return {
+        k: float(sum(t[2] for t in v)) for k, v in flop_terms(cfg, h, w, pool).items()
+    }
+
+
+def flops_per_frame(cfg: dict, h: int, w: int) -> float:
+    """Steady state: one frame encoded once, half a window of everything else (stride 2)."""
+    f = flops(cfg, h, w, 8)
+    per_window = cfg["window_size"] // cfg["window_stride"]
+    return (
+        f["encoder"]
+        + (f["decoder_step"] + f["point_head"] + f["camera_head"]) / per_window
+    )
+
+
+# ----------------------------------------------------------------------------------------------
+# Workers (each in its own process)
+# ----------------------------------------------------------------------------------------------
+
+
+def _session(path: str, threads: int, profile_prefix: str | None = None):
+    import onnxruntime as ort
+
+    o = ort.SessionOptions()
+    o.intra_op_num_threads = threads
+    o.inter_op_num_threads = 1
+    o.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    if profile_prefix:
+        o.enable_profiling = True
+        o.profile_file_prefix = profile_prefix
+    return ort.InferenceSession(path, o, providers=["CPUExecutionProvider"])
+
+
+def worker_gemm(params: dict) -> dict:
+    """fp32 and dynamic-int8 (s8 weights) MatMul graphs through onnxruntime."""
+    import numpy as np
+    import onnxruntime as ort
+    from onnxruntime.quantization import QuantType, quantize_dynamic
+
+    import onnx
+    from onnx import TensorProto, helper, numpy_helper
+
+    threads, repeats = params["threads"], params["repeats"]
+    out = {
+        "onnxruntime": ort.__version__,
+        "threads": threads,
+        "repeats": repeats,
+        "shapes": [],
+    }
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        for m, k, n in params["shapes"]:
+            b = numpy_helper.from_array(
+                (rng.standard_normal((k, n)) / math.sqrt(k)).astype(np.float32), "B"
+            )
+            graph = helper.make_graph(
+                [helper.make_node("MatMul", ["A", "B"], ["Y"])],
+                "gemm",
+                [helper.make_tensor_value_info("A", TensorProto.FLOAT, [m, k])],
+                [helper.make_tensor_value_info("Y", TensorProto.FLOAT, [m, n])],
+                [b],
+            )
+            model = helper.make_model(
+                graph, opset_imports=[helper.make_opsetid("", 18)]
+            )
+            model.ir_version = 10
+            fp32 = Path(tmp) / f"gemm_{m}_{k}_{n}.onnx"
+            int8 = Path(tmp) / f"gemm_{m}_{k}_{n}_int8.onnx"
+            onnx.save(model, str(fp32))
+            quantize_dynamic(
+                str(fp32),
+                str(int8),
+                weight_type=QuantType.QInt8,
+                op_types_to_quantize=["MatMul"],
+                per_channel=False,
+                extra_options={"MatMulConstBOnly": True},
+            )
+            a = rng.standard_normal((m, k)).astype(np.float32)
+            row = {"m": m, "k": k, "n": n, "flop": 2.0 * m * k * n}
+            for name, path in (("fp32", fp32), ("int8", int8)):
+                sess = _session(str(path), threads)
+                for _ in range(3):
+                    sess.run(None, {"A": a})
+                times = []
+                for _ in range(repeats):
+                    t = time.perf_counter()
+                    sess.run(None, {"A": a})
+                    times.append(time.perf_counter() - t)
+                med = statistics.median(times)
+                row[name] = {
+                    "median_s": med,
+                    "min_s": min(times),
+                    "max_s": max(times),
+                    "gflops": row["flop"] / med / 1e9,
+                }
+            out["shapes"].append(row)
+    return out
+
+
+def worker_torch(params: dict) -> dict:
+    """The PyTorch reference loop (upstream's online inference) on random frames."""
+    import resource
+
+    import torch
+    from wint3r_export.config import get_config
+    from wint3r_export.init import randomize
+    from wint3r_export.model import WinT3R
+    from wint3r_export.reference import run_torch, schedule
+
+    torch.set_num_threads(params["threads"])
+    torch.set_num_interop_threads(1)
+    torch.set_grad_enabled(False)
+    cfg = get_config(params["config"])
+    t0 = time.perf_counter()
+    model = randomize(WinT3R(cfg), params["seed"]).eval()
+    build_s = time.perf_counter() - t0
+    gen = torch.Generator().manual_seed(5)
+    n, h, w = params["frames"], params["height"], params["width"]
+    images = torch.randn(n, 3, h, w, generator=gen)
+    warm = params["warmup_frames"]
+    warm_s = 0.0
+    if warm:
+        t0 = time.perf_counter()
+        run_torch(model, images[:warm])
+        warm_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    run_torch(model, images)
+    seconds = time.perf_counter() - t0
+    windows = len(schedule(n, cfg.window_size, cfg.window_stride))
+    return {
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "config": cfg.name,
+        "frames": n,
+        "height": h,
+        "width": w,
+        "windows": windows,
+        "encoder_calls_frames": windows * cfg.window_size,
+        "seconds": seconds,
+        "seconds_per_frame": seconds / n,
+        "warmup_frames": warm,
+        "warmup_seconds": warm_s,
+        "model_build_seconds": build_s,
+        "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+    }
+
+
+def _graph_inputs(model_dir: Path, graph: str, h: int, w: int, pool: int) -> dict:
+    import numpy as np
+
+    m = json.loads((model_dir / "manifest.json").read_text())
+    c = m["config"]
+    rows, cols = h // c["patch_size"], w // c["patch_size"]
+    win = c["window_size"]
+    rng = np.random.default_rng(3)
+
+    def noise(*shape):
+        return rng.uniform(-1, 1, shape).astype(np.float32)
+
+    if graph == "encoder":
+        return {"images": noise(1, 3, h, w)}
+    if graph == "decoder_step":
+        state = np.load(model_dir / m["initial_state"]["file"]).astype(np.float32)
+        return {"tokens": noise(win, rows, cols, c["enc_dim"]), "state": state}
+    if graph == "point_head":
+        return {
+            "feat_global": noise(win, rows, cols, c["dec_dim"]),
+            "feat_final": noise(win, rows, cols, c["dec_dim"]),
+        }
+    layers, heads = c["cam_iters"] * c["cam_depth"], c["cam_heads"]
+    kv = noise(pool, layers, heads, c["cam_dim"] // heads)
+    return {"camera": noise(win, c["cam_dim"]), "past_keys": kv, "past_values": kv}
+
+
+MATMUL_OPS = (
+    "MatMul",
+    "FusedMatMul",
+    "MatMulInteger",
+    "DynamicQuantizeMatMul",
+    "MatMulIntegerToFloat",
+    "Gemm",
+    "QGemm",
+)
+CONV_OPS = ("Conv", "FusedConv", "NhwcConv", "ConvInteger")
+
+
+def _node_flops(op: str, ins: list, out: list) -> float:
+    """FLOPs of one profiled node from the shapes the profiler records.
+
+    The profiler leaves out weights that ONNX Runtime pre-packed (their shape is missing or
+    empty), so: a matmul's K comes from B when B is recorded, else from A's last dim (A not
+    transposed, as the exporter writes linear layers); a conv needs its weight; a
+    ConvTranspose is counted as kernel = stride (each output pixel gets one tap of every input
+    channel: 2 · outputs · C_in), which is the point head's k2 s2.
+    """
+    try:
+        y = out[0]
+        if not y:
+            return 0.0
+        if op in MATMUL_OPS:
+            a = ins[0] if ins else []
+            b = ins[1] if len(ins) > 1 else []
+            if len(b) >= 2:
+                k = b[-2] if b[-1] == y[-1] else b[-1]
+            elif a:
+                k = a[-1]
+            else:
+                return 0.0
+            return 2.0 * math.prod(y) * k
+        if op in CONV_OPS:
+            wt = ins[1] if len(ins) > 1 else []
+            if len(wt) == 6:  # NCHWc-blocked weight [Co/b, Ci/b, kh, kw, b, b]
+                return 2.0 * math.prod(y) * wt[1] * wt[5] * wt[2] * wt[3]
+            if len(wt) >= 3:
+                return 2.0 * math.prod(y) * math.prod(wt[1:])
+            return 0.0
+        if op == "ConvTranspose":
+            return 2.0 * math.prod(y) * ins[0][1]
+    except (IndexError, TypeError):
+        return 0.0
+    return 0.0
+
+
+def worker_profile(params: dict) -> dict:
+    """ONNX Runtime's per-node profile of one graph; time and FLOPs aggregated per op type."""
+    model_dir = Path(params["model_dir"])
+    m = json.loads((model_dir / "manifest.json").read_text())
+    graph, runs = params["graph"], params["runs"]
+    feeds = _graph_inputs(
+        model_dir, graph, params["height"], params["width"], params["pool"]
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        t0 = time.perf_counter()
+        sess = _session(
+            str(model_dir / m["graphs"][graph]["file"]),
+            params["threads"],
+            f"{tmp}/prof",
+        )
+        open_s = time.perf_counter() - t0
+        walls = []
+        for _ in range(1 + runs):
+            t = time.perf_counter()
+            sess.run(None, feeds)
+            walls.append(time.perf_counter() - t)
+        events = json.loads(Path(sess.end_profiling()).read_text())
+    model_runs = sorted(
+        (e["ts"], e["ts"] + e["dur"]) for e in events if e.get("name") == "model_run"
+    )
+    spans = model_runs[1:]  # the first run is a warm-up
+    ops: dict[str, dict] = {}
+    for e in events:
+        if e.get("cat") != "Node" or not e["name"].endswith("_kernel_time"):
+            continue
+        if not any(a <= e["ts"] <= b for a, b in spans):
+            continue
+        args = e.get("args", {})
+        op = args.get("op_name", "?")
+        ins = [next(iter(d.values())) for d in args.get("input_type_shape", [])]
+        outs = [next(iter(d.values())) for d in args.get("output_type_shape", [])]
+        row = ops.setdefault(op, {"us": 0.0, "nodes": 0, "flop": 0.0})
+        row["us"] += e["dur"]
+        row["nodes"] += 1
+        row["flop"] += _node_flops(op, ins, outs)
+    node_us = sum(r["us"] for r in ops.values())
+    table = []
+    for op, r in sorted(ops.items(), key=lambda kv: -kv[1]["us"]):
+        ms = r["us"] / 1e3 / len(spans)
+        table.append(
+            {
+                "op": op,
+                "ms_per_run": ms,
+                "share": r["us"] / node_us if node_us else 0.0,
+                "nodes_per_run": r["nodes"] / len(spans),
+                "gflop_per_run": r["flop"] / 1e9 / len(spans),
+                "gflops": (r["flop"] / len(spans)) / (ms / 1e3) / 1e9
+                if ms and r["flop"]
+                else None,
+            }
+        )
+    return {
+        "model_dir": str(model_dir),
+        "graph": graph,
+        "pool": params["pool"],
+        "runs": len(spans),
+        "session_open_s": open_s,
+        "run_wall_ms": [x * 1e3 for x in walls[1:]],
+        "model_run_ms": statistics.median((b - a) / 1e3 for a, b in spans),
+        "node_ms_per_run": node_us / 1e3 / len(spans),
+        "ops": table,
+    }
+
+
+WORKERS = {"gemm": worker_gemm, "torch": worker_torch, "profile": worker_profile}
+
+
+# ----------------------------------------------------------------------------------------------
+# Measurement steps (in the parent process)
+# ----------------------------------------------------------------------------------------------
+
+
+def env_info(args, dirs: dict) -> dict:
+    cpu = Path("/proc/cpuinfo").read_text()
+    model = re.search(r"^model name\s*:\s*(.*)$", cpu, re.MULTILINE)
+    flags = re.search(r"^flags\s*:\s*(.*)$", cpu, re.MULTILINE)
+    wanted = (
+        "avx2",
+        "avx512f",
+        "avx512_vnni",
+        "avx512_bf16",
+        "amx_tile",
+        "amx_int8",
+        "amx_bf16",
+    )
+    have = [f for f in wanted if flags and f in flags.group(1).split()]
+    mem = re.search(
+        r"^MemTotal:\s*(\d+)", Path("/proc/meminfo").read_text(), re.MULTILINE
+    )
+
+    def out(cmd):
+        try:
+            return subprocess.run(
+                cmd, check=False, cwd=REPO, capture_output=True, text=True, timeout=60
+            ).stdout.strip()
+        except (OSError, subprocess.SubprocessError):
+            return "?"
+
+    def version(pkg):
+        try:
+            return importlib.metadata.version(pkg)
+        except importlib.metadata.PackageNotFoundError:
+            return "not installed"
+
+    return {
+        "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
+        "commit": out(["git", "rev-parse", "HEAD"]),
+        "dirty": bool(out(["git", "status", "--porcelain", "--untracked-files=no"])),
+        "cpu": model.group(1).strip() if model else "?",
+        "cpu_flags": have,
+        "cores": os.cpu_count(),
+        "mem_gib": int(mem.group(1)) / 2**20 if mem else None,
+        "threads": args.threads,
+        "ort_lib": os.environ.get("ORT_DYLIB_PATH", str(ORT_LIB)),
+        "ort_lib_version": Path(
+            os.environ.get("ORT_DYLIB_PATH", str(ORT_LIB))
+        ).name.removeprefix("libonnxruntime.so."),
+        "onnxruntime_python": version("onnxruntime"),
+        "torch": version("torch"),
+        "rustc": out(["rustc", "--version"]),
+        "kernel": out(["uname", "-r"]),
+        "models": {
+            k: str(v.relative_to(REPO) if v.is_relative_to(REPO) else v)
+            for k, v in dirs.items()
+        },
+        "tiny_only": dirs["fp32"].resolve() == (REPO / "onnx" / "tiny").resolve(),
+    }
+
+
+def step_build(args, dirs, res):
+    env = {"ORT_DYLIB_PATH": res["env"]["ort_lib"]}
+    for cmd in (
+        ["cargo", "build", "--release", "--bin", "wint3r", "--example", "soak"],
+        ["cargo", "bench", "--bench", "stages", "--no-run"],
+    ):
+        if run(cmd, 3600, env).returncode != 0:
+            raise RuntimeError(f"{' '.join(cmd)} failed")
+    return {"ok": True}
+
+
+def step_gemm(args, dirs, res, when: str = "start"):
+    c = json.loads((dirs["fp32"] / "manifest.json").read_text())["config"]
+    p = (HEIGHT // c["patch_size"]) * (WIDTH // c["patch_size"])
+    t = c["window_size"] * (1 + p)
+    shapes = [[2048, 2048, 2048], [t, c["dec_dim"], c["mlp_ratio"] * c["dec_dim"]]]
+    params = {"threads": args.threads, "repeats": args.gemm_repeats, "shapes": shapes}
+    runs = res["gemm"]["runs"] if when == "end" else []
+    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    runs.append({"when": when, "load": loadavg(), **worker("gemm", params, 1800)})
+    return {"runs": runs}
+
+
+def _criterion(group: str, bench: str, since: float) -> dict | None:
+    f = REPO / "target" / "criterion" / group / bench / "new" / "estimates.json"
+    if not f.is_file() or f.stat().st_mtime < since:
+        return None
+    e = json.loads(f.read_text())
+    sample = f.parent / "sample.json"
+    iters = None
+    samples = None
+    if sample.is_file():
+        s = json.loads(sample.read_text())
+        iters = int(sum(s.get("iters", [])))
+        samples = [
+            t / i / 1e6 for t, i in zip(s["times"], s["iters"], strict=True) if i
+        ]
+    return {
+        "median_ms": e["median"]["point_estimate"] / 1e6,
+        "median_ci_ms": [
+            e["median"]["confidence_interval"]["lower_bound"] / 1e6,
+            e["median"]["confidence_interval"]["upper_bound"] / 1e6,
+        ],
+        "mean_ms": e["mean"]["point_estimate"] / 1e6,
+        "iterations": iters,
+        "samples_ms": samples,
+    }
+
+
+BENCHES = {
+    "encoder_frame": "encoder_frame",
+    "decoder_window": "decoder_window",
+    "point_head_window": "point_head_window",
+    "camera_head_pool_8": "camera_head_pool/8",
+    "camera_head_pool_512": "camera_head_pool/512",
+    "camera_head_pool_4096": "camera_head_pool/4096",
+    "steady_state_2_frames": "steady_state_2_frames",
+}
+
+
+def step_bench(args, dirs, res):
+    extra = [dirs["fp32"]] if not res["env"]["tiny_only"] else []
+    extra.append(dirs["int8"])
+    env = {
+        "ORT_DYLIB_PATH": res["env"]["ort_lib"],
+        "WINT3R_BENCH_MODELS": os.pathsep.join(str(d) for d in extra),
+        "WINT3R_BENCH_THREADS": str(args.threads),
+        "WINT3R_BENCH_SECS": str(args.bench_secs),
+    }
+    load0 = wait_for_quiet(args.quiet_wait, args.quiet_load)
+    since = time.time()
+    WORK.mkdir(parents=True, exist_ok=True)
+    p = run(
+        ["cargo", "bench", "--bench", "stages"], 4 * 3600, env, stdout=subprocess.PIPE
+    )
+    (WORK / "bench.stdout").write_text(p.stdout)
+    if p.returncode != 0:
+        raise RuntimeError("cargo bench --bench stages failed")
+    shares = {}
+    for m in re.finditer(
+        r"^(\S+)/orchestration_share: (-?[\d.]+)% .*?\((\d+) frames, ([\d.]+) s\)",
+        p.stdout,
+        re.MULTILINE,
+    ):
+        shares[m.group(1)] = {
+            "percent": float(m.group(2)),
+            "frames": int(m.group(3)),
+            "seconds": float(m.group(4)),
+        }
+    groups = {"tiny": "tiny", "fp32": dirs["fp32"].name, "int8": dirs["int8"].name}
+    if res["env"]["tiny_only"]:
+        groups["fp32"] = "tiny"
+    out = {
+        "groups": groups,
+        "load_before": load0,
+        "load_after": loadavg(),
+        "seconds": time.time() - since,
+    }
+    for key, group in groups.items():
+        out[key] = {
+            "benches": {k: _criterion(group, b, since) for k, b in BENCHES.items()},
+            "orchestration": shares.get(group),
+        }
+    return out
+
+
+def step_soak(args, dirs, res):
+    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    cmd = [
+        REPO / "target" / "release" / "examples" / "soak",
+        "--models", REPO / "onnx" / "tiny",
+        "--frames", args.soak_frames, "--height", 64, "--width", 96, "--at", 100,
+        "--threads", args.threads,
+    ]  # fmt: skip
+    p = run(
+        cmd, 7200, {"ORT_DYLIB_PATH": res["env"]["ort_lib"]}, stdout=subprocess.PIPE
+    )
+    if p.returncode != 0:
+        raise RuntimeError("soak failed")
+    return json.loads(p.stdout.strip().splitlines()[-1])
+
+
+def _max_rss_child(
+    cmd: list, env: dict, timeout: float
+) -> tuple[int, float, float, str]:
+    """(exit code, peak RSS KiB, wall s, how measured); /usr/bin/time -v where it exists."""
+    timer = Path("/usr/bin/time")
+    t0 = time.time()
+    if timer.is_file():
+        p = run(
+            [timer, "-v", *cmd],
+            timeout,
+            env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr)
+        sys.stderr.write(p.stderr[-2000:])
+        return (
+            p.returncode,
+            float(m.group(1)) if m else float("nan"),
+            time.time() - t0,
+            "/usr/bin/time -v",
+        )
+    log("$ " + " ".join(map(str, cmd)))
+    proc = subprocess.Popen([str(c) for c in cmd], cwd=REPO, env={**os.environ, **env})
+    _, status, usage = os.wait4(proc.pid, 0)
+    return (
+        os.waitstatus_to_exitcode(status),
+        float(usage.ru_maxrss),
+        time.time() - t0,
+        "wait4 rusage",
+    )
+
+
+def step_rss(args, dirs, res):
+    out = {}
+    for key, d in (("fp32", dirs["fp32"]), ("int8", dirs["int8"])):
+        wait_for_quiet(args.quiet_wait, args.quiet_load)
+        with tempfile.TemporaryDirectory() as tmp:
+            cmd = [
+                REPO / "target" / "release" / "wint3r", "reconstruct", REPO / "samples" / "scene",
+                "--models", d, "--out", tmp, "--skip-hash-check", "--outputs", "run", "--quiet",
+                "--threads", args.threads, "--ort-lib", res["env"]["ort_lib"],
+            ]  # fmt: skip
+            code, rss, wall, how = _max_rss_child(cmd, {}, 7200)
+            if code != 0:
+                raise RuntimeError(f"wint3r reconstruct with {d} failed (exit {code})")
+            run_json = json.loads((Path(tmp) / "run.json").read_text())
+        size = sum(f.stat().st_size for f in d.iterdir() if f.is_file())
+        out[key] = {
+            "max_rss_kib": rss,
+            "wall_s": wall,
+            "how": how,
+            "run": run_json,
+            "model_bytes": size,
+        }
+    return out
+
+
+def step_torch(args, dirs, res):
+    m = json.loads((dirs["fp32"] / "manifest.json").read_text())
+    src = m.get("source", {}).get("checkpoint", "random:0")
+    seed = int(src.split(":", 1)[1]) if src.startswith("random:") else 0
+    params = {
+        "config": m["config"]["name"],
+        "seed": seed,
+        "frames": args.torch_frames,
+        "height": HEIGHT,
+        "width": WIDTH,
+        "threads": args.threads,
+        "warmup_frames": args.torch_warmup,
+    }
+    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    load0 = loadavg()
+    r = worker("torch", params, 6 * 3600)
+    r["load_before"], r["load_after"] = load0, loadavg()
+    r["weights"] = (
+        src
+        if src.startswith("random:")
+        else "random:0 (the export's checkpoint is not needed for timing)"
+    )
+    return r
+
+
+ROW = re.compile(
+    r"^(?P<check>.*?\S)\s+(?P<output>\S+)\s+max_abs\s+(?P<abs>\S+)\s+rel\s+(?P<rel>\S+)\s+\(tol (?P<tol>\S+)\)\s+(?P<flag>ok|FAIL)$"
+)
+
+
+def step_verify(args, dirs, res):
+    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    t0 = time.time()
+    cmd = [
+        PY,
+        "-m",
+        "wint3r_export.cli",
+        "verify",
+        dirs["int8"],
+        "--quick",
+        "--threads",
+        args.threads,
+    ]
+    p = run(cmd, 4 * 3600, stdout=subprocess.PIPE)
+    (WORK / "verify.stdout").write_text(p.stdout)
+    if p.returncode != 0:
+        raise RuntimeError("verify failed")
+    rows = []
+    for line in p.stdout.splitlines():
+        mt = ROW.match(line.strip())
+        if mt:
+            rows.append(
+                {
+                    "check": mt["check"],
+                    "output": mt["output"],
+                    "max_abs": float(mt["abs"]),
+                    "rel": float(mt["rel"]),
+                }
+            )
+    return {
+        "command": " ".join(
+            str(c.relative_to(REPO) if isinstance(c, Path) else c) for c in cmd[2:]
+        ),
+        "seconds": time.time() - t0,
+        "rows": rows,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Derived numbers
+# ----------------------------------------------------------------------------------------------
+
+
+def gemm_rate(res: dict, precision: str, shape_index: int = 0) -> float | None:
+    runs = res.get("gemm", {}).get("runs", [])
+    vals = [
+        r["shapes"][shape_index][precision]["gflops"]
+        for r in runs
+        if len(r["shapes"]) > shape_index
+    ]
+    return statistics.median(vals) if vals else None
+
+
+def stage_times(res: dict, key: str) -> dict[str, float | None]:
+    b = res.get("bench", {}).get(key, {}).get("benches", {})
+
+    def ms(name):
+        return b.get(name)["median_ms"] if b.get(name) else None
+
+    ss = ms("steady_state_2_frames")
+    return {
+        "encoder": ms("encoder_frame"),
+        "decoder_step": ms("decoder_window"),
+        "point_head": ms("point_head_window"),
+        "camera_head": ms("camera_head_pool_8"),
+        "camera_head_512": ms("camera_head_pool_512"),
+        "camera_head_4096": ms("camera_head_pool_4096"),
+        "frame": ss / 2 if ss else None,
+    }
+
+
+def derived(res: dict) -> dict:
+    cfg = res["config"]
+    f = flops(cfg, HEIGHT, WIDTH, 8)
+    f512 = flops(cfg, HEIGHT, WIDTH, 512)["camera_head"]
+    f4096 = flops(cfg, HEIGHT, WIDTH, 4096)["camera_head"]
+    per_window = cfg["window_size"] // cfg["window_stride"]
+    d = {
+        "flops": f,
+        "flops_cam": {8: f["camera_head"], 512: f512, 4096: f4096},
+        "flops_frame": flops_per_frame(cfg, HEIGHT, WIDTH),
+    }
+    d["gemm"] = {p: gemm_rate(res, p) for p in ("fp32", "int8")}
+    d["times"] = {k: stage_times(res, k) for k in ("fp32", "int8")}
+    lost = {}
+    t32 = d["times"]["fp32"]
+    g32 = d["gemm"]["fp32"]
+    if g32 and all(t32.get(s) for s in STAGES):
+        for s in STAGES:
+            share = 1 if s == "encoder" else 1 / per_window
+            lost[s] = t32[s] * share - f[s] * share / (g32 * 1e9) * 1e3
+    d["lost_ms_per_frame_fp32"] = lost
+    return d
+
+
+def ratio(a, b):
+    return a / b if a is not None and b else None
+
+
+# ----------------------------------------------------------------------------------------------
+# Profiles: the stages that miss, chosen from the bench results
+# ----------------------------------------------------------------------------------------------
+
+
+def step_profile(args, dirs, res):
+    d = derived(res)
+    plan = []
+    if d["lost_ms_per_frame_fp32"]:
+        worst = max(d["lost_ms_per_frame_fp32"], key=d["lost_ms_per_frame_fp32"].get)
+        plan.append(
+            (
+                "fp32 worst stage (time lost vs the GEMM rate per frame)",
+                "fp32",
+                worst,
+                8,
+            )
+        )
+        t8 = d["times"]["int8"]
+        if all(t8.get(s) for s in STAGES):
+            share = {s: (1 if s == "encoder" else 0.5) * t8[s] for s in STAGES}
+            plan.append(
+                ("int8 slowest stage per frame", "int8", max(share, key=share.get), 8)
+            )
+    for key in ("fp32", "int8"):
+        t = d["times"][key]
+        if (
+            t.get("camera_head")
+            and t.get("camera_head_4096")
+            and t["camera_head_4096"] > 1.1 * t["camera_head"]
+        ):
+            plan.append(
+                (
+                    f"{key} camera head (target: pool 4096 within 10%)",
+                    key,
+                    "camera_head",
+                    8,
+                )
+            )
+            plan.append(
+                (
+                    f"{key} camera head (target: pool 4096 within 10%)",
+                    key,
+                    "camera_head",
+                    4096,
+                )
+            )
+            break
+    out = []
+    for why, key, graph, pool in plan:
+        wait_for_quiet(args.quiet_wait, args.quiet_load)
+        params = {
+            "model_dir": str(dirs[key]),
+            "graph": graph,
+            "pool": pool,
+            "runs": args.profile_runs,
+            "threads": args.threads,
+            "height": HEIGHT,
+            "width": WIDTH,
+        }
+        r = worker("profile", params, 3 * 3600)
+        r["why"], r["precision"] = why, key
+        out.append(r)
+    return {"profiles": out}
+
+
+def quant_coverage(dirs: dict) -> list[dict]:
+    """Per graph of the int8 directory: matmul-like nodes quantized vs left in float."""
+    import onnx
+
+    rows = []
+    m = json.loads((dirs["int8"] / "manifest.json").read_text())
+    m32 = json.loads((dirs["fp32"] / "manifest.json").read_text())
+    for name, g in m["graphs"].items():
+        model = onnx.load(str(dirs["int8"] / g["file"]), load_external_data=False)
+        inits = {i.name for i in model.graph.initializer}
+        producers = {o: n for n in model.graph.node for o in n.output}
+        ops: dict[str, int] = {}
+        weight_mm = 0
+        for n in model.graph.node:
+            ops[n.op_type] = ops.get(n.op_type, 0) + 1
+            if n.op_type == "MatMul" and len(n.input) > 1:
+                src = producers.get(n.input[1])
+                if n.input[1] in inits or (
+                    src is not None
+                    and src.op_type == "Transpose"
+                    and src.input[0] in inits
+                ):
+                    weight_mm += 1
+        rows.append(
+            {
+                "graph": name,
+                "quantized": ops.get("MatMulInteger", 0)
+                + ops.get("DynamicQuantizeMatMul", 0),
+                "float_matmul": ops.get("MatMul", 0),
+                "float_matmul_on_weights": weight_mm,
+                "conv": ops.get("Conv", 0) + ops.get("ConvTranspose", 0),
+                "bytes_int8": (dirs["int8"] / g["file"]).stat().st_size,
+                "bytes_fp32": (dirs["fp32"] / m32["graphs"][name]["file"])
+                .stat()
+                .st_size,
+            }
+        )
+    return rows
+
+
+# ----------------------------------------------------------------------------------------------
+# The report
+# ----------------------------------------------------------------------------------------------
+
+
+def f1(x, nd=1, unit=""):
+    if x is None or (isinstance(x, float) and not math.isfinite(x)):
+        return "n/a"
+    return f"{x:,.{nd}f}{unit}"
+
+
+def size(b: float) -> str:
+    for unit, scale in (("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if b >= scale:
+            return f"{b / scale:,.2f} {unit}"
+    return f"{b:.0f} B"
+
+
+def pct(x, nd=1):
+    return "n/a" if x is None else f"{100 * x:.{nd}f}%"
+
+
+def verdict(ok: bool | None, by: str) -> str:
+    """`by`: the margin when met, the shortfall when missed."""
+    if ok is None:
+        return "not measured"
+    return f"**met**, margin {by}" if ok else f"**missed** by {by}"
+
+
+def speed_by(sp: float, target: float) -> str:
+    if sp >= target:
+        return f"{sp / target:.2f}×"
+    return f"{target / sp:.2f}× ({sp:.2f}× of {target:g}× reached)"
+
+
+def render(res: dict, dirs: dict) -> str:
+    env, cfg = res["env"], res["config"]
+    d = derived(res)
+    t32, t8 = d["times"]["fp32"], d["times"]["int8"]
+    g32, g8 = d["gemm"]["fp32"], d["gemm"]["int8"]
+    f = d["flops"]
+    per_window = cfg["window_size"] // cfg["window_stride"]
+    name32, name8 = env["models"]["fp32"], env["models"]["int8"]
+    L: list[str] = []
+    add = L.append
+    add("# Performance")
+    add("")
+    add(
+        f"Generated by `make bench-report` (`scripts/perf_report.py`) on {env['date']}; every figure below was "
+        "measured by that one run on the machine described here. Do not edit by hand."
+    )
+    add("")
+    add(
+        "Figures are **medians** (criterion's median over ≥ 10 samples for the Rust stages, the median of "
+        f"{res.get('gemm', {}).get('runs', [{}])[0].get('repeats', '?')} runs for the GEMM graphs); **ratios "
+        "compare numbers from this one run**. The machine is shared and noisy: the 1-minute load average is "
+        "recorded next to each measurement."
+    )
+    add("")
+    if env["tiny_only"]:
+        add(
+            "> **Tiny model only**: `models/full` does not exist. Export it (random weights, ~24 min, 7.5 GiB "
+            "peak RSS) with `.venv/bin/python -m wint3r_export.cli export --random-init 0 --config full --out "
+            "models/full` and rerun `make bench-report` for the full-size figures; the targets below are stated "
+            "for the full model."
+        )
+        add("")
+    add("## Setup")
+    add("")
+    add("| | |")
+    add("| --- | --- |")
+    add(
+        f"| CPU | {env['cpu']}, {env['cores']} cores, {f1(env['mem_gib'], 0)} GiB; {' '.join(env['cpu_flags'])} |"
+    )
+    add(
+        f"| threads | {env['threads']} intra-op (ONNX Runtime, Rust and Python), 1 inter-op; `torch.set_num_threads({env['threads']})` |"
+    )
+    add(
+        f"| ONNX Runtime | {env['ort_lib_version']} (Rust, `{Path(env['ort_lib']).name}`); Python onnxruntime {env['onnxruntime_python']} |"
+    )
+    add(f"| PyTorch | {env['torch']} |")
+    add(f"| Rust | {env['rustc']} |")
+    add(
+        f"| commit | `{env['commit'][:12]}`{' + uncommitted changes' if env['dirty'] else ''} |"
+    )
+    add(
+        f"| models | `{name32}` (config `{cfg['name']}`, fp32), `{name8}` (dynamic int8, s8 weights) |"
+    )
+    add(
+        f"| resolution | {WIDTH}×{HEIGHT} (the 4:3 bucket), window {cfg['window_size']}, stride {cfg['window_stride']} |"
+    )
+    add(f"| kernel | {env['kernel']} |")
+    steps = res.get("steps", {})
+    load_txt = ", ".join(
+        f"{k} {v['load_start']:.1f}→{v['load_end']:.1f}" for k, v in steps.items()
+    )
+    add(f"| report run | {f1(res.get('wall_s', 0) / 60, 0)} min in all |")
+    add(f"| 1-min load average, start→end of each step | {load_txt or 'n/a'} |")
+    add("")
+
+    # ---------------------------------------------------------------- targets
+    add("## Targets")
+    add("")
+    add("| target | measured | verdict |")
+    add("| --- | --- | --- |")
+    targets = []
+    frame32 = t32.get("frame")
+    rate32 = d["flops_frame"] / (frame32 / 1e3) / 1e9 if frame32 else None
+    frac = ratio(rate32, g32)
+    if frac is not None:
+        targets.append(
+            (
+                "fp32 per-frame pipeline ≥ 85% of the fp32 GEMM rate",
+                (
+                    f"{f1(d['flops_frame'] / 1e9, 0)} GFLOP/frame in {f1(frame32 / 1e3, 2)} s = "
+                    f"{f1(rate32)} GFLOPS = {pct(frac)} of {f1(g32)} GFLOPS"
+                ),
+                verdict(
+                    frac >= 0.85,
+                    f"{abs(100 * (frac - 0.85)):.1f} points"
+                    + (f": needs {0.85 / frac:.2f}× the speed" if frac < 0.85 else ""),
+                ),
+            )
+        )
+    torch_r = res.get("torch")
+    tpf = torch_r["seconds_per_frame"] if torch_r else None
+    if tpf and frame32:
+        sp = tpf / (frame32 / 1e3)
+        targets.append(
+            (
+                "≥ 1.3× faster per frame than the PyTorch reference",
+                f"PyTorch {f1(tpf, 2)} s/frame, Rust fp32 {f1(frame32 / 1e3, 2)} s/frame: {f1(sp, 2)}×",
+                verdict(sp >= 1.3, speed_by(sp, 1.3)),
+            )
+        )
+    modes = {
+        k: d["times"][k].get("frame")
+        for k in ("fp32", "int8")
+        if d["times"][k].get("frame")
+    }
+    dev = deviation_summary(res)
+    if tpf and modes:
+        best = min(modes, key=modes.get)
+        sp = tpf / (modes[best] / 1e3)
+        dev_txt = (
+            "; deviation from fp32: "
+            + ", ".join(f"{k} {v:.1e}" for k, v in dev.items())
+            if dev
+            else "; deviation not measured"
+        )
+        targets.append(
+            (
+                "fastest mode ≥ 5× faster than PyTorch fp32, deviation measured",
+                f"fastest: {best}, {f1(modes[best] / 1e3, 2)} s/frame = {f1(sp, 2)}× PyTorch{dev_txt} (max rel, sequences)",
+                verdict(sp >= 5, speed_by(sp, 5)),
+            )
+        )
+    orch = {
+        k: res.get("bench", {}).get(k, {}).get("orchestration")
+        for k in ("fp32", "int8")
+    }
+    orch = {k: v for k, v in orch.items() if v}
+    if orch:
+        worst = max(v["percent"] for v in orch.values())
+        targets.append(
+            (
+                "orchestration ≤ 1% of wall time",
+                ", ".join(
+                    f"{k} {v['percent']:.3f}% ({v['frames']} frames, {v['seconds']:.1f} s)"
+                    for k, v in orch.items()
+                ),
+                verdict(
+                    worst <= 1.0, f"{abs(worst - 1.0):.3f} points (worst {worst:.3f}%)"
+                ),
+            )
+        )
+    cam = []
+    for k in ("fp32", "int8"):
+        t = d["times"][k]
+        if t.get("camera_head") and t.get("camera_head_4096"):
+            cam.append((k, t["camera_head_4096"] / t["camera_head"] - 1))
+    if cam:
+        worst = max(c[1] for c in cam)
+        targets.append(
+            (
+                "camera head at pool 4096 within 10% of pool 8",
+                ", ".join(f"{k} {pct(x)} slower" for k, x in cam),
+                verdict(
+                    worst <= 0.10,
+                    f"{abs(100 * (worst - 0.10)):.1f} points (worst +{pct(worst)})",
+                ),
+            )
+        )
+    soak = res.get("soak")
+    if soak and soak.get("rss_at_kib"):
+        growth = (
+            (soak["rss_end_kib"] - soak["rss_at_kib"])
+            * 1024
+            / 1e6
+            / (soak["frames"] - soak["at"])
+        )
+        targets.append(
+            (
+                f"RSS growth ≤ 0.5 MB/frame over {soak['frames']:,} frames (tiny)",
+                f"{growth:.4f} MB/frame (frames {soak['at']}→{soak['frames']}, {soak['width']}×{soak['height']})",
+                verdict(
+                    growth <= 0.5,
+                    f"{0.5 - growth:.3f} MB/frame: {growth / 0.5:.1%} of the limit",
+                ),
+            )
+        )
+    for t in targets:
+        add(f"| {t[0]} | {t[1]} | {t[2]} |")
+    add("")
+    add(why_section(res, d))
+
+    # ---------------------------------------------------------------- stages
+    add("## Milliseconds per stage")
+    add("")
+    add(
+        f"Rust criterion benches (`benches/stages.rs`, {env['threads']} threads, {WIDTH}×{HEIGHT}); medians. "
+        "GFLOPS = FLOPs (below) ÷ median time; “of GEMM” = that rate ÷ the same precision's 2048³ GEMM rate "
+        f"measured in this run (fp32 {f1(g32)} GFLOPS, int8 {f1(g8)} GOPS)."
+    )
+    add("")
+    add(
+        "| stage | GFLOP | fp32 ms | fp32 GFLOPS | of fp32 GEMM | int8 ms | int8 GFLOPS | of int8 GEMM | int8 speed-up |"
+    )
+    add("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    rows = [
+        ("encoder, per frame", "encoder", f["encoder"]),
+        ("decoder step, per window", "decoder_step", f["decoder_step"]),
+        (
+            f"point head, per window ({cfg['window_size']} frames)",
+            "point_head",
+            f["point_head"],
+        ),
+        ("camera head, pool 8", "camera_head", d["flops_cam"][8]),
+        ("camera head, pool 512", "camera_head_512", d["flops_cam"][512]),
+        ("camera head, pool 4096", "camera_head_4096", d["flops_cam"][4096]),
+        ("**steady state, per new frame**", "frame", d["flops_frame"]),
+    ]
+    for label, key, fl in rows:
+        a, b = t32.get(key), t8.get(key)
+        ra = fl / (a / 1e3) / 1e9 if a else None
+        rb = fl / (b / 1e3) / 1e9 if b else None
+        add(
+            f"| {label} | {f1(fl / 1e9, 1)} | {f1(a, 1)} | {f1(ra)} | {pct(ratio(ra, g32))} | {f1(b, 1)} | {f1(rb)} | "
+            f"{pct(ratio(rb, g8))} | {f1(ratio(a, b), 2)}× |"
+        )
+    add("")
+    add(
+        f"Steady state = `steady_state_2_frames` ÷ 2: a running stream pushes the {per_window} new frames of one "
+        "window (encoder for the new frames, decoder, point head, camera head against the growing cache, merge). "
+        "Its FLOPs: one encoder frame + ½ × (decoder + point head + camera head at pool 8)."
+    )
+    add("")
+    control = load_control(res, dirs)
+    if control:
+        add(control)
+        add("")
+    bench = res.get("bench", {})
+    if bench:
+        add(
+            f"Bench run: {f1(bench.get('seconds', 0) / 60, 1)} min, load average {f1(bench.get('load_before'), 2)} before, "
+            f"{f1(bench.get('load_after'), 2)} after; criterion measurement time {res['args']['bench_secs']} s per "
+            "full-size bench (`WINT3R_BENCH_SECS`), 10 samples minimum."
+        )
+        add("")
+        add(
+            "<details><summary>criterion medians with 95% confidence intervals and iteration counts</summary>"
+        )
+        add("")
+        add("| model | bench | median ms | 95% CI ms | iterations |")
+        add("| --- | --- | ---: | --- | ---: |")
+        for key in ("fp32", "int8", "tiny"):
+            group = bench.get("groups", {}).get(key)
+            if key == "tiny" and group == bench.get("groups", {}).get("fp32"):
+                continue
+            for bname, b in bench.get(key, {}).get("benches", {}).items():
+                if b:
+                    ci = (
+                        f"{f1(b['median_ci_ms'][0], 2)} – {f1(b['median_ci_ms'][1], 2)}"
+                    )
+                    add(
+                        f"| {group} | {BENCHES[bname]} | {f1(b['median_ms'], 2)} | {ci} | {b['iterations'] or 'n/a'} |"
+                    )
+        add("")
+        add("</details>")
+        add("")
+
+    # ---------------------------------------------------------------- GEMM
+    add("## GEMM reference (ONNX Runtime, Python)")
+    add("")
+    add(
+        f"A single `MatMul` graph (A [M,K] input × B [K,N] constant), fp32, and the same quantized by "
+        "`onnxruntime.quantization.quantize_dynamic` with s8 weights (`QInt8`, per tensor, `MatMulConstBOnly`: "
+        f"the project's int8 recipe, u8 activations quantized per call), `intra_op_num_threads={env['threads']}`, "
+        "3 warm-up runs then the median of the timed runs. Measured at the start and the end of the report run; "
+        "the rate used above is the median of the runs."
+    )
+    add("")
+    add(
+        "| when | load | M×K×N | fp32 ms | fp32 GFLOPS | int8 ms | int8 GOPS | int8 ÷ fp32 |"
+    )
+    add("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+    for r in res.get("gemm", {}).get("runs", []):
+        for s in r["shapes"]:
+            add(
+                f"| {r['when']} | {f1(r['load'], 2)} | {s['m']}×{s['k']}×{s['n']} | {f1(s['fp32']['median_s'] * 1e3, 1)} | "
+                f"{f1(s['fp32']['gflops'])} | {f1(s['int8']['median_s'] * 1e3, 1)} | {f1(s['int8']['gflops'])} | "
+                f"{f1(s['int8']['gflops'] / s['fp32']['gflops'], 2)}× |"
+            )
+    add("")
+    if res.get("gemm", {}).get("runs"):
+        s1 = res["gemm"]["runs"][0]["shapes"]
+        if len(s1) > 1:
+            add(
+                f"The second shape is the decoder's MLP `fc1` ({s1[1]['m']} window tokens × {s1[1]['k']} → {s1[1]['n']}), "
+                "for how the model's own shapes compare with the square GEMM."
+            )
+            add("")
+
+    # ---------------------------------------------------------------- PyTorch
+    add("## PyTorch reference")
+    add("")
+    if torch_r:
+        add(
+            f"`wint3r_export.reference.run_torch` (upstream's online loop: every window re-encodes its "
+            f"{cfg['window_size']} frames and the camera head re-runs over the whole pool) with "
+            f"`randomize(WinT3R({cfg['name'].upper()}), {torch_r['weights'].split(':')[-1].split()[0]})`, PyTorch "
+            f"{torch_r['torch']}, {torch_r['threads']} threads, on {torch_r['frames']} random frames of "
+            f"{torch_r['width']}×{torch_r['height']} ({torch_r['windows']} windows, "
+            f"{torch_r['encoder_calls_frames']} frame encodings), after a {torch_r['warmup_frames']}-frame warm-up "
+            f"call ({f1(torch_r['warmup_seconds'], 1)} s). Load average {f1(torch_r['load_before'], 2)} before, "
+            f"{f1(torch_r['load_after'], 2)} after. Peak RSS {f1(torch_r['peak_rss_gib'], 1)} GiB."
+        )
+        if torch_r["frames"] < 32:
+            add("")
+            add(
+                f"> Measured on {torch_r['frames']} frames, fewer than the 32 of the target, to bound the run time."
+            )
+        add("")
+        add("| | s/frame | vs PyTorch |")
+        add("| --- | ---: | ---: |")
+        add(
+            f"| PyTorch reference ({torch_r['frames']} frames, {f1(torch_r['seconds'], 0)} s) | {f1(tpf, 2)} | 1.00× |"
+        )
+        for k in ("fp32", "int8"):
+            fr = d["times"][k].get("frame")
+            if fr:
+                add(
+                    f"| Rust {k} (steady state) | {f1(fr / 1e3, 2)} | {f1(tpf / (fr / 1e3), 2)}× |"
+                )
+        for k in ("fp32", "int8"):
+            r = res.get("rss", {}).get(k)
+            if r:
+                w = r["run"]["wall_seconds"]
+                n = r["run"]["frames"]
+                add(
+                    f"| Rust {k} `wint3r reconstruct`, {n} frames incl. load and end padding ({f1(w, 0)} s) | {f1(w / n, 2)} | {f1(tpf / (w / n), 2)}× |"
+                )
+        add("")
+    else:
+        add("Not measured in this run.")
+        add("")
+
+    # ---------------------------------------------------------------- memory
+    add("## Memory")
+    add("")
+    rss = res.get("rss", {})
+    if rss:
+        add(
+            f"`target/release/wint3r reconstruct samples/scene --models DIR --skip-hash-check --outputs run` "
+            f"({env['threads']} threads), peak resident set from {rss['fp32']['how']}:"
+        )
+        add("")
+        add(
+            "| model | files | peak RSS | frames | windows | wall s | encoder s | decoder s | point head s | camera head s | other stages |"
+        )
+        add(
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"
+        )
+        for k in ("fp32", "int8"):
+            r = rss.get(k)
+            if not r:
+                continue
+            run_ = r["run"]
+            st = run_["stage_seconds"]
+            other = ", ".join(f"{n} {v:.2f}" for n, v in st.items() if n not in STAGES)
+            add(
+                f"| {env['models'][k]} | {size(r['model_bytes'])} | {size(r['max_rss_kib'] * 1024)} | "
+                f"{run_['frames']} | {run_['windows']} | {f1(run_['wall_seconds'], 1)} | {f1(st.get('encoder'), 2)} | "
+                f"{f1(st.get('decoder_step'), 2)} | {f1(st.get('point_head'), 2)} | {f1(st.get('camera_head'), 2)} | {other or '–'} |"
+            )
+        add("")
+        add(
+            "Stage seconds are from the run's `run.json` (time inside `Session::run` per graph, and the CLI's own stages)."
+        )
+        add("")
+    if soak:
+        c = json.loads((REPO / "onnx" / "tiny" / "manifest.json").read_text())["config"]
+        layers, heads, hd = (
+            c["cam_iters"] * c["cam_depth"],
+            c["cam_heads"],
+            c["cam_dim"] // c["cam_heads"],
+        )
+        per_slot = 2 * layers * heads * hd * 4
+        growth_kib = (soak["rss_end_kib"] - soak["rss_at_kib"]) / (
+            soak["frames"] - soak["at"]
+        )
+        cache_per_frame = 2 * per_slot
+        add(
+            f"Soak (`examples/soak.rs`): {soak['frames']:,} generated frames of {soak['width']}×{soak['height']} "
+            f"streamed through `onnx/tiny`, results dropped, VmRSS from `/proc/self/status` "
+            f"({f1(soak['wall_seconds'], 0)} s):"
+        )
+        add("")
+        add("| | |")
+        add("| --- | --- |")
+        add(
+            f"| VmRSS at frame {soak['at']} / {soak['frames']} | {soak['rss_at_kib'] / 1024:.1f} MiB / {soak['rss_end_kib'] / 1024:.1f} MiB |"
+        )
+        add(
+            f"| growth | {growth_kib:.1f} KiB/frame = {growth_kib * 1024 / 1e6:.4f} MB/frame |"
+        )
+        add(
+            f"| camera cache, documented | 2 × {layers} layers × {heads} heads × {hd} head_dim × 4 B = {per_slot:,} B/slot "
+            f"(Rust reports {soak['cache_bytes_per_slot']:,}), 2 slots/frame = {cache_per_frame / 1024:.1f} KiB/frame |"
+        )
+        add(
+            f"| camera cache share of the growth | {pct(cache_per_frame / 1024 / growth_kib if growth_kib > 0 else None)} |"
+        )
+        add(
+            f"| cache at the end | {soak['cache_slots']:,} slots, {soak['cache_bytes'] / 2**20:.1f} MiB allocated (Vec capacity) |"
+        )
+        add("")
+        pts = ", ".join(
+            f"{s['frames']}: {s['rss_kib'] / 1024:.1f}"
+            for s in soak["samples"][:: max(1, len(soak["samples"]) // 10)]
+        )
+        add(f"VmRSS (MiB) by frame: {pts}.")
+        add("")
+
+    # ---------------------------------------------------------------- orchestration
+    if orch:
+        add("## Orchestration")
+        add("")
+        add(
+            "Printed by the bench (`<model>/orchestration_share`): one fresh stream of 8 frames (3 windows incl. "
+            "the end), wall time minus time inside `Session::run`, ÷ wall time. It counts everything the runtime "
+            "does around the graphs: stacking window inputs, copying outputs out of ONNX Runtime, the camera "
+            "cache append, the merge."
+        )
+        add("")
+        for k, v in orch.items():
+            add(f"- {env['models'][k]}: {v['percent']:.3f}% of {v['seconds']:.1f} s")
+        for k in ("fp32", "int8"):
+            r = rss.get(k)
+            if r:
+                st = r["run"]["stage_seconds"]
+                inside = sum(st.get(s, 0.0) for s in STAGES)
+                add(
+                    f"- `wint3r reconstruct` {env['models'][k]}: {inside:.1f} s inside the graphs of "
+                    f"{r['run']['wall_seconds']:.1f} s wall ({pct(1 - inside / r['run']['wall_seconds'], 2)} outside, "
+                    "incl. model load, image decoding and writing)"
+                )
+        add("")
+
+    # ---------------------------------------------------------------- int8
+    add("## int8")
+    add("")
+    cov = res.get("coverage")
+    if cov:
+        add(
+            "What the dynamic quantization (`wint3r_export.quantize`) turned into integer products, per graph of "
+            f"`{name8}` (counted in the ONNX files):"
+        )
+        add("")
+        add(
+            "| graph | quantized MatMuls | float MatMuls | of them on constant weights | convs (float) | file int8 / fp32 |"
+        )
+        add("| --- | ---: | ---: | ---: | ---: | ---: |")
+        for r in cov:
+            add(
+                f"| {r['graph']} | {r['quantized']} | {r['float_matmul']} | {r['float_matmul_on_weights']} | {r['conv']} | "
+                f"{r['bytes_int8'] / 2**20:,.0f} / {r['bytes_fp32'] / 2**20:,.0f} MiB |"
+            )
+        add("")
+        add(
+            "“On constant weights” are float MatMuls whose B input is a weight (directly or through a `Transpose` of "
+            "one): linear layers that stayed fp32. The rest are the attention products (activations × activations)."
+        )
+        add("")
+    ver = res.get("verify")
+    if ver:
+        add(
+            f"Deviation from the fp32 PyTorch model: `.venv/bin/python -m {ver['command']}` ({f1(ver['seconds'] / 60, 1)} min):"
+        )
+        add("")
+        add("| output | max relative error (max \\|Δ\\| / max \\|ref\\|) | where |")
+        add("| --- | ---: | --- |")
+        for out_name, (rel, where) in deviation_table(ver["rows"]).items():
+            add(f"| {out_name} | {rel:.2e} | {where} |")
+        add("")
+        add(
+            "Sequences are the streaming loop over the int8 ONNX graphs against the fp32 PyTorch oracle (random "
+            "weights, 96×64 frames, N = 1…8); graph rows are single graphs at small shapes."
+        )
+        add("")
+
+    # ---------------------------------------------------------------- profiles
+    profs = res.get("profile", {}).get("profiles", [])
+    if profs:
+        add("## Profiles")
+        add("")
+        add(
+            "ONNX Runtime's per-node profiler (`SessionOptions.enable_profiling`, Python onnxruntime, same graph file, "
+            f"{env['threads']} threads, {WIDTH}×{HEIGHT} inputs), one warm-up run then "
+            f"{profs[0]['runs']} profiled runs; kernel time per op type per run. GFLOPS from the node shapes "
+            "(matmul-like ops and convolutions only)."
+        )
+        add("")
+        for p in profs:
+            add(f"### {p['why']}: `{p['graph']}`{pool_label(p, ' (pool {})')}")
+            add("")
+            add(
+                f"`{Path(p['model_dir']).name}/{p['graph']}`: {f1(p['model_run_ms'], 1)} ms per run under the profiler "
+                f"({f1(p['node_ms_per_run'], 1)} ms in kernels). FLOPs of its matmul/conv nodes from their "
+                f"profiled shapes: {f1(sum(o['gflop_per_run'] for o in p['ops']), 1)} GFLOP per run; the formulas "
+                f"below give {f1(flops(cfg, HEIGHT, WIDTH, p['pool'])[p['graph']] / 1e9, 1)}."
+            )
+            add("")
+            add("| op type | ms/run | share | nodes/run | GFLOP/run | GFLOPS |")
+            add("| --- | ---: | ---: | ---: | ---: | ---: |")
+            for o in p["ops"][:12]:
+                add(
+                    f"| {o['op']} | {f1(o['ms_per_run'], 1)} | {pct(o['share'])} | {f1(o['nodes_per_run'], 0)} | "
+                    f"{f1(o['gflop_per_run'], 1) if o['gflop_per_run'] else '–'} | {f1(o['gflops']) if o['gflops'] else '–'} |"
+                )
+            rest = p["ops"][12:]
+            if rest:
+                add(
+                    f"| {len(rest)} other op types | {f1(sum(o['ms_per_run'] for o in rest), 1)} | {pct(sum(o['share'] for o in rest))} | | | |"
+                )
+            add("")
+
+    # ---------------------------------------------------------------- FLOPs
+    add("## FLOPs per stage")
+    add("")
+    add(
+        "Counted from the manifest's dims, 2 flops per multiply-add: linear layers, attention QKᵀ and AV, "
+        "convolutions including the transposed ones. **Not counted**: LayerNorm/GroupNorm, softmax, GELU/ReLU/SiLU, "
+        "RoPE and its float16 casts, the bilinear resize, exp, residual adds and other elementwise work."
+    )
+    add("")
+    p = cfg["patch_size"]
+    P = (HEIGHT // p) * (WIDTH // p)
+    add(
+        f"Symbols: P = (H/{p})(W/{p}) = {P} tokens per frame; E = enc_dim = {cfg['enc_dim']}, L_e = enc_depth = "
+        f"{cfg['enc_depth']}; D = dec_dim = {cfg['dec_dim']}, L_d = dec_depth = {cfg['dec_depth']}, S = state_size = "
+        f"{cfg['state_size']}, T = 4(1+P) = {4 * (1 + P)} window tokens; r = mlp_ratio = {cfg['mlp_ratio']}; "
+        f"C = cam_dim = {cfg['cam_dim']}, I = cam_iters = {cfg['cam_iters']}, L_c = cam_depth = {cfg['cam_depth']}, "
+        f"n = 4 new camera tokens; Cp = pts_proj_dim = {cfg['pts_proj_dim']}, c_k = pts_upsample = "
+        f"{cfg['pts_upsample']}, n_k = (2ᵏ·H/{p})(2ᵏ·W/{p}) pixels at stage k, R = pts_res_blocks = "
+        f"{cfg['pts_res_blocks']}, C_l = pts_last_conv = {cfg['pts_last_conv']}, F = 4 frames, H×W = {HEIGHT}×{WIDTH}."
+    )
+    add("")
+    terms = flop_terms(cfg, HEIGHT, WIDTH, 8)
+    titles = {
+        "encoder": "encoder (per frame)",
+        "decoder_step": "decoder step (per window: image branch + state branch per layer)",
+        "point_head": "point head (per window of 4 frames)",
+        "camera_head": "camera head (per window, pool = 8 past slots; 512: "
+        f"{d['flops_cam'][512] / 1e9:.2f}, 4096: {d['flops_cam'][4096] / 1e9:.2f} GFLOP)",
+    }
+    for s in STAGES:
+        add(f"**{titles[s]}** — {f[s] / 1e9:,.1f} GFLOP")
+        add("")
+        add("| term | formula | GFLOP |")
+        add("| --- | --- | ---: |")
+        for label, formula, v in terms[s]:
+            add(f"| {label} | {formula} | {v / 1e9:,.2f} |")
+        add("")
+    add(
+        f"Per new frame in steady state: encoder + (decoder + point head + camera head) / {per_window} = "
+        f"**{d['flops_frame'] / 1e9:,.1f} GFLOP**. (The PyTorch reference encodes every frame twice — "
+        "each window re-encodes its overlap — so it does more work per frame than this.)"
+    )
+    add("")
+
+    # ---------------------------------------------------------------- reproduce
+    add("## How to reproduce")
+    add("")
+    add("```sh")
+    add(
+        ".venv/bin/python -m wint3r_export.cli export --random-init 0 --config full --out models/full  # once, ~24 min"
+    )
+    add(
+        "make bench-report        # quantizes models/full-int8 if missing, measures everything, writes this file"
+    )
+    add("```")
+    add("")
+    add(
+        "`make bench-report` runs `scripts/perf_report.py`: it builds the release binary, the benches and "
+        "`examples/soak.rs`; measures the GEMM graphs; runs `WINT3R_BENCH_MODELS=models/full:models/full-int8 "
+        f"WINT3R_BENCH_SECS={res['args']['bench_secs']} cargo bench --bench stages` and reads "
+        "`target/criterion/<model>/<bench>/new/estimates.json` (`median.point_estimate`); runs the soak, "
+        "`wint3r reconstruct` under `/usr/bin/time -v`, the PyTorch reference, `wint3r_export.cli verify "
+        "models/full-int8 --quick` and the profiles; then writes this file. Raw results are kept in "
+        "`target/perf-report/results.json`; `scripts/perf_report.py --render-only` rewrites the markdown from "
+        "them and `--only STEP,...` re-measures some steps (`--help` lists them and the knobs: threads, PyTorch "
+        "frames, soak frames, criterion time)."
+    )
+    add("")
+    add(
+        "Individual pieces: `make bench` (tiny benches only); `cargo run --release --example soak -- --frames 2000`; "
+        "`target/release/wint3r reconstruct samples/scene --models models/full --out /tmp/o --skip-hash-check "
+        "--outputs run`."
+    )
+    add("")
+    return "\n".join(L)
+
+
+def load_control(res: dict, dirs: dict) -> str | None:
+    """The point head is the same file in both directories: its time ratio is load drift."""
+    try:
+        m32 = json.loads((dirs["fp32"] / "manifest.json").read_text())["graphs"]
+        m8 = json.loads((dirs["int8"] / "manifest.json").read_text())["graphs"]
+    except OSError:
+        return None
+    if m32["point_head"]["sha256"] != m8["point_head"]["sha256"]:
+        return None
+    a = stage_times(res, "fp32").get("point_head")
+    b = stage_times(res, "int8").get("point_head")
+    if not a or not b:
+        return None
+    return (
+        f"**Load control:** the point head is the same file in both directories (same sha256), so its "
+        f"fp32 ÷ int8 time ratio, {a / b:.2f}×, measures how much the machine's load changed between "
+        "the two halves of the bench run (1.00× = none); int8 speed-ups above are off by about that factor."
+    )
+
+
+def pool_label(p: dict, fmt: str) -> str:
+    return fmt.format(p["pool"]) if p["graph"] == "camera_head" else ""
+
+
+def deviation_table(rows: list[dict]) -> dict[str, tuple[float, str]]:
+    """Max relative error per output, sequences and single graphs apart."""
+    out: dict[str, tuple[float, str]] = {}
+    for r in rows:
+        if r["output"] == "slots":
+            continue
+        seq = r["check"].startswith("sequence")
+        key = f"{r['output']} ({'sequence' if seq else r['check'].split()[0]})"
+        if key not in out or r["rel"] > out[key][0]:
+            out[key] = (r["rel"], r["check"])
+    return dict(
+        sorted(out.items(), key=lambda kv: (not kv[0].endswith("(sequence)"), kv[0]))
+    )
+
+
+def deviation_summary(res: dict) -> dict[str, float]:
+    rows = res.get("verify", {}).get("rows", [])
+    out: dict[str, float] = {}
+    for r in rows:
+        if r["check"].startswith("sequence") and r["output"] in (
+            "points_local",
+            "conf",
+            "poses",
+        ):
+            name = "points" if r["output"] == "points_local" else r["output"]
+            out[name] = max(out.get(name, 0.0), r["rel"])
+    return out
+
+
+def why_section(res: dict, d: dict) -> str:
+    """Where targets are missed: the numbers that say why."""
+    L = []
+    g32 = d["gemm"]["fp32"]
+    t32, t8 = d["times"]["fp32"], d["times"]["int8"]
+    f = d["flops"]
+    lost = d["lost_ms_per_frame_fp32"]
+    frame = t32.get("frame")
+    if g32 and frame and lost:
+        per_window = res["config"]["window_size"] // res["config"]["window_stride"]
+        ideal = d["flops_frame"] / (g32 * 1e9) * 1e3
+        L.append("### Why, in numbers")
+        L.append("")
+        L.append(
+            f"At the fp32 GEMM rate ({g32:.1f} GFLOPS) a frame's {d['flops_frame'] / 1e9:,.0f} GFLOP would take "
+            f"{ideal / 1e3:.2f} s; it takes {frame / 1e3:.2f} s. Time per frame beyond the GEMM rate, by stage "
+            "(stage time × its share per frame − its FLOPs ÷ the GEMM rate):"
+        )
+        L.append("")
+        L.append("| stage | ms per frame | at GEMM rate | beyond | fp32 rate ÷ GEMM |")
+        L.append("| --- | ---: | ---: | ---: | ---: |")
+        for s in STAGES:
+            share = 1 if s == "encoder" else 1 / per_window
+            t = t32[s] * share
+            L.append(
+                f"| {s} | {t:,.0f} | {f[s] * share / (g32 * 1e9) * 1e3:,.0f} | {lost[s]:,.0f} | "
+                f"{pct(f[s] / (t32[s] / 1e3) / 1e9 / g32)} |"
+            )
+        rest = frame - sum(
+            t32[s] * (1 if s == "encoder" else 1 / per_window) for s in STAGES
+        )
+        L.append(
+            f"| steady state − sum of the stages (orchestration, cache growth, noise) | {rest:,.0f} | | | |"
+        )
+        L.append("")
+    profs = res.get("profile", {}).get("profiles", [])
+    g = {"fp32": g32, "int8": d["gemm"]["int8"]}
+    for p in profs:
+        ops = p["ops"]
+        if not ops:
+            continue
+        mm = [o for o in ops if o["gflops"]]
+        mm_ms = sum(o["ms_per_run"] for o in mm)
+        mm_gf = sum(o["gflop_per_run"] for o in mm)
+        other = [o for o in ops if not o["gflops"]][:4]
+        rate = mm_gf / (mm_ms / 1e3) if mm_ms else None
+        L.append(
+            f"- **{p['why']}, `{p['graph']}`{pool_label(p, ' pool {}')}** "
+            f"({p['model_run_ms']:,.0f} ms/run profiled): matmul/conv kernels take {pct(sum(o['share'] for o in mm))} "
+            f"of kernel time at {f1(rate)} GFLOPS ({pct(ratio(rate, g[p['precision']]))} of the {p['precision']} GEMM "
+            f"rate); the top op types without FLOPs: "
+            + ", ".join(f"{o['op']} {pct(o['share'])}" for o in other)
+            + "."
+        )
+    cam = [p for p in profs if p["graph"] == "camera_head"]
+    if len(cam) == 2:
+        a = {o["op"]: o["ms_per_run"] for o in cam[0]["ops"]}
+        b = {o["op"]: o["ms_per_run"] for o in cam[1]["ops"]}
+        delta = sorted(
+            ((b.get(k, 0) - a.get(k, 0), k) for k in set(a) | set(b)), reverse=True
+        )[:5]
+        L.append(
+            f"- camera head pool {cam[0]['pool']} → {cam[1]['pool']}: {cam[0]['model_run_ms']:,.0f} → "
+            f"{cam[1]['model_run_ms']:,.0f} ms; the growth by op type: "
+            + ", ".join(f"{k} +{v:,.1f} ms" for v, k in delta)
+            + "."
+        )
+        c = res["config"]
+        kv = cam[1]["pool"] * c["cam_iters"] * c["cam_depth"] * c["cam_dim"] * 4 * 2
+        L.append(
+            f"  The pool-{cam[1]['pool']} cache is {kv / 1e6:,.0f} MB of keys and values (f32): the graph reads it "
+            "and builds each layer's past ++ present keys/values before attending."
+        )
+    cov = res.get("coverage") or []
+    if cov and t8.get("frame"):
+        left = [
+            r
+            for r in cov
+            if r["float_matmul_on_weights"]
+            and r["float_matmul_on_weights"] >= r["quantized"]
+        ]
+        for r in left:
+            L.append(
+                f"- int8: `{r['graph']}` kept {r['float_matmul_on_weights']} of its weight MatMuls in float "
+                f"({r['quantized']} quantized), so int8 gives it no speed-up "
+                f"({f1(ratio(t32.get('camera_head'), t8.get('camera_head')), 2)}× at pool 8)."
+                if r["graph"] == "camera_head"
+                else f"- int8: `{r['graph']}` kept {r['float_matmul_on_weights']} weight MatMuls in float."
+            )
+        sp = {s: ratio(t32.get(s), t8.get(s)) for s in STAGES}
+        L.append(
+            "- int8 speed-up per stage: "
+            + ", ".join(f"{s} {f1(v, 2)}×" for s, v in sp.items())
+            + f"; the int8 GEMM graph is {f1(ratio(d['gemm']['int8'], g32), 2)}× the fp32 one. The attention "
+            "products, the point head's convolutions and everything elementwise stay fp32."
+        )
+    if L:
+        L.append("")
+    return "\n".join(L)
+
+
+# ----------------------------------------------------------------------------------------------
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--models",
+        type=Path,
+        default=REPO / "models" / "full",
+        help="fp32 model directory",
+    )
+    ap.add_argument(
+        "--int8",
+        type=Path,
+        help="its int8 variant (default: DIR-int8, quantized if missing)",
+    )
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "performance.md")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument(
+        "--torch-frames",
+        type=int,
+        default=32,
+        help="frames of the PyTorch reference run",
+    )
+    ap.add_argument(
+        "--torch-warmup", type=int, default=4, help="frames of its untimed warm-up call"
+    )
+    ap.add_argument("--soak-frames", type=int, default=2000)
+    ap.add_argument(
+        "--bench-secs",
+        type=int,
+        default=20,
+        help="criterion measurement time, full-size benches",
+    )
+    ap.add_argument("--gemm-repeats", type=int, default=11)
+    ap.add_argument("--profile-runs", type=int, default=2)
+    ap.add_argument(
+        "--quiet-wait",
+        type=float,
+        default=60,
+        help="max s to wait for a low load before a step",
+    )
+    ap.add_argument(
+        "--quiet-load",
+        type=float,
+        default=2.5,
+        help="1-min load average counted as quiet",
+    )
+    ap.add_argument(
+        "--only",
+        help=f"comma-separated steps to (re)measure, the rest from results.json: {','.join(STEPS)}",
+    )
+    ap.add_argument(
+        "--render-only",
+        action="store_true",
+        help="rewrite the markdown from results.json",
+    )
+    ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
+    ap.add_argument("--params", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args.worker:
+        out = WORKERS[args.worker](json.loads(args.params))
+        Path(args.out).write_text(json.dumps(out, indent=1))
+        return 0
+
+    os.environ.setdefault("ORT_DYLIB_PATH", str(ORT_LIB))
+    fp32 = args.models.resolve()
+    tiny_only = not (fp32 / "manifest.json").is_file()
+    if tiny_only:
+        log(
+            f"{fp32} does not exist: reporting the tiny model only. For the full-size figures export it first:\n"
+            "  .venv/bin/python -m wint3r_export.cli export --random-init 0 --config full --out models/full\n"
+            "(random weights, ~24 min and 7.5 GiB peak RSS on 2 cores), then rerun `make bench-report`."
+        )
+        fp32 = REPO / "onnx" / "tiny"
+        int8 = (args.int8 or WORK / "tiny-int8").resolve()
+    else:
+        int8 = (args.int8 or fp32.with_name(fp32.name + "-int8")).resolve()
+    dirs = {"fp32": fp32, "int8": int8}
+
+    WORK.mkdir(parents=True, exist_ok=True)
+    old = (
+        json.loads(RESULTS.read_text())
+        if RESULTS.is_file() and (args.only or args.render_only)
+        else {}
+    )
+    if args.render_only:
+        res = old
+    else:
+        only = set(args.only.split(",")) if args.only else set(STEPS)
+        if only - set(STEPS):
+            ap.error(
+                f"unknown steps {sorted(only - set(STEPS))}; choose from {', '.join(STEPS)}"
+            )
+        if not (int8 / "manifest.json").is_file():
+            log(f"quantizing {fp32} -> {int8} (dynamic int8, s8 weights)")
+            from wint3r_export.quantize import quantize_dir
+
+            quantize_dir(fp32, int8)
+        t_start = time.time()
+        res = dict(old)
+        res["env"] = env_info(args, dirs)
+        res["config"] = json.loads((fp32 / "manifest.json").read_text())["config"]
+        res["args"] = {
+            k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
+        }
+        steps = {
+            "build": step_build,
+            "gemm": step_gemm,
+            "bench": step_bench,
+            "soak": step_soak,
+            "rss": step_rss,
+            "torch": step_torch,
+            "verify": step_verify,
+            "profile": step_profile,
+        }
+        order = list(STEPS)
+        if "gemm" in only and len(only) > 1:
+            order.append("gemm")  # again at the end: the GEMM rate over the whole run
+        seen = set()
+        for name in order:
+            if name not in only:
+                continue
+            when = "end" if name in seen else "start"
+            seen.add(name)
+            log(f"step {name}{' (again, at the end)' if when == 'end' else ''}")
+            t0 = time.time()
+            try:
+                load0 = loadavg()
+                if name == "gemm":
+                    res[name] = step_gemm(args, dirs, res, when)
+                else:
+                    res[name] = steps[name](args, dirs, res)
+                res.setdefault("steps", {})[
+                    name if when == "start" else "gemm (end)"
+                ] = {
+                    "load_start": load0,
+                    "load_end": loadavg(),
+                    "seconds": time.time() - t0,
+                }
+                res.get("errors", {}).pop(name, None)
+            except (
+                RuntimeError,
+                subprocess.TimeoutExpired,
+                OSError,
+                KeyError,
+                ValueError,
+            ) as e:
+                log(f"step {name} failed: {e}")
+                res.setdefault("errors", {})[name] = str(e)
+            log(f"step {name} took {time.time() - t0:.0f} s")
+            RESULTS.write_text(json.dumps(res, indent=1))
+        res["coverage"] = quant_coverage(dirs)
+        res["wall_s"] = (
+            time.time() - t_start + (old.get("wall_s", 0) if args.only else 0)
+        )
+        RESULTS.write_text(json.dumps(res, indent=1))
+    text = render(res, dirs)
+    if res.get("errors"):
+        text += (
+            "\n## Not measured\n\n"
+            + "\n".join(f"- {k}: {v}" for k, v in res["errors"].items())
+            + "\n"
+        )
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = args.out.with_suffix(".md.tmp")
+    tmp.write_text(text)
+    tmp.replace(args.out)
+    log(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
