@@ -41,7 +41,10 @@ ORT_LIB = REPO / ".cache" / "onnxruntime" / "libonnxruntime.so.1.31.1"
 PY = sys.executable
 HEIGHT, WIDTH = 384, 512
 STAGES = ("encoder", "decoder_step", "point_head", "camera_head")
-STEPS = ("build", "gemm", "bench", "soak", "rss", "torch", "verify", "profile")
+STEPS = ("build", "gemm", "bench", "torch", "soak", "rss", "verify", "profile")
+# The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
+# comparisons), the rest (memory, deviation, op profiles) after.
+ORDER = ("build", "gemm", "bench", "torch", "gemm", "soak", "rss", "verify", "profile")
 
 
 def log(msg: str) -> None:
@@ -60,6 +63,31 @@ def wait_for_quiet(max_wait: float, threshold: float) -> float:
     while loadavg() > threshold and time.time() - t0 < max_wait:
         time.sleep(10)
     return loadavg()
+
+
+class LoadSampler:
+    """The 1-minute load average every 15 s, in a daemon thread, for the report."""
+
+    def __init__(self, every: float = 15.0):
+        import threading
+
+        self.samples: list[tuple[float, float]] = [(time.time(), loadavg())]
+
+        def loop():
+            while True:
+                time.sleep(every)
+                self.samples.append((time.time(), loadavg()))
+
+        threading.Thread(target=loop, daemon=True).start()
+
+    def since(self, t0: float) -> dict:
+        vals = [v for t, v in self.samples if t >= t0] or [loadavg()]
+        vals.append(loadavg())
+        return {
+            "load_mean": statistics.mean(vals),
+            "load_max": max(vals),
+            "load_n": len(vals),
+        }
 
 
 def run(
@@ -291,21 +319,27 @@ def worker_gemm(params: dict) -> dict:
             )
             a = rng.standard_normal((m, k)).astype(np.float32)
             row = {"m": m, "k": k, "n": n, "flop": 2.0 * m * k * n}
-            for name, path in (("fp32", fp32), ("int8", int8)):
-                sess = _session(str(path), threads)
+            sessions = {
+                "fp32": _session(str(fp32), threads),
+                "int8": _session(str(int8), threads),
+            }
+            for sess in sessions.values():
                 for _ in range(3):
                     sess.run(None, {"A": a})
-                times = []
-                for _ in range(repeats):
+            times = {name: [] for name in sessions}
+            for _ in range(repeats):  # interleaved, so both see the same load
+                for name, sess in sessions.items():
                     t = time.perf_counter()
                     sess.run(None, {"A": a})
-                    times.append(time.perf_counter() - t)
-                med = statistics.median(times)
+                    times[name].append(time.perf_counter() - t)
+            for name, ts in times.items():
+                med = statistics.median(ts)
                 row[name] = {
                     "median_s": med,
-                    "min_s": min(times),
-                    "max_s": max(times),
+                    "min_s": min(ts),
+                    "max_s": max(ts),
                     "gflops": row["flop"] / med / 1e9,
+                    "best_gflops": row["flop"] / min(ts) / 1e9,
                 }
             out["shapes"].append(row)
     return out
@@ -337,10 +371,29 @@ def worker_torch(params: dict) -> dict:
         t0 = time.perf_counter()
         run_torch(model, images[:warm])
         warm_s = time.perf_counter() - t0
+    # Window boundaries: run_torch calls model.encode once per window, then the camera head
+    # once over the whole pool. Wrapping the two (instance attributes) times every window
+    # without changing the loop.
+    marks: list[tuple[str, float]] = []
+
+    def mark(name, fn):
+        def wrapped(*a, **k):
+            marks.append((name, time.perf_counter()))
+            return fn(*a, **k)
+
+        return wrapped
+
+    model.encode = mark("window", model.encode)
+    model.cam_head.forward_pool = mark("pool", model.cam_head.forward_pool)
     t0 = time.perf_counter()
     run_torch(model, images)
     seconds = time.perf_counter() - t0
     windows = len(schedule(n, cfg.window_size, cfg.window_stride))
+    starts = [t for name, t in marks if name == "window"]
+    pool_start = next(t for name, t in marks if name == "pool")
+    window_s = [b - a for a, b in zip(starts, [*starts[1:], pool_start], strict=True)]
+    rest = seconds - sum(window_s)
+    median_based = (statistics.median(window_s) * windows + rest) / n
     return {
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
@@ -351,7 +404,10 @@ def worker_torch(params: dict) -> dict:
         "windows": windows,
         "encoder_calls_frames": windows * cfg.window_size,
         "seconds": seconds,
-        "seconds_per_frame": seconds / n,
+        "seconds_per_frame_mean": seconds / n,
+        "seconds_per_frame": median_based,
+        "window_seconds": window_s,
+        "after_windows_seconds": rest,
         "warmup_frames": warm,
         "warmup_seconds": warm_s,
         "model_build_seconds": build_s,
@@ -638,7 +694,7 @@ def step_bench(args, dirs, res):
         "WINT3R_BENCH_THREADS": str(args.threads),
         "WINT3R_BENCH_SECS": str(args.bench_secs),
     }
-    load0 = wait_for_quiet(args.quiet_wait, args.quiet_load)
+    load0 = wait_for_quiet(args.quiet_wait_heavy, args.quiet_load)
     since = time.time()
     WORK.mkdir(parents=True, exist_ok=True)
     p = run(
@@ -762,7 +818,7 @@ def step_torch(args, dirs, res):
         "threads": args.threads,
         "warmup_frames": args.torch_warmup,
     }
-    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    wait_for_quiet(args.quiet_wait_heavy, args.quiet_load)
     load0 = loadavg()
     r = worker("torch", params, 6 * 3600)
     r["load_before"], r["load_after"] = load0, loadavg()
@@ -1043,6 +1099,21 @@ def render(res: dict, dirs: dict) -> str:
         "recorded next to each measurement."
     )
     add("")
+    busy = {
+        k: v["load_mean"]
+        for k, v in res.get("steps", {}).items()
+        if k in ("bench", "torch", "gemm", "gemm (again)")
+        and v.get("load_mean", 0) > env["cores"] + 0.5
+    }
+    if busy:
+        add(
+            "> **Measured on a busy machine**: the mean 1-minute load average was "
+            + ", ".join(f"{v:.1f} during `{k}`" for k, v in busy.items())
+            + f" on {env['cores']} cores (other work shared the CPUs). Absolute times are pessimistic; ratios "
+            "between steps that ran under different loads (Rust vs PyTorch, stage vs GEMM, fp32 vs int8) carry "
+            "the difference: see the per-step load under Setup and the load control under the stage table."
+        )
+        add("")
     if env["tiny_only"]:
         add(
             "> **Tiny model only**: `models/full` does not exist. Export it (random weights, ~24 min, 7.5 GiB "
@@ -1078,10 +1149,12 @@ def render(res: dict, dirs: dict) -> str:
     add(f"| kernel | {env['kernel']} |")
     steps = res.get("steps", {})
     load_txt = ", ".join(
-        f"{k} {v['load_start']:.1f}→{v['load_end']:.1f}" for k, v in steps.items()
+        f"{k} {v['load_mean']:.1f} (max {v['load_max']:.1f})"
+        for k, v in steps.items()
+        if "load_mean" in v
     )
     add(f"| report run | {f1(res.get('wall_s', 0) / 60, 0)} min in all |")
-    add(f"| 1-min load average, start→end of each step | {load_txt or 'n/a'} |")
+    add(f"| 1-min load average per step, mean (max) | {load_txt or 'n/a'} |")
     add("")
 
     # ---------------------------------------------------------------- targets
@@ -1282,19 +1355,21 @@ def render(res: dict, dirs: dict) -> str:
         f"A single `MatMul` graph (A [M,K] input × B [K,N] constant), fp32, and the same quantized by "
         "`onnxruntime.quantization.quantize_dynamic` with s8 weights (`QInt8`, per tensor, `MatMulConstBOnly`: "
         f"the project's int8 recipe, u8 activations quantized per call), `intra_op_num_threads={env['threads']}`, "
-        "3 warm-up runs then the median of the timed runs. Measured at the start and the end of the report run; "
-        "the rate used above is the median of the runs."
+        "3 warm-up runs each, then fp32 and int8 runs interleaved (so both see the same load) and the median "
+        "of each; “best” is the fastest run. Measured before the bench and again after the PyTorch run; the "
+        "rate used above is the median of the two measurements."
     )
     add("")
     add(
-        "| when | load | M×K×N | fp32 ms | fp32 GFLOPS | int8 ms | int8 GOPS | int8 ÷ fp32 |"
+        "| when | load | M×K×N | fp32 ms | fp32 GFLOPS (best) | int8 ms | int8 GOPS (best) | int8 ÷ fp32 |"
     )
     add("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
     for r in res.get("gemm", {}).get("runs", []):
         for s in r["shapes"]:
             add(
-                f"| {r['when']} | {f1(r['load'], 2)} | {s['m']}×{s['k']}×{s['n']} | {f1(s['fp32']['median_s'] * 1e3, 1)} | "
-                f"{f1(s['fp32']['gflops'])} | {f1(s['int8']['median_s'] * 1e3, 1)} | {f1(s['int8']['gflops'])} | "
+                f"| {GEMM_WHEN.get(r['when'], r['when'])} | {f1(r['load'], 2)} | {s['m']}×{s['k']}×{s['n']} | "
+                f"{f1(s['fp32']['median_s'] * 1e3, 1)} | {f1(s['fp32']['gflops'])} ({f1(s['fp32'].get('best_gflops'))}) | "
+                f"{f1(s['int8']['median_s'] * 1e3, 1)} | {f1(s['int8']['gflops'])} ({f1(s['int8'].get('best_gflops'))}) | "
                 f"{f1(s['int8']['gflops'] / s['fp32']['gflops'], 2)}× |"
             )
     add("")
@@ -1321,6 +1396,16 @@ def render(res: dict, dirs: dict) -> str:
             f"call ({f1(torch_r['warmup_seconds'], 1)} s). Load average {f1(torch_r['load_before'], 2)} before, "
             f"{f1(torch_r['load_after'], 2)} after. Peak RSS {f1(torch_r['peak_rss_gib'], 1)} GiB."
         )
+        ws = torch_r.get("window_seconds")
+        if ws:
+            add("")
+            add(
+                f"Seconds per frame = (median window × {torch_r['windows']} windows + the final pool pass and merge, "
+                f"{torch_r['after_windows_seconds']:.1f} s) ÷ {torch_r['frames']} frames, the median keeping load "
+                f"bursts out as criterion's median does for the Rust side; the plain mean (wall ÷ frames) is "
+                f"{torch_r['seconds_per_frame_mean']:.2f} s/frame. Windows took {min(ws):.1f} / "
+                f"{statistics.median(ws):.1f} / {max(ws):.1f} s (min / median / max)."
+            )
         if torch_r["frames"] < 32:
             add("")
             add(
@@ -1608,6 +1693,9 @@ def render(res: dict, dirs: dict) -> str:
     return "\n".join(L)
 
 
+GEMM_WHEN = {"start": "before the bench", "end": "after the PyTorch run"}
+
+
 def load_control(res: dict, dirs: dict) -> str | None:
     """The point head is the same file in both directories: its time ratio is load drift."""
     try:
@@ -1745,8 +1833,11 @@ def why_section(res: dict, d: dict) -> str:
         for r in left:
             L.append(
                 f"- int8: `{r['graph']}` kept {r['float_matmul_on_weights']} of its weight MatMuls in float "
-                f"({r['quantized']} quantized), so int8 gives it no speed-up "
-                f"({f1(ratio(t32.get('camera_head'), t8.get('camera_head')), 2)}× at pool 8)."
+                f"({r['quantized']} quantized): its linear layers read each weight through a `Transpose` of the "
+                "initializer (each used by all refinement iterations), which `quantize_dynamic` with "
+                "`MatMulConstBOnly` skips; so int8 cannot speed it up, and its measured ratio "
+                f"({f1(ratio(t32.get('camera_head'), t8.get('camera_head')), 2)}× at pool 8) is load drift "
+                "(see the load control below)."
                 if r["graph"] == "camera_head"
                 else f"- int8: `{r['graph']}` kept {r['float_matmul_on_weights']} weight MatMuls in float."
             )
@@ -1800,6 +1891,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument("--gemm-repeats", type=int, default=11)
     ap.add_argument("--profile-runs", type=int, default=2)
+    ap.add_argument(
+        "--quiet-wait-heavy",
+        type=float,
+        default=300,
+        help="max s to wait for a low load before the bench and the PyTorch run",
+    )
     ap.add_argument(
         "--quiet-wait",
         type=float,
@@ -1881,28 +1978,23 @@ def main(argv=None) -> int:
             "verify": step_verify,
             "profile": step_profile,
         }
-        order = list(STEPS)
-        if "gemm" in only and len(only) > 1:
-            order.append("gemm")  # again at the end: the GEMM rate over the whole run
+        sampler = LoadSampler()
         seen = set()
-        for name in order:
-            if name not in only:
+        for name in ORDER:
+            if name not in only or (name in seen and len(only) == 1):
                 continue
             when = "end" if name in seen else "start"
             seen.add(name)
-            log(f"step {name}{' (again, at the end)' if when == 'end' else ''}")
+            log(f"step {name}{' (again)' if when == 'end' else ''}")
             t0 = time.time()
             try:
-                load0 = loadavg()
                 if name == "gemm":
                     res[name] = step_gemm(args, dirs, res, when)
                 else:
                     res[name] = steps[name](args, dirs, res)
-                res.setdefault("steps", {})[
-                    name if when == "start" else "gemm (end)"
-                ] = {
-                    "load_start": load0,
-                    "load_end": loadavg(),
+                label = name if when == "start" else f"{name} (again)"
+                res.setdefault("steps", {})[label] = {
+                    **sampler.since(t0),
                     "seconds": time.time() - t0,
                 }
                 res.get("errors", {}).pop(name, None)
