@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::{Array3, Array4};
+use wint3r::camera_cache::CameraCache;
 use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
 use wint3r::{Model, ModelOptions};
@@ -116,18 +117,22 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) {
                 .unwrap()
         })
     });
-    let entry = (spec.cache_layers, spec.cache_heads, spec.cache_head_dim);
+    // A cache with exactly `pool` valid slots (one append; capacity = pool rounded up to 64),
+    // built outside the timed loop: only the camera head call is timed.
+    let (layers, heads, hd) = (spec.cache_layers, spec.cache_heads, spec.cache_head_dim);
     for pool in [8usize, 512, 4096] {
-        let k = Array4::from_shape_vec(
-            (pool, entry.0, entry.1, entry.2),
-            noise(pool * entry.0 * entry.1 * entry.2, 3),
-        )
-        .unwrap();
+        let mut cache = CameraCache::new(layers, heads, hd);
+        let kv = |seed| {
+            Array4::from_shape_vec(
+                (layers, heads, pool, hd),
+                noise(layers * heads * pool * hd, seed),
+            )
+            .unwrap()
+        };
+        cache.append(kv(3).view(), kv(4).view()).unwrap();
+        assert_eq!(cache.len(), pool);
         group.bench_with_input(BenchmarkId::new("camera_head_pool", pool), &pool, |b, _| {
-            b.iter(|| {
-                g.camera_head(dec.camera.view(), k.view(), k.view())
-                    .unwrap()
-            })
+            b.iter(|| g.camera_head(dec.camera.view(), &cache).unwrap())
         });
     }
     // Steady state: a stream already past its first window; each iteration pushes the two new

@@ -8,12 +8,17 @@
 //! what grows is the stream itself (the camera cache: two slots per frame) plus whatever the
 //! runtime and the allocator keep. Prints one JSON object on stdout: VmRSS (from
 //! /proc/self/status) every `--every` frames and at `--at`, the camera cache's bytes and slots,
-//! and the wall time. `scripts/perf_report.py` reads it.
+//! the wall time, and per block of `--block` frames (default 1000) the mean time per frame split
+//! into the camera head graph, the other three graphs and the rest (orchestration); the same
+//! blocks go to stderr as one line each, so a long run shows whether everything but the camera
+//! head (which attends over a cache growing with the sequence) stays flat.
+//! `scripts/perf_report.py` reads the JSON.
 
 use std::path::PathBuf;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use ndarray::Array3;
+use wint3r::graphs::RunTimes;
 use wint3r::runtime::SessionOptions;
 use wint3r::{Model, ModelOptions};
 
@@ -24,6 +29,7 @@ struct Args {
     width: usize,
     at: usize,
     every: usize,
+    block: usize,
     threads: usize,
 }
 
@@ -36,6 +42,7 @@ fn parse() -> Result<Args, String> {
         width: 96,
         at: 100,
         every: 100,
+        block: 1000,
         threads: 2,
     };
     let mut it = std::env::args().skip(1);
@@ -49,6 +56,7 @@ fn parse() -> Result<Args, String> {
             "--width" => a.width = num(value()?)?,
             "--at" => a.at = num(value()?)?,
             "--every" => a.every = num(value()?)?.max(1),
+            "--block" => a.block = num(value()?)?.max(1),
             "--threads" => a.threads = num(value()?)?,
             other => return Err(format!("unknown argument {other}")),
         }
@@ -66,6 +74,49 @@ fn vm_rss_kib() -> u64 {
                 .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
         })
         .unwrap_or(0)
+}
+
+/// Timing of one block of frames: `push` wall time and the graph times inside it.
+struct Block {
+    first: usize,
+    frames: usize,
+    wall: Duration,
+    graphs: RunTimes,
+}
+
+impl Block {
+    fn report(&self, cache_slots: usize) -> serde_json::Value {
+        let ms = |d: Duration| 1e3 * d.as_secs_f64() / self.frames as f64;
+        let camera = self.graphs.camera_head;
+        let other = self.graphs.total().saturating_sub(camera);
+        let rest = self.wall.saturating_sub(self.graphs.total());
+        let share = camera.as_secs_f64() / self.wall.as_secs_f64().max(f64::MIN_POSITIVE);
+        eprintln!(
+            "frames {:>6}..{:<6} {:8.3} ms/frame: camera head {:7.3} ({:5.1}%), other graphs {:7.3}, \
+             outside graphs {:6.3}; cache {} slots",
+            self.first,
+            self.first + self.frames,
+            ms(self.wall),
+            ms(camera),
+            100.0 * share,
+            ms(other),
+            ms(rest),
+            cache_slots
+        );
+        serde_json::json!({
+            "first_frame": self.first,
+            "frames": self.frames,
+            "ms_per_frame": ms(self.wall),
+            "camera_head_ms_per_frame": ms(camera),
+            "other_graphs_ms_per_frame": ms(other),
+            "encoder_ms_per_frame": ms(self.graphs.encoder),
+            "decoder_step_ms_per_frame": ms(self.graphs.decoder_step),
+            "point_head_ms_per_frame": ms(self.graphs.point_head),
+            "outside_graphs_ms_per_frame": ms(rest),
+            "camera_head_share": share,
+            "cache_slots": cache_slots,
+        })
+    }
 }
 
 /// Deterministic pseudo-random values in [-1, 1).
@@ -100,11 +151,27 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let mut samples = Vec::new();
     let mut rss_at = None;
     let mut emitted = 0usize;
+    let mut blocks = Vec::new();
+    let (mut block_start, mut block_wall, mut block_times) =
+        (0usize, Duration::ZERO, model.run_times());
     let start = Instant::now();
     for i in 0..a.frames {
         let frame = Array3::from_shape_vec((3, h, w), noise(3 * h * w, i as u64))?;
+        let t = Instant::now();
         emitted += stream.push(frame.view())?.len();
+        block_wall += t.elapsed();
         let n = i + 1;
+        if n % a.block == 0 || n == a.frames {
+            let now = model.run_times();
+            let block = Block {
+                first: block_start,
+                frames: n - block_start,
+                wall: block_wall,
+                graphs: now.since(&block_times),
+            };
+            blocks.push(block.report(stream.cache_slots()));
+            (block_start, block_wall, block_times) = (n, Duration::ZERO, now);
+        }
         if n == a.at {
             rss_at = Some(vm_rss_kib());
         }
@@ -138,6 +205,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "cache_bytes_per_slot": model.spec().cache_bytes_per_slot(),
         "wall_seconds": start.elapsed().as_secs_f64(),
         "samples": samples,
+        "block": a.block,
+        "blocks": blocks,
     });
     println!("{out}");
     Ok(())

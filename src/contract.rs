@@ -14,7 +14,9 @@ use sha2::{Digest, Sha256};
 use crate::{Error, Result};
 
 pub const SCHEMA: &str = "wint3r-onnx";
-pub const SCHEMA_VERSION: u64 = 1;
+/// Version 2: the camera head reads its cache in place (`past_length` and one
+/// `[heads, capacity, head_dim]` key and value input per layer, see [`crate::camera_cache`]).
+pub const SCHEMA_VERSION: u64 = 2;
 
 #[derive(Clone, Debug, Deserialize, serde::Serialize)]
 pub struct Manifest {
@@ -83,25 +85,70 @@ pub struct TensorEntry {
     pub shape: Vec<serde_json::Value>,
 }
 
-/// The four graphs and the names of their tensors, as this runtime calls them.
-pub const GRAPHS: [(&str, &[&str], &[&str]); 4] = [
-    ("encoder", &["images"], &["tokens"]),
-    (
-        "decoder_step",
-        &["tokens", "state"],
-        &["state_out", "feat_final", "feat_global", "camera"],
-    ),
-    (
-        "point_head",
-        &["feat_global", "feat_final"],
-        &["points", "conf"],
-    ),
-    (
-        "camera_head",
-        &["camera", "past_keys", "past_values"],
-        &["poses", "present_keys", "present_values"],
-    ),
-];
+/// The four graphs, in the order the runtime holds their sessions.
+pub const GRAPH_NAMES: [&str; 4] = ["encoder", "decoder_step", "point_head", "camera_head"];
+
+/// Most camera-head layers (iterations × blocks) a manifest may declare (two inputs each).
+pub const MAX_CAMERA_LAYERS: usize = 1024;
+
+/// One graph's tensor names as this runtime binds them, in the manifest's order.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct GraphIo {
+    pub graph: &'static str,
+    pub inputs: Vec<String>,
+    pub outputs: Vec<String>,
+}
+
+impl GraphIo {
+    fn new(graph: &'static str, inputs: &[&str], outputs: &[&str]) -> GraphIo {
+        let owned = |v: &[&str]| v.iter().map(|s| s.to_string()).collect();
+        GraphIo {
+            graph,
+            inputs: owned(inputs),
+            outputs: owned(outputs),
+        }
+    }
+
+    /// The dtype the contract gives this graph's tensor `tensor`: `int64` for the camera
+    /// head's `past_length`, else `float32`.
+    pub fn dtype(&self, tensor: &str) -> &'static str {
+        if self.graph == "camera_head" && tensor == "past_length" {
+            "int64"
+        } else {
+            "float32"
+        }
+    }
+}
+
+/// The tensors of the four graphs (in [`GRAPH_NAMES`] order) for a camera head of
+/// `camera_layers` layers: its inputs are `camera`, `past_length`, `past_keys.0` …
+/// `past_keys.{L-1}`, `past_values.0` … `past_values.{L-1}`.
+pub fn graph_io(camera_layers: usize) -> [GraphIo; 4] {
+    let mut camera: Vec<String> = vec!["camera".into(), "past_length".into()];
+    for kind in ["past_keys", "past_values"] {
+        camera.extend((0..camera_layers).map(|l| format!("{kind}.{l}")));
+    }
+    [
+        GraphIo::new("encoder", &["images"], &["tokens"]),
+        GraphIo::new(
+            "decoder_step",
+            &["tokens", "state"],
+            &["state_out", "feat_final", "feat_global", "camera"],
+        ),
+        GraphIo::new(
+            "point_head",
+            &["feat_global", "feat_final"],
+            &["points", "conf"],
+        ),
+        GraphIo {
+            graph: "camera_head",
+            inputs: camera,
+            outputs: ["poses", "present_keys", "present_values"]
+                .map(String::from)
+                .into(),
+        },
+    ]
+}
 
 impl Manifest {
     /// Reads and checks `dir/manifest.json`; `verify_hashes` also hashes every file.
@@ -148,14 +195,17 @@ impl Manifest {
         if version != Some(SCHEMA_VERSION) {
             return Err(bad(
                 "schema_version",
-                format!("{SCHEMA_VERSION} (the only version this runtime reads)"),
+                format!(
+                    "{SCHEMA_VERSION} (the only version this runtime reads; re-export the model \
+                     directory with the current exporter: `python -m wint3r_export.cli export`)"
+                ),
                 version.map_or("(missing)".into(), |v| v.to_string()),
             ));
         }
         let m: Manifest = serde_json::from_value(value).map_err(|e| {
             bad(
                 "(structure)",
-                "the schema version 1 layout".into(),
+                format!("the schema version {SCHEMA_VERSION} layout"),
                 e.to_string(),
             )
         })?;
@@ -170,34 +220,6 @@ impl Manifest {
             expected,
             found,
         };
-        for (name, inputs, outputs) in GRAPHS {
-            let g = self
-                .graphs
-                .get(name)
-                .ok_or_else(|| bad(format!("graphs.{name}"), "an entry".into(), "none".into()))?;
-            for (kind, want, got) in [
-                ("inputs", inputs, &g.inputs),
-                ("outputs", outputs, &g.outputs),
-            ] {
-                let names: Vec<&str> = got.iter().map(|t| t.name.as_str()).collect();
-                if names != *want {
-                    return Err(bad(
-                        format!("graphs.{name}.{kind}"),
-                        format!("{want:?}"),
-                        format!("{names:?}"),
-                    ));
-                }
-                for t in got {
-                    if t.dtype != "float32" {
-                        return Err(bad(
-                            format!("graphs.{name}.{kind}.{}.dtype", t.name),
-                            "float32".into(),
-                            t.dtype.clone(),
-                        ));
-                    }
-                }
-            }
-        }
         let d = &self.config;
         // Bounds first, so that no product below can overflow.
         for (field, v) in [
@@ -220,6 +242,44 @@ impl Manifest {
                 ));
             }
         }
+        let layers = d.cam_iters * d.cam_depth;
+        if layers > MAX_CAMERA_LAYERS {
+            return Err(bad(
+                "config.cam_iters * config.cam_depth".into(),
+                format!("1..={MAX_CAMERA_LAYERS}"),
+                layers.to_string(),
+            ));
+        }
+        for io in graph_io(layers) {
+            let name = io.graph;
+            let g = self
+                .graphs
+                .get(name)
+                .ok_or_else(|| bad(format!("graphs.{name}"), "an entry".into(), "none".into()))?;
+            for (kind, want, got) in [
+                ("inputs", &io.inputs, &g.inputs),
+                ("outputs", &io.outputs, &g.outputs),
+            ] {
+                let names: Vec<&str> = got.iter().map(|t| t.name.as_str()).collect();
+                if names != *want {
+                    return Err(bad(
+                        format!("graphs.{name}.{kind}"),
+                        format!("{want:?}"),
+                        format!("{names:?}"),
+                    ));
+                }
+                for t in got {
+                    let dtype = io.dtype(&t.name);
+                    if t.dtype != dtype {
+                        return Err(bad(
+                            format!("graphs.{name}.{kind}.{}.dtype", t.name),
+                            dtype.into(),
+                            t.dtype.clone(),
+                        ));
+                    }
+                }
+            }
+        }
         let w = self.window.size;
         if d.cam_heads == 0 || !d.cam_dim.is_multiple_of(d.cam_heads) {
             return Err(bad(
@@ -229,11 +289,10 @@ impl Manifest {
             ));
         }
         let cam_hd = d.cam_dim / d.cam_heads;
-        let layers = d.cam_iters * d.cam_depth;
         let n = |x: usize| serde_json::Value::from(x);
         let s = |x: &str| serde_json::Value::from(x);
         // The fixed dims each tensor must have, derived from `config` and `window`.
-        let expect: [(&str, &str, Vec<serde_json::Value>); 11] = [
+        let mut expect: Vec<(&str, String, Vec<serde_json::Value>)> = [
             (
                 "encoder",
                 "tokens",
@@ -262,18 +321,32 @@ impl Manifest {
                 vec![s("frames"), s("height"), s("width"), n(3)],
             ),
             ("camera_head", "camera", vec![n(w), n(d.cam_dim)]),
-            (
-                "camera_head",
-                "past_keys",
-                vec![s("past"), n(layers), n(d.cam_heads), n(cam_hd)],
-            ),
+            ("camera_head", "past_length", vec![n(1)]),
             ("camera_head", "poses", vec![n(w), n(7)]),
             (
                 "camera_head",
-                "present_values",
-                vec![n(w), n(layers), n(d.cam_heads), n(cam_hd)],
+                "present_keys",
+                vec![n(layers), n(d.cam_heads), n(w), n(cam_hd)],
             ),
-        ];
+            (
+                "camera_head",
+                "present_values",
+                vec![n(layers), n(d.cam_heads), n(w), n(cam_hd)],
+            ),
+        ]
+        .into_iter()
+        .map(|(g, t, shape)| (g, t.to_string(), shape))
+        .collect();
+        // One key and one value buffer per layer: [heads, capacity, head_dim].
+        for kind in ["past_keys", "past_values"] {
+            for l in 0..layers {
+                expect.push((
+                    "camera_head",
+                    format!("{kind}.{l}"),
+                    vec![n(d.cam_heads), s("capacity"), n(cam_hd)],
+                ));
+            }
+        }
         for (graph, tensor, shape) in expect {
             let g = &self.graphs[graph];
             let t = g.inputs.iter().chain(&g.outputs).find(|t| t.name == tensor);
@@ -354,6 +427,16 @@ impl Manifest {
         Ok(())
     }
 
+    /// Layers of the camera head's cache: iterations × blocks.
+    pub fn camera_layers(&self) -> usize {
+        self.config.cam_iters * self.config.cam_depth
+    }
+
+    /// The tensors of the four graphs of this model, in [`GRAPH_NAMES`] order.
+    pub fn graph_io(&self) -> [GraphIo; 4] {
+        graph_io(self.camera_layers())
+    }
+
     /// Path of a file named in the manifest (names are relative to the model directory).
     pub fn file(&self, dir: &Path, name: &str) -> PathBuf {
         dir.join(name)
@@ -384,4 +467,181 @@ pub fn sha256_file(path: &Path) -> Result<String> {
         h.update(&buf[..n]);
     }
     Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::{Value, json};
+
+    fn t(name: &str, dtype: &str, shape: Value) -> Value {
+        json!({"name": name, "dtype": dtype, "shape": shape})
+    }
+
+    fn graph(inputs: Vec<Value>, outputs: Vec<Value>) -> Value {
+        json!({"file": "g.onnx", "sha256": "0", "opset": 18, "precision": "fp32",
+               "inputs": inputs, "outputs": outputs})
+    }
+
+    /// A valid schema-2 manifest with tiny's dims: 8 camera layers of 4 heads × 32.
+    fn manifest() -> Value {
+        let (l, h, hd) = (8, 4, 32);
+        let mut cam_in = vec![
+            t("camera", "float32", json!([4, 128])),
+            t("past_length", "int64", json!([1])),
+        ];
+        for kind in ["past_keys", "past_values"] {
+            for i in 0..l {
+                cam_in.push(t(
+                    &format!("{kind}.{i}"),
+                    "float32",
+                    json!([h, "capacity", hd]),
+                ));
+            }
+        }
+        json!({
+            "schema": SCHEMA, "schema_version": 2,
+            "config": {"name": "tiny", "patch_size": 16, "enc_dim": 64, "dec_dim": 64,
+                       "state_size": 64, "cam_dim": 128, "cam_depth": 2, "cam_heads": h,
+                       "cam_iters": 4},
+            "window": {"size": 4, "stride": 2},
+            "preprocess": {"long_edge": 512, "patch_size": 16, "mean": [0.5, 0.5, 0.5],
+                           "std": [0.5, 0.5, 0.5], "buckets": [[512, 384]]},
+            "precision": "fp32",
+            "initial_state": {"file": "s.npy", "sha256": "0", "dtype": "float32",
+                              "shape": [64, 64]},
+            "graphs": {
+                "encoder": graph(
+                    vec![t("images", "float32", json!(["frames", 3, "height", "width"]))],
+                    vec![t("tokens", "float32", json!(["frames", "rows", "cols", 64]))]),
+                "decoder_step": graph(
+                    vec![t("tokens", "float32", json!([4, "rows", "cols", 64])),
+                         t("state", "float32", json!([64, 64]))],
+                    vec![t("state_out", "float32", json!([64, 64])),
+                         t("feat_final", "float32", json!([4, "rows", "cols", 64])),
+                         t("feat_global", "float32", json!([4, "rows", "cols", 64])),
+                         t("camera", "float32", json!([4, 128]))]),
+                "point_head": graph(
+                    vec![t("feat_global", "float32", json!(["frames", "rows", "cols", 64])),
+                         t("feat_final", "float32", json!(["frames", "rows", "cols", 64]))],
+                    vec![t("points", "float32", json!(["frames", "height", "width", 3])),
+                         t("conf", "float32", json!(["frames", "height", "width"]))]),
+                "camera_head": graph(cam_in, vec![
+                    t("poses", "float32", json!([4, 7])),
+                    t("present_keys", "float32", json!([l, h, 4, hd])),
+                    t("present_values", "float32", json!([l, h, 4, hd]))]),
+            },
+            "source": {},
+        })
+    }
+
+    fn parse(m: &Value) -> Result<Manifest> {
+        Manifest::parse(&m.to_string(), "m.json".as_ref())
+    }
+
+    fn err(m: &Value) -> String {
+        parse(m).unwrap_err().to_string()
+    }
+
+    fn camera_input<'a>(m: &'a mut Value, name: &str) -> &'a mut Value {
+        m["graphs"]["camera_head"]["inputs"]
+            .as_array_mut()
+            .unwrap()
+            .iter_mut()
+            .find(|t| t["name"] == name)
+            .unwrap()
+    }
+
+    #[test]
+    fn camera_head_names_follow_the_layer_count() {
+        let io = graph_io(2);
+        assert_eq!(io.each_ref().map(|g| g.graph), GRAPH_NAMES);
+        let cam = &io[3];
+        assert_eq!(
+            cam.inputs,
+            [
+                "camera",
+                "past_length",
+                "past_keys.0",
+                "past_keys.1",
+                "past_values.0",
+                "past_values.1"
+            ]
+        );
+        assert_eq!(cam.outputs, ["poses", "present_keys", "present_values"]);
+        assert_eq!(cam.dtype("past_length"), "int64");
+        assert_eq!(cam.dtype("past_keys.0"), "float32");
+        assert_eq!(io[0].dtype("past_length"), "float32");
+    }
+
+    #[test]
+    fn schema_2_manifest_is_accepted() {
+        let m = parse(&manifest()).unwrap();
+        assert_eq!(m.camera_layers(), 8);
+        assert_eq!(m.graph_io()[3].inputs.len(), 18);
+    }
+
+    #[test]
+    fn other_versions_are_refused_with_the_re_export_hint() {
+        for v in [json!(1), json!(3), Value::Null] {
+            let mut m = manifest();
+            m["schema_version"] = v;
+            let e = err(&m);
+            assert!(
+                e.contains("schema_version") && e.contains("re-export"),
+                "{e}"
+            );
+        }
+        let mut m = manifest();
+        m["schema_version"] = json!(1);
+        assert!(err(&m).contains("found 1"));
+    }
+
+    #[test]
+    fn camera_head_inputs_are_checked() {
+        // past_length must be int64 [1].
+        let mut m = manifest();
+        camera_input(&mut m, "past_length")["dtype"] = json!("float32");
+        let e = err(&m);
+        assert!(
+            e.contains("camera_head.inputs.past_length.dtype") && e.contains("int64"),
+            "{e}"
+        );
+        let mut m = manifest();
+        camera_input(&mut m, "past_length")["shape"] = json!([2]);
+        assert!(err(&m).contains("camera_head.past_length.shape"));
+        // Per-layer buffers: [heads, "capacity", head_dim].
+        let mut m = manifest();
+        camera_input(&mut m, "past_values.7")["shape"] = json!([4, "past", 32]);
+        let e = err(&m);
+        assert!(
+            e.contains("camera_head.past_values.7.shape") && e.contains("capacity"),
+            "{e}"
+        );
+        // Layer-major present tensors.
+        let mut m = manifest();
+        m["graphs"]["camera_head"]["outputs"][1]["shape"] = json!([4, 8, 4, 32]);
+        assert!(err(&m).contains("camera_head.present_keys.shape"));
+        // A missing layer, or schema-1 names.
+        let mut m = manifest();
+        m["config"]["cam_iters"] = json!(5);
+        assert!(err(&m).contains("graphs.camera_head.inputs"));
+        let mut m = manifest();
+        let cam = &mut m["graphs"]["camera_head"]["inputs"];
+        *cam = json!([
+            cam[0].clone(),
+            t("past_keys", "float32", json!(["past", 8, 4, 32])),
+            t("past_values", "float32", json!(["past", 8, 4, 32]))
+        ]);
+        assert!(err(&m).contains("past_keys.0"));
+    }
+
+    #[test]
+    fn absurd_layer_counts_are_refused_before_any_name_is_made() {
+        let mut m = manifest();
+        m["config"]["cam_iters"] = json!(65536);
+        m["config"]["cam_depth"] = json!(65536);
+        let e = err(&m);
+        assert!(e.contains("cam_iters * config.cam_depth"), "{e}");
+    }
 }

@@ -1,17 +1,20 @@
 //! The four graph calls as a trait, and its ONNX Runtime implementation.
 //!
 //! The stream only sees [`Graphs`]; tests drive it with a fake that records calls. Tensors are
-//! bound by name (the names of the contract), never by position.
+//! bound by name (the names of the contract), never by position. The camera head's cache is bound
+//! in place, one key and one value tensor per layer, without a copy.
 
+use std::borrow::Cow;
 use std::path::Path;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use ndarray::{Array2, Array4, ArrayD, ArrayView2, ArrayView4, Dimension, Ix2, Ix3, Ix4};
-use ort::session::Session;
-use ort::value::TensorRef;
+use ort::session::{Session, SessionInputValue};
+use ort::value::{PrimitiveTensorElementType, TensorElementType, TensorRef};
 
-use crate::contract::{GRAPHS, Manifest};
+use crate::camera_cache::CameraCache;
+use crate::contract::{GraphIo, Manifest};
 use crate::runtime::{self, SessionOptions};
 use crate::{Error, Result};
 
@@ -42,7 +45,7 @@ pub struct PointsOut {
 pub struct CameraOut {
     /// (window, 7): last refinement iteration, `[t, q xyzw]`, camera-to-world.
     pub poses: Array2<f32>,
-    /// (window, layers, heads, head_dim): this window's keys/values, to append to the cache.
+    /// (layers, heads, window, head_dim): this window's keys/values, to append to the cache.
     pub keys: Array4<f32>,
     pub values: Array4<f32>,
 }
@@ -59,14 +62,9 @@ pub trait Graphs: Send + Sync {
         feat_global: ArrayView4<'_, f32>,
         feat_final: ArrayView4<'_, f32>,
     ) -> Result<PointsOut>;
-    /// This window's camera tokens against the cached keys/values of all earlier windows
-    /// ((past, layers, heads, head_dim), slot-major).
-    fn camera_head(
-        &self,
-        camera: ArrayView2<'_, f32>,
-        past_keys: ArrayView4<'_, f32>,
-        past_values: ArrayView4<'_, f32>,
-    ) -> Result<CameraOut>;
+    /// This window's (window, cam_dim) camera tokens against the cached keys/values of all
+    /// earlier windows (`cache.len()` valid slots of `cache.capacity()`).
+    fn camera_head(&self, camera: ArrayView2<'_, f32>, cache: &CameraCache) -> Result<CameraOut>;
 }
 
 /// Time spent inside `Session::run`, per graph (the rest of the wall time is orchestration).
@@ -82,11 +80,23 @@ impl RunTimes {
     pub fn total(&self) -> Duration {
         self.encoder + self.decoder_step + self.point_head + self.camera_head
     }
+
+    /// The time spent since `earlier` (an earlier reading of the same counters).
+    pub fn since(&self, earlier: &RunTimes) -> RunTimes {
+        RunTimes {
+            encoder: self.encoder.saturating_sub(earlier.encoder),
+            decoder_step: self.decoder_step.saturating_sub(earlier.decoder_step),
+            point_head: self.point_head.saturating_sub(earlier.point_head),
+            camera_head: self.camera_head.saturating_sub(earlier.camera_head),
+        }
+    }
 }
 
 /// The four ONNX Runtime sessions of a model directory.
 pub struct OrtGraphs {
     sessions: [Mutex<Session>; 4],
+    /// Tensor names per graph, in session order.
+    io: [GraphIo; 4],
     times: Mutex<RunTimes>,
 }
 
@@ -106,7 +116,9 @@ impl OrtGraphs {
         opts: &SessionOptions,
     ) -> Result<OrtGraphs> {
         let mut sessions = Vec::with_capacity(4);
-        for (name, inputs, outputs) in GRAPHS {
+        let io = manifest.graph_io();
+        for g in &io {
+            let (name, inputs, outputs) = (g.graph, &g.inputs, &g.outputs);
             let entry = &manifest.graphs[name];
             let file = manifest.file(dir, &entry.file);
             if !file.is_file() {
@@ -118,7 +130,7 @@ impl OrtGraphs {
             let session = runtime::open_session(env, &file, opts)?;
             let got_in: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
             let got_out: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
-            if got_in != inputs || got_out != outputs {
+            if got_in != *inputs || got_out != *outputs {
                 return Err(graph_err(
                     name,
                     format!(
@@ -128,13 +140,18 @@ impl OrtGraphs {
                 ));
             }
             for o in session.inputs().iter().chain(session.outputs()) {
-                let dtype = format!("{:?}", o.dtype());
-                if !dtype.contains("Float32") {
+                let want = match g.dtype(o.name()) {
+                    "int64" => ("int64", TensorElementType::Int64),
+                    _ => ("float32", TensorElementType::Float32),
+                };
+                if o.dtype().tensor_type() != Some(want.1) {
                     return Err(graph_err(
                         name,
                         format!(
-                            "tensor `{}` has type {dtype}; the contract says float32",
-                            o.name()
+                            "tensor `{}` has type {:?}; the contract says {}",
+                            o.name(),
+                            o.dtype(),
+                            want.0
                         ),
                     ));
                 }
@@ -146,6 +163,7 @@ impl OrtGraphs {
             .map_err(|_| graph_err("(all)", "four graphs expected"))?;
         Ok(OrtGraphs {
             sessions,
+            io,
             times: Mutex::new(RunTimes::default()),
         })
     }
@@ -158,31 +176,21 @@ impl OrtGraphs {
     fn run(
         &self,
         index: usize,
-        inputs: Vec<(&'static str, TensorRef<'_, f32>)>,
+        inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)>,
     ) -> Result<Vec<ArrayD<f32>>> {
-        let (name, _, outputs) = GRAPHS[index];
+        let (name, outputs) = (self.io[index].graph, &self.io[index].outputs);
         let mut session = self.sessions[index]
             .lock()
             .map_err(|_| graph_err(name, "a previous call panicked"))?;
         let start = Instant::now();
         let mut out = session
-            .run(
-                inputs
-                    .into_iter()
-                    .map(|(k, v)| {
-                        (
-                            std::borrow::Cow::Borrowed(k),
-                            ort::session::SessionInputValue::from(v),
-                        )
-                    })
-                    .collect::<Vec<_>>(),
-            )
+            .run(inputs)
             .map_err(|e| graph_err(name, format!("run failed: {e}")))?;
         let elapsed = start.elapsed();
         let mut arrays = Vec::with_capacity(outputs.len());
         for o in outputs {
             let value = out
-                .remove(*o)
+                .remove(o.as_str())
                 .ok_or_else(|| graph_err(name, format!("output `{o}` missing")))?;
             let view = value
                 .try_extract_array::<f32>()
@@ -202,12 +210,19 @@ impl OrtGraphs {
     }
 }
 
-fn view<'a, D: Dimension + 'static>(
+/// A named input bound to `a`'s memory (no copy; `a` must be in standard layout).
+fn view<'a, T, D>(
     graph: &str,
-    name: &str,
-    a: ndarray::ArrayView<'a, f32, D>,
-) -> Result<TensorRef<'a, f32>> {
-    TensorRef::from_array_view(a).map_err(|e| graph_err(graph, format!("input `{name}`: {e}")))
+    name: &'a str,
+    a: ndarray::ArrayView<'a, T, D>,
+) -> Result<(Cow<'a, str>, SessionInputValue<'a>)>
+where
+    T: PrimitiveTensorElementType + std::fmt::Debug + Clone + 'static,
+    D: Dimension + 'static,
+{
+    let tensor = TensorRef::from_array_view(a)
+        .map_err(|e| graph_err(graph, format!("input `{name}`: {e}")))?;
+    Ok((Cow::Borrowed(name), tensor.into()))
 }
 
 fn dim<D: Dimension>(graph: &str, name: &str, a: ArrayD<f32>) -> Result<ndarray::Array<f32, D>> {
@@ -219,10 +234,7 @@ fn dim<D: Dimension>(graph: &str, name: &str, a: ArrayD<f32>) -> Result<ndarray:
 impl Graphs for OrtGraphs {
     fn encode(&self, images: ArrayView4<'_, f32>) -> Result<Array4<f32>> {
         let images = images.as_standard_layout();
-        let mut out = self.run(
-            0,
-            vec![("images", view("encoder", "images", images.view())?)],
-        )?;
+        let mut out = self.run(0, vec![view("encoder", "images", images.view())?])?;
         dim::<Ix4>("encoder", "tokens", out.remove(0))
     }
 
@@ -235,8 +247,8 @@ impl Graphs for OrtGraphs {
         let out = self.run(
             1,
             vec![
-                ("tokens", view("decoder_step", "tokens", tokens.view())?),
-                ("state", view("decoder_step", "state", state.view())?),
+                view("decoder_step", "tokens", tokens.view())?,
+                view("decoder_step", "state", state.view())?,
             ],
         )?;
         let [s, ff, fg, c]: [ArrayD<f32>; 4] = out
@@ -262,8 +274,8 @@ impl Graphs for OrtGraphs {
         let out = self.run(
             2,
             vec![
-                ("feat_global", view("point_head", "feat_global", fg.view())?),
-                ("feat_final", view("point_head", "feat_final", ff.view())?),
+                view("point_head", "feat_global", fg.view())?,
+                view("point_head", "feat_final", ff.view())?,
             ],
         )?;
         let [p, c]: [ArrayD<f32>; 2] = out
@@ -275,25 +287,37 @@ impl Graphs for OrtGraphs {
         })
     }
 
-    fn camera_head(
-        &self,
-        camera: ArrayView2<'_, f32>,
-        past_keys: ArrayView4<'_, f32>,
-        past_values: ArrayView4<'_, f32>,
-    ) -> Result<CameraOut> {
+    fn camera_head(&self, camera: ArrayView2<'_, f32>, cache: &CameraCache) -> Result<CameraOut> {
+        const G: &str = "camera_head";
         let camera = camera.as_standard_layout();
-        let (k, v) = (
-            past_keys.as_standard_layout(),
-            past_values.as_standard_layout(),
-        );
-        let out = self.run(
-            3,
-            vec![
-                ("camera", view("camera_head", "camera", camera.view())?),
-                ("past_keys", view("camera_head", "past_keys", k.view())?),
-                ("past_values", view("camera_head", "past_values", v.view())?),
-            ],
-        )?;
+        let names = &self.io[3].inputs;
+        let layers = cache.layers();
+        if names.len() != 2 + 2 * layers {
+            return Err(graph_err(
+                G,
+                format!(
+                    "the cache has {layers} layers; the graph takes {}",
+                    names.len().saturating_sub(2) / 2
+                ),
+            ));
+        }
+        let past_length = [i64::try_from(cache.len())
+            .map_err(|_| graph_err(G, "the cache has more slots than int64 holds"))?];
+        let mut inputs = Vec::with_capacity(names.len());
+        inputs.push(view(G, &names[0], camera.view())?);
+        inputs.push(view(
+            G,
+            &names[1],
+            ndarray::ArrayView1::from(&past_length[..]),
+        )?);
+        // The cache's own buffers, [heads, capacity, head_dim] each: bound in place.
+        for l in 0..layers {
+            inputs.push(view(G, &names[2 + l], cache.keys(l))?);
+        }
+        for l in 0..layers {
+            inputs.push(view(G, &names[2 + layers + l], cache.values(l))?);
+        }
+        let out = self.run(3, inputs)?;
         let [p, k, v]: [ArrayD<f32>; 3] = out
             .try_into()
             .map_err(|_| graph_err("camera_head", "three outputs expected"))?;

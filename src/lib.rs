@@ -31,8 +31,11 @@
 //! Memory is bounded per sequence except for the camera cache, which grows by
 //! [`StreamSpec::cache_bytes_per_slot`](stream::StreamSpec::cache_bytes_per_slot) per slot, two
 //! slots per frame: 8 KiB per slot for `tiny`, 192 KiB for `full` (2 × 16 layers × 16 heads ×
-//! 96 × 4 bytes), i.e. 384 KiB per frame. Finished frames are handed to the caller and dropped.
+//! 96 × 4 bytes), i.e. 384 KiB per frame, plus at most ~25% of padding
+//! ([`camera_cache::CameraCache`] grows geometrically and the graph reads it in place). Finished
+//! frames are handed to the caller and dropped.
 
+pub mod camera_cache;
 pub mod contract;
 pub mod error;
 pub mod filter;

@@ -1,7 +1,9 @@
 //! One reconstruction run: images → preprocess → stream → filters → writers, with timings.
 //!
 //! This is what `wint3r reconstruct` does; it lives in the library so tests and other programs
-//! can run it. It stops cleanly when `stop` is set (Ctrl-C), keeping every finished frame.
+//! can run it. It stops cleanly when `stop` is set (Ctrl-C) or at a frame that cannot be read
+//! (`--on-bad-frame fail`): the frames pushed so far are flushed as the end of the sequence and
+//! written, so the outputs are exactly those of a run on the frames before the stop.
 
 use std::collections::{BTreeMap, VecDeque};
 use std::path::{Path, PathBuf};
@@ -222,6 +224,10 @@ pub fn run(
 
     let mut complete = true;
     let mut failure = None;
+    // False once the stream or the writers failed: then nothing more is run through them.
+    // A frame that cannot be read, or a stop request, leaves both sound, and the frames already
+    // pushed are flushed as the end of the sequence (what a run on just those frames gives).
+    let mut sound = true;
     for (i, path) in paths.iter().enumerate() {
         if stop.load(Ordering::SeqCst) {
             complete = false;
@@ -262,13 +268,13 @@ pub fn run(
         let results = match stream.push(frame.tensor.view()) {
             Ok(r) => r,
             Err(e) => {
-                failure = Some(e);
+                (failure, sound) = (Some(e), false);
                 break;
             }
         };
         let got = !results.is_empty();
         if let Err(e) = emit(results, &mut pending, &mut sinks, &mut clock, &mut written) {
-            failure = Some(e);
+            (failure, sound) = (Some(e), false);
             break;
         }
         if got {
@@ -283,14 +289,13 @@ pub fn run(
         }
         progress.frame_done(i + 1, paths.len(), start.elapsed());
     }
-    if failure.is_none() && complete {
-        match stream.finish() {
-            Ok(results) => {
-                if let Err(e) = emit(results, &mut pending, &mut sinks, &mut clock, &mut written) {
-                    failure = Some(e);
-                }
-            }
-            Err(e) => failure = Some(e),
+    if sound && began {
+        let flushed = stream
+            .finish()
+            .and_then(|results| emit(results, &mut pending, &mut sinks, &mut clock, &mut written));
+        if let Err(e) = flushed {
+            // The original failure, if any, is what the user must see first.
+            failure = failure.or(Some(e));
         }
     }
     progress.finish();

@@ -8,8 +8,9 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
-use ndarray::{Array2, Array3, ArrayView2, ArrayView3, ArrayView4, Axis};
+use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis};
 
+use crate::camera_cache::CameraCache;
 use crate::frame::{FrameResult, Pose};
 use crate::graphs::Graphs;
 use crate::merge::PendingFrame;
@@ -60,9 +61,8 @@ pub struct Stream<'g, G: Graphs + ?Sized> {
     /// Encoder tokens (rows, cols, enc_dim) of frames a later window still needs.
     tokens: BTreeMap<usize, Array3<f32>>,
     state: Array2<f32>,
-    cache_keys: Vec<f32>,
-    cache_values: Vec<f32>,
-    cache_slots: usize,
+    /// The camera head's keys/values of every earlier window, read in place by the graph.
+    cache: CameraCache,
     pending: BTreeMap<usize, PendingFrame>,
     anchor: Option<Pose>,
     next_emit: usize,
@@ -80,9 +80,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             images: BTreeMap::new(),
             tokens: BTreeMap::new(),
             state: spec.initial_state.clone(),
-            cache_keys: Vec::new(),
-            cache_values: Vec::new(),
-            cache_slots: 0,
+            cache: CameraCache::new(spec.cache_layers, spec.cache_heads, spec.cache_head_dim),
             pending: BTreeMap::new(),
             anchor: None,
             next_emit: 0,
@@ -97,12 +95,17 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
 
     /// Slots in the camera cache (4 per window run).
     pub fn cache_slots(&self) -> usize {
-        self.cache_slots
+        self.cache.len()
     }
 
-    /// Bytes held by the camera cache.
+    /// Bytes held by the camera cache (allocated: valid slots and padding).
     pub fn cache_bytes(&self) -> usize {
-        (self.cache_keys.capacity() + self.cache_values.capacity()) * std::mem::size_of::<f32>()
+        self.cache.bytes()
+    }
+
+    /// The camera cache (for tests and diagnostics).
+    pub fn camera_cache(&self) -> &CameraCache {
+        &self.cache
     }
 
     /// Adds the next frame: a normalised (3, H, W) image. Returns the frames that became final.
@@ -195,19 +198,6 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         Ok(elapsed)
     }
 
-    /// The camera cache as the graph's (past, layers, heads, head_dim) input.
-    fn cache_view<'a>(&self, data: &'a [f32]) -> Result<ArrayView4<'a, f32>> {
-        let s = self.spec;
-        let shape = (
-            self.cache_slots,
-            s.cache_layers,
-            s.cache_heads,
-            s.cache_head_dim,
-        );
-        ArrayView4::from_shape(shape, data)
-            .map_err(|e| Error::Invalid(format!("camera cache: {e}")))
-    }
-
     fn run_window(&mut self, window: &Window, n_known: Option<usize>) -> Result<Vec<FrameResult>> {
         let start = Instant::now();
         let mut in_graphs = self.encode_new(window)?;
@@ -228,17 +218,12 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         let pts = self
             .graphs
             .point_head(dec.feat_global.view(), dec.feat_final.view())?;
-        let (keys, values) = (
-            self.cache_view(&self.cache_keys)?,
-            self.cache_view(&self.cache_values)?,
-        );
-        let cam = self.graphs.camera_head(dec.camera.view(), keys, values)?;
+        let cam = self.graphs.camera_head(dec.camera.view(), &self.cache)?;
         in_graphs += t.elapsed();
 
-        let w = self.spec.window;
-        let entry = self.spec.cache_layers * self.spec.cache_heads * self.spec.cache_head_dim;
-        if cam.keys.len() != w * entry || cam.values.len() != w * entry || cam.poses.dim() != (w, 7)
-        {
+        let (w, s) = (self.spec.window, self.spec);
+        let kv = (s.cache_layers, s.cache_heads, w, s.cache_head_dim);
+        if cam.keys.dim() != kv || cam.values.dim() != kv || cam.poses.dim() != (w, 7) {
             return Err(Error::Graph {
                 graph: "camera_head".into(),
                 reason: format!(
@@ -251,9 +236,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         }
         // The state is replaced once per window; the cache grows by this window's slots.
         self.state = dec.state;
-        self.cache_keys.extend(cam.keys.iter());
-        self.cache_values.extend(cam.values.iter());
-        self.cache_slots += w;
+        self.cache.append(cam.keys.view(), cam.values.view())?;
 
         let merge_start = Instant::now();
         for (frame, slot) in window.slots() {

@@ -916,9 +916,9 @@ fn skip_with_every_frame_bad() {
     );
 }
 
-/// The default (`fail`): a bad frame stops the run with exit 2 naming it; the frames finished
-/// before it (0 and 1: the first window ran after frame 3) have valid files and run.json says
-/// `"complete": false`.
+/// The default (`fail`): a bad frame stops the run with exit 2 naming it; every frame before it
+/// is flushed as the end of the sequence and written (the same files as a run on just those
+/// frames), and run.json says `"complete": false`.
 #[test]
 fn fail_stops_at_a_bad_frame_and_keeps_finished_ones() {
     let dir = tempfile::tempdir().unwrap();
@@ -943,10 +943,31 @@ fn fail_stops_at_a_bad_frame_and_keeps_finished_ones() {
     );
     let r = read_json(&out.join("run.json"));
     assert_eq!(r["complete"], false);
-    assert_eq!(r["frames"], 2);
-    assert_eq!(frame_names(&out), ["0.png", "1.png"]);
+    assert_eq!(r["frames"], 4);
+    assert_eq!(frame_names(&out), ["0.png", "1.png", "2.png", "3.png"]);
     let tum = std::fs::read_to_string(out.join("trajectory.tum")).unwrap();
-    assert_eq!(tum.lines().count(), 3, "{tum}");
+    assert_eq!(tum.lines().count(), 5, "{tum}");
+    // Exactly what a run on the frames before the bad one gives.
+    let prefix = folder_with(&dir.path().join("prefix"), &files[..4]);
+    let prefix_out = dir.path().join("prefix_out");
+    reconstruct(
+        &prefix,
+        &prefix_out,
+        &["--no-edge-filter", "--max-depth", "0"],
+    )
+    .assert_ok();
+    for f in [
+        "trajectory.tum",
+        "cameras.json",
+        "depth/000003.npy",
+        "points.ply",
+    ] {
+        assert_eq!(
+            std::fs::read(out.join(f)).unwrap(),
+            std::fs::read(prefix_out.join(f)).unwrap(),
+            "{f} differs from the run on frames 0-3"
+        );
+    }
     let mut want: BTreeSet<String> = [
         "points.ply",
         "cameras.json",
@@ -963,7 +984,7 @@ fn fail_stops_at_a_bad_frame_and_keeps_finished_ones() {
     ]
     .map(String::from)
     .into();
-    for i in 0..2 {
+    for i in 0..4 {
         want.insert(format!("depth/{i:06}.npy"));
         want.insert(format!("depth/{i:06}.png"));
         want.insert(format!("conf/{i:06}.npy"));
@@ -979,10 +1000,10 @@ fn fail_stops_at_a_bad_frame_and_keeps_finished_ones() {
     );
     assert_eq!(
         ply_colours(&out.join("points.ply")).len(),
-        2 * MODEL_W * MODEL_H
+        4 * MODEL_W * MODEL_H
     );
     let points3d = std::fs::read_to_string(out.join("colmap/sparse/0/points3D.txt")).unwrap();
-    assert!(points3d.contains(&format!("# Number of points: {}, ", 2 * MODEL_W * MODEL_H)));
+    assert!(points3d.contains(&format!("# Number of points: {}, ", 4 * MODEL_W * MODEL_H)));
 }
 
 // ---------------------------------------------------------------------------------------------
@@ -1089,18 +1110,28 @@ fn swapped_graph() {
     );
 }
 
+/// Any version but 2 is refused; version 1 (the camera head's old slot-major cache) and unknown
+/// ones say to re-export the model directory.
 #[test]
 fn unknown_schema_version() {
-    let dir = tempfile::tempdir().unwrap();
-    let model = tiny_copy(dir.path());
-    edit_manifest(&model, |m| m["schema_version"] = Value::from(7));
-    let path = model.join("manifest.json").display().to_string();
-    bad_model(
-        &model,
-        dir.path(),
-        &[],
-        &[&path, "schema_version", "found 7"],
-    );
+    for version in [1u64, 7] {
+        let dir = tempfile::tempdir().unwrap();
+        let model = tiny_copy(dir.path());
+        edit_manifest(&model, |m| m["schema_version"] = Value::from(version));
+        let path = model.join("manifest.json").display().to_string();
+        bad_model(
+            &model,
+            dir.path(),
+            &[],
+            &[
+                &path,
+                "schema_version",
+                "expected 2",
+                "re-export the model directory",
+                &format!("found {version}"),
+            ],
+        );
+    }
 }
 
 #[test]

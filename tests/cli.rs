@@ -1265,7 +1265,7 @@ fn info_prints_the_four_graphs_with_their_tensors() {
         assert_eq!(printed[name], want, "graph {name}");
     }
     assert!(
-        run.stdout.contains("schema           wint3r-onnx v1"),
+        run.stdout.contains("schema           wint3r-onnx v2"),
         "{}",
         run.stdout
     );

@@ -5,12 +5,20 @@
 use std::sync::Mutex;
 
 use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView4};
+use wint3r::camera_cache::CameraCache;
 use wint3r::graphs::{CameraOut, DecoderOut, Graphs, PointsOut};
 use wint3r::stream::{Stream, StreamSpec};
 
 const ROWS: usize = 1;
 const COLS: usize = 2;
 const P: usize = 16;
+/// The fake camera cache: (layers, heads, head_dim).
+const KV: (usize, usize, usize) = (3, 2, 5);
+
+/// The key the fake camera head returns for window `t`, slot position `j` (values: negated).
+fn fake_key(t: usize, j: usize, l: usize, h: usize, d: usize) -> f32 {
+    1.0 + (t * 10_000 + j * 1000 + l * 100 + h * 10 + d) as f32
+}
 
 #[derive(Default)]
 struct Calls {
@@ -18,6 +26,7 @@ struct Calls {
     windows: Vec<Vec<usize>>,
     states_in: Vec<f32>,
     past_lengths: Vec<usize>,
+    capacities: Vec<usize>,
 }
 
 /// Each image is filled with its frame index; every graph passes identities through so the test
@@ -95,14 +104,32 @@ impl Graphs for Fake {
     fn camera_head(
         &self,
         camera: ArrayView2<'_, f32>,
-        past_keys: ArrayView4<'_, f32>,
-        _past_values: ArrayView4<'_, f32>,
+        cache: &CameraCache,
     ) -> wint3r::Result<CameraOut> {
-        self.calls
-            .lock()
-            .unwrap()
-            .past_lengths
-            .push(past_keys.shape()[0]);
+        let (past, cap) = (cache.len(), cache.capacity());
+        {
+            let mut calls = self.calls.lock().unwrap();
+            calls.past_lengths.push(past);
+            calls.capacities.push(cap);
+        }
+        // The cache holds exactly what this fake returned for every earlier window, at slot
+        // 4t + j of each (layer, head), and zeros past `len`.
+        assert_eq!((cache.layers(), cache.heads(), cache.head_dim()), KV);
+        assert!(cap >= past);
+        for l in 0..KV.0 {
+            let (k, v) = (cache.keys(l), cache.values(l));
+            assert_eq!(k.dim(), (KV.1, cap, KV.2));
+            assert_eq!(v.dim(), (KV.1, cap, KV.2));
+            for ((h, slot, d), &key) in k.indexed_iter() {
+                let want = if slot < past {
+                    fake_key(slot / 4, slot % 4, l, h, d)
+                } else {
+                    0.0
+                };
+                assert_eq!(key, want, "key l{l} h{h} slot {slot} d{d}");
+                assert_eq!(v[[h, slot, d]], -want, "value l{l} h{h} slot {slot} d{d}");
+            }
+        }
         let mut poses = Array2::zeros((4, 7));
         for j in 0..4 {
             // t = (frame, window, position), identity rotation.
@@ -116,12 +143,17 @@ impl Graphs for Fake {
                 1.0,
             ]));
         }
-        let window = camera[[0, 1]];
-        let kv = Array4::from_elem((4, 1, 1, 1), window);
+        // Window t comes with past length 4t: its keys are coded by that t.
+        assert_eq!(camera[[0, 1]] as usize, past / 4, "past length of window");
+        let t = past / 4;
+        let keys = Array4::from_shape_fn((KV.0, KV.1, 4, KV.2), |(l, h, j, d)| {
+            fake_key(t, j, l, h, d)
+        });
+        let values = keys.mapv(|x| -x);
         Ok(CameraOut {
             poses,
-            keys: kv.clone(),
-            values: kv,
+            keys,
+            values,
         })
     }
 }
@@ -131,9 +163,9 @@ fn spec() -> StreamSpec {
         window: 4,
         stride: 2,
         patch_size: P,
-        cache_layers: 1,
-        cache_heads: 1,
-        cache_head_dim: 1,
+        cache_layers: KV.0,
+        cache_heads: KV.1,
+        cache_head_dim: KV.2,
         initial_state: Array2::zeros((3, 2)),
     }
 }
@@ -235,7 +267,37 @@ fn camera_pool_grows_by_one_window_per_window() {
         let r = run(n);
         let want: Vec<usize> = (0..r.calls.windows.len()).map(|t| 4 * t).collect();
         assert_eq!(r.calls.past_lengths, want, "N={n}");
+        // No capacity before the first window, then whole multiples of 64 slots.
+        assert_eq!(r.calls.capacities[0], 0, "N={n}");
+        assert!(r.calls.capacities[1..].iter().all(|c| *c == 64), "N={n}");
     }
+}
+
+/// A long stream: the cache grows geometrically and keeps every earlier window's keys in place
+/// (the fake checks every slot of every call).
+#[test]
+fn camera_cache_grows_geometrically_and_keeps_every_slot() {
+    let fake = Fake::default();
+    let spec = spec();
+    let mut stream = Stream::new(&fake, &spec).unwrap();
+    for i in 0..200 {
+        stream.push(frame(i).view()).unwrap();
+    }
+    stream.finish().unwrap();
+    let windows = stream.stats().windows;
+    assert_eq!(stream.cache_slots(), 4 * windows);
+    let cap = stream.camera_cache().capacity();
+    assert_eq!(
+        stream.cache_bytes(),
+        2 * KV.0 * KV.1 * KV.2 * 4 * cap,
+        "bytes"
+    );
+    assert_eq!(spec.cache_bytes_per_slot(), 2 * KV.0 * KV.1 * KV.2 * 4);
+    drop(stream);
+    let calls = fake.calls.into_inner().unwrap();
+    let mut caps = calls.capacities.clone();
+    caps.dedup();
+    assert_eq!(caps, [0, 64, 128, 192, 256, 320, 448]);
 }
 
 #[test]

@@ -9,6 +9,7 @@ import onnx
 import pytest
 
 from wint3r_export import parity
+from wint3r_export.config import TINY
 from wint3r_export.graphs import specs
 from wint3r_export.manifest import SCHEMA, SCHEMA_VERSION
 
@@ -65,3 +66,28 @@ def test_manifest_declares_the_graphs_as_exported(repo, tiny_model):
 def test_tiny_graphs_fit_in_5_mb(repo):
     d = repo / "onnx" / "tiny"
     assert sum(p.stat().st_size for p in d.glob("*.onnx")) <= 5 * 2**20
+
+
+def test_weights_are_stored_as_the_products_use_them(repo):
+    """No Transpose of a weight at run time: the int8 quantizer only sees constant MatMul inputs
+    (the camera head reuses its trunk in every iteration, which the exporter leaves unfolded)."""
+    for f in sorted((repo / "onnx" / "tiny").glob("*.onnx")):
+        g = onnx.load(str(f)).graph
+        weights = {i.name for i in g.initializer}
+        folded = [n.name for n in g.node if n.op_type == "Transpose" and n.input[0] in weights]
+        assert not folded, f"{f.name}: {folded}"
+
+
+def test_int8_quantizes_every_constant_weight_product(repo, tmp_path):
+    from wint3r_export.quantize import quantize_graph
+
+    src = repo / "onnx" / "tiny" / "camera_head.onnx"
+    quantize_graph(src, tmp_path / "camera_head.onnx")
+    before = onnx.load(str(src)).graph
+    weights = {i.name for i in before.initializer}
+    linear = sum(n.op_type == "MatMul" and n.input[1] in weights for n in before.node)
+    # qkv, proj, fc1, fc2 per trunk block and iteration, the pose embedding, modulation, branch.
+    cfg = TINY
+    assert linear >= 4 * cfg.cam_depth * cfg.cam_iters
+    after = onnx.load(str(tmp_path / "camera_head.onnx")).graph
+    assert sum(n.op_type == "MatMulInteger" for n in after.node) == linear

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from wint3r_export.reference import _Merger, quat_to_mat, relative_to_first, schedule
+from wint3r_export.reference import CameraCache, _Merger, quat_to_mat, relative_to_first, schedule
 
 
 @pytest.mark.parametrize(
@@ -40,20 +40,43 @@ def test_camera_head_is_block_causal(tiny_model):
 
 
 def test_incremental_camera_head_equals_pool(tiny_model):
+    """Window by window against the cache, with noise in the padding beyond past_length."""
     cfg = tiny_model.cfg
     head = tiny_model.cam_head
-    pool = torch.randn(40, cfg.cam_dim, generator=torch.Generator().manual_seed(1))
+    gen = torch.Generator().manual_seed(1)
+    pool = torch.randn(40, cfg.cam_dim, generator=gen)
     ref = head.forward_pool(pool)
-    shape = (0, cfg.cam_iters * cfg.cam_depth, cfg.cam_heads, cfg.cam_dim // cfg.cam_heads)
-    k, v = torch.zeros(shape), torch.zeros(shape)
+    layers, heads, hd = cfg.cam_iters * cfg.cam_depth, cfg.cam_heads, cfg.cam_dim // cfg.cam_heads
+    k = [torch.randn(heads, 48, hd, generator=gen) * 100 for _ in range(layers)]
+    v = [torch.randn(heads, 48, hd, generator=gen) * 100 for _ in range(layers)]
     got = []
     for w in range(10):
-        poses, nk, nv = head.forward_window(pool[4 * w : 4 * w + 4], k, v)
-        k, v = torch.cat((k, nk)), torch.cat((v, nv))
+        past = torch.tensor([4 * w])
+        poses, nk, nv = head.forward_window(pool[4 * w : 4 * w + 4], past, k, v)
+        for i in range(layers):
+            k[i][:, 4 * w : 4 * w + 4] = nk[i]
+            v[i][:, 4 * w : 4 * w + 4] = nv[i]
         got.append(poses)
     got = torch.cat(got, dim=1)
     for it in range(cfg.cam_iters):
         assert (got[it] - ref[it]).abs().max() <= 1e-6 * ref[it].abs().max(), it
+
+
+def test_camera_cache_grows_in_place_and_keeps_its_slots():
+    cache = CameraCache(layers=2, heads=3, head_dim=5)
+    rng = np.random.default_rng(0)
+    written = []
+    for _ in range(40):
+        k = rng.standard_normal((2, 3, 4, 5)).astype(np.float32)
+        cache.append(k, -k)
+        written.append(k)
+        assert cache.len <= cache.capacity <= max(64, 1.25 * cache.len + 64)
+    every = np.concatenate(written, axis=2)
+    for i in range(2):
+        np.testing.assert_array_equal(cache.keys[i][:, :160], every[i])
+        np.testing.assert_array_equal(cache.values[i][:, :160], -every[i])
+        assert not cache.keys[i][:, 160:].any()
+    assert cache.inputs()["past_length"].tolist() == [160]
 
 
 def test_merge_picks_largest_conf_sum_earliest_on_ties_and_newest_pose():

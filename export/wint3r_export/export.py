@@ -30,7 +30,7 @@ MAX_GRID = 64  # rows/cols of patches: images up to 1024 px on a side
 def dynamic_shapes(spec: GraphSpec) -> dict:
     rows, cols = Dim("rows", min=1, max=MAX_GRID), Dim("cols", min=1, max=MAX_GRID)
     frames = Dim("frames", min=1, max=1024)
-    past = Dim("past", min=0, max=1 << 24)
+    capacity = Dim("capacity", min=0, max=1 << 24)
     table = {
         "encoder": {"images": {0: frames, 2: 16 * rows, 3: 16 * cols}},
         "decoder_step": {"tokens": {1: rows, 2: cols}, "state": None},
@@ -38,7 +38,8 @@ def dynamic_shapes(spec: GraphSpec) -> dict:
             "feat_global": {0: frames, 1: rows, 2: cols},
             "feat_final": {0: frames, 1: rows, 2: cols},
         },
-        "camera_head": {"camera": None, "past_keys": {0: past}, "past_values": {0: past}},
+        # Positional: camera, past_length, then the per-layer caches (a *args tuple).
+        "camera_head": (None, None, tuple({1: capacity} for _ in spec.inputs[2:])),
     }
     return table[spec.name]
 
@@ -68,6 +69,30 @@ def _strip_debug_info(model: onnx.ModelProto) -> None:
         del node.metadata_props[:]
         node.doc_string = ""
     del model.graph.value_info[:]
+
+
+def _fold_weight_transposes(model: onnx.ModelProto) -> None:
+    """Stores W^T for every `Transpose(initializer)`: the exporter folds a linear layer's transpose
+    only when the layer is used once, and the camera head reuses its trunk in every iteration.
+    Quantization needs the weight as a constant MatMul input to see it."""
+    from onnx import numpy_helper
+
+    g = model.graph
+    inits = {i.name: i for i in g.initializer}
+    keep = []
+    for node in g.node:
+        if node.op_type != "Transpose" or node.input[0] not in inits:
+            keep.append(node)
+            continue
+        w = numpy_helper.to_array(inits[node.input[0]])
+        perm = next((list(a.ints) for a in node.attribute if a.name == "perm"), None)
+        g.initializer.append(numpy_helper.from_array(np.ascontiguousarray(w.transpose(perm)), node.output[0]))
+    del g.node[:]
+    g.node.extend(keep)
+    used = {i for n in g.node for i in n.input} | {o.name for o in g.output}
+    live = [i for i in g.initializer if i.name in used]
+    del g.initializer[:]
+    g.initializer.extend(live)
 
 
 def _set_metadata(model: onnx.ModelProto, cfg: Config, spec: GraphSpec, precision: str) -> None:
@@ -112,6 +137,7 @@ def export_graph(spec: GraphSpec, model: WinT3R, cfg: Config, path: Path, verbos
         )
     proto = program.model_proto
     _name_dims(proto, spec)
+    _fold_weight_transposes(proto)
     _strip_debug_info(proto)
     _set_metadata(proto, cfg, spec, "fp32")
     tmp = path.with_suffix(".onnx.tmp")

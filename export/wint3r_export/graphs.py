@@ -43,15 +43,25 @@ class PointHeadGraph(nn.Module):
 
 
 class CameraHeadGraph(nn.Module):
-    """Incremental camera head; returns only the last refinement iteration's poses."""
+    """Incremental camera head; returns only the last refinement iteration's poses.
+
+    Inputs: camera, past_length, then the per-layer key buffers and the per-layer value buffers.
+    """
 
     def __init__(self, model: WinT3R):
         super().__init__()
         self.head = model.cam_head
 
-    def forward(self, camera, past_keys, past_values):
-        poses, keys, values = self.head.forward_window(camera, past_keys, past_values)
+    def forward(self, camera, past_length, *caches):
+        layers = len(caches) // 2
+        poses, keys, values = self.head.forward_window(camera, past_length, caches[:layers], caches[layers:])
         return poses[-1], keys, values
+
+
+def cache_names(cfg: Config) -> tuple[list[str], list[str]]:
+    """The camera head's per-layer cache inputs: past_keys.0.., past_values.0.."""
+    layers = cfg.cam_iters * cfg.cam_depth
+    return [f"past_keys.{i}" for i in range(layers)], [f"past_values.{i}" for i in range(layers)]
 
 
 @dataclass(frozen=True)
@@ -119,13 +129,13 @@ def specs(cfg: Config) -> list[GraphSpec]:
             "camera_head.onnx",
             (
                 TensorSpec("camera", f32, (w, c)),
-                TensorSpec("past_keys", f32, ("past", layers, heads, hd)),
-                TensorSpec("past_values", f32, ("past", layers, heads, hd)),
+                TensorSpec("past_length", "int64", (1,)),
+                *(TensorSpec(n, f32, (heads, "capacity", hd)) for n in sum(cache_names(cfg), [])),
             ),
             (
                 TensorSpec("poses", f32, (w, 7)),
-                TensorSpec("present_keys", f32, (w, layers, heads, hd)),
-                TensorSpec("present_values", f32, (w, layers, heads, hd)),
+                TensorSpec("present_keys", f32, (layers, heads, w, hd)),
+                TensorSpec("present_values", f32, (layers, heads, w, hd)),
             ),
             CameraHeadGraph,
         ),
@@ -135,7 +145,11 @@ def specs(cfg: Config) -> list[GraphSpec]:
 def example_inputs(
     spec: GraphSpec, cfg: Config, rows: int = 6, cols: int = 8, frames: int = 2, past: int = 8
 ):
-    """Small random inputs of the right shapes; used for export tracing and parity checks."""
+    """Small random inputs of the right shapes; used for export tracing and parity checks.
+
+    The camera cache gets 3 slots of padding beyond its `past` valid ones, filled with noise
+    like the rest: the graph must ignore them.
+    """
     gen = torch.Generator().manual_seed(1234)
     sizes = {
         "frames": frames,
@@ -143,10 +157,13 @@ def example_inputs(
         "cols": cols,
         "height": rows * cfg.patch_size,
         "width": cols * cfg.patch_size,
-        "past": past,
+        "capacity": past + 3,
     }
     out = []
     for t in spec.inputs:
+        if t.name == "past_length":
+            out.append(torch.tensor([past], dtype=torch.int64))
+            continue
         shape = [sizes[s] if isinstance(s, str) else s for s in t.shape]
         out.append(torch.randn(shape, generator=gen))
     return tuple(out)

@@ -13,7 +13,8 @@ from .config import Config
 from .graphs import GraphSpec
 
 SCHEMA = "wint3r-onnx"
-SCHEMA_VERSION = 1
+# 2: the camera head reads its cache in place (per-layer buffers, past_length, capacity).
+SCHEMA_VERSION = 2
 OPSET = 18
 
 PREPROCESS = {

@@ -14,7 +14,7 @@ import torch
 
 from .graphs import example_inputs, specs
 from .model import WinT3R
-from .reference import OnnxGraphs, run_onnx, run_torch
+from .reference import OnnxGraphs, camera_cache, run_onnx, run_torch
 
 # (rows, cols) of patch grids: 512x384 landscape, 384x512 portrait, 512x224 wide, small ones.
 GRAPH_SHAPES = [
@@ -81,20 +81,17 @@ def graph_parity(model: WinT3R, graphs: OnnxGraphs, tol: float, shapes=GRAPH_SHA
 
 
 @torch.no_grad()
-def camera_incremental_vs_pool(model: WinT3R, graphs: OnnxGraphs, tol: float, windows: int = 16) -> list[Row]:
-    """The incremental ONNX camera head, window by window, against the masked full pool (64 slots)."""
+def camera_incremental_vs_pool(model: WinT3R, graphs: OnnxGraphs, tol: float, windows: int = 20) -> list[Row]:
+    """The incremental ONNX camera head, window by window, against the masked full pool (80 slots)."""
     cfg = model.cfg
     gen = torch.Generator().manual_seed(7)
     pool = torch.randn(windows * cfg.window_size, cfg.cam_dim, generator=gen)
     ref = model.cam_head.forward_pool(pool)[-1].numpy()
-    layers, heads = cfg.cam_iters * cfg.cam_depth, cfg.cam_heads
-    k = np.zeros((0, layers, heads, cfg.cam_dim // heads), np.float32)
-    v = k.copy()
+    cache = camera_cache(graphs.manifest)  # starts at capacity 0, grows past 64 slots
     got = []
     for w in range(windows):
-        out = graphs.run("camera_head", camera=pool[w * 4 : w * 4 + 4].numpy(), past_keys=k, past_values=v)
-        k = np.concatenate((k, out["present_keys"]))
-        v = np.concatenate((v, out["present_values"]))
+        out = graphs.run("camera_head", camera=pool[w * 4 : w * 4 + 4].numpy(), **cache.inputs())
+        cache.append(out["present_keys"], out["present_values"])
         got.append(out["poses"])
     return [
         compare(

@@ -170,16 +170,60 @@ class OnnxGraphs:
         return dict(zip(names, sess.run(names, inputs), strict=True))
 
 
+class CameraCache:
+    """The camera head's key/value cache as the runtime keeps it (the Rust runtime's blueprint).
+
+    One (heads, capacity, head_dim) buffer per layer for keys and one for values; the first `len`
+    slots are valid, the rest zeros. A window's keys and values are written in place; when full,
+    the capacity grows by a quarter (rounded up to 64 slots), so appends are amortised O(1) and
+    the padding the graph reads and masks stays within about a quarter of the cache.
+    """
+
+    GRANULE = 64
+
+    def __init__(self, layers: int, heads: int, head_dim: int):
+        self.len = 0
+        self.keys = [np.zeros((heads, 0, head_dim), np.float32) for _ in range(layers)]
+        self.values = [np.zeros((heads, 0, head_dim), np.float32) for _ in range(layers)]
+
+    @property
+    def capacity(self) -> int:
+        return self.keys[0].shape[1]
+
+    def inputs(self) -> dict:
+        feed = {"past_length": np.array([self.len], np.int64)}
+        feed.update({f"past_keys.{i}": k for i, k in enumerate(self.keys)})
+        feed.update({f"past_values.{i}": v for i, v in enumerate(self.values)})
+        return feed
+
+    def append(self, present_keys: np.ndarray, present_values: np.ndarray) -> None:
+        """present_* (layers, heads, w, head_dim)."""
+        w = present_keys.shape[2]
+        if self.len + w > self.capacity:
+            cap = max(self.len + w, self.capacity + self.capacity // 4)
+            cap = -(-cap // self.GRANULE) * self.GRANULE
+            for bufs in (self.keys, self.values):
+                for i, b in enumerate(bufs):
+                    grown = np.zeros((b.shape[0], cap, b.shape[2]), np.float32)
+                    grown[:, : self.len] = b[:, : self.len]
+                    bufs[i] = grown
+        for bufs, present in ((self.keys, present_keys), (self.values, present_values)):
+            for b, p in zip(bufs, present, strict=True):
+                b[:, self.len : self.len + w] = p
+        self.len += w
+
+
+def camera_cache(manifest: dict) -> CameraCache:
+    cfg = manifest["config"]
+    heads = cfg["cam_heads"]
+    return CameraCache(cfg["cam_iters"] * cfg["cam_depth"], heads, cfg["cam_dim"] // heads)
+
+
 def run_onnx(graphs: OnnxGraphs, images: np.ndarray) -> SequenceResult:
     """The runtime's loop over the ONNX graphs. images (N, 3, H, W) float32 normalised."""
-    cfg = graphs.manifest["config"]
     window, stride = graphs.manifest["window"]["size"], graphs.manifest["window"]["stride"]
     n = images.shape[0]
-    layers = cfg["cam_iters"] * cfg["cam_depth"]
-    heads = cfg["cam_heads"]
-    hd = cfg["cam_dim"] // heads
-    keys = np.zeros((0, layers, heads, hd), np.float32)
-    values = np.zeros((0, layers, heads, hd), np.float32)
+    cache = camera_cache(graphs.manifest)
     state = graphs.initial_state
     tokens: dict[int, np.ndarray] = {}
     merger = _Merger(n)
@@ -193,9 +237,8 @@ def run_onnx(graphs: OnnxGraphs, images: np.ndarray) -> SequenceResult:
         dec = graphs.run("decoder_step", tokens=np.stack([tokens[f] for f in frames]), state=state)
         state = dec["state_out"]
         head = graphs.run("point_head", feat_global=dec["feat_global"], feat_final=dec["feat_final"])
-        cam = graphs.run("camera_head", camera=dec["camera"], past_keys=keys, past_values=values)
-        keys = np.concatenate((keys, cam["present_keys"]))
-        values = np.concatenate((values, cam["present_values"]))
+        cam = graphs.run("camera_head", camera=dec["camera"], **cache.inputs())
+        cache.append(cam["present_keys"], cam["present_values"])
         for j, f in enumerate(frames):
             merger.offer(f, (t, j), head["points"][j], head["conf"][j], cam["poses"][j])
     return merger.result()

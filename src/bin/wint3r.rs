@@ -295,7 +295,14 @@ fn main() -> ExitCode {
             };
             let stop = Arc::new(AtomicBool::new(false));
             let flag = stop.clone();
-            if let Err(e) = ctrlc::set_handler(move || flag.store(true, Ordering::SeqCst)) {
+            // The first Ctrl-C finishes the frames pushed so far and writes them; a second one
+            // exits at once (every file already written is complete: writes are atomic).
+            if let Err(e) = ctrlc::set_handler(move || {
+                if flag.swap(true, Ordering::SeqCst) {
+                    eprintln!("\ninterrupted again: exiting without the last window");
+                    std::process::exit(130);
+                }
+            }) {
                 eprintln!("warning: cannot handle Ctrl-C: {e}");
             }
             let mut bar = Bar {

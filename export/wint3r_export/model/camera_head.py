@@ -4,6 +4,12 @@ A token of window w attends to every token of windows 0..w (its own window inclu
 to later ones, so a window's outputs never change once computed. `forward_pool` runs the whole
 pool under that mask (the oracle); `forward_window` runs one window against cached keys/values
 of the earlier windows, one cache entry per (iteration, block).
+
+The cache is laid out for the graph to read in place: one (heads, capacity, head_dim) buffer per
+layer, of which the first `past_length` slots are valid. Attention scores against the cache and
+against the window's own keys are computed apart and joined only after the matrix products, so
+no step copies, splits or transposes the cache; the capacity beyond `past_length` is masked out,
+which lets the runtime append a window in place and grow the buffers geometrically.
 """
 
 from __future__ import annotations
@@ -54,13 +60,19 @@ class TrunkBlock(nn.Module):
         x = x + self.ls1(self.attn(self.norm1(x), mask))
         return x + self.ls2(self.mlp(self.norm2(x)))
 
-    def forward_cached(self, x, past_k, past_v):
-        """x (1, S, C); past_k/v (1, heads, P, hd). Returns output and this window's k, v."""
-        q, k, v = self.attn.qkv_heads(self.norm1(x))
-        keys = torch.cat((past_k, k), dim=2)
-        values = torch.cat((past_v, v), dim=2)
-        a = self.attn.proj(merge_heads(F.scaled_dot_product_attention(q, keys, values)))
-        x = x + self.ls1(a)
+    def forward_cached(self, x, past_k, past_v, valid):
+        """x (1, S, C); past_k/v (heads, capacity, hd) of which `valid` (capacity,) bool are real.
+
+        Returns the output and this window's k, v (heads, S, hd). Same result as attending over
+        concat(past, present) with the invalid slots dropped.
+        """
+        q, k, v = (t[0] for t in self.attn.qkv_heads(self.norm1(x)))
+        q = q * q.shape[-1] ** -0.5
+        past = torch.where(valid, q @ past_k.transpose(-1, -2), float("-inf"))
+        weights = torch.softmax(torch.cat((past, q @ k.transpose(-1, -2)), dim=-1), dim=-1)
+        cap = past_k.shape[1]
+        a = weights[..., :cap] @ past_v + weights[..., cap:] @ v
+        x = x + self.ls1(self.attn.proj(merge_heads(a[None])))
         return x + self.ls2(self.mlp(self.norm2(x))), k, v
 
 
@@ -110,26 +122,26 @@ class CameraHead(nn.Module):
             out.append(pose[0])
         return out
 
-    def forward_window(self, camera: torch.Tensor, past_k: torch.Tensor, past_v: torch.Tensor):
+    def forward_window(self, camera, past_length, past_keys, past_values):
         """One window against the cache.
 
-        camera (S, dim); past_k/past_v (P, iters*depth, heads, head_dim), slot-major so the
-        runtime appends a window with a plain copy. Returns poses (iters, S, 7) and this window's
-        present_k/present_v (S, iters*depth, heads, head_dim).
+        camera (S, dim); past_length (1,) int64; past_keys/past_values one (heads, capacity,
+        head_dim) tensor per layer (iteration-major, iters*depth of them) whose first
+        `past_length` slots are valid. Returns poses (iters, S, 7) and this window's
+        present_k/present_v (iters*depth, heads, S, head_dim).
         """
         tokens = self.token_norm(camera)[None]
+        valid = torch.arange(past_keys[0].shape[1]) < past_length
         pose, poses, new_k, new_v = None, [], [], []
         layer = 0
         for _ in range(self.iters):
             y = self._modulated(tokens, pose)
             for blk in self.trunk:
-                pk = past_k[:, layer].permute(1, 0, 2)[None]
-                pv = past_v[:, layer].permute(1, 0, 2)[None]
-                y, k, v = blk.forward_cached(y, pk, pv)
-                new_k.append(k[0].permute(1, 0, 2))
-                new_v.append(v[0].permute(1, 0, 2))
+                y, k, v = blk.forward_cached(y, past_keys[layer], past_values[layer], valid)
+                new_k.append(k)
+                new_v.append(v)
                 layer += 1
             delta = self.pose_branch(self.trunk_norm(y))
             pose = delta if pose is None else pose + delta
             poses.append(pose[0])
-        return torch.stack(poses), torch.stack(new_k, dim=1), torch.stack(new_v, dim=1)
+        return torch.stack(poses), torch.stack(new_k), torch.stack(new_v)
