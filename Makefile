@@ -30,8 +30,8 @@ test: ort venv
 lint: venv
 	$(CARGO) fmt --check
 	$(CARGO) clippy --all-targets -- -D warnings
-	.venv/bin/ruff check export
-	.venv/bin/ruff format --check export
+	.venv/bin/ruff check export scripts
+	.venv/bin/ruff format --check export scripts
 
 ## Regenerate every committed fixture (samples, preprocess fixtures, onnx/tiny, goldens).
 fixtures: venv

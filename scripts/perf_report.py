@@ -342,7 +342,42 @@ def worker_gemm(params: dict) -> dict:
                     "best_gflops": row["flop"] / min(ts) / 1e9,
                 }
             out["shapes"].append(row)
+    out["read"] = _read_bandwidth(threads, repeats)
     return out
+
+
+def _read_bandwidth(threads: int, repeats: int) -> dict:
+    """Memory read rate of ONNX Runtime on this machine: ReduceSum over a 402 MB input (the
+    size of a 4,096-slot camera cache's keys, full model), the floor for any graph that must
+    read a tensor that large."""
+    import numpy as np
+
+    import onnx
+    from onnx import TensorProto, helper
+
+    shape = [16, 16, 4096, 96]
+    graph = helper.make_graph(
+        [helper.make_node("ReduceSum", ["X"], ["Y"], keepdims=0)],
+        "read",
+        [helper.make_tensor_value_info("X", TensorProto.FLOAT, shape)],
+        [helper.make_tensor_value_info("Y", TensorProto.FLOAT, [])],
+    )
+    model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 18)])
+    model.ir_version = 10
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "read.onnx"
+        onnx.save(model, str(path))
+        sess = _session(str(path), threads)
+        x = np.ones(shape, np.float32)
+        for _ in range(2):
+            sess.run(None, {"X": x})
+        ts = []
+        for _ in range(repeats):
+            t = time.perf_counter()
+            sess.run(None, {"X": x})
+            ts.append(time.perf_counter() - t)
+    med = statistics.median(ts)
+    return {"bytes": x.nbytes, "median_s": med, "gbps": x.nbytes / med / 1e9}
 
 
 def worker_torch(params: dict) -> dict:
@@ -437,9 +472,17 @@ def _graph_inputs(model_dir: Path, graph: str, h: int, w: int, pool: int) -> dic
             "feat_global": noise(win, rows, cols, c["dec_dim"]),
             "feat_final": noise(win, rows, cols, c["dec_dim"]),
         }
+    # Schema v2: one (heads, capacity, head_dim) buffer per layer, `pool` valid slots.
     layers, heads = c["cam_iters"] * c["cam_depth"], c["cam_heads"]
-    kv = noise(pool, layers, heads, c["cam_dim"] // heads)
-    return {"camera": noise(win, c["cam_dim"]), "past_keys": kv, "past_values": kv}
+    feed = {
+        "camera": noise(win, c["cam_dim"]),
+        "past_length": np.array([pool], np.int64),
+    }
+    for i in range(layers):
+        kv = noise(heads, pool, c["cam_dim"] // heads)
+        feed[f"past_keys.{i}"] = kv
+        feed[f"past_values.{i}"] = kv
+    return feed
 
 
 MATMUL_OPS = (
@@ -1818,10 +1861,29 @@ def why_section(res: dict, d: dict) -> str:
         )
         c = res["config"]
         kv = cam[1]["pool"] * c["cam_iters"] * c["cam_depth"] * c["cam_dim"] * 4 * 2
-        L.append(
-            f"  The pool-{cam[1]['pool']} cache is {kv / 1e6:,.0f} MB of keys and values (f32): the graph reads it "
-            "and builds each layer's past ++ present keys/values before attending."
-        )
+        reads = [
+            g["read"]["gbps"]
+            for g in res.get("gemm", {}).get("runs", [])
+            if g.get("read")
+        ]
+        t32 = d["times"]["fp32"]
+        if reads and t32.get("camera_head"):
+            bw = statistics.median(reads)
+            floor = kv / (bw * 1e9) * 1e3
+            L.append(
+                f"  The pool-{cam[1]['pool']} cache is {kv / 1e6:,.0f} MB of keys and values (f32), read in place "
+                f"once per window. At this machine's read rate measured in this run ({bw:.1f} GB/s, ONNX Runtime "
+                f"`ReduceSum` over 402 MB, {res['args']['threads']} threads) that read alone takes {floor:,.0f} ms "
+                f"= {pct(floor / t32['camera_head'])} of the pool-8 camera head ({t32['camera_head']:,.0f} ms, "
+                "itself bound by reading its 486 MB of weights once per refinement iteration): the floor of any "
+                "exact fp32 cache, so the 10% target cannot be met at 4,096 slots without storing the cache in "
+                "fewer bits, which changes the poses."
+            )
+        else:
+            L.append(
+                f"  The pool-{cam[1]['pool']} cache is {kv / 1e6:,.0f} MB of keys and values (f32), read in "
+                "place once per window."
+            )
     cov = res.get("coverage") or []
     if cov and t8.get("frame"):
         left = [
