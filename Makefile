@@ -23,8 +23,12 @@ demo: ort
 		--no-edge-filter --max-points 200000
 
 ## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
-test: ort venv
+test: test-rust test-python
+
+test-rust: ort
 	$(CARGO) test --all-targets
+
+test-python: venv
 	$(PY) -m pytest -q export/tests
 
 lint: venv

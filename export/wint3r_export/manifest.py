@@ -15,7 +15,9 @@ from .graphs import GraphSpec
 SCHEMA = "wint3r-onnx"
 # 2: the camera head reads its cache in place (per-layer buffers, past_length, capacity).
 SCHEMA_VERSION = 2
-OPSET = 18
+# 23: attention exports as the fused ONNX Attention op (and fp32 RoPE as RotaryEmbedding),
+# 1.18x faster than opset 18's MatMul/Softmax/Transpose chains on the full decoder step.
+OPSET = 23
 
 PREPROCESS = {
     "long_edge": 512,
