@@ -17,6 +17,7 @@ use ndarray::{Array3, Array4};
 use wint3r::camera_cache::CameraCache;
 use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
+use wint3r::synthetic::noise;
 use wint3r::{Model, ModelOptions};
 
 const H: usize = 384;
@@ -70,21 +71,6 @@ fn measurement_secs(name: &str) -> u64 {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(30)
-}
-
-/// Deterministic pseudo-random values in [-1, 1).
-fn noise(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
 }
 
 fn bench_model(c: &mut Criterion, name: &str, model: &Model) {

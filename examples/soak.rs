@@ -20,6 +20,7 @@ use std::time::{Duration, Instant};
 use ndarray::Array3;
 use wint3r::graphs::RunTimes;
 use wint3r::runtime::SessionOptions;
+use wint3r::synthetic::noise;
 use wint3r::{Model, ModelOptions};
 
 struct Args {
@@ -117,21 +118,6 @@ impl Block {
             "cache_slots": cache_slots,
         })
     }
-}
-
-/// Deterministic pseudo-random values in [-1, 1).
-fn noise(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed
-        .wrapping_mul(6364136223846793005)
-        .wrapping_add(1442695040888963407);
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
 }
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {

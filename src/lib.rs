@@ -51,6 +51,7 @@ pub mod reconstruct;
 pub mod runtime;
 pub mod schedule;
 pub mod stream;
+pub mod synthetic;
 pub mod writers;
 
 pub use error::{Error, Result};

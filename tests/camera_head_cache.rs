@@ -7,19 +7,7 @@ mod common;
 use ndarray::{Array2, Array4};
 use wint3r::camera_cache::CameraCache;
 use wint3r::graphs::{CameraOut, Graphs};
-
-/// Deterministic pseudo-random values in [-1, 1).
-fn noise(n: usize, seed: u64) -> Vec<f32> {
-    let mut s = seed.wrapping_mul(6364136223846793005) ^ 0x9E3779B97F4A7C15;
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
-        })
-        .collect()
-}
+use wint3r::synthetic::noise;
 
 fn max_diff(a: &CameraOut, b: &CameraOut) -> f32 {
     let d = |x: &ndarray::ArrayViewD<f32>, y: &ndarray::ArrayViewD<f32>| {
