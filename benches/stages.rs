@@ -3,7 +3,8 @@
 //! Always the committed tiny graphs; also a full-size model directory when WINT3R_BENCH_MODELS
 //! names one (e.g. `models/full` exported with random weights, see README). Inputs are built
 //! outside the timed loops. Resolution 512x384 (the most common bucket). WINT3R_BENCH_SECS sets
-//! criterion's measurement time for the non-tiny models (default 30 s).
+//! criterion's measurement time for the non-tiny models (default 30 s); WINT3R_BENCH_SPIN=0 lets idle
+//! ONNX Runtime threads sleep at once instead of spinning.
 //!
 //! Groups: `<model>/encoder_frame`, `decoder_window`, `point_head_window`,
 //! `camera_head_pool/{8,512,4096}`, `steady_state_2_frames` (one window's two new frames in a running stream),
@@ -53,6 +54,8 @@ fn open(dir: &std::path::Path) -> Model {
         ort_lib: Some(lib),
         session: SessionOptions {
             intra_threads: threads,
+            // WINT3R_BENCH_SPIN=0: idle threads sleep at once, for comparison.
+            spinning: std::env::var("WINT3R_BENCH_SPIN").map_or(true, |v| v != "0"),
             ..Default::default()
         },
         skip_hash_check: true,

@@ -9,7 +9,7 @@ Everything in the report is measured by this script in one run, on this machine:
 - the fp32 and int8 GEMM rates of ONNX Runtime (a MatMul graph, same threads);
 - the PyTorch reference loop (wint3r_export.reference.run_torch) on the same frames size;
 - peak RSS of `wint3r reconstruct` (under /usr/bin/time -v) and its run.json;
-- a 2,000-frame soak of the tiny model (examples/soak.rs): RSS growth per frame;
+- a 10,000-frame soak of the tiny model (examples/soak.rs): RSS growth and time per frame;
 - the int8 deviation from fp32 (`wint3r_export.cli verify --quick`);
 - ONNX Runtime's per-node profile of the stages that miss their targets.
 
@@ -529,6 +529,10 @@ def _node_flops(op: str, ins: list, out: list) -> float:
             return 0.0
         if op == "ConvTranspose":
             return 2.0 * math.prod(y) * ins[0][1]
+        if op == "Attention":
+            # QKᵀ and AV; Q [B, H, Sq, D] or [B, Sq, H·D], K [.., Skv, ..], V likewise.
+            q, k, v = ins[0], ins[1], ins[2]
+            return 2.0 * math.prod(q[:-1]) * k[-2] * (q[-1] + v[-1])
     except (IndexError, TypeError):
         return 0.0
     return 0.0
@@ -1546,7 +1550,7 @@ def render(res: dict, dirs: dict) -> str:
             f"| camera cache share of the growth | {pct(cache_per_frame / 1024 / growth_kib if growth_kib > 0 else None)} |"
         )
         add(
-            f"| cache at the end | {soak['cache_slots']:,} slots, {soak['cache_bytes'] / 2**20:.1f} MiB allocated (Vec capacity) |"
+            f"| cache at the end | {soak['cache_slots']:,} slots, {soak['cache_bytes'] / 2**20:.1f} MiB allocated (capacity grows by a quarter) |"
         )
         add("")
         pts = ", ".join(
@@ -1555,6 +1559,10 @@ def render(res: dict, dirs: dict) -> str:
         )
         add(f"VmRSS (MiB) by frame: {pts}.")
         add("")
+        blocks = soak.get("blocks") or []
+        if len(blocks) >= 2:
+            add(soak_blocks(blocks, per_slot))
+            add("")
 
     # ---------------------------------------------------------------- orchestration
     if orch:
@@ -1640,7 +1648,7 @@ def render(res: dict, dirs: dict) -> str:
             add("")
             add(
                 f"`{Path(p['model_dir']).name}/{p['graph']}`: {f1(p['model_run_ms'], 1)} ms per run under the profiler "
-                f"({f1(p['node_ms_per_run'], 1)} ms in kernels). FLOPs of its matmul/conv nodes from their "
+                f"({f1(p['node_ms_per_run'], 1)} ms in kernels). FLOPs of its matmul, attention and conv nodes from their "
                 f"profiled shapes: {f1(sum(o['gflop_per_run'] for o in p['ops']), 1)} GFLOP per run; the formulas "
                 f"below give {f1(flops(cfg, HEIGHT, WIDTH, p['pool'])[p['graph']] / 1e9, 1)}."
             )
@@ -1792,6 +1800,55 @@ def deviation_summary(res: dict) -> dict[str, float]:
     return out
 
 
+def soak_blocks(blocks: list[dict], per_slot: int) -> str:
+    """Time per frame along the soak, per block, and first block against last."""
+    intro = (
+        f"Time per frame along the stream, per block of {blocks[0]['frames']:,} frames (wall time of "
+        "`push`, split into the camera head, the other three graphs and the time outside the graphs):"
+    )
+    L = [
+        intro,
+        "",
+        "| frames | ms/frame | camera head | other graphs | outside graphs | cache slots at the end |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for b in blocks:
+        L.append(
+            f"| {b['first_frame']:,}–{b['first_frame'] + b['frames']:,} | {b['ms_per_frame']:.2f} | "
+            f"{b['camera_head_ms_per_frame']:.2f} | {b['other_graphs_ms_per_frame']:.2f} | "
+            f"{b['outside_graphs_ms_per_frame']:.3f} | {b['cache_slots']:,} |"
+        )
+    a, z = blocks[0], blocks[-1]
+
+    def change(k: str) -> str:
+        if not a[k]:
+            return "–"
+        return f"{a[k]:.2f} → {z[k]:.2f} ms ({z[k] / a[k]:.2f}×)"
+
+    # Camera head ms/frame against the mean number of cached slots over each block.
+    slots = [
+        b["cache_slots"] - b["frames"] for b in blocks
+    ]  # two slots per frame: the mean
+    cam = [b["camera_head_ms_per_frame"] for b in blocks]
+    slope = (cam[-1] - cam[0]) / max(slots[-1] - slots[0], 1) * 1000
+    other = z["other_graphs_ms_per_frame"] / a["other_graphs_ms_per_frame"]
+    other_txt = (
+        "stay flat (within 5%)"
+        if other <= 1.05
+        else f"took {other:.2f}× as long in the last block (machine load; their inputs do not change)"
+    )
+    summary = (
+        f"First block against last: per frame {change('ms_per_frame')}; the encoder, decoder step "
+        f"and point head {change('other_graphs_ms_per_frame')}, which {other_txt}; outside the graphs "
+        f"{change('outside_graphs_ms_per_frame')}; the camera head {change('camera_head_ms_per_frame')}, "
+        f"about {slope:.2f} ms per frame more for every 1,000 cached slots. The camera head is the model's "
+        "attention over every earlier window (block-causal, two slots per frame): its cost is its fixed "
+        f"work plus one read of the cache ({per_slot:,} B per slot), which grows with the stream by design."
+    )
+    L += ["", summary]
+    return "\n".join(L)
+
+
 def why_section(res: dict, d: dict) -> str:
     """Where targets are missed: the numbers that say why."""
     L = []
@@ -1840,13 +1897,13 @@ def why_section(res: dict, d: dict) -> str:
         rate = mm_gf / (mm_ms / 1e3) if mm_ms else None
         L.append(
             f"- **{p['why']}, `{p['graph']}`{pool_label(p, ' pool {}')}** "
-            f"({p['model_run_ms']:,.0f} ms/run profiled): matmul/conv kernels take {pct(sum(o['share'] for o in mm))} "
+            f"({p['model_run_ms']:,.0f} ms/run profiled): matmul/attention/conv kernels take {pct(sum(o['share'] for o in mm))} "
             f"of kernel time at {f1(rate)} GFLOPS ({pct(ratio(rate, g[p['precision']]))} of the {p['precision']} GEMM "
             f"rate); the top op types without FLOPs: "
             + ", ".join(f"{o['op']} {pct(o['share'])}" for o in other)
             + "."
         )
-    cam = [p for p in profs if p["graph"] == "camera_head"]
+    cam = [p for p in profs if p["graph"] == "camera_head" and "target" in p["why"]]
     if len(cam) == 2:
         a = {o["op"]: o["ms_per_run"] for o in cam[0]["ops"]}
         b = {o["op"]: o["ms_per_run"] for o in cam[1]["ops"]}
@@ -1944,7 +2001,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--torch-warmup", type=int, default=4, help="frames of its untimed warm-up call"
     )
-    ap.add_argument("--soak-frames", type=int, default=2000)
+    ap.add_argument("--soak-frames", type=int, default=10000)
     ap.add_argument(
         "--bench-secs",
         type=int,

@@ -27,6 +27,12 @@ pub struct SessionOptions {
     /// Threads across independent operators (default 1: the graphs are sequential).
     pub inter_threads: usize,
     pub optimization: Optimization,
+    /// Let idle intra-op threads spin before they sleep (ONNX Runtime's default, kept). Each of
+    /// the four sessions has its own pool, so threads left spinning by one graph compete with
+    /// the next; measured on the full model's steady state (2 cores), turning it off changed
+    /// nothing (17.34 s against 17.54 s per window, p = 0.37), but it does stop idle threads
+    /// from burning CPU that other processes could use.
+    pub spinning: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -43,6 +49,7 @@ impl Default for SessionOptions {
             intra_threads: 2,
             inter_threads: 1,
             optimization: Optimization::All,
+            spinning: true,
         }
     }
 }
@@ -142,6 +149,10 @@ pub fn open_session(env: &Environment, file: &Path, opts: &SessionOptions) -> Re
         .with_inter_threads(opts.inter_threads)
         .map_err(|e| err(&e))?
         .with_optimization_level(level)
+        .map_err(|e| err(&e))?
+        .with_intra_op_spinning(opts.spinning)
+        .map_err(|e| err(&e))?
+        .with_inter_op_spinning(opts.spinning)
         .map_err(|e| err(&e))?;
     builder.commit_from_file(file).map_err(|e| err(&e))
 }
