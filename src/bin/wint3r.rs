@@ -206,8 +206,11 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     w(
         &mut out,
         format!(
-            "camera cache     {} bytes per frame slot",
-            spec.cache_bytes_per_slot()
+            "camera cache     {} bytes per slot, {} slots per frame ({:.1} KiB per frame), \
+             allocated ahead by at most a quarter",
+            spec.cache_bytes_per_slot(),
+            spec.window / spec.stride.max(1),
+            (spec.window / spec.stride.max(1) * spec.cache_bytes_per_slot()) as f64 / 1024.0
         ),
     )?;
     for (name, g) in &m.graphs {
