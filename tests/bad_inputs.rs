@@ -9,130 +9,20 @@
 
 mod common;
 
-use std::collections::BTreeSet;
+use common::cli::{Run, full_layout, read_json, reconstruct, reconstruct_with, tree, wint3r};
+
 use std::ffi::OsString;
-use std::io::{Cursor, Read};
+use std::io::Cursor;
 use std::os::unix::ffi::OsStrExt;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
-use std::time::{Duration, Instant};
+use std::process::Command;
+use std::time::Duration;
 
 use image::{DynamicImage, ImageBuffer, ImageFormat, Luma, LumaA, Rgb, RgbImage, Rgba};
 use serde_json::Value;
 
-const DEADLINE: Duration = Duration::from_secs(300);
 const MODEL_W: usize = 512;
 const MODEL_H: usize = 384;
-
-// ---------------------------------------------------------------------------------------------
-// Running the binary
-
-struct Run {
-    code: Option<i32>,
-    stdout: String,
-    stderr: String,
-    elapsed: Duration,
-}
-
-impl Run {
-    fn describe(&self) -> String {
-        format!(
-            "exit {:?} after {:?}\n--- stdout\n{}--- stderr\n{}",
-            self.code, self.elapsed, self.stdout, self.stderr
-        )
-    }
-
-    fn assert_ok(&self) {
-        assert_eq!(self.code, Some(0), "{}", self.describe());
-        assert!(!self.stderr.contains("panicked"), "{}", self.describe());
-        assert_eq!(self.stdout.lines().count(), 1, "{}", self.describe());
-    }
-
-    /// Exit `code`, no panic, nothing on stdout, and stderr an `error:` line containing every
-    /// one of `needles`.
-    fn assert_fails(&self, code: i32, needles: &[&str]) {
-        assert_eq!(self.code, Some(code), "{}", self.describe());
-        assert!(!self.stderr.contains("panicked"), "{}", self.describe());
-        assert!(
-            !self.stderr.contains("RUST_BACKTRACE"),
-            "{}",
-            self.describe()
-        );
-        assert_eq!(self.stdout, "", "{}", self.describe());
-        assert!(self.stderr.contains("error"), "{}", self.describe());
-        for n in needles {
-            assert!(
-                self.stderr.contains(n),
-                "stderr lacks {n:?}\n{}",
-                self.describe()
-            );
-        }
-    }
-}
-
-fn wint3r<I, S>(args: I) -> Run
-where
-    I: IntoIterator<Item = S>,
-    S: Into<OsString>,
-{
-    let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
-    let start = Instant::now();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
-        .args(&args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn wint3r");
-    let drain = |mut r: Box<dyn Read + Send>| {
-        std::thread::spawn(move || {
-            let mut s = Vec::new();
-            let _ = r.read_to_end(&mut s);
-            String::from_utf8_lossy(&s).into_owned()
-        })
-    };
-    let out = drain(Box::new(child.stdout.take().unwrap()));
-    let err = drain(Box::new(child.stderr.take().unwrap()));
-    let status = loop {
-        if let Some(s) = child.try_wait().expect("wait") {
-            break s;
-        }
-        if start.elapsed() > DEADLINE {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("wint3r {args:?} hung: killed after {DEADLINE:?}");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    Run {
-        code: status.code(),
-        stdout: out.join().unwrap(),
-        stderr: err.join().unwrap(),
-        elapsed: start.elapsed(),
-    }
-}
-
-/// `reconstruct <input> --models <models> --out <out> --ort-lib … --quiet` plus `extra`.
-fn reconstruct_with(input: &Path, models: &Path, out: &Path, extra: &[&str]) -> Run {
-    let mut args: Vec<OsString> = vec![
-        "reconstruct".into(),
-        input.into(),
-        "--models".into(),
-        models.into(),
-        "--out".into(),
-        out.into(),
-        "--quiet".into(),
-    ];
-    if !extra.contains(&"--ort-lib") {
-        args.extend(["--ort-lib".into(), common::ort_lib().into()]);
-    }
-    args.extend(extra.iter().map(OsString::from));
-    wint3r(args)
-}
-
-fn reconstruct(input: &Path, out: &Path, extra: &[&str]) -> Run {
-    reconstruct_with(input, &common::tiny_dir(), out, extra)
-}
 
 // ---------------------------------------------------------------------------------------------
 // Images
@@ -293,11 +183,6 @@ fn folder_with(dir: &Path, files: &[(&str, Vec<u8>)]) -> PathBuf {
 // ---------------------------------------------------------------------------------------------
 // Readers
 
-fn read_json(path: &Path) -> Value {
-    let b = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_slice(&b).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
 /// Shape of a float32 .npy, from its header.
 fn npy_shape(path: &Path) -> Vec<usize> {
     let b = std::fs::read(path).unwrap();
@@ -344,24 +229,6 @@ fn frame_names(out: &Path) -> Vec<String> {
         .iter()
         .map(|f| f["image"].as_str().unwrap().to_string())
         .collect()
-}
-
-fn tree(root: &Path) -> BTreeSet<String> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeSet<String>) {
-        for e in std::fs::read_dir(dir).unwrap() {
-            let p = e.unwrap().path();
-            let rel = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
-            if p.is_dir() {
-                out.insert(format!("{rel}/"));
-                walk(root, &p, out);
-            } else {
-                out.insert(rel);
-            }
-        }
-    }
-    let mut out = BTreeSet::new();
-    walk(root, root, &mut out);
-    out
 }
 
 /// A copy of onnx/tiny to break.
@@ -968,26 +835,8 @@ fn fail_stops_at_a_bad_frame_and_keeps_finished_ones() {
             "{f} differs from the run on frames 0-3"
         );
     }
-    let mut want: BTreeSet<String> = [
-        "points.ply",
-        "cameras.json",
-        "trajectory.tum",
-        "run.json",
-        "depth/",
-        "conf/",
-        "colmap/",
-        "colmap/sparse/",
-        "colmap/sparse/0/",
-        "colmap/sparse/0/cameras.txt",
-        "colmap/sparse/0/images.txt",
-        "colmap/sparse/0/points3D.txt",
-    ]
-    .map(String::from)
-    .into();
+    let want = full_layout(4);
     for i in 0..4 {
-        want.insert(format!("depth/{i:06}.npy"));
-        want.insert(format!("depth/{i:06}.png"));
-        want.insert(format!("conf/{i:06}.npy"));
         assert_eq!(
             npy_shape(&out.join(format!("conf/{i:06}.npy"))),
             [MODEL_H, MODEL_W]

@@ -8,9 +8,12 @@
 
 mod common;
 
+use common::cli::{
+    DEADLINE, Run, full_layout, read_json, reconstruct, tree, wait_with_deadline, wint3r,
+};
+
 use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::ffi::OsString;
-use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::OnceLock;
@@ -33,98 +36,6 @@ const FILTER_ARGS: [&str; 5] = [
 /// Model resolution of a 160×120 frame (W, H).
 const MODEL_W: usize = 512;
 const MODEL_H: usize = 384;
-/// No run of these tests may take longer than this; a hang is a failure, not a stuck test.
-const DEADLINE: Duration = Duration::from_secs(300);
-
-// ---------------------------------------------------------------------------------------------
-// Running the binary
-
-struct Run {
-    code: Option<i32>,
-    stdout: String,
-    stderr: String,
-}
-
-impl Run {
-    fn describe(&self) -> String {
-        format!(
-            "exit {:?}\n--- stdout\n{}--- stderr\n{}",
-            self.code, self.stdout, self.stderr
-        )
-    }
-
-    /// Exit 0, exactly one summary line on stdout, no panic.
-    fn assert_ok(&self) {
-        assert_eq!(self.code, Some(0), "{}", self.describe());
-        assert!(!self.stderr.contains("panicked"), "{}", self.describe());
-        assert!(self.stdout.ends_with('\n'), "{}", self.describe());
-        assert_eq!(self.stdout.lines().count(), 1, "{}", self.describe());
-    }
-}
-
-/// Runs `wint3r args…` with a deadline: the child is killed and the test fails if it hangs.
-fn wint3r<I, S>(args: I) -> Run
-where
-    I: IntoIterator<Item = S>,
-    S: Into<OsString>,
-{
-    let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
-        .args(&args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn wint3r");
-    wait_with_deadline(&mut child, &args)
-}
-
-fn wait_with_deadline(child: &mut std::process::Child, args: &[OsString]) -> Run {
-    let drain = |mut r: Box<dyn Read + Send>| {
-        std::thread::spawn(move || {
-            let mut s = Vec::new();
-            let _ = r.read_to_end(&mut s);
-            String::from_utf8_lossy(&s).into_owned()
-        })
-    };
-    let out = drain(Box::new(child.stdout.take().expect("stdout")));
-    let err = drain(Box::new(child.stderr.take().expect("stderr")));
-    let start = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().expect("wait") {
-            break s;
-        }
-        if start.elapsed() > DEADLINE {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("wint3r {args:?} did not finish within {DEADLINE:?}");
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    };
-    Run {
-        code: status.code(),
-        stdout: out.join().expect("stdout reader"),
-        stderr: err.join().expect("stderr reader"),
-    }
-}
-
-/// `reconstruct <input> --models onnx/tiny --out <out> --ort-lib … --quiet` plus `extra`.
-fn reconstruct(input: &Path, out: &Path, extra: &[&str]) -> Run {
-    let mut args: Vec<OsString> = vec![
-        "reconstruct".into(),
-        input.into(),
-        "--models".into(),
-        common::tiny_dir().into(),
-        "--out".into(),
-        out.into(),
-        "--ort-lib".into(),
-        common::ort_lib().into(),
-        "--quiet".into(),
-    ];
-    args.extend(extra.iter().map(OsString::from));
-    wint3r(args)
-}
-
 // ---------------------------------------------------------------------------------------------
 // Inputs
 
@@ -317,11 +228,6 @@ fn read_tum(path: &Path) -> Vec<(f64, [f64; 7])> {
         .collect()
 }
 
-fn read_json(path: &Path) -> Value {
-    let bytes = std::fs::read(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    serde_json::from_slice(&bytes).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
 fn f64s(v: &Value) -> Vec<f64> {
     v.as_array()
         .unwrap_or_else(|| panic!("not an array: {v}"))
@@ -334,50 +240,6 @@ fn mat4(v: &Value) -> [[f64; 4]; 4] {
     let rows: Vec<Vec<f64>> = v.as_array().unwrap().iter().map(f64s).collect();
     assert_eq!(rows.len(), 4);
     std::array::from_fn(|i| rows[i].clone().try_into().unwrap())
-}
-
-/// Every file under `root` (relative, '/'-separated) and every folder (with a trailing '/').
-fn tree(root: &Path) -> BTreeSet<String> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeSet<String>) {
-        for e in std::fs::read_dir(dir).unwrap() {
-            let p = e.unwrap().path();
-            let rel = p.strip_prefix(root).unwrap().to_string_lossy().into_owned();
-            if p.is_dir() {
-                out.insert(format!("{rel}/"));
-                walk(root, &p, out);
-            } else {
-                out.insert(rel);
-            }
-        }
-    }
-    let mut out = BTreeSet::new();
-    walk(root, root, &mut out);
-    out
-}
-
-fn full_layout(frames: usize) -> BTreeSet<String> {
-    let mut s: BTreeSet<String> = [
-        "points.ply",
-        "cameras.json",
-        "trajectory.tum",
-        "run.json",
-        "depth/",
-        "conf/",
-        "colmap/",
-        "colmap/sparse/",
-        "colmap/sparse/0/",
-        "colmap/sparse/0/cameras.txt",
-        "colmap/sparse/0/images.txt",
-        "colmap/sparse/0/points3D.txt",
-    ]
-    .map(String::from)
-    .into();
-    for i in 0..frames {
-        s.insert(format!("depth/{i:06}.npy"));
-        s.insert(format!("depth/{i:06}.png"));
-        s.insert(format!("conf/{i:06}.npy"));
-    }
-    s
 }
 
 // ---------------------------------------------------------------------------------------------
