@@ -1884,6 +1884,24 @@ def why_section(res: dict, d: dict) -> str:
             f"| steady state − sum of the stages (orchestration, cache growth, noise) | {rest:,.0f} | | | |"
         )
         L.append("")
+        torch_r = res.get("torch")
+        if torch_r and torch_r.get("seconds_per_frame"):
+            # Upstream's loop: every window encodes its 4 frames; the camera head (< 1%) left out.
+            win = res["config"]["window_size"]
+            torch_work = (
+                torch_r["windows"]
+                * (win * f["encoder"] + f["decoder_step"] + f["point_head"])
+                / torch_r["frames"]
+            )
+            work = torch_work / d["flops_frame"]
+            speed = torch_r["seconds_per_frame"] / (frame / 1e3)
+            L.append(
+                f"The PyTorch loop does {torch_work / 1e9:,.0f} GFLOP per frame ({torch_r['windows']} windows of "
+                f"{win} encoder frames, decoder and point head, over {torch_r['frames']} frames), this runtime "
+                f"{d['flops_frame'] / 1e9:,.0f}: {work:.2f}× less work, the only source of a speed-up when both "
+                f"run their products at the GEMM rate; the measured speed-up is {speed:.2f}×."
+            )
+            L.append("")
     profs = res.get("profile", {}).get("profiles", [])
     g = {"fp32": g32, "int8": d["gemm"]["int8"]}
     for p in profs:
