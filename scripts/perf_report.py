@@ -1736,7 +1736,7 @@ def render(res: dict, dirs: dict) -> str:
     )
     add("")
     add(
-        "Individual pieces: `make bench` (tiny benches only); `cargo run --release --example soak -- --frames 2000`; "
+        "Individual pieces: `make bench` (tiny benches only); `cargo run --release --example soak -- --frames 10000`; "
         "`target/release/wint3r reconstruct samples/scene --models models/full --out /tmp/o --skip-hash-check "
         "--outputs run`."
     )
