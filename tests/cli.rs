@@ -15,7 +15,7 @@ use common::cli::{
 use std::collections::{BTreeMap, BTreeSet, HashSet};
 use std::ffi::OsString;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::sync::OnceLock;
 use std::time::{Duration, Instant};
 
@@ -926,13 +926,7 @@ fn interrupt_keeps_finished_frames_and_exits_130() {
         "--outputs".into(),
         "cameras,depth,run".into(),
     ];
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
-        .args(&args)
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut child = common::cli::spawn(&args);
     // The first checkpoint (after the first window, frame 4 of 12) writes run.json.
     let start = Instant::now();
     while !out.join("run.json").exists() {

@@ -65,14 +65,19 @@ where
     S: Into<OsString>,
 {
     let args: Vec<OsString> = args.into_iter().map(Into::into).collect();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
-        .args(&args)
+    let mut child = spawn(&args);
+    wait_with_deadline(&mut child, &args)
+}
+
+/// Starts `wint3r args…` with no stdin and piped stdout/stderr (see [`wait_with_deadline`]).
+pub fn spawn(args: &[OsString]) -> Child {
+    Command::new(env!("CARGO_BIN_EXE_wint3r"))
+        .args(args)
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
         .spawn()
-        .expect("spawn wint3r");
-    wait_with_deadline(&mut child, &args)
+        .expect("spawn wint3r")
 }
 
 /// Waits for a child started with piped stdout and stderr, killing it past [`DEADLINE`].
