@@ -1163,7 +1163,7 @@ def render(res: dict, dirs: dict) -> str:
         add("")
     if env["tiny_only"]:
         add(
-            "> **Tiny model only**: `models/full` does not exist. Export it (random weights, ~24 min, 7.5 GiB "
+            "> **Tiny model only**: `models/full` does not exist. Export it (random weights, ~5 min, 8.6 GiB "
             "peak RSS) with `.venv/bin/python -m wint3r_export.cli export --random-init 0 --config full --out "
             "models/full` and rerun `make bench-report` for the full-size figures; the targets below are stated "
             "for the full model."
@@ -1716,7 +1716,7 @@ def render(res: dict, dirs: dict) -> str:
     add("")
     add("```sh")
     add(
-        ".venv/bin/python -m wint3r_export.cli export --random-init 0 --config full --out models/full  # once, ~24 min"
+        ".venv/bin/python -m wint3r_export.cli export --random-init 0 --config full --out models/full  # once, ~5 min"
     )
     add(
         "make bench-report        # quantizes models/full-int8 if missing, measures everything, writes this file"
@@ -2071,7 +2071,7 @@ def main(argv=None) -> int:
         log(
             f"{fp32} does not exist: reporting the tiny model only. For the full-size figures export it first:\n"
             "  .venv/bin/python -m wint3r_export.cli export --random-init 0 --config full --out models/full\n"
-            "(random weights, ~24 min and 7.5 GiB peak RSS on 2 cores), then rerun `make bench-report`."
+            "(random weights, ~5 min and 8.6 GiB peak RSS on 2 cores), then rerun `make bench-report`."
         )
         fp32 = REPO / "onnx" / "tiny"
         int8 = (args.int8 or WORK / "tiny-int8").resolve()
