@@ -3,14 +3,20 @@
 
 ORT_LIB := .cache/onnxruntime/libonnxruntime.so.1.31.1
 export ORT_DYLIB_PATH := $(abspath $(ORT_LIB))
+# With the OpenVINO execution provider, for model directories exported with --openvino.
+OPENVINO_LIB := .cache/onnxruntime-openvino/onnxruntime/capi/libonnxruntime.so.1.24.1
 PY := .venv/bin/python
 CARGO ?= cargo
 
-.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort
+.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino
 
 ort: $(ORT_LIB)
 $(ORT_LIB):
 	scripts/fetch-onnxruntime.sh
+
+ort-openvino: $(OPENVINO_LIB)
+$(OPENVINO_LIB):
+	scripts/fetch-onnxruntime.sh openvino
 
 venv:
 	scripts/setup-python.sh
@@ -25,7 +31,7 @@ demo: ort
 ## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
 test: test-rust test-python
 
-test-rust: ort
+test-rust: ort ort-openvino
 	$(CARGO) test --all-targets
 
 test-python: venv
@@ -37,7 +43,8 @@ lint: venv
 	.venv/bin/ruff check export scripts
 	.venv/bin/ruff format --check export scripts
 
-## Regenerate every committed fixture (samples, preprocess fixtures, onnx/tiny, goldens).
+## Regenerate every committed fixture (samples, preprocess fixtures, onnx/tiny and
+## onnx/tiny-openvino, goldens).
 fixtures: venv
 	$(PY) -m wint3r_export.cli fixtures
 
@@ -50,7 +57,7 @@ bench: ort
 ## Measure everything in docs/performance.md and regenerate it (models/full and its int8 variant
 ## when models/full exists, else the tiny model only; ~45 min for full on 2 cores).
 .PHONY: bench-report
-bench-report: ort venv
+bench-report: ort ort-openvino venv
 	$(PY) scripts/perf_report.py
 
 ci: lint test check-fixtures demo

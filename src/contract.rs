@@ -73,8 +73,33 @@ pub struct GraphEntry {
     pub sha256: String,
     pub opset: u64,
     pub precision: String,
+    /// The execution provider the graph was exported for; absent means the CPU provider.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub provider: Option<String>,
     pub inputs: Vec<TensorEntry>,
     pub outputs: Vec<TensorEntry>,
+}
+
+/// Where ONNX Runtime runs a graph, from its manifest entry (`provider` and `precision`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Provider {
+    /// ONNX Runtime's own CPU kernels, at the precision stored in the file.
+    Cpu,
+    /// The OpenVINO execution provider on the CPU; `bf16` lowers the products to AMX-BF16.
+    OpenVino { bf16: bool },
+}
+
+impl GraphEntry {
+    /// The provider this entry asks for, or the reason it names none this runtime has.
+    pub fn provider(&self) -> std::result::Result<Provider, String> {
+        match (self.provider.as_deref(), self.precision.as_str()) {
+            (None | Some("cpu"), _) => Ok(Provider::Cpu),
+            (Some("openvino"), "bf16") => Ok(Provider::OpenVino { bf16: true }),
+            (Some("openvino"), "fp32") => Ok(Provider::OpenVino { bf16: false }),
+            (Some("openvino"), other) => Err(format!("openvino with precision {other:?}")),
+            (Some(other), _) => Err(format!("{other:?}")),
+        }
+    }
 }
 
 #[derive(Clone, Debug, Deserialize, serde::Serialize, PartialEq)]
@@ -256,6 +281,13 @@ impl Manifest {
                 .graphs
                 .get(name)
                 .ok_or_else(|| bad(format!("graphs.{name}"), "an entry".into(), "none".into()))?;
+            g.provider().map_err(|found| {
+                bad(
+                    format!("graphs.{name}.provider"),
+                    "\"cpu\", or \"openvino\" with precision \"bf16\" or \"fp32\"".into(),
+                    found,
+                )
+            })?;
             for (kind, want, got) in [
                 ("inputs", &io.inputs, &g.inputs),
                 ("outputs", &io.outputs, &g.outputs),
@@ -595,6 +627,29 @@ mod tests {
         let mut m = manifest();
         m["schema_version"] = json!(1);
         assert!(err(&m).contains("found 1"));
+    }
+
+    #[test]
+    fn providers_are_read_and_unknown_ones_refused() {
+        let m = parse(&manifest()).unwrap();
+        assert_eq!(m.graphs["encoder"].provider(), Ok(Provider::Cpu));
+        let mut v = manifest();
+        v["graphs"]["decoder_step"]["provider"] = json!("openvino");
+        v["graphs"]["decoder_step"]["precision"] = json!("bf16");
+        let m = parse(&v).unwrap();
+        assert_eq!(
+            m.graphs["decoder_step"].provider(),
+            Ok(Provider::OpenVino { bf16: true })
+        );
+        v["graphs"]["decoder_step"]["precision"] = json!("int8");
+        let e = err(&v);
+        assert!(
+            e.contains("graphs.decoder_step.provider") && e.contains("precision \"int8\""),
+            "{e}"
+        );
+        v["graphs"]["decoder_step"]["provider"] = json!("cuda");
+        let e = err(&v);
+        assert!(e.contains("found \"cuda\""), "{e}");
     }
 
     #[test]

@@ -127,7 +127,10 @@ impl OrtGraphs {
                     reason: format!("graph `{name}`: {} is missing", file.display()),
                 });
             }
-            let session = runtime::open_session(env, &file, opts)?;
+            let provider = entry
+                .provider()
+                .map_err(|found| graph_err(name, format!("unknown provider {found}")))?;
+            let session = runtime::open_session(env, &file, opts, provider)?;
             let got_in: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
             let got_out: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
             if got_in != *inputs || got_out != *outputs {

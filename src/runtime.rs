@@ -8,13 +8,22 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use ort::environment::Environment;
+use ort::ep::{self, ArbitrarilyConfigurableExecutionProvider, ExecutionProvider};
 use ort::session::Session;
-use ort::session::builder::GraphOptimizationLevel;
+use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
+
+use crate::contract::Provider;
 
 use crate::{Error, Result};
 
-/// The ONNX Runtime version this build's API level needs at least.
-pub const MIN_VERSION: &str = "1.31";
+/// The ONNX Runtime version this build's API level needs at least (1.24: the newest release
+/// with the OpenVINO execution provider on PyPI; the default library is 1.31).
+pub const MIN_VERSION: &str = "1.24";
+
+/// Where `scripts/fetch-onnxruntime.sh openvino` puts the library with the OpenVINO execution
+/// provider (ONNX Runtime 1.24.1 from the `onnxruntime-openvino` wheel, with OpenVINO 2025.4).
+pub const OPENVINO_LIB: &str =
+    ".cache/onnxruntime-openvino/onnxruntime/capi/libonnxruntime.so.1.24.1";
 
 static ENV: OnceLock<Result<Environment, String>> = OnceLock::new();
 static LOADED: OnceLock<PathBuf> = OnceLock::new();
@@ -130,8 +139,14 @@ pub fn version() -> String {
     format!("{version} (commit {commit})")
 }
 
-/// Opens one graph file as a session with the project's options.
-pub fn open_session(env: &Environment, file: &Path, opts: &SessionOptions) -> Result<Session> {
+/// Opens one graph file as a session with the project's options, on `provider`. A provider the
+/// loaded library lacks is an error naming the library to load instead, never a silent fallback.
+pub fn open_session(
+    env: &Environment,
+    file: &Path,
+    opts: &SessionOptions,
+    provider: Provider,
+) -> Result<Session> {
     let err = |e: &dyn std::fmt::Display| Error::Graph {
         graph: file.display().to_string(),
         reason: format!("ONNX Runtime refused it: {e}"),
@@ -154,5 +169,48 @@ pub fn open_session(env: &Environment, file: &Path, opts: &SessionOptions) -> Re
         .map_err(|e| err(&e))?
         .with_inter_op_spinning(opts.spinning)
         .map_err(|e| err(&e))?;
+    if let Provider::OpenVino { bf16 } = provider {
+        builder = with_openvino(builder, file, opts, bf16)?;
+    }
     builder.commit_from_file(file).map_err(|e| err(&e))
+}
+
+fn with_openvino(
+    builder: SessionBuilder,
+    file: &Path,
+    opts: &SessionOptions,
+    bf16: bool,
+) -> Result<SessionBuilder> {
+    let graph = file.display().to_string();
+    let ep = ep::OpenVINO::default();
+    if !ep::OpenVINO::is_available().unwrap_or(false) {
+        return Err(Error::Graph {
+            graph,
+            reason: format!(
+                "it is exported for the OpenVINO execution provider, which the loaded ONNX Runtime \
+                 library ({}) does not have: pass --ort-lib {OPENVINO_LIB} (put there by \
+                 `scripts/fetch-onnxruntime.sh openvino`)",
+                version()
+            ),
+        });
+    }
+    // OpenVINO takes the CPU plugin's own settings as JSON; its `precision` option offers only
+    // FP32/ACCURACY on a CPU, so bf16 is asked for as the plugin's inference precision hint.
+    let config = serde_json::json!({"CPU": {
+        "INFERENCE_PRECISION_HINT": if bf16 { "bf16" } else { "f32" },
+        "INFERENCE_NUM_THREADS": opts.intra_threads.to_string(),
+        "PERFORMANCE_HINT": "LATENCY",
+    }});
+    let ep = ep
+        .with_device_type("CPU")
+        .with_num_threads(opts.intra_threads)
+        .with_arbitrary_config("load_config", config)
+        .build()
+        .error_on_failure();
+    builder
+        .with_execution_providers([ep])
+        .map_err(|e| Error::Graph {
+            graph,
+            reason: format!("the OpenVINO execution provider refused it: {e}"),
+        })
 }

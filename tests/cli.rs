@@ -1103,6 +1103,7 @@ fn info_prints_the_four_graphs_with_their_tensors() {
             .find(|l| l.starts_with(&format!("graph {name} ")))
             .unwrap();
         assert!(line.contains(g["file"].as_str().unwrap()), "{line}");
+        assert!(line.contains("fp32 on cpu"), "{line}");
         assert!(
             line.contains(&g["sha256"].as_str().unwrap()[..12]),
             "{line}"

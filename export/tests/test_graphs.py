@@ -91,3 +91,33 @@ def test_int8_quantizes_every_constant_weight_product(repo, tmp_path):
     assert linear >= 4 * cfg.cam_depth * cfg.cam_iters
     after = onnx.load(str(tmp_path / "camera_head.onnx")).graph
     assert sum(n.op_type == "MatMulInteger" for n in after.node) == linear
+
+
+# OpenVINO 2025.4's ONNX reader has neither of these; the exporter must lower them for it.
+OPENVINO_UNREADABLE = {"Attention", "RotaryEmbedding"}
+
+
+def test_openvino_directory_is_declared_for_openvino_at_bf16(repo):
+    d = repo / "onnx" / "tiny-openvino"
+    m = json.loads((d / "manifest.json").read_text())
+    assert m["precision"] == "bf16"
+    for name, g in m["graphs"].items():
+        assert (g["provider"], g["precision"], g["opset"]) == ("openvino", "bf16", 18), name
+        model = onnx.load(str(d / g["file"]))
+        ops = {n.op_type for n in model.graph.node}
+        assert not ops & OPENVINO_UNREADABLE, f"{name}: {ops & OPENVINO_UNREADABLE}"
+        meta = {p.key: p.value for p in model.metadata_props}
+        assert meta["wint3r.precision"] == "bf16"
+    # The fp32 directory names no provider: the CPU one.
+    m = json.loads((repo / "onnx" / "tiny" / "manifest.json").read_text())
+    assert all("provider" not in g for g in m["graphs"].values())
+
+
+def test_openvino_graphs_are_the_same_model_in_fp32(repo, tiny_model):
+    """The OpenVINO files hold fp32 weights; run by the CPU provider they are the model exactly
+    (bf16 is OpenVINO's run-time choice, whose deviation the Rust tests measure)."""
+    from wint3r_export.reference import OnnxGraphs
+
+    graphs = OnnxGraphs(repo / "onnx" / "tiny-openvino", cpu_only=True)
+    _report(parity.graph_parity(tiny_model, graphs, TOL, parity.QUICK_GRAPH_SHAPES))
+    _report(parity.sequence_parity(tiny_model, graphs, TOL, size=(96, 64), lengths=(5,)))

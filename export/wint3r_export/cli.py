@@ -40,6 +40,9 @@ def cmd_export(args) -> int:
         from .quantize import quantize_dir
 
         quantize_dir(args.out, args.out.with_name(args.out.name + f"-{args.quantize}"), args.quantize)
+    if args.openvino:
+        ov_dir = args.out.with_name(args.out.name + "-openvino")
+        export_model(model, ov_dir, source, openvino=True)
     print(
         f"exported {args.config} ({source}) to {args.out} in {time.time() - t0:.0f} s, "
         f"peak RSS {_peak_rss_gb():.1f} GiB"
@@ -115,6 +118,11 @@ def main(argv=None) -> int:
     e.add_argument("--config", choices=sorted(CONFIGS), default="full")
     e.add_argument("--out", type=Path, required=True, help="model directory to write")
     e.add_argument("--quantize", choices=["int8"], help="also write DIR-int8: dynamic int8, s8 weights")
+    e.add_argument(
+        "--openvino",
+        action="store_true",
+        help="also write DIR-openvino: graphs for the OpenVINO execution provider at bf16",
+    )
     e.set_defaults(fn=cmd_export)
 
     v = sub.add_parser("verify", help="check a model directory against PyTorch")

@@ -116,7 +116,15 @@ def _set_metadata(model: onnx.ModelProto, cfg: Config, spec: GraphSpec, precisio
     model.producer_version = __version__
 
 
-def export_graph(spec: GraphSpec, model: WinT3R, cfg: Config, path: Path, verbose: bool = False) -> None:
+def export_graph(
+    spec: GraphSpec,
+    model: WinT3R,
+    cfg: Config,
+    path: Path,
+    verbose: bool = False,
+    opset: int = manifest.OPSET,
+    precision: str = "fp32",
+) -> None:
     wrapper = spec.wrapper(model).eval()
     args = example_inputs(spec, cfg)
     quiet = contextlib.nullcontext() if verbose else contextlib.redirect_stdout(io.StringIO())
@@ -131,7 +139,7 @@ def export_graph(spec: GraphSpec, model: WinT3R, cfg: Config, path: Path, verbos
             input_names=[t.name for t in spec.inputs],
             output_names=[t.name for t in spec.outputs],
             dynamic_shapes=dynamic_shapes(spec),
-            opset_version=manifest.OPSET,
+            opset_version=opset,
             optimize=True,
             verify=False,
         )
@@ -139,7 +147,7 @@ def export_graph(spec: GraphSpec, model: WinT3R, cfg: Config, path: Path, verbos
     _name_dims(proto, spec)
     _fold_weight_transposes(proto)
     _strip_debug_info(proto)
-    _set_metadata(proto, cfg, spec, "fp32")
+    _set_metadata(proto, cfg, spec, precision)
     tmp = path.with_suffix(".onnx.tmp")
     onnx.save_model(proto, str(tmp))
     tmp.replace(path)
@@ -169,8 +177,14 @@ def write_initial_state(model: WinT3R, path: Path) -> dict:
     return {"file": path.name, "sha256": sha256_file(path), "dtype": "float32", "shape": list(state.shape)}
 
 
-def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print) -> dict:
-    """Writes the four graphs, initial_state.npy and manifest.json; returns the manifest."""
+def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print, openvino: bool = False) -> dict:
+    """Writes the four graphs, initial_state.npy and manifest.json; returns the manifest.
+
+    `openvino`: graphs for ONNX Runtime's OpenVINO execution provider, run at bf16 (opset 18,
+    which OpenVINO reads; the files stay fp32 and OpenVINO lowers the products to AMX-BF16)."""
+    opset, precision, provider = (
+        (manifest.OPENVINO_OPSET, "bf16", "openvino") if openvino else (manifest.OPSET, "fp32", "cpu")
+    )
     cfg = model.cfg
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -178,8 +192,9 @@ def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print) -> di
     graphs = {}
     for spec in specs(cfg):
         log(f"exporting {spec.name} -> {out_dir / spec.file}")
-        export_graph(spec, model, cfg, out_dir / spec.file)
-        graphs[spec.name] = manifest.graph_entry(spec, sha256_file(out_dir / spec.file), "fp32")
+        export_graph(spec, model, cfg, out_dir / spec.file, opset=opset, precision=precision)
+        sha = sha256_file(out_dir / spec.file)
+        graphs[spec.name] = manifest.graph_entry(spec, sha, precision, opset, provider)
     state = write_initial_state(model, out_dir / "initial_state.npy")
     source = {
         "checkpoint": checkpoint,
@@ -188,6 +203,6 @@ def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print) -> di
         "torch": torch.__version__.split("+")[0],
         "onnx": onnx.__version__,
     }
-    m = manifest.build(cfg, graphs, state, source, "fp32")
+    m = manifest.build(cfg, graphs, state, source, precision)
     manifest.write(out_dir / "manifest.json", m)
     return m

@@ -18,6 +18,11 @@ SCHEMA_VERSION = 2
 # 23: attention exports as the fused ONNX Attention op (and fp32 RoPE as RotaryEmbedding),
 # 1.18x faster than opset 18's MatMul/Softmax/Transpose chains on the full decoder step.
 OPSET = 23
+# OpenVINO's ONNX reader has no Attention op; it fuses opset 18's attention chains itself.
+OPENVINO_OPSET = 18
+# Execution providers a graph may name (`provider`; absent means "cpu"): "openvino" graphs are
+# fp32 files that OpenVINO runs at their `precision` ("bf16": AMX-BF16 products).
+PROVIDERS = ("cpu", "openvino")
 
 PREPROCESS = {
     "long_edge": 512,
@@ -37,15 +42,22 @@ def tensor_entry(t) -> dict:
     return {"name": t.name, "dtype": t.dtype, "shape": list(t.shape)}
 
 
-def graph_entry(spec: GraphSpec, sha256: str, precision: str) -> dict:
-    return {
+def graph_entry(
+    spec: GraphSpec, sha256: str, precision: str, opset: int = OPSET, provider: str = "cpu"
+) -> dict:
+    if provider not in PROVIDERS:
+        raise ValueError(f"unknown execution provider {provider!r}")
+    entry = {
         "file": spec.file,
         "sha256": sha256,
-        "opset": OPSET,
+        "opset": opset,
         "precision": precision,
         "inputs": [tensor_entry(t) for t in spec.inputs],
         "outputs": [tensor_entry(t) for t in spec.outputs],
     }
+    if provider != "cpu":
+        entry["provider"] = provider
+    return entry
 
 
 def build(cfg: Config, graphs: dict, initial_state: dict, source: dict, precision: str) -> dict:

@@ -147,10 +147,31 @@ def run_torch(model: WinT3R, images: torch.Tensor) -> SequenceResult:
     return merger.result()
 
 
-class OnnxGraphs:
-    """The four graphs of a model directory, through onnxruntime."""
+def session_providers(graph: dict, threads: int, cpu_only: bool = False) -> list:
+    """onnxruntime's providers for a manifest graph entry, as the Rust runtime sets them: the CPU
+    provider, or OpenVINO on the CPU with the entry's precision as the plugin's inference hint."""
+    if cpu_only or graph.get("provider", "cpu") == "cpu":
+        return ["CPUExecutionProvider"]
+    import onnxruntime as ort
 
-    def __init__(self, model_dir: Path, threads: int = 2):
+    if "OpenVINOExecutionProvider" not in ort.get_available_providers():
+        raise RuntimeError(
+            f"{graph['file']} is exported for OpenVINO, which this onnxruntime ({ort.__version__}) lacks: "
+            "put onnxruntime-openvino first on the path (`scripts/fetch-onnxruntime.sh openvino`, then "
+            "PYTHONPATH=.cache/onnxruntime-openvino)"
+        )
+    hint = {"bf16": "bf16", "fp32": "f32"}[graph["precision"]]
+    config = {"CPU": {"INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": str(threads)}}
+    config["CPU"]["PERFORMANCE_HINT"] = "LATENCY"
+    options = {"device_type": "CPU", "num_of_threads": str(threads), "load_config": json.dumps(config)}
+    return [("OpenVINOExecutionProvider", options)]
+
+
+class OnnxGraphs:
+    """The four graphs of a model directory, through onnxruntime, on the providers the manifest
+    names (`cpu_only`: ONNX Runtime's CPU kernels whatever it names)."""
+
+    def __init__(self, model_dir: Path, threads: int = 2, cpu_only: bool = False):
         import onnxruntime as ort
 
         self.dir = Path(model_dir)
@@ -159,7 +180,9 @@ class OnnxGraphs:
         opts.intra_op_num_threads = threads
         opts.inter_op_num_threads = 1
         self.sessions = {
-            name: ort.InferenceSession(str(self.dir / g["file"]), opts, providers=["CPUExecutionProvider"])
+            name: ort.InferenceSession(
+                str(self.dir / g["file"]), opts, providers=session_providers(g, threads, cpu_only)
+            )
             for name, g in self.manifest["graphs"].items()
         }
         self.initial_state = np.load(self.dir / self.manifest["initial_state"]["file"])

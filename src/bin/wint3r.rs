@@ -220,11 +220,13 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
         w(
             &mut out,
             format!(
-                "graph {name:<13} {} ({:.1} MB, opset {}, sha256 {})",
+                "graph {name:<13} {} ({:.1} MB, opset {}, {} on {}, sha256 {})",
                 g.file,
                 size as f64 / 1e6,
                 g.opset,
-                &g.sha256[..12]
+                g.precision,
+                g.provider.as_deref().unwrap_or("cpu"),
+                g.sha256.get(..12).unwrap_or(&g.sha256)
             ),
         )?;
         for t in &g.inputs {

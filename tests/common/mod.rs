@@ -28,6 +28,18 @@ pub fn ort_lib() -> PathBuf {
     p
 }
 
+/// The ONNX Runtime library with the OpenVINO execution provider, which
+/// `scripts/fetch-onnxruntime.sh openvino` puts in `.cache/onnxruntime-openvino/`.
+pub fn openvino_lib() -> PathBuf {
+    let p = repo().join(wint3r::runtime::OPENVINO_LIB);
+    assert!(
+        p.is_file(),
+        "{} is missing: run scripts/fetch-onnxruntime.sh openvino (or `make test`)",
+        p.display()
+    );
+    p
+}
+
 pub fn tiny_dir() -> PathBuf {
     let d = repo().join("onnx/tiny");
     assert!(
@@ -125,4 +137,77 @@ pub fn rel_err<'a>(
         scale = scale.max((*w as f64).abs());
     }
     (diff, diff / scale.max(1e-30))
+}
+
+/// Runs golden sequence `name` through `model` and checks the chosen slots and, per frame, the
+/// max relative difference of every output against `tol`; prints the worst of each.
+pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64) {
+    let g = golden(name);
+    let mut stream = model.stream().expect("stream");
+    let mut results = Vec::new();
+    for rgb in &g.inputs {
+        let tensor = wint3r::preprocess::normalise(rgb.view());
+        results.extend(stream.push(tensor.view()).expect("push"));
+    }
+    results.extend(stream.finish().expect("finish"));
+    assert_eq!(results.len(), g.meta.frames, "{name}: frames out");
+    assert_eq!(
+        stream.stats().frames_encoded,
+        g.meta.frames,
+        "{name}: each frame encoded once"
+    );
+
+    let st = g.meta.pixel_stride;
+    let mut worst = [(0f64, 0f64); 4];
+    for (i, r) in results.iter().enumerate() {
+        assert_eq!(r.index, i, "{name}: emission order");
+        assert_eq!(
+            [r.point_slot.window, r.point_slot.position],
+            g.meta.point_slot[i],
+            "{name} frame {i}: point slot"
+        );
+        assert_eq!(
+            [r.pose_slot.window, r.pose_slot.position],
+            g.meta.pose_slot[i],
+            "{name} frame {i}: pose slot"
+        );
+        assert_eq!(
+            r.conf.dim(),
+            (g.meta.height, g.meta.width),
+            "{name} frame {i}: size"
+        );
+        let local = r.points_local.slice(ndarray::s![..;st, ..;st, ..]);
+        let conf = r.conf.slice(ndarray::s![..;st, ..;st]);
+        let world = r.points_world.slice(ndarray::s![..;st, ..;st, ..]);
+        let pose: Vec<f32> = r.pose.t.iter().chain(&r.pose.q).copied().collect();
+        let errs = [
+            rel_err(
+                local.iter(),
+                g.points_local.slice(ndarray::s![i, .., .., ..]).iter(),
+            ),
+            rel_err(conf.iter(), g.conf.slice(ndarray::s![i, .., ..]).iter()),
+            rel_err(pose.iter(), g.poses.row(i).iter()),
+            rel_err(
+                world.iter(),
+                g.points_world.slice(ndarray::s![i, .., .., ..]).iter(),
+            ),
+        ];
+        for (w, e) in worst.iter_mut().zip(errs) {
+            if e.1 > w.1 {
+                *w = e;
+            }
+        }
+    }
+    // Relative to each output's largest value over the whole sequence would be looser; per frame
+    // is the stricter reading and is what is printed and judged.
+    let names = ["points_local", "conf", "poses", "points_world"];
+    for (n, (abs, rel)) in names.iter().zip(worst) {
+        println!("{name:<10} {n:<13} max_abs {abs:9.2e}  rel {rel:9.2e}  (tol {tol:.0e})");
+    }
+    for (n, (_, rel)) in names.iter().zip(worst) {
+        assert!(
+            rel <= tol,
+            "{name}: {n} relative error {rel:.2e} > {tol:.0e}"
+        );
+    }
 }
