@@ -4,7 +4,8 @@
 //! names one (e.g. `models/full` exported with random weights, see README). Inputs are built
 //! outside the timed loops. Resolution 512x384 (the most common bucket). WINT3R_BENCH_SECS sets
 //! criterion's measurement time for the non-tiny models (default 30 s); WINT3R_BENCH_SPIN=0 lets idle
-//! ONNX Runtime threads sleep at once instead of spinning.
+//! ONNX Runtime threads sleep at once instead of spinning; WINT3R_BENCH_TINY=0 leaves out the tiny
+//! graphs (for a run under the OpenVINO library, `ORT_DYLIB_PATH`, with an `--openvino` export).
 //!
 //! Groups: `<model>/encoder_frame`, `decoder_window`, `point_head_window`,
 //! `camera_head_pool/{8,512,4096}`, `steady_state_2_frames` (one window's two new frames in a running stream),
@@ -26,7 +27,11 @@ const W: usize = 512;
 
 fn models() -> Vec<(String, PathBuf)> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let mut out = vec![("tiny".to_string(), root.join("onnx/tiny"))];
+    let mut out = Vec::new();
+    // WINT3R_BENCH_TINY=0: only the named models (e.g. under another ONNX Runtime library).
+    if std::env::var("WINT3R_BENCH_TINY").map_or(true, |v| v != "0") {
+        out.push(("tiny".to_string(), root.join("onnx/tiny")));
+    }
     if let Some(dir) = std::env::var_os("WINT3R_BENCH_MODELS") {
         for d in std::env::split_paths(&dir) {
             let name = d

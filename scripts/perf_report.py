@@ -3,14 +3,14 @@
 
 Everything in the report is measured by this script in one run, on this machine:
 
-- the Rust criterion benches (benches/stages.rs) for the fp32 model and its int8 variant:
-  milliseconds per stage, steady state per frame, the orchestration share;
+- the Rust criterion benches (benches/stages.rs) for the fp32 model, its int8 variant and its
+  OpenVINO bf16 export: milliseconds per stage, steady state per frame, the orchestration share;
 - FLOPs per stage from the manifest's dims (formulas in the report) and the achieved rates;
-- the fp32 and int8 GEMM rates of ONNX Runtime (a MatMul graph, same threads);
+- the fp32, int8 and OpenVINO bf16 GEMM rates of ONNX Runtime (a MatMul graph, same threads);
 - the PyTorch reference loop (wint3r_export.reference.run_torch) on the same frames size;
 - peak RSS of `wint3r reconstruct` (under /usr/bin/time -v) and its run.json;
 - a 10,000-frame soak of the tiny model (examples/soak.rs): RSS growth and time per frame;
-- the int8 deviation from fp32 (`wint3r_export.cli verify --quick`);
+- the int8 and bf16 deviation from fp32 (`wint3r_export.cli verify --quick`);
 - ONNX Runtime's per-node profile of the stages that miss their targets.
 
 Without models/full it says how to export it and reports the committed tiny model only.
@@ -38,6 +38,13 @@ REPO = Path(__file__).resolve().parents[1]
 WORK = REPO / "target" / "perf-report"
 RESULTS = WORK / "results.json"
 ORT_LIB = REPO / ".cache" / "onnxruntime" / "libonnxruntime.so.1.31.1"
+# `scripts/fetch-onnxruntime.sh openvino`: the unpacked onnxruntime-openvino wheel, both the
+# library the Rust runtime loads and an importable `onnxruntime` for Python (PYTHONPATH).
+OPENVINO_PY = REPO / ".cache" / "onnxruntime-openvino"
+OPENVINO_LIB = OPENVINO_PY / "onnxruntime" / "capi" / "libonnxruntime.so.1.24.1"
+# Precision modes: a model directory each (fp32 export, its int8 quantization, the OpenVINO export).
+MODES = ("fp32", "int8", "bf16")
+MODE_LABEL = {"fp32": "fp32", "int8": "int8", "bf16": "OpenVINO bf16"}
 PY = sys.executable
 HEIGHT, WIDTH = 384, 512
 STAGES = ("encoder", "decoder_step", "point_head", "camera_head")
@@ -106,7 +113,7 @@ def run(
     )
 
 
-def worker(name: str, params: dict, timeout: float) -> dict:
+def worker(name: str, params: dict, timeout: float, env: dict | None = None) -> dict:
     """Runs `--worker name` in a fresh interpreter and returns its JSON result."""
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "out.json"
@@ -120,7 +127,7 @@ def worker(name: str, params: dict, timeout: float) -> dict:
             "--out",
             out,
         ]
-        p = run(cmd, timeout)
+        p = run(cmd, timeout, env)
         if p.returncode != 0 or not out.is_file():
             raise RuntimeError(f"worker {name} failed (exit {p.returncode})")
         return json.loads(out.read_text())
@@ -283,8 +290,10 @@ def worker_gemm(params: dict) -> dict:
     from onnx import TensorProto, helper, numpy_helper
 
     threads, repeats = params["threads"], params["repeats"]
+    modes = params.get("modes", ["fp32", "int8"])
     out = {
         "onnxruntime": ort.__version__,
+        "modes": modes,
         "threads": threads,
         "repeats": repeats,
         "shapes": [],
@@ -319,9 +328,12 @@ def worker_gemm(params: dict) -> dict:
             )
             a = rng.standard_normal((m, k)).astype(np.float32)
             row = {"m": m, "k": k, "n": n, "flop": 2.0 * m * k * n}
+            files = {"fp32": fp32, "int8": int8, "bf16": fp32}
             sessions = {
-                "fp32": _session(str(fp32), threads),
-                "int8": _session(str(int8), threads),
+                name: (_openvino_session if name == "bf16" else _session)(
+                    str(files[name]), threads
+                )
+                for name in modes
             }
             for sess in sessions.values():
                 for _ in range(3):
@@ -342,8 +354,24 @@ def worker_gemm(params: dict) -> dict:
                     "best_gflops": row["flop"] / min(ts) / 1e9,
                 }
             out["shapes"].append(row)
-    out["read"] = _read_bandwidth(threads, repeats)
+    if "fp32" in modes:
+        out["read"] = _read_bandwidth(threads, repeats)
     return out
+
+
+def _openvino_session(path: str, threads: int):
+    """The fp32 graph on OpenVINO at bf16, set as the runtime sets it (needs the onnxruntime of
+    the onnxruntime-openvino wheel on PYTHONPATH)."""
+    import onnxruntime as ort
+
+    sys.path.insert(0, str(REPO / "export"))
+    from wint3r_export.reference import session_providers
+
+    o = ort.SessionOptions()
+    o.intra_op_num_threads = threads
+    o.inter_op_num_threads = 1
+    entry = {"file": path, "provider": "openvino", "precision": "bf16"}
+    return ort.InferenceSession(path, o, providers=session_providers(entry, threads))
 
 
 def _read_bandwidth(threads: int, repeats: int) -> dict:
@@ -661,6 +689,14 @@ def env_info(args, dirs: dict) -> dict:
             os.environ.get("ORT_DYLIB_PATH", str(ORT_LIB))
         ).name.removeprefix("libonnxruntime.so."),
         "onnxruntime_python": version("onnxruntime"),
+        "openvino_lib_version": OPENVINO_LIB.name.removeprefix("libonnxruntime.so."),
+        "openvino_version": next(
+            (
+                f.name.removeprefix("libopenvino.so.")
+                for f in sorted(OPENVINO_LIB.parent.glob("libopenvino.so.*.*"))
+            ),
+            "?",
+        ),
         "torch": version("torch"),
         "rustc": out(["rustc", "--version"]),
         "kernel": out(["uname", "-r"]),
@@ -692,6 +728,11 @@ def step_gemm(args, dirs, res, when: str = "start"):
     runs = res["gemm"]["runs"] if when == "end" else []
     wait_for_quiet(args.quiet_wait, args.quiet_load)
     runs.append({"when": when, "load": loadavg(), **worker("gemm", params, 1800)})
+    if "bf16" in dirs:
+        # A second interpreter: the onnxruntime with OpenVINO is another build (1.24.1).
+        params = {**params, "modes": ["bf16"]}
+        r = worker("gemm", params, 1800, {"PYTHONPATH": str(OPENVINO_PY)})
+        runs.append({"when": when, "load": loadavg(), **r})
     return {"runs": runs}
 
 
@@ -750,10 +791,30 @@ def step_bench(args, dirs, res):
     (WORK / "bench.stdout").write_text(p.stdout)
     if p.returncode != 0:
         raise RuntimeError("cargo bench --bench stages failed")
+    stdout = p.stdout
+    if "bf16" in dirs:
+        # One ONNX Runtime library per process: the OpenVINO one (1.24.1) in a second run, which
+        # skips the tiny group (measured above on the default library).
+        env = {
+            **env,
+            "ORT_DYLIB_PATH": str(OPENVINO_LIB),
+            "WINT3R_BENCH_MODELS": str(dirs["bf16"]),
+            "WINT3R_BENCH_TINY": "0",
+        }
+        p = run(
+            ["cargo", "bench", "--bench", "stages"],
+            4 * 3600,
+            env,
+            stdout=subprocess.PIPE,
+        )
+        (WORK / "bench-openvino.stdout").write_text(p.stdout)
+        if p.returncode != 0:
+            raise RuntimeError("cargo bench --bench stages (OpenVINO) failed")
+        stdout += p.stdout
     shares = {}
     for m in re.finditer(
         r"^(\S+)/orchestration_share: (-?[\d.]+)% .*?\((\d+) frames, ([\d.]+) s\)",
-        p.stdout,
+        stdout,
         re.MULTILINE,
     ):
         shares[m.group(1)] = {
@@ -761,7 +822,7 @@ def step_bench(args, dirs, res):
             "frames": int(m.group(3)),
             "seconds": float(m.group(4)),
         }
-    groups = {"tiny": "tiny", "fp32": dirs["fp32"].name, "int8": dirs["int8"].name}
+    groups = {"tiny": "tiny", **{k: d.name for k, d in dirs.items()}}
     if res["env"]["tiny_only"]:
         groups["fp32"] = "tiny"
     out = {
@@ -829,13 +890,14 @@ def _max_rss_child(
 
 def step_rss(args, dirs, res):
     out = {}
-    for key, d in (("fp32", dirs["fp32"]), ("int8", dirs["int8"])):
+    for key, d in dirs.items():
         wait_for_quiet(args.quiet_wait, args.quiet_load)
+        lib = OPENVINO_LIB if key == "bf16" else res["env"]["ort_lib"]
         with tempfile.TemporaryDirectory() as tmp:
             cmd = [
                 REPO / "target" / "release" / "wint3r", "reconstruct", REPO / "samples" / "scene",
                 "--models", d, "--out", tmp, "--skip-hash-check", "--outputs", "run", "--quiet",
-                "--threads", args.threads, "--ort-lib", res["env"]["ort_lib"],
+                "--threads", args.threads, "--ort-lib", lib,
             ]  # fmt: skip
             code, rss, wall, how = _max_rss_child(cmd, {}, 7200)
             if code != 0:
@@ -883,6 +945,11 @@ ROW = re.compile(
 
 
 def step_verify(args, dirs, res):
+    """Each reduced-precision mode against the fp32 PyTorch model (`verify --quick`)."""
+    return {k: _verify(args, dirs[k], k) for k in ("int8", "bf16") if k in dirs}
+
+
+def _verify(args, model_dir: Path, key: str) -> dict:
     wait_for_quiet(args.quiet_wait, args.quiet_load)
     t0 = time.time()
     cmd = [
@@ -890,15 +957,16 @@ def step_verify(args, dirs, res):
         "-m",
         "wint3r_export.cli",
         "verify",
-        dirs["int8"],
+        model_dir,
         "--quick",
         "--threads",
         args.threads,
     ]
-    p = run(cmd, 4 * 3600, stdout=subprocess.PIPE)
-    (WORK / "verify.stdout").write_text(p.stdout)
+    env = {"PYTHONPATH": str(OPENVINO_PY)} if key == "bf16" else None
+    p = run(cmd, 4 * 3600, env, stdout=subprocess.PIPE)
+    (WORK / f"verify-{key}.stdout").write_text(p.stdout)
     if p.returncode != 0:
-        raise RuntimeError("verify failed")
+        raise RuntimeError(f"verify {model_dir} failed")
     rows = []
     for line in p.stdout.splitlines():
         mt = ROW.match(line.strip())
@@ -915,6 +983,7 @@ def step_verify(args, dirs, res):
         "command": " ".join(
             str(c.relative_to(REPO) if isinstance(c, Path) else c) for c in cmd[2:]
         ),
+        "pythonpath": str(OPENVINO_PY.relative_to(REPO)) if env else None,
         "seconds": time.time() - t0,
         "rows": rows,
     }
@@ -930,7 +999,7 @@ def gemm_rate(res: dict, precision: str, shape_index: int = 0) -> float | None:
     vals = [
         r["shapes"][shape_index][precision]["gflops"]
         for r in runs
-        if len(r["shapes"]) > shape_index
+        if len(r["shapes"]) > shape_index and precision in r["shapes"][shape_index]
     ]
     return statistics.median(vals) if vals else None
 
@@ -964,8 +1033,8 @@ def derived(res: dict) -> dict:
         "flops_cam": {8: f["camera_head"], 512: f512, 4096: f4096},
         "flops_frame": flops_per_frame(cfg, HEIGHT, WIDTH),
     }
-    d["gemm"] = {p: gemm_rate(res, p) for p in ("fp32", "int8")}
-    d["times"] = {k: stage_times(res, k) for k in ("fp32", "int8")}
+    d["gemm"] = {p: gemm_rate(res, p) for p in MODES}
+    d["times"] = {k: stage_times(res, k) for k in MODES}
     lost = {}
     t32 = d["times"]["fp32"]
     g32 = d["gemm"]["fp32"]
@@ -1180,7 +1249,14 @@ def render(res: dict, dirs: dict) -> str:
         f"| threads | {env['threads']} intra-op (ONNX Runtime, Rust and Python), 1 inter-op; `torch.set_num_threads({env['threads']})` |"
     )
     add(
-        f"| ONNX Runtime | {env['ort_lib_version']} (Rust, `{Path(env['ort_lib']).name}`); Python onnxruntime {env['onnxruntime_python']} |"
+        f"| ONNX Runtime | {env['ort_lib_version']} (Rust, `{Path(env['ort_lib']).name}`); Python onnxruntime {env['onnxruntime_python']}"
+        + (
+            f"; OpenVINO mode: {env['openvino_lib_version']} with OpenVINO {env.get('openvino_version', '?')} "
+            "(`onnxruntime-openvino` wheel)"
+            if "bf16" in env["models"]
+            else ""
+        )
+        + " |"
     )
     add(f"| PyTorch | {env['torch']} |")
     add(f"| Rust | {env['rustc']} |")
@@ -1188,7 +1264,13 @@ def render(res: dict, dirs: dict) -> str:
         f"| commit | `{env['commit'][:12]}`{' + uncommitted changes' if env['dirty'] else ''} |"
     )
     add(
-        f"| models | `{name32}` (config `{cfg['name']}`, fp32), `{name8}` (dynamic int8, s8 weights) |"
+        f"| models | `{name32}` (config `{cfg['name']}`, fp32), `{name8}` (dynamic int8, s8 weights)"
+        + (
+            f", `{env['models']['bf16']}` (OpenVINO execution provider at bf16)"
+            if "bf16" in env["models"]
+            else ""
+        )
+        + " |"
     )
     add(
         f"| resolution | {WIDTH}×{HEIGHT} (the 4:3 bucket), window {cfg['window_size']}, stride {cfg['window_stride']} |"
@@ -1239,14 +1321,10 @@ def render(res: dict, dirs: dict) -> str:
                 verdict(sp >= 1.3, speed_by(sp, 1.3)),
             )
         )
-    modes = {
-        k: d["times"][k].get("frame")
-        for k in ("fp32", "int8")
-        if d["times"][k].get("frame")
-    }
-    dev = deviation_summary(res)
+    modes = {k: d["times"][k].get("frame") for k in MODES if d["times"][k].get("frame")}
     if tpf and modes:
         best = min(modes, key=modes.get)
+        dev = deviation_summary(res, best)
         sp = tpf / (modes[best] / 1e3)
         dev_txt = (
             "; deviation from fp32: "
@@ -1257,14 +1335,17 @@ def render(res: dict, dirs: dict) -> str:
         targets.append(
             (
                 "fastest mode ≥ 5× faster than PyTorch fp32, deviation measured",
-                f"fastest: {best}, {f1(modes[best] / 1e3, 2)} s/frame = {f1(sp, 2)}× PyTorch{dev_txt} (max rel, sequences)",
+                f"fastest: {MODE_LABEL[best]}, {f1(modes[best] / 1e3, 2)} s/frame = {f1(sp, 2)}× PyTorch{dev_txt} "
+                "(max rel, sequences)"
+                + "".join(
+                    f"; {MODE_LABEL[k]} {f1(modes[k] / 1e3, 2)} s/frame = {f1(tpf / (modes[k] / 1e3), 2)}×"
+                    for k in modes
+                    if k not in (best, "fp32")
+                ),
                 verdict(sp >= 5, speed_by(sp, 5)),
             )
         )
-    orch = {
-        k: res.get("bench", {}).get(k, {}).get("orchestration")
-        for k in ("fp32", "int8")
-    }
+    orch = {k: res.get("bench", {}).get(k, {}).get("orchestration") for k in MODES}
     orch = {k: v for k, v in orch.items() if v}
     if orch:
         worst = max(v["percent"] for v in orch.values())
@@ -1281,7 +1362,7 @@ def render(res: dict, dirs: dict) -> str:
             )
         )
     cam = []
-    for k in ("fp32", "int8"):
+    for k in MODES:
         t = d["times"][k]
         if t.get("camera_head") and t.get("camera_head_4096"):
             cam.append((k, t["camera_head_4096"] / t["camera_head"] - 1))
@@ -1326,13 +1407,18 @@ def render(res: dict, dirs: dict) -> str:
     add(
         f"Rust criterion benches (`benches/stages.rs`, {env['threads']} threads, {WIDTH}×{HEIGHT}); medians. "
         "GFLOPS = FLOPs (below) ÷ median time; “of GEMM” = that rate ÷ the same precision's 2048³ GEMM rate "
-        f"measured in this run (fp32 {f1(g32)} GFLOPS, int8 {f1(g8)} GOPS)."
+        f"measured in this run (fp32 {f1(g32)} GFLOPS, int8 {f1(g8)} GOPS, OpenVINO bf16 {f1(d['gemm']['bf16'])} "
+        "GFLOPS)."
     )
     add("")
+    tb, gb = d["times"]["bf16"], d["gemm"]["bf16"]
     add(
-        "| stage | GFLOP | fp32 ms | fp32 GFLOPS | of fp32 GEMM | int8 ms | int8 GFLOPS | of int8 GEMM | int8 speed-up |"
+        "| stage | GFLOP | fp32 ms | fp32 GFLOPS | of fp32 GEMM | int8 ms | int8 GFLOPS | of int8 GEMM | int8 speed-up "
+        "| bf16 ms | bf16 GFLOPS | of bf16 GEMM | bf16 speed-up |"
     )
-    add("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    add(
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"
+    )
     rows = [
         ("encoder, per frame", "encoder", f["encoder"]),
         ("decoder step, per window", "decoder_step", f["decoder_step"]),
@@ -1347,12 +1433,14 @@ def render(res: dict, dirs: dict) -> str:
         ("**steady state, per new frame**", "frame", d["flops_frame"]),
     ]
     for label, key, fl in rows:
-        a, b = t32.get(key), t8.get(key)
+        a, b, c = t32.get(key), t8.get(key), tb.get(key)
         ra = fl / (a / 1e3) / 1e9 if a else None
         rb = fl / (b / 1e3) / 1e9 if b else None
+        rc = fl / (c / 1e3) / 1e9 if c else None
         add(
             f"| {label} | {f1(fl / 1e9, 1)} | {f1(a, 1)} | {f1(ra)} | {pct(ratio(ra, g32))} | {f1(b, 1)} | {f1(rb)} | "
-            f"{pct(ratio(rb, g8))} | {f1(ratio(a, b), 2)}× |"
+            f"{pct(ratio(rb, g8))} | {f1(ratio(a, b), 2)}× | {f1(c, 1)} | {f1(rc)} | {pct(ratio(rc, gb))} | "
+            f"{f1(ratio(a, c), 2)}× |"
         )
     add("")
     add(
@@ -1379,7 +1467,7 @@ def render(res: dict, dirs: dict) -> str:
         add("")
         add("| model | bench | median ms | 95% CI ms | iterations |")
         add("| --- | --- | ---: | --- | ---: |")
-        for key in ("fp32", "int8", "tiny"):
+        for key in (*MODES, "tiny"):
             group = bench.get("groups", {}).get(key)
             if key == "tiny" and group == bench.get("groups", {}).get("fp32"):
                 continue
@@ -1464,19 +1552,19 @@ def render(res: dict, dirs: dict) -> str:
         add(
             f"| PyTorch reference ({torch_r['frames']} frames, {f1(torch_r['seconds'], 0)} s) | {f1(tpf, 2)} | 1.00× |"
         )
-        for k in ("fp32", "int8"):
+        for k in MODES:
             fr = d["times"][k].get("frame")
             if fr:
                 add(
-                    f"| Rust {k} (steady state) | {f1(fr / 1e3, 2)} | {f1(tpf / (fr / 1e3), 2)}× |"
+                    f"| Rust {MODE_LABEL[k]} (steady state) | {f1(fr / 1e3, 2)} | {f1(tpf / (fr / 1e3), 2)}× |"
                 )
-        for k in ("fp32", "int8"):
+        for k in MODES:
             r = res.get("rss", {}).get(k)
             if r:
                 w = r["run"]["wall_seconds"]
                 n = r["run"]["frames"]
                 add(
-                    f"| Rust {k} `wint3r reconstruct`, {n} frames incl. load and end padding ({f1(w, 0)} s) | {f1(w / n, 2)} | {f1(tpf / (w / n), 2)}× |"
+                    f"| Rust {MODE_LABEL[k]} `wint3r reconstruct`, {n} frames incl. load and end padding ({f1(w, 0)} s) | {f1(w / n, 2)} | {f1(tpf / (w / n), 2)}× |"
                 )
         add("")
     else:
@@ -1499,7 +1587,7 @@ def render(res: dict, dirs: dict) -> str:
         add(
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: | --- |"
         )
-        for k in ("fp32", "int8"):
+        for k in MODES:
             r = rss.get(k)
             if not r:
                 continue
@@ -1577,7 +1665,7 @@ def render(res: dict, dirs: dict) -> str:
         add("")
         for k, v in orch.items():
             add(f"- {env['models'][k]}: {v['percent']:.3f}% of {v['seconds']:.1f} s")
-        for k in ("fp32", "int8"):
+        for k in MODES:
             r = rss.get(k)
             if r:
                 st = r["run"]["stage_seconds"]
@@ -1614,22 +1702,30 @@ def render(res: dict, dirs: dict) -> str:
             "one): linear layers that stayed fp32. The rest are the attention products (activations × activations)."
         )
         add("")
-    ver = res.get("verify")
-    if ver:
-        add(
-            f"Deviation from the fp32 PyTorch model: `.venv/bin/python -m {ver['command']}` ({f1(ver['seconds'] / 60, 1)} min):"
-        )
-        add("")
-        add("| output | max relative error (max \\|Δ\\| / max \\|ref\\|) | where |")
-        add("| --- | ---: | --- |")
-        for out_name, (rel, where) in deviation_table(ver["rows"]).items():
-            add(f"| {out_name} | {rel:.2e} | {where} |")
+    L.extend(deviation_section(res.get("verify", {}).get("int8"), "int8"))
+
+    # ---------------------------------------------------------------- OpenVINO
+    if "bf16" in env["models"]:
+        add("## OpenVINO bf16")
         add("")
         add(
-            "Sequences are the streaming loop over the int8 ONNX graphs against the fp32 PyTorch oracle (random "
-            "weights, 96×64 frames, N = 1…8); graph rows are single graphs at small shapes."
+            f"`{env['models']['bf16']}` is the same model exported with `--openvino`: opset 18 graphs (OpenVINO "
+            "2025.4 reads no `Attention` op and fuses the attention chains itself), fp32 weights in the files, run "
+            "by ONNX Runtime's OpenVINO execution provider with the CPU plugin's `INFERENCE_PRECISION_HINT` = "
+            "`bf16`, so every product runs on AMX-BF16 with fp32 accumulation. The Rust runtime loads "
+            f"`{OPENVINO_LIB.relative_to(REPO)}` (ONNX Runtime {env.get('openvino_lib_version', '?')} from the "
+            "`onnxruntime-openvino` wheel, `scripts/fetch-onnxruntime.sh openvino`) for it; the manifest's "
+            "`provider` and `precision` say so, and a library without the provider is refused, never replaced."
         )
         add("")
+        gb = d["gemm"]["bf16"]
+        if gb:
+            add(
+                f"The same 2048³ `MatMul` graph on it runs at {f1(gb)} GFLOPS ({f1(ratio(gb, g32), 2)}× the fp32 CPU "
+                "provider's): the bf16 GEMM rate used in the stage table."
+            )
+            add("")
+        L.extend(deviation_section(res.get("verify", {}).get("bf16"), "bf16"))
 
     # ---------------------------------------------------------------- profiles
     profs = res.get("profile", {}).get("profiles", [])
@@ -1721,15 +1817,20 @@ def render(res: dict, dirs: dict) -> str:
     add(
         "make bench-report        # quantizes models/full-int8 if missing, measures everything, writes this file"
     )
+    add(
+        "# the OpenVINO bf16 mode is measured when models/full-openvino exists: add --openvino to the export"
+    )
     add("```")
     add("")
     add(
         "`make bench-report` runs `scripts/perf_report.py`: it builds the release binary, the benches and "
         "`examples/soak.rs`; measures the GEMM graphs; runs `WINT3R_BENCH_MODELS=models/full:models/full-int8 "
-        f"WINT3R_BENCH_SECS={res['args']['bench_secs']} cargo bench --bench stages` and reads "
+        f"WINT3R_BENCH_SECS={res['args']['bench_secs']} cargo bench --bench stages` (and for models/full-openvino "
+        "a second time with `ORT_DYLIB_PATH` naming the OpenVINO library and `WINT3R_BENCH_TINY=0`) and reads "
         "`target/criterion/<model>/<bench>/new/estimates.json` (`median.point_estimate`); runs the soak, "
         "`wint3r reconstruct` under `/usr/bin/time -v`, the PyTorch reference, `wint3r_export.cli verify "
-        "models/full-int8 --quick` and the profiles; then writes this file. Raw results are kept in "
+        "models/full-int8 --quick` (and models/full-openvino, with `PYTHONPATH=.cache/onnxruntime-openvino`) and "
+        "the profiles; then writes this file. Raw results are kept in "
         "`target/perf-report/results.json`; `scripts/perf_report.py --render-only` rewrites the markdown from "
         "them and `--only STEP,...` re-measures some steps (`--help` lists them and the knobs: threads, PyTorch "
         "frames, soak frames, criterion time)."
@@ -1786,8 +1887,36 @@ def deviation_table(rows: list[dict]) -> dict[str, tuple[float, str]]:
     )
 
 
-def deviation_summary(res: dict) -> dict[str, float]:
-    rows = res.get("verify", {}).get("rows", [])
+def deviation_section(ver: dict | None, key: str) -> list[str]:
+    """The verify table of one reduced-precision mode."""
+    if not ver:
+        return []
+    env = f"PYTHONPATH={ver['pythonpath']} " if ver.get("pythonpath") else ""
+    out = [
+        (
+            f"Deviation from the fp32 PyTorch model: `{env}.venv/bin/python -m {ver['command']}` "
+            f"({f1(ver['seconds'] / 60, 1)} min):"
+        ),
+        "",
+        "| output | max relative error (max \\|Δ\\| / max \\|ref\\|) | where |",
+        "| --- | ---: | --- |",
+    ]
+    for out_name, (rel, where) in deviation_table(ver["rows"]).items():
+        out.append(f"| {out_name} | {rel:.2e} | {where} |")
+    out += [
+        "",
+        (
+            f"Sequences are the streaming loop over the {MODE_LABEL[key]} ONNX graphs against the fp32 "
+            "PyTorch oracle (random weights, 96×64 frames, N = 1…8); graph rows are single graphs at small "
+            "shapes."
+        ),
+        "",
+    ]
+    return out
+
+
+def deviation_summary(res: dict, key: str) -> dict[str, float]:
+    rows = res.get("verify", {}).get(key, {}).get("rows", [])
     out: dict[str, float] = {}
     for r in rows:
         if r["check"].startswith("sequence") and r["output"] in (
@@ -1985,6 +2114,15 @@ def why_section(res: dict, d: dict) -> str:
             + f"; the int8 GEMM graph is {f1(ratio(d['gemm']['int8'], g32), 2)}× the fp32 one. The attention "
             "products, the point head's convolutions and everything elementwise stay fp32."
         )
+    tb = d["times"]["bf16"]
+    if t32.get("frame") and tb.get("frame"):
+        sp = {s: ratio(t32.get(s), tb.get(s)) for s in STAGES}
+        L.append(
+            "- OpenVINO bf16 speed-up per stage: "
+            + ", ".join(f"{s} {f1(v, 2)}×" for s, v in sp.items())
+            + f"; the bf16 GEMM graph is {f1(ratio(d['gemm']['bf16'], g32), 2)}× the fp32 one. Every product "
+            "runs in bf16, the attention ones and the convolutions included."
+        )
     if L:
         L.append("")
     return "\n".join(L)
@@ -2007,6 +2145,11 @@ def main(argv=None) -> int:
         "--int8",
         type=Path,
         help="its int8 variant (default: DIR-int8, quantized if missing)",
+    )
+    ap.add_argument(
+        "--openvino",
+        type=Path,
+        help="its OpenVINO bf16 export (default: DIR-openvino, measured if present)",
     )
     ap.add_argument("--out", type=Path, default=REPO / "docs" / "performance.md")
     ap.add_argument("--threads", type=int, default=2)
@@ -2075,9 +2218,19 @@ def main(argv=None) -> int:
         )
         fp32 = REPO / "onnx" / "tiny"
         int8 = (args.int8 or WORK / "tiny-int8").resolve()
+        bf16 = (args.openvino or REPO / "onnx" / "tiny-openvino").resolve()
     else:
         int8 = (args.int8 or fp32.with_name(fp32.name + "-int8")).resolve()
+        bf16 = (args.openvino or fp32.with_name(fp32.name + "-openvino")).resolve()
     dirs = {"fp32": fp32, "int8": int8}
+    if (bf16 / "manifest.json").is_file() and OPENVINO_LIB.is_file():
+        dirs["bf16"] = bf16
+    else:
+        log(
+            f"OpenVINO bf16 mode not measured: {bf16 if OPENVINO_LIB.is_file() else OPENVINO_LIB} is missing. "
+            "`scripts/fetch-onnxruntime.sh openvino` fetches the library; `.venv/bin/python -m wint3r_export.cli "
+            "export --random-init 0 --config full --out models/full --openvino` also writes models/full-openvino."
+        )
 
     WORK.mkdir(parents=True, exist_ok=True)
     old = (
