@@ -14,10 +14,11 @@ use std::path::PathBuf;
 use common::cli::{read_json, reconstruct_with, wint3r};
 use common::*;
 
-/// Per frame, max |Δ| / max |reference|. Measured on the six goldens: at most 6.3e-2 (scene7
-/// world points, where the pose's error adds to the local points'), confidence at most 1.1e-2;
-/// every chosen slot the same as fp32's.
-const TOL_BF16: f64 = 1e-1;
+/// Per frame, max |Δ| / max |reference|. Measured on the six goldens: at most 8.5e-2 (room8
+/// world points, where the pose's error adds to the local points'), local points at most
+/// 5.9e-2, confidence 1.1e-2; every chosen slot the same as fp32's. bf16 rounding moves with
+/// the kernels' summation order, hence the margin.
+const TOL_BF16: f64 = 1.5e-1;
 
 fn openvino_dir() -> PathBuf {
     let d = repo().join("onnx/tiny-openvino");

@@ -22,7 +22,7 @@ from . import __version__, manifest
 from .checkpoint import sha256_file
 from .config import Config
 from .graphs import GraphSpec, example_inputs, specs
-from .model import WinT3R
+from .model import WinT3R, lowering
 
 MAX_GRID = 64  # rows/cols of patches: images up to 1024 px on a side
 
@@ -181,7 +181,8 @@ def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print, openv
     """Writes the four graphs, initial_state.npy and manifest.json; returns the manifest.
 
     `openvino`: graphs for ONNX Runtime's OpenVINO execution provider, run at bf16 (opset 18,
-    which OpenVINO reads; the files stay fp32 and OpenVINO lowers the products to AMX-BF16)."""
+    which OpenVINO reads, written as `lowering.for_openvino` says; the files stay fp32 and
+    OpenVINO lowers the products to AMX-BF16)."""
     opset, precision, provider = (
         (manifest.OPENVINO_OPSET, "bf16", "openvino") if openvino else (manifest.OPSET, "fp32", "cpu")
     )
@@ -192,7 +193,8 @@ def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print, openv
     graphs = {}
     for spec in specs(cfg):
         log(f"exporting {spec.name} -> {out_dir / spec.file}")
-        export_graph(spec, model, cfg, out_dir / spec.file, opset=opset, precision=precision)
+        with lowering.for_openvino() if openvino else contextlib.nullcontext():
+            export_graph(spec, model, cfg, out_dir / spec.file, opset=opset, precision=precision)
         sha = sha256_file(out_dir / spec.file)
         graphs[spec.name] = manifest.graph_entry(spec, sha, precision, opset, provider)
     state = write_initial_state(model, out_dir / "initial_state.npy")

@@ -15,11 +15,11 @@ which lets the runtime append a window in place and grow the buffers geometrical
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from ..config import Config
 from .layers import Mlp, merge_heads, split_heads
+from .lowering import attention
 
 
 class LayerScale(nn.Module):
@@ -43,7 +43,7 @@ class TrunkAttention(nn.Module):
 
     def forward(self, x, mask):
         q, k, v = self.qkv_heads(x)
-        return self.proj(merge_heads(F.scaled_dot_product_attention(q, k, v, attn_mask=mask)))
+        return self.proj(merge_heads(attention(q, k, v, mask)))
 
 
 class TrunkBlock(nn.Module):

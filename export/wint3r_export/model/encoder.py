@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from .layers import Mlp, SelfAttention
+from .lowering import patch_embed
 from .rope import RoPE2D
 
 LayerNorm6 = partial(nn.LayerNorm, eps=1e-6)
@@ -23,7 +24,7 @@ class PatchEmbed(nn.Module):
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """(F, 3, H, W) -> (F, H/p, W/p, dim)."""
-        return self.proj(images).permute(0, 2, 3, 1)
+        return patch_embed(self.proj, images)
 
 
 class EncoderBlock(nn.Module):

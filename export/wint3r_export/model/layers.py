@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
+from .lowering import attention
 from .rope import RoPE2D
 
 
@@ -45,7 +45,7 @@ class SelfAttention(nn.Module):
     def forward(self, x: torch.Tensor, pos: torch.Tensor) -> torch.Tensor:
         q, k, v = (split_heads(t, self.heads) for t in self.qkv(x).chunk(3, dim=-1))
         q, k = self.rope(q, pos), self.rope(k, pos)
-        return self.proj(merge_heads(F.scaled_dot_product_attention(q, k, v)))
+        return self.proj(merge_heads(attention(q, k, v)))
 
 
 class CrossAttention(nn.Module):
@@ -66,4 +66,4 @@ class CrossAttention(nn.Module):
         q = self.rope(split_heads(self.projq(x), self.heads), xpos)
         k = self.rope(split_heads(self.projk(mem), self.heads), mpos)
         v = split_heads(self.projv(mem), self.heads)
-        return self.proj(merge_heads(F.scaled_dot_product_attention(q, k, v)))
+        return self.proj(merge_heads(attention(q, k, v)))
