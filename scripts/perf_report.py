@@ -1491,21 +1491,39 @@ def render(res: dict, dirs: dict) -> str:
         "`onnxruntime.quantization.quantize_dynamic` with s8 weights (`QInt8`, per tensor, `MatMulConstBOnly`: "
         f"the project's int8 recipe, u8 activations quantized per call), `intra_op_num_threads={env['threads']}`, "
         "3 warm-up runs each, then fp32 and int8 runs interleaved (so both see the same load) and the median "
-        "of each; “best” is the fastest run. Measured before the bench and again after the PyTorch run; the "
-        "rate used above is the median of the two measurements."
+        "of each; “best” is the fastest run. The bf16 column is the fp32 graph on the OpenVINO execution "
+        "provider at bf16, measured right after in a second interpreter (its onnxruntime is another build). "
+        "Measured before the bench and again after the PyTorch run; the rate used above is the median of the "
+        "two measurements."
     )
     add("")
     add(
-        "| when | load | M×K×N | fp32 ms | fp32 GFLOPS (best) | int8 ms | int8 GOPS (best) | int8 ÷ fp32 |"
+        "| when | load | M×K×N | fp32 ms | fp32 GFLOPS (best) | int8 ms | int8 GOPS (best) | int8 ÷ fp32 "
+        "| bf16 ms | bf16 GFLOPS (best) | bf16 ÷ fp32 |"
     )
-    add("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+    add("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    merged: dict[str, list[dict]] = {}
+    loads: dict[str, float] = {}
     for r in res.get("gemm", {}).get("runs", []):
-        for s in r["shapes"]:
+        rows_ = merged.setdefault(r["when"], [])
+        loads.setdefault(r["when"], r["load"])
+        for i, shape in enumerate(r["shapes"]):
+            if i == len(rows_):
+                rows_.append({})
+            rows_[i].update(shape)
+
+    def cell(x: dict | None) -> str:
+        if not x:
+            return "n/a | n/a"
+        return f"{f1(x['median_s'] * 1e3, 1)} | {f1(x['gflops'])} ({f1(x.get('best_gflops'))})"
+
+    for when, shapes in merged.items():
+        for sh in shapes:
+            a, b, c = sh.get("fp32"), sh.get("int8"), sh.get("bf16")
             add(
-                f"| {GEMM_WHEN.get(r['when'], r['when'])} | {f1(r['load'], 2)} | {s['m']}×{s['k']}×{s['n']} | "
-                f"{f1(s['fp32']['median_s'] * 1e3, 1)} | {f1(s['fp32']['gflops'])} ({f1(s['fp32'].get('best_gflops'))}) | "
-                f"{f1(s['int8']['median_s'] * 1e3, 1)} | {f1(s['int8']['gflops'])} ({f1(s['int8'].get('best_gflops'))}) | "
-                f"{f1(s['int8']['gflops'] / s['fp32']['gflops'], 2)}× |"
+                f"| {GEMM_WHEN.get(when, when)} | {f1(loads[when], 2)} | {sh['m']}×{sh['k']}×{sh['n']} | "
+                f"{cell(a)} | {cell(b)} | {f1(ratio(b and b['gflops'], a and a['gflops']), 2)}× | "
+                f"{cell(c)} | {f1(ratio(c and c['gflops'], a and a['gflops']), 2)}× |"
             )
     add("")
     if res.get("gemm", {}).get("runs"):
