@@ -1996,6 +1996,14 @@ def soak_blocks(blocks: list[dict], per_slot: int) -> str:
     return "\n".join(L)
 
 
+def speedup_line(d: dict, key: str, tail: str) -> str:
+    """Each stage's speed-up of mode `key` over fp32, and its GEMM graph's."""
+    t32, t = d["times"]["fp32"], d["times"][key]
+    sp = ", ".join(f"{s} {f1(ratio(t32.get(s), t.get(s)), 2)}×" for s in STAGES)
+    gemm = f1(ratio(d["gemm"][key], d["gemm"]["fp32"]), 2)
+    return f"- {MODE_LABEL[key]} speed-up per stage: {sp}; the {key} GEMM graph is {gemm}× the fp32 one. {tail}"
+
+
 def why_section(res: dict, d: dict) -> str:
     """Where targets are missed: the numbers that say why."""
     L = []
@@ -2125,21 +2133,20 @@ def why_section(res: dict, d: dict) -> str:
                 if r["graph"] == "camera_head"
                 else f"- int8: `{r['graph']}` kept {r['float_matmul_on_weights']} weight MatMuls in float."
             )
-        sp = {s: ratio(t32.get(s), t8.get(s)) for s in STAGES}
         L.append(
-            "- int8 speed-up per stage: "
-            + ", ".join(f"{s} {f1(v, 2)}×" for s, v in sp.items())
-            + f"; the int8 GEMM graph is {f1(ratio(d['gemm']['int8'], g32), 2)}× the fp32 one. The attention "
-            "products, the point head's convolutions and everything elementwise stay fp32."
+            speedup_line(
+                d,
+                "int8",
+                "The attention products, the point head's convolutions and everything elementwise stay fp32.",
+            )
         )
-    tb = d["times"]["bf16"]
-    if t32.get("frame") and tb.get("frame"):
-        sp = {s: ratio(t32.get(s), tb.get(s)) for s in STAGES}
+    if t32.get("frame") and d["times"]["bf16"].get("frame"):
         L.append(
-            "- OpenVINO bf16 speed-up per stage: "
-            + ", ".join(f"{s} {f1(v, 2)}×" for s, v in sp.items())
-            + f"; the bf16 GEMM graph is {f1(ratio(d['gemm']['bf16'], g32), 2)}× the fp32 one. Every product "
-            "runs in bf16, the attention ones and the convolutions included."
+            speedup_line(
+                d,
+                "bf16",
+                "Every product runs in bf16, the attention ones and the convolutions included.",
+            )
         )
     if L:
         L.append("")

@@ -161,8 +161,13 @@ def session_providers(graph: dict, threads: int, cpu_only: bool = False) -> list
             "PYTHONPATH=.cache/onnxruntime-openvino)"
         )
     hint = {"bf16": "bf16", "fp32": "f32"}[graph["precision"]]
-    config = {"CPU": {"INFERENCE_PRECISION_HINT": hint, "INFERENCE_NUM_THREADS": str(threads)}}
-    config["CPU"]["PERFORMANCE_HINT"] = "LATENCY"
+    config = {
+        "CPU": {
+            "INFERENCE_PRECISION_HINT": hint,
+            "INFERENCE_NUM_THREADS": str(threads),
+            "PERFORMANCE_HINT": "LATENCY",
+        }
+    }
     options = {"device_type": "CPU", "num_of_threads": str(threads), "load_config": json.dumps(config)}
     return [("OpenVINOExecutionProvider", options)]
 
