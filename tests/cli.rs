@@ -841,17 +841,11 @@ fn outputs_selects_exactly_the_files_written() {
     // COLMAP points without points.ply: the streamed body's temp file must not stay behind.
     let out = dir.path().join("colmap_run");
     reconstruct(&input, &out, &["--outputs", "colmap,run"]).assert_ok();
-    let want: BTreeSet<String> = [
-        "colmap/",
-        "colmap/sparse/",
-        "colmap/sparse/0/",
-        "colmap/sparse/0/cameras.txt",
-        "colmap/sparse/0/images.txt",
-        "colmap/sparse/0/points3D.txt",
-        "run.json",
-    ]
-    .map(String::from)
-    .into();
+    let want: BTreeSet<String> = full_layout(2)
+        .into_iter()
+        .filter(|f| f.starts_with("colmap/") || f == "run.json")
+        .collect();
+    assert_eq!(want.len(), 7, "{want:?}");
     assert_eq!(tree(&out), want);
     assert_eq!(read_json(&out.join("run.json"))["frames"], 2);
 }
