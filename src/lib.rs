@@ -16,7 +16,7 @@
 //! let model = Model::open("onnx/tiny".as_ref(), &ModelOptions::default())?;
 //! let mut stream = model.stream()?;
 //! for path in ["a.jpg", "b.jpg", "c.jpg", "d.jpg", "e.jpg"] {
-//!     let frame = wint3r::preprocess::load(path.as_ref(), None)?;
+//!     let frame = wint3r::preprocess::load(path.as_ref(), Default::default(), None)?;
 //!     for done in stream.push(frame.tensor.view())? {
 //!         println!("frame {}: pose {:?} from window {}", done.index, done.pose, done.pose_slot.window);
 //!     }

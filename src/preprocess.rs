@@ -27,6 +27,12 @@
 //! 5. Normalise: `(u8 as f32 / 255 - MEAN) / STD` in f32, channel-first (torchvision's `ToTensor`
 //!    and `Normalize`, bit-exact).
 //!
+//! **Lower resolutions** ([`Size`], `wint3r reconstruct --size`): the long edge may be set
+//! below upstream's 512, for speed. Step 2 then resizes to that long edge (Lanczos above it,
+//! bicubic below), and step 3 uses upstream's buckets scaled to it, each height rounded down to
+//! a multiple of the patch size ([`Size::buckets`]). At 512 everything is upstream's.
+//! The checkpoint was trained at 512; what a lower size costs in accuracy is not known here.
+//!
 //! **Sequences.** All frames of a sequence share one resolution: the target of the FIRST frame
 //! ([`load_sequence`], or pass `Some(target)` to [`load`]). A later frame is still resized by its
 //! own long-edge-512 rule and then centre-cropped / black-padded to that target, even when its
@@ -57,11 +63,58 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 
-/// Long edge of every resized image.
+/// Long edge of every resized image, upstream's (the default [`Size`]).
 pub const LONG_EDGE: usize = 512;
-/// Landscape target sizes `(W, H)`, in the order they are tried.
+/// Upstream's landscape target sizes `(W, H)`, in the order they are tried.
 pub const BUCKETS: [(usize, usize); 5] =
     [(512, 384), (512, 336), (512, 288), (512, 256), (512, 224)];
+/// Model sizes are multiples of the patch size (16 in every config).
+const PATCH: usize = 16;
+
+/// The long edge frames are resized to: upstream's 512 by default, or lower for speed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct Size(usize);
+
+impl Default for Size {
+    fn default() -> Size {
+        Size(LONG_EDGE)
+    }
+}
+
+impl std::fmt::Display for Size {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        self.0.fmt(f)
+    }
+}
+
+impl Size {
+    /// Smallest accepted long edge: 4 patches (a 64×48 frame).
+    pub const MIN: usize = 4 * PATCH;
+
+    /// A long edge of `px` pixels: a multiple of 16 from [`Size::MIN`] to 512. Above 512 the model
+    /// would see more tokens than it was trained on and run slower, so it is refused.
+    pub fn new(px: usize) -> Result<Size> {
+        if !px.is_multiple_of(PATCH) || !(Size::MIN..=LONG_EDGE).contains(&px) {
+            return Err(Error::Invalid(format!(
+                "long edge {px} px: must be a multiple of {PATCH} from {} to {LONG_EDGE}",
+                Size::MIN
+            )));
+        }
+        Ok(Size(px))
+    }
+
+    pub fn long_edge(self) -> usize {
+        self.0
+    }
+
+    /// Landscape targets `(W, H)` in the order they are tried: upstream's [`BUCKETS`] scaled to
+    /// this long edge, heights rounded down to a multiple of 16, so that each bucket is at least
+    /// as wide for its height as upstream's and an image of upstream's aspects loses no columns;
+    /// at 512 exactly [`BUCKETS`].
+    pub fn buckets(self) -> [(usize, usize); 5] {
+        BUCKETS.map(|(bw, bh)| (self.0, (self.0 * bh / (bw * PATCH)).max(1) * PATCH))
+    }
+}
 /// ImageNet channel means (RGB), as torchvision gets them: f64 values rounded to f32.
 pub const MEAN: [f32; 3] = [0.485, 0.456, 0.406];
 /// ImageNet channel standard deviations (RGB).
@@ -105,58 +158,61 @@ pub struct Preprocessed {
 }
 
 /// Size of a (w, h) image after the long-edge resize; `None` when a side would be 0 pixels.
-pub fn resized_size(w: usize, h: usize) -> Option<(usize, usize)> {
+pub fn resized_size(w: usize, h: usize, size: Size) -> Option<(usize, usize)> {
     let s = w.max(h);
     if s == 0 {
         return None;
     }
     // Python: int(round(x * 512 / S)); x * 512 is exact in f64, the division is correctly rounded.
-    let side = |x: usize| ((x * LONG_EDGE) as f64 / s as f64).round_ties_even() as usize;
+    let side = |x: usize| ((x * size.0) as f64 / s as f64).round_ties_even() as usize;
     let (rw, rh) = (side(w), side(h));
     (rw > 0 && rh > 0).then_some((rw, rh))
 }
 
 /// Target (W, H) of a resized image: the first bucket whose ratio exceeds `long / short - 0.001`,
-/// else the last (512×224); transposed for portrait images.
-pub fn bucket_for_resized(rw: usize, rh: usize) -> (usize, usize) {
+/// else the last (512×224 at 512); transposed for portrait images.
+pub fn bucket_for_resized(rw: usize, rh: usize, size: Size) -> (usize, usize) {
     let portrait = rh > rw;
     let aspect = if portrait {
         rh as f64 / rw as f64
     } else {
         rw as f64 / rh as f64
     };
-    let (bw, bh) = BUCKETS
+    let buckets = size.buckets();
+    let (bw, bh) = buckets
         .iter()
         .copied()
         .find(|&(bw, bh)| bw as f64 / bh as f64 > aspect - 0.001)
-        .unwrap_or(BUCKETS[BUCKETS.len() - 1]);
+        .unwrap_or(buckets[buckets.len() - 1]);
     if portrait { (bh, bw) } else { (bw, bh) }
 }
 
 /// Target (W, H) of an image of size (w, h) after EXIF orientation. Images too elongated to be
 /// resized (see [`resized_size`]) get the widest bucket, the one their aspect would choose.
-pub fn target_for(w: usize, h: usize) -> (usize, usize) {
-    match resized_size(w, h) {
-        Some((rw, rh)) => bucket_for_resized(rw, rh),
-        None if h > w => bucket_for_resized(1, LONG_EDGE),
-        None => bucket_for_resized(LONG_EDGE, 1),
+pub fn target_for(w: usize, h: usize, size: Size) -> (usize, usize) {
+    match resized_size(w, h, size) {
+        Some((rw, rh)) => bucket_for_resized(rw, rh, size),
+        None if h > w => bucket_for_resized(1, size.0, size),
+        None => bucket_for_resized(size.0, 1, size),
     }
 }
 
 /// Reads and preprocesses one image file; `target` (W, H) overrides the image's own bucket.
-pub fn load(path: &Path, target: Option<(usize, usize)>) -> Result<Preprocessed> {
+pub fn load(path: &Path, size: Size, target: Option<(usize, usize)>) -> Result<Preprocessed> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
-    from_bytes(&bytes, path, target)
+    from_bytes(&bytes, path, size, target)
 }
 
 /// Preprocesses an encoded image held in memory; `name` is used in error messages only.
 pub fn from_bytes(
     bytes: &[u8],
     name: &Path,
+    size: Size,
     target: Option<(usize, usize)>,
 ) -> Result<Preprocessed> {
     let img = decode_rgb(bytes, name)?;
-    let (rgb, geometry) = resize_crop(&img, target).map_err(|reason| image_error(name, reason))?;
+    let (rgb, geometry) =
+        resize_crop(&img, size, target).map_err(|reason| image_error(name, reason))?;
     Ok(Preprocessed {
         tensor: normalise(rgb.view()),
         rgb,
@@ -166,15 +222,15 @@ pub fn from_bytes(
 
 /// Loads a sequence at the target of its first frame (see the module docs); frames after the
 /// first are decoded in parallel, and the result keeps the input order.
-pub fn load_sequence<P: AsRef<Path> + Sync>(paths: &[P]) -> Result<Vec<Preprocessed>> {
+pub fn load_sequence<P: AsRef<Path> + Sync>(paths: &[P], size: Size) -> Result<Vec<Preprocessed>> {
     let Some(first) = paths.first() else {
         return Err(Error::Invalid("load_sequence: no images".into()));
     };
-    let first = load(first.as_ref(), None)?;
+    let first = load(first.as_ref(), size, None)?;
     let target = Some((first.geometry.target_w, first.geometry.target_h));
     let rest = paths[1..]
         .par_iter()
-        .map(|p| load(p.as_ref(), target))
+        .map(|p| load(p.as_ref(), size, target))
         .collect::<Result<Vec<_>>>()?;
     Ok(std::iter::once(first).chain(rest).collect())
 }
@@ -513,17 +569,21 @@ fn to_rgb8_like_pillow(
 /// be even and non-zero; `None` takes the image's own bucket.
 pub fn resize_crop(
     img: &image::RgbImage,
+    size: Size,
     target: Option<(usize, usize)>,
 ) -> std::result::Result<(Array3<u8>, CropGeometry), String> {
     let (w, h) = (img.width() as usize, img.height() as usize);
-    let (rw, rh) = resized_size(w, h).ok_or_else(|| {
-        format!("a {w}x{h} image is too elongated: resizing its long edge to {LONG_EDGE} leaves a side of 0 pixels")
+    let (rw, rh) = resized_size(w, h, size).ok_or_else(|| {
+        format!(
+            "a {w}x{h} image is too elongated: resizing its long edge to {} leaves a side of 0 pixels",
+            size.0
+        )
     })?;
-    let (tw, th) = target.unwrap_or_else(|| bucket_for_resized(rw, rh));
+    let (tw, th) = target.unwrap_or_else(|| bucket_for_resized(rw, rh, size));
     if tw == 0 || th == 0 || tw % 2 == 1 || th % 2 == 1 {
         return Err(format!("target size {tw}x{th} must be even and non-zero"));
     }
-    let filter = if w.max(h) > LONG_EDGE {
+    let filter = if w.max(h) > size.0 {
         Filter::Lanczos
     } else {
         Filter::Bicubic
@@ -792,6 +852,8 @@ fn vertical_pass(src: &[u8], w: usize, offset: usize, out_h: usize, c: &Coeffs) 
 mod tests {
     use super::*;
 
+    const D: Size = Size(LONG_EDGE);
+
     #[test]
     fn buckets_of_the_spec_examples() {
         let cases = [
@@ -808,20 +870,51 @@ mod tests {
             ((1, 1), (512, 384)),
         ];
         for ((w, h), want) in cases {
-            assert_eq!(target_for(w, h), want, "{w}x{h}");
+            assert_eq!(target_for(w, h, D), want, "{w}x{h}");
         }
-        assert_eq!(resized_size(1242, 375), Some((512, 155)));
-        assert_eq!(resized_size(300, 200), Some((512, 341)));
-        assert_eq!(resized_size(1, 2000), None);
-        assert_eq!(target_for(1, 2000), (224, 512));
+        assert_eq!(resized_size(1242, 375, D), Some((512, 155)));
+        assert_eq!(resized_size(300, 200, D), Some((512, 341)));
+        assert_eq!(resized_size(1, 2000, D), None);
+        assert_eq!(target_for(1, 2000, D), (224, 512));
+    }
+
+    #[test]
+    fn sizes_scale_the_buckets() {
+        assert_eq!(D.buckets(), BUCKETS);
+        let s384 = Size::new(384).unwrap();
+        assert_eq!(
+            s384.buckets(),
+            [(384, 288), (384, 240), (384, 208), (384, 192), (384, 160)]
+        );
+        // 4:3 keeps its whole frame; 16:9 (384×216) takes 384×208; portrait is transposed.
+        assert_eq!(target_for(640, 480, s384), (384, 288));
+        assert_eq!(target_for(1920, 1080, s384), (384, 208));
+        assert_eq!(target_for(1080, 1920, s384), (208, 384));
+        assert_eq!(resized_size(1920, 1080, s384), Some((384, 216)));
+        let s64 = Size::new(Size::MIN).unwrap();
+        assert_eq!(s64.buckets()[0], (64, 48));
+        assert!(s64.buckets().iter().all(|&(_, h)| h >= PATCH));
+        for bad in [0, 48, 100, 528, 1024] {
+            let e = Size::new(bad).unwrap_err().to_string();
+            assert!(e.contains(&bad.to_string()), "{e}");
+        }
+        // The resize filter follows the chosen long edge: 640 px shrinks with Lanczos to 384.
+        let img = picture(640, 480);
+        let (rgb, g) = resize_crop(&img, s384, None).unwrap();
+        assert_eq!(
+            (rgb.dim(), g.resized_w, g.resized_h),
+            ((288, 384, 3), 384, 288)
+        );
+        let want = resample(img.as_raw(), 640, 480, 384, 288, Filter::Lanczos);
+        assert_eq!(rgb.as_slice().unwrap(), &want[..]);
     }
 
     #[test]
     fn rounding_is_ties_to_even() {
         // 3 * 512 / 4 = 384 exactly; 1 * 512 / 1024 = 0.5 rounds to 0 (even), 3 * 512 / 1024 = 1.5 to 2.
-        assert_eq!(resized_size(4, 3), Some((512, 384)));
-        assert_eq!(resized_size(1024, 1), None);
-        assert_eq!(resized_size(1024, 3), Some((512, 2)));
+        assert_eq!(resized_size(4, 3, D), Some((512, 384)));
+        assert_eq!(resized_size(1024, 1, D), None);
+        assert_eq!(resized_size(1024, 3, D), Some((512, 2)));
     }
 
     #[test]
@@ -858,7 +951,7 @@ mod tests {
     }
 
     fn reason(bytes: &[u8]) -> String {
-        match from_bytes(bytes, Path::new("x.img"), None) {
+        match from_bytes(bytes, Path::new("x.img"), D, None) {
             Err(Error::Image { path, reason }) => {
                 assert_eq!(path, Path::new("x.img"));
                 reason
@@ -930,8 +1023,8 @@ mod tests {
         // Bytes after the end-of-image marker are fine, as in Pillow.
         let mut trailing = jpg.clone();
         trailing.extend_from_slice(b"trailing bytes");
-        assert!(from_bytes(&trailing, Path::new("t.jpg"), None).is_ok());
-        assert!(from_bytes(&jpg, Path::new("t.jpg"), None).is_ok());
+        assert!(from_bytes(&trailing, Path::new("t.jpg"), D, None).is_ok());
+        assert!(from_bytes(&jpg, Path::new("t.jpg"), D, None).is_ok());
     }
 
     /// A baseline JPEG whose SOF0 segment `edit` changes (`sof[0]` is the precision, then height
@@ -1040,7 +1133,7 @@ mod tests {
             &image::RgbImage::from_pixel(1, 1, image::Rgb([10, 20, 30])),
             ImageFormat::Png,
         );
-        let p = from_bytes(&one, Path::new("one.png"), None).expect("1x1");
+        let p = from_bytes(&one, Path::new("one.png"), D, None).expect("1x1");
         assert_eq!((p.geometry.target_w, p.geometry.target_h), (512, 384));
         assert!(
             p.rgb
@@ -1049,7 +1142,7 @@ mod tests {
         );
         let r = reason(&encode(&picture(1100, 1), ImageFormat::Png));
         assert!(r.contains("too elongated"), "{r}");
-        let err = from_bytes(&one, Path::new("one.png"), Some((511, 384))).unwrap_err();
+        let err = from_bytes(&one, Path::new("one.png"), D, Some((511, 384))).unwrap_err();
         assert!(err.to_string().contains("must be even"), "{err}");
     }
 

@@ -42,6 +42,8 @@ pub struct ReconstructOptions {
     pub max_frames: Option<usize>,
     pub outputs: OutputSelection,
     pub on_bad_frame: BadFrame,
+    /// The long edge frames are resized to (upstream's 512 by default).
+    pub size: preprocess::Size,
 }
 
 impl ReconstructOptions {
@@ -63,6 +65,7 @@ impl ReconstructOptions {
             max_frames: None,
             outputs: OutputSelection::all(),
             on_bad_frame: BadFrame::Fail,
+            size: preprocess::Size::default(),
         }
     }
 }
@@ -109,7 +112,11 @@ impl Clock {
 /// that cannot be decoded (exit code 2, naming the file); anything but a regular file (a FIFO, a
 /// device, a folder named in a list) is refused before it is opened, as reading it could block
 /// forever.
-fn load_frame(path: &Path, target: Option<(usize, usize)>) -> Result<preprocess::Preprocessed> {
+fn load_frame(
+    path: &Path,
+    size: preprocess::Size,
+    target: Option<(usize, usize)>,
+) -> Result<preprocess::Preprocessed> {
     if let Ok(md) = std::fs::metadata(path)
         && !md.is_file()
     {
@@ -118,7 +125,7 @@ fn load_frame(path: &Path, target: Option<(usize, usize)>) -> Result<preprocess:
             reason: "not a regular file".into(),
         });
     }
-    preprocess::load(path, target).map_err(|e| match e {
+    preprocess::load(path, size, target).map_err(|e| match e {
         Error::Io { path, source } => Error::Image {
             path,
             reason: format!("cannot read the file: {source}"),
@@ -181,6 +188,7 @@ pub fn run(
             stage_seconds: stages,
             wall_seconds: start.elapsed().as_secs_f64(),
             threads: opts.model.session.intra_threads,
+            long_edge: opts.size.long_edge(),
             ort_version: crate::runtime::version(),
             contract: model.manifest().summary(),
             complete,
@@ -234,7 +242,7 @@ pub fn run(
             break;
         }
         let t = Instant::now();
-        let frame = match load_frame(path, target) {
+        let frame = match load_frame(path, opts.size, target) {
             Ok(f) => f,
             Err(e) if opts.on_bad_frame == BadFrame::Skip => {
                 skipped.push(SkippedFrame {

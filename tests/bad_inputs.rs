@@ -478,8 +478,12 @@ fn pixel_formats_convert_to_rgb() {
     assert!(frame(3) != frame(0));
     // CMYK: close to the pattern it was made from (JPEG loss only; inverted or swapped channels
     // would be far off).
-    let (want, _) = wint3r::preprocess::resize_crop(&cmyk_pattern(), Some((MODEL_W, MODEL_H)))
-        .expect("resize the pattern");
+    let (want, _) = wint3r::preprocess::resize_crop(
+        &cmyk_pattern(),
+        Default::default(),
+        Some((MODEL_W, MODEL_H)),
+    )
+    .expect("resize the pattern");
     let got = frame(6);
     let mut diff = 0u64;
     for (k, c) in got.iter().enumerate() {
@@ -539,9 +543,12 @@ fn exif_orientations_are_applied() {
             "orientation {o}: original size after orientation"
         );
         // The sequence is landscape (frame 0); portrait frames are cropped/padded into it.
-        let (want, _) =
-            wint3r::preprocess::resize_crop(&orient(&decoded, o), Some((MODEL_W, MODEL_H)))
-                .unwrap();
+        let (want, _) = wint3r::preprocess::resize_crop(
+            &orient(&decoded, o),
+            Default::default(),
+            Some((MODEL_W, MODEL_H)),
+        )
+        .unwrap();
         let got = &colours[i * n..(i + 1) * n];
         let mismatched = got
             .iter()

@@ -21,6 +21,7 @@ use std::time::{Duration, Instant};
 
 use ndarray::{Array3, Axis};
 use serde_json::Value;
+use wint3r::preprocess::Size;
 
 /// Filters of the runs that count points: depth < 2 and confidence >= 1.5 (about half the
 /// pixels of the tiny model's output), no edge filter.
@@ -315,14 +316,14 @@ struct LibraryRun {
     ort_version: String,
 }
 
-/// What `wint3r reconstruct` does, through the public API: the first frame sets the target,
-/// every frame is pushed, the stream is finished.
-fn library_run(paths: &[PathBuf]) -> LibraryRun {
+/// What `wint3r reconstruct --size` does, through the public API: the first frame sets the
+/// target, every frame is pushed, the stream is finished.
+fn library_run(paths: &[PathBuf], size: Size) -> LibraryRun {
     let model = common::open_tiny();
     let mut stream = model.stream().expect("stream");
     let (mut target, mut results, mut rgb) = (None, Vec::new(), Vec::new());
     for p in paths {
-        let f = wint3r::preprocess::load(p, target).expect("preprocess");
+        let f = wint3r::preprocess::load(p, size, target).expect("preprocess");
         target.get_or_insert((f.geometry.target_w, f.geometry.target_h));
         rgb.push(f.rgb.clone());
         results.extend(stream.push(f.tensor.view()).expect("push"));
@@ -411,7 +412,7 @@ fn every_output_parses_and_agrees_with_the_library() {
         "exactly the documented files, no temp files"
     );
 
-    let lib = library_run(&b.input);
+    let lib = library_run(&b.input, Size::default());
     assert_eq!(lib.results.len(), 5);
     let out = &b.out;
 
@@ -895,6 +896,48 @@ fn stride_and_max_frames_pick_frames_0_2_4() {
         (run_json["frames"].as_u64(), run_json["complete"].as_bool()),
         (Some(3), Some(true))
     );
+}
+
+/// `--size 256`: maps at the scaled 4:3 bucket (256×192), the library's values at that size, the
+/// size in run.json; sizes off the patch grid or out of range are refused before any work.
+#[test]
+fn size_sets_the_long_edge() {
+    let b = baseline();
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let input = b.input[0].parent().unwrap();
+    let run = reconstruct(input, &out, &["--size", "256", "--outputs", "depth,run"]);
+    run.assert_ok();
+    let size = Size::new(256).unwrap();
+    let lib = library_run(&b.input, size);
+    assert_eq!(lib.results.len(), b.input.len());
+    for (i, r) in lib.results.iter().enumerate() {
+        let (shape, depth) = read_npy_f32(&out.join(format!("depth/{i:06}.npy")));
+        assert_eq!(shape, [192, 256], "frame {i}");
+        let z = r.points_local.index_axis(Axis(2), 2);
+        assert_eq!(z.dim(), (192, 256));
+        let scale = z.iter().fold(0f32, |m, v| m.max(v.abs()));
+        for (k, (got, want)) in depth.iter().zip(z.iter()).enumerate() {
+            assert!(
+                (got - want).abs() <= 1e-5 * scale,
+                "frame {i} pixel {k}: depth {got} vs library z {want}"
+            );
+        }
+    }
+    assert_eq!(read_json(&out.join("run.json"))["long_edge"], 256);
+    assert_eq!(read_json(&b.out.join("run.json"))["long_edge"], 512);
+
+    for bad in ["100", "528", "48", "big"] {
+        let out = dir.path().join(format!("bad-{bad}"));
+        let run = reconstruct(input, &out, &["--size", bad]);
+        assert_eq!(run.code, Some(2), "--size {bad}: {}", run.describe());
+        assert!(
+            run.stderr.contains("--size") && run.stderr.contains(bad),
+            "--size {bad}: {}",
+            run.stderr
+        );
+        assert!(!out.exists(), "--size {bad} wrote {}", out.display());
+    }
 }
 
 /// SIGINT during a run: exit 130, the summary line, and valid files for the finished frames

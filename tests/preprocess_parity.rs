@@ -106,7 +106,7 @@ fn fixtures_match_pillow() {
             "{}: missing; {REGENERATE}",
             source.display()
         );
-        let got = preprocess::load(&source, target(&entry["target"]))
+        let got = preprocess::load(&source, Default::default(), target(&entry["target"]))
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         let want_geometry = geometry(&entry["geometry"]);
         if got.geometry != want_geometry {
@@ -200,7 +200,7 @@ fn room_sequence_matches_pillow() {
             p.display()
         );
     }
-    let frames = preprocess::load_sequence(&paths).expect("room sequence");
+    let frames = preprocess::load_sequence(&paths, Default::default()).expect("room sequence");
     assert_eq!(frames.len(), room.len());
     for ((frame, want), path) in frames.iter().zip(room).zip(&paths) {
         let name = path.file_name().unwrap().to_string_lossy();

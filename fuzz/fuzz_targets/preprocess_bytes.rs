@@ -4,7 +4,7 @@
 use libfuzzer_sys::fuzz_target;
 
 fuzz_target!(|data: &[u8]| {
-    if let Ok(p) = wint3r::preprocess::from_bytes(data, "fuzz.png".as_ref(), None) {
+    if let Ok(p) = wint3r::preprocess::from_bytes(data, "fuzz.png".as_ref(), Default::default(), None) {
         assert_eq!(p.tensor.shape()[0], 3);
     }
 });

@@ -12,6 +12,7 @@ use std::time::Duration;
 
 use clap::{Parser, Subcommand, ValueEnum};
 use wint3r::filter::FilterOptions;
+use wint3r::preprocess::Size;
 use wint3r::reconstruct::{self, BadFrame, Progress, ReconstructOptions};
 use wint3r::runtime::SessionOptions;
 use wint3r::writers::OutputSelection;
@@ -88,6 +89,10 @@ enum Command {
         /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (seeded uniform random sample)
         #[arg(long)]
         max_points: Option<usize>,
+        /// Long edge frames are resized to: a multiple of 16 from 64 to 512. 512 is upstream's
+        /// and the checkpoint's training size; lower is faster, at an accuracy not measured here
+        #[arg(long, default_value_t = Size::default(), value_parser = size_arg)]
+        size: Size,
         /// What to do with an unreadable image in the middle of the sequence
         #[arg(long, value_enum, default_value_t = OnBadFrame::Fail)]
         on_bad_frame: OnBadFrame,
@@ -136,6 +141,13 @@ impl Progress for Bar {
             eprintln!();
         }
     }
+}
+
+fn size_arg(s: &str) -> Result<Size, String> {
+    let px = s
+        .parse()
+        .map_err(|_| format!("{s:?} is not a whole number of pixels"))?;
+    Size::new(px).map_err(|e| e.to_string())
 }
 
 fn exit_code(e: &Error) -> u8 {
@@ -272,6 +284,7 @@ fn main() -> ExitCode {
             outputs,
             max_points,
             on_bad_frame,
+            size,
             skip_hash_check,
             quiet,
             ort_lib,
@@ -290,6 +303,7 @@ fn main() -> ExitCode {
                 edge_rtol: (!no_edge_filter).then_some(0.05),
                 min_conf: conf_threshold,
             };
+            opts.size = size;
             opts.frame_stride = stride;
             opts.max_frames = max_frames;
             opts.outputs = selection(outputs, max_points);

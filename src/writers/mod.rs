@@ -197,6 +197,8 @@ pub struct RunSummary {
     /// Wall-clock seconds of the run so far; frames per second is `frames / wall_seconds`.
     pub wall_seconds: f64,
     pub threads: usize,
+    /// The long edge frames were resized to (`--size`; upstream 512).
+    pub long_edge: usize,
     pub ort_version: String,
     /// Summary of the model contract (graph names, shapes, hashes), as the caller builds it.
     pub contract: serde_json::Value,

@@ -26,6 +26,7 @@ struct File<'a> {
     frames_per_second: Option<f64>,
     stage_seconds: &'a BTreeMap<String, f64>,
     threads: usize,
+    long_edge: usize,
     ort_version: &'a str,
     contract: &'a serde_json::Value,
     skipped_frames: &'a [SkippedFrame],
@@ -50,6 +51,7 @@ impl RunJson {
             frames_per_second: fps,
             stage_seconds: &s.stage_seconds,
             threads: s.threads,
+            long_edge: s.long_edge,
             ort_version: &s.ort_version,
             contract: &s.contract,
             skipped_frames: &s.skipped,
@@ -95,6 +97,7 @@ mod tests {
             stage_seconds: [("encoder".to_string(), 1.5), ("decoder".to_string(), 2.0)].into(),
             wall_seconds: 0.0,
             threads: 2,
+            long_edge: 384,
             ort_version: "1.22.0".into(),
             contract: json!({"graphs": ["encoder", "decoder_step"]}),
             complete: false,
@@ -116,6 +119,7 @@ mod tests {
         assert_eq!(v["frames_per_second"], 2.5);
         assert_eq!(v["stage_seconds"]["decoder"], 2.0);
         assert_eq!(v["threads"], 2);
+        assert_eq!(v["long_edge"], 384);
         assert_eq!(v["ort_version"], "1.22.0");
         assert_eq!(v["contract"]["graphs"][1], "decoder_step");
         assert_eq!(v["skipped_frames"][0]["index"], 4);
