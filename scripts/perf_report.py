@@ -48,10 +48,33 @@ MODE_LABEL = {"fp32": "fp32", "int8": "int8", "bf16": "OpenVINO bf16"}
 PY = sys.executable
 HEIGHT, WIDTH = 384, 512
 STAGES = ("encoder", "decoder_step", "point_head", "camera_head")
-STEPS = ("build", "gemm", "bench", "torch", "soak", "rss", "verify", "profile")
+STEPS = (
+    "build",
+    "gemm",
+    "bench",
+    "torch",
+    "soak",
+    "rss",
+    "size",
+    "verify",
+    "profile",
+    "levers",
+)
 # The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
 # comparisons), the rest (memory, deviation, op profiles) after.
-ORDER = ("build", "gemm", "bench", "torch", "gemm", "soak", "rss", "verify", "profile")
+ORDER = (
+    "build",
+    "gemm",
+    "bench",
+    "torch",
+    "gemm",
+    "soak",
+    "rss",
+    "size",
+    "verify",
+    "profile",
+    "levers",
+)
 
 
 def log(msg: str) -> None:
@@ -635,7 +658,81 @@ def worker_profile(params: dict) -> dict:
     }
 
 
-WORKERS = {"gemm": worker_gemm, "torch": worker_torch, "profile": worker_profile}
+def worker_optimizer(params: dict) -> dict:
+    """ONNX Runtime's transformer optimizer on one fp32 graph: its fusions, and the optimized
+    graph's time against the exported one (both at ORT_ENABLE_ALL, runs interleaved)."""
+    import numpy as np
+    from onnxruntime.transformers.fusion_options import FusionOptions
+    from onnxruntime.transformers.optimizer import optimize_model
+
+    import onnx
+
+    src = Path(params["model_dir"]) / f"{params['graph']}.onnx"
+    # opt_level 0: only the optimizer's own pattern fusions; the session applies ORT's graph
+    # optimizations to both files alike.
+    m = optimize_model(
+        str(src),
+        model_type="vit",
+        optimization_options=FusionOptions("vit"),
+        opt_level=0,
+    )
+    fused = {k: v for k, v in m.get_fused_operator_statistics().items() if v}
+
+    def op_counts(model) -> dict:
+        c: dict[str, int] = {}
+        for n in model.graph.node:
+            c[n.op_type] = c.get(n.op_type, 0) + 1
+        return c
+
+    before = op_counts(onnx.load(str(src), load_external_data=False))
+    after = op_counts(m.model)
+    changed = {
+        k: [before.get(k, 0), after.get(k, 0)]
+        for k in sorted(set(before) | set(after))
+        if before.get(k, 0) != after.get(k, 0)
+    }
+    with tempfile.TemporaryDirectory() as tmp:
+        dst = Path(tmp) / src.name
+        m.save_model_to_file(str(dst))
+        del m
+        sessions = {
+            "exported": _session(str(src), params["threads"]),
+            "optimized": _session(str(dst), params["threads"]),
+        }
+        feeds = {
+            "images": np.random.default_rng(0)
+            .standard_normal((1, 3, params["height"], params["width"]))
+            .astype(np.float32)
+        }
+        outs = {k: s.run(None, feeds) for k, s in sessions.items()}  # also the warm-up
+        diff = max(
+            float(np.abs(a - b).max())
+            for a, b in zip(outs["exported"], outs["optimized"])
+        )
+        times: dict[str, list[float]] = {k: [] for k in sessions}
+        for _ in range(params["repeats"]):
+            for k, s in sessions.items():
+                t = time.perf_counter()
+                s.run(None, feeds)
+                times[k].append(time.perf_counter() - t)
+    med = {k: statistics.median(v) for k, v in times.items()}
+    return {
+        "graph": params["graph"],
+        "fused": fused,
+        "op_changes": changed,
+        "max_abs_diff": diff,
+        "repeats": params["repeats"],
+        "median_s": med,
+        "ratio": med["optimized"] / med["exported"],
+    }
+
+
+WORKERS = {
+    "gemm": worker_gemm,
+    "torch": worker_torch,
+    "profile": worker_profile,
+    "optimizer": worker_optimizer,
+}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -839,6 +936,20 @@ def step_bench(args, dirs, res):
     return out
 
 
+def step_levers(args, dirs, res):
+    """Levers measured here rather than kept: the transformer optimizer on the fp32 encoder."""
+    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    params = {
+        "model_dir": str(dirs["fp32"]),
+        "graph": "encoder",
+        "threads": args.threads,
+        "repeats": 5,
+        "height": HEIGHT,
+        "width": WIDTH,
+    }
+    return {"optimizer": {"load": loadavg(), **worker("optimizer", params, 1800)}}
+
+
 def step_soak(args, dirs, res):
     wait_for_quiet(args.quiet_wait, args.quiet_load)
     cmd = [
@@ -911,6 +1022,49 @@ def step_rss(args, dirs, res):
             "run": run_json,
             "model_bytes": size,
         }
+    return out
+
+
+# `wint3r reconstruct --size`: the long edges measured, upstream's 512 first.
+SIZES = (512, 384, 256)
+
+
+def step_size(args, dirs, res):
+    """The lower-resolution option: the same 8-frame reconstruct at each of SIZES, one mode after
+    the other (fp32, and OpenVINO bf16 when measured), the sizes of a mode back to back."""
+    out = {}
+    for key in [k for k in ("fp32", "bf16") if k in dirs]:
+        lib = OPENVINO_LIB if key == "bf16" else res["env"]["ort_lib"]
+        runs = []
+        for size in SIZES:
+            wait_for_quiet(args.quiet_wait, args.quiet_load)
+            with tempfile.TemporaryDirectory() as tmp:
+                cmd = [
+                    REPO / "target" / "release" / "wint3r", "reconstruct", REPO / "samples" / "scene",
+                    "--models", dirs[key], "--out", tmp, "--skip-hash-check", "--outputs", "run,cameras",
+                    "--quiet", "--threads", args.threads, "--ort-lib", lib, "--size", size,
+                ]  # fmt: skip
+                p = run(cmd, 7200, stdout=subprocess.PIPE)
+                if p.returncode != 0:
+                    raise RuntimeError(
+                        f"wint3r reconstruct --size {size} with {dirs[key]} failed"
+                    )
+                run_json = json.loads((Path(tmp) / "run.json").read_text())
+                cams = json.loads((Path(tmp) / "cameras.json").read_text())
+            st = run_json["stage_seconds"]
+            mi = cams["frames"][0]["model_intrinsics"]
+            runs.append(
+                {
+                    "size": size,
+                    "load": loadavg(),
+                    "frames": run_json["frames"],
+                    "graph_seconds": sum(st.get(g, 0.0) for g in STAGES),
+                    "stage_seconds": st,
+                    "wall_seconds": run_json["wall_seconds"],
+                    "model_size": [mi["width"], mi["height"]],
+                }
+            )
+        out[key] = runs
     return out
 
 
@@ -1695,6 +1849,69 @@ def render(res: dict, dirs: dict) -> str:
                 )
         add("")
 
+    # ---------------------------------------------------------------- --size
+    sized = res.get("size") or {}
+    if sized:
+        add("## Lower resolution (`--size`)")
+        add("")
+        add(
+            "`wint3r reconstruct samples/scene --size N` (8 frames of 640×480; the buckets scale with the long "
+            "edge): time inside the four graphs from run.json ÷ 8 frames (the first window and the end "
+            "included), the sizes of a mode run back to back. Wall time adds the model load (the OpenVINO "
+            "compilation included) and the image decoding."
+        )
+        add("")
+        add(
+            "| mode | `--size` | model image | pixels | graph time per frame | speed-up vs 512 | wall | load |"
+        )
+        add("| --- | ---: | --- | ---: | ---: | ---: | ---: | ---: |")
+        for key, runs in sized.items():
+            base = next((r for r in runs if r["size"] == 512), None)
+            for r in runs:
+                w, h = r["model_size"]
+                per = r["graph_seconds"] / max(r["frames"], 1)
+                sp = base["graph_seconds"] / r["graph_seconds"] if base else None
+                add(
+                    f"| {MODE_LABEL[key]} | {r['size']} | {w}×{h} | {w * h:,} | {per:.2f} s | "
+                    f"{f1(sp, 2, '×') if sp else '–'} | {r['wall_seconds']:.1f} s | {r['load']:.1f} |"
+                )
+        add("")
+        add(
+            f"Fewer tokens make every stage cheaper; the decoder gains least, since its state tokens "
+            f"({cfg['state_size']:,}) do not shrink with the image. The quality side of the trade cannot be measured here: these weights are "
+            "random, and the released checkpoint was trained at 512 (upstream's only size with a checkpoint), "
+            "so its accuracy at a lower size is unknown until checked on real frames with the real weights."
+        )
+        add("")
+
+    # ---------------------------------------------------------------- levers
+    opt = res.get("levers", {}).get("optimizer")
+    if opt or orch:
+        add("## Levers measured and not kept")
+        add("")
+    if opt:
+        fused = ", ".join(f"{k} {v}" for k, v in opt["fused"].items()) or "none"
+        changes = ", ".join(f"{k} {a} → {b}" for k, (a, b) in opt["op_changes"].items())
+        med = opt["median_s"]
+        add(
+            f"- **ONNX Runtime's transformer optimizer** (`onnxruntime.transformers.optimizer`, `vit`, its "
+            f"own fusions only) on the fp32 `{opt['graph']}`: fusions reported: {fused}; nodes changed: "
+            f"{changes or 'none'}. The exported graph already has the opset-23 `Attention` op and ONNX "
+            "Runtime's session optimizer fuses bias + GELU itself at load. Both files, each in a "
+            f"session at `ORT_ENABLE_ALL`, {opt['repeats']} interleaved runs at load {opt['load']:.1f}: "
+            f"{med['exported'] * 1e3:,.0f} ms exported, {med['optimized'] * 1e3:,.0f} ms optimized "
+            f"({opt['ratio']:.3f}×), max |difference| {opt['max_abs_diff']:.1e}. Not kept: no gain."
+        )
+    if orch:
+        worst = max(orch.values(), key=lambda v: v["percent"])
+        add(
+            "- **Preallocated, reused output buffers** (ONNX Runtime I/O binding): every output copy is inside "
+            f"the orchestration share above, at most {worst['percent']:.2f}% of wall time, so reused buffers "
+            "could save no more than that. Not done."
+        )
+    if opt or orch:
+        add("")
+
     # ---------------------------------------------------------------- int8
     add("## int8")
     add("")
@@ -2292,6 +2509,8 @@ def main(argv=None) -> int:
             "torch": step_torch,
             "verify": step_verify,
             "profile": step_profile,
+            "levers": step_levers,
+            "size": step_size,
         }
         sampler = LoadSampler()
         seen = set()
