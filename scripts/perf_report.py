@@ -1890,17 +1890,18 @@ def render(res: dict, dirs: dict) -> str:
         add("## Levers measured and not kept")
         add("")
     if opt:
-        fused = ", ".join(f"{k} {v}" for k, v in opt["fused"].items()) or "none"
         changes = ", ".join(f"{k} {a} → {b}" for k, (a, b) in opt["op_changes"].items())
         med = opt["median_s"]
+        gain = "no gain" if opt["ratio"] > 0.98 else f"{1 / opt['ratio']:.2f}× faster"
         add(
             f"- **ONNX Runtime's transformer optimizer** (`onnxruntime.transformers.optimizer`, `vit`, its "
-            f"own fusions only) on the fp32 `{opt['graph']}`: fusions reported: {fused}; nodes changed: "
-            f"{changes or 'none'}. The exported graph already has the opset-23 `Attention` op and ONNX "
-            "Runtime's session optimizer fuses bias + GELU itself at load. Both files, each in a "
-            f"session at `ORT_ENABLE_ALL`, {opt['repeats']} interleaved runs at load {opt['load']:.1f}: "
-            f"{med['exported'] * 1e3:,.0f} ms exported, {med['optimized'] * 1e3:,.0f} ms optimized "
-            f"({opt['ratio']:.3f}×), max |difference| {opt['max_abs_diff']:.1e}. Not kept: no gain."
+            f"own fusions only) on the fp32 `{opt['graph']}`: the nodes it changed: {changes or 'none'}. "
+            "That is bias + GELU, which ONNX Runtime's session optimizer fuses itself at load; the graph "
+            "already has the opset-23 `Attention` op and `LayerNormalization` (the optimizer's statistics "
+            "count those as its fusions too). Both files, each in a session at `ORT_ENABLE_ALL`, "
+            f"{opt['repeats']} interleaved runs at load {opt['load']:.1f}: {med['exported'] * 1e3:,.0f} ms "
+            f"exported, {med['optimized'] * 1e3:,.0f} ms optimized ({opt['ratio']:.3f}×), max |difference| "
+            f"{opt['max_abs_diff']:.1e}. Not kept: {gain}."
         )
     if orch:
         worst = max(orch.values(), key=lambda v: v["percent"])
