@@ -12,7 +12,7 @@
 use std::path::{Path, PathBuf};
 
 use sha2::{Digest, Sha256};
-use wint3r::preprocess::{self, CropGeometry};
+use wint3r::preprocess::{self, CropGeometry, Size};
 
 const REGENERATE: &str = "regenerate with `.venv/bin/python -m wint3r_export.preprocess fixtures` \
                           (from the repository root)";
@@ -92,6 +92,14 @@ fn fixtures_match_pillow() {
         "only {} fixtures; {REGENERATE}",
         images.len()
     );
+    let sized = images
+        .iter()
+        .filter(|e| e["long_edge"].as_u64().is_some_and(|px| px != 512))
+        .count();
+    assert!(
+        sized >= 10,
+        "only {sized} fixtures at a lower --size; {REGENERATE}"
+    );
     let mut failures = Vec::new();
     let mut exact = 0;
     println!(
@@ -106,7 +114,12 @@ fn fixtures_match_pillow() {
             "{}: missing; {REGENERATE}",
             source.display()
         );
-        let got = preprocess::load(&source, Default::default(), target(&entry["target"]))
+        // Entries at a lower `--size` name their long edge; the others are upstream's 512.
+        let size = match entry["long_edge"].as_u64() {
+            Some(px) => Size::new(px as usize).unwrap_or_else(|e| panic!("{name}: {e}")),
+            None => Size::default(),
+        };
+        let got = preprocess::load(&source, size, target(&entry["target"]))
             .unwrap_or_else(|e| panic!("{name}: {e}"));
         let want_geometry = geometry(&entry["geometry"]);
         if got.geometry != want_geometry {

@@ -69,6 +69,19 @@ def test_resample_filter_choice():
     assert np.array_equal(pp.resize_crop(img)[0], np.asarray(img))
 
 
+def test_lower_long_edges_scale_the_buckets():
+    """`--size`: buckets scaled to the long edge, heights rounded down to 16; 512 is upstream."""
+    assert pp.buckets(512) == pp.BUCKETS
+    assert pp.buckets(384) == ((384, 288), (384, 240), (384, 208), (384, 192), (384, 160))
+    assert pp.target_for(1920, 1080, 384) == (384, 208)
+    assert pp.target_for(1080, 1920, 256) == (144, 256)
+    rng = np.random.default_rng(1)
+    img = Image.fromarray(rng.integers(0, 256, (480, 640, 3), dtype=np.uint8))
+    rgb, g = pp.resize_crop(img, long_edge=384)
+    assert np.array_equal(rgb, np.asarray(img.resize((384, 288), Image.Resampling.LANCZOS)))
+    assert (g.resized_w, g.resized_h, g.target_w, g.target_h) == (384, 288, 384, 288)
+
+
 # Pillow's transposition for each EXIF orientation (what the camera must be undone with).
 _UNDO = {
     1: None,

@@ -15,6 +15,11 @@ checks it against the fixtures this module writes):
    the resized image. Where the box leaves the image (a > 2.2857) Pillow fills with black.
 5. ToTensor + Normalize: float32 (3, H, W) = (u8 / 255 - MEAN) / STD, all in float32.
 
+Lower resolutions (`wint3r reconstruct --size`): every function takes `long_edge` (default
+512, upstream). Step 2 resizes to it (LANCZOS above it, BICUBIC below) and step 3 tries
+`buckets(long_edge)`: upstream's buckets scaled to that width, heights rounded down to a multiple
+of 16. At 512 that is BUCKETS exactly.
+
 A sequence shares one resolution: `load_sequence` takes the target of the FIRST frame and gives
 it to every frame. Each later frame is still resized by the per-image rule (long edge 512), then
 centre-cropped / black-padded to that target, even when its own bucket differs (a portrait frame
@@ -44,6 +49,8 @@ from PIL import Image, ImageOps
 LONG_EDGE = 512
 # (W, H) landscape buckets of upstream, in the order they are tried.
 BUCKETS: tuple[tuple[int, int], ...] = ((512, 384), (512, 336), (512, 288), (512, 256), (512, 224))
+# Model sizes are multiples of the patch size (16 in every config).
+PATCH = 16
 MEAN = (0.485, 0.456, 0.406)
 STD = (0.229, 0.224, 0.225)
 # Decompression-bomb guard, the same number as the Rust side's PIXEL_LIMIT.
@@ -66,31 +73,37 @@ class Geometry:
     target_h: int
 
 
-def resized_size(w: int, h: int) -> tuple[int, int]:
-    """Size after the long-edge-512 resize of a (w, h) image (upstream `_resize_pil_image`)."""
+def buckets(long_edge: int = LONG_EDGE) -> tuple[tuple[int, int], ...]:
+    """Landscape buckets at a long edge: BUCKETS scaled, heights rounded down to PATCH."""
+    return tuple((long_edge, max(long_edge * bh // (bw * PATCH), 1) * PATCH) for bw, bh in BUCKETS)
+
+
+def resized_size(w: int, h: int, long_edge: int = LONG_EDGE) -> tuple[int, int]:
+    """Size after the long-edge resize of a (w, h) image (upstream `_resize_pil_image`)."""
     s = max(w, h)
-    rw, rh = (int(round(x * LONG_EDGE / s)) for x in (w, h))
+    rw, rh = (int(round(x * long_edge / s)) for x in (w, h))
     if rw < 1 or rh < 1:
         # Upstream fails inside Pillow here; say why instead.
-        raise ValueError(f"a {w}x{h} image resized to long edge {LONG_EDGE} would be {rw}x{rh}")
+        raise ValueError(f"a {w}x{h} image resized to long edge {long_edge} would be {rw}x{rh}")
     return rw, rh
 
 
-def bucket_for_resized(rw: int, rh: int) -> tuple[int, int]:
+def bucket_for_resized(rw: int, rh: int, long_edge: int = LONG_EDGE) -> tuple[int, int]:
     """Target (W, H) of a resized image of size (rw, rh)."""
     portrait = rh > rw
     aspect = rh / rw if portrait else rw / rh
-    chosen = BUCKETS[-1]
-    for bw, bh in BUCKETS:
+    tried = buckets(long_edge)
+    chosen = tried[-1]
+    for bw, bh in tried:
         if bw / bh > aspect - 0.001:
             chosen = (bw, bh)
             break
     return (chosen[1], chosen[0]) if portrait else chosen
 
 
-def target_for(w: int, h: int) -> tuple[int, int]:
+def target_for(w: int, h: int, long_edge: int = LONG_EDGE) -> tuple[int, int]:
     """Target (W, H) of an image of size (w, h) after EXIF orientation."""
-    return bucket_for_resized(*resized_size(w, h))
+    return bucket_for_resized(*resized_size(w, h, long_edge), long_edge)
 
 
 def open_rgb(src: str | Path | bytes) -> Image.Image:
@@ -102,16 +115,18 @@ def open_rgb(src: str | Path | bytes) -> Image.Image:
     return ImageOps.exif_transpose(img).convert("RGB")
 
 
-def resize_crop(img: Image.Image, target: tuple[int, int] | None = None) -> tuple[np.ndarray, Geometry]:
+def resize_crop(
+    img: Image.Image, target: tuple[int, int] | None = None, long_edge: int = LONG_EDGE
+) -> tuple[np.ndarray, Geometry]:
     """Steps 2-4 on an RGB image: the (H, W, 3) uint8 model image and its geometry.
 
     `target` (W, H) overrides the image's own bucket (sequence rule, see the module docs).
     """
     w, h = img.size
-    rw, rh = resized_size(w, h)
-    resample = Image.Resampling.LANCZOS if max(w, h) > LONG_EDGE else Image.Resampling.BICUBIC
+    rw, rh = resized_size(w, h, long_edge)
+    resample = Image.Resampling.LANCZOS if max(w, h) > long_edge else Image.Resampling.BICUBIC
     resized = img.resize((rw, rh), resample)
-    tw, th = target if target is not None else bucket_for_resized(rw, rh)
+    tw, th = target if target is not None else bucket_for_resized(rw, rh, long_edge)
     x0, y0 = rw // 2 - tw // 2, rh // 2 - th // 2
     cropped = resized.crop((x0, y0, x0 + tw, y0 + th))
     geometry = Geometry(w, h, rw, rh, x0, y0, tw, th)
@@ -127,15 +142,15 @@ def normalise(rgb: np.ndarray) -> np.ndarray:
 
 
 def load(
-    src: str | Path | bytes, target: tuple[int, int] | None = None
+    src: str | Path | bytes, target: tuple[int, int] | None = None, long_edge: int = LONG_EDGE
 ) -> tuple[np.ndarray, np.ndarray, Geometry]:
     """One image: (tensor (3, H, W) float32, rgb (H, W, 3) uint8, geometry)."""
-    rgb, geometry = resize_crop(open_rgb(src), target)
+    rgb, geometry = resize_crop(open_rgb(src), target, long_edge)
     return normalise(rgb), rgb, geometry
 
 
 def load_sequence(
-    paths: Sequence[str | Path],
+    paths: Sequence[str | Path], long_edge: int = LONG_EDGE
 ) -> tuple[np.ndarray, list[np.ndarray], list[Geometry]]:
     """A sequence at the first frame's target: ((N, 3, H, W) float32, rgb images, geometries)."""
     if not paths:
@@ -143,7 +158,7 @@ def load_sequence(
     tensors, rgbs, geometries = [], [], []
     target = None
     for path in paths:
-        tensor, rgb, geometry = load(path, target)
+        tensor, rgb, geometry = load(path, target, long_edge)
         target = (geometry.target_w, geometry.target_h)
         tensors.append(tensor)
         rgbs.append(rgb)
@@ -318,6 +333,20 @@ def _sha256(rgb: np.ndarray) -> str:
     return hashlib.sha256(np.ascontiguousarray(rgb).tobytes()).hexdigest()
 
 
+# Sources also written at lower long edges (`--size`): shrinking and enlarging, a crop to a
+# scaled bucket, portrait, black padding, an exact-size image, a sequence target.
+SIZED_SOURCES = (
+    "land_4x3_down.png",
+    "land_4x3_up.png",
+    "land_16x9_down.jpg",
+    "land_wide_pad.png",
+    "port_9x16_up.png",
+    "exact_512x384.png",
+    "seq_portrait_in_land.png",
+)
+FIXTURE_SIZES = (384, 256)
+
+
 def write_fixtures(out_dir: str | Path, room_dir: str | Path | None = None) -> dict:
     """Write the Rust parity fixtures to `out_dir` (replacing it); deterministic.
 
@@ -335,16 +364,22 @@ def write_fixtures(out_dir: str | Path, room_dir: str | Path | None = None) -> d
     stems = [Path(name).stem for name, *_ in sources]
     if len(set(stems)) != len(stems):
         raise AssertionError("two fixture sources share a stem, so would share an expected PNG")
-    for name, data, target, note in sources:
+    sized = [(s, LONG_EDGE, "") for s in sources] + [
+        (s, edge, f"@{edge}") for s in sources if s[0] in SIZED_SOURCES for edge in FIXTURE_SIZES
+    ]
+    for (name, data, target, note), long_edge, suffix in sized:
         (out / "sources" / name).write_bytes(data)
-        _, rgb, geometry = load(data, target)
-        expected = Path(name).stem + ".png"
+        if suffix and target is not None:
+            target = (target[0] * long_edge // LONG_EDGE, target[1] * long_edge // LONG_EDGE)
+        _, rgb, geometry = load(data, target, long_edge)
+        expected = Path(name).stem + suffix + ".png"
         (out / "expected" / expected).write_bytes(_save(Image.fromarray(rgb), "PNG", optimize=True))
         entries.append(
             {
                 "source": f"sources/{name}",
                 "expected": f"expected/{expected}",
                 "target": list(target) if target else None,
+                "long_edge": long_edge,
                 "geometry": asdict(geometry),
                 "sha256": _sha256(rgb),
                 "format": Image.open(io.BytesIO(data)).format,
