@@ -1910,6 +1910,19 @@ def render(res: dict, dirs: dict) -> str:
             f"the orchestration share above, at most {worst['percent']:.2f}% of wall time, so reused buffers "
             "could save no more than that. Not done."
         )
+    lost = d["lost_ms_per_frame_fp32"]
+    if lost and t32.get("frame"):
+        # Overlapping stages on the same two cores only splits them; it can win back at most the
+        # time the stages spend below the GEMM rate.
+        below = {s: v for s, v in lost.items() if v > 0}
+        add(
+            "- **Encoding the next frames while the decoder runs**: every fp32 stage already keeps both "
+            "cores busy, and running two at once only splits them between the two. What overlap could win "
+            "back is at most the time stages spend below the GEMM rate (Why, in numbers): "
+            + (", ".join(f"{s} {v:,.0f} ms" for s, v in below.items()) or "none")
+            + f" per frame, {pct(sum(below.values()) / t32['frame'], 1)} of the {t32['frame'] / 1e3:.2f} s "
+            "steady state. Not done."
+        )
     if opt or orch:
         add("")
 
