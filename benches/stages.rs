@@ -3,9 +3,10 @@
 //! Always the committed tiny graphs; also a full-size model directory when WINT3R_BENCH_MODELS
 //! names one (e.g. `models/full` exported with random weights, see README). Inputs are built
 //! outside the timed loops. Resolution 512x384 (the most common bucket). WINT3R_BENCH_SECS sets
-//! criterion's measurement time for the non-tiny models (default 30 s); WINT3R_BENCH_SPIN=0 lets idle
-//! ONNX Runtime threads sleep at once instead of spinning; WINT3R_BENCH_TINY=0 leaves out the tiny
-//! graphs (for a run under the OpenVINO library, `ORT_DYLIB_PATH`, with an `--openvino` export).
+//! criterion's measurement time for the non-tiny models (default 30 s); WINT3R_BENCH_SPIN=1 lets
+//! idle ONNX Runtime threads spin before they sleep (off by default, as in the runtime);
+//! WINT3R_BENCH_TINY=0 leaves out the tiny graphs (for a run under the OpenVINO library,
+//! `ORT_DYLIB_PATH`, with an `--openvino` export).
 //!
 //! Groups: `<model>/encoder_frame`, `decoder_window`, `point_head_window`,
 //! `camera_head_pool/{8,512,4096}`, `steady_state_2_frames` (one window's two new frames in a running stream),
@@ -59,8 +60,9 @@ fn open(dir: &std::path::Path) -> Model {
         ort_lib: Some(lib),
         session: SessionOptions {
             intra_threads: threads,
-            // WINT3R_BENCH_SPIN=0: idle threads sleep at once, for comparison.
-            spinning: std::env::var("WINT3R_BENCH_SPIN").map_or(true, |v| v != "0"),
+            // WINT3R_BENCH_SPIN=1: idle threads spin before they sleep (ONNX Runtime's own
+            // default), for comparison with the runtime's default (off).
+            spinning: std::env::var("WINT3R_BENCH_SPIN").is_ok_and(|v| v == "1"),
             ..Default::default()
         },
         skip_hash_check: true,

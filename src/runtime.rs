@@ -36,11 +36,12 @@ pub struct SessionOptions {
     /// Threads across independent operators (default 1: the graphs are sequential).
     pub inter_threads: usize,
     pub optimization: Optimization,
-    /// Let idle intra-op threads spin before they sleep (ONNX Runtime's default, kept). Each of
-    /// the four sessions has its own pool, so threads left spinning by one graph compete with
-    /// the next; measured on the full model's steady state (2 cores), turning it off changed
-    /// nothing (17.34 s against 17.54 s per window, p = 0.37), but it does stop idle threads
-    /// from burning CPU that other processes could use.
+    /// Let idle intra-op threads spin before they sleep (ONNX Runtime's default; off here). Each
+    /// of the four sessions has its own pool, so threads left spinning after one graph take the
+    /// cores from the next: on the tiny model (graphs of milliseconds, 96×64 frames, 2 cores) a
+    /// stream ran 13.7 and 14.1 ms per frame with spinning against 5.4 and 6.0 without, in
+    /// interleaved runs. On the full model, whose graphs run for seconds, it changed nothing
+    /// (17.34 s against 17.54 s per window, p = 0.37).
     pub spinning: bool,
 }
 
@@ -58,7 +59,7 @@ impl Default for SessionOptions {
             intra_threads: 2,
             inter_threads: 1,
             optimization: Optimization::All,
-            spinning: true,
+            spinning: false,
         }
     }
 }
