@@ -48,18 +48,6 @@ MODE_LABEL = {"fp32": "fp32", "int8": "int8", "bf16": "OpenVINO bf16"}
 PY = sys.executable
 HEIGHT, WIDTH = 384, 512
 STAGES = ("encoder", "decoder_step", "point_head", "camera_head")
-STEPS = (
-    "build",
-    "gemm",
-    "bench",
-    "torch",
-    "soak",
-    "rss",
-    "size",
-    "verify",
-    "profile",
-    "levers",
-)
 # The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
 # comparisons), the rest (memory, deviation, op profiles) after.
 ORDER = (
@@ -75,6 +63,8 @@ ORDER = (
     "profile",
     "levers",
 )
+# Each step once, in run order (`--only` names them).
+STEPS = tuple(dict.fromkeys(ORDER))
 
 
 def log(msg: str) -> None:
@@ -659,7 +649,7 @@ def worker_profile(params: dict) -> dict:
 
 
 def worker_optimizer(params: dict) -> dict:
-    """ONNX Runtime's transformer optimizer on one fp32 graph: its fusions, and the optimized
+    """ONNX Runtime's transformer optimizer on one fp32 graph: the nodes it changes, and the optimized
     graph's time against the exported one (both at ORT_ENABLE_ALL, runs interleaved)."""
     import numpy as np
     from onnxruntime.transformers.fusion_options import FusionOptions
@@ -676,7 +666,6 @@ def worker_optimizer(params: dict) -> dict:
         optimization_options=FusionOptions("vit"),
         opt_level=0,
     )
-    fused = {k: v for k, v in m.get_fused_operator_statistics().items() if v}
 
     def op_counts(model) -> dict:
         c: dict[str, int] = {}
@@ -718,7 +707,6 @@ def worker_optimizer(params: dict) -> dict:
     med = {k: statistics.median(v) for k, v in times.items()}
     return {
         "graph": params["graph"],
-        "fused": fused,
         "op_changes": changed,
         "max_abs_diff": diff,
         "repeats": params["repeats"],
@@ -1876,24 +1864,39 @@ def render(res: dict, dirs: dict) -> str:
                     f"{f1(sp, 2, '×') if sp else '–'} | {r['wall_seconds']:.1f} s | {r['load']:.1f} |"
                 )
         add("")
+        for key, runs in sized.items():
+            base = next((r for r in runs if r["size"] == 512), None)
+            if not base:
+                continue
+            per_stage = "; ".join(
+                f"{r['size']}: "
+                + ", ".join(
+                    f"{g} {base['stage_seconds'][g] / r['stage_seconds'][g]:.2f}×"
+                    for g in STAGES
+                    if r["stage_seconds"].get(g) and base["stage_seconds"].get(g)
+                )
+                for r in runs
+                if r is not base
+            )
+            add(f"- {MODE_LABEL[key]}, speed-up per stage vs 512: {per_stage}.")
+        add("")
         add(
-            f"Fewer tokens make every stage cheaper; the decoder gains least, since its state tokens "
-            f"({cfg['state_size']:,}) do not shrink with the image. The quality side of the trade cannot be measured here: these weights are "
-            "random, and the released checkpoint was trained at 512 (upstream's only size with a checkpoint), "
-            "so its accuracy at a lower size is unknown until checked on real frames with the real weights."
+            f"The state tokens ({cfg['state_size']:,}) do not shrink with the image, and the camera head "
+            "sees one token per frame whatever the size. The quality side of the trade cannot be measured "
+            "here: these weights are random, and the released checkpoint was trained at 512 (upstream's "
+            "only size with a checkpoint), so its accuracy at a lower size is unknown until checked on real "
+            "frames with the real weights."
         )
         add("")
 
     # ---------------------------------------------------------------- levers
     opt = res.get("levers", {}).get("optimizer")
-    if opt or orch:
-        add("## Levers measured and not kept")
-        add("")
+    levers: list[str] = []
     if opt:
         changes = ", ".join(f"{k} {a} → {b}" for k, (a, b) in opt["op_changes"].items())
         med = opt["median_s"]
         gain = "no gain" if opt["ratio"] > 0.98 else f"{1 / opt['ratio']:.2f}× faster"
-        add(
+        levers.append(
             f"- **ONNX Runtime's transformer optimizer** (`onnxruntime.transformers.optimizer`, `vit`, its "
             f"own fusions only) on the fp32 `{opt['graph']}`: the nodes it changed: {changes or 'none'}. "
             "That is bias + GELU, which ONNX Runtime's session optimizer fuses itself at load; the graph "
@@ -1905,7 +1908,7 @@ def render(res: dict, dirs: dict) -> str:
         )
     if orch:
         worst = max(orch.values(), key=lambda v: v["percent"])
-        add(
+        levers.append(
             "- **Preallocated, reused output buffers** (ONNX Runtime I/O binding): every output copy is inside "
             f"the orchestration share above, at most {worst['percent']:.2f}% of wall time, so reused buffers "
             "could save no more than that. Not done."
@@ -1915,7 +1918,7 @@ def render(res: dict, dirs: dict) -> str:
         # Overlapping stages on the same two cores only splits them; it can win back at most the
         # time the stages spend below the GEMM rate.
         below = {s: v for s, v in lost.items() if v > 0}
-        add(
+        levers.append(
             "- **Encoding the next frames while the decoder runs**: every fp32 stage already keeps both "
             "cores busy, and running two at once only splits them between the two. What overlap could win "
             "back is at most the time stages spend below the GEMM rate (Why, in numbers): "
@@ -1923,7 +1926,10 @@ def render(res: dict, dirs: dict) -> str:
             + f" per frame, {pct(sum(below.values()) / t32['frame'], 1)} of the {t32['frame'] / 1e3:.2f} s "
             "steady state. Not done."
         )
-    if opt or orch:
+    if levers:
+        add("## Levers measured and not kept")
+        add("")
+        L.extend(levers)
         add("")
 
     # ---------------------------------------------------------------- int8
