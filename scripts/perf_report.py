@@ -451,19 +451,35 @@ def worker_torch(params: dict) -> dict:
     # once over the whole pool. Wrapping the two (instance attributes) times every window
     # without changing the loop.
     marks: list[tuple[str, float]] = []
+    # Interleaving: every `every` windows the loop pauses and the Rust streams run, so both sides
+    # see the same machine; the clock stops while they run.
+    inter = params.get("interleave") or {}
+    paused = [0.0]
+    rust: dict[str, list] = {r["mode"]: [] for r in inter.get("runs", [])}
+
+    def clock() -> float:
+        return time.perf_counter() - paused[0]
 
     def mark(name, fn):
         def wrapped(*a, **k):
-            marks.append((name, time.perf_counter()))
+            done = sum(1 for m, _ in marks if m == "window")
+            if name == "window" and inter and done and done % inter["every"] == 0:
+                t = time.perf_counter()
+                for r in inter["runs"]:
+                    rust[r["mode"]].append(
+                        _rust_chunk(r["cmd"], r["env"], after_window=done)
+                    )
+                paused[0] += time.perf_counter() - t
+            marks.append((name, clock()))
             return fn(*a, **k)
 
         return wrapped
 
     model.encode = mark("window", model.encode)
     model.cam_head.forward_pool = mark("pool", model.cam_head.forward_pool)
-    t0 = time.perf_counter()
+    t0 = clock()
     run_torch(model, images)
-    seconds = time.perf_counter() - t0
+    seconds = clock() - t0
     windows = len(schedule(n, cfg.window_size, cfg.window_stride))
     starts = [t for name, t in marks if name == "window"]
     pool_start = next(t for name, t in marks if name == "pool")
@@ -488,6 +504,40 @@ def worker_torch(params: dict) -> dict:
         "warmup_seconds": warm_s,
         "model_build_seconds": build_s,
         "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "interleaved": rust,
+        "interleave_every": inter.get("every"),
+        "paused_seconds": paused[0],
+    }
+
+
+def _rust_chunk(cmd: list, env: dict, after_window: int) -> dict:
+    """One Rust stream (`examples/soak`, a block per window) between two PyTorch windows: its
+    steady windows, i.e. every window after the first, in ms per new frame."""
+    t = time.perf_counter()
+    p = subprocess.run(
+        [str(c) for c in cmd],
+        check=False,
+        cwd=REPO,
+        env={**os.environ, **env},
+        capture_output=True,
+        text=True,
+        timeout=3600,
+    )
+    if p.returncode != 0:
+        raise RuntimeError(f"{cmd[0]} failed (exit {p.returncode}): {p.stderr[-2000:]}")
+    out = json.loads(p.stdout.strip().splitlines()[-1])
+    first = min(
+        b["first_frame"] for b in out["blocks"] if b["camera_head_ms_per_frame"] > 0
+    )
+    steady = [b for b in out["blocks"] if b["first_frame"] > first]
+    return {
+        "after_window": after_window,
+        "wall_seconds": time.perf_counter() - t,
+        "loadavg": loadavg(),
+        "ms_per_frame": [b["ms_per_frame"] for b in steady],
+        "graph_ms_per_frame": [
+            b["ms_per_frame"] - b["outside_graphs_ms_per_frame"] for b in steady
+        ],
     }
 
 
@@ -1068,6 +1118,7 @@ def step_torch(args, dirs, res):
         "width": WIDTH,
         "threads": args.threads,
         "warmup_frames": args.torch_warmup,
+        "interleave": _interleave(args, dirs, res),
     }
     wait_for_quiet(args.quiet_wait_heavy, args.quiet_load)
     load0 = loadavg()
@@ -1079,6 +1130,32 @@ def step_torch(args, dirs, res):
         else "random:0 (the export's checkpoint is not needed for timing)"
     )
     return r
+
+
+def _interleave(args, dirs, res) -> dict | None:
+    """The Rust streams run between the PyTorch windows (`--interleave-every`): `examples/soak`
+    on 10 frames of 512×384 (4 windows, the first one not counted), one per mode in
+    `--interleave-modes` that has a model directory."""
+    if not args.interleave_every or res["env"]["tiny_only"]:
+        return None
+    runs = []
+    for mode in args.interleave_modes.split(","):
+        if mode not in dirs:
+            continue
+        lib = OPENVINO_LIB if mode == "bf16" else res["env"]["ort_lib"]
+        cmd = [
+            REPO / "target" / "release" / "examples" / "soak",
+            "--models", dirs[mode], "--frames", 10, "--height", HEIGHT, "--width", WIDTH,
+            "--block", 2, "--at", 10, "--every", 10, "--threads", args.threads,
+        ]  # fmt: skip
+        runs.append(
+            {
+                "mode": mode,
+                "cmd": [str(c) for c in cmd],
+                "env": {"ORT_DYLIB_PATH": str(lib)},
+            }
+        )
+    return {"every": args.interleave_every, "runs": runs} if runs else None
 
 
 ROW = re.compile(
@@ -1190,6 +1267,31 @@ def derived(res: dict) -> dict:
 
 def ratio(a, b):
     return a / b if a is not None and b else None
+
+
+def interleaved(res: dict) -> dict[str, dict]:
+    """Per mode, the Rust steady windows streamed between the PyTorch windows: the median ms per
+    new frame and how many windows it is the median of."""
+    runs = (res.get("torch") or {}).get("interleaved") or {}
+    out = {}
+    for mode, chunks in runs.items():
+        ms = [x for c in chunks for x in c["ms_per_frame"]]
+        if ms:
+            out[mode] = {
+                "ms": statistics.median(ms),
+                "windows": len(ms),
+                "chunks": len(chunks),
+            }
+    return out
+
+
+def rust_frame_ms(res: dict, d: dict, mode: str) -> tuple[float | None, str]:
+    """A mode's ms per frame for the comparison with PyTorch: interleaved with the PyTorch run
+    where measured (both saw the same machine), else the criterion steady state."""
+    il = interleaved(res).get(mode)
+    if il:
+        return il["ms"], f"streamed between its windows, median of {il['windows']}"
+    return d["times"][mode].get("frame"), "criterion steady state"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -1454,12 +1556,21 @@ def render(res: dict, dirs: dict) -> str:
         )
     torch_r = res.get("torch")
     tpf = torch_r["seconds_per_frame"] if torch_r else None
-    if tpf and frame32:
-        sp = tpf / (frame32 / 1e3)
+    vs32, how32 = rust_frame_ms(res, d, "fp32")
+    if tpf and vs32:
+        sp = tpf / (vs32 / 1e3)
+        other = (
+            f"; the criterion steady state gives {f1(tpf / (frame32 / 1e3), 2)}×"
+            if frame32 and how32 != "criterion steady state"
+            else ""
+        )
         targets.append(
             (
                 "≥ 1.3× faster per frame than the PyTorch reference",
-                f"PyTorch {f1(tpf, 2)} s/frame, Rust fp32 {f1(frame32 / 1e3, 2)} s/frame: {f1(sp, 2)}×",
+                (
+                    f"PyTorch {f1(tpf, 2)} s/frame, Rust fp32 {f1(vs32 / 1e3, 2)} s/frame ({how32}): "
+                    f"{f1(sp, 2)}×{other}"
+                ),
                 verdict(sp >= 1.3, speed_by(sp, 1.3)),
             )
         )
@@ -1467,7 +1578,8 @@ def render(res: dict, dirs: dict) -> str:
     if tpf and modes:
         best = min(modes, key=modes.get)
         dev = deviation_summary(res, best)
-        sp = tpf / (modes[best] / 1e3)
+        best_ms, best_how = rust_frame_ms(res, d, best)
+        sp = tpf / (best_ms / 1e3)
         dev_txt = (
             "; deviation from fp32: "
             + ", ".join(f"{k} {v:.1e}" for k, v in dev.items())
@@ -1477,8 +1589,8 @@ def render(res: dict, dirs: dict) -> str:
         targets.append(
             (
                 "fastest mode ≥ 5× faster than PyTorch fp32, deviation measured",
-                f"fastest: {MODE_LABEL[best]}, {f1(modes[best] / 1e3, 2)} s/frame = {f1(sp, 2)}× PyTorch{dev_txt} "
-                "(max rel, sequences)"
+                f"fastest: {MODE_LABEL[best]}, {f1(best_ms / 1e3, 2)} s/frame ({best_how}) = {f1(sp, 2)}× "
+                f"PyTorch{dev_txt} (max rel, sequences)"
                 + "".join(
                     f"; {MODE_LABEL[k]} {f1(modes[k] / 1e3, 2)} s/frame = {f1(tpf / (modes[k] / 1e3), 2)}×"
                     for k in modes
@@ -1701,6 +1813,36 @@ def render(res: dict, dirs: dict) -> str:
                 f"{torch_r['seconds_per_frame_mean']:.2f} s/frame. Windows took {min(ws):.1f} / "
                 f"{statistics.median(ws):.1f} / {max(ws):.1f} s (min / median / max)."
             )
+        chunks = torch_r.get("interleaved") or {}
+        if any(chunks.values()):
+            add("")
+            add(
+                f"**Interleaved:** after every {torch_r['interleave_every']} PyTorch windows the loop pauses "
+                f"(its clock stopped: {f1(torch_r['paused_seconds'], 0)} s in all) and the Rust runtime streams "
+                "10 frames of the same size in each mode listed (`examples/soak`, a fresh process: 4 windows, "
+                "the first one, which encodes 4 frames, not counted), so that the two sides of each ratio ran "
+                "minutes apart on the same machine. Seconds per new frame of the steady windows, per pause:"
+            )
+            add("")
+            add(
+                "| after PyTorch window | load | "
+                + " | ".join(MODE_LABEL[k] for k in chunks)
+                + " |"
+            )
+            add("| ---: | ---: | " + " | ".join("---" for _ in chunks) + " |")
+            for i in range(max(len(c) for c in chunks.values())):
+                row = [c[i] for c in chunks.values() if i < len(c)]
+                cells = [
+                    " / ".join(f"{x / 1e3:.2f}" for x in c[i]["ms_per_frame"])
+                    if i < len(c)
+                    else ""
+                    for c in chunks.values()
+                ]
+                add(
+                    f"| {row[0]['after_window']} | {row[0]['loadavg']:.2f} | "
+                    + " | ".join(cells)
+                    + " |"
+                )
         if torch_r["frames"] < 32:
             add("")
             add(
@@ -1712,11 +1854,19 @@ def render(res: dict, dirs: dict) -> str:
         add(
             f"| PyTorch reference ({torch_r['frames']} frames, {f1(torch_r['seconds'], 0)} s) | {f1(tpf, 2)} | 1.00× |"
         )
+        il = interleaved(res)
+        for k in MODES:
+            if k in il:
+                fr = il[k]["ms"]
+                add(
+                    f"| Rust {MODE_LABEL[k]}, streamed between the PyTorch windows (median of {il[k]['windows']} "
+                    f"steady windows) | {f1(fr / 1e3, 2)} | {f1(tpf / (fr / 1e3), 2)}× |"
+                )
         for k in MODES:
             fr = d["times"][k].get("frame")
             if fr:
                 add(
-                    f"| Rust {MODE_LABEL[k]} (steady state) | {f1(fr / 1e3, 2)} | {f1(tpf / (fr / 1e3), 2)}× |"
+                    f"| Rust {MODE_LABEL[k]} (criterion steady state, bench step) | {f1(fr / 1e3, 2)} | {f1(tpf / (fr / 1e3), 2)}× |"
                 )
         for k in MODES:
             r = res.get("rss", {}).get(k)
@@ -2286,12 +2436,16 @@ def why_section(res: dict, d: dict) -> str:
                 / torch_r["frames"]
             )
             work = torch_work / d["flops_frame"]
-            speed = torch_r["seconds_per_frame"] / (frame / 1e3)
+            ms32, how32 = rust_frame_ms(res, d, "fp32")
+            tpf = torch_r["seconds_per_frame"]
+            speed = tpf / (ms32 / 1e3)
             L.append(
                 f"The PyTorch loop does {torch_work / 1e9:,.0f} GFLOP per frame ({torch_r['windows']} windows of "
                 f"{win} encoder frames, decoder and point head, over {torch_r['frames']} frames), this runtime "
                 f"{d['flops_frame'] / 1e9:,.0f}: {work:.2f}× less work, the only source of a speed-up when both "
-                f"run their products at the GEMM rate; the measured speed-up is {speed:.2f}×."
+                f"run their products at the GEMM rate; the measured speed-up is {speed:.2f}× ({how32}). "
+                f"PyTorch's rate: {torch_work / 1e9 / tpf:,.1f} GFLOPS, this runtime's "
+                f"{d['flops_frame'] / 1e9 / (ms32 / 1e3):,.1f}."
             )
             L.append("")
     profs = res.get("profile", {}).get("profiles", [])
@@ -2423,6 +2577,17 @@ def main(argv=None) -> int:
     )
     ap.add_argument(
         "--torch-warmup", type=int, default=4, help="frames of its untimed warm-up call"
+    )
+    ap.add_argument(
+        "--interleave-every",
+        type=int,
+        default=3,
+        help="PyTorch windows between two interleaved Rust streams (0: none)",
+    )
+    ap.add_argument(
+        "--interleave-modes",
+        default="fp32,bf16",
+        help="the modes streamed between the PyTorch windows",
     )
     ap.add_argument("--soak-frames", type=int, default=10000)
     ap.add_argument(
