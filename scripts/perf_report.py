@@ -778,10 +778,16 @@ WORKERS = {
 # ----------------------------------------------------------------------------------------------
 
 
+def cpu_flags() -> set[str]:
+    flags = re.search(
+        r"^flags\s*:\s*(.*)$", Path("/proc/cpuinfo").read_text(), re.MULTILINE
+    )
+    return set(flags.group(1).split()) if flags else set()
+
+
 def env_info(args, dirs: dict) -> dict:
     cpu = Path("/proc/cpuinfo").read_text()
     model = re.search(r"^model name\s*:\s*(.*)$", cpu, re.MULTILINE)
-    flags = re.search(r"^flags\s*:\s*(.*)$", cpu, re.MULTILINE)
     wanted = (
         "avx2",
         "avx512f",
@@ -791,7 +797,7 @@ def env_info(args, dirs: dict) -> dict:
         "amx_int8",
         "amx_bf16",
     )
-    have = [f for f in wanted if flags and f in flags.group(1).split()]
+    have = [f for f in wanted if f in cpu_flags()]
     mem = re.search(
         r"^MemTotal:\s*(\d+)", Path("/proc/meminfo").read_text(), re.MULTILINE
     )
@@ -2650,7 +2656,13 @@ def main(argv=None) -> int:
         int8 = (args.int8 or fp32.with_name(fp32.name + "-int8")).resolve()
         bf16 = (args.openvino or fp32.with_name(fp32.name + "-openvino")).resolve()
     dirs = {"fp32": fp32, "int8": int8}
-    if (bf16 / "manifest.json").is_file() and OPENVINO_LIB.is_file():
+    native_bf16 = "avx512_bf16" in cpu_flags()
+    if not native_bf16:
+        log(
+            "OpenVINO bf16 mode not measured: this CPU has no avx512_bf16, and OpenVINO would "
+            "emulate bf16 (the runtime refuses such a run)."
+        )
+    elif (bf16 / "manifest.json").is_file() and OPENVINO_LIB.is_file():
         dirs["bf16"] = bf16
     else:
         log(

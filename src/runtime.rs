@@ -43,6 +43,11 @@ pub struct SessionOptions {
     /// interleaved runs. On the full model, whose graphs run for seconds, it changed nothing
     /// (17.34 s against 17.54 s per window, p = 0.37).
     pub spinning: bool,
+    /// Run a graph exported for OpenVINO at bf16 on a CPU without native bf16 instructions.
+    /// OpenVINO honours the bf16 hint there by emulating it, tens of times slower than
+    /// fp32, so by default such a graph is refused with an error that says so (see
+    /// [`native_bf16`]).
+    pub allow_emulated_bf16: bool,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -60,6 +65,7 @@ impl Default for SessionOptions {
             inter_threads: 1,
             optimization: Optimization::All,
             spinning: false,
+            allow_emulated_bf16: false,
         }
     }
 }
@@ -140,6 +146,21 @@ pub fn version() -> String {
     format!("{version} (commit {commit})")
 }
 
+/// Whether this CPU multiplies bf16 natively (AVX512-BF16; AMX CPUs have it too). Without it
+/// OpenVINO's CPU plugin still follows a bf16 precision hint, through emulated kernels: on a
+/// 2-core AVX-512 Xeon without BF16 the tiny model's decoder step at 512×384 took 19–20 s
+/// there, against 0.22–0.35 s for the same graph on ONNX Runtime's fp32 kernels.
+pub fn native_bf16() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512bf16")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Opens one graph file as a session with the project's options, on `provider`. A provider the
 /// loaded library lacks is an error naming the library to load instead, never a silent fallback.
 pub fn open_session(
@@ -193,6 +214,16 @@ fn with_openvino(
                  `scripts/fetch-onnxruntime.sh openvino`)",
                 version()
             ),
+        });
+    }
+    if bf16 && !opts.allow_emulated_bf16 && !native_bf16() {
+        return Err(Error::Graph {
+            graph,
+            reason: "it asks OpenVINO for bf16, and this CPU has no bf16 instructions \
+                     (AVX512-BF16, which every AMX CPU has): OpenVINO would emulate them, tens \
+                     of times slower than the fp32 export. Use the fp32 or int8 model \
+                     directory, or pass --allow-emulated-bf16"
+                .into(),
         });
     }
     // OpenVINO takes the CPU plugin's own settings as JSON; its `precision` option offers only

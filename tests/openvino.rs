@@ -16,8 +16,10 @@ use common::*;
 
 /// Per frame, max |Δ| / max |reference|. Measured on the six goldens: at most 8.5e-2 (room8
 /// world points, where the pose's error adds to the local points'), local points at most
-/// 5.9e-2, confidence 1.1e-2; every chosen slot the same as fp32's. bf16 rounding moves with
-/// the kernels' summation order, hence the margin.
+/// 5.9e-2, confidence 1.1e-2, on AMX; every chosen slot the same as fp32's there. Where
+/// OpenVINO emulates bf16 (no AVX512-BF16), portrait3's last frame took the point map of its
+/// padded copy, whose confidence sum ties with it but for rounding (`check_golden` allows just
+/// that swap). bf16 rounding moves with the kernels' summation order, hence the margin.
 const TOL_BF16: f64 = 1.5e-1;
 
 fn openvino_dir() -> PathBuf {
@@ -30,13 +32,42 @@ fn openvino_dir() -> PathBuf {
     d
 }
 
+/// The tests run on any CPU: where bf16 is not native, OpenVINO's emulation gives the same
+/// bf16 rounding, only slower.
 fn open_openvino() -> wint3r::Model {
-    let dir = openvino_dir();
-    let options = wint3r::ModelOptions {
+    wint3r::Model::open(&openvino_dir(), &openvino_options(true)).expect("open onnx/tiny-openvino")
+}
+
+fn openvino_options(allow_emulated_bf16: bool) -> wint3r::ModelOptions {
+    wint3r::ModelOptions {
         ort_lib: Some(openvino_lib()),
+        session: wint3r::runtime::SessionOptions {
+            allow_emulated_bf16,
+            ..Default::default()
+        },
         ..Default::default()
-    };
-    wint3r::Model::open(&dir, &options).expect("open onnx/tiny-openvino")
+    }
+}
+
+/// Where this CPU lacks bf16 instructions a bf16 directory is refused, naming the graph, the
+/// missing feature and the way out; where it has them, the same directory opens.
+#[test]
+fn bf16_without_native_support_is_refused_unless_allowed() {
+    let opened = wint3r::Model::open(&openvino_dir(), &openvino_options(false));
+    if wint3r::runtime::native_bf16() {
+        assert!(opened.is_ok(), "{:?}", opened.err());
+        return;
+    }
+    let msg = opened.err().expect("refused").to_string();
+    println!("{msg}");
+    for part in [
+        "encoder.onnx",
+        "AVX512-BF16",
+        "emulate",
+        "--allow-emulated-bf16",
+    ] {
+        assert!(msg.contains(part), "{part:?} missing from: {msg}");
+    }
 }
 
 #[test]
@@ -54,7 +85,8 @@ fn reconstruct_and_info_name_the_provider_and_precision() {
     let out = dir.path().join("out");
     let lib = openvino_lib().display().to_string();
     let input = repo().join("samples/portrait");
-    reconstruct_with(&input, &openvino_dir(), &out, &["--ort-lib", &lib]).assert_ok();
+    let args = ["--ort-lib", &lib, "--allow-emulated-bf16"];
+    reconstruct_with(&input, &openvino_dir(), &out, &args).assert_ok();
     let run = read_json(&out.join("run.json"));
     assert_eq!(run["complete"], true);
     assert_eq!(run["contract"]["precision"], "bf16");

@@ -105,6 +105,10 @@ enum Command {
         /// The ONNX Runtime library (else ORT_DYLIB_PATH, else next to this executable)
         #[arg(long)]
         ort_lib: Option<PathBuf>,
+        /// Run an OpenVINO bf16 model directory on a CPU without bf16 instructions, which
+        /// OpenVINO emulates (tens of times slower); refused without this flag
+        #[arg(long)]
+        allow_emulated_bf16: bool,
     },
     /// Print a model directory's contract and each graph's inputs, outputs and size.
     Info {
@@ -181,8 +185,13 @@ fn selection(outputs: Option<Vec<Output>>, max_points: Option<usize>) -> OutputS
 }
 
 fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
+    // `info` runs no graph, so an emulated bf16 costs it nothing.
     let opts = ModelOptions {
         ort_lib,
+        session: SessionOptions {
+            allow_emulated_bf16: true,
+            ..SessionOptions::default()
+        },
         ..Default::default()
     };
     let model = Model::open(&models, &opts)?;
@@ -288,12 +297,14 @@ fn main() -> ExitCode {
             skip_hash_check,
             quiet,
             ort_lib,
+            allow_emulated_bf16,
         } => {
             let mut opts = ReconstructOptions::new(input, models, out);
             opts.model = ModelOptions {
                 ort_lib,
                 session: SessionOptions {
                     intra_threads: threads.max(1),
+                    allow_emulated_bf16,
                     ..SessionOptions::default()
                 },
                 skip_hash_check,

@@ -158,14 +158,25 @@ pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64) {
     );
 
     let st = g.meta.pixel_stride;
+    let stride = model.manifest().window.stride;
+    let last = g.meta.frames - 1;
     let mut worst = [(0f64, 0f64); 4];
     for (i, r) in results.iter().enumerate() {
         assert_eq!(r.index, i, "{name}: emission order");
-        assert_eq!(
-            [r.point_slot.window, r.point_slot.position],
-            g.meta.point_slot[i],
-            "{name} frame {i}: point slot"
-        );
+        let got = [r.point_slot.window, r.point_slot.position];
+        let want = g.meta.point_slot[i];
+        // At reduced precision the end padding's copies of the last frame, two positions of one
+        // window holding the same frame, may swap: their confidence sums tie but for rounding.
+        // Every other choice must be fp32's, and the values are checked either way.
+        let padded_twin = tol >= 1e-2
+            && got[0] == want[0]
+            && (got[0] * stride + got[1]).min(last) == i
+            && (want[0] * stride + want[1]).min(last) == i;
+        if got != want && padded_twin {
+            println!("{name} frame {i}: point slot {got:?}, fp32's {want:?} (a padded copy)");
+        } else {
+            assert_eq!(got, want, "{name} frame {i}: point slot");
+        }
         assert_eq!(
             [r.pose_slot.window, r.pose_slot.position],
             g.meta.pose_slot[i],
