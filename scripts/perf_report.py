@@ -535,9 +535,6 @@ def _rust_chunk(cmd: list, env: dict, after_window: int) -> dict:
         "wall_seconds": time.perf_counter() - t,
         "loadavg": loadavg(),
         "ms_per_frame": [b["ms_per_frame"] for b in steady],
-        "graph_ms_per_frame": [
-            b["ms_per_frame"] - b["outside_graphs_ms_per_frame"] for b in steady
-        ],
     }
 
 
@@ -797,7 +794,8 @@ def env_info(args, dirs: dict) -> dict:
         "amx_int8",
         "amx_bf16",
     )
-    have = [f for f in wanted if f in cpu_flags()]
+    flags = cpu_flags()
+    have = [f for f in wanted if f in flags]
     mem = re.search(
         r"^MemTotal:\s*(\d+)", Path("/proc/meminfo").read_text(), re.MULTILINE
     )
@@ -1283,11 +1281,7 @@ def interleaved(res: dict) -> dict[str, dict]:
     for mode, chunks in runs.items():
         ms = [x for c in chunks for x in c["ms_per_frame"]]
         if ms:
-            out[mode] = {
-                "ms": statistics.median(ms),
-                "windows": len(ms),
-                "chunks": len(chunks),
-            }
+            out[mode] = {"ms": statistics.median(ms), "windows": len(ms)}
     return out
 
 
@@ -1836,16 +1830,14 @@ def render(res: dict, dirs: dict) -> str:
                 + " |"
             )
             add("| ---: | ---: | " + " | ".join("---" for _ in chunks) + " |")
-            for i in range(max(len(c) for c in chunks.values())):
-                row = [c[i] for c in chunks.values() if i < len(c)]
+            # Every pause streams each mode once, so the pauses line up across modes.
+            for pause in zip(*chunks.values(), strict=True):
                 cells = [
-                    " / ".join(f"{x / 1e3:.2f}" for x in c[i]["ms_per_frame"])
-                    if i < len(c)
-                    else ""
-                    for c in chunks.values()
+                    " / ".join(f"{x / 1e3:.2f}" for x in c["ms_per_frame"])
+                    for c in pause
                 ]
                 add(
-                    f"| {row[0]['after_window']} | {row[0]['loadavg']:.2f} | "
+                    f"| {pause[0]['after_window']} | {pause[0]['loadavg']:.2f} | "
                     + " | ".join(cells)
                     + " |"
                 )

@@ -74,7 +74,7 @@ fn bf16_without_native_support_is_refused_unless_allowed() {
 fn goldens_at_bf16() {
     let model = open_openvino();
     for name in GOLDEN_SEQUENCES {
-        check_golden(&model, name, TOL_BF16);
+        check_golden(&model, name, TOL_BF16, Slots::PaddedTwinMaySwap);
     }
 }
 

@@ -10,7 +10,7 @@ use common::*;
 const TOL: f64 = 1e-4;
 
 fn check(name: &str) {
-    check_golden(&open_tiny(), name, TOL);
+    check_golden(&open_tiny(), name, TOL, Slots::Exact);
 }
 
 #[test]

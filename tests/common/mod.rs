@@ -139,9 +139,19 @@ pub fn rel_err<'a>(
     (diff, diff / scale.max(1e-30))
 }
 
+/// How strictly [`check_golden`] holds the point slots to fp32's.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub enum Slots {
+    /// Every slot fp32's (the fp32 graphs).
+    Exact,
+    /// Reduced precision: the last frame may take the point map of its padded copy, whose
+    /// confidence sum ties with it but for rounding; every other slot fp32's.
+    PaddedTwinMaySwap,
+}
+
 /// Runs golden sequence `name` through `model` and checks the chosen slots and, per frame, the
 /// max relative difference of every output against `tol`; prints the worst of each.
-pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64) {
+pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64, slots: Slots) {
     let g = golden(name);
     let mut stream = model.stream().expect("stream");
     let mut results = Vec::new();
@@ -158,20 +168,24 @@ pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64) {
     );
 
     let st = g.meta.pixel_stride;
-    let stride = model.manifest().window.stride;
-    let last = g.meta.frames - 1;
+    let window = &model.manifest().window;
+    let schedule = wint3r::schedule::Schedule::new(window.size, window.stride).expect("schedule");
+    let frame_slots = schedule.slots_of(g.meta.frames);
     let mut worst = [(0f64, 0f64); 4];
     for (i, r) in results.iter().enumerate() {
         assert_eq!(r.index, i, "{name}: emission order");
         let got = [r.point_slot.window, r.point_slot.position];
         let want = g.meta.point_slot[i];
-        // At reduced precision the end padding's copies of the last frame, two positions of one
-        // window holding the same frame, may swap: their confidence sums tie but for rounding.
-        // Every other choice must be fp32's, and the values are checked either way.
-        let padded_twin = tol >= 1e-2
-            && got[0] == want[0]
-            && (got[0] * stride + got[1]).min(last) == i
-            && (want[0] * stride + want[1]).min(last) == i;
+        // Two slots of frame `i` in one window: the end padding's copy of the last frame. The
+        // values are checked either way.
+        let holds_i = |[w, p]: [usize; 2]| {
+            frame_slots[i].contains(&wint3r::Slot {
+                window: w,
+                position: p,
+            })
+        };
+        let padded_twin =
+            slots == Slots::PaddedTwinMaySwap && got[0] == want[0] && holds_i(got) && holds_i(want);
         if got != want && padded_twin {
             println!("{name} frame {i}: point slot {got:?}, fp32's {want:?} (a padded copy)");
         } else {
