@@ -617,7 +617,7 @@ def _node_flops(op: str, ins: list, out: list) -> float:
             return 0.0
         if op == "ConvTranspose":
             return 2.0 * math.prod(y) * ins[0][1]
-        if op == "Attention":
+        if op in ("Attention", "MultiHeadAttention"):
             # QKᵀ and AV; Q [B, H, Sq, D] or [B, Sq, H·D], K [.., Skv, ..], V likewise.
             q, k, v = ins[0], ins[1], ins[2]
             return 2.0 * math.prod(q[:-1]) * k[-2] * (q[-1] + v[-1])
@@ -1574,7 +1574,9 @@ def render(res: dict, dirs: dict) -> str:
                 verdict(sp >= 1.3, speed_by(sp, 1.3)),
             )
         )
-    modes = {k: d["times"][k].get("frame") for k in MODES if d["times"][k].get("frame")}
+    # Every mode as the PyTorch comparison measured it (interleaved where it was).
+    modes = {k: rust_frame_ms(res, d, k)[0] for k in MODES if k in d["times"]}
+    modes = {k: v for k, v in modes.items() if v}
     if tpf and modes:
         best = min(modes, key=modes.get)
         dev = deviation_summary(res, best)
@@ -2584,8 +2586,8 @@ def main(argv=None) -> int:
     )
     ap.add_argument(
         "--interleave-modes",
-        default="fp32,bf16",
-        help="the modes streamed between the PyTorch windows",
+        default="fp32,int8,bf16",
+        help="the modes streamed between the PyTorch windows (those without a model directory are left out)",
     )
     ap.add_argument("--soak-frames", type=int, default=10000)
     ap.add_argument(
