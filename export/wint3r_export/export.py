@@ -18,7 +18,7 @@ import onnx
 import torch
 from torch.export import Dim
 
-from . import __version__, manifest
+from . import __version__, manifest, mha
 from .checkpoint import sha256_file
 from .config import Config
 from .graphs import GraphSpec, example_inputs, specs
@@ -146,6 +146,8 @@ def export_graph(
     proto = program.model_proto
     _name_dims(proto, spec)
     _fold_weight_transposes(proto)
+    if not lowering.is_openvino():
+        mha.rewrite(proto)
     _strip_debug_info(proto)
     _set_metadata(proto, cfg, spec, precision)
     tmp = path.with_suffix(".onnx.tmp")

@@ -16,7 +16,8 @@ SCHEMA = "wint3r-onnx"
 # 2: the camera head reads its cache in place (per-layer buffers, past_length, capacity).
 SCHEMA_VERSION = 2
 # 23: attention exports as the fused ONNX Attention op (and fp32 RoPE as RotaryEmbedding),
-# 1.18x faster than opset 18's MatMul/Softmax/Transpose chains on the full decoder step.
+# 1.18x faster than opset 18's MatMul/Softmax/Transpose chains on the full decoder step; the
+# decoder's window and state attention then becomes com.microsoft.MultiHeadAttention (mha.py).
 OPSET = 23
 # OpenVINO's ONNX reader has no Attention op; it fuses opset 18's attention chains itself.
 OPENVINO_OPSET = 18

@@ -28,7 +28,9 @@ def quantize_graph(src: Path, dst: Path) -> None:
         weight_type=QuantType.QInt8,
         op_types_to_quantize=["MatMul", "Gemm"],
         per_channel=False,
-        extra_options={"MatMulConstBOnly": True},
+        # DefaultTensorType: ONNX's shape inference does not know com.microsoft ops
+        # (MultiHeadAttention), so it cannot type their outputs; every tensor here is float.
+        extra_options={"MatMulConstBOnly": True, "DefaultTensorType": onnx.TensorProto.FLOAT},
     )
     model = onnx.load(str(tmp))
     for p in model.metadata_props:
