@@ -19,8 +19,23 @@ MS_DOMAIN = "com.microsoft"
 
 
 def _shapes(model: onnx.ModelProto) -> dict[str, list[int | None]]:
-    """The static dims (None where symbolic) of every 4-D tensor that shape inference can tell."""
-    inferred = shape_inference.infer_shapes(model, data_prop=True)
+    """The static dims (None where symbolic) of every 4-D tensor that shape inference can tell.
+
+    Inferred on a copy whose weights are declared inputs of their shapes: shape inference
+    serialises the model, and a full-size graph is over a gigabyte of weights."""
+    g = model.graph
+    small = [i for i in g.initializer if np.prod(i.dims, dtype=np.int64) <= 64]
+    weights = [
+        helper.make_tensor_value_info(i.name, i.data_type, list(i.dims))
+        for i in g.initializer
+        if np.prod(i.dims, dtype=np.int64) > 64
+    ]
+    light = helper.make_model(
+        helper.make_graph(g.node, g.name, [*g.input, *weights], g.output, small),
+        opset_imports=model.opset_import,
+    )
+    light.ir_version = model.ir_version
+    inferred = shape_inference.infer_shapes(light, data_prop=True)
     out = {}
     for v in list(inferred.graph.value_info) + list(inferred.graph.input):
         dims = v.type.tensor_type.shape.dim
