@@ -146,8 +146,7 @@ def export_graph(
     proto = program.model_proto
     _name_dims(proto, spec)
     _fold_weight_transposes(proto)
-    if not lowering.is_openvino():
-        mha.rewrite(proto)
+    mha.rewrite(proto)  # opset 18 (OpenVINO) has no Attention op: nothing to rewrite there
     _strip_debug_info(proto)
     _set_metadata(proto, cfg, spec, precision)
     tmp = path.with_suffix(".onnx.tmp")

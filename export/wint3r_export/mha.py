@@ -24,12 +24,12 @@ def _shapes(model: onnx.ModelProto) -> dict[str, list[int | None]]:
     Inferred on a copy whose weights are declared inputs of their shapes: shape inference
     serialises the model, and a full-size graph is over a gigabyte of weights."""
     g = model.graph
-    small = [i for i in g.initializer if np.prod(i.dims, dtype=np.int64) <= 64]
-    weights = [
-        helper.make_tensor_value_info(i.name, i.data_type, list(i.dims))
-        for i in g.initializer
-        if np.prod(i.dims, dtype=np.int64) > 64
-    ]
+    small, weights = [], []
+    for i in g.initializer:
+        if np.prod(i.dims, dtype=np.int64) <= 64:
+            small.append(i)
+        else:
+            weights.append(helper.make_tensor_value_info(i.name, i.data_type, list(i.dims)))
     light = helper.make_model(
         helper.make_graph(g.node, g.name, [*g.input, *weights], g.output, small),
         opset_imports=model.opset_import,

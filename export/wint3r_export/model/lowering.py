@@ -28,10 +28,6 @@ def for_openvino():
         _openvino = before
 
 
-def is_openvino() -> bool:
-    return _openvino
-
-
 def attention(
     q: torch.Tensor, k: torch.Tensor, v: torch.Tensor, mask: torch.Tensor | None = None
 ) -> torch.Tensor:
