@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from PIL import Image
 from plyfile import PlyData
+from tolerance import assert_close
 
 REPO = Path(__file__).resolve().parents[2]
 FRAMES = 3
@@ -138,7 +139,7 @@ def test_points_ply(run):
     np.testing.assert_array_equal(v["confidence"], conf)
     # Frame 0 is the world frame: its world z is its depth map (row-major pixel order).
     depth0 = np.load(out / "depth" / "000000.npy").ravel()
-    np.testing.assert_allclose(v["z"][: depth0.size], depth0, rtol=1e-5, atol=1e-6)
+    assert_close(v["z"][: depth0.size], depth0, 1e-5, "frame 0 world z")
 
 
 def quat_to_rot(q):
@@ -169,18 +170,18 @@ def test_cameras_json_and_tum(run):
         assert c2w.shape == (4, 4)
         np.testing.assert_array_equal(c2w[3], [0, 0, 0, 1])
         r = c2w[:3, :3]
-        np.testing.assert_allclose(r @ r.T, np.eye(3), atol=1e-9)
+        assert_close(r @ r.T, np.eye(3), 1e-9, "R Rᵀ")
         assert abs(np.linalg.det(r) - 1) < 1e-9
-        np.testing.assert_allclose(r, quat_to_rot(q), atol=1e-9)
+        assert_close(r, quat_to_rot(q), 1e-9, "R of q")
         np.testing.assert_array_equal(c2w[:3, 3], f["translation"])
         # TUM: timestamp tx ty tz qx qy qz qw, the same camera-to-world pose.
-        np.testing.assert_allclose(row[1:4], f["translation"], rtol=1e-14, atol=1e-300)
-        np.testing.assert_allclose(row[4:], q, rtol=1e-14, atol=1e-300)
+        assert_close(row[1:4], f["translation"], 1e-14, "TUM t")
+        assert_close(row[4:], q, 1e-14, "TUM q")
         k = f["intrinsics"]
         assert (k["width"], k["height"]) == (160, 120)
         assert k["fx"] > 0 and k["fy"] > 0
         assert (k["cx"], k["cy"]) == (80.0, 60.0)
-    np.testing.assert_allclose(np.array(frames[0]["c2w"]), np.eye(4), atol=1e-6)
+    assert_close(np.array(frames[0]["c2w"]), np.eye(4), 1e-6, "frame 0 c2w")
 
 
 def test_run_json(run):

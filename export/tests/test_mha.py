@@ -5,6 +5,7 @@ import onnx
 import onnxruntime as ort
 import pytest
 from onnx import TensorProto, helper
+from tolerance import EPS32, assert_close, rel_err
 
 from wint3r_export import mha
 
@@ -43,9 +44,9 @@ def test_single_sequence_attention_becomes_multi_head_attention_with_the_same_ou
     assert mha.rewrite(model) == 1
     assert [n.op_type for n in model.graph.node if n.op_type.endswith("Attention")] == ["MultiHeadAttention"]
     after = _run(model, feeds)
-    err = float(np.abs(after - before).max())
-    print(f"MultiHeadAttention vs Attention: max |Δ| {err:.1e}")
-    assert err < 1e-6
+    err = rel_err(after, before)
+    print(f"MultiHeadAttention vs Attention: max relative |Δ| {err:.1e}")
+    assert err <= 64 * EPS32
 
 
 def test_a_batch_of_sequences_stays_attention_unless_asked():
@@ -54,7 +55,7 @@ def test_a_batch_of_sequences_stays_attention_unless_asked():
     assert [n.op_type for n in model.graph.node] == ["Attention"]
     before = _run(model, feeds)
     assert mha.rewrite(model, single_sequence_only=False) == 1
-    np.testing.assert_allclose(_run(model, feeds), before, atol=1e-6)
+    assert_close(_run(model, feeds), before, 64 * EPS32, "batched MultiHeadAttention")
 
 
 def test_a_masked_attention_is_refused_not_dropped():

@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 import torch
+from tolerance import EPS32, assert_close
 
 from wint3r_export.reference import CameraCache, _Merger, quat_to_mat, relative_to_first, schedule
 
@@ -26,17 +27,23 @@ def test_schedule(n, windows):
 
 
 def test_camera_head_is_block_causal(tiny_model):
-    """A window's poses do not depend on later windows, but do on its own window mates."""
+    """A window's poses do not depend on later windows, but do on its own window mates.
+
+    Pools of another length run matrix products of another shape, which the CPU's kernels may
+    round differently: equal up to a few float32 ulp of the poses' magnitude. A pool of the same
+    length with a later slot changed runs the same products: there the earlier poses are
+    bit-identical.
+    """
     head = tiny_model.cam_head
     pool = torch.randn(12, tiny_model.cfg.cam_dim, generator=torch.Generator().manual_seed(0))
     full = head.forward_pool(pool)[-1]
     prefix = head.forward_pool(pool[:8])[-1]
-    assert torch.allclose(full[:8], prefix, rtol=0, atol=1e-6)
+    assert_close(full[:8], prefix, 16 * EPS32, "poses of a prefix pool")
     changed = pool.clone()
     changed[9] = torch.randn(pool.shape[1], generator=torch.Generator().manual_seed(5))
     other = head.forward_pool(changed)[-1]
-    assert torch.allclose(other[:8], full[:8], atol=1e-6)
-    assert (other[8] - full[8]).abs().max() > 1e-4  # window mate of slot 9
+    assert torch.equal(other[:8], full[:8]), "a later window changed earlier poses"
+    assert (other[8] - full[8]).abs().max() > 1e-3 * full[8].abs().max()  # window mate of slot 9
 
 
 def test_incremental_camera_head_equals_pool(tiny_model):
@@ -59,7 +66,7 @@ def test_incremental_camera_head_equals_pool(tiny_model):
         got.append(poses)
     got = torch.cat(got, dim=1)
     for it in range(cfg.cam_iters):
-        assert (got[it] - ref[it]).abs().max() <= 1e-6 * ref[it].abs().max(), it
+        assert_close(got[it], ref[it], 1e-6, f"iteration {it}")
 
 
 def test_camera_cache_grows_in_place_and_keeps_its_slots():
@@ -98,8 +105,10 @@ def test_relative_to_first():
     poses = torch.randn(5, 7, generator=gen)
     rel = relative_to_first(poses)
     q0 = poses[0, 3:]
-    assert torch.allclose(rel[0, :3], torch.zeros(3), atol=1e-6)
-    assert torch.allclose(rel[0, 3:], torch.tensor([0, 0, 0, float((q0 * q0).sum())]), atol=1e-5)
+    # Frame 0 relative to itself: no translation (exactly zero up to rounding of |t0|), and the
+    # identity rotation as q0* q0 = (0, 0, 0, |q0|²).
+    assert_close(rel[0, :3], torch.zeros(3), 16 * EPS32, "t", scale=float(poses[0, :3].abs().max()))
+    assert_close(rel[0, 3:], torch.tensor([0, 0, 0, float((q0 * q0).sum())]), 16 * EPS32, "q")
 
     # T_rel = T0^-1 T_i as matrices (rotations of the normalised quaternions).
     def mat(p):
@@ -110,4 +119,4 @@ def test_relative_to_first():
 
     for i in range(5):
         want = torch.linalg.inv(mat(poses[0])) @ mat(poses[i])
-        assert torch.allclose(mat(rel[i]), want, atol=1e-5)
+        assert_close(mat(rel[i]), want, 1e-5, f"T_rel of frame {i}")
