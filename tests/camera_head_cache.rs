@@ -9,17 +9,29 @@ use wint3r::camera_cache::CameraCache;
 use wint3r::graphs::{CameraOut, Graphs};
 use wint3r::synthetic::noise;
 
-fn max_diff(a: &CameraOut, b: &CameraOut) -> f32 {
-    let d = |x: &ndarray::ArrayViewD<f32>, y: &ndarray::ArrayViewD<f32>| {
-        assert_eq!(x.shape(), y.shape());
-        x.iter()
-            .zip(y.iter())
-            .map(|(p, q)| (p - q).abs())
-            .fold(0f32, f32::max)
-    };
-    d(&a.poses.view().into_dyn(), &b.poses.view().into_dyn())
-        .max(d(&a.keys.view().into_dyn(), &b.keys.view().into_dyn()))
-        .max(d(&a.values.view().into_dyn(), &b.values.view().into_dyn()))
+/// The largest relative difference of the three outputs, each relative to its own magnitude;
+/// fails on a non-finite value or a shape mismatch.
+fn max_rel_diff(what: &str, a: &CameraOut, b: &CameraOut) -> f64 {
+    let pairs = [
+        (
+            "poses",
+            a.poses.view().into_dyn(),
+            b.poses.view().into_dyn(),
+        ),
+        ("keys", a.keys.view().into_dyn(), b.keys.view().into_dyn()),
+        (
+            "values",
+            a.values.view().into_dyn(),
+            b.values.view().into_dyn(),
+        ),
+    ];
+    pairs
+        .iter()
+        .map(|(name, x, y)| {
+            assert_eq!(x.shape(), y.shape(), "{what}: {name} shape");
+            common::rel_err(&format!("{what}: {name}"), x.iter(), y.iter()).1
+        })
+        .fold(0f64, f64::max)
 }
 
 #[test]
@@ -54,8 +66,11 @@ fn camera_head_reads_exactly_the_valid_slots() {
     assert_eq!(a.poses.dim(), (4, 7));
     assert_eq!(a.keys.dim(), (l, h, 4, hd));
     assert!(a.poses.iter().all(|x| x.is_finite()));
-    let diff = max_diff(&a, &b);
-    assert!(diff <= 1e-5, "capacity changed the outputs by {diff}");
+    let diff = max_rel_diff("capacity", &a, &b);
+    assert!(
+        diff <= 1e-5,
+        "capacity changed the outputs by {diff:.2e} relative"
+    );
 
     // The past is read: one changed valid slot changes the poses.
     let mut other = keys.clone();
@@ -63,7 +78,8 @@ fn camera_head_reads_exactly_the_valid_slots() {
     let mut changed = CameraCache::new(l, h, hd);
     changed.append(other.view(), values.view()).unwrap();
     let c = g.camera_head(camera.view(), &changed).expect("camera head");
-    assert!(max_diff(&a, &c) > 1e-4, "the last slot made no difference");
+    let diff = max_rel_diff("changed slot", &a, &c);
+    assert!(diff > 1e-4, "the last slot made no difference ({diff:.2e})");
 
     // No past at all: capacity 0 or padding only.
     let empty = CameraCache::new(l, h, hd);
@@ -75,8 +91,11 @@ fn camera_head_reads_exactly_the_valid_slots() {
     let e1 = g
         .camera_head(camera.view(), &reserved)
         .expect("camera head, padding only");
-    let diff = max_diff(&e0, &e1);
-    assert!(diff <= 1e-5, "padding changed the outputs by {diff}");
+    let diff = max_rel_diff("padding", &e0, &e1);
+    assert!(
+        diff <= 1e-5,
+        "padding changed the outputs by {diff:.2e} relative"
+    );
 }
 
 #[test]

@@ -3,6 +3,10 @@
 #![allow(dead_code)]
 
 pub mod cli;
+pub mod compare;
+
+#[allow(unused_imports)] // each test binary uses its own subset
+pub use compare::{assert_rel_close, rel_err};
 
 use std::path::{Path, PathBuf};
 
@@ -126,19 +130,6 @@ pub fn golden(name: &str) -> Golden {
     }
 }
 
-/// max |got - want| / max |want|, over all elements.
-pub fn rel_err<'a>(
-    got: impl IntoIterator<Item = &'a f32>,
-    want: impl IntoIterator<Item = &'a f32>,
-) -> (f64, f64) {
-    let (mut diff, mut scale) = (0f64, 0f64);
-    for (g, w) in got.into_iter().zip(want) {
-        diff = diff.max((*g as f64 - *w as f64).abs());
-        scale = scale.max((*w as f64).abs());
-    }
-    (diff, diff / scale.max(1e-30))
-}
-
 /// How strictly [`check_golden`] holds the point slots to fp32's.
 #[derive(Clone, Copy, PartialEq, Eq)]
 pub enum Slots {
@@ -207,12 +198,22 @@ pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64, slots: Slots) {
         let pose: Vec<f32> = r.pose.t.iter().chain(&r.pose.q).copied().collect();
         let errs = [
             rel_err(
+                &format!("{name} frame {i} points_local"),
                 local.iter(),
                 g.points_local.slice(ndarray::s![i, .., .., ..]).iter(),
             ),
-            rel_err(conf.iter(), g.conf.slice(ndarray::s![i, .., ..]).iter()),
-            rel_err(pose.iter(), g.poses.row(i).iter()),
             rel_err(
+                &format!("{name} frame {i} conf"),
+                conf.iter(),
+                g.conf.slice(ndarray::s![i, .., ..]).iter(),
+            ),
+            rel_err(
+                &format!("{name} frame {i} pose"),
+                pose.iter(),
+                g.poses.row(i).iter(),
+            ),
+            rel_err(
+                &format!("{name} frame {i} points_world"),
                 world.iter(),
                 g.points_world.slice(ndarray::s![i, .., .., ..]).iter(),
             ),
