@@ -50,13 +50,58 @@ pub struct Window {
     pub stride: usize,
 }
 
+/// The preprocessing the graphs were exported for. The runtime implements exactly upstream's
+/// ([`crate::preprocess`]): a manifest that declares anything else is refused at load, naming
+/// the field, rather than fed inputs it was not made for.
 #[derive(Clone, Debug, Deserialize, serde::Serialize)]
 pub struct Preprocess {
     pub long_edge: usize,
     pub patch_size: usize,
     pub mean: [f32; 3],
     pub std: [f32; 3],
+    /// Landscape targets `(W, H)` in the order they are tried.
     pub buckets: Vec<[usize; 2]>,
+    pub resample: Resample,
+}
+
+/// The resampling filters: one when the image shrinks, one when it grows.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+pub struct Resample {
+    pub shrink: String,
+    pub enlarge: String,
+}
+
+impl Preprocess {
+    /// The first field that differs from what [`crate::preprocess`] implements, as
+    /// (field, what the runtime implements, what the manifest says).
+    fn unsupported(&self) -> Option<(&'static str, String, String)> {
+        use crate::preprocess as pp;
+        let buckets: Vec<[usize; 2]> = pp::BUCKETS.iter().map(|&(w, h)| [w, h]).collect();
+        let checks: [(&'static str, String, String); 7] = [
+            ("long_edge", json(&pp::LONG_EDGE), json(&self.long_edge)),
+            ("patch_size", json(&pp::PATCH), json(&self.patch_size)),
+            ("mean", json(&pp::MEAN), json(&self.mean)),
+            ("std", json(&pp::STD), json(&self.std)),
+            ("buckets", json(&buckets), json(&self.buckets)),
+            (
+                "resample.shrink",
+                json(&"lanczos"),
+                json(&self.resample.shrink),
+            ),
+            (
+                "resample.enlarge",
+                json(&"bicubic"),
+                json(&self.resample.enlarge),
+            ),
+        ];
+        checks.into_iter().find(|(_, want, got)| want != got)
+    }
+}
+
+/// A value as JSON text: the preprocessing is compared this way, so that floats compare exactly
+/// and an error prints them as a manifest spells them.
+fn json<T: serde::Serialize + ?Sized>(v: &T) -> String {
+    serde_json::to_string(v).unwrap_or_default()
 }
 
 #[derive(Clone, Debug, Deserialize, serde::Serialize)]
@@ -424,6 +469,13 @@ impl Manifest {
                 self.preprocess.patch_size.to_string(),
             ));
         }
+        if let Some((field, want, got)) = self.preprocess.unsupported() {
+            return Err(bad(
+                format!("preprocess.{field}"),
+                format!("{want} (the only preprocessing this runtime implements: upstream's)"),
+                got,
+            ));
+        }
         Ok(())
     }
 
@@ -537,8 +589,10 @@ mod tests {
                        "state_size": 64, "cam_dim": 128, "cam_depth": 2, "cam_heads": h,
                        "cam_iters": 4},
             "window": {"size": 4, "stride": 2},
-            "preprocess": {"long_edge": 512, "patch_size": 16, "mean": [0.5, 0.5, 0.5],
-                           "std": [0.5, 0.5, 0.5], "buckets": [[512, 384]]},
+            "preprocess": {"long_edge": 512, "patch_size": 16, "mean": [0.485, 0.456, 0.406],
+                           "std": [0.229, 0.224, 0.225],
+                           "buckets": [[512, 384], [512, 336], [512, 288], [512, 256], [512, 224]],
+                           "resample": {"shrink": "lanczos", "enlarge": "bicubic"}},
             "precision": "fp32",
             "initial_state": {"file": "s.npy", "sha256": "0", "dtype": "float32",
                               "shape": [64, 64]},
@@ -604,6 +658,40 @@ mod tests {
         assert_eq!(cam.dtype("past_length"), "int64");
         assert_eq!(cam.dtype("past_keys.0"), "float32");
         assert_eq!(io[0].dtype("past_length"), "float32");
+    }
+
+    #[test]
+    fn preprocessing_other_than_upstreams_is_refused_naming_the_field() {
+        let cases: [(&str, Value); 8] = [
+            ("long_edge", json!(640)),
+            ("patch_size", json!(14)),
+            ("mean", json!([0.5, 0.5, 0.5])),
+            ("std", json!([0.229, 0.224, 0.2251])),
+            ("buckets", json!([[512, 384]])),
+            (
+                "buckets",
+                json!([[512, 336], [512, 384], [512, 288], [512, 256], [512, 224]]),
+            ),
+            ("resample.shrink", json!("bilinear")),
+            ("resample.enlarge", json!("lanczos")),
+        ];
+        for (field, value) in cases {
+            let mut m = manifest();
+            let mut at = &mut m["preprocess"];
+            for key in field.split('.') {
+                at = &mut at[key];
+            }
+            *at = value.clone();
+            if field == "patch_size" {
+                m["config"]["patch_size"] = json!(14);
+            }
+            let e = err(&m);
+            assert!(e.contains(&format!("preprocess.{field}")), "{field}: {e}");
+            assert!(e.contains("upstream"), "{field}: {e}");
+        }
+        let mut m = manifest();
+        m["preprocess"].as_object_mut().unwrap().remove("resample");
+        assert!(err(&m).contains("resample"), "{}", err(&m));
     }
 
     #[test]

@@ -69,7 +69,7 @@ pub const LONG_EDGE: usize = 512;
 pub const BUCKETS: [(usize, usize); 5] =
     [(512, 384), (512, 336), (512, 288), (512, 256), (512, 224)];
 /// Model sizes are multiples of the patch size (16 in every config).
-const PATCH: usize = 16;
+pub const PATCH: usize = 16;
 
 /// The long edge frames are resized to: upstream's 512 by default, or lower for speed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
