@@ -8,7 +8,7 @@
 //! WINT3R_BENCH_TINY=0 leaves out the tiny graphs (for a run under the OpenVINO library,
 //! `ORT_DYLIB_PATH`, with an `--openvino` export).
 //!
-//! Groups: `<model>/encoder_frame`, `decoder_window`, `point_head_window`,
+//! Groups: `<model>/encoder_frame`, `decoder_window`, `point_head_window`, `finite_check_window`,
 //! `camera_head_pool/{8,512,4096}`, `steady_state_2_frames` (one window's two new frames in a running stream),
 //! plus `orchestration_share` printed once per model (wall time outside `Session::run`).
 
@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::{Array3, Array4};
 use wint3r::camera_cache::CameraCache;
+use wint3r::finite::Site;
 use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
 use wint3r::synthetic::noise;
@@ -110,6 +111,27 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) {
     group.bench_function("point_head_window", |b| {
         b.iter(|| {
             g.point_head(dec.feat_global.view(), dec.feat_final.view())
+                .unwrap()
+        })
+    });
+    // The finite check of one window's decoder and point-head outputs (the stream runs it on
+    // every graph output), to set against the graphs' own time.
+    let pts = g
+        .point_head(dec.feat_global.view(), dec.feat_final.view())
+        .expect("point head");
+    group.bench_function("finite_check_window", |b| {
+        let site = Site {
+            graph: "bench",
+            window: 0,
+            frames: &[0, 1, 2, 3],
+        };
+        b.iter(|| {
+            site.check("state_out", dec.state.view().into_dyn(), false)
+                .and_then(|_| site.check("feat_final", dec.feat_final.view().into_dyn(), true))
+                .and_then(|_| site.check("feat_global", dec.feat_global.view().into_dyn(), true))
+                .and_then(|_| site.check("camera", dec.camera.view().into_dyn(), true))
+                .and_then(|_| site.check("points", pts.points.view().into_dyn(), true))
+                .and_then(|_| site.check("conf", pts.conf.view().into_dyn(), true))
                 .unwrap()
         })
     });

@@ -39,8 +39,29 @@ pub enum Error {
     #[error("frame {index}: {reason}")]
     Frame { index: usize, reason: String },
 
+    /// A graph returned NaN or infinite values: the model directory is broken.
+    #[error(
+        "graph `{graph}` output `{output}` in window {window} (frames {}): {count} of {total} \
+         values are NaN or infinite; the model's graphs are broken (a failed export or an \
+         over-aggressive quantisation?): check the directory with `wint3r_export.cli verify`",
+        frame_list(frames)
+    )]
+    NonFinite {
+        graph: String,
+        output: String,
+        window: usize,
+        frames: Vec<usize>,
+        count: usize,
+        total: usize,
+    },
+
     #[error("{0}")]
     Invalid(String),
+}
+
+fn frame_list(frames: &[usize]) -> String {
+    let list: Vec<String> = frames.iter().map(|f| f.to_string()).collect();
+    list.join(", ")
 }
 
 impl Error {

@@ -39,6 +39,7 @@ pub mod camera_cache;
 pub mod contract;
 pub mod error;
 pub mod filter;
+pub mod finite;
 pub mod frame;
 pub mod geometry;
 pub mod graphs;

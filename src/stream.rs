@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis};
 
 use crate::camera_cache::CameraCache;
+use crate::finite::Site;
 use crate::frame::{FrameResult, Pose};
 use crate::graphs::Graphs;
 use crate::merge::PendingFrame;
@@ -189,6 +190,12 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
                 reason: format!("{} frames in, {} out", fresh.len(), encoded.shape()[0]),
             });
         }
+        let site = Site {
+            graph: "encoder",
+            window: window.index,
+            frames: &fresh,
+        };
+        site.check("tokens", encoded.view().into_dyn(), true)?;
         for (i, f) in fresh.iter().enumerate() {
             self.tokens
                 .insert(*f, encoded.index_axis(Axis(0), i).to_owned());
@@ -213,13 +220,37 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             .collect::<Result<_>>()?;
         let tokens = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
 
+        // Each graph's outputs are checked before anything reads them, so that the error names
+        // the first graph at fault.
+        let site = |graph| Site {
+            graph,
+            window: window.index,
+            frames: &window.frames,
+        };
+        // The checks count as orchestration, not as graph time.
         let t = Instant::now();
         let dec = self.graphs.decode(tokens.view(), self.state.view())?;
+        in_graphs += t.elapsed();
+        let decoder = site("decoder_step");
+        decoder.check("state_out", dec.state.view().into_dyn(), false)?;
+        decoder.check("feat_final", dec.feat_final.view().into_dyn(), true)?;
+        decoder.check("feat_global", dec.feat_global.view().into_dyn(), true)?;
+        decoder.check("camera", dec.camera.view().into_dyn(), true)?;
+        let t = Instant::now();
         let pts = self
             .graphs
             .point_head(dec.feat_global.view(), dec.feat_final.view())?;
+        in_graphs += t.elapsed();
+        site("point_head").check("points", pts.points.view().into_dyn(), true)?;
+        site("point_head").check("conf", pts.conf.view().into_dyn(), true)?;
+        let t = Instant::now();
         let cam = self.graphs.camera_head(dec.camera.view(), &self.cache)?;
         in_graphs += t.elapsed();
+        let camera = site("camera_head");
+        camera.check("poses", cam.poses.view().into_dyn(), true)?;
+        // Keys and values are (layers, heads, window, head_dim): no per-frame leading axis.
+        camera.check("present_keys", cam.keys.view().into_dyn(), false)?;
+        camera.check("present_values", cam.values.view().into_dyn(), false)?;
 
         let (w, s) = (self.spec.window, self.spec);
         let kv = (s.cache_layers, s.cache_heads, w, s.cache_head_dim);

@@ -1030,6 +1030,41 @@ fn manifest_not_json_and_missing() {
     );
 }
 
+/// A model whose graphs return NaN (here: a NaN in the carried initial state, which the real
+/// decoder step spreads through its outputs) fails the run, exit 1, naming the graph, the
+/// output, the window and its frames; it does not exit 0 with an empty point cloud.
+#[test]
+fn graphs_returning_nan_fail_the_run_naming_the_graph() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = tiny_copy(dir.path());
+    let state = model.join("initial_state.npy");
+    let mut bytes = std::fs::read(&state).unwrap();
+    assert_eq!(&bytes[..8], b"\x93NUMPY\x01\x00", "a version-1 .npy");
+    let data = 10 + usize::from(u16::from_le_bytes([bytes[8], bytes[9]]));
+    bytes[data..data + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    std::fs::write(&state, bytes).unwrap();
+    let input = folder_with(
+        dir.path(),
+        &[
+            ("0.png", png(frame_image(0))),
+            ("1.png", png(frame_image(1))),
+        ],
+    );
+    let out = dir.path().join("out");
+    let run = reconstruct_with(&input, &model, &out, &["--skip-hash-check"]);
+    run.assert_fails(
+        1,
+        &[
+            "graph `decoder_step`",
+            "window 0 (frames 0, 1)",
+            "NaN or infinite",
+        ],
+    );
+    let report = read_json(&out.join("run.json"));
+    assert_eq!(report["complete"], false);
+    assert_eq!(report["frames"], 0);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Bad environments
 

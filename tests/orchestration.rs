@@ -426,3 +426,146 @@ fn empty_stream_finishes_with_nothing() {
     assert!(stream.finish().unwrap().is_empty());
     assert!(fake.calls.lock().unwrap().windows.is_empty());
 }
+
+/// The fake with one value of one output set to NaN on the call for window `window`.
+struct Poisoned {
+    fake: Fake,
+    graph: &'static str,
+    output: &'static str,
+    window: usize,
+    calls: Mutex<usize>,
+}
+
+impl Poisoned {
+    fn new(graph: &'static str, output: &'static str, window: usize) -> Poisoned {
+        Poisoned {
+            fake: Fake::default(),
+            graph,
+            output,
+            window,
+            calls: Mutex::new(0),
+        }
+    }
+
+    /// Whether this call of `graph` is the poisoned one (the encoder runs once per window
+    /// that has new frames, which is every window here).
+    fn hit(&self, graph: &str) -> bool {
+        if graph != self.graph {
+            return false;
+        }
+        let mut n = self.calls.lock().unwrap();
+        *n += 1;
+        *n == self.window + 1
+    }
+}
+
+impl Graphs for Poisoned {
+    fn encode(&self, images: ArrayView4<'_, f32>) -> wint3r::Result<Array4<f32>> {
+        let mut out = self.fake.encode(images)?;
+        if self.hit("encoder") {
+            let last = out.shape()[0] - 1;
+            out[[last, 0, 1, 0]] = f32::NAN;
+        }
+        Ok(out)
+    }
+
+    fn decode(
+        &self,
+        tokens: ArrayView4<'_, f32>,
+        state: ArrayView2<'_, f32>,
+    ) -> wint3r::Result<DecoderOut> {
+        let mut out = self.fake.decode(tokens, state)?;
+        if self.hit("decoder_step") {
+            match self.output {
+                "state_out" => out.state[[0, 1]] = f32::INFINITY,
+                "feat_final" => out.feat_final[[1, 0, 0, 0]] = f32::NAN,
+                "feat_global" => out.feat_global[[1, 0, 0, 0]] = f32::NAN,
+                _ => out.camera[[1, 0]] = f32::NEG_INFINITY,
+            }
+        }
+        Ok(out)
+    }
+
+    fn point_head(
+        &self,
+        fg: ArrayView4<'_, f32>,
+        ff: ArrayView4<'_, f32>,
+    ) -> wint3r::Result<PointsOut> {
+        let mut out = self.fake.point_head(fg, ff)?;
+        if self.hit("point_head") {
+            match self.output {
+                "points" => out.points[[1, 3, 4, 2]] = f32::NAN,
+                _ => out.conf[[1, 0, 0]] = f32::NAN,
+            }
+        }
+        Ok(out)
+    }
+
+    fn camera_head(
+        &self,
+        camera: ArrayView2<'_, f32>,
+        cache: &CameraCache,
+    ) -> wint3r::Result<CameraOut> {
+        let mut out = self.fake.camera_head(camera, cache)?;
+        if self.hit("camera_head") {
+            match self.output {
+                "poses" => out.poses[[1, 6]] = f32::NAN,
+                "present_keys" => out.keys[[0, 0, 1, 0]] = f32::NAN,
+                _ => out.values[[0, 0, 1, 0]] = f32::NAN,
+            }
+        }
+        Ok(out)
+    }
+}
+
+#[test]
+fn a_non_finite_graph_output_fails_naming_graph_output_window_and_frames() {
+    // Window 1 holds frames 2..=5; the poisoned value is in the second slot (frame 3), except
+    // for the encoder (its batch is the new frames 4, 5: the last one) and outputs without a
+    // per-frame axis (state, keys, values: the window's frames).
+    let cases = [
+        ("encoder", "tokens", "frames 5)"),
+        ("decoder_step", "state_out", "frames 2, 3, 4, 5)"),
+        ("decoder_step", "feat_final", "frames 3)"),
+        ("decoder_step", "feat_global", "frames 3)"),
+        ("decoder_step", "camera", "frames 3)"),
+        ("point_head", "points", "frames 3)"),
+        ("point_head", "conf", "frames 3)"),
+        ("camera_head", "poses", "frames 3)"),
+        ("camera_head", "present_keys", "frames 2, 3, 4, 5)"),
+        ("camera_head", "present_values", "frames 2, 3, 4, 5)"),
+    ];
+    for (graph, output, frames) in cases {
+        let graphs = Poisoned::new(graph, output, 1);
+        let spec = spec();
+        let mut stream = Stream::new(&graphs, &spec).unwrap();
+        let mut done = Vec::new();
+        let mut failure = None;
+        for i in 0..8 {
+            match stream.push(frame(i).view()) {
+                Ok(r) => done.extend(r.into_iter().map(|r| r.index)),
+                Err(e) => {
+                    failure = Some((i, e));
+                    break;
+                }
+            }
+        }
+        let (at, e) = failure.unwrap_or_else(|| panic!("{graph} {output}: no error"));
+        assert_eq!(
+            at, 5,
+            "{graph} {output}: window 1 runs when frame 5 arrives"
+        );
+        assert_eq!(
+            done,
+            [0, 1],
+            "{graph} {output}: frames finished before it stay out"
+        );
+        assert!(
+            matches!(&e, wint3r::Error::NonFinite { graph: g, output: o, window: 1, count: 1, .. }
+                if g == graph && o == output),
+            "{e}"
+        );
+        let msg = e.to_string();
+        assert!(msg.contains(frames), "{graph} {output}: {msg}");
+    }
+}
