@@ -100,6 +100,14 @@ pub struct OrtGraphs {
     times: Mutex<RunTimes>,
 }
 
+fn ort_err(graph: &str, what: impl Into<String>) -> impl FnOnce(ort::Error) -> Error {
+    move |source| Error::Ort {
+        graph: graph.into(),
+        what: what.into(),
+        source,
+    }
+}
+
 fn graph_err(graph: &str, reason: impl std::fmt::Display) -> Error {
     Error::Graph {
         graph: graph.into(),
@@ -186,9 +194,7 @@ impl OrtGraphs {
             .lock()
             .map_err(|_| graph_err(name, "a previous call panicked"))?;
         let start = Instant::now();
-        let mut out = session
-            .run(inputs)
-            .map_err(|e| graph_err(name, format!("run failed: {e}")))?;
+        let mut out = session.run(inputs).map_err(ort_err(name, "run failed"))?;
         let elapsed = start.elapsed();
         let mut arrays = Vec::with_capacity(outputs.len());
         for o in outputs {
@@ -197,7 +203,7 @@ impl OrtGraphs {
                 .ok_or_else(|| graph_err(name, format!("output `{o}` missing")))?;
             let view = value
                 .try_extract_array::<f32>()
-                .map_err(|e| graph_err(name, format!("output `{o}`: {e}")))?;
+                .map_err(ort_err(name, format!("output `{o}`")))?;
             arrays.push(view.to_owned());
         }
         drop(out);
@@ -223,8 +229,8 @@ where
     T: PrimitiveTensorElementType + std::fmt::Debug + Clone + 'static,
     D: Dimension + 'static,
 {
-    let tensor = TensorRef::from_array_view(a)
-        .map_err(|e| graph_err(graph, format!("input `{name}`: {e}")))?;
+    let tensor =
+        TensorRef::from_array_view(a).map_err(ort_err(graph, format!("input `{name}`")))?;
     Ok((Cow::Borrowed(name), tensor.into()))
 }
 

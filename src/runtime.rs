@@ -169,9 +169,11 @@ pub fn open_session(
     opts: &SessionOptions,
     provider: Provider,
 ) -> Result<Session> {
-    let err = |e: &dyn std::fmt::Display| Error::Graph {
+    // The builder's errors carry the builder back; the message is what is kept.
+    let err = |e: &dyn std::fmt::Display| Error::Ort {
         graph: file.display().to_string(),
-        reason: format!("ONNX Runtime refused it: {e}"),
+        what: "ONNX Runtime refused it".into(),
+        source: ort::Error::new(e.to_string()),
     };
     let level = match opts.optimization {
         Optimization::Disable => GraphOptimizationLevel::Disable,

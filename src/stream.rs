@@ -180,7 +180,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
                     .ok_or_else(|| missing(*f, "image"))
             })
             .collect::<Result<_>>()?;
-        let batch = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
+        let batch = ndarray::stack(Axis(0), &views).map_err(|e| Error::Internal(e.to_string()))?;
         let t = Instant::now();
         let encoded = self.graphs.encode(batch.view())?;
         let elapsed = t.elapsed();
@@ -218,7 +218,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
                     .ok_or_else(|| missing(*f, "tokens"))
             })
             .collect::<Result<_>>()?;
-        let tokens = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
+        let tokens = ndarray::stack(Axis(0), &views).map_err(|e| Error::Internal(e.to_string()))?;
 
         // Each graph's outputs are checked before anything reads them, so that the error names
         // the first graph at fault.
@@ -318,10 +318,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
 }
 
 fn missing(frame: usize, what: &str) -> Error {
-    Error::Frame {
-        index: frame,
-        reason: format!("internal: {what} missing"),
-    }
+    Error::Internal(format!("frame {frame}: {what} missing"))
 }
 
 /// A view of the carried state (for tests and diagnostics).

@@ -154,10 +154,10 @@ fn size_arg(s: &str) -> Result<Size, String> {
     Size::new(px).map_err(|e| e.to_string())
 }
 
+/// 2 for bad input or arguments; 1 for the rest: the model, the runtime, I/O, internal bugs.
 fn exit_code(e: &Error) -> u8 {
     match e {
         Error::Invalid(_) | Error::Image { .. } => 2,
-        Error::Io { .. } => 1,
         _ => 1,
     }
 }
@@ -359,7 +359,7 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            eprintln!("error: {e}");
+            eprintln!("error: {}", e.chain());
             ExitCode::from(exit_code(&e))
         }
     }
