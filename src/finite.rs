@@ -23,10 +23,10 @@ impl Site<'_> {
     /// indexes `frames` and the error names the frames with bad values; otherwise (the carried
     /// state) it names the window's frames.
     pub fn check(&self, output: &str, values: ArrayViewD<'_, f32>, per_frame: bool) -> Result<()> {
-        let count = values.iter().filter(|v| !v.is_finite()).count();
-        if count == 0 {
+        if all_finite(&values) {
             return Ok(());
         }
+        let count = values.iter().filter(|v| !v.is_finite()).count();
         let mut frames: Vec<usize> = if per_frame && values.ndim() > 0 {
             values
                 .axis_iter(Axis(0))
@@ -49,10 +49,47 @@ impl Site<'_> {
     }
 }
 
+/// A float is NaN or infinite exactly when its exponent bits are all ones, i.e. when its bits
+/// without the sign are at least those of infinity; the largest of them is an integer max,
+/// which the compiler vectorises (a float fold it may not reorder).
+fn all_finite(values: &ArrayViewD<'_, f32>) -> bool {
+    let magnitude = |v: &f32| v.to_bits() & 0x7fff_ffff;
+    let largest = match values.as_slice_memory_order() {
+        Some(s) => s.iter().map(magnitude).fold(0, u32::max),
+        None => values.iter().map(magnitude).fold(0, u32::max),
+    };
+    largest < f32::INFINITY.to_bits()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use ndarray::Array3;
+
+    #[test]
+    fn the_bit_test_agrees_with_is_finite() {
+        let specials = [
+            0.0,
+            -0.0,
+            f32::MIN_POSITIVE,
+            f32::MAX,
+            f32::MIN,
+            1e-45,
+            f32::INFINITY,
+            f32::NEG_INFINITY,
+            f32::NAN,
+            -f32::NAN,
+        ];
+        for v in specials {
+            let a = ndarray::arr1(&[1.0, v, 2.0]).into_dyn();
+            assert_eq!(all_finite(&a.view()), v.is_finite(), "{v}");
+            // Not in memory order: the strided path.
+            let t =
+                ndarray::Array2::from_shape_vec((3, 2), vec![1.0, 2.0, v, 3.0, 4.0, 5.0]).unwrap();
+            let col = t.slice(ndarray::s![.., 0]).into_dyn();
+            assert_eq!(all_finite(&col), v.is_finite(), "{v} strided");
+        }
+    }
 
     #[test]
     fn finite_outputs_pass() {

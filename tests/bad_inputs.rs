@@ -876,6 +876,18 @@ fn bad_arguments_exit_2() {
     reconstruct(&input, &out, &["--outputs", "ply,nope"]).assert_fails(2, &["nope", "--outputs"]);
     reconstruct(&input, &out, &["--threads", "many"]).assert_fails(2, &["many", "--threads"]);
     reconstruct(&input, &out, &["--on-bad-frame", "ignore"]).assert_fails(2, &["ignore"]);
+    for (flag, value) in [
+        ("--conf-threshold", "nan"),
+        ("--conf-threshold", "-1"),
+        ("--conf-threshold", "inf"),
+        ("--max-depth", "NaN"),
+        ("--max-depth", "-5"),
+    ] {
+        let needle = format!("{value} must be a finite number >= 0");
+        let arg = format!("{flag}={value}"); // `-1` alone would read as a flag
+        reconstruct(&input, &out, &[&arg]).assert_fails(2, &[flag, &needle]);
+    }
+    reconstruct(&input, &out, &["--conf-threshold", "high"]).assert_fails(2, &["not a number"]);
     let run = wint3r([OsString::from("reconstruct"), input.clone().into()]);
     run.assert_fails(2, &["--models"]);
     assert!(!out.exists(), "nothing written for bad arguments");

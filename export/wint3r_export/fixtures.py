@@ -149,12 +149,21 @@ def check(root: Path, room_dir: Path, log=print) -> list[str]:
                         problems.append(f"{p}: differs")
                 elif p.suffix == ".npy" and "golden" in p.parts:
                     x, y = np.load(a), np.load(b)
-                    if x.shape != y.shape or np.abs(x - y).max() > 1e-6 * max(np.abs(y).max(), 1e-30):
-                        problems.append(f"{p}: differs beyond 1e-6 relative")
+                    # Written as "not <=" so that a NaN on either side counts as a difference.
+                    if x.shape != y.shape or not (
+                        np.isfinite(x).all()
+                        and np.isfinite(y).all()
+                        and np.abs(x - y).max(initial=0) <= 1e-6 * max(np.abs(y).max(initial=0), 1e-30)
+                    ):
+                        problems.append(f"{p}: differs beyond 1e-6 relative (or is not finite)")
                 elif p.name == "meta.json" and "golden" in p.parts:
                     x, y = json.loads(a.read_text()), json.loads(b.read_text())
                     xs, ys = x.pop("conf_sum"), y.pop("conf_sum")
-                    if x != y or not np.allclose(xs, ys, rtol=1e-6, atol=0):
+                    if (
+                        x != y
+                        or len(xs) != len(ys)
+                        or not np.allclose(xs, ys, rtol=1e-6, atol=0, equal_nan=False)
+                    ):
                         problems.append(f"{p}: differs")
                 elif not filecmp.cmp(a, b, shallow=False):
                     problems.append(f"{p}: differs")

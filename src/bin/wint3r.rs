@@ -69,13 +69,13 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// Keep only pixels with confidence at least this (upstream keeps all)
-        #[arg(long)]
+        #[arg(long, value_parser = non_negative)]
         conf_threshold: Option<f32>,
         /// Keep pixels on depth edges (upstream drops them: 3x3 depth range / depth > 0.05)
         #[arg(long)]
         no_edge_filter: bool,
         /// Drop points at depth >= this (upstream: 500); 0 disables the filter
-        #[arg(long, default_value_t = 500.0)]
+        #[arg(long, default_value_t = 500.0, value_parser = non_negative)]
         max_depth: f32,
         /// Take every N-th image of the input
         #[arg(long, default_value_t = 1)]
@@ -144,6 +144,17 @@ impl Progress for Bar {
         if self.enabled {
             eprintln!();
         }
+    }
+}
+
+/// A finite number >= 0: NaN would make every comparison of a filter false and keep or drop
+/// everything without a word.
+fn non_negative(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{s} must be a finite number >= 0"))
     }
 }
 
