@@ -1146,19 +1146,32 @@ mod tests {
         assert!(err.to_string().contains("must be even"), "{err}");
     }
 
+    /// Hand values of `(v / 255 - mean) / std` (exact decimal arithmetic) and the channel-first
+    /// layout; the float32 bits are pinned to the Python reference by the preprocessing
+    /// fixtures (`normalise_f32_bits`, tests/preprocess_parity.rs).
     #[test]
-    fn normalise_matches_the_formula() {
-        let rgb = Array3::from_shape_fn((2, 3, 3), |(y, x, c)| (y * 100 + x * 30 + c * 7) as u8);
+    fn normalise_against_hand_values() {
+        let mut rgb = Array3::<u8>::zeros((2, 3, 3));
+        rgb[[0, 0, 0]] = 0;
+        rgb[[1, 2, 0]] = 255;
+        rgb[[0, 1, 1]] = 128;
+        rgb[[1, 0, 2]] = 51;
         let t = normalise(rgb.view());
         assert_eq!(t.dim(), (3, 2, 3));
-        for ((c, y, x), &v) in t.indexed_iter() {
-            let want = (f32::from(rgb[[y, x, c]]) / 255.0 - MEAN[c]) / STD[c];
-            assert_eq!(v.to_bits(), want.to_bits());
+        let hand = [
+            ((0, 0, 0), -2.117_903_930_131_004_3),
+            ((0, 1, 2), 2.248_908_296_943_231_5),
+            ((1, 0, 1), 0.205_182_072_829_131_65),
+            ((2, 1, 0), -0.915_555_555_555_555_6),
+            ((2, 0, 0), -1.804_444_444_444_444_4),
+        ];
+        for ((c, y, x), want) in hand {
+            let got = f64::from(t[[c, y, x]]);
+            assert!(
+                (got - want).abs() <= 8.0 * f64::from(f32::EPSILON) * 2.64,
+                "{c} {y} {x}: {got}"
+            );
         }
-        assert_eq!(
-            normalise(Array3::<u8>::zeros((1, 1, 3)).view())[[0, 0, 0]],
-            -0.485 / 0.229
-        );
     }
 
     #[test]

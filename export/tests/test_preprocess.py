@@ -10,6 +10,7 @@ import numpy as np
 import pytest
 import torch
 from PIL import Image
+from tolerance import EPS32, assert_close
 
 from wint3r_export import preprocess as pp
 
@@ -146,18 +147,31 @@ def test_alpha_is_dropped_not_composited():
     assert (rgb == (10, 200, 30)).all()
 
 
-def test_normalisation_constants_and_torch_parity():
-    assert pp.MEAN == (0.485, 0.456, 0.406)
-    assert pp.STD == (0.229, 0.224, 0.225)
+# (channel, u8 value) -> (v / 255 - mean) / std, worked out by hand from the ImageNet statistics
+# (mean 0.485/0.456/0.406, std 0.229/0.224/0.225) in exact decimal arithmetic.
+_NORMALISED = {
+    (0, 0): -2.1179039301310043,
+    (0, 255): 2.2489082969432315,
+    (1, 128): 0.20518207282913165,
+    (2, 51): -0.9155555555555556,
+    (2, 255): 2.64,
+}
+
+
+def test_normalisation_against_hand_values_and_torch():
+    """The formula against hand values (within float32 rounding of the largest), and the float32
+    bits against upstream's order of torch operations."""
     rgb = np.arange(256, dtype=np.uint8)[None, :, None].repeat(3, -1)
     ours = pp.normalise(rgb)
     assert ours.shape == (3, 1, 256) and ours.dtype == np.float32
+    got = [ours[c, 0, v] for c, v in _NORMALISED]
+    assert_close(got, list(_NORMALISED.values()), 8 * EPS32, "hand values")
+    # The rounding order: upstream's ToTensor divides by 255 in float32, then torchvision's
+    # Normalize subtracts and divides in place, each op rounded to float32.
     x = torch.from_numpy(rgb).permute(2, 0, 1).to(torch.float32).div(255)
-    mean = torch.as_tensor(pp.MEAN, dtype=torch.float32)[:, None, None]
-    std = torch.as_tensor(pp.STD, dtype=torch.float32)[:, None, None]
-    ref = x.sub(mean).div(std).numpy()
-    assert np.array_equal(ours.view(np.uint32), ref.view(np.uint32))
-    assert ours[0, 0, 0] == np.float32((np.float32(0) - np.float32(0.485)) / np.float32(0.229))
+    mean = torch.tensor([0.485, 0.456, 0.406])[:, None, None]
+    ref = x.sub_(mean).div_(torch.tensor([0.229, 0.224, 0.225])[:, None, None]).numpy()
+    assert np.array_equal(ours.view(np.uint32), ref.view(np.uint32)), "float32 bits of upstream's ops"
 
 
 def test_sequence_uses_the_first_frames_target(tmp_path):
