@@ -18,6 +18,7 @@ use std::time::{Duration, Instant};
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::{Array3, Array4};
 use wint3r::camera_cache::CameraCache;
+use wint3r::contract::GraphKind;
 use wint3r::finite::Site;
 use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
@@ -121,7 +122,7 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) {
         .expect("point head");
     group.bench_function("finite_check_window", |b| {
         let site = Site {
-            graph: "bench",
+            graph: GraphKind::DecoderStep,
             window: 0,
             frames: &[0, 1, 2, 3],
         };

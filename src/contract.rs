@@ -155,8 +155,52 @@ pub struct TensorEntry {
     pub shape: Vec<serde_json::Value>,
 }
 
-/// The four graphs, in the order the runtime holds their sessions.
-pub const GRAPH_NAMES: [&str; 4] = ["encoder", "decoder_step", "point_head", "camera_head"];
+/// The four graphs of a model, in the order the runtime holds their sessions.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum GraphKind {
+    Encoder,
+    DecoderStep,
+    PointHead,
+    CameraHead,
+}
+
+impl GraphKind {
+    pub const ALL: [GraphKind; 4] = [
+        GraphKind::Encoder,
+        GraphKind::DecoderStep,
+        GraphKind::PointHead,
+        GraphKind::CameraHead,
+    ];
+
+    /// The graph's name in the manifest, the file names and errors.
+    pub const fn name(self) -> &'static str {
+        match self {
+            GraphKind::Encoder => "encoder",
+            GraphKind::DecoderStep => "decoder_step",
+            GraphKind::PointHead => "point_head",
+            GraphKind::CameraHead => "camera_head",
+        }
+    }
+
+    /// Its place in [`GraphKind::ALL`] (and in the runtime's session array).
+    pub const fn index(self) -> usize {
+        self as usize
+    }
+}
+
+impl std::fmt::Display for GraphKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+/// The four graphs' names, in [`GraphKind::ALL`] order.
+pub const GRAPH_NAMES: [&str; 4] = [
+    GraphKind::Encoder.name(),
+    GraphKind::DecoderStep.name(),
+    GraphKind::PointHead.name(),
+    GraphKind::CameraHead.name(),
+];
 
 /// Most camera-head layers (iterations × blocks) a manifest may declare (two inputs each).
 pub const MAX_CAMERA_LAYERS: usize = 1024;
@@ -164,13 +208,13 @@ pub const MAX_CAMERA_LAYERS: usize = 1024;
 /// One graph's tensor names as this runtime binds them, in the manifest's order.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct GraphIo {
-    pub graph: &'static str,
+    pub graph: GraphKind,
     pub inputs: Vec<String>,
     pub outputs: Vec<String>,
 }
 
 impl GraphIo {
-    fn new(graph: &'static str, inputs: &[&str], outputs: &[&str]) -> GraphIo {
+    fn new(graph: GraphKind, inputs: &[&str], outputs: &[&str]) -> GraphIo {
         let owned = |v: &[&str]| v.iter().map(|s| s.to_string()).collect();
         GraphIo {
             graph,
@@ -182,7 +226,7 @@ impl GraphIo {
     /// The dtype the contract gives this graph's tensor `tensor`: `int64` for the camera
     /// head's `past_length`, else `float32`.
     pub fn dtype(&self, tensor: &str) -> &'static str {
-        if self.graph == "camera_head" && tensor == "past_length" {
+        if self.graph == GraphKind::CameraHead && tensor == "past_length" {
             "int64"
         } else {
             "float32"
@@ -199,19 +243,19 @@ pub fn graph_io(camera_layers: usize) -> [GraphIo; 4] {
         camera.extend((0..camera_layers).map(|l| format!("{kind}.{l}")));
     }
     [
-        GraphIo::new("encoder", &["images"], &["tokens"]),
+        GraphIo::new(GraphKind::Encoder, &["images"], &["tokens"]),
         GraphIo::new(
-            "decoder_step",
+            GraphKind::DecoderStep,
             &["tokens", "state"],
             &["state_out", "feat_final", "feat_global", "camera"],
         ),
         GraphIo::new(
-            "point_head",
+            GraphKind::PointHead,
             &["feat_global", "feat_final"],
             &["points", "conf"],
         ),
         GraphIo {
-            graph: "camera_head",
+            graph: GraphKind::CameraHead,
             inputs: camera,
             outputs: ["poses", "present_keys", "present_values"]
                 .map(String::from)
@@ -321,7 +365,7 @@ impl Manifest {
             ));
         }
         for io in graph_io(layers) {
-            let name = io.graph;
+            let name = io.graph.name();
             let g = self
                 .graphs
                 .get(name)
@@ -641,7 +685,14 @@ mod tests {
     #[test]
     fn camera_head_names_follow_the_layer_count() {
         let io = graph_io(2);
-        assert_eq!(io.each_ref().map(|g| g.graph), GRAPH_NAMES);
+        assert_eq!(io.each_ref().map(|g| g.graph), GraphKind::ALL);
+        assert_eq!(GraphKind::ALL.map(GraphKind::name), GRAPH_NAMES);
+        assert!(
+            GraphKind::ALL
+                .iter()
+                .enumerate()
+                .all(|(i, k)| k.index() == i)
+        );
         let cam = &io[3];
         assert_eq!(
             cam.inputs,

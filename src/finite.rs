@@ -7,13 +7,14 @@
 
 use ndarray::{ArrayViewD, Axis};
 
+use crate::contract::GraphKind;
 use crate::{Error, Result};
 
 /// Where a graph output comes from: the graph, the window it ran for and the frames of its
 /// leading axis (padded copies of the last frame repeat it).
 #[derive(Clone, Copy, Debug)]
 pub struct Site<'a> {
-    pub graph: &'static str,
+    pub graph: GraphKind,
     pub window: usize,
     pub frames: &'a [usize],
 }
@@ -39,7 +40,7 @@ impl Site<'_> {
         };
         frames.dedup();
         Err(Error::NonFinite {
-            graph: self.graph.into(),
+            graph: self.graph.name().into(),
             output: output.into(),
             window: self.window,
             frames,
@@ -94,7 +95,7 @@ mod tests {
     #[test]
     fn finite_outputs_pass() {
         let site = Site {
-            graph: "point_head",
+            graph: GraphKind::PointHead,
             window: 0,
             frames: &[0, 1],
         };
@@ -106,7 +107,7 @@ mod tests {
     fn each_kind_of_bad_value_names_graph_output_window_frames_and_count() {
         for bad in [f32::NAN, f32::INFINITY, f32::NEG_INFINITY] {
             let site = Site {
-                graph: "decoder_step",
+                graph: GraphKind::DecoderStep,
                 window: 3,
                 frames: &[6, 7, 8, 8],
             };
@@ -146,7 +147,7 @@ mod tests {
     #[test]
     fn a_whole_window_output_names_the_windows_frames() {
         let site = Site {
-            graph: "decoder_step",
+            graph: GraphKind::DecoderStep,
             window: 1,
             frames: &[2, 3, 4, 5],
         };

@@ -14,7 +14,7 @@ use ort::session::{Session, SessionInputValue};
 use ort::value::{PrimitiveTensorElementType, TensorElementType, TensorRef};
 
 use crate::camera_cache::CameraCache;
-use crate::contract::{GraphIo, Manifest};
+use crate::contract::{GraphIo, GraphKind, Manifest};
 use crate::runtime::{self, SessionOptions};
 use crate::{Error, Result};
 
@@ -77,6 +77,21 @@ pub struct RunTimes {
 }
 
 impl RunTimes {
+    /// The time of one graph.
+    pub fn of(&self, kind: GraphKind) -> Duration {
+        let mut t = *self;
+        *t.of_mut(kind)
+    }
+
+    fn of_mut(&mut self, kind: GraphKind) -> &mut Duration {
+        match kind {
+            GraphKind::Encoder => &mut self.encoder,
+            GraphKind::DecoderStep => &mut self.decoder_step,
+            GraphKind::PointHead => &mut self.point_head,
+            GraphKind::CameraHead => &mut self.camera_head,
+        }
+    }
+
     pub fn total(&self) -> Duration {
         self.encoder + self.decoder_step + self.point_head + self.camera_head
     }
@@ -126,7 +141,7 @@ impl OrtGraphs {
         let mut sessions = Vec::with_capacity(4);
         let io = manifest.graph_io();
         for g in &io {
-            let (name, inputs, outputs) = (g.graph, &g.inputs, &g.outputs);
+            let (name, inputs, outputs) = (g.graph.name(), &g.inputs, &g.outputs);
             let entry = &manifest.graphs[name];
             let file = manifest.file(dir, &entry.file);
             if !file.is_file() {
@@ -186,11 +201,11 @@ impl OrtGraphs {
 
     fn run(
         &self,
-        index: usize,
+        kind: GraphKind,
         inputs: Vec<(Cow<'_, str>, SessionInputValue<'_>)>,
     ) -> Result<Vec<ArrayD<f32>>> {
-        let (name, outputs) = (self.io[index].graph, &self.io[index].outputs);
-        let mut session = self.sessions[index]
+        let (name, outputs) = (kind.name(), &self.io[kind.index()].outputs);
+        let mut session = self.sessions[kind.index()]
             .lock()
             .map_err(|_| graph_err(name, "a previous call panicked"))?;
         let start = Instant::now();
@@ -208,12 +223,7 @@ impl OrtGraphs {
         }
         drop(out);
         if let Ok(mut t) = self.times.lock() {
-            match index {
-                0 => t.encoder += elapsed,
-                1 => t.decoder_step += elapsed,
-                2 => t.point_head += elapsed,
-                _ => t.camera_head += elapsed,
-            }
+            *t.of_mut(kind) += elapsed;
         }
         Ok(arrays)
     }
@@ -221,7 +231,7 @@ impl OrtGraphs {
 
 /// A named input bound to `a`'s memory (no copy; `a` must be in standard layout).
 fn view<'a, T, D>(
-    graph: &str,
+    graph: GraphKind,
     name: &'a str,
     a: ndarray::ArrayView<'a, T, D>,
 ) -> Result<(Cow<'a, str>, SessionInputValue<'a>)>
@@ -230,21 +240,26 @@ where
     D: Dimension + 'static,
 {
     let tensor =
-        TensorRef::from_array_view(a).map_err(ort_err(graph, format!("input `{name}`")))?;
+        TensorRef::from_array_view(a).map_err(ort_err(graph.name(), format!("input `{name}`")))?;
     Ok((Cow::Borrowed(name), tensor.into()))
 }
 
-fn dim<D: Dimension>(graph: &str, name: &str, a: ArrayD<f32>) -> Result<ndarray::Array<f32, D>> {
+fn dim<D: Dimension>(
+    graph: GraphKind,
+    name: &str,
+    a: ArrayD<f32>,
+) -> Result<ndarray::Array<f32, D>> {
     let shape = a.shape().to_vec();
     a.into_dimensionality::<D>()
-        .map_err(|_| graph_err(graph, format!("output `{name}` has shape {shape:?}")))
+        .map_err(|_| graph_err(graph.name(), format!("output `{name}` has shape {shape:?}")))
 }
 
 impl Graphs for OrtGraphs {
     fn encode(&self, images: ArrayView4<'_, f32>) -> Result<Array4<f32>> {
         let images = images.as_standard_layout();
-        let mut out = self.run(0, vec![view("encoder", "images", images.view())?])?;
-        dim::<Ix4>("encoder", "tokens", out.remove(0))
+        const G: GraphKind = GraphKind::Encoder;
+        let mut out = self.run(G, vec![view(G, "images", images.view())?])?;
+        dim::<Ix4>(G, "tokens", out.remove(0))
     }
 
     fn decode(
@@ -252,22 +267,23 @@ impl Graphs for OrtGraphs {
         tokens: ArrayView4<'_, f32>,
         state: ArrayView2<'_, f32>,
     ) -> Result<DecoderOut> {
+        const G: GraphKind = GraphKind::DecoderStep;
         let (tokens, state) = (tokens.as_standard_layout(), state.as_standard_layout());
         let out = self.run(
-            1,
+            G,
             vec![
-                view("decoder_step", "tokens", tokens.view())?,
-                view("decoder_step", "state", state.view())?,
+                view(G, "tokens", tokens.view())?,
+                view(G, "state", state.view())?,
             ],
         )?;
         let [s, ff, fg, c]: [ArrayD<f32>; 4] = out
             .try_into()
-            .map_err(|_| graph_err("decoder_step", "four outputs expected"))?;
+            .map_err(|_| graph_err(G.name(), "four outputs expected"))?;
         Ok(DecoderOut {
-            state: dim::<Ix2>("decoder_step", "state_out", s)?,
-            feat_final: dim::<Ix4>("decoder_step", "feat_final", ff)?,
-            feat_global: dim::<Ix4>("decoder_step", "feat_global", fg)?,
-            camera: dim::<Ix2>("decoder_step", "camera", c)?,
+            state: dim::<Ix2>(G, "state_out", s)?,
+            feat_final: dim::<Ix4>(G, "feat_final", ff)?,
+            feat_global: dim::<Ix4>(G, "feat_global", fg)?,
+            camera: dim::<Ix2>(G, "camera", c)?,
         })
     }
 
@@ -276,34 +292,35 @@ impl Graphs for OrtGraphs {
         feat_global: ArrayView4<'_, f32>,
         feat_final: ArrayView4<'_, f32>,
     ) -> Result<PointsOut> {
+        const G: GraphKind = GraphKind::PointHead;
         let (fg, ff) = (
             feat_global.as_standard_layout(),
             feat_final.as_standard_layout(),
         );
         let out = self.run(
-            2,
+            G,
             vec![
-                view("point_head", "feat_global", fg.view())?,
-                view("point_head", "feat_final", ff.view())?,
+                view(G, "feat_global", fg.view())?,
+                view(G, "feat_final", ff.view())?,
             ],
         )?;
         let [p, c]: [ArrayD<f32>; 2] = out
             .try_into()
-            .map_err(|_| graph_err("point_head", "two outputs expected"))?;
+            .map_err(|_| graph_err(G.name(), "two outputs expected"))?;
         Ok(PointsOut {
-            points: dim::<Ix4>("point_head", "points", p)?,
-            conf: dim::<Ix3>("point_head", "conf", c)?,
+            points: dim::<Ix4>(G, "points", p)?,
+            conf: dim::<Ix3>(G, "conf", c)?,
         })
     }
 
     fn camera_head(&self, camera: ArrayView2<'_, f32>, cache: &CameraCache) -> Result<CameraOut> {
-        const G: &str = "camera_head";
+        const G: GraphKind = GraphKind::CameraHead;
         let camera = camera.as_standard_layout();
-        let names = &self.io[3].inputs;
+        let names = &self.io[G.index()].inputs;
         let layers = cache.layers();
         if names.len() != 2 + 2 * layers {
             return Err(graph_err(
-                G,
+                G.name(),
                 format!(
                     "the cache has {layers} layers; the graph takes {}",
                     names.len().saturating_sub(2) / 2
@@ -311,7 +328,7 @@ impl Graphs for OrtGraphs {
             ));
         }
         let past_length = [i64::try_from(cache.len())
-            .map_err(|_| graph_err(G, "the cache has more slots than int64 holds"))?];
+            .map_err(|_| graph_err(G.name(), "the cache has more slots than int64 holds"))?];
         let mut inputs = Vec::with_capacity(names.len());
         inputs.push(view(G, &names[0], camera.view())?);
         inputs.push(view(
@@ -326,14 +343,14 @@ impl Graphs for OrtGraphs {
         for l in 0..layers {
             inputs.push(view(G, &names[2 + layers + l], cache.values(l))?);
         }
-        let out = self.run(3, inputs)?;
+        let out = self.run(G, inputs)?;
         let [p, k, v]: [ArrayD<f32>; 3] = out
             .try_into()
-            .map_err(|_| graph_err("camera_head", "three outputs expected"))?;
+            .map_err(|_| graph_err(G.name(), "three outputs expected"))?;
         Ok(CameraOut {
-            poses: dim::<Ix2>("camera_head", "poses", p)?,
-            keys: dim::<Ix4>("camera_head", "present_keys", k)?,
-            values: dim::<Ix4>("camera_head", "present_values", v)?,
+            poses: dim::<Ix2>(G, "poses", p)?,
+            keys: dim::<Ix4>(G, "present_keys", k)?,
+            values: dim::<Ix4>(G, "present_values", v)?,
         })
     }
 }

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis};
 
 use crate::camera_cache::CameraCache;
+use crate::contract::GraphKind;
 use crate::finite::Site;
 use crate::frame::{FrameResult, Pose};
 use crate::graphs::Graphs;
@@ -191,7 +192,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             });
         }
         let site = Site {
-            graph: "encoder",
+            graph: GraphKind::Encoder,
             window: window.index,
             frames: &fresh,
         };
@@ -231,7 +232,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         let t = Instant::now();
         let dec = self.graphs.decode(tokens.view(), self.state.view())?;
         in_graphs += t.elapsed();
-        let decoder = site("decoder_step");
+        let decoder = site(GraphKind::DecoderStep);
         decoder.check("state_out", dec.state.view().into_dyn(), false)?;
         decoder.check("feat_final", dec.feat_final.view().into_dyn(), true)?;
         decoder.check("feat_global", dec.feat_global.view().into_dyn(), true)?;
@@ -241,12 +242,12 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             .graphs
             .point_head(dec.feat_global.view(), dec.feat_final.view())?;
         in_graphs += t.elapsed();
-        site("point_head").check("points", pts.points.view().into_dyn(), true)?;
-        site("point_head").check("conf", pts.conf.view().into_dyn(), true)?;
+        site(GraphKind::PointHead).check("points", pts.points.view().into_dyn(), true)?;
+        site(GraphKind::PointHead).check("conf", pts.conf.view().into_dyn(), true)?;
         let t = Instant::now();
         let cam = self.graphs.camera_head(dec.camera.view(), &self.cache)?;
         in_graphs += t.elapsed();
-        let camera = site("camera_head");
+        let camera = site(GraphKind::CameraHead);
         camera.check("poses", cam.poses.view().into_dyn(), true)?;
         // Keys and values are (layers, heads, window, head_dim): no per-frame leading axis.
         camera.check("present_keys", cam.keys.view().into_dyn(), false)?;
