@@ -5,7 +5,7 @@
 //! never fuses or reorders float arithmetic), so that they round as the CPU reference does.
 //! Where PyTorch sums through a matrix kernel (`einsum`), we add the terms left to right;
 //! that kernel's order is not specified, so those results agree to rounding only.
-//! The f64 functions are for writers, which want clean unit rotations.
+//! The writers' clean unit rotations (f64, nalgebra) live in `writers::pose`.
 
 use ndarray::{Array3, ArrayView2, ArrayView3, Axis, Zip};
 
@@ -96,65 +96,6 @@ pub fn transform_points(pose: &Pose, local: ArrayView3<f32>) -> Result<Array3<f3
             }
         });
     Ok(world)
-}
-
-/// The unit quaternion of `q` in f64, with `w >= 0` (both signs are the same rotation).
-/// A zero quaternion gives NaN.
-pub fn unit_quat(q: [f32; 4]) -> [f64; 4] {
-    let q = q.map(f64::from);
-    let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
-    let sign = if q[3] < 0.0 { -1.0 } else { 1.0 };
-    q.map(|v| sign * v / norm)
-}
-
-/// Rotation of a unit quaternion (x, y, z, w) in f64.
-fn unit_quat_to_mat(q: [f64; 4]) -> [[f64; 3]; 3] {
-    let [i, j, k, r] = q;
-    [
-        [
-            1.0 - 2.0 * (j * j + k * k),
-            2.0 * (i * j - k * r),
-            2.0 * (i * k + j * r),
-        ],
-        [
-            2.0 * (i * j + k * r),
-            1.0 - 2.0 * (i * i + k * k),
-            2.0 * (j * k - i * r),
-        ],
-        [
-            2.0 * (i * k - j * r),
-            2.0 * (j * k + i * r),
-            1.0 - 2.0 * (i * i + j * j),
-        ],
-    ]
-}
-
-/// The 4×4 camera-to-world matrix of `pose` in f64.
-pub fn c2w_matrix(pose: &Pose) -> [[f64; 4]; 4] {
-    let r = unit_quat_to_mat(unit_quat(pose.q));
-    let t = pose.t.map(f64::from);
-    [
-        [r[0][0], r[0][1], r[0][2], t[0]],
-        [r[1][0], r[1][1], r[1][2], t[1]],
-        [r[2][0], r[2][1], r[2][2], t[2]],
-        [0.0, 0.0, 0.0, 1.0],
-    ]
-}
-
-/// World-to-camera rotation and translation in f64 (COLMAP's convention): `R^T, -R^T t`.
-pub fn w2c(pose: &Pose) -> ([[f64; 3]; 3], [f64; 3]) {
-    let r = unit_quat_to_mat(unit_quat(pose.q));
-    let rt = [0, 1, 2].map(|i| [r[0][i], r[1][i], r[2][i]]);
-    let t = pose.t.map(f64::from);
-    let t_w2c = rt.map(|row| -(row[0] * t[0] + row[1] * t[1] + row[2] * t[2]));
-    (rt, t_w2c)
-}
-
-/// World-to-camera rotation as a unit quaternion in COLMAP's order (w, x, y, z), `w >= 0`.
-pub fn w2c_quat_wxyz(pose: &Pose) -> [f64; 4] {
-    // The inverse of a unit rotation is its conjugate; negating w keeps the sign canonical.
-    let [x, y, z, w] = unit_quat(pose.q);
-    [w, -x, -y, -z]
 }
 
 /// Fewest usable pixels for a focal estimate; below this the fit means little.
@@ -440,35 +381,6 @@ mod tests {
     fn transform_points_refuses_wrong_shape() {
         let bad = Array3::<f32>::zeros((2, 2, 4));
         assert!(transform_points(&Pose::IDENTITY, bad.view()).is_err());
-    }
-
-    #[test]
-    fn writer_conventions() {
-        let q = [0.2f32, -0.4, 0.1, -0.8];
-        let u = unit_quat(q);
-        assert!(u[3] >= 0.0);
-        assert!((u.iter().map(|v| v * v).sum::<f64>() - 1.0).abs() < 1e-12);
-        let pose = Pose {
-            t: [0.5, -1.0, 2.0],
-            q,
-        };
-        let c2w = c2w_matrix(&pose);
-        let r_c2w = [0, 1, 2].map(|i| [c2w[i][0], c2w[i][1], c2w[i][2]]);
-        assert_close(&r_c2w, &to_f64(quat_to_mat(q)), 1e-6);
-        assert_eq!(c2w[3], [0.0, 0.0, 0.0, 1.0]);
-        assert_eq!([c2w[0][3], c2w[1][3], c2w[2][3]], [0.5, -1.0, 2.0]);
-        // w2c ∘ c2w = identity on a point.
-        let (r, t) = w2c(&pose);
-        let p = [0.3, 0.7, -1.1];
-        let world = [0, 1, 2].map(|i| (0..3).map(|k| c2w[i][k] * p[k]).sum::<f64>() + c2w[i][3]);
-        let back = [0, 1, 2].map(|i| (0..3).map(|k| r[i][k] * world[k]).sum::<f64>() + t[i]);
-        for i in 0..3 {
-            assert!((back[i] - p[i]).abs() < 1e-12);
-        }
-        // The COLMAP quaternion is the w2c rotation.
-        let [qw, qx, qy, qz] = w2c_quat_wxyz(&pose);
-        assert!(qw >= 0.0);
-        assert_close(&unit_quat_to_mat([qx, qy, qz, qw]), &r, 1e-12);
     }
 
     /// A camera-frame point map of a pinhole camera with focal `f` and principal point
