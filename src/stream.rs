@@ -69,6 +69,8 @@ pub struct Stream<'g, G: Graphs + ?Sized> {
     anchor: Option<Pose>,
     next_emit: usize,
     finished: bool,
+    /// Whether the point head runs (see [`Stream::poses_only`]).
+    points: bool,
     stats: StreamStats,
 }
 
@@ -87,8 +89,18 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             anchor: None,
             next_emit: 0,
             finished: false,
+            points: true,
             stats: StreamStats::default(),
         })
+    }
+
+    /// A stream that does not run the point head, for callers that want only the trajectory:
+    /// it saves the point head's time (about a tenth of a full-size fp32 frame). Frames come
+    /// out with their poses and empty (0 × 0) point and confidence maps, and so without what
+    /// is estimated from a point map (intrinsics); their point slot is then the earliest.
+    pub fn poses_only(mut self) -> Self {
+        self.points = false;
+        self
     }
 
     pub fn stats(&self) -> &StreamStats {
@@ -237,13 +249,18 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         decoder.check("feat_final", dec.feat_final.view().into_dyn(), true)?;
         decoder.check("feat_global", dec.feat_global.view().into_dyn(), true)?;
         decoder.check("camera", dec.camera.view().into_dyn(), true)?;
-        let t = Instant::now();
-        let pts = self
-            .graphs
-            .point_head(dec.feat_global.view(), dec.feat_final.view())?;
-        in_graphs += t.elapsed();
-        site(GraphKind::PointHead).check("points", pts.points.view().into_dyn(), true)?;
-        site(GraphKind::PointHead).check("conf", pts.conf.view().into_dyn(), true)?;
+        let pts = if self.points {
+            let t = Instant::now();
+            let pts = self
+                .graphs
+                .point_head(dec.feat_global.view(), dec.feat_final.view())?;
+            in_graphs += t.elapsed();
+            site(GraphKind::PointHead).check("points", pts.points.view().into_dyn(), true)?;
+            site(GraphKind::PointHead).check("conf", pts.conf.view().into_dyn(), true)?;
+            Some(pts)
+        } else {
+            None
+        };
         let t = Instant::now();
         let cam = self.graphs.camera_head(dec.camera.view(), &self.cache)?;
         in_graphs += t.elapsed();
@@ -275,8 +292,13 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             let j = slot.position;
             let row: Vec<f32> = cam.poses.row(j).to_vec();
             let pose = Pose::from_slice(&row);
-            let points = pts.points.index_axis(Axis(0), j).to_owned();
-            let conf = pts.conf.index_axis(Axis(0), j).to_owned();
+            let (points, conf) = match &pts {
+                Some(p) => (
+                    p.points.index_axis(Axis(0), j).to_owned(),
+                    p.conf.index_axis(Axis(0), j).to_owned(),
+                ),
+                None => (Array3::zeros((0, 0, 3)), Array2::zeros((0, 0))),
+            };
             self.pending
                 .get_mut(&frame)
                 .ok_or_else(|| missing(frame, "pending slot list"))?

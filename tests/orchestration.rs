@@ -27,6 +27,7 @@ struct Calls {
     states_in: Vec<f32>,
     past_lengths: Vec<usize>,
     capacities: Vec<usize>,
+    point_heads: usize,
 }
 
 /// Each image is filled with its frame index; every graph passes identities through so the test
@@ -86,6 +87,7 @@ impl Graphs for Fake {
         fg: ArrayView4<'_, f32>,
         _ff: ArrayView4<'_, f32>,
     ) -> wint3r::Result<PointsOut> {
+        self.calls.lock().unwrap().point_heads += 1;
         let f = fg.shape()[0];
         let (h, w) = (ROWS * P, COLS * P);
         let mut points = Array4::zeros((f, h, w, 3));
@@ -567,5 +569,33 @@ fn a_non_finite_graph_output_fails_naming_graph_output_window_and_frames() {
         );
         let msg = e.to_string();
         assert!(msg.contains(frames), "{graph} {output}: {msg}");
+    }
+}
+
+#[test]
+fn a_poses_only_stream_skips_the_point_head_and_keeps_every_pose() {
+    for n in [1, 2, 5, 8, 9] {
+        let full = run(n);
+        assert_eq!(full.calls.point_heads, full.calls.windows.len(), "N={n}");
+        let fake = Fake::default();
+        let spec = spec();
+        let mut stream = Stream::new(&fake, &spec).unwrap().poses_only();
+        let mut results = Vec::new();
+        for i in 0..n {
+            results.extend(stream.push(frame(i).view()).unwrap());
+        }
+        results.extend(stream.finish().unwrap());
+        let calls = fake.calls.into_inner().unwrap();
+        assert_eq!(calls.point_heads, 0, "N={n}");
+        assert_eq!(calls.windows, full.calls.windows, "N={n}: the same windows");
+        assert_eq!(results.len(), n);
+        for (r, f) in results.iter().zip(&full.results) {
+            assert_eq!(
+                (r.index, r.pose, r.pose_slot),
+                (f.index, f.pose, f.pose_slot)
+            );
+            assert_eq!(r.points_local.dim(), (0, 0, 3));
+            assert_eq!((r.conf.dim(), r.points_world.dim()), ((0, 0), (0, 0, 3)));
+        }
     }
 }
