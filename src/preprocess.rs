@@ -53,6 +53,11 @@
 //! it): the decoded RGB, and so the resized, cropped and normalised result. Checked on every
 //! fixture of tests/preprocess_parity.rs and on the samples/ frames; the zune-jpeg decoder of
 //! the `image` crate, used before, was off by up to 4-9 levels of 255 after the resize.
+//!
+//! **Hand-written on purpose.** The resampler stays ours: no crate reproduces Pillow's
+//! fixed-point passes bit for bit (`fixtures_match_pillow` in tests/preprocess_parity.rs pins
+//! it). So does the EXIF/XMP orientation walk: it follows Pillow's `getexif` choice of segment
+//! and tag, which EXIF crates do not (the `exif_o*` fixtures of the same test pin it).
 
 use std::io::Cursor;
 use std::path::Path;
@@ -972,24 +977,9 @@ mod tests {
         let mut png = encode(&picture(8, 8), ImageFormat::Png);
         png[16..20].copy_from_slice(&w.to_be_bytes());
         png[20..24].copy_from_slice(&h.to_be_bytes());
-        let crc = crc32(&png[12..29]);
+        let crc = crc32fast::hash(&png[12..29]);
         png[29..33].copy_from_slice(&crc.to_be_bytes());
         png
-    }
-
-    fn crc32(data: &[u8]) -> u32 {
-        let mut crc = !0u32;
-        for &b in data {
-            crc ^= u32::from(b);
-            for _ in 0..8 {
-                crc = if crc & 1 == 1 {
-                    (crc >> 1) ^ 0xEDB8_8320
-                } else {
-                    crc >> 1
-                };
-            }
-        }
-        !crc
     }
 
     #[test]

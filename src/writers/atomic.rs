@@ -3,17 +3,15 @@
 //! A reader of an output path therefore sees either the previous complete file or the new
 //! complete file, never a half-written one, and a failed write leaves the old file alone.
 //! The temp file lives in the target's own directory because `rename` is only atomic within
-//! one file system.
+//! one file system; `tempfile` names it uniquely and removes it unless it is persisted.
 
-use std::fs::{self, File, OpenOptions};
+use std::fs::File;
 use std::io::{self, BufWriter, Write};
 use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+
+use tempfile::NamedTempFile;
 
 use crate::{Error, Result};
-
-/// Makes temp names unique within the process; the pid makes them unique across processes.
-static COUNTER: AtomicU64 = AtomicU64::new(0);
 
 /// Writes `bytes` to `path` atomically.
 pub fn write_bytes(path: &Path, bytes: &[u8]) -> Result<()> {
@@ -35,92 +33,34 @@ where
     file.commit()
 }
 
-/// A uniquely named file in a given directory that is deleted when dropped.
-#[derive(Debug)]
-pub struct TempFile {
-    path: PathBuf,
-    file: Option<File>,
-}
-
-impl TempFile {
-    /// Creates `.<stem>.<pid>.<n>.tmp` in `dir`. The leading dot keeps it out of casual listings.
-    pub fn create_in(dir: &Path, stem: &str) -> Result<TempFile> {
-        let pid = std::process::id();
-        loop {
-            let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-            let path = dir.join(format!(".{stem}.{pid}.{n}.tmp"));
-            // Also readable: the point store reads its body back at finish.
-            match OpenOptions::new()
-                .read(true)
-                .write(true)
-                .create_new(true)
-                .open(&path)
-            {
-                Ok(file) => {
-                    return Ok(TempFile {
-                        path,
-                        file: Some(file),
-                    });
-                }
-                // A leftover from a crashed run of a process that had the same pid.
-                Err(e) if e.kind() == io::ErrorKind::AlreadyExists => continue,
-                Err(e) => return Err(Error::io(path, e)),
-            }
-        }
-    }
-
-    pub fn path(&self) -> &Path {
-        &self.path
-    }
-
-    pub fn file(&mut self) -> &mut File {
-        // Only `into_parts` takes the file out, and it consumes `self`.
-        self.file
-            .as_mut()
-            .expect("TempFile holds its file until consumed")
-    }
-
-    /// Hands over the open file and path; the caller becomes responsible for the file on disk.
-    fn into_parts(mut self) -> (File, PathBuf) {
-        let file = self
-            .file
-            .take()
-            .expect("TempFile holds its file until consumed");
-        let path = std::mem::take(&mut self.path);
-        (file, path)
-    }
-}
-
-impl Drop for TempFile {
-    fn drop(&mut self) {
-        if self.file.take().is_some() {
-            // Best effort: nothing useful can be done about a failure while dropping.
-            let _ = fs::remove_file(&self.path);
-        }
-    }
-}
-
 /// A file that becomes visible at `target` only when [`AtomicFile::commit`] succeeds.
 /// Dropping it uncommitted removes the temp file and leaves `target` as it was.
 #[derive(Debug)]
 pub struct AtomicFile {
-    temp: TempFile,
+    temp: NamedTempFile,
     target: PathBuf,
 }
 
 impl AtomicFile {
+    /// Creates `.<name>.<random>.tmp` beside `target` (the leading dot keeps it out of casual
+    /// listings), readable too: the point store reads its body back at finish.
     pub fn create(target: &Path) -> Result<AtomicFile> {
-        let dir = parent_dir(target);
-        let stem = target
-            .file_name()
-            .map(|n| n.to_string_lossy().into_owned())
-            .ok_or_else(|| {
-                Error::io(
-                    target,
-                    io::Error::new(io::ErrorKind::InvalidInput, "no file name"),
-                )
-            })?;
-        let temp = TempFile::create_in(dir, &stem)?;
+        let name = target.file_name().ok_or_else(|| {
+            Error::io(
+                target,
+                io::Error::new(io::ErrorKind::InvalidInput, "no file name"),
+            )
+        })?;
+        let prefix = format!(".{}.", name.to_string_lossy());
+        let mut builder = tempfile::Builder::new();
+        builder.prefix(&prefix).suffix(".tmp");
+        // The mode a plain `File::create` gives (0o666 less the umask), not tempfile's private
+        // 0o600: outputs are for other users and programs to read.
+        #[cfg(unix)]
+        builder.permissions(std::os::unix::fs::PermissionsExt::from_mode(0o666));
+        let temp = builder
+            .tempfile_in(parent_dir(target))
+            .map_err(|e| Error::io(target, e))?;
         Ok(AtomicFile {
             temp,
             target: target.to_path_buf(),
@@ -132,23 +72,21 @@ impl AtomicFile {
     }
 
     pub fn file(&mut self) -> &mut File {
-        self.temp.file()
+        self.temp.as_file_mut()
     }
 
     /// fsyncs the data, renames the temp file over the target, then fsyncs the directory so
-    /// the rename itself survives a power cut.
+    /// the rename itself survives a power cut. On failure the temp file is removed.
     pub fn commit(self) -> Result<()> {
         let target = self.target;
-        let (file, temp_path) = self.temp.into_parts();
-        let result = file
+        self.temp
+            .as_file()
             .sync_all()
-            .map_err(|e| Error::io(&target, e))
-            .and_then(|()| fs::rename(&temp_path, &target).map_err(|e| Error::io(&target, e)));
-        drop(file);
-        if result.is_err() {
-            let _ = fs::remove_file(&temp_path);
-            return result;
-        }
+            .map_err(|e| Error::io(&target, e))?;
+        // A failed rename hands the temp file back inside the error, whose drop removes it.
+        self.temp
+            .persist(&target)
+            .map_err(|e| Error::io(&target, e.error))?;
         sync_dir(parent_dir(&target));
         Ok(())
     }
@@ -176,6 +114,8 @@ fn sync_dir(dir: &Path) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    use std::fs;
 
     fn entries(dir: &Path) -> Vec<String> {
         let mut v: Vec<String> = fs::read_dir(dir)
@@ -233,5 +173,50 @@ mod tests {
         let p = dir.path().join("nope").join("c.txt");
         let err = write_bytes(&p, b"x").unwrap_err();
         assert!(err.to_string().contains("nope"), "{err}");
+    }
+
+    #[test]
+    fn temp_file_is_hidden_beside_the_target() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("d.ply");
+        let f = AtomicFile::create(&p).unwrap();
+        let names = entries(dir.path());
+        assert_eq!(names.len(), 1);
+        assert!(
+            names[0].starts_with(".d.ply.") && names[0].ends_with(".tmp"),
+            "{names:?}"
+        );
+        f.commit().unwrap();
+        assert_eq!(entries(dir.path()), vec!["d.ply"]);
+    }
+
+    /// Outputs get the mode a plain `File::create` would give them, not a private 0o600.
+    #[cfg(unix)]
+    #[test]
+    fn output_mode_follows_the_umask_like_file_create() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let (ours, plain) = (dir.path().join("a"), dir.path().join("b"));
+        write_bytes(&ours, b"x").unwrap();
+        fs::write(&plain, b"x").unwrap();
+        let mode = |p: &Path| fs::metadata(p).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode(&ours), mode(&plain));
+        assert_ne!(
+            mode(&ours),
+            0o600,
+            "the test needs a umask that leaves group/other read"
+        );
+    }
+
+    #[test]
+    fn failed_rename_removes_the_temp_file() {
+        let dir = tempfile::tempdir().unwrap();
+        // A non-empty directory at the target: rename(2) over it fails.
+        let p = dir.path().join("taken");
+        fs::create_dir(&p).unwrap();
+        fs::write(p.join("inner"), b"x").unwrap();
+        let err = write_bytes(&p, b"new").unwrap_err();
+        assert!(err.to_string().contains("taken"), "{err}");
+        assert_eq!(entries(dir.path()), vec!["taken"]);
     }
 }

@@ -4,6 +4,10 @@
 //! uchar blue, float confidence`. The header can be padded to a fixed length with a comment
 //! line of spaces so that the body can be streamed to disk before the final vertex count is
 //! known and the header written in front of it afterwards.
+//!
+//! Hand-written on purpose: the format is a few lines, and the fixed-length header that lets
+//! the body stream to disk is not something PLY crates offer; `test_points_ply` in
+//! export/tests/test_cli_outputs.py pins the file to what the `plyfile` package reads.
 
 /// One coloured world point.
 #[derive(Clone, Copy, Debug, PartialEq)]
