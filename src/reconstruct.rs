@@ -75,6 +75,8 @@ pub trait Progress {
     fn start(&mut self, _total: usize) {}
     fn frame_done(&mut self, _done: usize, _total: usize, _elapsed: Duration) {}
     fn finish(&mut self) {}
+    /// Something the user should know that does not stop the run (e.g. an input left out).
+    fn warning(&mut self, _message: &str) {}
 }
 
 pub struct NoProgress;
@@ -146,7 +148,11 @@ pub fn run(
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
     let start = Instant::now();
-    let mut paths = inputs::list(&opts.input)?;
+    let listing = inputs::list(&opts.input)?;
+    for w in &listing.warnings {
+        progress.warning(w);
+    }
+    let mut paths = listing.files;
     if opts.frame_stride == 0 {
         return Err(Error::Invalid("--stride must be at least 1".into()));
     }

@@ -683,10 +683,99 @@ fn list_naming_a_fifo_does_not_hang() {
     std::fs::write(&list, "input/0.png\ninput/pipe.png\n").unwrap();
     let run = reconstruct(&list, &dir.path().join("out"), &[]);
     run.assert_fails(2, &[&fifo.display().to_string(), "not a regular file"]);
-    // A folder skips it (only regular files are listed).
-    let out = dir.path().join("out2");
-    reconstruct(&dir.path().join("input"), &out, &["--outputs", "cameras"]).assert_ok();
+    // In a folder it is a bad frame too: listed, refused unopened, skipped on request.
+    let input = dir.path().join("input");
+    reconstruct(&input, &dir.path().join("out2"), &[])
+        .assert_fails(2, &[&fifo.display().to_string(), "not a regular file"]);
+    let out = dir.path().join("out3");
+    let run = reconstruct(
+        &input,
+        &out,
+        &["--outputs", "cameras,run", "--on-bad-frame", "skip"],
+    );
+    run.assert_ok();
     assert_eq!(frame_names(&out), ["0.png"]);
+    assert_eq!(
+        read_json(&out.join("run.json"))["skipped_frames"][0]["index"],
+        1
+    );
+}
+
+/// A dangling symlink named like an image in a folder is a bad frame, not a silently shorter
+/// sequence: the default stops there naming it; `skip` records it at its place.
+#[test]
+fn dangling_symlink_in_a_folder_is_a_bad_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = folder_with(
+        dir.path(),
+        &[
+            ("001.png", png(frame_image(1))),
+            ("003.png", png(frame_image(3))),
+        ],
+    );
+    let link = input.join("002.png");
+    std::os::unix::fs::symlink(dir.path().join("nowhere.png"), &link).unwrap();
+    let out = dir.path().join("out");
+    let run = reconstruct(&input, &out, &["--outputs", "cameras,run"]);
+    run.assert_fails(2, &[&link.display().to_string(), "No such file"]);
+    assert_eq!(
+        frame_names(&out),
+        ["001.png"],
+        "the frame before it is kept"
+    );
+    assert_eq!(read_json(&out.join("run.json"))["complete"], false);
+
+    let out = dir.path().join("out2");
+    let run = reconstruct(
+        &input,
+        &out,
+        &["--outputs", "cameras,run", "--on-bad-frame", "skip"],
+    );
+    run.assert_ok();
+    assert!(run.stdout.contains("(1 skipped)"), "{}", run.stdout);
+    assert_eq!(frame_names(&out), ["001.png", "003.png"]);
+    let skipped = &read_json(&out.join("run.json"))["skipped_frames"];
+    assert_eq!(skipped[0]["index"], 1, "{skipped}");
+    assert_eq!(skipped[0]["name"], link.display().to_string());
+}
+
+/// A folder named like an image is left out, and stderr says so even with --quiet.
+#[test]
+fn folder_named_like_an_image_is_left_out_with_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = one_good_frame(dir.path());
+    let odd = input.join("x.jpg");
+    std::fs::create_dir(&odd).unwrap();
+    let out = dir.path().join("out");
+    let run = reconstruct(&input, &out, &["--outputs", "cameras"]);
+    run.assert_ok();
+    assert_eq!(frame_names(&out), ["0.png"]);
+    assert!(
+        run.stderr.contains(&format!(
+            "warning: {}: a folder, not an image",
+            odd.display()
+        )),
+        "{}",
+        run.stderr
+    );
+}
+
+/// Globs with wildcards in folders and `[...]`, through the CLI.
+#[test]
+fn glob_with_wildcard_folders_and_classes() {
+    let dir = tempfile::tempdir().unwrap();
+    for (sub, name, seed) in [("a", "1.png", 1), ("a", "2.png", 2), ("b", "1.png", 3)] {
+        let d = dir.path().join("takes").join(sub);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join(name), png(frame_image(seed))).unwrap();
+    }
+    let out = dir.path().join("out");
+    let pattern = dir.path().join("takes/[ab]/*.png");
+    let run = reconstruct(&pattern, &out, &["--outputs", "cameras"]);
+    run.assert_ok();
+    assert!(run.stdout.starts_with("3 frames, "), "{}", run.stdout);
+    let bad = dir.path().join("takes/[a/*.png");
+    reconstruct(&bad, &dir.path().join("out2"), &[]).assert_fails(2, &["not a valid glob"]);
 }
 
 /// Non-UTF-8 file names are read; outputs name them lossily (U+FFFD), and errors name them too.

@@ -145,6 +145,11 @@ impl Progress for Bar {
             eprintln!();
         }
     }
+
+    /// Shown with or without the bar (`--quiet` silences progress, not warnings).
+    fn warning(&mut self, message: &str) {
+        eprintln!("warning: {message}");
+    }
 }
 
 fn size_arg(s: &str) -> Result<Size, String> {
