@@ -8,7 +8,9 @@ OPENVINO_LIB := .cache/onnxruntime-openvino/onnxruntime/capi/libonnxruntime.so.1
 PY := .venv/bin/python
 CARGO ?= cargo
 
-.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino
+.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
+	build install dist
+PREFIX ?= /usr/local
 
 ort: $(ORT_LIB)
 $(ORT_LIB):
@@ -21,12 +23,28 @@ $(OPENVINO_LIB):
 venv:
 	scripts/setup-python.sh
 
-## Reconstruct samples/scene with onnx/tiny into out/ (random weights: a structural demo).
-demo: ort
+## The release binary, with the ONNX Runtime library linked beside it (where the binary looks
+## when neither --ort-lib nor ORT_DYLIB_PATH names one): target/release/wint3r runs as it is.
+build: ort
 	$(CARGO) build --release --quiet
+	ln -sfn ../../$(ORT_LIB) target/release/$(notdir $(ORT_LIB))
+
+## Reconstruct samples/scene with onnx/tiny into out/ (random weights: a structural demo).
+## Without ORT_DYLIB_PATH: the binary must find its runtime by itself, as a user's would.
+demo: build
 	# Random tiny weights give noise depth, which the upstream edge filter removes entirely.
-	target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out --ort-lib $(ORT_LIB) \
+	env -u ORT_DYLIB_PATH target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out \
 		--no-edge-filter --max-points 200000
+
+## $(PREFIX)/lib/wint3r/ (the binary and its ONNX Runtime library side by side),
+## $(PREFIX)/bin/wint3r linking to it, $(PREFIX)/share/doc/wint3r/ (README, licences).
+install: build
+	python3 scripts/package.py install "$(DESTDIR)$(PREFIX)"
+
+## dist/wint3r-VERSION-x86_64-linux-gnu.tar.gz: binary, library, README and licences in one
+## folder that runs from any directory.
+dist: build
+	python3 scripts/package.py dist dist
 
 ## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
 test: test-rust test-python

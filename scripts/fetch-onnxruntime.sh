@@ -17,8 +17,10 @@ case "${1:-cpu}" in
     VERSION=1.31.1
     SHA256=5752bd508126ae7c49894d3b9d2e83f0c3d487319246d04c444b393308d7ad7f
     DEST=.cache/onnxruntime
-    # The one library; the wheel's Python bindings are not needed.
-    PATTERN="^onnxruntime/capi/libonnxruntime\.so\.$VERSION$"
+    # The one library and its licence and notices (shipped beside it by `make dist`); the
+    # wheel's Python bindings are not needed.
+    PATTERN="^onnxruntime/(capi/libonnxruntime\.so\.$VERSION|LICENSE|ThirdPartyNotices\.txt)$"
+    REQUIRED="$DEST/LICENSE $DEST/ThirdPartyNotices.txt"
     ;;
   openvino)
     PACKAGE=onnxruntime-openvino
@@ -38,7 +40,11 @@ case "${1:-cpu}" in
 esac
 LIB=$DEST/${SUBDIR:-}libonnxruntime.so.$VERSION
 
-if [[ -f $LIB ]]; then
+complete=1
+for f in $LIB ${REQUIRED:-}; do
+  [[ -f $f ]] || complete=0
+done
+if (( complete )); then
   echo "$LIB"
   exit 0
 fi

@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use wint3r::filter::FilterOptions;
 use wint3r::preprocess::Size;
 use wint3r::reconstruct::{self, BadFrame, Progress, ReconstructOptions};
@@ -21,12 +21,16 @@ use wint3r::{Error, Model, ModelOptions};
 #[derive(Parser)]
 #[command(
     name = "wint3r",
-    version,
-    about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime"
+    about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime",
+    // Ours: it also loads the runtime, to say which one and from where.
+    disable_version_flag = true
 )]
 struct Cli {
+    /// Print the version, and the ONNX Runtime library this binary loads and where from
+    #[arg(short = 'V', long)]
+    version: bool,
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -281,9 +285,42 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     Ok(())
 }
 
+/// `wint3r --version`: the crate version, then the runtime that the default search (no
+/// `--ort-lib`) finds, its version and what named it.
+fn version() -> Result<(), Error> {
+    println!("wint3r {}", env!("CARGO_PKG_VERSION"));
+    wint3r::runtime::environment(None)?;
+    let (path, origin) = wint3r::runtime::loaded_from()
+        .ok_or_else(|| Error::Runtime("loaded, but its path was not recorded".into()))?;
+    let path = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    println!(
+        "onnx runtime {} from {} ({origin})",
+        wint3r::runtime::version(),
+        path.display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
+    if cli.version {
+        return match version() {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(exit_code(&e))
+            }
+        };
+    }
+    let Some(command) = cli.command else {
+        Cli::command()
+            .error(
+                clap::error::ErrorKind::MissingSubcommand,
+                "a subcommand is required: `reconstruct` or `info` (see --help)",
+            )
+            .exit();
+    };
+    let result = match command {
         Command::Info { models, ort_lib } => info(models, ort_lib).map(|_| 0u8),
         Command::Reconstruct {
             input,
