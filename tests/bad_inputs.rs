@@ -701,6 +701,13 @@ fn list_naming_a_fifo_does_not_hang() {
     );
 }
 
+/// `wint3r` alone (no subcommand, no --version) is a usage error, as before --version became ours.
+#[test]
+fn no_subcommand_is_a_usage_error() {
+    let run = wint3r(Vec::<OsString>::new());
+    run.assert_fails(2, &["a subcommand is required", "Usage: wint3r"]);
+}
+
 /// A dangling symlink named like an image in a folder is a bad frame, not a silently shorter
 /// sequence: the default stops there naming it; `skip` records it at its place.
 #[test]
