@@ -2,7 +2,7 @@
 //! from any directory with nothing set, and `wint3r --version` says which library it loaded.
 //!
 //! Both are made by scripts/package.py from this test's own build of the binary (the Makefile
-//! targets pass the release build), then run with ORT_DYLIB_PATH removed, from a folder that
+//! targets pass the release build), then run with an empty environment, from a folder that
 //! holds nothing of the project.
 
 mod common;
@@ -42,13 +42,13 @@ fn package(action: &str, dest: &Path) -> PathBuf {
     PathBuf::from(printed.trim().lines().last().expect("a path on stdout"))
 }
 
-/// `exe args…` with no ORT_DYLIB_PATH, from an empty folder.
+/// `exe args…` with an empty environment (so no ORT_DYLIB_PATH), from an empty folder.
 fn bare(exe: &Path, args: &[&str]) -> (Option<i32>, String, String) {
     let cwd = tempfile::tempdir().unwrap();
     let out = Command::new(exe)
         .args(args)
         .current_dir(cwd.path())
-        .env_remove("ORT_DYLIB_PATH")
+        .env_clear()
         .output()
         .unwrap();
     (
