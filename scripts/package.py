@@ -97,6 +97,9 @@ def rust_crates() -> list[dict]:
 
 
 def write_licences(dest: Path, ort_licences: list[Path]) -> None:
+    dest.mkdir(parents=True, exist_ok=True)
+    for name in ("LICENSE-MIT", "LICENSE-APACHE"):  # wint3r's own, MIT OR Apache-2.0
+        shutil.copy2(REPO / name, dest / name)
     (dest / "onnxruntime").mkdir(parents=True)
     for f in ort_licences:
         shutil.copy2(f, dest / "onnxruntime" / f.name)

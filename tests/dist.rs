@@ -108,6 +108,8 @@ fn dist_tarball_runs_from_any_directory() {
     let lib_name = format!("libonnxruntime.so.{BUNDLED_VERSION}");
     assert_eq!(top, ["README.md", lib_name.as_str(), "licenses", "wint3r"]);
     for f in [
+        "licenses/LICENSE-MIT",
+        "licenses/LICENSE-APACHE",
         "licenses/onnxruntime/LICENSE",
         "licenses/onnxruntime/ThirdPartyNotices.txt",
         "licenses/rust-crates.md",
