@@ -12,57 +12,52 @@
 //! into the camera head graph, the other three graphs and the rest (orchestration); the same
 //! blocks go to stderr as one line each, so a long run shows whether everything but the camera
 //! head (which attends over a cache growing with the sequence) stays flat.
-//! `scripts/perf_report.py` reads the JSON.
+//! `--json PATH` also writes that object to a file; `scripts/perf_report` reads it there. Its
+//! `schema` and `version` name the layout, defined in `scripts/perf_report/schema.py`: bump the
+//! version there and here together.
 
+use std::num::NonZeroUsize;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
+use clap::Parser;
 use ndarray::Array3;
 use wint3r::graphs::RunTimes;
 use wint3r::runtime::SessionOptions;
 use wint3r::synthetic::noise;
+use wint3r::writers::atomic;
 use wint3r::{Model, ModelOptions};
 
+/// Streams generated frames through a model and samples the resident memory.
+#[derive(Parser)]
 struct Args {
+    /// Model directory.
+    #[arg(long, default_value = concat!(env!("CARGO_MANIFEST_DIR"), "/onnx/tiny"))]
     models: PathBuf,
+    /// Frames to stream.
+    #[arg(long, default_value_t = 2000)]
     frames: usize,
+    /// Frame height in pixels (a multiple of the model's patch size).
+    #[arg(long, default_value_t = 64)]
     height: usize,
+    /// Frame width in pixels (a multiple of the model's patch size).
+    #[arg(long, default_value_t = 96)]
     width: usize,
+    /// Frame count at which VmRSS is taken as the baseline of the growth.
+    #[arg(long, default_value_t = 100)]
     at: usize,
-    every: usize,
-    block: usize,
+    /// VmRSS sample every N frames.
+    #[arg(long, default_value = "100")]
+    every: NonZeroUsize,
+    /// Frames per timing block.
+    #[arg(long, default_value = "1000")]
+    block: NonZeroUsize,
+    /// ONNX Runtime intra-op threads.
+    #[arg(long, default_value_t = 2)]
     threads: usize,
-}
-
-fn parse() -> Result<Args, String> {
-    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
-    let mut a = Args {
-        models: root.join("onnx/tiny"),
-        frames: 2000,
-        height: 64,
-        width: 96,
-        at: 100,
-        every: 100,
-        block: 1000,
-        threads: 2,
-    };
-    let mut it = std::env::args().skip(1);
-    while let Some(flag) = it.next() {
-        let mut value = || it.next().ok_or_else(|| format!("{flag} needs a value"));
-        let num = |v: String| v.parse::<usize>().map_err(|e| format!("{flag} {v}: {e}"));
-        match flag.as_str() {
-            "--models" => a.models = PathBuf::from(value()?),
-            "--frames" => a.frames = num(value()?)?,
-            "--height" => a.height = num(value()?)?,
-            "--width" => a.width = num(value()?)?,
-            "--at" => a.at = num(value()?)?,
-            "--every" => a.every = num(value()?)?.max(1),
-            "--block" => a.block = num(value()?)?.max(1),
-            "--threads" => a.threads = num(value()?)?,
-            other => return Err(format!("unknown argument {other}")),
-        }
-    }
-    Ok(a)
+    /// Also write the results document (schema `wint3r.soak`) to this file, atomically.
+    #[arg(long)]
+    json: Option<PathBuf>,
 }
 
 /// VmRSS of this process in KiB.
@@ -120,8 +115,13 @@ impl Block {
     }
 }
 
+/// The results document's name and layout version (scripts/perf_report/schema.py).
+const SCHEMA: &str = "wint3r.soak";
+const VERSION: u32 = 1;
+
 fn main() -> Result<(), Box<dyn std::error::Error>> {
-    let a = parse()?;
+    let a = Args::parse();
+    let (every, block) = (a.every.get(), a.block.get());
     let opts = ModelOptions {
         ort_lib: std::env::var_os("ORT_DYLIB_PATH").map(PathBuf::from),
         session: SessionOptions {
@@ -147,7 +147,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         emitted += stream.push(frame.view())?.len();
         block_wall += t.elapsed();
         let n = i + 1;
-        if n % a.block == 0 || n == a.frames {
+        if n % block == 0 || n == a.frames {
             let now = model.run_times();
             let block = Block {
                 first: block_start,
@@ -161,7 +161,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         if n == a.at {
             rss_at = Some(vm_rss_kib());
         }
-        if n % a.every == 0 || n == a.frames {
+        if n % every == 0 || n == a.frames {
             samples.push(serde_json::json!({
                 "frames": n,
                 "rss_kib": vm_rss_kib(),
@@ -176,6 +176,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let cache_bytes = stream.cache_bytes();
     emitted += stream.finish()?.len();
     let out = serde_json::json!({
+        "schema": SCHEMA,
+        "version": VERSION,
         "models": a.models.display().to_string(),
         "frames": a.frames,
         "height": h,
@@ -189,11 +191,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "cache_slots": slots,
         "cache_bytes": cache_bytes,
         "cache_bytes_per_slot": model.spec().cache_bytes_per_slot(),
+        "cache_layers": model.spec().cache_layers,
+        "cache_heads": model.spec().cache_heads,
+        "cache_head_dim": model.spec().cache_head_dim,
         "wall_seconds": start.elapsed().as_secs_f64(),
         "samples": samples,
-        "block": a.block,
+        "block": block,
         "blocks": blocks,
     });
     println!("{out}");
+    if let Some(path) = &a.json {
+        atomic::write_bytes(path, format!("{out:#}\n").as_bytes())?;
+    }
     Ok(())
 }
