@@ -11,6 +11,11 @@
 //! Groups: `<model>/encoder_frame`, `decoder_window`, `point_head_window`, `finite_check_window`,
 //! `camera_head_pool/{8,512,4096}`, `steady_state_2_frames` (one window's two new frames in a running stream),
 //! plus `orchestration_share` printed once per model (wall time outside `Session::run`).
+//!
+//! WINT3R_BENCH_JSON=PATH also writes the run's results document (schema `wint3r.bench`, defined
+//! in `scripts/perf_report/schema.py`): per model its directory, the criterion ids of its benches
+//! (their estimates are in `target/criterion/<id>/new/estimates.json`) and the orchestration
+//! share. `scripts/perf_report` reads it.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -23,10 +28,25 @@ use wint3r::finite::Site;
 use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
 use wint3r::synthetic::noise;
+use wint3r::writers::atomic;
 use wint3r::{Model, ModelOptions};
 
 const H: usize = 384;
 const W: usize = 512;
+/// The results document's name and layout version (scripts/perf_report/schema.py).
+const SCHEMA: &str = "wint3r.bench";
+const VERSION: u32 = 1;
+/// The benches of every model group, as criterion names them below `<model>/`.
+const BENCHES: [&str; 8] = [
+    "encoder_frame",
+    "decoder_window",
+    "point_head_window",
+    "finite_check_window",
+    "camera_head_pool/8",
+    "camera_head_pool/512",
+    "camera_head_pool/4096",
+    "steady_state_2_frames",
+];
 
 fn models() -> Vec<(String, PathBuf)> {
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR"));
@@ -48,10 +68,6 @@ fn models() -> Vec<(String, PathBuf)> {
 }
 
 fn open(dir: &std::path::Path) -> Model {
-    let threads = std::env::var("WINT3R_BENCH_THREADS")
-        .ok()
-        .and_then(|t| t.parse().ok())
-        .unwrap_or(2);
     let lib = std::env::var_os("ORT_DYLIB_PATH")
         .map(PathBuf::from)
         .unwrap_or_else(|| {
@@ -61,7 +77,7 @@ fn open(dir: &std::path::Path) -> Model {
     let opts = ModelOptions {
         ort_lib: Some(lib),
         session: SessionOptions {
-            intra_threads: threads,
+            intra_threads: threads(),
             // WINT3R_BENCH_SPIN=1: idle threads spin before they sleep (ONNX Runtime's own
             // default), for comparison with the runtime's default (off).
             spinning: std::env::var("WINT3R_BENCH_SPIN").is_ok_and(|v| v == "1"),
@@ -85,7 +101,21 @@ fn measurement_secs(name: &str) -> u64 {
         .unwrap_or(30)
 }
 
-fn bench_model(c: &mut Criterion, name: &str, model: &Model) {
+/// Wall time outside `Session::run` over one fresh stream of a model.
+struct Orchestration {
+    share: f64,
+    frames: usize,
+    wall: Duration,
+}
+
+fn threads() -> usize {
+    std::env::var("WINT3R_BENCH_THREADS")
+        .ok()
+        .and_then(|t| t.parse().ok())
+        .unwrap_or(2)
+}
+
+fn bench_model(c: &mut Criterion, name: &str, model: &Model) -> Orchestration {
     let m = model.manifest().config.clone();
     let g = model.graphs();
     let spec = model.spec();
@@ -190,12 +220,41 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) {
         frames.len(),
         wall.as_secs_f64()
     );
+    Orchestration {
+        share,
+        frames: frames.len(),
+        wall,
+    }
 }
 
 fn benches(c: &mut Criterion) {
+    let mut results = Vec::new();
     for (name, dir) in models() {
         let model = open(&dir);
-        bench_model(c, &name, &model);
+        let o = bench_model(c, &name, &model);
+        results.push(serde_json::json!({
+            "group": name,
+            "dir": dir.display().to_string(),
+            "benches": BENCHES.map(|b| format!("{name}/{b}")),
+            "orchestration": {
+                "percent": 100.0 * o.share,
+                "frames": o.frames,
+                "seconds": o.wall.as_secs_f64(),
+            },
+        }));
+    }
+    if let Some(path) = std::env::var_os("WINT3R_BENCH_JSON") {
+        let doc = serde_json::json!({
+            "schema": SCHEMA,
+            "version": VERSION,
+            "threads": threads(),
+            "height": H,
+            "width": W,
+            "models": results,
+        });
+        let path = PathBuf::from(path);
+        atomic::write_bytes(&path, format!("{doc:#}\n").as_bytes())
+            .unwrap_or_else(|e| panic!("WINT3R_BENCH_JSON: {e}"));
     }
 }
 
