@@ -34,8 +34,8 @@ test: test-rust test-python
 test-rust: ort ort-openvino
 	$(CARGO) test --all-targets
 
-test-python: venv
-	$(PY) -m pytest -q export/tests
+test-python: venv ort
+	$(PY) -m pytest -q export/tests scripts/tests
 
 lint: venv
 	$(CARGO) fmt --check
@@ -58,6 +58,6 @@ bench: ort
 ## when models/full exists, else the tiny model only; ~45 min for full on 2 cores).
 .PHONY: bench-report
 bench-report: ort ort-openvino venv
-	$(PY) scripts/perf_report.py
+	PYTHONPATH=scripts $(PY) -m perf_report
 
 ci: lint test check-fixtures demo

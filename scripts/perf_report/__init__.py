@@ -1,0 +1,22 @@
+"""Measure the runtime and write docs/performance.md (`make bench-report`).
+
+Everything in the report is measured by this package in one run, on this machine:
+
+- the Rust criterion benches (benches/stages.rs) for the fp32 model, its int8 variant and its
+  OpenVINO bf16 export: milliseconds per stage, steady state per frame, the orchestration share;
+- FLOPs per stage from the manifest's dims (flops.py, formulas in the report) and the achieved rates;
+- the fp32, int8 and OpenVINO bf16 GEMM rates of ONNX Runtime (a MatMul graph, same threads);
+- the PyTorch reference loop (wint3r_export.reference.run_torch) on the same frames size;
+- peak RSS of `wint3r reconstruct` (under /usr/bin/time -v) and its run.json;
+- a 10,000-frame soak of the tiny model (examples/soak.rs): RSS growth and time per frame;
+- the int8 and bf16 deviation from fp32 (`wint3r_export.cli verify --quick`);
+- ONNX Runtime's per-node profile of the stages that miss their targets.
+
+Without models/full it says how to export it and reports the committed tiny model only.
+Heavy measurements run in subprocesses (`--worker ...`), one at a time; the results
+(schema.py: `wint3r.perf-results`) go to target/perf-report/results.json, and
+`--render-only` rewrites the markdown from them (render.py).
+
+Layout: steps/ (one module per measurement), schema.py (the results documents), flops.py (the
+FLOP model), derived.py (numbers computed from the results), render.py (the markdown).
+"""

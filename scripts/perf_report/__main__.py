@@ -1,0 +1,220 @@
+"""`python -m perf_report` (with scripts/ on PYTHONPATH; `make bench-report`): measure, then render."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from . import __doc__ as DOC
+from . import schema
+from .common import OPENVINO_LIB, ORT_LIB, REPO, RESULTS, WORK, LoadSampler, log, rel
+from .render import render
+from .steps import ORDER, STEPS, WORKERS, coverage, env
+from .steps.env import cpu_flags
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(
+        description=DOC, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument(
+        "--models",
+        type=Path,
+        default=REPO / "models" / "full",
+        help="fp32 model directory",
+    )
+    ap.add_argument(
+        "--int8",
+        type=Path,
+        help="its int8 variant (default: DIR-int8, quantized if missing)",
+    )
+    ap.add_argument(
+        "--openvino",
+        type=Path,
+        help="its OpenVINO bf16 export (default: DIR-openvino, measured if present)",
+    )
+    ap.add_argument("--out", type=Path, default=REPO / "docs" / "performance.md")
+    ap.add_argument(
+        "--results",
+        type=Path,
+        default=RESULTS,
+        help="the results document written by the steps and read by --only and --render-only",
+    )
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument(
+        "--torch-frames",
+        type=int,
+        default=32,
+        help="frames of the PyTorch reference run",
+    )
+    ap.add_argument(
+        "--torch-warmup", type=int, default=4, help="frames of its untimed warm-up call"
+    )
+    ap.add_argument(
+        "--interleave-every",
+        type=int,
+        default=3,
+        help="PyTorch windows between two interleaved Rust streams (0: none)",
+    )
+    ap.add_argument(
+        "--interleave-modes",
+        default="fp32,int8,bf16",
+        help="the modes streamed between the PyTorch windows (those without a model directory are left out)",
+    )
+    ap.add_argument("--soak-frames", type=int, default=10000)
+    ap.add_argument(
+        "--bench-secs",
+        type=int,
+        default=20,
+        help="criterion measurement time, full-size benches",
+    )
+    ap.add_argument("--gemm-repeats", type=int, default=11)
+    ap.add_argument("--profile-runs", type=int, default=2)
+    ap.add_argument(
+        "--quiet-wait-heavy",
+        type=float,
+        default=300,
+        help="max s to wait for a low load before the bench and the PyTorch run",
+    )
+    ap.add_argument(
+        "--quiet-wait",
+        type=float,
+        default=60,
+        help="max s to wait for a low load before a step",
+    )
+    ap.add_argument(
+        "--quiet-load",
+        type=float,
+        default=2.5,
+        help="1-min load average counted as quiet",
+    )
+    ap.add_argument(
+        "--only",
+        help=f"comma-separated steps to (re)measure, the rest from results.json: {','.join(STEPS)}",
+    )
+    ap.add_argument(
+        "--render-only",
+        action="store_true",
+        help="rewrite the markdown from results.json",
+    )
+    ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
+    ap.add_argument("--params", help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+
+    if args.worker:
+        out = WORKERS[args.worker](json.loads(args.params))
+        Path(args.out).write_text(json.dumps(out, indent=1))
+        return 0
+    if args.render_only:
+        return write_report(load_results(args.results), args.out)
+    sys.path.insert(0, str(REPO / "export"))  # wint3r_export.quantize, of this checkout
+
+    os.environ.setdefault("ORT_DYLIB_PATH", str(ORT_LIB))
+    fp32 = args.models.resolve()
+    tiny_only = not (fp32 / "manifest.json").is_file()
+    if tiny_only:
+        log(
+            f"{fp32} does not exist: reporting the tiny model only. For the full-size figures export it first:\n"
+            "  .venv/bin/python -m wint3r_export.cli export --random-init 0 --config full --out models/full\n"
+            "(random weights, ~5 min and 8.6 GiB peak RSS on 2 cores), then rerun `make bench-report`."
+        )
+        fp32 = REPO / "onnx" / "tiny"
+        int8 = (args.int8 or WORK / "tiny-int8").resolve()
+        bf16 = (args.openvino or REPO / "onnx" / "tiny-openvino").resolve()
+    else:
+        int8 = (args.int8 or fp32.with_name(fp32.name + "-int8")).resolve()
+        bf16 = (args.openvino or fp32.with_name(fp32.name + "-openvino")).resolve()
+    dirs = {"fp32": fp32, "int8": int8}
+    native_bf16 = "avx512_bf16" in cpu_flags()
+    if not native_bf16:
+        log(
+            "OpenVINO bf16 mode not measured: this CPU has no avx512_bf16, and OpenVINO would "
+            "emulate bf16 (the runtime refuses such a run)."
+        )
+    elif (bf16 / "manifest.json").is_file() and OPENVINO_LIB.is_file():
+        dirs["bf16"] = bf16
+    else:
+        log(
+            f"OpenVINO bf16 mode not measured: {bf16 if OPENVINO_LIB.is_file() else OPENVINO_LIB} is missing. "
+            "`scripts/fetch-onnxruntime.sh openvino` fetches the library; `.venv/bin/python -m wint3r_export.cli "
+            "export --random-init 0 --config full --out models/full --openvino` also writes models/full-openvino."
+        )
+
+    WORK.mkdir(parents=True, exist_ok=True)
+    old = load_results(args.results) if args.only and args.results.is_file() else {}
+    only = set(args.only.split(",")) if args.only else set(STEPS)
+    if only - set(STEPS):
+        ap.error(
+            f"unknown steps {sorted(only - set(STEPS))}; choose from {', '.join(STEPS)}"
+        )
+    if not (int8 / "manifest.json").is_file():
+        log(f"quantizing {fp32} -> {int8} (dynamic int8, s8 weights)")
+        from wint3r_export.quantize import quantize_dir
+
+        quantize_dir(fp32, int8)
+    t_start = time.time()
+    res = dict(old)
+    res["env"] = env.measure(args, dirs)
+    res["config"] = json.loads((fp32 / "manifest.json").read_text())["config"]
+    res["args"] = {
+        k: (rel(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
+    }
+    sampler = LoadSampler()
+    seen = set()
+    for name in ORDER:
+        if name not in only or (name in seen and len(only) == 1):
+            continue
+        when = "end" if name in seen else "start"
+        seen.add(name)
+        log(f"step {name}{' (again)' if when == 'end' else ''}")
+        t0 = time.time()
+        try:
+            if name == "gemm":
+                res[name] = STEPS[name](args, dirs, res, when)
+            else:
+                res[name] = STEPS[name](args, dirs, res)
+            label = name if when == "start" else f"{name} (again)"
+            res.setdefault("steps", {})[label] = {
+                **sampler.since(t0),
+                "seconds": time.time() - t0,
+            }
+            res.get("errors", {}).pop(name, None)
+        except (
+            RuntimeError,
+            subprocess.TimeoutExpired,
+            OSError,
+            KeyError,
+            ValueError,
+            schema.SchemaError,
+        ) as e:
+            log(f"step {name} failed: {e}")
+            res.setdefault("errors", {})[name] = str(e)
+        log(f"step {name} took {time.time() - t0:.0f} s")
+        schema.dump(args.results, res, schema.RESULTS)
+    res["coverage"] = coverage.measure(dirs)
+    res["wall_s"] = time.time() - t_start + (old.get("wall_s", 0) if args.only else 0)
+    schema.dump(args.results, res, schema.RESULTS)
+    return write_report(res, args.out)
+
+
+def load_results(path: Path) -> dict:
+    return schema.load(path, schema.RESULTS)
+
+
+def write_report(res: dict, out: Path) -> int:
+    schema.write_text(out, render(res))
+    log(f"wrote {out}")
+    return 0
+
+
+if __name__ == "__main__":
+    try:
+        sys.exit(main())
+    except schema.SchemaError as e:
+        log(str(e))
+        sys.exit(2)

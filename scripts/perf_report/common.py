@@ -1,0 +1,154 @@
+"""Paths, constants and process helpers shared by the steps."""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[2]
+SCRIPTS = REPO / "scripts"
+WORK = REPO / "target" / "perf-report"
+RESULTS = WORK / "results.json"
+ORT_LIB = REPO / ".cache" / "onnxruntime" / "libonnxruntime.so.1.31.1"
+# `scripts/fetch-onnxruntime.sh openvino`: the unpacked onnxruntime-openvino wheel, both the
+# library the Rust runtime loads and an importable `onnxruntime` for Python (PYTHONPATH).
+OPENVINO_PY = REPO / ".cache" / "onnxruntime-openvino"
+OPENVINO_LIB = OPENVINO_PY / "onnxruntime" / "capi" / "libonnxruntime.so.1.24.1"
+# Precision modes: a model directory each (fp32 export, its int8 quantization, the OpenVINO export).
+MODES = ("fp32", "int8", "bf16")
+MODE_LABEL = {"fp32": "fp32", "int8": "int8", "bf16": "OpenVINO bf16"}
+PY = sys.executable
+HEIGHT, WIDTH = 384, 512
+STAGES = ("encoder", "decoder_step", "point_head", "camera_head")
+
+
+def rel(p: Path | str) -> str:
+    """A path as the report records it: relative to the repository when inside it."""
+    p = Path(p)
+    return (
+        str(p.relative_to(REPO))
+        if p.is_absolute() and p.is_relative_to(REPO)
+        else str(p)
+    )
+
+
+def log(msg: str) -> None:
+    print(
+        f"[perf_report {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True
+    )
+
+
+def loadavg() -> float:
+    return float(Path("/proc/loadavg").read_text().split()[0])
+
+
+def wait_for_quiet(max_wait: float, threshold: float) -> float:
+    """Waits (up to max_wait s) for the 1-minute load average to fall below threshold."""
+    t0 = time.time()
+    while loadavg() > threshold and time.time() - t0 < max_wait:
+        time.sleep(10)
+    return loadavg()
+
+
+class LoadSampler:
+    """The 1-minute load average every 15 s, in a daemon thread, for the report."""
+
+    def __init__(self, every: float = 15.0):
+        self.samples: list[tuple[float, float]] = [(time.time(), loadavg())]
+
+        def loop():
+            while True:
+                time.sleep(every)
+                self.samples.append((time.time(), loadavg()))
+
+        threading.Thread(target=loop, daemon=True).start()
+
+    def since(self, t0: float) -> dict:
+        vals = [v for t, v in self.samples if t >= t0] or [loadavg()]
+        vals.append(loadavg())
+        return {
+            "load_mean": statistics.mean(vals),
+            "load_max": max(vals),
+            "load_n": len(vals),
+        }
+
+
+def run(
+    cmd: list, timeout: float, env: dict | None = None, **kw
+) -> subprocess.CompletedProcess:
+    log("$ " + " ".join(str(c) for c in cmd))
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run(
+        [str(c) for c in cmd],
+        check=False,
+        cwd=REPO,
+        env=full_env,
+        timeout=timeout,
+        text=True,
+        **kw,
+    )
+
+
+def python_path(*extra: Path | str) -> str:
+    """PYTHONPATH for a child interpreter: `extra` first, then this package and the export
+    pipeline of this checkout."""
+    return os.pathsep.join(str(p) for p in (*extra, SCRIPTS, REPO / "export"))
+
+
+def worker(name: str, params: dict, timeout: float, env: dict | None = None) -> dict:
+    """Runs `python -m perf_report --worker name` in a fresh interpreter and returns its JSON
+    result. `env["PYTHONPATH"]`, if given, goes first on the child's path."""
+    env = dict(env or {})
+    env["PYTHONPATH"] = python_path(
+        *([env["PYTHONPATH"]] if "PYTHONPATH" in env else [])
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "out.json"
+        cmd = [
+            PY,
+            "-m",
+            "perf_report",
+            "--worker",
+            name,
+            "--params",
+            json.dumps(params),
+            "--out",
+            out,
+        ]
+        p = run(cmd, timeout, env)
+        if p.returncode != 0 or not out.is_file():
+            raise RuntimeError(f"worker {name} failed (exit {p.returncode})")
+        return json.loads(out.read_text())
+
+
+def ort_session(
+    path: str, threads: int, profile_prefix: str | None = None, layout: bool = True
+):
+    """A CPU ONNX Runtime session as the runtime opens one (intra-op threads, 1 inter-op, every
+    graph optimization). `layout=False` leaves out the layout transforms (NCHWc convolutions,
+    whose channels are padded to the CPU's block size, so their profiled shapes count padding)."""
+    import onnxruntime as ort
+
+    o = ort.SessionOptions()
+    o.intra_op_num_threads = threads
+    o.inter_op_num_threads = 1
+    level = ort.GraphOptimizationLevel
+    o.graph_optimization_level = (
+        level.ORT_ENABLE_ALL if layout else level.ORT_ENABLE_EXTENDED
+    )
+    if profile_prefix:
+        o.enable_profiling = True
+        o.profile_file_prefix = profile_prefix
+    return ort.InferenceSession(path, o, providers=["CPUExecutionProvider"])
+
+
+def ort_lib(res: dict) -> str:
+    """The ONNX Runtime library of this run (recorded relative to the repository)."""
+    return str(REPO / res["env"]["ort_lib"])

@@ -1,0 +1,43 @@
+"""The measurement steps, one module each, and the order they run in.
+
+A step is a module with `measure(args, dirs, res) -> dict` (its results go to `res[name]`); one
+that runs heavy work in a fresh interpreter also has `work(params) -> dict`, listed in WORKERS
+and started through `common.worker(name, ...)`. A new step: a module here, an entry in STEPS
+and ORDER, and its section in render.py.
+"""
+
+from . import bench, build, gemm, levers, profile, rss, size, soak, torch_ref, verify
+
+STEPS = {
+    "build": build.measure,
+    "gemm": gemm.measure,
+    "bench": bench.measure,
+    "torch": torch_ref.measure,
+    "soak": soak.measure,
+    "rss": rss.measure,
+    "size": size.measure,
+    "verify": verify.measure,
+    "profile": profile.measure,
+    "levers": levers.measure,
+}
+# The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
+# comparisons), the rest (memory, deviation, op profiles) after.
+ORDER = (
+    "build",
+    "gemm",
+    "bench",
+    "torch",
+    "gemm",
+    "soak",
+    "rss",
+    "size",
+    "verify",
+    "profile",
+    "levers",
+)
+WORKERS = {
+    "gemm": gemm.work,
+    "torch": torch_ref.work,
+    "profile": profile.work,
+    "optimizer": levers.work,
+}

@@ -1,0 +1,104 @@
+"""The Rust criterion benches (benches/stages.rs): per model the criterion estimates of each
+bench and the orchestration share, from the bench's results document (schema `wint3r.bench`)."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import time
+
+from .. import schema
+from ..common import OPENVINO_LIB, REPO, WORK, loadavg, ort_lib, run, wait_for_quiet
+
+
+def _criterion(bench_id: str, since: float) -> dict | None:
+    """Criterion's estimates of one bench (`<model>/<bench>`), None unless written since `since`."""
+    f = REPO / "target" / "criterion" / bench_id / "new" / "estimates.json"
+    if not f.is_file() or f.stat().st_mtime < since:
+        return None
+    e = json.loads(f.read_text())
+    sample = f.parent / "sample.json"
+    iters = None
+    samples = None
+    if sample.is_file():
+        s = json.loads(sample.read_text())
+        iters = int(sum(s.get("iters", [])))
+        samples = [
+            t / i / 1e6 for t, i in zip(s["times"], s["iters"], strict=True) if i
+        ]
+    return {
+        "median_ms": e["median"]["point_estimate"] / 1e6,
+        "median_ci_ms": [
+            e["median"]["confidence_interval"]["lower_bound"] / 1e6,
+            e["median"]["confidence_interval"]["upper_bound"] / 1e6,
+        ],
+        "mean_ms": e["mean"]["point_estimate"] / 1e6,
+        "iterations": iters,
+        "samples_ms": samples,
+    }
+
+
+def measure(args, dirs, res):
+    extra = [dirs["fp32"]] if not res["env"]["tiny_only"] else []
+    extra.append(dirs["int8"])
+    env = {
+        "ORT_DYLIB_PATH": ort_lib(res),
+        "WINT3R_BENCH_MODELS": os.pathsep.join(str(d) for d in extra),
+        "WINT3R_BENCH_THREADS": str(args.threads),
+        "WINT3R_BENCH_SECS": str(args.bench_secs),
+        "WINT3R_BENCH_JSON": str(WORK / "bench.json"),
+    }
+    load0 = wait_for_quiet(args.quiet_wait_heavy, args.quiet_load)
+    since = time.time()
+    WORK.mkdir(parents=True, exist_ok=True)
+    for f in ("bench.json", "bench-openvino.json"):
+        (WORK / f).unlink(missing_ok=True)
+    p = run(
+        ["cargo", "bench", "--bench", "stages"], 4 * 3600, env, stdout=subprocess.PIPE
+    )
+    (WORK / "bench.stdout").write_text(p.stdout)
+    if p.returncode != 0:
+        raise RuntimeError("cargo bench --bench stages failed")
+    docs = [schema.load(WORK / "bench.json", schema.BENCH)]
+    if "bf16" in dirs:
+        # One ONNX Runtime library per process: the OpenVINO one (1.24.1) in a second run, which
+        # skips the tiny group (measured above on the default library).
+        env = {
+            **env,
+            "ORT_DYLIB_PATH": str(OPENVINO_LIB),
+            "WINT3R_BENCH_MODELS": str(dirs["bf16"]),
+            "WINT3R_BENCH_TINY": "0",
+            "WINT3R_BENCH_JSON": str(WORK / "bench-openvino.json"),
+        }
+        p = run(
+            ["cargo", "bench", "--bench", "stages"],
+            4 * 3600,
+            env,
+            stdout=subprocess.PIPE,
+        )
+        (WORK / "bench-openvino.stdout").write_text(p.stdout)
+        if p.returncode != 0:
+            raise RuntimeError("cargo bench --bench stages (OpenVINO) failed")
+        docs.append(schema.load(WORK / "bench-openvino.json", schema.BENCH))
+    measured = {m["group"]: m for doc in docs for m in doc["models"]}
+    groups = {"tiny": "tiny", **{k: d.name for k, d in dirs.items()}}
+    if res["env"]["tiny_only"]:
+        groups["fp32"] = "tiny"
+    out = {
+        "groups": groups,
+        "load_before": load0,
+        "load_after": loadavg(),
+        "seconds": time.time() - since,
+    }
+    for key, group in groups.items():
+        m = measured.get(group)
+        ids = set(m["benches"]) if m else set()
+        out[key] = {
+            "benches": {
+                k: _criterion(f"{group}/{b}", since) if f"{group}/{b}" in ids else None
+                for k, b in schema.BENCHES.items()
+            },
+            "orchestration": m["orchestration"] if m else None,
+        }
+    return out

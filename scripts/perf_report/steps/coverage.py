@@ -1,0 +1,45 @@
+"""What the int8 quantization turned into integer products, counted in the ONNX files."""
+
+from __future__ import annotations
+
+import json
+
+
+def measure(dirs: dict) -> list[dict]:
+    """Per graph of the int8 directory: matmul-like nodes quantized vs left in float."""
+    import onnx
+
+    rows = []
+    m = json.loads((dirs["int8"] / "manifest.json").read_text())
+    m32 = json.loads((dirs["fp32"] / "manifest.json").read_text())
+    for name, g in m["graphs"].items():
+        model = onnx.load(str(dirs["int8"] / g["file"]), load_external_data=False)
+        inits = {i.name for i in model.graph.initializer}
+        producers = {o: n for n in model.graph.node for o in n.output}
+        ops: dict[str, int] = {}
+        weight_mm = 0
+        for n in model.graph.node:
+            ops[n.op_type] = ops.get(n.op_type, 0) + 1
+            if n.op_type == "MatMul" and len(n.input) > 1:
+                src = producers.get(n.input[1])
+                if n.input[1] in inits or (
+                    src is not None
+                    and src.op_type == "Transpose"
+                    and src.input[0] in inits
+                ):
+                    weight_mm += 1
+        rows.append(
+            {
+                "graph": name,
+                "quantized": ops.get("MatMulInteger", 0)
+                + ops.get("DynamicQuantizeMatMul", 0),
+                "float_matmul": ops.get("MatMul", 0),
+                "float_matmul_on_weights": weight_mm,
+                "conv": ops.get("Conv", 0) + ops.get("ConvTranspose", 0),
+                "bytes_int8": (dirs["int8"] / g["file"]).stat().st_size,
+                "bytes_fp32": (dirs["fp32"] / m32["graphs"][name]["file"])
+                .stat()
+                .st_size,
+            }
+        )
+    return rows

@@ -1,0 +1,51 @@
+"""The lower-resolution option (`wint3r reconstruct --size N`): graph time per frame by size."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import tempfile
+from pathlib import Path
+
+from ..common import OPENVINO_LIB, REPO, STAGES, loadavg, ort_lib, run, wait_for_quiet
+
+SIZES = (512, 384, 256)
+
+
+def measure(args, dirs, res):
+    """The lower-resolution option: the same 8-frame reconstruct at each of SIZES, one mode after
+    the other (fp32, and OpenVINO bf16 when measured), the sizes of a mode back to back."""
+    out = {}
+    for key in [k for k in ("fp32", "bf16") if k in dirs]:
+        lib = OPENVINO_LIB if key == "bf16" else ort_lib(res)
+        runs = []
+        for size in SIZES:
+            wait_for_quiet(args.quiet_wait, args.quiet_load)
+            with tempfile.TemporaryDirectory() as tmp:
+                cmd = [
+                    REPO / "target" / "release" / "wint3r", "reconstruct", REPO / "samples" / "scene",
+                    "--models", dirs[key], "--out", tmp, "--skip-hash-check", "--outputs", "run,cameras",
+                    "--quiet", "--threads", args.threads, "--ort-lib", lib, "--size", size,
+                ]  # fmt: skip
+                p = run(cmd, 7200, stdout=subprocess.PIPE)
+                if p.returncode != 0:
+                    raise RuntimeError(
+                        f"wint3r reconstruct --size {size} with {dirs[key]} failed"
+                    )
+                run_json = json.loads((Path(tmp) / "run.json").read_text())
+                cams = json.loads((Path(tmp) / "cameras.json").read_text())
+            st = run_json["stage_seconds"]
+            mi = cams["frames"][0]["model_intrinsics"]
+            runs.append(
+                {
+                    "size": size,
+                    "load": loadavg(),
+                    "frames": run_json["frames"],
+                    "graph_seconds": sum(st.get(g, 0.0) for g in STAGES),
+                    "stage_seconds": st,
+                    "wall_seconds": run_json["wall_seconds"],
+                    "model_size": [mi["width"], mi["height"]],
+                }
+            )
+        out[key] = runs
+    return out

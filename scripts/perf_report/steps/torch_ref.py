@@ -1,0 +1,198 @@
+"""The PyTorch reference loop (upstream's online inference), optionally interleaved with Rust
+streams of `examples/soak` so that both sides of the speed-up ran on the same machine."""
+
+from __future__ import annotations
+
+import json
+import os
+import statistics
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+
+from .. import schema
+from ..common import (
+    HEIGHT,
+    OPENVINO_LIB,
+    REPO,
+    WIDTH,
+    loadavg,
+    ort_lib,
+    rel,
+    wait_for_quiet,
+    worker,
+)
+
+
+def work(params: dict) -> dict:
+    """The PyTorch reference loop (upstream's online inference) on random frames."""
+    import resource
+
+    import torch
+    from wint3r_export.config import get_config
+    from wint3r_export.init import randomize
+    from wint3r_export.model import WinT3R
+    from wint3r_export.reference import run_torch, schedule
+
+    torch.set_num_threads(params["threads"])
+    torch.set_num_interop_threads(1)
+    torch.set_grad_enabled(False)
+    cfg = get_config(params["config"])
+    t0 = time.perf_counter()
+    model = randomize(WinT3R(cfg), params["seed"]).eval()
+    build_s = time.perf_counter() - t0
+    gen = torch.Generator().manual_seed(5)
+    n, h, w = params["frames"], params["height"], params["width"]
+    images = torch.randn(n, 3, h, w, generator=gen)
+    warm = params["warmup_frames"]
+    warm_s = 0.0
+    if warm:
+        t0 = time.perf_counter()
+        run_torch(model, images[:warm])
+        warm_s = time.perf_counter() - t0
+    # Window boundaries: run_torch calls model.encode once per window, then the camera head
+    # once over the whole pool. Wrapping the two (instance attributes) times every window
+    # without changing the loop.
+    marks: list[tuple[str, float]] = []
+    # Interleaving: every `every` windows the loop pauses and the Rust streams run, so both sides
+    # see the same machine; the clock stops while they run.
+    inter = params.get("interleave") or {}
+    paused = [0.0]
+    rust: dict[str, list] = {r["mode"]: [] for r in inter.get("runs", [])}
+
+    def clock() -> float:
+        return time.perf_counter() - paused[0]
+
+    def mark(name, fn):
+        def wrapped(*a, **k):
+            done = sum(1 for m, _ in marks if m == "window")
+            if name == "window" and inter and done and done % inter["every"] == 0:
+                t = time.perf_counter()
+                for r in inter["runs"]:
+                    rust[r["mode"]].append(
+                        _rust_chunk(r["cmd"], r["env"], after_window=done)
+                    )
+                paused[0] += time.perf_counter() - t
+            marks.append((name, clock()))
+            return fn(*a, **k)
+
+        return wrapped
+
+    model.encode = mark("window", model.encode)
+    model.cam_head.forward_pool = mark("pool", model.cam_head.forward_pool)
+    t0 = clock()
+    run_torch(model, images)
+    seconds = clock() - t0
+    windows = len(schedule(n, cfg.window_size, cfg.window_stride))
+    starts = [t for name, t in marks if name == "window"]
+    pool_start = next(t for name, t in marks if name == "pool")
+    window_s = [b - a for a, b in zip(starts, [*starts[1:], pool_start], strict=True)]
+    rest = seconds - sum(window_s)
+    median_based = (statistics.median(window_s) * windows + rest) / n
+    return {
+        "torch": torch.__version__,
+        "threads": torch.get_num_threads(),
+        "config": cfg.name,
+        "frames": n,
+        "height": h,
+        "width": w,
+        "windows": windows,
+        "encoder_calls_frames": windows * cfg.window_size,
+        "seconds": seconds,
+        "seconds_per_frame_mean": seconds / n,
+        "seconds_per_frame": median_based,
+        "window_seconds": window_s,
+        "after_windows_seconds": rest,
+        "warmup_frames": warm,
+        "warmup_seconds": warm_s,
+        "model_build_seconds": build_s,
+        "peak_rss_gib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20,
+        "interleaved": rust,
+        "interleave_every": inter.get("every"),
+        "paused_seconds": paused[0],
+    }
+
+
+def _rust_chunk(cmd: list, env: dict, after_window: int) -> dict:
+    """One Rust stream (`examples/soak`, a block per window) between two PyTorch windows: its
+    steady windows, i.e. every window after the first, in ms per new frame."""
+    t = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        doc = Path(tmp) / "soak.json"
+        p = subprocess.run(
+            [*(str(c) for c in cmd), "--json", str(doc)],
+            check=False,
+            cwd=REPO,
+            env={**os.environ, **env},
+            capture_output=True,
+            text=True,
+            timeout=3600,
+        )
+        if p.returncode != 0:
+            raise RuntimeError(
+                f"{cmd[0]} failed (exit {p.returncode}): {p.stderr[-2000:]}"
+            )
+        out = schema.load(doc, schema.SOAK)
+    first = min(
+        b["first_frame"] for b in out["blocks"] if b["camera_head_ms_per_frame"] > 0
+    )
+    steady = [b for b in out["blocks"] if b["first_frame"] > first]
+    return {
+        "after_window": after_window,
+        "wall_seconds": time.perf_counter() - t,
+        "loadavg": loadavg(),
+        "ms_per_frame": [b["ms_per_frame"] for b in steady],
+    }
+
+
+def measure(args, dirs, res):
+    m = json.loads((dirs["fp32"] / "manifest.json").read_text())
+    src = m.get("source", {}).get("checkpoint", "random:0")
+    seed = int(src.split(":", 1)[1]) if src.startswith("random:") else 0
+    params = {
+        "config": m["config"]["name"],
+        "seed": seed,
+        "frames": args.torch_frames,
+        "height": HEIGHT,
+        "width": WIDTH,
+        "threads": args.threads,
+        "warmup_frames": args.torch_warmup,
+        "interleave": _interleave(args, dirs, res),
+    }
+    wait_for_quiet(args.quiet_wait_heavy, args.quiet_load)
+    load0 = loadavg()
+    r = worker("torch", params, 6 * 3600)
+    r["load_before"], r["load_after"] = load0, loadavg()
+    r["weights"] = (
+        src
+        if src.startswith("random:")
+        else "random:0 (the export's checkpoint is not needed for timing)"
+    )
+    return r
+
+
+def _interleave(args, dirs, res) -> dict | None:
+    """The Rust streams run between the PyTorch windows (`--interleave-every`): `examples/soak`
+    on 10 frames of 512×384 (4 windows, the first one not counted), one per mode in
+    `--interleave-modes` that has a model directory."""
+    if not args.interleave_every or res["env"]["tiny_only"]:
+        return None
+    runs = []
+    for mode in args.interleave_modes.split(","):
+        if mode not in dirs:
+            continue
+        lib = OPENVINO_LIB if mode == "bf16" else ort_lib(res)
+        cmd = [
+            REPO / "target" / "release" / "examples" / "soak",
+            "--models", rel(dirs[mode]), "--frames", 10, "--height", HEIGHT, "--width", WIDTH,
+            "--block", 2, "--at", 10, "--every", 10, "--threads", args.threads,
+        ]  # fmt: skip
+        runs.append(
+            {
+                "mode": mode,
+                "cmd": [rel(c) if isinstance(c, Path) else str(c) for c in cmd],
+                "env": {"ORT_DYLIB_PATH": rel(lib)},
+            }
+        )
+    return {"every": args.interleave_every, "runs": runs} if runs else None

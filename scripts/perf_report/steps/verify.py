@@ -1,0 +1,60 @@
+"""The int8 and bf16 deviation from fp32 (`wint3r_export.cli verify --quick`), read from the
+rows verify prints (its only output; `ROW` is that line's layout)."""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import time
+from pathlib import Path
+
+from ..common import OPENVINO_PY, PY, REPO, WORK, run, wait_for_quiet
+
+ROW = re.compile(
+    r"^(?P<check>.*?\S)\s+(?P<output>\S+)\s+max_abs\s+(?P<abs>\S+)\s+rel\s+(?P<rel>\S+)\s+\(tol (?P<tol>\S+)\)\s+(?P<flag>ok|FAIL)$"
+)
+
+
+def measure(args, dirs, res):
+    """Each reduced-precision mode against the fp32 PyTorch model (`verify --quick`)."""
+    return {k: _verify(args, dirs[k], k) for k in ("int8", "bf16") if k in dirs}
+
+
+def _verify(args, model_dir: Path, key: str) -> dict:
+    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    t0 = time.time()
+    cmd = [
+        PY,
+        "-m",
+        "wint3r_export.cli",
+        "verify",
+        model_dir,
+        "--quick",
+        "--threads",
+        args.threads,
+    ]
+    env = {"PYTHONPATH": str(OPENVINO_PY)} if key == "bf16" else None
+    p = run(cmd, 4 * 3600, env, stdout=subprocess.PIPE)
+    (WORK / f"verify-{key}.stdout").write_text(p.stdout)
+    if p.returncode != 0:
+        raise RuntimeError(f"verify {model_dir} failed")
+    rows = []
+    for line in p.stdout.splitlines():
+        mt = ROW.match(line.strip())
+        if mt:
+            rows.append(
+                {
+                    "check": mt["check"],
+                    "output": mt["output"],
+                    "max_abs": float(mt["abs"]),
+                    "rel": float(mt["rel"]),
+                }
+            )
+    return {
+        "command": " ".join(
+            str(c.relative_to(REPO) if isinstance(c, Path) else c) for c in cmd[2:]
+        ),
+        "pythonpath": str(OPENVINO_PY.relative_to(REPO)) if env else None,
+        "seconds": time.time() - t0,
+        "rows": rows,
+    }
