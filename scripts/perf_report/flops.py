@@ -67,9 +67,11 @@ def flop_terms(
     ]
     cam = [
         (
-            "pose embedding + AdaLN modulation",
-            "I·(2·n·7·C + 2·n·C·3C)",
-            I * (2 * n * 7 * C + 2 * n * C * 3 * C),
+            # The first iteration modulates by the learned empty pose: a constant, folded
+            # out of the graph at export, so I − 1 iterations compute it.
+            "pose embedding + AdaLN modulation (iterations 2…I)",
+            "(I−1)·(2·n·7·C + 2·n·C·3C)",
+            (I - 1) * (2 * n * 7 * C + 2 * n * C * 3 * C),
         ),
         ("trunk qkv + output projections", "I·L_c·8·n·C²", I * Lc * 8 * n * C * C),
         (
