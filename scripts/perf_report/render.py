@@ -13,6 +13,7 @@ import json
 import math
 import statistics
 from pathlib import Path
+from typing import NamedTuple
 
 from .common import HEIGHT, MODE_LABEL, MODES, OPENVINO_LIB, REPO, STAGES, WIDTH
 from .common import rel as repo_relative
@@ -51,14 +52,66 @@ def speed_by(sp: float, target: float) -> str:
     return f"{target / sp:.2f}× ({sp:.2f}× of {target:g}× reached)"
 
 
-def render(res: dict) -> str:
+class View(NamedTuple):
+    """What several sections read, computed once from the results."""
+
+    res: dict
+    env: dict
+    cfg: dict
+    d: dict
+    t32: dict
+    t8: dict
+    g32: float | None
+    g8: float | None
+    f: dict
+    per_window: int
+    name32: str
+    name8: str
+    torch_r: dict | None
+    tpf: float | None
+    orch: dict
+    soak: dict | None
+    rss: dict
+
+
+def view(res: dict) -> View:
     env, cfg = res["env"], res["config"]
     d = derived(res)
-    t32, t8 = d["times"]["fp32"], d["times"]["int8"]
-    g32, g8 = d["gemm"]["fp32"], d["gemm"]["int8"]
-    f = d["flops"]
-    per_window = cfg["window_size"] // cfg["window_stride"]
-    name32, name8 = env["models"]["fp32"], env["models"]["int8"]
+    torch_r = res.get("torch")
+    orch = {k: res.get("bench", {}).get(k, {}).get("orchestration") for k in MODES}
+    return View(
+        res=res,
+        env=env,
+        cfg=cfg,
+        d=d,
+        t32=d["times"]["fp32"],
+        t8=d["times"]["int8"],
+        g32=d["gemm"]["fp32"],
+        g8=d["gemm"]["int8"],
+        f=d["flops"],
+        per_window=cfg["window_size"] // cfg["window_stride"],
+        name32=env["models"]["fp32"],
+        name8=env["models"]["int8"],
+        torch_r=torch_r,
+        tpf=torch_r["seconds_per_frame"] if torch_r else None,
+        orch={k: o for k, o in orch.items() if o},
+        soak=res.get("soak"),
+        rss=res.get("rss", {}),
+    )
+
+
+def render(res: dict) -> str:
+    """The markdown of docs/performance.md: the sections of SECTIONS in order."""
+    v = view(res)
+    return "\n".join(line for section in SECTIONS for line in section(v))
+
+
+def _setup(v: View) -> list[str]:
+    res = v.res
+    env = v.env
+    cfg = v.cfg
+    name32 = v.name32
+    name8 = v.name8
     L: list[str] = []
     add = L.append
     add("# Performance")
@@ -146,7 +199,19 @@ def render(res: dict) -> str:
     add(f"| 1-min load average per step, mean (max) | {load_txt or 'n/a'} |")
     add("")
 
-    # ---------------------------------------------------------------- targets
+    return L
+
+
+def _targets(v: View) -> list[str]:
+    res = v.res
+    d = v.d
+    t32 = v.t32
+    g32 = v.g32
+    tpf = v.tpf
+    orch = v.orch
+    soak = v.soak
+    L: list[str] = []
+    add = L.append
     add("## Targets")
     add("")
     add("| target | measured | verdict |")
@@ -170,8 +235,6 @@ def render(res: dict) -> str:
                 ),
             )
         )
-    torch_r = res.get("torch")
-    tpf = torch_r["seconds_per_frame"] if torch_r else None
     vs32, how32 = rust_frame_ms(res, d, "fp32")
     if tpf and vs32:
         sp = tpf / (vs32 / 1e3)
@@ -217,8 +280,6 @@ def render(res: dict) -> str:
                 verdict(sp >= 5, speed_by(sp, 5)),
             )
         )
-    orch = {k: res.get("bench", {}).get(k, {}).get("orchestration") for k in MODES}
-    orch = {k: v for k, v in orch.items() if v}
     if orch:
         worst = max(v["percent"] for v in orch.values())
         targets.append(
@@ -250,7 +311,6 @@ def render(res: dict) -> str:
                 ),
             )
         )
-    soak = res.get("soak")
     if soak and soak.get("rss_at_kib"):
         growth = (
             (soak["rss_end_kib"] - soak["rss_at_kib"])
@@ -273,7 +333,22 @@ def render(res: dict) -> str:
     add("")
     add(why_section(res, d))
 
-    # ---------------------------------------------------------------- stages
+    return L
+
+
+def _stages(v: View) -> list[str]:
+    res = v.res
+    env = v.env
+    cfg = v.cfg
+    d = v.d
+    t32 = v.t32
+    t8 = v.t8
+    g32 = v.g32
+    g8 = v.g8
+    f = v.f
+    per_window = v.per_window
+    L: list[str] = []
+    add = L.append
     add("## Milliseconds per stage")
     add("")
     add(
@@ -355,7 +430,14 @@ def render(res: dict) -> str:
         add("</details>")
         add("")
 
-    # ---------------------------------------------------------------- GEMM
+    return L
+
+
+def _gemm(v: View) -> list[str]:
+    res = v.res
+    env = v.env
+    L: list[str] = []
+    add = L.append
     add("## GEMM reference (ONNX Runtime, Python)")
     add("")
     add(
@@ -407,7 +489,17 @@ def render(res: dict) -> str:
             )
             add("")
 
-    # ---------------------------------------------------------------- PyTorch
+    return L
+
+
+def _pytorch(v: View) -> list[str]:
+    res = v.res
+    cfg = v.cfg
+    d = v.d
+    torch_r = v.torch_r
+    tpf = v.tpf
+    L: list[str] = []
+    add = L.append
     add("## PyTorch reference")
     add("")
     if torch_r:
@@ -497,10 +589,17 @@ def render(res: dict) -> str:
         add("Not measured in this run.")
         add("")
 
-    # ---------------------------------------------------------------- memory
+    return L
+
+
+def _memory(v: View) -> list[str]:
+    env = v.env
+    soak = v.soak
+    rss = v.rss
+    L: list[str] = []
+    add = L.append
     add("## Memory")
     add("")
-    rss = res.get("rss", {})
     if rss:
         add(
             f"`target/release/wint3r reconstruct samples/scene --models DIR --skip-hash-check --outputs run` "
@@ -573,7 +672,15 @@ def render(res: dict) -> str:
             add(soak_blocks(blocks, per_slot))
             add("")
 
-    # ---------------------------------------------------------------- orchestration
+    return L
+
+
+def _orchestration(v: View) -> list[str]:
+    env = v.env
+    orch = v.orch
+    rss = v.rss
+    L: list[str] = []
+    add = L.append
     if orch:
         add("## Orchestration")
         add("")
@@ -584,8 +691,8 @@ def render(res: dict) -> str:
             "cache append, the merge."
         )
         add("")
-        for k, v in orch.items():
-            add(f"- {env['models'][k]}: {v['percent']:.3f}% of {v['seconds']:.1f} s")
+        for k, o in orch.items():
+            add(f"- {env['models'][k]}: {o['percent']:.3f}% of {o['seconds']:.1f} s")
         for k in MODES:
             r = rss.get(k)
             if r:
@@ -598,7 +705,14 @@ def render(res: dict) -> str:
                 )
         add("")
 
-    # ---------------------------------------------------------------- --size
+    return L
+
+
+def _size(v: View) -> list[str]:
+    res = v.res
+    cfg = v.cfg
+    L: list[str] = []
+    add = L.append
     sized = res.get("size") or {}
     if sized:
         add("## Lower resolution (`--size`)")
@@ -650,7 +764,16 @@ def render(res: dict) -> str:
         )
         add("")
 
-    # ---------------------------------------------------------------- levers
+    return L
+
+
+def _levers(v: View) -> list[str]:
+    res = v.res
+    d = v.d
+    t32 = v.t32
+    orch = v.orch
+    L: list[str] = []
+    add = L.append
     opt = res.get("levers", {}).get("optimizer")
     levers: list[str] = []
     if opt:
@@ -693,7 +816,14 @@ def render(res: dict) -> str:
         L.extend(levers)
         add("")
 
-    # ---------------------------------------------------------------- int8
+    return L
+
+
+def _int8(v: View) -> list[str]:
+    res = v.res
+    name8 = v.name8
+    L: list[str] = []
+    add = L.append
     add("## int8")
     add("")
     cov = res.get("coverage")
@@ -720,7 +850,16 @@ def render(res: dict) -> str:
         add("")
     L.extend(deviation_section(res.get("verify", {}).get("int8"), "int8"))
 
-    # ---------------------------------------------------------------- OpenVINO
+    return L
+
+
+def _openvino(v: View) -> list[str]:
+    res = v.res
+    env = v.env
+    d = v.d
+    g32 = v.g32
+    L: list[str] = []
+    add = L.append
     if "bf16" in env["models"]:
         add("## OpenVINO bf16")
         add("")
@@ -743,7 +882,15 @@ def render(res: dict) -> str:
             add("")
         L.extend(deviation_section(res.get("verify", {}).get("bf16"), "bf16"))
 
-    # ---------------------------------------------------------------- profiles
+    return L
+
+
+def _profiles(v: View) -> list[str]:
+    res = v.res
+    env = v.env
+    cfg = v.cfg
+    L: list[str] = []
+    add = L.append
     profs = res.get("profile", {}).get("profiles", [])
     if profs:
         add("## Profiles")
@@ -779,7 +926,16 @@ def render(res: dict) -> str:
                 )
             add("")
 
-    # ---------------------------------------------------------------- FLOPs
+    return L
+
+
+def _flops(v: View) -> list[str]:
+    cfg = v.cfg
+    d = v.d
+    f = v.f
+    per_window = v.per_window
+    L: list[str] = []
+    add = L.append
     add("## FLOPs per stage")
     add("")
     add(
@@ -813,8 +969,8 @@ def render(res: dict) -> str:
         add("")
         add("| term | formula | GFLOP |")
         add("| --- | --- | ---: |")
-        for label, formula, v in terms[s]:
-            add(f"| {label} | {formula} | {v / 1e9:,.2f} |")
+        for label, formula, flop in terms[s]:
+            add(f"| {label} | {formula} | {flop / 1e9:,.2f} |")
         add("")
     add(
         f"Per new frame in steady state: encoder + (decoder + point head + camera head) / {per_window} = "
@@ -823,7 +979,13 @@ def render(res: dict) -> str:
     )
     add("")
 
-    # ---------------------------------------------------------------- reproduce
+    return L
+
+
+def _reproduce(v: View) -> list[str]:
+    res = v.res
+    L: list[str] = []
+    add = L.append
     add("## How to reproduce")
     add("")
     add("```sh")
@@ -859,13 +1021,33 @@ def render(res: dict) -> str:
         "--outputs run`."
     )
     add("")
-    errors = res.get("errors")
-    if errors:
-        add("## Not measured")
-        add("")
-        L.extend(f"- {k}: {v}" for k, v in errors.items())
-        add("")
-    return "\n".join(L)
+    return L
+
+
+def _not_measured(v: View) -> list[str]:
+    errors = v.res.get("errors")
+    if not errors:
+        return []
+    return ["## Not measured", "", *(f"- {k}: {e}" for k, e in errors.items()), ""]
+
+
+SECTIONS = (
+    _setup,
+    _targets,
+    _stages,
+    _gemm,
+    _pytorch,
+    _memory,
+    _orchestration,
+    _size,
+    _levers,
+    _int8,
+    _openvino,
+    _profiles,
+    _flops,
+    _reproduce,
+    _not_measured,
+)
 
 
 def cache_layout(soak: dict) -> tuple[int, int, int]:
