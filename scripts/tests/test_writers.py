@@ -97,9 +97,9 @@ def test_the_soak_refuses_a_zero_block_with_a_usage_error(cargo_env):
 def test_the_bench_writes_a_bench_document(cargo_env, tmp_path):
     """`cargo test --bench stages` runs every bench once (criterion's test mode), then writes."""
     out = tmp_path / "bench.json"
+    env = {k: v for k, v in cargo_env.items() if not k.startswith("WINT3R_BENCH_")}
     cargo(
-        ["test", "--quiet", "--bench", "stages"],
-        {**cargo_env, "WINT3R_BENCH_JSON": str(out)},
+        ["test", "--quiet", "--bench", "stages"], {**env, "WINT3R_BENCH_JSON": str(out)}
     )
     doc = schema.load(out, schema.BENCH)
     assert [m["group"] for m in doc["models"]] == ["tiny"]
