@@ -50,6 +50,7 @@ pub mod preprocess;
 pub mod reconstruct;
 pub mod runtime;
 pub mod schedule;
+pub mod sources;
 pub mod stream;
 pub mod synthetic;
 pub mod writers;
