@@ -43,6 +43,7 @@ pub mod frame;
 pub mod geometry;
 pub mod graphs;
 pub mod inputs;
+pub mod jsonl;
 pub mod merge;
 pub mod model;
 pub mod npy;

@@ -1,25 +1,29 @@
-//! One reconstruction run: images → preprocess → stream → filters → writers, with timings.
+//! One reconstruction run: source → preprocess → stream → filters → writers, with timings.
 //!
 //! This is what `wint3r reconstruct` does; it lives in the library so tests and other programs
-//! can run it. It stops cleanly when `stop` is set (Ctrl-C) or at a frame that cannot be read
-//! (`--on-bad-frame fail`): the frames pushed so far are flushed as the end of the sequence and
-//! written, so the outputs are exactly those of a run on the frames before the stop.
+//! can run it ([`run`] on an input path, [`run_source`] on any [`Source`]). It stops cleanly when
+//! `stop` is set (Ctrl-C), at the end of a live stream or `--duration`, or at a frame that cannot
+//! be read (`--on-bad-frame fail`; a damaged video always): the frames pushed so far are flushed
+//! as the end of the sequence and written, so the outputs are exactly those of a run on the
+//! frames before the stop.
 
 use std::collections::{BTreeMap, VecDeque};
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use ndarray::Array3;
 
 use crate::filter::{FilterOptions, keep_mask};
+use crate::jsonl::JsonLines;
 use crate::model::{Model, ModelOptions};
 use crate::preprocess::{self, CropGeometry};
 use crate::runtime::SessionOptions;
+use crate::sources::{self, Source, SourceOptions};
 use crate::writers::{
     self, FrameContext, OutputSelection, RunSummary, SequenceInfo, Sink, SkippedFrame, Writers,
 };
-use crate::{Error, FrameResult, Result, geometry, inputs};
+use crate::{Error, FrameResult, Result, geometry};
 
 /// What to do with a frame that cannot be read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -37,13 +41,18 @@ pub struct ReconstructOptions {
     pub out: PathBuf,
     pub model: ModelOptions,
     pub filter: FilterOptions,
-    /// Take every `frame_stride`-th image.
-    pub frame_stride: usize,
-    pub max_frames: Option<usize>,
+    /// Which frames of the input are read (`--every`, `--fps`, `--max-frames`, `--duration`).
+    pub source: SourceOptions,
     pub outputs: OutputSelection,
     pub on_bad_frame: BadFrame,
     /// The long edge frames are resized to (upstream's 512 by default).
     pub size: preprocess::Size,
+    /// `--emit jsonl`: a JSON line per final frame on stdout ([`JsonLines`]).
+    pub emit_jsonl: bool,
+    /// Least time between two rewrites of the checkpointed files (trajectory, cameras,
+    /// run.json), so that a long run does not spend its time rewriting them. The first
+    /// finished window always checkpoints.
+    pub checkpoint_interval: Duration,
 }
 
 impl ReconstructOptions {
@@ -61,11 +70,12 @@ impl ReconstructOptions {
                 ..Default::default()
             },
             filter: FilterOptions::default(),
-            frame_stride: 1,
-            max_frames: None,
+            source: SourceOptions::default(),
             outputs: OutputSelection::all(),
             on_bad_frame: BadFrame::Fail,
             size: preprocess::Size::default(),
+            emit_jsonl: false,
+            checkpoint_interval: Duration::from_secs(1),
         }
     }
 }
@@ -95,6 +105,8 @@ struct Pushed {
     name: String,
     rgb: Array3<u8>,
     geometry: CropGeometry,
+    frame_number: Option<u64>,
+    timestamp: Option<f64>,
 }
 
 #[derive(Default)]
@@ -108,55 +120,48 @@ impl Clock {
     }
 }
 
-/// Reads one frame. A frame that cannot be read (missing, no permission) is bad input like one
-/// that cannot be decoded (exit code 2, naming the file); anything but a regular file (a FIFO, a
-/// device, a folder named in a list) is refused before it is opened, as reading it could block
-/// forever.
-fn load_frame(
-    path: &Path,
+/// Steps 2–5 of preprocessing on a decoded frame (see [`preprocess`]); an image too
+/// elongated to resize is bad input naming it.
+fn preprocess_frame(
+    frame: &sources::Frame,
     size: preprocess::Size,
     target: Option<(usize, usize)>,
 ) -> Result<preprocess::Preprocessed> {
-    if let Ok(md) = std::fs::metadata(path)
-        && !md.is_file()
-    {
-        return Err(Error::Image {
-            path: path.into(),
-            reason: "not a regular file".into(),
-        });
-    }
-    preprocess::load(path, size, target).map_err(|e| match e {
-        Error::Io { path, source } => Error::Image {
-            path,
-            reason: format!("cannot read the file: {source}"),
-        },
-        other => other,
+    let (rgb, geometry) =
+        preprocess::resize_crop(&frame.image, size, target).map_err(|reason| Error::Image {
+            path: frame.label.clone().into(),
+            reason,
+        })?;
+    Ok(preprocess::Preprocessed {
+        tensor: preprocess::normalise(rgb.view()),
+        rgb,
+        geometry,
     })
 }
 
-fn name_of(p: &Path) -> String {
-    p.file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_else(|| p.display().to_string())
-}
-
+/// Reconstructs `opts.input`: a folder, glob or list of images, a video file, or a live source
+/// (see [`sources::open`]).
 pub fn run(
     opts: &ReconstructOptions,
     stop: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
+    let mut source = sources::open(&opts.input, &opts.source)?;
+    run_source(source.as_mut(), opts, stop, progress)
+}
+
+/// Reconstructs the frames of `source` (`opts.input` only names it in messages).
+pub fn run_source(
+    source: &mut dyn Source,
+    opts: &ReconstructOptions,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Result<RunReport> {
     let start = Instant::now();
-    let mut paths = inputs::list(&opts.input)?;
-    if opts.frame_stride == 0 {
-        return Err(Error::Invalid("--stride must be at least 1".into()));
-    }
-    if opts.max_frames == Some(0) {
-        return Err(Error::Invalid("--max-frames must be at least 1".into()));
-    }
-    paths = paths.into_iter().step_by(opts.frame_stride).collect();
-    if let Some(m) = opts.max_frames {
-        paths.truncate(m);
-    }
+    let total = source.expected_frames();
+    let mut jsonl = opts
+        .emit_jsonl
+        .then(|| JsonLines::new(Box::new(std::io::stdout())));
     let model = Model::open(&opts.models, &opts.model)?;
     let mut sinks = Writers::new(&opts.out, &opts.outputs)?;
     let mut stream = model.stream()?;
@@ -164,14 +169,15 @@ pub fn run(
     let mut pending: VecDeque<Pushed> = VecDeque::new();
     let mut skipped = Vec::new();
     let (mut written, mut target, mut began) = (0usize, None, false);
-    progress.start(paths.len());
+    progress.start(total.unwrap_or(0));
 
     let summary = |written: usize,
                    windows: usize,
                    clock: &Clock,
                    skipped: &[SkippedFrame],
                    complete: bool,
-                   model: &Model| {
+                   model: &Model,
+                   source: &dyn Source| {
         let times = model.run_times();
         let mut stages: BTreeMap<String, f64> = clock
             .stages
@@ -193,6 +199,7 @@ pub fn run(
             contract: model.manifest().summary(),
             complete,
             skipped: skipped.to_vec(),
+            source: Some(source.record()),
         }
     };
 
@@ -200,7 +207,8 @@ pub fn run(
                 pending: &mut VecDeque<Pushed>,
                 sinks: &mut Writers,
                 clock: &mut Clock,
-                written: &mut usize|
+                written: &mut usize,
+                jsonl: &mut Option<JsonLines>|
      -> Result<()> {
         for r in results {
             let meta = pending
@@ -223,7 +231,12 @@ pub fn run(
             let mut ctx = FrameContext::new(meta.name, crop, meta.rgb);
             ctx.focal = focal;
             ctx.keep = Some(keep);
+            ctx.timestamp = meta.timestamp;
+            ctx.frame_number = meta.frame_number;
             sinks.frame(&r, &ctx)?;
+            if let Some(j) = jsonl.as_mut() {
+                j.frame(&r, &ctx)?;
+            }
             clock.add("write", t.elapsed());
             *written += 1;
         }
@@ -236,18 +249,33 @@ pub fn run(
     // A frame that cannot be read, or a stop request, leaves both sound, and the frames already
     // pushed are flushed as the end of the sequence (what a run on just those frames gives).
     let mut sound = true;
-    for (i, path) in paths.iter().enumerate() {
+    let mut last_checkpoint: Option<Instant> = None;
+    let mut i = 0usize;
+    loop {
         if stop.load(Ordering::SeqCst) {
             complete = false;
             break;
         }
         let t = Instant::now();
-        let frame = match load_frame(path, opts.size, target) {
+        let Some(item) = source.next_frame(stop) else {
+            break;
+        };
+        let frame = item.and_then(|f| {
+            let p = preprocess_frame(&f, opts.size, target)?;
+            Ok((f, p))
+        });
+        i += 1;
+        let (decoded, frame) = match frame {
             Ok(f) => f,
-            Err(e) if opts.on_bad_frame == BadFrame::Skip => {
+            // Only a single unreadable image can be left out; a failed video ends the input.
+            Err(e @ Error::Image { .. }) if opts.on_bad_frame == BadFrame::Skip => {
+                let name = match &e {
+                    Error::Image { path, .. } => path.display().to_string(),
+                    _ => String::new(),
+                };
                 skipped.push(SkippedFrame {
-                    index: i,
-                    name: path.display().to_string(),
+                    index: i - 1,
+                    name,
                     reason: e.to_string(),
                 });
                 continue;
@@ -263,15 +291,17 @@ pub fn run(
             sinks.begin(&SequenceInfo {
                 model_width: w,
                 model_height: h,
-                expected_frames: Some(paths.len()),
+                expected_frames: total,
             })?;
             target = Some((w, h));
             began = true;
         }
         pending.push_back(Pushed {
-            name: name_of(path),
+            name: decoded.name,
             rgb: frame.rgb,
             geometry: frame.geometry,
+            frame_number: decoded.frame_number,
+            timestamp: decoded.timestamp,
         });
         let results = match stream.push(frame.tensor.view()) {
             Ok(r) => r,
@@ -281,11 +311,18 @@ pub fn run(
             }
         };
         let got = !results.is_empty();
-        if let Err(e) = emit(results, &mut pending, &mut sinks, &mut clock, &mut written) {
+        if let Err(e) = emit(
+            results,
+            &mut pending,
+            &mut sinks,
+            &mut clock,
+            &mut written,
+            &mut jsonl,
+        ) {
             (failure, sound) = (Some(e), false);
             break;
         }
-        if got {
+        if got && last_checkpoint.is_none_or(|c| c.elapsed() >= opts.checkpoint_interval) {
             sinks.checkpoint(&summary(
                 written,
                 stream.stats().windows,
@@ -293,14 +330,27 @@ pub fn run(
                 &skipped,
                 false,
                 &model,
+                &*source,
             ))?;
+            last_checkpoint = Some(Instant::now());
         }
-        progress.frame_done(i + 1, paths.len(), start.elapsed());
+        progress.frame_done(i, total.unwrap_or(0), start.elapsed());
+    }
+    // A live source also ends when asked to stop.
+    if stop.load(Ordering::SeqCst) {
+        complete = false;
     }
     if sound && began {
-        let flushed = stream
-            .finish()
-            .and_then(|results| emit(results, &mut pending, &mut sinks, &mut clock, &mut written));
+        let flushed = stream.finish().and_then(|results| {
+            emit(
+                results,
+                &mut pending,
+                &mut sinks,
+                &mut clock,
+                &mut written,
+                &mut jsonl,
+            )
+        });
         if let Err(e) = flushed {
             // The original failure, if any, is what the user must see first.
             failure = failure.or(Some(e));
@@ -327,6 +377,7 @@ pub fn run(
         &skipped,
         complete,
         &model,
+        &*source,
     );
     sinks.finish(&s)?;
     if let Some(e) = failure {

@@ -15,6 +15,7 @@ use wint3r::filter::FilterOptions;
 use wint3r::preprocess::Size;
 use wint3r::reconstruct::{self, BadFrame, Progress, ReconstructOptions};
 use wint3r::runtime::SessionOptions;
+use wint3r::sources::SourceOptions;
 use wint3r::writers::OutputSelection;
 use wint3r::{Error, Model, ModelOptions};
 
@@ -46,6 +47,12 @@ enum Output {
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+enum Emit {
+    /// one JSON object per final frame and line
+    Jsonl,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
 enum OnBadFrame {
     /// stop the run at the first unreadable frame (default: a silently shorter sequence changes every pose)
     Fail,
@@ -55,9 +62,13 @@ enum OnBadFrame {
 
 #[derive(Subcommand)]
 enum Command {
-    /// Reconstruct a sequence: a folder of images (natural order), a glob, or a text file of paths.
+    /// Reconstruct a sequence: a folder of images (natural order), a glob, a text file of
+    /// paths, a video file, or a live source (camera, stream URL, named pipe, `-` for stdin).
     Reconstruct {
-        /// Folder, glob (e.g. 'frames/*.jpg') or a text file with one image path per line
+        /// Folder, glob (e.g. 'frames/*.jpg'), text file with one image path per line, video
+        /// file (.mp4 .mov .mkv .webm .avi …, any codec the installed ffmpeg decodes), or a live
+        /// source: /dev/video0, rtsp://…, udp://…, a named pipe, or - (stdin). Video and live
+        /// sources are decoded by the `ffmpeg` program
         input: PathBuf,
         /// Model directory (manifest.json and four graphs), e.g. onnx/tiny
         #[arg(long)]
@@ -77,12 +88,30 @@ enum Command {
         /// Drop points at depth >= this (upstream: 500); 0 disables the filter
         #[arg(long, default_value_t = 500.0)]
         max_depth: f32,
-        /// Take every N-th image of the input
-        #[arg(long, default_value_t = 1)]
-        stride: usize,
-        /// Stop after this many images (after --stride)
+        /// Take every N-th frame: default 1 for images, 10 for video and live sources
+        /// (upstream's --interval)
+        #[arg(long, alias = "stride", value_name = "N")]
+        every: Option<usize>,
+        /// Video and live sources: keep this many frames per second of stream time, by the
+        /// frames' timestamps (for variable-frame-rate phone videos); instead of --every
+        #[arg(long, value_name = "F")]
+        fps: Option<f64>,
+        /// Stop after this many frames (after --every / --fps)
         #[arg(long)]
         max_frames: Option<usize>,
+        /// Video and live sources: stop at the first frame this many seconds (stream time)
+        /// after the first one
+        #[arg(long, value_name = "SECONDS")]
+        duration: Option<f64>,
+        /// Video and live sources: give up when no frame arrives for this long (a stalled
+        /// stream, an unreachable URL)
+        #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
+        read_timeout: f64,
+        /// Also print each frame on stdout the moment it is final (one window after it
+        /// arrived): `jsonl` is one JSON object per line with index, time, c2w, quaternion,
+        /// focal, point count and window. The summary line then goes to stderr
+        #[arg(long, value_enum)]
+        emit: Option<Emit>,
         /// Outputs to write (comma-separated); default all
         #[arg(long, value_delimiter = ',', value_enum)]
         outputs: Option<Vec<Output>>,
@@ -129,6 +158,12 @@ impl Progress for Bar {
             return;
         }
         let fps = done as f64 / elapsed.as_secs_f64().max(1e-9);
+        // A live source (or a video whose length is not stated) has no total.
+        if total < done || total == 0 {
+            eprint!("\r{done} frames  {fps:.2} fps ");
+            let _ = std::io::stderr().flush();
+            return;
+        }
         let left = (total - done) as f64 / fps.max(1e-9);
         let width = 30;
         let filled = (done * width).checked_div(total).unwrap_or(width);
@@ -288,8 +323,12 @@ fn main() -> ExitCode {
             conf_threshold,
             no_edge_filter,
             max_depth,
-            stride,
+            every,
+            fps,
             max_frames,
+            duration,
+            read_timeout,
+            emit,
             outputs,
             max_points,
             on_bad_frame,
@@ -315,8 +354,18 @@ fn main() -> ExitCode {
                 min_conf: conf_threshold,
             };
             opts.size = size;
-            opts.frame_stride = stride;
-            opts.max_frames = max_frames;
+            if !(read_timeout.is_finite() && read_timeout > 0.0) {
+                eprintln!("error: --read-timeout {read_timeout}: must be above 0");
+                return ExitCode::from(2);
+            }
+            opts.source = SourceOptions {
+                every,
+                fps,
+                max_frames,
+                duration,
+                read_timeout: Duration::from_secs_f64(read_timeout),
+            };
+            opts.emit_jsonl = emit == Some(Emit::Jsonl);
             opts.outputs = selection(outputs, max_points);
             opts.on_bad_frame = if on_bad_frame == OnBadFrame::Skip {
                 BadFrame::Skip
@@ -338,8 +387,9 @@ fn main() -> ExitCode {
             let mut bar = Bar {
                 enabled: !quiet && std::io::stderr().is_terminal(),
             };
+            let jsonl = opts.emit_jsonl;
             reconstruct::run(&opts, &stop, &mut bar).map(|report| {
-                println!(
+                let line = format!(
                     "{} frames, {} windows, {:.1} s ({:.2} frames/s) -> {}{}",
                     report.frames_written,
                     report.windows,
@@ -352,6 +402,12 @@ fn main() -> ExitCode {
                         format!(" ({} skipped)", report.skipped.len())
                     }
                 );
+                // stdout carries only the JSON lines when they are asked for.
+                if jsonl {
+                    eprintln!("{line}");
+                } else {
+                    println!("{line}");
+                }
                 if report.complete { 0 } else { 130 }
             })
         }

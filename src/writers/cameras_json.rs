@@ -38,6 +38,9 @@ struct CameraRecord {
     /// Seconds when the caller supplied a timestamp, else absent.
     #[serde(skip_serializing_if = "Option::is_none")]
     timestamp: Option<f64>,
+    /// The frame's number in its video (decoding order), else absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    frame_number: Option<u64>,
     /// Row-major camera-to-world.
     c2w: [[f64; 4]; 4],
     translation: [f64; 3],
@@ -90,6 +93,7 @@ impl Sink for CamerasJson {
             index: f.index,
             image: ctx.image_name.clone(),
             timestamp: ctx.timestamp,
+            frame_number: ctx.frame_number,
             c2w: c2w.matrix_rows(),
             translation: c2w.translation(),
             quaternion: c2w.xyzw(),
@@ -129,6 +133,7 @@ mod tests {
             if i == 2 {
                 ctx.focal = None;
                 ctx.timestamp = Some(12.5);
+                ctx.frame_number = Some(250);
             }
             s.frame(&frame(i, 6, 8), &ctx).unwrap();
         }
@@ -184,6 +189,8 @@ mod tests {
         assert_eq!(frames[0]["focal_source"], "supplied");
         assert_eq!(frames[2]["focal_source"], "estimated_from_points");
         assert_eq!(frames[2]["timestamp"], 12.5);
+        assert_eq!(frames[2]["frame_number"], 250);
         assert!(frames[0].get("timestamp").is_none());
+        assert!(frames[0].get("frame_number").is_none());
     }
 }

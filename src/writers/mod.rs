@@ -155,6 +155,8 @@ pub struct FrameContext {
     pub keep: Option<Array2<bool>>,
     /// Seconds, for trajectory.tum and cameras.json. Absent: the frame index.
     pub timestamp: Option<f64>,
+    /// The frame's number in its video (decoding order), for cameras.json. Absent for images.
+    pub frame_number: Option<u64>,
 }
 
 impl FrameContext {
@@ -171,6 +173,7 @@ impl FrameContext {
             focal: None,
             keep: None,
             timestamp: None,
+            frame_number: None,
         }
     }
 
@@ -205,6 +208,9 @@ pub struct RunSummary {
     /// False for progress checkpoints and for runs that stopped early.
     pub complete: bool,
     pub skipped: Vec<SkippedFrame>,
+    /// What the frames came from (kind, file, codec, size, frames decoded, kept, dropped), as
+    /// the source describes itself. Absent: not recorded.
+    pub source: Option<serde_json::Value>,
 }
 
 /// Which outputs to write.

@@ -30,6 +30,8 @@ struct File<'a> {
     ort_version: &'a str,
     contract: &'a serde_json::Value,
     skipped_frames: &'a [SkippedFrame],
+    #[serde(skip_serializing_if = "Option::is_none")]
+    source: Option<&'a serde_json::Value>,
 }
 
 impl RunJson {
@@ -55,6 +57,7 @@ impl RunJson {
             ort_version: &s.ort_version,
             contract: &s.contract,
             skipped_frames: &s.skipped,
+            source: s.source.as_ref(),
         };
         let mut bytes = serde_json::to_vec_pretty(&file)
             .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
@@ -106,6 +109,7 @@ mod tests {
                 name: "x.jpg".into(),
                 reason: "unreadable".into(),
             }],
+            source: None,
         };
         r.checkpoint(&s).unwrap();
         let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
@@ -124,6 +128,12 @@ mod tests {
         assert_eq!(v["contract"]["graphs"][1], "decoder_step");
         assert_eq!(v["skipped_frames"][0]["index"], 4);
         assert_eq!(v["windows"], 3);
+        assert!(v.get("source").is_none());
+        s.source = Some(json!({"kind": "video", "frames_dropped": 7}));
+        r.finish(&s).unwrap();
+        let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert_eq!(v["source"]["kind"], "video");
+        assert_eq!(v["source"]["frames_dropped"], 7);
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 }
