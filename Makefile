@@ -8,7 +8,7 @@ OPENVINO_LIB := .cache/onnxruntime-openvino/onnxruntime/capi/libonnxruntime.so.1
 PY := .venv/bin/python
 CARGO ?= cargo
 
-.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino
+.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino ffmpeg
 
 ort: $(ORT_LIB)
 $(ORT_LIB):
@@ -21,6 +21,10 @@ $(OPENVINO_LIB):
 venv:
 	scripts/setup-python.sh
 
+## ffmpeg and ffprobe, which decode video and live inputs (Debian's package).
+ffmpeg:
+	scripts/setup-ffmpeg.sh
+
 ## Reconstruct samples/scene with onnx/tiny into out/ (random weights: a structural demo).
 demo: ort
 	$(CARGO) build --release --quiet
@@ -31,7 +35,7 @@ demo: ort
 ## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
 test: test-rust test-python
 
-test-rust: ort ort-openvino
+test-rust: ort ort-openvino ffmpeg
 	$(CARGO) test --all-targets
 
 test-python: venv
