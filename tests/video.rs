@@ -88,27 +88,9 @@ fn read_png(path: &Path) -> image::RgbImage {
 
 fn read_all(path: &Path, opts: &SourceOptions) -> Vec<Frame> {
     let source = sources::open(path, opts).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
-    let source = BoxedSource(source);
     sources::frames(source)
         .collect::<wint3r::Result<Vec<_>>>()
         .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
-}
-
-/// `sources::frames` takes a `Source` by value.
-struct BoxedSource(Box<dyn sources::Source>);
-impl sources::Source for BoxedSource {
-    fn next_frame(
-        &mut self,
-        stop: &std::sync::atomic::AtomicBool,
-    ) -> Option<wint3r::Result<Frame>> {
-        self.0.next_frame(stop)
-    }
-    fn expected_frames(&self) -> Option<usize> {
-        self.0.expected_frames()
-    }
-    fn record(&self) -> Value {
-        self.0.record()
-    }
 }
 
 fn every(n: usize) -> SourceOptions {
@@ -775,6 +757,78 @@ fn feeder(pipe: &Path, rate: u32) -> Child {
         .expect("ffmpeg: install it with scripts/setup-ffmpeg.sh (or `make test`)")
 }
 
+/// `wint3r reconstruct PIPE --emit jsonl` with its JSON lines read as they come, each with the
+/// time it arrived.
+struct LiveRun {
+    child: Child,
+    start: Instant,
+    lines: std::sync::mpsc::Receiver<(Duration, Value)>,
+    stderr: std::thread::JoinHandle<String>,
+}
+
+impl LiveRun {
+    fn start(pipe: &Path, out: &Path, extra: &[&str]) -> LiveRun {
+        let start = Instant::now();
+        let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
+            .arg("reconstruct")
+            .arg(pipe)
+            .arg("--models")
+            .arg(common::tiny_dir())
+            .arg("--out")
+            .arg(out)
+            .arg("--ort-lib")
+            .arg(common::ort_lib())
+            .args(["--quiet", "--size", "64", "--every", "1", "--emit", "jsonl"])
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let stdout = BufReader::new(child.stdout.take().unwrap());
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            for line in stdout.lines() {
+                let line = line.unwrap();
+                let v: Value =
+                    serde_json::from_str(&line).unwrap_or_else(|e| panic!("{line}: {e}"));
+                let _ = tx.send((start.elapsed(), v));
+            }
+        });
+        let mut err = child.stderr.take().unwrap();
+        let stderr = std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = std::io::Read::read_to_string(&mut err, &mut s);
+            s
+        });
+        LiveRun {
+            child,
+            start,
+            lines,
+            stderr,
+        }
+    }
+
+    /// Waits for the exit (failing past [`DEADLINE`]): the exit code, when it ended, every JSON
+    /// line, and stderr.
+    fn finish(mut self) -> (Option<i32>, Duration, Vec<(Duration, Value)>, String) {
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            if self.start.elapsed() > DEADLINE {
+                let _ = self.child.kill();
+                panic!("wint3r on a live pipe did not finish within {DEADLINE:?}");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let ended = self.start.elapsed();
+        let stderr = self.stderr.join().unwrap();
+        let lines = self.lines.iter().collect();
+        (status.code(), ended, lines, stderr)
+    }
+}
+
 /// A named pipe fed in real time at 100 frames per second, faster than the model takes them:
 /// the reader keeps the newest frame and counts the rest as dropped, `--duration` ends the run
 /// (complete) after 2 s of stream, and JSON lines arrive while it runs.
@@ -784,52 +838,11 @@ fn a_live_pipe_keeps_the_newest_frames_and_stops_at_the_duration() {
     let pipe = fifo(dir.path(), "live");
     let mut feed = feeder(&pipe, 100);
     let out = dir.path().join("out");
-    let start = Instant::now();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
-        .arg("reconstruct")
-        .arg(&pipe)
-        .arg("--models")
-        .arg(common::tiny_dir())
-        .arg("--out")
-        .arg(&out)
-        .arg("--ort-lib")
-        .arg(common::ort_lib())
-        .args([
-            "--quiet",
-            "--size",
-            "64",
-            "--every",
-            "1",
-            "--duration",
-            "2",
-            "--emit",
-            "jsonl",
-        ])
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let stdout = BufReader::new(child.stdout.take().unwrap());
-    let mut stderr = child.stderr.take().unwrap();
-    let err = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = std::io::Read::read_to_string(&mut stderr, &mut s);
-        s
-    });
-    let mut lines = Vec::new();
-    for line in stdout.lines() {
-        let line = line.unwrap();
-        let v: Value = serde_json::from_str(&line).unwrap_or_else(|e| panic!("{line}: {e}"));
-        lines.push((start.elapsed(), v));
-        assert!(start.elapsed() < DEADLINE);
-    }
-    let status = child.wait().unwrap();
-    let ended = start.elapsed();
-    let stderr = err.join().unwrap();
+    let run = LiveRun::start(&pipe, &out, &["--duration", "2"]);
+    let (code, ended, lines, stderr) = run.finish();
     let _ = feed.kill();
     let _ = feed.wait();
-    assert_eq!(status.code(), Some(0), "{stderr}");
+    assert_eq!(code, Some(0), "{stderr}");
     // 2 s of stream at 100 fps: frames 0 to 199, read in real time.
     assert!(ended >= Duration::from_millis(1900), "{ended:?}");
     let run_json = read_json(&out.join("run.json"));
@@ -863,4 +876,31 @@ fn a_live_pipe_keeps_the_newest_frames_and_stops_at_the_duration() {
         "first line at {:?}, run ended at {ended:?}",
         lines[0].0
     );
+}
+
+/// Ctrl-C on an endless live source: exit 130, and complete files for every frame finished.
+#[test]
+fn interrupting_a_live_run_keeps_the_finished_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let pipe = fifo(dir.path(), "live");
+    let mut feed = feeder(&pipe, 25);
+    let out = dir.path().join("out");
+    let run = LiveRun::start(&pipe, &out, &[]);
+    let first = run.lines.recv_timeout(DEADLINE).expect("a first JSON line");
+    let ok = Command::new("kill")
+        .args(["-INT", &run.child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(ok.success());
+    let (code, _, mut lines, stderr) = run.finish();
+    let _ = feed.kill();
+    let _ = feed.wait();
+    lines.insert(0, first);
+    assert_eq!(code, Some(130), "{stderr}");
+    let run_json = read_json(&out.join("run.json"));
+    assert_eq!(run_json["complete"], false);
+    let frames = run_json["frames"].as_u64().unwrap();
+    assert_eq!(lines.len() as u64, frames, "{stderr}");
+    assert_eq!(tum_rows(&out).len() as u64, frames);
+    assert_eq!(frames_of(&out).len() as u64, frames);
 }

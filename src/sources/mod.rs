@@ -50,6 +50,20 @@ pub trait Source {
     fn record(&self) -> serde_json::Value;
 }
 
+impl<S: Source + ?Sized> Source for Box<S> {
+    fn next_frame(&mut self, stop: &AtomicBool) -> Option<Result<Frame>> {
+        (**self).next_frame(stop)
+    }
+
+    fn expected_frames(&self) -> Option<usize> {
+        (**self).expected_frames()
+    }
+
+    fn record(&self) -> serde_json::Value {
+        (**self).record()
+    }
+}
+
 /// What to read and which frames to keep; each source applies the options it can.
 #[derive(Clone, Debug)]
 pub struct SourceOptions {
