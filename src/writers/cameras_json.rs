@@ -3,6 +3,7 @@
 //! gave the pose and the point map. Rewritten atomically at each checkpoint and at finish.
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::PathBuf;
 
 use serde::Serialize;
@@ -10,7 +11,7 @@ use serde::Serialize;
 use super::intrinsics::{FocalSource, Intrinsics, model_intrinsics};
 use super::pose::Rigid;
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic, check_frame};
-use crate::{Error, FrameResult, Result, Slot};
+use crate::{FrameResult, Result, Slot};
 
 /// Writes cameras.json.
 pub struct CamerasJson {
@@ -73,10 +74,11 @@ impl CamerasJson {
             pixel_convention: "continuous pixel coordinates, image spans [0, width] x [0, height]",
             frames: self.frames.values().collect(),
         };
-        let mut bytes = serde_json::to_vec_pretty(&file)
-            .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
-        bytes.push(b'\n');
-        atomic::write_bytes(&self.path, &bytes)
+        // Streamed into the file: a long run's checkpoints never hold the whole text in memory.
+        atomic::write_with(&self.path, |w| {
+            serde_json::to_writer_pretty(&mut *w, &file).map_err(std::io::Error::other)?;
+            w.write_all(b"\n")
+        })
     }
 }
 
