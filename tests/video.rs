@@ -539,6 +539,50 @@ fn a_resolution_change_keeps_the_first_frames_bucket() {
     );
 }
 
+/// The library: an embedder's own frames (no file, no ffmpeg) through `run_source`, with the
+/// times and numbers it gives them in the outputs.
+#[test]
+fn an_embedder_feeds_its_own_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let frames = (0..6u32).map(|i| {
+        Ok(Frame {
+            image: image::RgbImage::from_fn(W, H, |x, y| {
+                image::Rgb([(x * 2 + i * 9) as u8, (y * 3) as u8, (i * 40) as u8])
+            }),
+            name: format!("cam_{i}"),
+            label: format!("camera frame {i}"),
+            frame_number: Some(u64::from(i) * 2),
+            timestamp: Some(f64::from(i) * 0.5),
+        })
+    });
+    let mut source = sources::from_frames(frames);
+    let mut opts = wint3r::reconstruct::ReconstructOptions::new("camera", common::tiny_dir(), &out);
+    opts.model.ort_lib = Some(common::ort_lib());
+    opts.size = wint3r::preprocess::Size::new(64).unwrap();
+    let report = wint3r::reconstruct::run_source(
+        &mut source,
+        &opts,
+        &std::sync::atomic::AtomicBool::new(false),
+        &mut wint3r::reconstruct::NoProgress,
+    )
+    .unwrap();
+    assert_eq!(report.frames_written, 6);
+    assert!(report.complete);
+    let tum = tum_rows(&out);
+    let cams = frames_of(&out);
+    assert_eq!(tum.len(), 6);
+    for i in 0..6 {
+        let t: f64 = tum[i][0].parse().unwrap();
+        assert!(close_time(t, i as f64 * 0.5), "frame {i}: {t}");
+        assert_eq!(cams[i]["image"], format!("cam_{i}"));
+        assert_eq!(cams[i]["frame_number"], 2 * i);
+    }
+    let run_json = read_json(&out.join("run.json"));
+    assert_eq!(run_json["source"]["kind"], "frames");
+    assert_eq!(run_json["source"]["frames_given"], 6);
+}
+
 // ---------------------------------------------------------------------------------------------
 // Bad input
 
