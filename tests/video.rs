@@ -822,7 +822,8 @@ impl LiveRun {
             .arg(out)
             .arg("--ort-lib")
             .arg(common::ort_lib())
-            .args(["--quiet", "--size", "64", "--every", "1", "--emit", "jsonl"])
+            // No --every: a live source keeps every frame by default (its queue thins them).
+            .args(["--quiet", "--size", "64", "--emit", "jsonl"])
             .args(extra)
             .stdin(Stdio::null())
             .stdout(Stdio::piped())

@@ -88,8 +88,8 @@ enum Command {
         /// Drop points at depth >= this (upstream: 500); 0 disables the filter
         #[arg(long, default_value_t = 500.0)]
         max_depth: f32,
-        /// Take every N-th frame: default 1 for images, 10 for video and live sources
-        /// (upstream's --interval)
+        /// Take every N-th frame: default 10 for video files (upstream's --interval), 1 for
+        /// images and live sources (whose queue keeps the newest frame when the model is ready)
         #[arg(long, alias = "stride", value_name = "N")]
         every: Option<usize>,
         /// Video and live sources: keep this many frames per second of stream time, by the

@@ -67,7 +67,8 @@ impl<S: Source + ?Sized> Source for Box<S> {
 /// What to read and which frames to keep; each source applies the options it can.
 #[derive(Clone, Debug)]
 pub struct SourceOptions {
-    /// `None`: every 10th frame of a video (upstream's `--interval`), every image of a folder.
+    /// `None`: every 10th frame of a video file (upstream's `--interval`), every image of a
+    /// folder, every frame of a live source (its queue keeps the newest when the model is ready).
     pub every: Option<usize>,
     /// Keep frames at this rate, by their timestamps (video only).
     pub fps: Option<f64>,

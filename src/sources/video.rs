@@ -30,7 +30,7 @@ use super::sampling::{Sampler, Sampling};
 use super::{Frame, Source, SourceOptions};
 use crate::{Error, Result};
 
-/// Upstream's default `--interval` for videos.
+/// Upstream's default `--interval` for video files.
 pub const DEFAULT_EVERY: usize = 10;
 /// How long ffprobe may take to describe a file.
 const PROBE_TIMEOUT: Duration = Duration::from_secs(30);
@@ -305,7 +305,8 @@ impl VideoSource {
                 return Err(Error::Invalid("--every/--stride must be at least 1".into()));
             }
             (Some(n), _) => Sampling::Every(n),
-            (None, None) => Sampling::Every(DEFAULT_EVERY),
+            // A live source is already thinned to the model's pace by its queue.
+            (None, None) => Sampling::Every(if live { 1 } else { DEFAULT_EVERY }),
         };
         if opts.max_frames == Some(0) {
             return Err(Error::Invalid("--max-frames must be at least 1".into()));
