@@ -874,33 +874,35 @@ impl LiveRun {
     }
 }
 
-/// A named pipe fed in real time at 100 frames per second, faster than the model takes them:
-/// the reader keeps the newest frame and counts the rest as dropped, `--duration` ends the run
-/// (complete) after 2 s of stream, and JSON lines arrive while it runs.
+/// A named pipe fed in real time at 1,000 frames per second, far faster than the model takes
+/// them: the reader keeps the newest frame and counts the rest as dropped, `--duration` ends the
+/// run (complete) after 2 s of stream, and JSON lines arrive while it runs.
 #[test]
 fn a_live_pipe_keeps_the_newest_frames_and_stops_at_the_duration() {
     let dir = tempfile::tempdir().unwrap();
     let pipe = fifo(dir.path(), "live");
-    let mut feed = feeder(&pipe, 100);
+    let rate = 1000;
+    let mut feed = feeder(&pipe, rate);
     let out = dir.path().join("out");
     let run = LiveRun::start(&pipe, &out, &["--duration", "2"]);
     let (code, ended, lines, stderr) = run.finish();
     let _ = feed.kill();
     let _ = feed.wait();
     assert_eq!(code, Some(0), "{stderr}");
-    // 2 s of stream at 100 fps: frames 0 to 199, read in real time.
+    // 2 s of stream: frames 0 to 2 * rate - 1, read in real time (or slower).
+    let kept = 2 * u64::from(rate);
     assert!(ended >= Duration::from_millis(1900), "{ended:?}");
     let run_json = read_json(&out.join("run.json"));
     assert_eq!(run_json["complete"], true);
     let s = &run_json["source"];
     assert_eq!(s["kind"], "live");
-    assert_eq!(s["frames_kept"], 200, "{s}");
+    assert_eq!(s["frames_kept"], kept, "{s}");
     let (given, dropped) = (
         s["frames_given"].as_u64().unwrap(),
         s["frames_dropped"].as_u64().unwrap(),
     );
-    assert_eq!(given + dropped, 200, "{s}");
-    assert!(dropped > 0, "the model kept up with 100 fps? {s}");
+    assert_eq!(given + dropped, kept, "{s}");
+    assert!(dropped > 0, "the model kept up with {rate} fps? {s}");
     assert_eq!(run_json["frames"], given);
     assert_eq!(lines.len() as u64, given);
     // Frames in order, each with its stream time; the first final long before the end.
@@ -912,7 +914,7 @@ fn a_live_pipe_keeps_the_newest_frames_and_stops_at_the_duration() {
     for (_, v) in &lines {
         let n = v["frame_number"].as_f64().unwrap();
         assert!(
-            close_time(v["time"].as_f64().unwrap_or(f64::NAN), n / 100.0),
+            close_time(v["time"].as_f64().unwrap_or(f64::NAN), n / f64::from(rate)),
             "{v}"
         );
     }
