@@ -103,7 +103,7 @@ fn number(v: &Value) -> Option<f64> {
         .or_else(|| v.as_str().and_then(|s| s.trim().parse().ok()))
 }
 
-/// Runs ffprobe on a file (bounded by [`PROBE_TIMEOUT`]).
+/// Runs ffprobe on a file, for at most 30 s.
 pub fn probe(path: &Path) -> Result<Probe> {
     let mut cmd = Command::new(program("ffprobe"));
     cmd.args([
