@@ -9,7 +9,7 @@ PY := .venv/bin/python
 CARGO ?= cargo
 
 .PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
-	build install dist
+	ffmpeg build install dist
 PREFIX ?= /usr/local
 
 ort: $(ORT_LIB)
@@ -22,6 +22,10 @@ $(OPENVINO_LIB):
 
 venv:
 	scripts/setup-python.sh
+
+## ffmpeg and ffprobe, which decode video and live inputs (Debian's package).
+ffmpeg:
+	scripts/setup-ffmpeg.sh
 
 ## The release binary, with the ONNX Runtime library linked beside it (where the binary looks
 ## when neither --ort-lib nor ORT_DYLIB_PATH names one): target/release/wint3r runs as it is.
@@ -49,7 +53,7 @@ dist: build
 ## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
 test: test-rust test-python
 
-test-rust: ort ort-openvino
+test-rust: ort ort-openvino ffmpeg
 	$(CARGO) test --all-targets
 
 test-python: venv ort

@@ -3,6 +3,7 @@
 //! gave the pose and the point map. Rewritten atomically at each checkpoint and at finish.
 
 use std::collections::BTreeMap;
+use std::io::Write;
 use std::path::PathBuf;
 
 use serde::Serialize;
@@ -10,7 +11,7 @@ use serde::Serialize;
 use super::intrinsics::{FocalSource, Intrinsics, model_intrinsics};
 use super::pose::Rigid;
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic, check_frame};
-use crate::{Error, FrameResult, Result, Slot};
+use crate::{FrameResult, Result, Slot};
 
 /// Writes cameras.json.
 pub struct CamerasJson {
@@ -38,6 +39,9 @@ struct CameraRecord {
     /// Seconds when the caller supplied a timestamp, else absent.
     #[serde(skip_serializing_if = "Option::is_none")]
     timestamp: Option<f64>,
+    /// The frame's number in its video (decoding order), else absent.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    frame_number: Option<u64>,
     /// Row-major camera-to-world.
     c2w: [[f64; 4]; 4],
     translation: [f64; 3],
@@ -70,10 +74,11 @@ impl CamerasJson {
             pixel_convention: "continuous pixel coordinates, image spans [0, width] x [0, height]",
             frames: self.frames.values().collect(),
         };
-        let mut bytes = serde_json::to_vec_pretty(&file)
-            .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
-        bytes.push(b'\n');
-        atomic::write_bytes(&self.path, &bytes)
+        // Streamed into the file: a long run's checkpoints never hold the whole text in memory.
+        atomic::write_with(&self.path, |w| {
+            serde_json::to_writer_pretty(&mut *w, &file).map_err(std::io::Error::other)?;
+            w.write_all(b"\n")
+        })
     }
 }
 
@@ -90,6 +95,7 @@ impl Sink for CamerasJson {
             index: f.index,
             image: ctx.image_name.clone(),
             timestamp: ctx.timestamp,
+            frame_number: ctx.frame_number,
             c2w: c2w.matrix_rows(),
             translation: c2w.translation(),
             quaternion: c2w.xyzw(),
@@ -129,6 +135,7 @@ mod tests {
             if i == 2 {
                 ctx.focal = None;
                 ctx.timestamp = Some(12.5);
+                ctx.frame_number = Some(250);
             }
             s.frame(&frame(i, 6, 8), &ctx).unwrap();
         }
@@ -184,6 +191,8 @@ mod tests {
         assert_eq!(frames[0]["focal_source"], "supplied");
         assert_eq!(frames[2]["focal_source"], "estimated_from_points");
         assert_eq!(frames[2]["timestamp"], 12.5);
+        assert_eq!(frames[2]["frame_number"], 250);
         assert!(frames[0].get("timestamp").is_none());
+        assert!(frames[0].get("frame_number").is_none());
     }
 }
