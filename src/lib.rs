@@ -38,6 +38,7 @@
 pub mod camera_cache;
 pub mod contract;
 pub mod error;
+pub mod eval;
 pub mod filter;
 pub mod frame;
 pub mod geometry;

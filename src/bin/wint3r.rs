@@ -1,4 +1,5 @@
-//! The `wint3r` command line: `reconstruct` a sequence of images, `info` about a model directory.
+//! The `wint3r` command line: `reconstruct` a sequence of images, `info` about a model directory,
+//! `eval` a reconstruction against ground truth.
 //!
 //! Exit codes: 0 done, 1 the run failed (model, runtime, I/O), 2 bad arguments or inputs,
 //! 130 stopped by SIGINT/SIGTERM (outputs valid for every finished frame, `run.json` incomplete).
@@ -11,6 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use clap::{Parser, Subcommand, ValueEnum};
+use wint3r::eval::EvalOptions;
 use wint3r::filter::FilterOptions;
 use wint3r::preprocess::Size;
 use wint3r::reconstruct::{self, BadFrame, Progress, ReconstructOptions};
@@ -109,6 +111,45 @@ enum Command {
         /// OpenVINO emulates (tens of times slower); refused without this flag
         #[arg(long)]
         allow_emulated_bf16: bool,
+    },
+    /// Score a reconstruction against ground truth: trajectory (ATE, RPE), depth, point cloud.
+    Eval {
+        /// Directory that `reconstruct` wrote
+        #[arg(long)]
+        run: PathBuf,
+        /// Ground truth: a .npz (poses, intrinsics, depths) or a folder holding condition.npz;
+        /// another run directory; a TUM trajectory file; or a folder with groundtruth.txt or
+        /// poses/, depth/ and intrinsics.txt
+        #[arg(long)]
+        gt: PathBuf,
+        /// Write the report as JSON here (atomically)
+        #[arg(long)]
+        out: Option<PathBuf>,
+        /// Timestamp tolerance in seconds when matching frames to a TUM trajectory
+        #[arg(long, default_value_t = 0.02)]
+        max_time_diff: f64,
+        /// The run's frame timestamps: lines `timestamp [image name]` (TUM rgb.txt); default the
+        /// frame index, as in trajectory.tum
+        #[arg(long)]
+        frame_times: Option<PathBuf>,
+        /// RPE over frame pairs this many frames apart
+        #[arg(long, default_value_t = 1)]
+        rpe_delta: usize,
+        /// Leave out ground-truth depth at or beyond this many metres; 0: no cap
+        #[arg(long, default_value_t = 0.0)]
+        max_depth: f64,
+        /// 16-bit depth PNG units per metre (1000: ScanNet, 7-Scenes; 5000: TUM)
+        #[arg(long, default_value_t = 1000.0)]
+        depth_scale: f64,
+        /// Also score only the pixels and points with confidence at least this
+        #[arg(long)]
+        conf_threshold: Option<f32>,
+        /// Score what matches when frames, depth maps or the run's end are missing, and say so
+        #[arg(long)]
+        allow_partial: bool,
+        /// Subsample each point cloud to at most this many points for the metrics
+        #[arg(long, default_value_t = 200_000)]
+        cloud_max_points: usize,
     },
     /// Print a model directory's contract and each graph's inputs, outputs and size.
     Info {
@@ -276,10 +317,55 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     Ok(())
 }
 
+/// Scores a run; the table goes to stderr, the JSON to `out`, one summary line to stdout.
+fn eval(opts: &EvalOptions, out: Option<PathBuf>) -> Result<u8, Error> {
+    let report = wint3r::eval::evaluate(opts)?;
+    eprint!("{}", report.table());
+    if let Some(path) = &out {
+        report.write_json(path)?;
+    }
+    let t = &report.trajectory.sim3;
+    println!(
+        "ATE {:.6} (sim3, scale {:.6}), {} of {} frames{}",
+        t.ate.rmse,
+        t.scale,
+        report.frames.matched,
+        report.frames.run,
+        out.map(|p| format!(" -> {}", p.display()))
+            .unwrap_or_default()
+    );
+    Ok(0)
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Info { models, ort_lib } => info(models, ort_lib).map(|_| 0u8),
+        Command::Eval {
+            run,
+            gt,
+            out,
+            max_time_diff,
+            frame_times,
+            rpe_delta,
+            max_depth,
+            depth_scale,
+            conf_threshold,
+            allow_partial,
+            cloud_max_points,
+        } => {
+            let mut opts = EvalOptions::new(run, gt);
+            opts.max_time_diff = max_time_diff;
+            opts.frame_times = frame_times;
+            opts.rpe_delta = rpe_delta;
+            opts.max_depth = (max_depth > 0.0).then_some(max_depth);
+            opts.png_depth_scale = depth_scale;
+            opts.conf_threshold = conf_threshold;
+            opts.allow_partial = allow_partial;
+            opts.cloud_max_points = cloud_max_points;
+            eval(&opts, out)
+        }
+
         Command::Reconstruct {
             input,
             models,
