@@ -424,7 +424,11 @@ fn gt_cloud(
         .iter()
         .filter(|(i, _)| *i < gt.depth_frames())
         .collect();
-    let budget = opts.cloud_max_points.div_ceil(frames.len().max(1)).max(1);
+    // 0: no subsampling.
+    let budget = match opts.cloud_max_points {
+        0 => usize::MAX,
+        max => max.div_ceil(frames.len().max(1)),
+    };
     let mut points = Vec::new();
     for &&(i, j) in &frames {
         let Some(k) = gt.intrinsics(i) else { continue };
