@@ -369,30 +369,23 @@ fn model_pixels(
     gt_map: Array2<f32>,
     (h, w): (usize, usize),
 ) -> Result<Array2<f32>> {
+    // Bad input (exit code 2), named by frame.
+    let bad = |want: (usize, usize), what: &str| {
+        Error::Invalid(format!(
+            "frame {i}: ground-truth depth is {:?} (H, W), {what} is {want:?} (H, W)",
+            gt_map.dim()
+        ))
+    };
     if let Some(Depths::Run) = gt.depths {
         if gt_map.dim() != (h, w) {
-            return Err(Error::Frame {
-                index: i,
-                reason: format!(
-                    "ground-truth depth is {:?} (H, W), the run's is {:?}",
-                    gt_map.dim(),
-                    (h, w)
-                ),
-            });
+            return Err(bad((h, w), "the run's depth map"));
         }
         return Ok(gt_map);
     }
     let crop = run.crop(i)?;
     let want = (crop.orig_h as usize, crop.orig_w as usize);
     if gt_map.dim() != want {
-        return Err(Error::Frame {
-            index: i,
-            reason: format!(
-                "ground-truth depth is {:?} (H, W), the frame's image is {:?} (H, W) per cameras.json",
-                gt_map.dim(),
-                want
-            ),
-        });
+        return Err(bad(want, "the frame's image (per cameras.json)"));
     }
     Ok(depth::sample_at_model_pixels(gt_map.view(), &crop, h, w))
 }
