@@ -416,3 +416,22 @@ fn npz_ground_truth_in_the_shared_room_layout() {
     );
     zero(&r["depth"]["per_frame_median"]["abs_rel"], "abs_rel");
 }
+
+#[test]
+fn plots_are_pngs_with_both_trajectories() {
+    let c = Case::new(FRAMES, FRAMES, true);
+    let plots = c.p("plots");
+    c.report(&c.p("gt"), &["--plot", &plots]);
+    let top = image::open(c.root.join("plots/trajectory_top.png"))
+        .unwrap()
+        .to_rgb8();
+    let count = |img: &image::RgbImage, rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
+    // The estimate (red) is drawn over the ground truth (near black); both must show.
+    assert!(count(&top, [220, 40, 30]) > 50 && count(&top, [30, 30, 30]) > 0);
+    let errors = image::open(c.root.join("plots/per_frame_error.png"))
+        .unwrap()
+        .to_rgb8();
+    // Two panels (ATE and Abs Rel) with their series in blue.
+    assert_eq!(errors.height(), 2 * 380);
+    assert!(count(&errors, [30, 90, 200]) > 50);
+}

@@ -150,6 +150,10 @@ enum Command {
         /// Subsample each point cloud to at most this many points for the metrics
         #[arg(long, default_value_t = 200_000)]
         cloud_max_points: usize,
+        /// Write trajectory_top.png (ground truth against the aligned estimate, seen from above)
+        /// and per_frame_error.png into this folder
+        #[arg(long)]
+        plot: Option<PathBuf>,
     },
     /// Print a model directory's contract and each graph's inputs, outputs and size.
     Info {
@@ -317,12 +321,18 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     Ok(())
 }
 
-/// Scores a run; the table goes to stderr, the JSON to `out`, one summary line to stdout.
-fn eval(opts: &EvalOptions, out: Option<PathBuf>) -> Result<u8, Error> {
+/// Scores a run; the table goes to stderr, the JSON to `out`, the plots into `plot`, one
+/// summary line to stdout.
+fn eval(opts: &EvalOptions, out: Option<PathBuf>, plot: Option<PathBuf>) -> Result<u8, Error> {
     let report = wint3r::eval::evaluate(opts)?;
     eprint!("{}", report.table());
     if let Some(path) = &out {
         report.write_json(path)?;
+    }
+    if let Some(dir) = &plot {
+        for p in wint3r::eval::plot::write(&report, dir)? {
+            eprintln!("plot: {}", p.display());
+        }
     }
     let t = &report.trajectory.sim3;
     println!(
@@ -353,6 +363,7 @@ fn main() -> ExitCode {
             conf_threshold,
             allow_partial,
             cloud_max_points,
+            plot,
         } => {
             let mut opts = EvalOptions::new(run, gt);
             opts.max_time_diff = max_time_diff;
@@ -363,7 +374,7 @@ fn main() -> ExitCode {
             opts.conf_threshold = conf_threshold;
             opts.allow_partial = allow_partial;
             opts.cloud_max_points = cloud_max_points;
-            eval(&opts, out)
+            eval(&opts, out, plot)
         }
 
         Command::Reconstruct {

@@ -9,6 +9,7 @@ pub mod associate;
 pub mod cloud;
 pub mod depth;
 pub mod gt;
+pub mod plot;
 pub mod ply;
 pub mod report;
 pub mod run_dir;
