@@ -60,6 +60,7 @@ ORDER = (
     "rss",
     "size",
     "verify",
+    "accuracy",
     "profile",
     "levers",
 )
@@ -1212,6 +1213,83 @@ def _verify(args, model_dir: Path, key: str) -> dict:
     }
 
 
+# The shared room (real frames with ground truth) beside the project, see its README.
+ROOM = REPO.parent / "shared" / "data" / "room"
+
+
+def step_accuracy(args, dirs, res):
+    """Each reduced-precision mode scored by `wint3r eval` against fp32's own output on the room:
+    how far the mode moves the poses and depth a user sees."""
+    if not (ROOM / "rgb").is_dir():
+        raise RuntimeError(f"{ROOM} (the shared room) is missing")
+    exe = REPO / "target" / "release" / "wint3r"
+    runs = {}
+    for key, d in dirs.items():
+        lib = OPENVINO_LIB if key == "bf16" else res["env"]["ort_lib"]
+        out = WORK / f"room-{key}"
+        cmd = [
+            exe, "reconstruct", ROOM / "rgb", "--models", d, "--out", out, "--no-edge-filter",
+            "--skip-hash-check", "--quiet", "--threads", args.threads, "--ort-lib", lib,
+        ]  # fmt: skip
+        if run(cmd, 7200).returncode != 0:
+            raise RuntimeError(f"wint3r reconstruct of the room with {d} failed")
+        runs[key] = out
+    scores = {}
+    for key in (k for k in ("int8", "bf16") if k in runs):
+        report = WORK / f"eval-{key}.json"
+        cmd = [exe, "eval", "--run", runs[key], "--gt", runs["fp32"], "--out", report]
+        if run(cmd, 3600).returncode != 0:
+            raise RuntimeError(f"wint3r eval of {key} against fp32 failed")
+        r = json.loads(report.read_text())
+        t, dep = r["trajectory"]["sim3"], r["depth"] or {}
+        scores[key] = {
+            "ate_rmse": t["ate"]["rmse"],
+            "scale": t["scale"],
+            "rpe_trans_rmse": t["rpe_translation"]["rmse"],
+            "rpe_rot_deg_rmse": t["rpe_rotation_deg"]["rmse"],
+            "depth": dep.get("per_sequence_median"),
+            "accuracy": (r["point_cloud"] or {}).get("accuracy_mean"),
+            # The size of fp32's trajectory, to read the ATE against.
+            "extent": _extent(runs["fp32"]),
+        }
+    return scores
+
+
+def _extent(run_dir: Path) -> float:
+    """Largest camera distance from frame 0 in a run (its cameras.json)."""
+    frames = json.loads((run_dir / "cameras.json").read_text())["frames"]
+    return max(math.dist([r[3] for r in f["c2w"][:3]], [0, 0, 0]) for f in frames)
+
+
+def accuracy_section(res: dict) -> list[str]:
+    """The table of step_accuracy: each mode's output scored against fp32's."""
+    acc, env = res.get("accuracy"), res["env"]
+    if not acc:
+        return []
+    out = [
+        "## What the reduced precisions change in the answer",
+        "",
+        (
+            f"`wint3r eval --run room-MODE --gt room-fp32` on the shared room (8 frames, `--no-edge-filter`), on "
+            f"{env['cpu']} ({', '.join(env['cpu_flags'])}): each mode's reconstruction scored against fp32's own, "
+            "the metrics of the README's *Scoring a run* (Sim(3) alignment; depth after one per-sequence median "
+            "scale). Zero would be fp32's answer exactly."
+        ),
+        "",
+        "| mode | ATE rmse | (fp32 extent) | Sim(3) scale | RPE trans rmse | RPE rot rmse (deg) | depth Abs Rel | δ < 1.25 | cloud accuracy |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for key, a in acc.items():
+        dep = a["depth"] or {}
+        out.append(
+            f"| {MODE_LABEL[key]} | {a['ate_rmse']:.3g} | {a['extent']:.3g} | {a['scale']:.4f} | {a['rpe_trans_rmse']:.3g} | "
+            f"{a['rpe_rot_deg_rmse']:.3g} | {dep.get('abs_rel', float('nan')):.3g} | {dep.get('delta_1_25', float('nan')):.4f} | "
+            f"{a['accuracy'] if a['accuracy'] is None else format(a['accuracy'], '.3g')} |"
+        )
+    out.append("")
+    return out
+
+
 # ----------------------------------------------------------------------------------------------
 # Derived numbers
 # ----------------------------------------------------------------------------------------------
@@ -2131,6 +2209,7 @@ def render(res: dict, dirs: dict) -> str:
             )
             add("")
         L.extend(deviation_section(res.get("verify", {}).get("bf16"), "bf16"))
+    L.extend(accuracy_section(res))
 
     # ---------------------------------------------------------------- profiles
     profs = res.get("profile", {}).get("profiles", [])
@@ -2699,6 +2778,7 @@ def main(argv=None) -> int:
             "rss": step_rss,
             "torch": step_torch,
             "verify": step_verify,
+            "accuracy": step_accuracy,
             "profile": step_profile,
             "levers": step_levers,
             "size": step_size,
