@@ -248,7 +248,8 @@ fn zero(v: &Value, what: &str) {
 #[test]
 fn a_known_similarity_and_a_doubled_depth_score_zero() {
     let c = Case::new(FRAMES, FRAMES, true);
-    let r = c.report(&c.p("gt"), &["--conf-threshold", "2"]);
+    // --allow-partial with nothing missing: not partial (a note on normals is no gap in the frames).
+    let r = c.report(&c.p("gt"), &["--conf-threshold", "2", "--allow-partial"]);
     assert_eq!(r["format"], "wint3r-eval");
     assert_eq!(r["partial"], false);
     let sim = &r["trajectory"]["sim3"];

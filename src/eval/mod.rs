@@ -70,9 +70,16 @@ impl EvalOptions {
     }
 }
 
-fn refuse_unless_partial(opts: &EvalOptions, notes: &mut Vec<String>, what: String) -> Result<()> {
+/// Under `--allow-partial`, records what is left out and marks the report partial; else refuses.
+fn refuse_unless_partial(
+    opts: &EvalOptions,
+    notes: &mut Vec<String>,
+    partial: &mut bool,
+    what: String,
+) -> Result<()> {
     if opts.allow_partial {
         notes.push(what);
+        *partial = true;
         Ok(())
     } else {
         Err(Error::Invalid(format!(
@@ -90,10 +97,12 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
     let run = RunDir::open(&opts.run)?;
     let gt = GroundTruth::open(&opts.gt, opts.png_depth_scale)?;
     let mut notes = Vec::new();
+    let mut partial = false;
     if !run.complete {
         refuse_unless_partial(
             opts,
             &mut notes,
+            &mut partial,
             format!(
                 "{}: run.json does not say `complete: true`: the run stopped early or is still going",
                 opts.run.display()
@@ -163,6 +172,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
         refuse_unless_partial(
             opts,
             &mut notes,
+            &mut partial,
             format!(
                 "{} of {n} frames have no ground-truth pose ({why}); frames {}{}",
                 unmatched.len(),
@@ -206,6 +216,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
             refuse_unless_partial(
                 opts,
                 &mut notes,
+                &mut partial,
                 format!(
                     "the ground truth has {} depth maps for the run's {n} frames",
                     gt.depth_frames()
@@ -341,7 +352,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
         run: opts.run.display().to_string(),
         ground_truth: gt.describe.clone(),
         run_complete: run.complete,
-        partial: !notes.is_empty() && opts.allow_partial,
+        partial,
         frames: Frames {
             run: n,
             ground_truth: gt.poses.len(),
