@@ -277,6 +277,12 @@ fn a_known_similarity_and_a_doubled_depth_score_zero() {
     // (up to the f32 of points.ply).
     zero(&r["point_cloud"]["accuracy_mean"], "accuracy");
     zero(&r["point_cloud"]["completeness_mean"], "completeness");
+    // Normals estimated on both sides from the same points: parallel.
+    let nc = f(&r["point_cloud"]["normal_consistency"]);
+    assert!(
+        nc > 1.0 - 1e-6 && nc <= 1.0 + 1e-12,
+        "normal consistency {nc}"
+    );
     // Confidence ≥ 2 keeps the lower half of each map.
     assert_eq!(r["confidence"]["depth"]["pixels"], FRAMES * W * H / 2);
     assert_eq!(f(&r["confidence"]["share_points_kept"]), 1.0);

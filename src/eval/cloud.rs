@@ -1,8 +1,10 @@
 //! Point-cloud metrics: accuracy (prediction to ground truth), completeness (ground truth to
-//! prediction), as nearest-neighbour distances (mean and median), and normal consistency where
-//! both clouds have normals — the protocol of Spann3R / CUT3R on 7-Scenes and NRGBD.
+//! prediction), as nearest-neighbour distances (mean and median), and normal consistency (from
+//! the files' normals, else estimated by PCA) — the protocol of Spann3R / CUT3R on 7-Scenes and
+//! NRGBD.
 
 use kiddo::{ImmutableKdTree, SquaredEuclidean};
+use nalgebra::{Matrix3, Vector3};
 use rayon::prelude::*;
 use serde::Serialize;
 
@@ -18,7 +20,7 @@ pub struct CloudScores {
     pub completeness_median: f64,
     /// (accuracy_mean + completeness_mean) / 2.
     pub chamfer: f64,
-    /// Mean |n_pred · n_gt| over both directions' nearest pairs; None without normals on both.
+    /// Mean |n_pred · n_gt| over the nearest pairs of both directions, averaged.
     pub normal_consistency: Option<f64>,
     pub predicted_points: usize,
     pub gt_points: usize,
@@ -57,6 +59,52 @@ fn nearest(tree_pts: &[[f64; 3]], queries: &[[f64; 3]]) -> Result<Vec<(f64, usiz
                 .nearest_one::<SquaredEuclidean<f64>>()
                 .execute();
             (nn.distance.sqrt(), nn.item as usize)
+        })
+        .collect())
+}
+
+/// Neighbours per point for [`estimate_normals`] (what Open3D's KNN search is usually given).
+pub const NORMAL_NEIGHBOURS: usize = 10;
+
+/// Unoriented unit normals by PCA: the eigenvector of the smallest eigenvalue of the covariance
+/// of each point's `k` nearest neighbours (itself included). Needs at least 3 points.
+pub fn estimate_normals(points: &[[f64; 3]], k: usize) -> Result<Vec<[f64; 3]>> {
+    let k = k.min(points.len());
+    if k < 3 {
+        return Err(Error::Invalid(format!(
+            "normals need at least 3 points, found {}",
+            points.len()
+        )));
+    }
+    let tree = ImmutableKdTree::<f64, 3>::new_from_slice(points)
+        .map_err(|e| Error::Invalid(format!("k-d tree over {} points: {e:?}", points.len())))?;
+    let k = std::num::NonZero::new(k).expect("k >= 3");
+    Ok(points
+        .par_iter()
+        .map(|q| {
+            let nn = tree
+                .query(q)
+                .nearest_n::<SquaredEuclidean<f64>>(k)
+                .execute();
+            let ps: Vec<Vector3<f64>> = nn
+                .iter()
+                .map(|n| Vector3::from(points[n.item as usize]))
+                .collect();
+            let mean = ps.iter().sum::<Vector3<f64>>() / ps.len() as f64;
+            let cov = ps.iter().fold(Matrix3::zeros(), |c, p| {
+                c + (p - mean) * (p - mean).transpose()
+            });
+            let eig = cov.symmetric_eigen();
+            let (i, _) =
+                eig.eigenvalues
+                    .iter()
+                    .enumerate()
+                    .fold(
+                        (0, f64::INFINITY),
+                        |best, (i, &v)| if v < best.1 { (i, v) } else { best },
+                    );
+            let n = eig.eigenvectors.column(i).normalize();
+            [n.x, n.y, n.z]
         })
         .collect())
 }
@@ -131,6 +179,39 @@ mod tests {
         assert!((s.accuracy_median - 0.25).abs() < 1e-12, "{s:?}");
         // The ground truth's column at x = 0 is 0.25 from its nearest prediction, like the others.
         assert!((s.completeness_mean - 0.25).abs() < 1e-12, "{s:?}");
+    }
+
+    #[test]
+    fn estimated_normals_give_the_angle_between_planes() {
+        let plane = |tilt: f64| {
+            let points: Vec<[f64; 3]> = (0..400)
+                .map(|i| {
+                    let (x, y) = ((i % 20) as f64 * 0.1, (i / 20) as f64 * 0.1);
+                    [x, y, x * tilt.tan()]
+                })
+                .collect();
+            Cloud {
+                points,
+                conf: None,
+                normals: None,
+            }
+        };
+        let n = estimate_normals(&plane(0.0).points, NORMAL_NEIGHBOURS).unwrap();
+        assert!(
+            n.iter().all(|n| (n[2].abs() - 1.0).abs() < 1e-9),
+            "{:?}",
+            n[0]
+        );
+        let mut a = plane(0.3);
+        let mut b = plane(0.0);
+        a.normals = Some(estimate_normals(&a.points, NORMAL_NEIGHBOURS).unwrap());
+        b.normals = Some(n);
+        let s = score(&a, &b).unwrap();
+        assert!(
+            (s.normal_consistency.unwrap() - 0.3f64.cos()).abs() < 1e-9,
+            "{s:?}"
+        );
+        assert!(estimate_normals(&a.points[..2], 10).is_err());
     }
 
     #[test]

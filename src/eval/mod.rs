@@ -278,11 +278,28 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
                 *nrm = [q.x, q.y, q.z];
             }
         }
-        let gt_sub = cloud::subsample(&gt_cloud.0, opts.cloud_max_points);
-        let scores = cloud::score(&cloud::subsample(&pred, opts.cloud_max_points), &gt_sub)?;
-        if scores.normal_consistency.is_none() {
-            notes.push("normal consistency not scored: the clouds carry no normals".into());
+        let mut gt_sub = cloud::subsample(&gt_cloud.0, opts.cloud_max_points);
+        let mut pred_sub = cloud::subsample(&pred, opts.cloud_max_points);
+        let mut estimated = Vec::new();
+        for (name, c) in [("predicted", &mut pred_sub), ("ground-truth", &mut gt_sub)] {
+            if c.normals.is_none() && c.points.len() >= 3 {
+                c.normals = Some(cloud::estimate_normals(
+                    &c.points,
+                    cloud::NORMAL_NEIGHBOURS,
+                )?);
+                estimated.push(name);
+            }
         }
+        let normals = if estimated.is_empty() {
+            "from the files".to_string()
+        } else {
+            format!(
+                "{} estimated by PCA over each point's {} nearest neighbours (after subsampling)",
+                estimated.join(" and "),
+                cloud::NORMAL_NEIGHBOURS
+            )
+        };
+        let scores = cloud::score(&pred_sub, &gt_sub)?;
         if let Some(t) = opts.conf_threshold {
             match &pred.conf {
                 None => notes
@@ -303,10 +320,13 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
                             "confident point cloud not scored: no point has confidence ≥ {t}"
                         ));
                     } else {
-                        cloud_conf = Some(cloud::score(
-                            &cloud::subsample(&kept, opts.cloud_max_points),
-                            &gt_sub,
-                        )?);
+                        let mut kept = cloud::subsample(&kept, opts.cloud_max_points);
+                        if kept.normals.is_none() && kept.points.len() >= 3 {
+                            let n =
+                                cloud::estimate_normals(&kept.points, cloud::NORMAL_NEIGHBOURS)?;
+                            kept.normals = Some(n);
+                        }
+                        cloud_conf = Some(cloud::score(&kept, &gt_sub)?);
                     }
                 }
             }
@@ -315,6 +335,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
             ground_truth: gt_cloud.1,
             alignment: "sim3 of the trajectory",
             max_points: opts.cloud_max_points,
+            normals,
             scores,
         });
     }

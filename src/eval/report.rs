@@ -72,6 +72,8 @@ pub struct CloudSection {
     pub ground_truth: String,
     pub alignment: &'static str,
     pub max_points: usize,
+    /// Where the normals of normal consistency come from.
+    pub normals: String,
     #[serde(flatten)]
     pub scores: CloudScores,
 }
