@@ -442,3 +442,37 @@ fn plots_are_pngs_with_both_trajectories() {
     assert_eq!(errors.height(), 2 * 380);
     assert!(count(&errors, [30, 90, 200]) > 50);
 }
+
+#[test]
+fn depth_pngs_are_read_with_their_scale_and_zero_as_missing() {
+    let c = Case::new(FRAMES, FRAMES, true);
+    for i in 0..FRAMES {
+        std::fs::remove_file(c.root.join(format!("gt/depth/{i}.npy"))).unwrap();
+        let d = gt_depth(i);
+        // Millimetres as TUM/ScanNet store them (5000 or 1000 per metre); pixel (0, 0) unmeasured.
+        let png = image::ImageBuffer::<image::Luma<u16>, _>::from_fn(W as u32, H as u32, |u, v| {
+            let mm = (f64::from(d[(v as usize, u as usize)]) * 5000.0).round() as u16;
+            image::Luma([if u == 0 && v == 0 { 0 } else { mm }])
+        });
+        png.save(c.root.join(format!("gt/depth/{i}.png"))).unwrap();
+    }
+    let r = c.report(&c.p("gt"), &["--depth-scale", "5000"]);
+    assert_eq!(r["depth"]["pixels"], FRAMES * (W * H - 1));
+    // The depths are multiples of 5 cm, whole numbers of 0.2 mm units: read back exactly.
+    let a = f(&r["depth"]["per_frame_median"]["abs_rel"]);
+    assert!(a < 1e-6, "abs_rel {a}");
+    // The wrong scale is not silently fine: the median scaling absorbs a global factor, so
+    // check the sequence scale, which must be 5× off.
+    let wrong = c.report(&c.p("gt"), &["--depth-scale", "1000"]);
+    let s = f(&wrong["depth"]["sequence_scale"]);
+    assert!(
+        (s / f(&r["depth"]["sequence_scale"]) - 5.0).abs() < 1e-3,
+        "{s}"
+    );
+    // An 8-bit PNG cannot hold depth.
+    image::GrayImage::new(W as u32, H as u32)
+        .save(c.root.join("gt/depth/0.png"))
+        .unwrap();
+    let err = c.refused(&c.p("gt"), &[]);
+    assert!(err.contains("0.png") && err.contains("16-bit"), "{err}");
+}
