@@ -40,6 +40,7 @@ pub mod contract;
 pub mod error;
 pub mod eval;
 pub mod filter;
+pub mod finite;
 pub mod frame;
 pub mod geometry;
 pub mod graphs;

@@ -18,6 +18,7 @@ from plyfile import PlyData
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 from test_cli_outputs import ort_lib, wint3r_binary
+from tolerance import assert_close
 
 REPO = Path(__file__).resolve().parents[2]
 ROOM = REPO.parent / "shared" / "data" / "room"
@@ -25,14 +26,6 @@ RTOL = 1e-6
 TIMEOUT_S = 600
 # The room's frames are 434x350: long edge to 512 gives 512x413, centre-cropped to 512x384.
 RESIZED_W, RESIZED_H, CROP_Y = 512, 413, (413 - 384) // 2
-
-
-def close(got, want, what):
-    """Relative comparison that fails on NaN and on shape mismatch."""
-    got, want = np.asarray(got, dtype=np.float64), np.asarray(want, dtype=np.float64)
-    assert got.shape == want.shape, f"{what}: shape {got.shape} vs {want.shape}"
-    assert np.all(np.isfinite(got)) and np.all(np.isfinite(want)), f"{what}: not finite: {got} vs {want}"
-    np.testing.assert_allclose(got, want, rtol=RTOL, atol=0, equal_nan=False, err_msg=what)
 
 
 def evo_tool(name: str) -> str:
@@ -116,7 +109,7 @@ def evo_stats(room, tool: str, *args) -> dict:
 
 def compare_stats(ours: dict, evo: dict, what: str):
     for key in ("rmse", "mean", "median", "std", "min", "max"):
-        close(ours[key], evo[key], f"{what} {key}")
+        assert_close(ours[key], evo[key], RTOL, f"{what} {key}")
 
 
 @pytest.mark.parametrize("alignment", ["sim3", "se3"])
@@ -158,12 +151,15 @@ def test_umeyama_scale_and_ate_equal_numpy(room):
     for name, with_scale in [("sim3", True), ("se3", False)]:
         c, r, t = numpy_umeyama(est, gt, with_scale)
         got = report["trajectory"][name]
-        close(got["scale"], c, f"{name} scale")
-        close(got["rotation"], r, f"{name} rotation")
+        assert_close(got["scale"], c, RTOL, f"{name} scale")
+        assert_close(got["rotation"], r, RTOL, f"{name} rotation")
         err = np.linalg.norm((c * (r @ est.T)).T + t - gt, axis=1)
-        close(got["ate"]["rmse"], np.sqrt((err**2).mean()), f"{name} ATE rmse")
-        close(
-            [f["ate_sim3"] for f in report["per_frame"]] if with_scale else err, err, f"{name} per-frame ATE"
+        assert_close(got["ate"]["rmse"], np.sqrt((err**2).mean()), RTOL, f"{name} ATE rmse")
+        assert_close(
+            [f["ate_sim3"] for f in report["per_frame"]] if with_scale else err,
+            err,
+            RTOL,
+            f"{name} per-frame ATE",
         )
 
 
@@ -218,10 +214,10 @@ def test_depth_metrics_equal_numpy(room):
         (report["confidence"]["depth"], numpy_depth(room, threshold)),
     ]:
         assert section["pixels"] == want["pixels"]
-        close(section["sequence_scale"], want["sequence_scale"], "sequence scale")
+        assert_close(section["sequence_scale"], want["sequence_scale"], RTOL, "sequence scale")
         for scaling in ("per_frame_median", "per_sequence_median"):
             for k, v in want[scaling].items():
-                close(section[scaling][k], v, f"{scaling} {k}")
+                assert_close(section[scaling][k], v, RTOL, f"{scaling} {k}")
     share = report["confidence"]["depth"]["pixels"] / report["depth"]["pixels"]
     assert 0.5 < share < 0.9, share
 
@@ -245,10 +241,10 @@ def test_point_cloud_metrics_equal_scipy(room):
     comp, _ = cKDTree(pred).query(gt)
     got = report["point_cloud"]
     assert (got["predicted_points"], got["gt_points"]) == (len(pred), len(gt))
-    close(got["accuracy_mean"], acc.mean(), "accuracy")
-    close(got["accuracy_median"], np.median(acc), "accuracy median")
-    close(got["completeness_mean"], comp.mean(), "completeness")
-    close(got["completeness_median"], np.median(comp), "completeness median")
+    assert_close(got["accuracy_mean"], acc.mean(), RTOL, "accuracy")
+    assert_close(got["accuracy_median"], np.median(acc), RTOL, "accuracy median")
+    assert_close(got["completeness_mean"], comp.mean(), RTOL, "completeness")
+    assert_close(got["completeness_median"], np.median(comp), RTOL, "completeness median")
 
 
 def test_a_run_scored_against_itself_is_perfect(room):
