@@ -885,6 +885,36 @@ def _openvino(v: View) -> list[str]:
     return L
 
 
+def _accuracy(v: View) -> list[str]:
+    """The accuracy step: each reduced precision's output scored against fp32's."""
+    acc, env = v.res.get("accuracy"), v.env
+    if not acc:
+        return []
+    out = [
+        "## What the reduced precisions change in the answer",
+        "",
+        (
+            f"`wint3r eval --run room-MODE --gt room-fp32` on the shared room (8 frames, `--no-edge-filter`), on "
+            f"{env['cpu']} ({', '.join(env['cpu_flags'])}): each mode's reconstruction scored against fp32's own, "
+            "the metrics of the README's *Scoring a run* (Sim(3) alignment; depth after one per-sequence median "
+            "scale). Zero would be fp32's answer exactly."
+        ),
+        "",
+        "| mode | ATE rmse | (fp32 extent) | Sim(3) scale | RPE trans rmse | RPE rot rmse (deg) | depth Abs Rel | δ < 1.25 | cloud accuracy |",
+        "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for key, a in acc.items():
+        dep = a["depth"] or {}
+        cloud = "–" if a["accuracy"] is None else f"{a['accuracy']:.3g}"
+        out.append(
+            f"| {MODE_LABEL[key]} | {a['ate_rmse']:.3g} | {a['extent']:.3g} | {a['scale']:.4f} | "
+            f"{a['rpe_trans_rmse']:.3g} | {a['rpe_rot_deg_rmse']:.3g} | {dep.get('abs_rel', float('nan')):.3g} | "
+            f"{dep.get('delta_1_25', float('nan')):.4f} | {cloud} |"
+        )
+    out.append("")
+    return out
+
+
 def _profiles(v: View) -> list[str]:
     res = v.res
     env = v.env
@@ -1043,6 +1073,7 @@ SECTIONS = (
     _levers,
     _int8,
     _openvino,
+    _accuracy,
     _profiles,
     _flops,
     _reproduce,

@@ -8,7 +8,19 @@ rendering nothing when the step did not run). `env` (the Setup table) and `cover
 graphs' contents) are not steps: every measuring run records them.
 """
 
-from . import bench, build, gemm, levers, profile, rss, size, soak, torch_ref, verify
+from . import (
+    accuracy,
+    bench,
+    build,
+    gemm,
+    levers,
+    profile,
+    rss,
+    size,
+    soak,
+    torch_ref,
+    verify,
+)
 
 STEPS = {
     "build": build.measure,
@@ -19,6 +31,7 @@ STEPS = {
     "rss": rss.measure,
     "size": size.measure,
     "verify": verify.measure,
+    "accuracy": accuracy.measure,
     "profile": profile.measure,
     "levers": levers.measure,
 }
@@ -34,6 +47,7 @@ ORDER = (
     "rss",
     "size",
     "verify",
+    "accuracy",
     "profile",
     "levers",
 )
