@@ -63,7 +63,7 @@ impl ReconstructOptions {
             filter: FilterOptions::default(),
             frame_stride: 1,
             max_frames: None,
-            outputs: OutputSelection::all(),
+            outputs: OutputSelection::defaults(),
             on_bad_frame: BadFrame::Fail,
             size: preprocess::Size::default(),
         }

@@ -191,26 +191,48 @@ fn colmap_lines(path: &Path, header: &[String]) -> Vec<String> {
     lines[header.len()..].to_vec()
 }
 
-/// points3D.txt: (xyz, rgb) per point, checking ids, error and empty tracks.
-fn read_points3d(path: &Path) -> Vec<([f32; 3], [u8; 3])> {
+/// points3D.txt: (xyz, rgb, track) per point, checking ids and the header's counts; a track is
+/// (IMAGE_ID, POINT2D_IDX), absent (with ERROR -1) for a point behind its camera.
+fn read_points3d(path: &Path) -> Vec<([f32; 3], [u8; 3], Option<(usize, usize)>)> {
     let text = std::fs::read_to_string(path).unwrap();
-    let n = text.lines().filter(|l| !l.starts_with('#')).count();
+    let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
+    let tracked = lines.iter().filter(|l| l.split(' ').count() == 10).count();
     let header = [
         "# 3D point list with one line of data per point:".to_string(),
         "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)".to_string(),
-        format!("# Number of points: {n}, mean track length: 0"),
+        format!(
+            "# Number of points: {}, mean track length: {}",
+            lines.len(),
+            tracked as f64 / lines.len().max(1) as f64
+        ),
     ];
-    colmap_lines(path, &header)
+    let body = colmap_lines(path, &header);
+    assert!(
+        body[0].starts_with("# Mean reprojection error: "),
+        "{}",
+        body[0]
+    );
+    body[1..]
         .iter()
         .enumerate()
         .map(|(i, l)| {
             let t: Vec<&str> = l.split(' ').collect();
-            assert_eq!(t.len(), 8, "{l:?}: id, xyz, rgb, error, no track");
             assert_eq!(t[0], (i + 1).to_string());
-            assert_eq!(t[7], "0");
             let f = |j: usize| t[j].parse::<f32>().unwrap();
             let c = |j: usize| t[j].parse::<u8>().unwrap();
-            ([f(1), f(2), f(3)], [c(4), c(5), c(6)])
+            let n = |j: usize| t[j].parse::<usize>().unwrap();
+            let track = match t.len() {
+                8 => {
+                    assert_eq!(t[7], "-1", "{l:?}: no track, no error");
+                    None
+                }
+                10 => {
+                    assert!(f(7) >= 0.0, "{l:?}: reprojection error");
+                    Some((n(8), n(9)))
+                }
+                _ => panic!("{l:?}: id, xyz, rgb, error, one-observation track"),
+            };
+            ([f(1), f(2), f(3)], [c(4), c(5), c(6)], track)
         })
         .collect()
 }
@@ -643,16 +665,41 @@ fn every_output_parses_and_agrees_with_the_library() {
             &format!("camera {}: cameras.txt = cameras.json", i + 1),
         );
     }
+    let p3d = read_points3d(&colmap.join("points3D.txt"));
+    let tracked = p3d.iter().filter(|p| p.2.is_some()).count();
     let header = [
         "# Image list with two lines of data per image:".to_string(),
         "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME".to_string(),
         "#   POINTS2D[] as (X, Y, POINT3D_ID)".to_string(),
-        "# Number of images: 5, mean observations per image: 0".to_string(),
+        format!(
+            "# Number of images: 5, mean observations per image: {}",
+            tracked as f64 / 5.0
+        ),
     ];
     let images = colmap_lines(&colmap.join("images.txt"), &header);
     assert_eq!(images.len(), 10);
+    let mut observed = 0;
     for (i, pair) in images.chunks(2).enumerate() {
-        assert_eq!(pair[1], "", "image {}: empty POINTS2D line", i + 1);
+        // POINTS2D: (x, y, point id) inside the original image, each named by its point's track.
+        let obs: Vec<&str> = pair[1].split(' ').filter(|s| !s.is_empty()).collect();
+        let size = |k: &str| c2ws[i].2[k].as_f64().unwrap();
+        let (w, h) = (size("width"), size("height"));
+        for (idx, o) in obs.chunks(3).enumerate() {
+            let (x, y, id): (f64, f64, usize) = (
+                o[0].parse().unwrap(),
+                o[1].parse().unwrap(),
+                o[2].parse().unwrap(),
+            );
+            assert!((0.0..=w).contains(&x), "image {}: x {x}", i + 1);
+            assert!((0.0..=h).contains(&y), "image {}: y {y}", i + 1);
+            assert_eq!(
+                p3d[id - 1].2,
+                Some((i + 1, idx)),
+                "image {}: point {id}",
+                i + 1
+            );
+            observed += 1;
+        }
         let t: Vec<&str> = pair[0].split(' ').collect();
         assert_eq!(t.len(), 10, "{:?}", pair[0]);
         assert_eq!(t[0], (i + 1).to_string());
@@ -681,13 +728,13 @@ fn every_output_parses_and_agrees_with_the_library() {
             &format!("image {}: w2c·c2w", i + 1),
         );
     }
-    let p3d = read_points3d(&colmap.join("points3D.txt"));
+    assert_eq!(observed, tracked, "every track has its POINTS2D entry");
     assert_eq!(
         p3d.len(),
         vertices.len(),
         "points3D.txt has the PLY's points"
     );
-    for (k, ((xyz, rgb), v)) in p3d.iter().zip(&vertices).enumerate() {
+    for (k, ((xyz, rgb, _), v)) in p3d.iter().zip(&vertices).enumerate() {
         assert_eq!((xyz, rgb), (&v.xyz, &v.rgb), "point {}", k + 1);
     }
 
@@ -785,7 +832,7 @@ fn max_points_caps_the_point_cloud() {
     assert_eq!(capped.len(), 2500);
     let p3d = read_points3d(&out.join("colmap/sparse/0/points3D.txt"));
     assert_eq!(p3d.len(), 2500);
-    for ((xyz, rgb), v) in p3d.iter().zip(&capped) {
+    for ((xyz, rgb, _), v) in p3d.iter().zip(&capped) {
         assert_eq!((xyz, rgb), (&v.xyz, &v.rgb));
     }
     // Each capped record is one of the full cloud's, and they come in the full cloud's order.

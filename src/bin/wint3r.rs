@@ -43,6 +43,14 @@ enum Output {
     Colmap,
     /// run.json: timings, counts, model contract
     Run,
+    /// scene.glb: points, camera frustums and path (glTF 2.0, y up)
+    Glb,
+    /// view.html: self-contained web viewer (opens offline; not a default: ~20 bytes a point)
+    Html,
+    /// transforms.json: nerfstudio cameras, ply_file_path = points.ply (not a default)
+    Nerfstudio,
+    /// preview.png: a rendered view of the points and camera path
+    Preview,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -83,7 +91,7 @@ enum Command {
         /// Stop after this many images (after --stride)
         #[arg(long)]
         max_frames: Option<usize>,
-        /// Outputs to write (comma-separated); default all
+        /// Outputs to write (comma-separated); default all but html and nerfstudio
         #[arg(long, value_delimiter = ',', value_enum)]
         outputs: Option<Vec<Output>>,
         /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (seeded uniform random sample)
@@ -164,7 +172,7 @@ fn exit_code(e: &Error) -> u8 {
 
 fn selection(outputs: Option<Vec<Output>>, max_points: Option<usize>) -> OutputSelection {
     let mut s = match outputs {
-        None => OutputSelection::all(),
+        None => OutputSelection::defaults(),
         Some(list) => {
             let mut s = OutputSelection::none();
             for o in list {
@@ -175,6 +183,10 @@ fn selection(outputs: Option<Vec<Output>>, max_points: Option<usize>) -> OutputS
                     Output::Depth => s.depth = true,
                     Output::Colmap => s.colmap = true,
                     Output::Run => s.run_json = true,
+                    Output::Glb => s.glb = true,
+                    Output::Html => s.html = true,
+                    Output::Nerfstudio => s.nerfstudio = true,
+                    Output::Preview => s.preview = true,
                 }
             }
             s
@@ -318,6 +330,8 @@ fn main() -> ExitCode {
             opts.frame_stride = stride;
             opts.max_frames = max_frames;
             opts.outputs = selection(outputs, max_points);
+            // transforms.json names the images inside an input folder.
+            opts.outputs.images_dir = opts.input.is_dir().then(|| opts.input.clone());
             opts.on_bad_frame = if on_bad_frame == OnBadFrame::Skip {
                 BadFrame::Skip
             } else {

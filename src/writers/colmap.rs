@@ -1,27 +1,38 @@
-//! COLMAP text model in `colmap/sparse/0/`: cameras.txt and images.txt from this sink,
-//! points3D.txt from the point-cloud sink through [`write_points3d`].
+//! COLMAP text model in `colmap/sparse/0/`: cameras.txt, images.txt and points3D.txt.
 //!
 //! One PINHOLE camera per image (CAMERA_ID = IMAGE_ID = frame index + 1), sized to the
 //! original image. Poses are world-to-camera with the quaternion w first, as COLMAP stores
-//! them. POINTS2D lines are empty and points have empty tracks: this is an initialisation
-//! for tools that read COLMAP models (e.g. Gaussian splatting), not a matched SfM model.
+//! them. Every point has a track of one observation: the frame and original-image pixel it
+//! comes from (its POINTS2D entry in images.txt), so COLMAP can refine the model (bundle
+//! adjustment, point filtering) and 3DGS trainers can filter by track. Its ERROR is the
+//! reprojection error in pixels through the written camera: a model's point map is not
+//! exactly pinhole-consistent, and the mean over all points (in points3D.txt's header and
+//! [`Colmap::mean_reprojection_error`]) says how far. A point behind its own camera cannot be
+//! projected: it keeps an empty track and ERROR -1, as COLMAP writes a point without one.
 //! Comment headers are the ones COLMAP itself writes.
 
 use std::collections::BTreeMap;
-use std::io::{self, Write};
-use std::path::{Path, PathBuf};
+use std::io::Write;
+use std::iter::Peekable;
+use std::path::PathBuf;
+
+use nalgebra::Vector3;
 
 use super::intrinsics::{Intrinsics, model_intrinsics};
 use super::ply::Vertex;
+use super::points::{CloudHandoff, Observation};
 use super::pose::Rigid;
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic, check_frame};
-use crate::{FrameResult, Result};
+use crate::{Error, FrameResult, Result};
 
-/// Writes cameras.txt and images.txt at finish and at each checkpoint.
+/// Writes cameras.txt and images.txt (without 2D points) at each checkpoint, and the whole
+/// model at finish from the finished point cloud.
 pub struct Colmap {
     dir: PathBuf,
     /// By frame index; a frame delivered twice keeps its last version.
     images: BTreeMap<usize, ImageRecord>,
+    handoff: CloudHandoff,
+    mean_error: Option<f64>,
 }
 
 struct ImageRecord {
@@ -30,16 +41,50 @@ struct ImageRecord {
     camera: Intrinsics,
 }
 
+impl ImageRecord {
+    /// The pixel at which the camera sees `p`, if `p` is in front of it.
+    fn project(&self, p: [f32; 3]) -> Option<(f64, f64)> {
+        let x = self.w2c.q * Vector3::from(p.map(f64::from)) + self.w2c.t;
+        let k = &self.camera;
+        (x.z > f64::EPSILON).then(|| (k.fx * x.x / x.z + k.cx, k.fy * x.y / x.z + k.cy))
+    }
+}
+
+/// Per point: the track's observation and reprojection error, or None (behind its camera).
+fn track(
+    images: &BTreeMap<usize, ImageRecord>,
+    v: &Vertex,
+    o: &Observation,
+) -> Result<Option<f64>> {
+    let image = images.get(&(o.frame as usize)).ok_or_else(|| {
+        Error::Invalid(format!(
+            "COLMAP: a point comes from frame {}, which has no camera",
+            o.frame
+        ))
+    })?;
+    Ok(image
+        .project(v.xyz)
+        .map(|(x, y)| (x - f64::from(o.x)).hypot(y - f64::from(o.y))))
+}
+
 impl Colmap {
-    /// `dir` is the model directory (`…/colmap/sparse/0`); it must exist.
-    pub fn new(dir: PathBuf) -> Colmap {
+    /// `dir` is the model directory (`…/colmap/sparse/0`); it must exist. The points come
+    /// from `handoff` at finish.
+    pub(crate) fn new(dir: PathBuf, handoff: CloudHandoff) -> Colmap {
         Colmap {
             dir,
             images: BTreeMap::new(),
+            handoff,
+            mean_error: None,
         }
     }
 
-    fn write(&self) -> Result<()> {
+    /// Mean reprojection error in pixels over the points with a track, once finished.
+    pub fn mean_reprojection_error(&self) -> Option<f64> {
+        self.mean_error
+    }
+
+    fn write_cameras(&self) -> Result<()> {
         atomic::write_with(&self.dir.join("cameras.txt"), |w| {
             writeln!(w, "# Camera list with one line of data per camera:")?;
             writeln!(w, "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]")?;
@@ -59,8 +104,24 @@ impl Colmap {
                 )?;
             }
             Ok(())
-        })?;
-        atomic::write_with(&self.dir.join("images.txt"), |w| {
+        })
+    }
+
+    /// images.txt; with `points`, each image's POINTS2D from the cloud (grouped by frame in
+    /// ascending order, as the stream delivers them), else empty lines.
+    fn write_images(
+        &self,
+        tracked: u64,
+        mut points: Option<Peekable<impl Iterator<Item = Result<(u64, Vertex, Observation)>>>>,
+    ) -> Result<()> {
+        let path = self.dir.join("images.txt");
+        let mut failure = None;
+        let res = atomic::write_with(&path, |w| {
+            let per_image = if self.images.is_empty() {
+                0.0
+            } else {
+                tracked as f64 / self.images.len() as f64
+            };
             writeln!(w, "# Image list with two lines of data per image:")?;
             writeln!(
                 w,
@@ -69,7 +130,7 @@ impl Colmap {
             writeln!(w, "#   POINTS2D[] as (X, Y, POINT3D_ID)")?;
             writeln!(
                 w,
-                "# Number of images: {}, mean observations per image: 0",
+                "# Number of images: {}, mean observations per image: {per_image}",
                 self.images.len()
             )?;
             for (&index, im) in &self.images {
@@ -81,11 +142,127 @@ impl Colmap {
                     "{id} {qw} {qx} {qy} {qz} {tx} {ty} {tz} {id} {}",
                     im.name
                 )?;
-                // No 2D observations: the second line of each image is empty.
+                let mut first = true;
+                while let Some(points) = points.as_mut() {
+                    match points.peek() {
+                        Some(Ok((_, _, o))) if (o.frame as usize) < index => {
+                            failure = Some(Error::Invalid(format!(
+                                "COLMAP: the points of frame {} are not grouped by frame",
+                                o.frame
+                            )));
+                            return Err(std::io::Error::other("points out of order"));
+                        }
+                        Some(Ok((_, _, o))) if o.frame as usize == index => {}
+                        Some(Err(_)) => {
+                            if let Some(Err(e)) = points.next() {
+                                failure = Some(e);
+                            }
+                            return Err(std::io::Error::other("point cloud unreadable"));
+                        }
+                        _ => break,
+                    }
+                    if let Some(Ok((id, v, o))) = points.next()
+                        && track(&self.images, &v, &o).ok().flatten().is_some()
+                    {
+                        let sep = if first { "" } else { " " };
+                        write!(w, "{sep}{} {} {id}", o.x, o.y)?;
+                        first = false;
+                    }
+                }
                 writeln!(w)?;
             }
+            if let Some(Some(Ok((_, _, o)))) = points.as_mut().map(|p| p.next()) {
+                failure = Some(Error::Invalid(format!(
+                    "COLMAP: a point comes from frame {}, which has no camera",
+                    o.frame
+                )));
+                return Err(std::io::Error::other("point without camera"));
+            }
             Ok(())
-        })
+        });
+        match failure {
+            Some(e) => Err(e),
+            None => res,
+        }
+    }
+
+    /// points3D.txt with one-observation tracks; returns (points with a track, mean error).
+    fn write_points3d(&self) -> Result<(u64, f64)> {
+        let cloud = self.handoff.get("colmap/sparse/0/points3D.txt")?;
+        let path = self.dir.join("points3D.txt");
+        // First pass: the figures the header states.
+        let (mut tracked, mut sum) = (0u64, 0.0f64);
+        for p in cloud.points()? {
+            let (v, o) = p?;
+            if let Some(e) = track(&self.images, &v, &o)? {
+                tracked += 1;
+                sum += e;
+            }
+        }
+        let mean = if tracked == 0 {
+            0.0
+        } else {
+            sum / tracked as f64
+        };
+        let mut failure = None;
+        let mut points = cloud.points()?;
+        let res = atomic::write_with(&path, |w| {
+            let count = cloud.count;
+            let mean_track = if count == 0 {
+                0.0
+            } else {
+                tracked as f64 / count as f64
+            };
+            writeln!(w, "# 3D point list with one line of data per point:")?;
+            writeln!(
+                w,
+                "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"
+            )?;
+            writeln!(
+                w,
+                "# Number of points: {count}, mean track length: {mean_track}"
+            )?;
+            writeln!(w, "# Mean reprojection error: {mean} px")?;
+            // POINT2D_IDX counts the tracked points of the current image.
+            let (mut frame, mut idx) = (u32::MAX, 0u64);
+            for n in 1..=count {
+                let (v, o) = match points.next() {
+                    Some(Ok(p)) => p,
+                    Some(Err(e)) => {
+                        failure = Some(e);
+                        return Err(std::io::Error::other("point cloud unreadable"));
+                    }
+                    None => return Err(std::io::Error::other("point cloud ended early")),
+                };
+                let ([x, y, z], [r, g, b]) = (v.xyz, v.rgb);
+                match track(&self.images, &v, &o).ok().flatten() {
+                    Some(e) => {
+                        if o.frame != frame {
+                            (frame, idx) = (o.frame, 0);
+                        }
+                        writeln!(w, "{n} {x} {y} {z} {r} {g} {b} {e} {} {idx}", o.frame + 1)?;
+                        idx += 1;
+                    }
+                    None => writeln!(w, "{n} {x} {y} {z} {r} {g} {b} -1")?,
+                }
+            }
+            Ok(())
+        });
+        match failure {
+            Some(e) => Err(e),
+            None => res.map(|()| (tracked, mean)),
+        }
+    }
+
+    fn finish_model(&mut self) -> Result<()> {
+        let (tracked, mean) = self.write_points3d()?;
+        self.mean_error = Some(mean);
+        let cloud = self.handoff.get("colmap/sparse/0/images.txt")?;
+        let numbered = cloud
+            .points()?
+            .zip(1u64..)
+            .map(|(p, id)| p.map(|(v, o)| (id, v, o)));
+        self.write_images(tracked, Some(numbered.peekable()))
     }
 }
 
@@ -119,46 +296,26 @@ impl Sink for Colmap {
     }
 
     fn checkpoint(&mut self, _summary: &RunSummary) -> Result<()> {
-        self.write()
+        self.write_cameras()?;
+        let none: Option<Peekable<std::iter::Empty<_>>> = None;
+        self.write_images(0, none)
     }
 
     fn finish(&mut self, _summary: &RunSummary) -> Result<()> {
-        self.write()
+        self.write_cameras()?;
+        let model = self.finish_model();
+        if model.is_err() {
+            // Still leave the cameras and poses usable without the points.
+            let none: Option<Peekable<std::iter::Empty<_>>> = None;
+            let _ = self.write_images(0, none);
+        }
+        model
     }
-}
-
-/// Writes points3D.txt atomically: POINT3D_ID (from 1), X Y Z, R G B, ERROR 0, empty track.
-/// `count` goes into the header and must equal the number of points the iterator yields.
-pub(crate) fn write_points3d(
-    path: &Path,
-    count: u64,
-    points: impl Iterator<Item = io::Result<Vertex>>,
-) -> Result<()> {
-    atomic::write_with(path, |w| {
-        writeln!(w, "# 3D point list with one line of data per point:")?;
-        writeln!(
-            w,
-            "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"
-        )?;
-        writeln!(w, "# Number of points: {count}, mean track length: 0")?;
-        let mut n = 0u64;
-        for p in points {
-            let p = p?;
-            n += 1;
-            let ([x, y, z], [r, g, b]) = (p.xyz, p.rgb);
-            writeln!(w, "{n} {x} {y} {z} {r} {g} {b} 0")?;
-        }
-        if n != count {
-            return Err(io::Error::other(format!(
-                "{n} points written, header says {count}"
-            )));
-        }
-        Ok(())
-    })
 }
 
 #[cfg(test)]
 pub(crate) mod tests {
+    use super::super::points::PointCloud;
     use super::super::test_util::{FOCAL, context, frame, pose};
     use super::*;
     use nalgebra::{Matrix4, Quaternion, UnitQuaternion, Vector3};
@@ -171,27 +328,43 @@ pub(crate) mod tests {
         lines[header.len()..lines.len() - 1].to_vec()
     }
 
-    pub(crate) fn parse_points3d(text: &str) -> Vec<Vertex> {
-        let n = text.lines().filter(|l| !l.starts_with('#')).count();
-        let header = [
-            "# 3D point list with one line of data per point:",
-            "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
-            &format!("# Number of points: {n}, mean track length: 0"),
-        ];
-        data_lines(text, &header)
+    /// A points3D.txt line: id, xyz, rgb, error, track of (image id, point2D index).
+    #[derive(Debug)]
+    pub(crate) struct Point3d {
+        pub xyz: [f32; 3],
+        pub error: f64,
+        pub track: Vec<(usize, usize)>,
+    }
+
+    pub(crate) fn parse_points3d(text: &str) -> Vec<Point3d> {
+        let lines: Vec<&str> = text.split('\n').collect();
+        assert_eq!(
+            lines[..2],
+            [
+                "# 3D point list with one line of data per point:",
+                "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)",
+            ]
+        );
+        let body: Vec<&str> = lines
+            .iter()
+            .copied()
+            .filter(|l| !l.starts_with('#'))
+            .collect();
+        assert_eq!(body.last(), Some(&""), "file ends with a newline");
+        body[..body.len() - 1]
             .iter()
             .enumerate()
             .map(|(i, l)| {
                 let t: Vec<&str> = l.split(' ').collect();
-                assert_eq!(t.len(), 8, "{l}");
+                assert!(t.len() >= 8 && t.len().is_multiple_of(2), "{l}");
                 assert_eq!(t[0].parse::<usize>().unwrap(), i + 1);
-                assert_eq!(t[7], "0");
                 let f = |j: usize| t[j].parse::<f32>().unwrap();
-                let c = |j: usize| t[j].parse::<u8>().unwrap();
-                Vertex {
+                let n = |j: usize| t[j].parse::<usize>().unwrap();
+                assert!(t[4..7].iter().all(|c| c.parse::<u8>().is_ok()), "{l}");
+                Point3d {
                     xyz: [f(1), f(2), f(3)],
-                    rgb: [c(4), c(5), c(6)],
-                    conf: 0.0,
+                    error: t[7].parse().unwrap(),
+                    track: (8..t.len()).step_by(2).map(|j| (n(j), n(j + 1))).collect(),
                 }
             })
             .collect()
@@ -214,7 +387,8 @@ pub(crate) mod tests {
     #[test]
     fn cameras_and_images_round_trip() {
         let dir = tempfile::tempdir().unwrap();
-        let mut c = Colmap::new(dir.path().to_path_buf());
+        let handoff = CloudHandoff::default();
+        let mut c = Colmap::new(dir.path().to_path_buf(), handoff.clone());
         c.begin(&SequenceInfo::default()).unwrap();
         // Out of order on purpose: files list images by id.
         for i in [2, 0, 1] {
@@ -224,6 +398,9 @@ pub(crate) mod tests {
             }
             c.frame(&frame(i, 6, 8), &ctx).unwrap();
         }
+        // The model needs the finished cloud.
+        assert!(c.finish(&RunSummary::default()).is_err());
+        empty_cloud(dir.path(), &handoff);
         c.finish(&RunSummary::default()).unwrap();
 
         let cams = std::fs::read_to_string(dir.path().join("cameras.txt")).unwrap();
@@ -279,20 +456,154 @@ pub(crate) mod tests {
         }
     }
 
+    /// A finished cloud with no points.
+    fn empty_cloud(dir: &std::path::Path, handoff: &CloudHandoff) {
+        let mut pc = PointCloud::new(dir, None, None, handoff.clone()).unwrap();
+        pc.finish(&RunSummary::default()).unwrap();
+    }
+
+    /// The model of `frames` synthetic 6×8 frames; frame 1's camera gets `focal_1` (model
+    /// pixels) instead of the points' own focal.
+    fn model(dir: &std::path::Path, frames: usize, focal_1: f64) -> (String, String, String) {
+        let handoff = CloudHandoff::default();
+        let mut pc = PointCloud::new(dir, None, None, handoff.clone()).unwrap();
+        let mut c = Colmap::new(dir.to_path_buf(), handoff);
+        for i in 0..frames {
+            let (f, mut ctx) = (frame(i, 6, 8), context(i, 6, 8));
+            if i == 1 {
+                ctx.focal = Some(focal_1);
+            }
+            pc.frame(&f, &ctx).unwrap();
+            c.frame(&f, &ctx).unwrap();
+        }
+        pc.finish(&RunSummary::default()).unwrap();
+        c.finish(&RunSummary::default()).unwrap();
+        let read = |n: &str| std::fs::read_to_string(dir.join(n)).unwrap();
+        (
+            read("cameras.txt"),
+            read("images.txt"),
+            read("points3D.txt"),
+        )
+    }
+
+    /// Every point's track leads to a POINTS2D entry that points back at it, and its ERROR is
+    /// the distance between that entry and the point projected through the written camera and
+    /// pose (recomputed here from the text files alone).
+    fn check_tracks(cams: &str, imgs: &str, p3d: &str) -> (usize, f64) {
+        let mut k = BTreeMap::new();
+        for l in cams.lines().filter(|l| !l.starts_with('#')) {
+            let t: Vec<f64> = l.split(' ').filter_map(|s| s.parse().ok()).collect();
+            k.insert(t[0] as usize, [t[3], t[4], t[5], t[6]]);
+        }
+        let body: Vec<&str> = imgs.lines().filter(|l| !l.starts_with('#')).collect();
+        let mut images = BTreeMap::new();
+        for pair in body.chunks(2) {
+            let t: Vec<f64> = pair[0]
+                .split(' ')
+                .take(9)
+                .map(|s| s.parse().unwrap())
+                .collect();
+            let q = UnitQuaternion::from_quaternion(Quaternion::new(t[1], t[2], t[3], t[4]));
+            let pts: Vec<f64> = pair
+                .get(1)
+                .unwrap_or(&"")
+                .split(' ')
+                .filter(|s| !s.is_empty())
+                .map(|s| s.parse().unwrap())
+                .collect();
+            let pts: Vec<[f64; 3]> = pts.chunks(3).map(|c| [c[0], c[1], c[2]]).collect();
+            images.insert(t[0] as usize, (q, Vector3::new(t[5], t[6], t[7]), pts));
+        }
+        let points = parse_points3d(p3d);
+        let (mut tracked, mut sum) = (0, 0.0);
+        for (i, p) in points.iter().enumerate() {
+            let Some(&(image, idx)) = p.track.first() else {
+                assert_eq!(p.error, -1.0);
+                continue;
+            };
+            assert_eq!(p.track.len(), 1);
+            let (q, t, pts) = &images[&image];
+            let [x, y, id] = pts[idx];
+            assert_eq!(
+                id as usize,
+                i + 1,
+                "POINTS2D entry points back at the point"
+            );
+            let c = q * Vector3::from(p.xyz.map(f64::from)) + t;
+            let [fx, fy, cx, cy] = k[&image];
+            let err = (fx * c.x / c.z + cx - x).hypot(fy * c.y / c.z + cy - y);
+            assert!(
+                (p.error - err).abs() <= 1e-6 * (1.0 + err),
+                "point {}: {} vs {err}",
+                i + 1,
+                p.error
+            );
+            tracked += 1;
+            sum += err;
+        }
+        let mean = sum / tracked as f64;
+        let stated = format!("# Mean reprojection error: {mean} px");
+        let line = p3d.lines().nth(3).unwrap();
+        let got: f64 = line
+            .strip_prefix("# Mean reprojection error: ")
+            .and_then(|l| l.strip_suffix(" px"))
+            .unwrap()
+            .parse()
+            .unwrap();
+        assert!(
+            (got - mean).abs() <= 1e-9 * (1.0 + mean),
+            "{line} vs {stated}"
+        );
+        (tracked, mean)
+    }
+
     #[test]
-    fn points3d_count_mismatch_fails_without_a_file() {
+    fn every_point_has_a_track_and_its_reprojection_error() {
         let dir = tempfile::tempdir().unwrap();
-        let p = dir.path().join("points3D.txt");
-        let v = Vertex {
-            xyz: [1.0, 2.0, 3.0],
-            rgb: [4, 5, 6],
-            conf: 1.0,
-        };
-        assert!(write_points3d(&p, 2, std::iter::once(Ok(v))).is_err());
-        assert!(!p.exists());
-        write_points3d(&p, 1, std::iter::once(Ok(v))).unwrap();
-        let text = std::fs::read_to_string(&p).unwrap();
-        assert!(text.ends_with("\n1 1 2 3 4 5 6 0\n"), "{text}");
-        assert_eq!(parse_points3d(&text).len(), 1);
+        // A pinhole-consistent scene (the points' own focal): errors vanish.
+        let (cams, imgs, p3d) = model(dir.path(), 3, FOCAL);
+        let (tracked, mean) = check_tracks(&cams, &imgs, &p3d);
+        assert_eq!(tracked, 3 * 48);
+        assert!(mean < 1e-4, "{mean}");
+        assert!(imgs.contains("mean observations per image: 48\n"), "{imgs}");
+        assert!(p3d.contains("mean track length: 1\n"));
+        // Frame 1 with a wrong focal: its points are off by a known amount.
+        let (cams, imgs, p3d) = model(dir.path(), 3, 2.0 * FOCAL);
+        let (tracked, mean) = check_tracks(&cams, &imgs, &p3d);
+        assert_eq!(tracked, 3 * 48);
+        // A doubled focal moves a pixel twice as far from the centre: the error is the
+        // original-image distance of each pixel centre from the principal point, averaged.
+        let mut want = 0.0;
+        for v in 0..6 {
+            for u in 0..8 {
+                want += (2.0 * (u as f64 + 0.5) - 8.0).hypot(2.0 * (v as f64 + 0.5) - 6.0);
+            }
+        }
+        want /= 3.0 * 48.0;
+        assert!((mean - want).abs() <= 1e-5 * want, "{mean} vs {want}");
+    }
+
+    #[test]
+    fn a_point_behind_its_camera_keeps_no_track() {
+        let dir = tempfile::tempdir().unwrap();
+        let handoff = CloudHandoff::default();
+        let mut pc = PointCloud::new(dir.path(), None, None, handoff.clone()).unwrap();
+        let mut c = Colmap::new(dir.path().to_path_buf(), handoff);
+        let mut f = frame(0, 2, 2);
+        // Behind frame 0's camera (identity pose): negative z.
+        f.points_world[(0, 0, 2)] = -1.0;
+        let ctx = context(0, 2, 2);
+        pc.frame(&f, &ctx).unwrap();
+        c.frame(&f, &ctx).unwrap();
+        pc.finish(&RunSummary::default()).unwrap();
+        c.finish(&RunSummary::default()).unwrap();
+        let read = |n: &str| std::fs::read_to_string(dir.path().join(n)).unwrap();
+        let (tracked, _) = check_tracks(
+            &read("cameras.txt"),
+            &read("images.txt"),
+            &read("points3D.txt"),
+        );
+        assert_eq!(tracked, 3);
+        assert!(parse_points3d(&read("points3D.txt"))[0].track.is_empty());
     }
 }

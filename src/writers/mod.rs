@@ -10,9 +10,16 @@
 //! depth/NNNNNN.npy           float32 H×W local z, model resolution
 //! depth/NNNNNN.png           16-bit preview of the same depth (mapping in `depth.rs`)
 //! conf/NNNNNN.npy            float32 H×W confidence
-//! colmap/sparse/0/{cameras,images,points3D}.txt
+//! colmap/sparse/0/{cameras,images,points3D}.txt   points with one-observation tracks
+//! scene.glb                  points, camera frustums and path (glTF 2.0 binary, y up)
+//! view.html                  self-contained web viewer of the same (three.js embedded)
+//! preview.png                a rendered oblique view of the points and the camera path
+//! transforms.json            nerfstudio cameras (OpenGL axes), ply_file_path = points.ply
 //! run.json                   timings, counts, contract summary, completeness
 //! ```
+//!
+//! The point cloud is collected once ([`PointCloud`]); COLMAP, the GLB, the viewer, the
+//! preview and nerfstudio are made from it at finish, after it, so their points agree.
 //!
 //! Every file is replaced atomically ([`atomic`]), so a crash mid-run leaves complete files
 //! from the last write (per-frame maps, checkpoints) and no half-written ones.
@@ -21,11 +28,16 @@ pub mod atomic;
 mod cameras_json;
 mod colmap;
 mod depth;
+mod glb;
+mod html;
 mod intrinsics;
+mod nerfstudio;
 mod ply;
 mod points;
 mod pose;
+mod preview;
 mod run_json;
+mod scene;
 mod tum;
 
 use std::collections::BTreeMap;
@@ -39,8 +51,13 @@ use crate::{Error, FrameResult, Result};
 pub use cameras_json::CamerasJson;
 pub use colmap::Colmap;
 pub use depth::DepthMaps;
+pub use glb::SceneGlb;
+pub use html::WebViewer;
 pub use intrinsics::{FocalSource, Intrinsics};
+pub use nerfstudio::Transforms;
+use points::CloudHandoff;
 pub use points::{PointCloud, SUBSAMPLE_SEED};
+pub use preview::Preview;
 pub use run_json::RunJson;
 pub use tum::Trajectory;
 
@@ -216,9 +233,19 @@ pub struct OutputSelection {
     /// depth/NNNNNN.{npy,png} and conf/NNNNNN.npy.
     pub depth: bool,
     pub colmap: bool,
+    /// scene.glb: points, camera frustums and path.
+    pub glb: bool,
+    /// view.html: the self-contained web viewer.
+    pub html: bool,
+    /// transforms.json for nerfstudio / 3DGS trainers.
+    pub nerfstudio: bool,
+    /// preview.png: a rendered picture of the result.
+    pub preview: bool,
     pub run_json: bool,
-    /// Cap on the points in points.ply and points3D.txt (a seeded uniform random subsample,
-    /// see [`PointCloud`]). None: all kept points.
+    /// The folder of the input images, for transforms.json's `file_path`s (None: bare names).
+    pub images_dir: Option<PathBuf>,
+    /// Cap on the points of every output made from the cloud (a seeded uniform random
+    /// subsample, see [`PointCloud`]). None: all kept points.
     pub max_points: Option<usize>,
 }
 
@@ -230,9 +257,30 @@ impl OutputSelection {
             trajectory_tum: true,
             depth: true,
             colmap: true,
+            glb: true,
+            html: true,
+            nerfstudio: true,
+            preview: true,
             run_json: true,
+            images_dir: None,
             max_points: None,
         }
+    }
+
+    /// What a run writes unless told otherwise: everything but view.html (it embeds the whole
+    /// cloud again, about 20 bytes a point, plus 0.7 MB of three.js) and transforms.json
+    /// (only for those who train a radiance field or splats on the result).
+    pub fn defaults() -> OutputSelection {
+        OutputSelection {
+            html: false,
+            nerfstudio: false,
+            ..OutputSelection::all()
+        }
+    }
+
+    /// Whether any output is made from the point cloud.
+    fn needs_cloud(&self) -> bool {
+        self.points_ply || self.colmap || self.glb || self.html || self.nerfstudio || self.preview
     }
 
     pub fn none() -> OutputSelection {
@@ -242,7 +290,12 @@ impl OutputSelection {
             trajectory_tum: false,
             depth: false,
             colmap: false,
+            glb: false,
+            html: false,
+            nerfstudio: false,
+            preview: false,
             run_json: false,
+            images_dir: None,
             max_points: None,
         }
     }
@@ -250,7 +303,7 @@ impl OutputSelection {
 
 impl Default for OutputSelection {
     fn default() -> Self {
-        OutputSelection::all()
+        OutputSelection::defaults()
     }
 }
 
@@ -260,6 +313,8 @@ pub struct Writers {
     sinks: Vec<Box<dyn Sink + Send>>,
     /// Model resolution from `begin`, checked against every frame.
     model_size: (usize, usize),
+    /// Released after the last sink's finish, so the cloud's temp files go with the run.
+    cloud: CloudHandoff,
 }
 
 impl Writers {
@@ -268,17 +323,15 @@ impl Writers {
         create_dir(dir)?;
         let colmap_dir = dir.join("colmap").join("sparse").join("0");
         let mut sinks: Vec<Box<dyn Sink + Send>> = Vec::new();
-        if selection.points_ply || selection.colmap {
-            if selection.colmap {
-                create_dir(&colmap_dir)?;
-            }
+        // First: the sinks made from the cloud finish after it.
+        let cloud = CloudHandoff::default();
+        if selection.needs_cloud() {
             let ply = selection.points_ply.then(|| dir.join("points.ply"));
-            let points3d = selection.colmap.then(|| colmap_dir.join("points3D.txt"));
             sinks.push(Box::new(PointCloud::new(
                 dir,
                 ply,
-                points3d,
                 selection.max_points,
+                cloud.clone(),
             )?));
         }
         if selection.cameras_json {
@@ -294,7 +347,33 @@ impl Writers {
             sinks.push(Box::new(DepthMaps::new(depth_dir, conf_dir)));
         }
         if selection.colmap {
-            sinks.push(Box::new(Colmap::new(colmap_dir)));
+            create_dir(&colmap_dir)?;
+            sinks.push(Box::new(Colmap::new(colmap_dir, cloud.clone())));
+        }
+        if selection.glb {
+            sinks.push(Box::new(SceneGlb::new(
+                dir.join("scene.glb"),
+                cloud.clone(),
+            )));
+        }
+        if selection.html {
+            sinks.push(Box::new(WebViewer::new(
+                dir.join("view.html"),
+                cloud.clone(),
+            )));
+        }
+        if selection.preview {
+            sinks.push(Box::new(Preview::new(
+                dir.join("preview.png"),
+                cloud.clone(),
+            )));
+        }
+        if selection.nerfstudio {
+            sinks.push(Box::new(Transforms::new(
+                dir.join("transforms.json"),
+                cloud.clone(),
+                selection.images_dir.as_deref(),
+            )));
         }
         if selection.run_json {
             sinks.push(Box::new(RunJson::new(dir.join("run.json"))));
@@ -303,6 +382,7 @@ impl Writers {
             dir: dir.to_path_buf(),
             sinks,
             model_size: (0, 0),
+            cloud,
         })
     }
 
@@ -354,7 +434,9 @@ impl Sink for Writers {
     }
 
     fn finish(&mut self, summary: &RunSummary) -> Result<()> {
-        self.each(|s| s.finish(summary))
+        let done = self.each(|s| s.finish(summary));
+        self.cloud.release();
+        done
     }
 }
 
@@ -468,8 +550,12 @@ mod tests {
             "depth/000001.npy",
             "depth/000001.png",
             "points.ply",
+            "preview.png",
             "run.json",
+            "scene.glb",
             "trajectory.tum",
+            "transforms.json",
+            "view.html",
         ];
         assert_eq!(found, expected);
     }

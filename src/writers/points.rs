@@ -1,10 +1,12 @@
-//! The point-cloud sink: collects the kept world points of every frame and writes them at
-//! finish as points.ply and/or COLMAP points3D.txt (the same points in both).
+//! The point-cloud sink: collects the kept world points of every frame, writes points.ply at
+//! finish, and hands the finished cloud to the sinks made from it (COLMAP, GLB, web viewer,
+//! preview, nerfstudio), which finish after it (see [`CloudHandoff`]).
 //!
-//! Without a cap, points are streamed to a temp file beside points.ply that already has the
-//! final layout (a header of fixed length, then 19-byte records), so memory stays flat and
-//! finishing only rewrites the header and renames. A crash leaves the previous points.ply
-//! alone and an orphan `.points.ply.*.tmp`.
+//! Without a cap, points are streamed to a file that already has the final PLY layout (a
+//! header of fixed length, then 19-byte records), so memory stays flat and finishing only
+//! rewrites the header and renames. Beside it goes a second body: each point's
+//! [`Observation`] (its frame and pixel), 12 bytes a point, which COLMAP's tracks need and the
+//! PLY does not hold. A crash leaves the previous points.ply alone and orphan `.….tmp` files.
 //!
 //! With a cap (`max_points`), a uniform random sample without replacement of
 //! `min(N, max_points)` of the N kept points is held in memory (reservoir sampling, Vitter's
@@ -12,46 +14,185 @@
 //! order. The sample depends only on the sequence of kept points, so the same run gives the
 //! same file.
 
-use std::io::{BufReader, Read, Seek, SeekFrom, Write};
+use std::fs::File;
+use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
 
-use super::atomic::{self, AtomicFile};
+use super::atomic::{AtomicFile, TempFile};
 use super::ply::{self, RECORD, RESERVED_HEADER, Vertex};
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame, colmap};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
 use crate::{Error, FrameResult, Result};
 
 /// Seed of the subsampling generator.
 pub const SUBSAMPLE_SEED: u64 = 0x5749_4E54_3352_5345; // "WINT3RSE"
 
-/// Writes points.ply and/or points3D.txt; see the module docs.
+/// Where a kept point was seen: its frame and its pixel centre in the original image's
+/// continuous coordinates (the COLMAP convention, see [`super::CropGeometry`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub(crate) struct Observation {
+    pub frame: u32,
+    pub x: f32,
+    pub y: f32,
+}
+
+const OBS_RECORD: usize = 12;
+
+impl Observation {
+    fn encode(&self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.frame.to_le_bytes());
+        out.extend_from_slice(&self.x.to_le_bytes());
+        out.extend_from_slice(&self.y.to_le_bytes());
+    }
+
+    fn decode(b: &[u8; OBS_RECORD]) -> Observation {
+        let w = |i: usize| [b[i], b[i + 1], b[i + 2], b[i + 3]];
+        Observation {
+            frame: u32::from_le_bytes(w(0)),
+            x: f32::from_le_bytes(w(4)),
+            y: f32::from_le_bytes(w(8)),
+        }
+    }
+}
+
+/// The finished cloud on disk: a body with the points.ply layout and the observations.
+/// Temp files are removed when the last holder drops it.
+pub(crate) struct FinishedCloud {
+    pub count: u64,
+    body: PathBuf,
+    obs: PathBuf,
+    /// Some when the body is the committed points.ply.
+    ply: Option<PathBuf>,
+    _temps: Vec<TempFile>,
+}
+
+impl FinishedCloud {
+    /// The committed points.ply, if it was selected.
+    pub fn ply_path(&self) -> Option<&Path> {
+        self.ply.as_deref()
+    }
+
+    /// Every point with its observation, in file order (one read of both bodies).
+    pub fn points(&self) -> Result<impl Iterator<Item = Result<(Vertex, Observation)>> + '_> {
+        let open = |p: &Path, skip: u64| -> Result<BufReader<File>> {
+            let mut f = File::open(p).map_err(|e| Error::io(p, e))?;
+            f.seek(SeekFrom::Start(skip)).map_err(|e| Error::io(p, e))?;
+            Ok(BufReader::with_capacity(1 << 20, f))
+        };
+        let mut body = open(&self.body, RESERVED_HEADER as u64)?;
+        let mut obs = open(&self.obs, 0)?;
+        Ok((0..self.count).map(move |_| {
+            let mut v = [0u8; RECORD];
+            let mut o = [0u8; OBS_RECORD];
+            body.read_exact(&mut v)
+                .map_err(|e| Error::io(&self.body, e))?;
+            obs.read_exact(&mut o)
+                .map_err(|e| Error::io(&self.obs, e))?;
+            Ok((Vertex::decode(&v), Observation::decode(&o)))
+        }))
+    }
+
+    /// Axis-aligned bounds of the points (None for an empty cloud), in one read.
+    pub fn bounds(&self) -> Result<Option<([f32; 3], [f32; 3])>> {
+        let mut b: Option<([f32; 3], [f32; 3])> = None;
+        for p in self.points()? {
+            let xyz = p?.0.xyz;
+            let (lo, hi) = b.get_or_insert((xyz, xyz));
+            for i in 0..3 {
+                lo[i] = lo[i].min(xyz[i]);
+                hi[i] = hi[i].max(xyz[i]);
+            }
+        }
+        Ok(b)
+    }
+}
+
+/// Passes the finished cloud from [`PointCloud`] to the sinks that finish after it.
+#[derive(Clone, Default)]
+pub(crate) struct CloudHandoff(Arc<Mutex<Option<Arc<FinishedCloud>>>>);
+
+impl CloudHandoff {
+    fn set(&self, cloud: FinishedCloud) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(Arc::new(cloud));
+    }
+
+    /// Drops the finished cloud, removing its temp files once no sink holds it.
+    pub fn release(&self) {
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).take();
+    }
+
+    /// The finished cloud; an error naming `what` if the point cloud did not finish (its own
+    /// error is reported by the point-cloud sink).
+    pub fn get(&self, what: &str) -> Result<Arc<FinishedCloud>> {
+        self.0
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .clone()
+            .ok_or_else(|| {
+                Error::Invalid(format!(
+                    "{what} not written: the point cloud it is made from did not finish"
+                ))
+            })
+    }
+}
+
+/// Writes points.ply (when selected) and hands the cloud on; see the module docs.
 pub struct PointCloud {
     ply: Option<PathBuf>,
-    points3d: Option<PathBuf>,
+    dir: PathBuf,
+    handoff: CloudHandoff,
     /// None once finished.
     store: Option<Store>,
     scratch: Vec<u8>,
+    obs_scratch: Vec<u8>,
+}
+
+/// The streamed PLY-layout body: points.ply-to-be, or a temp file when points.ply is off.
+enum Body {
+    Ply(AtomicFile),
+    Temp(TempFile),
+}
+
+impl Body {
+    fn file(&mut self) -> &mut File {
+        match self {
+            Body::Ply(f) => f.file(),
+            Body::Temp(f) => f.file(),
+        }
+    }
+
+    fn path(&self) -> &Path {
+        match self {
+            Body::Ply(f) => f.target(),
+            Body::Temp(f) => f.path(),
+        }
+    }
 }
 
 enum Store {
-    /// Every kept point, in a file laid out as the final points.ply.
-    All { file: AtomicFile, count: u64 },
+    /// Every kept point, in a file laid out as the final points.ply, and its observations.
+    All {
+        body: Body,
+        obs: TempFile,
+        count: u64,
+    },
     /// A reservoir of at most `cap` points, each with its arrival number.
     Sample {
         cap: usize,
         seen: u64,
         rng: SplitMix64,
-        kept: Vec<(u64, Vertex)>,
+        kept: Vec<(u64, Vertex, Observation)>,
     },
 }
 
 impl PointCloud {
-    /// `ply` and `points3d` are the output paths (either may be off); the streamed body lives
-    /// in `dir` (the directory of points.ply) until finish.
-    pub fn new(
+    /// `ply` is the output path of points.ply (None: not written, the body lives in a temp
+    /// file in `dir` until every sink has finished); `handoff` receives the finished cloud.
+    pub(crate) fn new(
         dir: &Path,
         ply: Option<PathBuf>,
-        points3d: Option<PathBuf>,
         max_points: Option<usize>,
+        handoff: CloudHandoff,
     ) -> Result<PointCloud> {
         let store = match max_points {
             Some(cap) => Store::Sample {
@@ -61,98 +202,99 @@ impl PointCloud {
                 kept: Vec::new(),
             },
             None => {
-                let target = ply.clone().unwrap_or_else(|| dir.join("points.ply"));
-                let mut file = AtomicFile::create(&target)?;
+                let mut body = Self::body(dir, ply.as_deref())?;
                 // A valid empty PLY as placeholder; the real count goes in at finish.
-                file.file()
+                let path = body.path().to_path_buf();
+                body.file()
                     .write_all(&ply::header(0, Some(RESERVED_HEADER)))
-                    .map_err(|e| Error::io(&target, e))?;
-                Store::All { file, count: 0 }
+                    .map_err(|e| Error::io(&path, e))?;
+                let obs = TempFile::create_in(dir, "observations")?;
+                Store::All {
+                    body,
+                    obs,
+                    count: 0,
+                }
             }
         };
         Ok(PointCloud {
             ply,
-            points3d,
+            dir: dir.to_path_buf(),
+            handoff,
             store: Some(store),
             scratch: Vec::new(),
+            obs_scratch: Vec::new(),
         })
     }
 
-    fn finish_all(&mut self, mut file: AtomicFile, count: u64) -> Result<()> {
-        let target = file.target().to_path_buf();
-        let mut first = None;
-        if let Some(p3d) = &self.points3d {
-            let f = file.file();
-            let read = f.seek(SeekFrom::Start(RESERVED_HEADER as u64)).map(|_| ());
-            match read {
-                Ok(()) => {
-                    let mut r = BufReader::with_capacity(1 << 20, f);
-                    let mut buf = [0u8; RECORD];
-                    let points =
-                        (0..count).map(|_| r.read_exact(&mut buf).map(|()| Vertex::decode(&buf)));
-                    if let Err(e) = colmap::write_points3d(p3d, count, points) {
-                        first.get_or_insert(e);
-                    }
-                }
-                Err(e) => {
-                    first.get_or_insert(Error::io(&target, e));
-                }
-            }
-        }
-        if self.ply.is_some() {
-            let f = file.file();
-            let written = f
-                .seek(SeekFrom::Start(0))
-                .and_then(|_| f.write_all(&ply::header(count, Some(RESERVED_HEADER))));
-            match written {
-                Ok(()) => {
-                    if let Err(e) = file.commit() {
-                        first.get_or_insert(e);
-                    }
-                }
-                Err(e) => {
-                    first.get_or_insert(Error::io(&target, e));
-                }
-            }
-        }
-        // Without points.ply, dropping `file` removes the temp body.
-        first.map_or(Ok(()), Err)
+    fn body(dir: &Path, ply: Option<&Path>) -> Result<Body> {
+        Ok(match ply {
+            Some(p) => Body::Ply(AtomicFile::create(p)?),
+            None => Body::Temp(TempFile::create_in(dir, "points.ply")?),
+        })
     }
 
-    fn finish_sample(&mut self, mut kept: Vec<(u64, Vertex)>) -> Result<()> {
-        kept.sort_unstable_by_key(|&(n, _)| n);
-        let count = kept.len() as u64;
-        let mut first = None;
-        if let Some(p3d) = &self.points3d
-            && let Err(e) = colmap::write_points3d(p3d, count, kept.iter().map(|&(_, v)| Ok(v)))
-        {
-            first.get_or_insert(e);
-        }
-        if let Some(path) = &self.ply {
-            let res = atomic::write_with(path, |w| {
-                w.write_all(&ply::header(count, None))?;
-                let mut rec = Vec::with_capacity(RECORD);
-                for (_, v) in &kept {
-                    rec.clear();
-                    v.encode(&mut rec);
-                    w.write_all(&rec)?;
+    /// Writes the final header, commits points.ply if selected, and hands the cloud on.
+    fn seal(&mut self, mut body: Body, obs: TempFile, count: u64) -> Result<()> {
+        let path = body.path().to_path_buf();
+        let f = body.file();
+        f.seek(SeekFrom::Start(0))
+            .and_then(|_| f.write_all(&ply::header(count, Some(RESERVED_HEADER))))
+            .map_err(|e| Error::io(&path, e))?;
+        let obs_path = obs.path().to_path_buf();
+        let cloud = match body {
+            Body::Ply(file) => {
+                file.commit()?;
+                FinishedCloud {
+                    count,
+                    body: path.clone(),
+                    obs: obs_path,
+                    ply: Some(path),
+                    _temps: vec![obs],
                 }
-                Ok(())
-            });
-            if let Err(e) = res {
-                first.get_or_insert(e);
             }
+            Body::Temp(temp) => FinishedCloud {
+                count,
+                body: path,
+                obs: obs_path,
+                ply: None,
+                _temps: vec![temp, obs],
+            },
+        };
+        self.handoff.set(cloud);
+        Ok(())
+    }
+
+    fn finish_sample(&mut self, mut kept: Vec<(u64, Vertex, Observation)>) -> Result<()> {
+        kept.sort_unstable_by_key(|&(n, ..)| n);
+        let count = kept.len() as u64;
+        let mut body = Self::body(&self.dir, self.ply.as_deref())?;
+        let mut obs = TempFile::create_in(&self.dir, "observations")?;
+        let mut rec = ply::header(count, Some(RESERVED_HEADER));
+        let mut orec = Vec::with_capacity(kept.len() * OBS_RECORD);
+        for (_, v, o) in &kept {
+            v.encode(&mut rec);
+            o.encode(&mut orec);
         }
-        first.map_or(Ok(()), Err)
+        let path = body.path().to_path_buf();
+        write_all(body.file(), &rec).map_err(|e| Error::io(&path, e))?;
+        let opath = obs.path().to_path_buf();
+        write_all(obs.file(), &orec).map_err(|e| Error::io(&opath, e))?;
+        self.seal(body, obs, count)
     }
 }
 
+fn write_all(f: &mut File, bytes: &[u8]) -> std::io::Result<()> {
+    let mut w = BufWriter::new(f);
+    w.write_all(bytes)?;
+    w.flush()
+}
+
 /// The frame's kept points in row-major pixel order: inside the keep mask (if any) and with
-/// finite coordinates.
+/// finite coordinates, each with the original-image pixel centre it was seen at.
 fn kept_vertices<'a>(
     f: &'a FrameResult,
     ctx: &'a FrameContext,
-) -> impl Iterator<Item = Vertex> + 'a {
+) -> impl Iterator<Item = (Vertex, Observation)> + 'a {
     let (h, w, _) = f.points_world.dim();
     (0..h)
         .flat_map(move |v| (0..w).map(move |u| (v, u)))
@@ -166,11 +308,18 @@ fn kept_vertices<'a>(
                 return None;
             }
             let c = &ctx.colors;
-            Some(Vertex {
+            let (x, y) = ctx.crop.model_to_original(u as f64 + 0.5, v as f64 + 0.5);
+            let vertex = Vertex {
                 xyz,
                 rgb: [c[(v, u, 0)], c[(v, u, 1)], c[(v, u, 2)]],
                 conf: f.conf[(v, u)],
-            })
+            };
+            let obs = Observation {
+                frame: f.index as u32,
+                x: x as f32,
+                y: y as f32,
+            };
+            Some((vertex, obs))
         })
 }
 
@@ -181,25 +330,43 @@ impl Sink for PointCloud {
 
     fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()> {
         check_frame(f, ctx)?;
+        if u32::try_from(f.index).is_err() {
+            return Err(Error::Frame {
+                index: f.index,
+                reason: "frame index does not fit the point observations' 32 bits".into(),
+            });
+        }
         match self.store.as_mut() {
             None => Err(Error::Invalid(format!(
                 "point cloud: frame {} arrived after finish",
                 f.index
             ))),
-            Some(Store::All { file, count }) => {
+            Some(Store::All { body, obs, count }) => {
                 self.scratch.clear();
+                self.obs_scratch.clear();
                 let mut n = 0u64;
-                for v in kept_vertices(f, ctx) {
+                for (v, o) in kept_vertices(f, ctx) {
                     v.encode(&mut self.scratch);
+                    o.encode(&mut self.obs_scratch);
                     n += 1;
                 }
-                let f = file.file();
-                if let Err(e) = f.write_all(&self.scratch) {
-                    // Cut a partly written frame off again so that the body stays exactly
-                    // `count` records; the run may carry on without this frame's points.
+                let written = body.file().write_all(&self.scratch).map_err(|e| (e, true));
+                let written = written.and_then(|()| {
+                    obs.file()
+                        .write_all(&self.obs_scratch)
+                        .map_err(|e| (e, false))
+                });
+                if let Err((e, in_body)) = written {
+                    // Cut a partly written frame off both bodies again so that they stay
+                    // exactly `count` records; the run may carry on without this frame's points.
                     let good = RESERVED_HEADER as u64 + *count * RECORD as u64;
-                    let _ = f.set_len(good).and_then(|()| f.seek(SeekFrom::Start(good)));
-                    return Err(Error::io(file.target(), e));
+                    let b = body.file();
+                    let _ = b.set_len(good).and_then(|()| b.seek(SeekFrom::Start(good)));
+                    let good = *count * OBS_RECORD as u64;
+                    let o = obs.file();
+                    let _ = o.set_len(good).and_then(|()| o.seek(SeekFrom::Start(good)));
+                    let path = if in_body { body.path() } else { obs.path() };
+                    return Err(Error::io(path, e));
                 }
                 *count += n;
                 Ok(())
@@ -210,13 +377,13 @@ impl Sink for PointCloud {
                 rng,
                 kept,
             }) => {
-                for v in kept_vertices(f, ctx) {
+                for (v, o) in kept_vertices(f, ctx) {
                     if kept.len() < *cap {
-                        kept.push((*seen, v));
+                        kept.push((*seen, v, o));
                     } else {
                         let j = rng.below(*seen + 1);
                         if let Some(slot) = kept.get_mut(j as usize) {
-                            *slot = (*seen, v);
+                            *slot = (*seen, v, o);
                         }
                     }
                     *seen += 1;
@@ -229,7 +396,7 @@ impl Sink for PointCloud {
     fn finish(&mut self, _summary: &RunSummary) -> Result<()> {
         match self.store.take() {
             None => Ok(()),
-            Some(Store::All { file, count }) => self.finish_all(file, count),
+            Some(Store::All { body, obs, count }) => self.seal(body, obs, count),
             Some(Store::Sample { kept, .. }) => self.finish_sample(kept),
         }
     }
@@ -255,21 +422,22 @@ impl SplitMix64 {
 
 #[cfg(test)]
 mod tests {
-    use super::super::colmap::tests::parse_points3d;
     use super::super::ply::tests::parse;
     use super::super::test_util::{context, frame};
     use super::*;
     use std::fs;
 
-    fn run(dir: &Path, ply: bool, p3d: bool, cap: Option<usize>, frames: usize) {
+    /// Runs `frames` synthetic 3×4 frames through a point cloud; the handoff holds the result.
+    fn run(dir: &Path, ply: bool, cap: Option<usize>, frames: usize) -> CloudHandoff {
         let ply = ply.then(|| dir.join("points.ply"));
-        let p3d = p3d.then(|| dir.join("points3D.txt"));
-        let mut pc = PointCloud::new(dir, ply, p3d, cap).unwrap();
+        let handoff = CloudHandoff::default();
+        let mut pc = PointCloud::new(dir, ply, cap, handoff.clone()).unwrap();
         pc.begin(&SequenceInfo::default()).unwrap();
         for i in 0..frames {
             pc.frame(&frame(i, 3, 4), &context(i, 3, 4)).unwrap();
         }
         pc.finish(&RunSummary::default()).unwrap();
+        handoff
     }
 
     fn names(dir: &Path) -> Vec<String> {
@@ -281,44 +449,56 @@ mod tests {
         v
     }
 
+    fn handed(h: &CloudHandoff) -> Vec<(Vertex, Observation)> {
+        let cloud = h.get("test").unwrap();
+        let got: Vec<_> = cloud.points().unwrap().map(|p| p.unwrap()).collect();
+        assert_eq!(got.len() as u64, cloud.count);
+        got
+    }
+
+    /// Each observation names the frame and original-image pixel centre its point came from
+    /// (test_util's original image is twice the model's size).
+    fn assert_observed_where_seen(points: &[(Vertex, Observation)]) {
+        for (v, o) in points {
+            let (u, r) = ((o.x / 2.0 - 0.5) as usize, (o.y / 2.0 - 0.5) as usize);
+            assert_eq!((o.x, o.y), (2.0 * u as f32 + 1.0, 2.0 * r as f32 + 1.0));
+            let f = frame(o.frame as usize, 3, 4);
+            let want = [0, 1, 2].map(|c| f.points_world[(r, u, c)]);
+            assert_eq!(v.xyz, want, "{o:?}");
+        }
+    }
+
     #[test]
-    fn all_points_in_order_with_colours_and_confidence() {
+    fn all_points_in_order_with_colours_confidence_and_observations() {
         let dir = tempfile::tempdir().unwrap();
-        run(dir.path(), true, true, None, 2);
+        let h = run(dir.path(), true, None, 2);
         let got = parse(&fs::read(dir.path().join("points.ply")).unwrap());
         assert_eq!(got.len(), 24);
         let (f1, c1) = (frame(1, 3, 4), context(1, 3, 4));
         let v = got[12 + 4 + 2]; // frame 1, row 1, column 2
-        assert_eq!(
-            v.xyz,
-            [
-                f1.points_world[(1, 2, 0)],
-                f1.points_world[(1, 2, 1)],
-                f1.points_world[(1, 2, 2)]
-            ]
-        );
-        assert_eq!(
-            v.rgb,
-            [
-                c1.colors[(1, 2, 0)],
-                c1.colors[(1, 2, 1)],
-                c1.colors[(1, 2, 2)]
-            ]
-        );
+        assert_eq!(v.xyz, [0, 1, 2].map(|c| f1.points_world[(1, 2, c)]));
+        assert_eq!(v.rgb, [0, 1, 2].map(|c| c1.colors[(1, 2, c)]));
         assert_eq!(v.conf, f1.conf[(1, 2)]);
-        let p3d = parse_points3d(&fs::read_to_string(dir.path().join("points3D.txt")).unwrap());
-        assert_eq!(p3d.len(), 24);
-        for (a, b) in got.iter().zip(&p3d) {
-            assert_eq!((a.xyz, a.rgb), (b.xyz, b.rgb));
-        }
-        assert_eq!(names(dir.path()), ["points.ply", "points3D.txt"]);
+        let cloud = handed(&h);
+        assert_eq!(cloud.iter().map(|p| p.0).collect::<Vec<_>>(), got);
+        let o = cloud[12 + 4 + 2].1;
+        assert_eq!((o.frame, o.x, o.y), (1, 5.0, 3.0));
+        assert_observed_where_seen(&cloud);
+        assert_eq!(
+            h.get("test").unwrap().ply_path(),
+            Some(dir.path().join("points.ply").as_path())
+        );
+        // Only the observations' temp file besides points.ply, and none once released.
+        assert_eq!(names(dir.path()).len(), 2);
+        drop(h);
+        assert_eq!(names(dir.path()), ["points.ply"]);
     }
 
     #[test]
     fn keep_mask_and_non_finite_points_are_dropped() {
         let dir = tempfile::tempdir().unwrap();
-        let mut pc =
-            PointCloud::new(dir.path(), Some(dir.path().join("points.ply")), None, None).unwrap();
+        let ply = Some(dir.path().join("points.ply"));
+        let mut pc = PointCloud::new(dir.path(), ply, None, CloudHandoff::default()).unwrap();
         let mut f = frame(0, 3, 4);
         f.points_world[(0, 0, 1)] = f32::NAN;
         let mut ctx = context(0, 3, 4);
@@ -335,15 +515,15 @@ mod tests {
     #[test]
     fn capped_sample_is_exact_deterministic_and_shared() {
         let (a, b) = (tempfile::tempdir().unwrap(), tempfile::tempdir().unwrap());
-        run(a.path(), true, true, Some(10), 3);
-        run(b.path(), true, true, Some(10), 3);
+        let ha = run(a.path(), true, Some(10), 3);
+        run(b.path(), true, Some(10), 3);
         let pa = fs::read(a.path().join("points.ply")).unwrap();
         assert_eq!(pa, fs::read(b.path().join("points.ply")).unwrap());
         let sample = parse(&pa);
         assert_eq!(sample.len(), 10);
         // A subset of all points, in arrival order.
         let full = tempfile::tempdir().unwrap();
-        run(full.path(), true, false, None, 3);
+        run(full.path(), true, None, 3);
         let all = parse(&fs::read(full.path().join("points.ply")).unwrap());
         let mut pos = sample
             .iter()
@@ -352,14 +532,15 @@ mod tests {
         assert!(pos.windows(2).all(|w| w[0] < w[1]), "{pos:?}");
         pos.dedup();
         assert_eq!(pos.len(), 10);
-        let p3d = parse_points3d(&fs::read_to_string(a.path().join("points3D.txt")).unwrap());
+        let handed_sample = handed(&ha);
         assert_eq!(
-            p3d.iter().map(|p| p.xyz).collect::<Vec<_>>(),
-            sample.iter().map(|p| p.xyz).collect::<Vec<_>>()
+            handed_sample.iter().map(|p| p.0).collect::<Vec<_>>(),
+            sample
         );
+        assert_observed_where_seen(&handed_sample);
         // A cap above the count keeps everything.
         let big = tempfile::tempdir().unwrap();
-        run(big.path(), true, false, Some(1000), 3);
+        run(big.path(), true, Some(1000), 3);
         assert_eq!(
             parse(&fs::read(big.path().join("points.ply")).unwrap()),
             all
@@ -367,22 +548,32 @@ mod tests {
     }
 
     #[test]
-    fn colmap_only_and_abandoned_runs_leave_no_temp_files() {
-        let dir = tempfile::tempdir().unwrap();
-        run(dir.path(), false, true, None, 1);
-        assert_eq!(names(dir.path()), ["points3D.txt"]);
+    fn without_ply_the_cloud_lives_in_temp_files_until_released() {
+        for cap in [None, Some(5)] {
+            let dir = tempfile::tempdir().unwrap();
+            let h = run(dir.path(), false, cap, 2);
+            assert_eq!(h.get("test").unwrap().ply_path(), None);
+            let points = handed(&h);
+            assert_eq!(points.len(), cap.unwrap_or(24));
+            assert_observed_where_seen(&points);
+            assert!(names(dir.path()).iter().all(|n| n.ends_with(".tmp")));
+            drop(h);
+            assert!(names(dir.path()).is_empty(), "{cap:?}");
+        }
+    }
+
+    #[test]
+    fn unfinished_cloud_is_an_error_naming_the_output_and_leaves_no_files() {
         let other = tempfile::tempdir().unwrap();
+        let h = CloudHandoff::default();
         {
-            let mut pc = PointCloud::new(
-                other.path(),
-                Some(other.path().join("points.ply")),
-                None,
-                None,
-            )
-            .unwrap();
+            let ply = Some(other.path().join("points.ply"));
+            let mut pc = PointCloud::new(other.path(), ply, None, h.clone()).unwrap();
             pc.frame(&frame(0, 3, 4), &context(0, 3, 4)).unwrap();
         }
         assert!(names(other.path()).is_empty());
+        let err = h.get("scene.glb").err().unwrap().to_string();
+        assert!(err.contains("scene.glb"), "{err}");
     }
 
     #[test]

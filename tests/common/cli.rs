@@ -159,10 +159,12 @@ pub fn tree(root: &Path) -> BTreeSet<String> {
     out
 }
 
-/// Every file and folder a run with all outputs writes for `frames` frames.
+/// Every file and folder a run with the default outputs writes for `frames` frames.
 pub fn full_layout(frames: usize) -> BTreeSet<String> {
     let mut s: BTreeSet<String> = [
         "points.ply",
+        "scene.glb",
+        "preview.png",
         "cameras.json",
         "trajectory.tum",
         "run.json",
