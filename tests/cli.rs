@@ -191,9 +191,12 @@ fn colmap_lines(path: &Path, header: &[String]) -> Vec<String> {
     lines[header.len()..].to_vec()
 }
 
+/// A points3D.txt point: xyz, rgb and its track's (IMAGE_ID, POINT2D_IDX).
+type Point3d = ([f32; 3], [u8; 3], Option<(usize, usize)>);
+
 /// points3D.txt: (xyz, rgb, track) per point, checking ids and the header's counts; a track is
 /// (IMAGE_ID, POINT2D_IDX), absent (with ERROR -1) for a point behind its camera.
-fn read_points3d(path: &Path) -> Vec<([f32; 3], [u8; 3], Option<(usize, usize)>)> {
+fn read_points3d(path: &Path) -> Vec<Point3d> {
     let text = std::fs::read_to_string(path).unwrap();
     let lines: Vec<&str> = text.lines().filter(|l| !l.starts_with('#')).collect();
     let tracked = lines.iter().filter(|l| l.split(' ').count() == 10).count();
