@@ -2,7 +2,8 @@
 
 The Rust tests (tests/cli.rs) parse the outputs with hand-written readers; this test reads them the
 way users will: points.ply with plyfile, the .npy maps with numpy, the 16-bit preview with Pillow,
-run.json / cameras.json with json, trajectory.tum with numpy. The binary is the one cargo built
+run.json / cameras.json with json, trajectory.tum with numpy, the COLMAP model with COLMAP's own
+library (pycolmap), preview.png with Pillow. The binary is the one cargo built
 (target/debug or target/release, the newer if both exist); if there is none, `cargo build` makes it.
 """
 
@@ -197,3 +198,37 @@ def test_run_json(run):
     manifest = json.loads((REPO / "onnx" / "tiny" / "manifest.json").read_text())
     for name, g in manifest["graphs"].items():
         assert r["contract"]["graphs"][name] == g["sha256"]
+
+
+def test_colmap_model_loads_in_pycolmap_with_tracks(run):
+    try:
+        import pycolmap
+    except ImportError:
+        pytest.fail("pycolmap is missing: run scripts/setup-python.sh (it is in export/requirements.txt)")
+    out, _ = run
+    rec = pycolmap.Reconstruction(str(out / "colmap" / "sparse" / "0"))
+    n = PlyData.read(str(out / "points.ply"))["vertex"].count
+    assert rec.num_images() == FRAMES
+    assert rec.num_points3D() == n
+    report = json.loads((out / "run.json").read_text())["colmap"]
+    assert report["points"] == n
+    # Every point in front of its camera has a one-observation track (the tiny model's random
+    # depth is positive, so all of them), and each observation is listed by its image.
+    assert rec.compute_num_observations() == report["observations"] == n
+    assert sum(im.num_points3D for im in rec.images.values()) == n
+    for p in rec.points3D.values():
+        assert p.track.length() == 1
+    # pycolmap's own reprojection of every observation gives the writer's mean.
+    rec.update_point_3d_errors()
+    got, want = rec.compute_mean_reprojection_error(), report["mean_reprojection_error_px"]
+    assert np.isfinite(got) and got > 0
+    assert abs(got - want) <= 1e-6 * want, (got, want)
+
+
+def test_preview_png(run):
+    out, _ = run
+    img = Image.open(out / "preview.png")
+    assert img.format == "PNG" and img.mode == "RGB" and img.size == (1024, 768)
+    rgb = np.asarray(img).reshape(-1, 3)
+    background = (rgb == (24, 24, 28)).all(axis=1)
+    assert 0.01 < 1 - background.mean() < 0.99, "points drawn on the background"

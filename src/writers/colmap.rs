@@ -7,7 +7,7 @@
 //! adjustment, point filtering) and 3DGS trainers can filter by track. Its ERROR is the
 //! reprojection error in pixels through the written camera: a model's point map is not
 //! exactly pinhole-consistent, and the mean over all points (in points3D.txt's header and
-//! [`Colmap::mean_reprojection_error`]) says how far. A point behind its own camera cannot be
+//! run.json's `colmap`) says how far. A point behind its own camera cannot be
 //! projected: it keeps an empty track and ERROR -1, as COLMAP writes a point without one.
 //! Comment headers are the ones COLMAP itself writes.
 
@@ -15,6 +15,7 @@ use std::collections::BTreeMap;
 use std::io::Write;
 use std::iter::Peekable;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 use nalgebra::Vector3;
 
@@ -25,6 +26,30 @@ use super::pose::Rigid;
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic, check_frame};
 use crate::{Error, FrameResult, Result};
 
+/// What run.json says of the COLMAP model.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub(crate) struct ColmapReport {
+    pub points: u64,
+    /// Points with a track (one observation each).
+    pub observations: u64,
+    /// Mean over the observations, in pixels of the original images.
+    pub mean_reprojection_error_px: f64,
+}
+
+/// Where the COLMAP sink leaves its [`ColmapReport`] for run.json.
+#[derive(Clone, Default)]
+pub(crate) struct ColmapReportSlot(Arc<Mutex<Option<ColmapReport>>>);
+
+impl ColmapReportSlot {
+    pub fn get(&self) -> Option<ColmapReport> {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    fn set(&self, r: ColmapReport) {
+        *self.0.lock().unwrap_or_else(|e| e.into_inner()) = Some(r);
+    }
+}
+
 /// Writes cameras.txt and images.txt (without 2D points) at each checkpoint, and the whole
 /// model at finish from the finished point cloud.
 pub struct Colmap {
@@ -32,7 +57,7 @@ pub struct Colmap {
     /// By frame index; a frame delivered twice keeps its last version.
     images: BTreeMap<usize, ImageRecord>,
     handoff: CloudHandoff,
-    mean_error: Option<f64>,
+    report: ColmapReportSlot,
 }
 
 struct ImageRecord {
@@ -75,13 +100,13 @@ impl Colmap {
             dir,
             images: BTreeMap::new(),
             handoff,
-            mean_error: None,
+            report: ColmapReportSlot::default(),
         }
     }
 
-    /// Mean reprojection error in pixels over the points with a track, once finished.
-    pub fn mean_reprojection_error(&self) -> Option<f64> {
-        self.mean_error
+    /// Where the model's figures appear once finished (for run.json).
+    pub(crate) fn report(&self) -> ColmapReportSlot {
+        self.report.clone()
     }
 
     fn write_cameras(&self) -> Result<()> {
@@ -256,8 +281,12 @@ impl Colmap {
 
     fn finish_model(&mut self) -> Result<()> {
         let (tracked, mean) = self.write_points3d()?;
-        self.mean_error = Some(mean);
         let cloud = self.handoff.get("colmap/sparse/0/images.txt")?;
+        self.report.set(ColmapReport {
+            points: cloud.count,
+            observations: tracked,
+            mean_reprojection_error_px: mean,
+        });
         let numbered = cloud
             .points()?
             .zip(1u64..)

@@ -346,9 +346,12 @@ impl Writers {
             create_dir(&conf_dir)?;
             sinks.push(Box::new(DepthMaps::new(depth_dir, conf_dir)));
         }
+        let mut colmap_report = None;
         if selection.colmap {
             create_dir(&colmap_dir)?;
-            sinks.push(Box::new(Colmap::new(colmap_dir, cloud.clone())));
+            let colmap = Colmap::new(colmap_dir, cloud.clone());
+            colmap_report = Some(colmap.report());
+            sinks.push(Box::new(colmap));
         }
         if selection.glb {
             sinks.push(Box::new(SceneGlb::new(
@@ -376,7 +379,12 @@ impl Writers {
             )));
         }
         if selection.run_json {
-            sinks.push(Box::new(RunJson::new(dir.join("run.json"))));
+            // After the COLMAP sink, so that its figures are in at finish.
+            let mut run = RunJson::new(dir.join("run.json"));
+            if let Some(slot) = colmap_report {
+                run = run.with_colmap(slot);
+            }
+            sinks.push(Box::new(run));
         }
         Ok(Writers {
             dir: dir.to_path_buf(),

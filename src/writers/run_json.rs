@@ -6,12 +6,15 @@ use std::path::PathBuf;
 
 use serde::Serialize;
 
+use super::colmap::{ColmapReport, ColmapReportSlot};
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, SkippedFrame, atomic};
 use crate::{Error, FrameResult, Result};
 
 /// Writes run.json.
 pub struct RunJson {
     path: PathBuf,
+    /// Filled by the COLMAP sink when it finishes (before this one).
+    colmap: Option<ColmapReportSlot>,
 }
 
 #[derive(Serialize)]
@@ -30,11 +33,20 @@ struct File<'a> {
     ort_version: &'a str,
     contract: &'a serde_json::Value,
     skipped_frames: &'a [SkippedFrame],
+    /// The COLMAP model's observations and mean reprojection error, once written.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    colmap: Option<ColmapReport>,
 }
 
 impl RunJson {
     pub fn new(path: PathBuf) -> RunJson {
-        RunJson { path }
+        RunJson { path, colmap: None }
+    }
+
+    /// Also reports what the COLMAP sink fills into `slot`.
+    pub(crate) fn with_colmap(mut self, slot: ColmapReportSlot) -> RunJson {
+        self.colmap = Some(slot);
+        self
     }
 
     /// Writes `summary` now; also what [`Sink::checkpoint`] and [`Sink::finish`] do.
@@ -55,6 +67,7 @@ impl RunJson {
             ort_version: &s.ort_version,
             contract: &s.contract,
             skipped_frames: &s.skipped,
+            colmap: self.colmap.as_ref().and_then(ColmapReportSlot::get),
         };
         let mut bytes = serde_json::to_vec_pretty(&file)
             .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
