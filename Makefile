@@ -8,7 +8,8 @@ OPENVINO_LIB := .cache/onnxruntime-openvino/onnxruntime/capi/libonnxruntime.so.1
 PY := .venv/bin/python
 CARGO ?= cargo
 
-.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino
+.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
+	chromium docs-viewer
 
 ort: $(ORT_LIB)
 $(ORT_LIB):
@@ -21,6 +22,10 @@ $(OPENVINO_LIB):
 venv:
 	scripts/setup-python.sh
 
+## Debian's chromium, for the browser test of view.html (tests/viewer.rs).
+chromium:
+	scripts/setup-chromium.sh
+
 ## Reconstruct samples/scene with onnx/tiny into out/ (random weights: a structural demo).
 demo: ort
 	$(CARGO) build --release --quiet
@@ -28,10 +33,19 @@ demo: ort
 	target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out --ort-lib $(ORT_LIB) \
 		--no-edge-filter --max-points 200000
 
+## Regenerate docs/viewer.png (the demo's view.html in headless Chromium) and docs/preview.png.
+docs-viewer: ort chromium
+	$(CARGO) build --release --quiet
+	target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out/docs-viewer \
+		--ort-lib $(ORT_LIB) --no-edge-filter --max-points 200000 --outputs html,preview --quiet
+	scripts/chromium-headless.sh --screenshot=$(abspath docs/viewer.png) --window-size=1024,768 \
+		file://$(abspath out/docs-viewer/view.html)
+	cp out/docs-viewer/preview.png docs/preview.png
+
 ## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
 test: test-rust test-python
 
-test-rust: ort ort-openvino
+test-rust: ort ort-openvino chromium
 	$(CARGO) test --all-targets
 
 test-python: venv
