@@ -498,3 +498,36 @@ fn view_html_draws_the_scene_in_headless_chromium() {
     );
     assert!(m2 > 0, "the most confident points stay");
 }
+
+/// No frames, or one camera whose points were all filtered out: still valid files (glTF
+/// without a point mesh or trajectory, a background-only preview), no panic.
+#[test]
+fn empty_and_pointless_runs_give_valid_pictures() {
+    for frames in [0, 1] {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out");
+        let mut w = Writers::new(&out, &OutputSelection::all()).unwrap();
+        w.begin(&SequenceInfo::default()).unwrap();
+        for i in 0..frames {
+            let (f, mut ctx) = frame(i);
+            ctx.keep = Some(Array2::from_elem((H, W), false));
+            w.frame(&f, &ctx).unwrap();
+        }
+        w.finish(&RunSummary::default()).unwrap();
+        let bytes = std::fs::read(out.join("scene.glb")).unwrap();
+        let gltf = gltf::Gltf::from_slice(&bytes).expect("valid glTF");
+        assert_eq!(
+            gltf.meshes().len(),
+            frames,
+            "{frames} frames: one frustum each"
+        );
+        assert_eq!(gltf.cameras().len(), frames);
+        let img = image::open(out.join("preview.png")).unwrap().to_rgb8();
+        assert_eq!(img.dimensions(), (1024, 768));
+        let html = std::fs::read_to_string(out.join("view.html")).unwrap();
+        assert!(html.contains("<script type=\"application/octet-stream\" id=\"points\"></script>"));
+        let transforms: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("transforms.json")).unwrap()).unwrap();
+        assert_eq!(transforms["frames"].as_array().unwrap().len(), frames);
+    }
+}

@@ -320,6 +320,13 @@ pub struct Writers {
 impl Writers {
     /// Creates `dir` and the subdirectories the selection needs, then the sinks.
     pub fn new(dir: &Path, selection: &OutputSelection) -> Result<Writers> {
+        if selection.nerfstudio && !selection.points_ply {
+            return Err(Error::Invalid(
+                "outputs: nerfstudio needs ply too (transforms.json's ply_file_path names \
+                 points.ply, the splats' initialisation)"
+                    .into(),
+            ));
+        }
         create_dir(dir)?;
         let colmap_dir = dir.join("colmap").join("sparse").join("0");
         let mut sinks: Vec<Box<dyn Sink + Send>> = Vec::new();
@@ -592,6 +599,18 @@ mod tests {
                 .next()
                 .is_none()
         );
+    }
+
+    #[test]
+    fn nerfstudio_without_ply_is_refused_before_anything_is_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("out");
+        let mut sel = OutputSelection::none();
+        sel.nerfstudio = true;
+        let err = Writers::new(&out, &sel).err().unwrap();
+        assert!(matches!(err, Error::Invalid(_)), "{err}");
+        assert!(err.to_string().contains("ply"), "{err}");
+        assert!(!out.exists());
     }
 
     #[test]

@@ -115,16 +115,8 @@ impl Sink for Transforms {
     }
 
     fn finish(&mut self, _summary: &RunSummary) -> Result<()> {
+        // Writers refuses nerfstudio without ply, so the cloud is points.ply.
         let cloud = self.cloud.get("transforms.json")?;
-        match cloud.ply_path() {
-            Some(ply) => self.write(Some(ply)),
-            None => {
-                self.write(None)?;
-                Err(Error::Invalid(
-                    "transforms.json: ply_file_path needs points.ply; add `ply` to --outputs"
-                        .into(),
-                ))
-            }
-        }
+        self.write(cloud.ply_path())
     }
 }
