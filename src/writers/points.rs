@@ -269,24 +269,28 @@ impl PointCloud {
         let count = kept.len() as u64;
         let mut body = Self::body(&self.dir, self.ply.as_deref())?;
         let mut obs = TempFile::create_in(&self.dir, "observations")?;
-        let mut rec = ply::header(count, Some(RESERVED_HEADER));
-        let mut orec = Vec::with_capacity(kept.len() * OBS_RECORD);
-        for (_, v, o) in &kept {
-            v.encode(&mut rec);
-            o.encode(&mut orec);
-        }
+        // Streamed through buffers: the sample is not copied.
         let path = body.path().to_path_buf();
-        write_all(body.file(), &rec).map_err(|e| Error::io(&path, e))?;
         let opath = obs.path().to_path_buf();
-        write_all(obs.file(), &orec).map_err(|e| Error::io(&opath, e))?;
+        {
+            let mut bw = BufWriter::new(body.file());
+            let mut ow = BufWriter::new(obs.file());
+            bw.write_all(&ply::header(count, Some(RESERVED_HEADER)))
+                .map_err(|e| Error::io(&path, e))?;
+            let mut rec = Vec::with_capacity(RECORD + OBS_RECORD);
+            for (_, v, o) in &kept {
+                rec.clear();
+                v.encode(&mut rec);
+                bw.write_all(&rec).map_err(|e| Error::io(&path, e))?;
+                rec.clear();
+                o.encode(&mut rec);
+                ow.write_all(&rec).map_err(|e| Error::io(&opath, e))?;
+            }
+            bw.flush().map_err(|e| Error::io(&path, e))?;
+            ow.flush().map_err(|e| Error::io(&opath, e))?;
+        }
         self.seal(body, obs, count)
     }
-}
-
-fn write_all(f: &mut File, bytes: &[u8]) -> std::io::Result<()> {
-    let mut w = BufWriter::new(f);
-    w.write_all(bytes)?;
-    w.flush()
 }
 
 /// The frame's kept points in row-major pixel order: inside the keep mask (if any) and with
