@@ -45,7 +45,7 @@ enum Output {
     Run,
     /// scene.glb: points, camera frustums and path (glTF 2.0, y up)
     Glb,
-    /// view.html: self-contained web viewer (opens offline; not a default: ~20 bytes a point)
+    /// view.html: self-contained web viewer, opens offline (not a default: ~27 bytes a point)
     Html,
     /// transforms.json: nerfstudio cameras, ply_file_path = points.ply (not a default)
     Nerfstudio,
