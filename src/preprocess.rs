@@ -53,6 +53,11 @@
 //! it): the decoded RGB, and so the resized, cropped and normalised result. Checked on every
 //! fixture of tests/preprocess_parity.rs and on the samples/ frames; the zune-jpeg decoder of
 //! the `image` crate, used before, was off by up to 4-9 levels of 255 after the resize.
+//!
+//! **Hand-written on purpose.** The resampler stays ours: no crate reproduces Pillow's
+//! fixed-point passes bit for bit (`fixtures_match_pillow` in tests/preprocess_parity.rs pins
+//! it). So does the EXIF/XMP orientation walk: it follows Pillow's `getexif` choice of segment
+//! and tag, which EXIF crates do not (the `exif_o*` fixtures of the same test pin it).
 
 use std::io::Cursor;
 use std::path::Path;
@@ -69,7 +74,7 @@ pub const LONG_EDGE: usize = 512;
 pub const BUCKETS: [(usize, usize); 5] =
     [(512, 384), (512, 336), (512, 288), (512, 256), (512, 224)];
 /// Model sizes are multiples of the patch size (16 in every config).
-const PATCH: usize = 16;
+pub const PATCH: usize = 16;
 
 /// The long edge frames are resized to: upstream's 512 by default, or lower for speed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -972,24 +977,9 @@ mod tests {
         let mut png = encode(&picture(8, 8), ImageFormat::Png);
         png[16..20].copy_from_slice(&w.to_be_bytes());
         png[20..24].copy_from_slice(&h.to_be_bytes());
-        let crc = crc32(&png[12..29]);
+        let crc = crc32fast::hash(&png[12..29]);
         png[29..33].copy_from_slice(&crc.to_be_bytes());
         png
-    }
-
-    fn crc32(data: &[u8]) -> u32 {
-        let mut crc = !0u32;
-        for &b in data {
-            crc ^= u32::from(b);
-            for _ in 0..8 {
-                crc = if crc & 1 == 1 {
-                    (crc >> 1) ^ 0xEDB8_8320
-                } else {
-                    crc >> 1
-                };
-            }
-        }
-        !crc
     }
 
     #[test]
@@ -1146,19 +1136,32 @@ mod tests {
         assert!(err.to_string().contains("must be even"), "{err}");
     }
 
+    /// Hand values of `(v / 255 - mean) / std` (exact decimal arithmetic) and the channel-first
+    /// layout; the float32 bits are pinned to the Python reference by the preprocessing
+    /// fixtures (`normalise_f32_bits`, tests/preprocess_parity.rs).
     #[test]
-    fn normalise_matches_the_formula() {
-        let rgb = Array3::from_shape_fn((2, 3, 3), |(y, x, c)| (y * 100 + x * 30 + c * 7) as u8);
+    fn normalise_against_hand_values() {
+        let mut rgb = Array3::<u8>::zeros((2, 3, 3));
+        rgb[[0, 0, 0]] = 0;
+        rgb[[1, 2, 0]] = 255;
+        rgb[[0, 1, 1]] = 128;
+        rgb[[1, 0, 2]] = 51;
         let t = normalise(rgb.view());
         assert_eq!(t.dim(), (3, 2, 3));
-        for ((c, y, x), &v) in t.indexed_iter() {
-            let want = (f32::from(rgb[[y, x, c]]) / 255.0 - MEAN[c]) / STD[c];
-            assert_eq!(v.to_bits(), want.to_bits());
+        let hand = [
+            ((0, 0, 0), -2.117_903_930_131_004_3),
+            ((0, 1, 2), 2.248_908_296_943_231_5),
+            ((1, 0, 1), 0.205_182_072_829_131_65),
+            ((2, 1, 0), -0.915_555_555_555_555_6),
+            ((2, 0, 0), -1.804_444_444_444_444_4),
+        ];
+        for ((c, y, x), want) in hand {
+            let got = f64::from(t[[c, y, x]]);
+            assert!(
+                (got - want).abs() <= 8.0 * f64::from(f32::EPSILON) * 2.64,
+                "{c} {y} {x}: {got}"
+            );
         }
-        assert_eq!(
-            normalise(Array3::<u8>::zeros((1, 1, 3)).view())[[0, 0, 0]],
-            -0.485 / 0.229
-        );
     }
 
     #[test]

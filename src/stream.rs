@@ -11,6 +11,8 @@ use std::time::{Duration, Instant};
 use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis};
 
 use crate::camera_cache::CameraCache;
+use crate::contract::GraphKind;
+use crate::finite::Site;
 use crate::frame::{FrameResult, Pose};
 use crate::graphs::Graphs;
 use crate::merge::PendingFrame;
@@ -67,6 +69,8 @@ pub struct Stream<'g, G: Graphs + ?Sized> {
     anchor: Option<Pose>,
     next_emit: usize,
     finished: bool,
+    /// Whether the point head runs (see [`Stream::poses_only`]).
+    points: bool,
     stats: StreamStats,
 }
 
@@ -85,8 +89,18 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             anchor: None,
             next_emit: 0,
             finished: false,
+            points: true,
             stats: StreamStats::default(),
         })
+    }
+
+    /// A stream that does not run the point head, for callers that want only the trajectory:
+    /// it saves the point head's time (about a tenth of a full-size fp32 frame). Frames come
+    /// out with their poses and empty (0 × 0) point and confidence maps, and so without what
+    /// is estimated from a point map (intrinsics); their point slot is then the earliest.
+    pub fn poses_only(mut self) -> Self {
+        self.points = false;
+        self
     }
 
     pub fn stats(&self) -> &StreamStats {
@@ -179,7 +193,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
                     .ok_or_else(|| missing(*f, "image"))
             })
             .collect::<Result<_>>()?;
-        let batch = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
+        let batch = ndarray::stack(Axis(0), &views).map_err(|e| Error::Internal(e.to_string()))?;
         let t = Instant::now();
         let encoded = self.graphs.encode(batch.view())?;
         let elapsed = t.elapsed();
@@ -189,6 +203,12 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
                 reason: format!("{} frames in, {} out", fresh.len(), encoded.shape()[0]),
             });
         }
+        let site = Site {
+            graph: GraphKind::Encoder,
+            window: window.index,
+            frames: &fresh,
+        };
+        site.check("tokens", encoded.view().into_dyn(), true)?;
         for (i, f) in fresh.iter().enumerate() {
             self.tokens
                 .insert(*f, encoded.index_axis(Axis(0), i).to_owned());
@@ -211,15 +231,44 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
                     .ok_or_else(|| missing(*f, "tokens"))
             })
             .collect::<Result<_>>()?;
-        let tokens = ndarray::stack(Axis(0), &views).map_err(|e| Error::Invalid(e.to_string()))?;
+        let tokens = ndarray::stack(Axis(0), &views).map_err(|e| Error::Internal(e.to_string()))?;
 
+        // Each graph's outputs are checked before anything reads them, so that the error names
+        // the first graph at fault.
+        let site = |graph| Site {
+            graph,
+            window: window.index,
+            frames: &window.frames,
+        };
+        // The checks count as orchestration, not as graph time.
         let t = Instant::now();
         let dec = self.graphs.decode(tokens.view(), self.state.view())?;
-        let pts = self
-            .graphs
-            .point_head(dec.feat_global.view(), dec.feat_final.view())?;
+        in_graphs += t.elapsed();
+        let decoder = site(GraphKind::DecoderStep);
+        decoder.check("state_out", dec.state.view().into_dyn(), false)?;
+        decoder.check("feat_final", dec.feat_final.view().into_dyn(), true)?;
+        decoder.check("feat_global", dec.feat_global.view().into_dyn(), true)?;
+        decoder.check("camera", dec.camera.view().into_dyn(), true)?;
+        let pts = if self.points {
+            let t = Instant::now();
+            let pts = self
+                .graphs
+                .point_head(dec.feat_global.view(), dec.feat_final.view())?;
+            in_graphs += t.elapsed();
+            site(GraphKind::PointHead).check("points", pts.points.view().into_dyn(), true)?;
+            site(GraphKind::PointHead).check("conf", pts.conf.view().into_dyn(), true)?;
+            Some(pts)
+        } else {
+            None
+        };
+        let t = Instant::now();
         let cam = self.graphs.camera_head(dec.camera.view(), &self.cache)?;
         in_graphs += t.elapsed();
+        let camera = site(GraphKind::CameraHead);
+        camera.check("poses", cam.poses.view().into_dyn(), true)?;
+        // Keys and values are (layers, heads, window, head_dim): no per-frame leading axis.
+        camera.check("present_keys", cam.keys.view().into_dyn(), false)?;
+        camera.check("present_values", cam.values.view().into_dyn(), false)?;
 
         let (w, s) = (self.spec.window, self.spec);
         let kv = (s.cache_layers, s.cache_heads, w, s.cache_head_dim);
@@ -243,8 +292,13 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             let j = slot.position;
             let row: Vec<f32> = cam.poses.row(j).to_vec();
             let pose = Pose::from_slice(&row);
-            let points = pts.points.index_axis(Axis(0), j).to_owned();
-            let conf = pts.conf.index_axis(Axis(0), j).to_owned();
+            let (points, conf) = match &pts {
+                Some(p) => (
+                    p.points.index_axis(Axis(0), j).to_owned(),
+                    p.conf.index_axis(Axis(0), j).to_owned(),
+                ),
+                None => (Array3::zeros((0, 0, 3)), Array2::zeros((0, 0))),
+            };
             self.pending
                 .get_mut(&frame)
                 .ok_or_else(|| missing(frame, "pending slot list"))?
@@ -287,10 +341,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
 }
 
 fn missing(frame: usize, what: &str) -> Error {
-    Error::Frame {
-        index: frame,
-        reason: format!("internal: {what} missing"),
-    }
+    Error::Internal(format!("frame {frame}: {what} missing"))
 }
 
 /// A view of the carried state (for tests and diagnostics).

@@ -63,28 +63,14 @@ fn jpeg(img: RgbImage) -> Vec<u8> {
     encode(&DynamicImage::ImageRgb8(img), ImageFormat::Jpeg)
 }
 
-fn crc32(bytes: &[u8]) -> u32 {
-    let mut crc = !0u32;
-    for &b in bytes {
-        crc ^= u32::from(b);
-        for _ in 0..8 {
-            crc = if crc & 1 == 1 {
-                (crc >> 1) ^ 0xEDB8_8320
-            } else {
-                crc >> 1
-            };
-        }
-    }
-    !crc
-}
-
 fn png_chunk(kind: &[u8; 4], data: &[u8]) -> Vec<u8> {
     let mut out = (data.len() as u32).to_be_bytes().to_vec();
     out.extend_from_slice(kind);
     out.extend_from_slice(data);
-    let mut crc_input = kind.to_vec();
-    crc_input.extend_from_slice(data);
-    out.extend(crc32(&crc_input).to_be_bytes());
+    let mut crc = crc32fast::Hasher::new();
+    crc.update(kind);
+    crc.update(data);
+    out.extend(crc.finalize().to_be_bytes());
     out
 }
 
@@ -697,10 +683,106 @@ fn list_naming_a_fifo_does_not_hang() {
     std::fs::write(&list, "input/0.png\ninput/pipe.png\n").unwrap();
     let run = reconstruct(&list, &dir.path().join("out"), &[]);
     run.assert_fails(2, &[&fifo.display().to_string(), "not a regular file"]);
-    // A folder skips it (only regular files are listed).
-    let out = dir.path().join("out2");
-    reconstruct(&dir.path().join("input"), &out, &["--outputs", "cameras"]).assert_ok();
+    // In a folder it is a bad frame too: listed, refused unopened, skipped on request.
+    let input = dir.path().join("input");
+    reconstruct(&input, &dir.path().join("out2"), &[])
+        .assert_fails(2, &[&fifo.display().to_string(), "not a regular file"]);
+    let out = dir.path().join("out3");
+    let run = reconstruct(
+        &input,
+        &out,
+        &["--outputs", "cameras,run", "--on-bad-frame", "skip"],
+    );
+    run.assert_ok();
     assert_eq!(frame_names(&out), ["0.png"]);
+    assert_eq!(
+        read_json(&out.join("run.json"))["skipped_frames"][0]["index"],
+        1
+    );
+}
+
+/// `wint3r` alone (no subcommand, no --version) is a usage error, as before --version became ours.
+#[test]
+fn no_subcommand_is_a_usage_error() {
+    let run = wint3r(Vec::<OsString>::new());
+    run.assert_fails(2, &["a subcommand is required", "Usage: wint3r"]);
+}
+
+/// A dangling symlink named like an image in a folder is a bad frame, not a silently shorter
+/// sequence: the default stops there naming it; `skip` records it at its place.
+#[test]
+fn dangling_symlink_in_a_folder_is_a_bad_frame() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = folder_with(
+        dir.path(),
+        &[
+            ("001.png", png(frame_image(1))),
+            ("003.png", png(frame_image(3))),
+        ],
+    );
+    let link = input.join("002.png");
+    std::os::unix::fs::symlink(dir.path().join("nowhere.png"), &link).unwrap();
+    let out = dir.path().join("out");
+    let run = reconstruct(&input, &out, &["--outputs", "cameras,run"]);
+    run.assert_fails(2, &[&link.display().to_string(), "No such file"]);
+    assert_eq!(
+        frame_names(&out),
+        ["001.png"],
+        "the frame before it is kept"
+    );
+    assert_eq!(read_json(&out.join("run.json"))["complete"], false);
+
+    let out = dir.path().join("out2");
+    let run = reconstruct(
+        &input,
+        &out,
+        &["--outputs", "cameras,run", "--on-bad-frame", "skip"],
+    );
+    run.assert_ok();
+    assert!(run.stdout.contains("(1 skipped)"), "{}", run.stdout);
+    assert_eq!(frame_names(&out), ["001.png", "003.png"]);
+    let skipped = &read_json(&out.join("run.json"))["skipped_frames"];
+    assert_eq!(skipped[0]["index"], 1, "{skipped}");
+    assert_eq!(skipped[0]["name"], link.display().to_string());
+}
+
+/// A folder named like an image is left out, and stderr says so even with --quiet.
+#[test]
+fn folder_named_like_an_image_is_left_out_with_a_warning() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = one_good_frame(dir.path());
+    let odd = input.join("x.jpg");
+    std::fs::create_dir(&odd).unwrap();
+    let out = dir.path().join("out");
+    let run = reconstruct(&input, &out, &["--outputs", "cameras"]);
+    run.assert_ok();
+    assert_eq!(frame_names(&out), ["0.png"]);
+    assert!(
+        run.stderr.contains(&format!(
+            "warning: {}: a folder, not an image",
+            odd.display()
+        )),
+        "{}",
+        run.stderr
+    );
+}
+
+/// Globs with wildcards in folders and `[...]`, through the CLI.
+#[test]
+fn glob_with_wildcard_folders_and_classes() {
+    let dir = tempfile::tempdir().unwrap();
+    for (sub, name, seed) in [("a", "1.png", 1), ("a", "2.png", 2), ("b", "1.png", 3)] {
+        let d = dir.path().join("takes").join(sub);
+        std::fs::create_dir_all(&d).unwrap();
+        std::fs::write(d.join(name), png(frame_image(seed))).unwrap();
+    }
+    let out = dir.path().join("out");
+    let pattern = dir.path().join("takes/[ab]/*.png");
+    let run = reconstruct(&pattern, &out, &["--outputs", "cameras"]);
+    run.assert_ok();
+    assert!(run.stdout.starts_with("3 frames, "), "{}", run.stdout);
+    let bad = dir.path().join("takes/[a/*.png");
+    reconstruct(&bad, &dir.path().join("out2"), &[]).assert_fails(2, &["not a valid glob"]);
 }
 
 /// Non-UTF-8 file names are read; outputs name them lossily (U+FFFD), and errors name them too.
@@ -876,6 +958,18 @@ fn bad_arguments_exit_2() {
     reconstruct(&input, &out, &["--outputs", "ply,nope"]).assert_fails(2, &["nope", "--outputs"]);
     reconstruct(&input, &out, &["--threads", "many"]).assert_fails(2, &["many", "--threads"]);
     reconstruct(&input, &out, &["--on-bad-frame", "ignore"]).assert_fails(2, &["ignore"]);
+    for (flag, value) in [
+        ("--conf-threshold", "nan"),
+        ("--conf-threshold", "-1"),
+        ("--conf-threshold", "inf"),
+        ("--max-depth", "NaN"),
+        ("--max-depth", "-5"),
+    ] {
+        let needle = format!("{value} must be a finite number >= 0");
+        let arg = format!("{flag}={value}"); // `-1` alone would read as a flag
+        reconstruct(&input, &out, &[&arg]).assert_fails(2, &[flag, &needle]);
+    }
+    reconstruct(&input, &out, &["--conf-threshold", "high"]).assert_fails(2, &["not a number"]);
     let run = wint3r([OsString::from("reconstruct"), input.clone().into()]);
     run.assert_fails(2, &["--models"]);
     assert!(!out.exists(), "nothing written for bad arguments");
@@ -1028,6 +1122,41 @@ fn manifest_not_json_and_missing() {
         &[],
         &[&absent.display().to_string(), "not a directory"],
     );
+}
+
+/// A model whose graphs return NaN (here: a NaN in the carried initial state, which the real
+/// decoder step spreads through its outputs) fails the run, exit 1, naming the graph, the
+/// output, the window and its frames; it does not exit 0 with an empty point cloud.
+#[test]
+fn graphs_returning_nan_fail_the_run_naming_the_graph() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = tiny_copy(dir.path());
+    let state = model.join("initial_state.npy");
+    let mut bytes = std::fs::read(&state).unwrap();
+    assert_eq!(&bytes[..8], b"\x93NUMPY\x01\x00", "a version-1 .npy");
+    let data = 10 + usize::from(u16::from_le_bytes([bytes[8], bytes[9]]));
+    bytes[data..data + 4].copy_from_slice(&f32::NAN.to_le_bytes());
+    std::fs::write(&state, bytes).unwrap();
+    let input = folder_with(
+        dir.path(),
+        &[
+            ("0.png", png(frame_image(0))),
+            ("1.png", png(frame_image(1))),
+        ],
+    );
+    let out = dir.path().join("out");
+    let run = reconstruct_with(&input, &model, &out, &["--skip-hash-check"]);
+    run.assert_fails(
+        1,
+        &[
+            "graph `decoder_step`",
+            "window 0 (frames 0, 1)",
+            "NaN or infinite",
+        ],
+    );
+    let report = read_json(&out.join("run.json"));
+    assert_eq!(report["complete"], false);
+    assert_eq!(report["frames"], 0);
 }
 
 // ---------------------------------------------------------------------------------------------

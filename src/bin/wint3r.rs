@@ -10,7 +10,7 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use clap::{Parser, Subcommand, ValueEnum};
+use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
 use wint3r::filter::FilterOptions;
 use wint3r::preprocess::Size;
 use wint3r::reconstruct::{self, BadFrame, Progress, ReconstructOptions};
@@ -21,12 +21,16 @@ use wint3r::{Error, Model, ModelOptions};
 #[derive(Parser)]
 #[command(
     name = "wint3r",
-    version,
-    about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime"
+    about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime",
+    // Ours: it also loads the runtime, to say which one and from where.
+    disable_version_flag = true
 )]
 struct Cli {
+    /// Print the version, and the ONNX Runtime library this binary loads and where from
+    #[arg(short = 'V', long)]
+    version: bool,
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -77,13 +81,13 @@ enum Command {
         #[arg(long, default_value_t = 2)]
         threads: usize,
         /// Keep only pixels with confidence at least this (upstream keeps all)
-        #[arg(long)]
+        #[arg(long, value_parser = non_negative)]
         conf_threshold: Option<f32>,
         /// Keep pixels on depth edges (upstream drops them: 3x3 depth range / depth > 0.05)
         #[arg(long)]
         no_edge_filter: bool,
         /// Drop points at depth >= this (upstream: 500); 0 disables the filter
-        #[arg(long, default_value_t = 500.0)]
+        #[arg(long, default_value_t = 500.0, value_parser = non_negative)]
         max_depth: f32,
         /// Take every N-th image of the input
         #[arg(long, default_value_t = 1)]
@@ -153,6 +157,22 @@ impl Progress for Bar {
             eprintln!();
         }
     }
+
+    /// Shown with or without the bar (`--quiet` silences progress, not warnings).
+    fn warning(&mut self, message: &str) {
+        eprintln!("warning: {message}");
+    }
+}
+
+/// A finite number >= 0: NaN would make every comparison of a filter false and keep or drop
+/// everything without a word.
+fn non_negative(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{s} must be a finite number >= 0"))
+    }
 }
 
 fn size_arg(s: &str) -> Result<Size, String> {
@@ -162,10 +182,10 @@ fn size_arg(s: &str) -> Result<Size, String> {
     Size::new(px).map_err(|e| e.to_string())
 }
 
+/// 2 for bad input or arguments; 1 for the rest: the model, the runtime, I/O, internal bugs.
 fn exit_code(e: &Error) -> u8 {
     match e {
         Error::Invalid(_) | Error::Image { .. } => 2,
-        Error::Io { .. } => 1,
         _ => 1,
     }
 }
@@ -288,9 +308,42 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     Ok(())
 }
 
+/// `wint3r --version`: the crate version, then the runtime that the default search (no
+/// `--ort-lib`) finds, its version and what named it.
+fn version() -> Result<(), Error> {
+    println!("wint3r {}", env!("CARGO_PKG_VERSION"));
+    wint3r::runtime::environment(None)?;
+    let (path, origin) = wint3r::runtime::loaded_from()
+        .ok_or_else(|| Error::Runtime("loaded, but its path was not recorded".into()))?;
+    let path = std::path::absolute(path).unwrap_or_else(|_| path.to_path_buf());
+    println!(
+        "onnx runtime {} from {} ({origin})",
+        wint3r::runtime::version(),
+        path.display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
-    let result = match cli.command {
+    if cli.version {
+        return match version() {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("error: {e}");
+                ExitCode::from(exit_code(&e))
+            }
+        };
+    }
+    let Some(command) = cli.command else {
+        Cli::command()
+            .error(
+                clap::error::ErrorKind::MissingSubcommand,
+                "a subcommand is required: `reconstruct` or `info` (see --help)",
+            )
+            .exit();
+    };
+    let result = match command {
         Command::Info { models, ort_lib } => info(models, ort_lib).map(|_| 0u8),
         Command::Reconstruct {
             input,
@@ -373,7 +426,7 @@ fn main() -> ExitCode {
     match result {
         Ok(code) => ExitCode::from(code),
         Err(e) => {
-            eprintln!("error: {e}");
+            eprintln!("error: {}", e.chain());
             ExitCode::from(exit_code(&e))
         }
     }

@@ -19,7 +19,9 @@ use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
 
-use super::atomic::{AtomicFile, TempFile};
+use tempfile::NamedTempFile;
+
+use super::atomic::AtomicFile;
 use super::ply::{self, RECORD, RESERVED_HEADER, Vertex};
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
 use crate::{Error, FrameResult, Result};
@@ -63,7 +65,7 @@ pub(crate) struct FinishedCloud {
     obs: PathBuf,
     /// Some when the body is the committed points.ply.
     ply: Option<PathBuf>,
-    _temps: Vec<TempFile>,
+    _temps: Vec<NamedTempFile>,
 }
 
 impl FinishedCloud {
@@ -150,14 +152,14 @@ pub struct PointCloud {
 /// The streamed PLY-layout body: points.ply-to-be, or a temp file when points.ply is off.
 enum Body {
     Ply(AtomicFile),
-    Temp(TempFile),
+    Temp(NamedTempFile),
 }
 
 impl Body {
     fn file(&mut self) -> &mut File {
         match self {
             Body::Ply(f) => f.file(),
-            Body::Temp(f) => f.file(),
+            Body::Temp(f) => f.as_file_mut(),
         }
     }
 
@@ -173,7 +175,7 @@ enum Store {
     /// Every kept point, in a file laid out as the final points.ply, and its observations.
     All {
         body: Body,
-        obs: TempFile,
+        obs: NamedTempFile,
         count: u64,
     },
     /// A reservoir of at most `cap` points, each with its arrival number.
@@ -208,7 +210,7 @@ impl PointCloud {
                 body.file()
                     .write_all(&ply::header(0, Some(RESERVED_HEADER)))
                     .map_err(|e| Error::io(&path, e))?;
-                let obs = TempFile::create_in(dir, "observations")?;
+                let obs = temp_in(dir, "observations")?;
                 Store::All {
                     body,
                     obs,
@@ -229,12 +231,12 @@ impl PointCloud {
     fn body(dir: &Path, ply: Option<&Path>) -> Result<Body> {
         Ok(match ply {
             Some(p) => Body::Ply(AtomicFile::create(p)?),
-            None => Body::Temp(TempFile::create_in(dir, "points.ply")?),
+            None => Body::Temp(temp_in(dir, "points.ply")?),
         })
     }
 
     /// Writes the final header, commits points.ply if selected, and hands the cloud on.
-    fn seal(&mut self, mut body: Body, obs: TempFile, count: u64) -> Result<()> {
+    fn seal(&mut self, mut body: Body, obs: NamedTempFile, count: u64) -> Result<()> {
         let path = body.path().to_path_buf();
         let f = body.file();
         f.seek(SeekFrom::Start(0))
@@ -268,13 +270,13 @@ impl PointCloud {
         kept.sort_unstable_by_key(|&(n, ..)| n);
         let count = kept.len() as u64;
         let mut body = Self::body(&self.dir, self.ply.as_deref())?;
-        let mut obs = TempFile::create_in(&self.dir, "observations")?;
+        let mut obs = temp_in(&self.dir, "observations")?;
         // Streamed through buffers: the sample is not copied.
         let path = body.path().to_path_buf();
         let opath = obs.path().to_path_buf();
         {
             let mut bw = BufWriter::new(body.file());
-            let mut ow = BufWriter::new(obs.file());
+            let mut ow = BufWriter::new(obs.as_file_mut());
             bw.write_all(&ply::header(count, Some(RESERVED_HEADER)))
                 .map_err(|e| Error::io(&path, e))?;
             let mut rec = Vec::with_capacity(RECORD + OBS_RECORD);
@@ -291,6 +293,16 @@ impl PointCloud {
         }
         self.seal(body, obs, count)
     }
+}
+
+/// `.<stem>.<random>.tmp` in `dir` (the leading dot keeps it out of casual listings), removed
+/// when dropped.
+fn temp_in(dir: &Path, stem: &str) -> Result<NamedTempFile> {
+    tempfile::Builder::new()
+        .prefix(&format!(".{stem}."))
+        .suffix(".tmp")
+        .tempfile_in(dir)
+        .map_err(|e| Error::io(dir, e))
 }
 
 /// The frame's kept points in row-major pixel order: inside the keep mask (if any) and with
@@ -356,7 +368,7 @@ impl Sink for PointCloud {
                 }
                 let written = body.file().write_all(&self.scratch).map_err(|e| (e, true));
                 let written = written.and_then(|()| {
-                    obs.file()
+                    obs.as_file_mut()
                         .write_all(&self.obs_scratch)
                         .map_err(|e| (e, false))
                 });
@@ -367,7 +379,7 @@ impl Sink for PointCloud {
                     let b = body.file();
                     let _ = b.set_len(good).and_then(|()| b.seek(SeekFrom::Start(good)));
                     let good = *count * OBS_RECORD as u64;
-                    let o = obs.file();
+                    let o = obs.as_file_mut();
                     let _ = o.set_len(good).and_then(|()| o.seek(SeekFrom::Start(good)));
                     let path = if in_body { body.path() } else { obs.path() };
                     return Err(Error::io(path, e));
