@@ -9,7 +9,7 @@ PY := .venv/bin/python
 CARGO ?= cargo
 
 .PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
-	ffmpeg build install dist
+	ffmpeg build install dist chromium docs-viewer
 PREFIX ?= /usr/local
 
 ort: $(ORT_LIB)
@@ -27,6 +27,10 @@ venv:
 ffmpeg:
 	scripts/setup-ffmpeg.sh
 
+## Debian's chromium, for the browser test of view.html (tests/viewer.rs).
+chromium:
+	scripts/setup-chromium.sh
+
 ## The release binary, with the ONNX Runtime library linked beside it (where the binary looks
 ## when neither --ort-lib nor ORT_DYLIB_PATH names one): target/release/wint3r runs as it is.
 build: ort
@@ -39,6 +43,14 @@ demo: build
 	# Random tiny weights give noise depth, which the upstream edge filter removes entirely.
 	env -u ORT_DYLIB_PATH target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out \
 		--no-edge-filter --max-points 200000
+
+## Regenerate docs/viewer.png (the demo's view.html in headless Chromium) and docs/preview.png.
+docs-viewer: build chromium
+	target/release/wint3r reconstruct samples/scene --models onnx/tiny --out out/docs-viewer \
+		--no-edge-filter --max-points 200000 --outputs html,preview --quiet
+	scripts/chromium-headless.sh --screenshot=$(abspath docs/viewer.png) --window-size=1024,768 \
+		file://$(abspath out/docs-viewer/view.html)
+	cp out/docs-viewer/preview.png docs/preview.png
 
 ## $(PREFIX)/lib/wint3r/ (the binary and its ONNX Runtime library side by side),
 ## $(PREFIX)/bin/wint3r linking to it, $(PREFIX)/share/doc/wint3r/ (README, licences).
@@ -53,7 +65,7 @@ dist: build
 ## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
 test: test-rust test-python
 
-test-rust: ort ort-openvino ffmpeg
+test-rust: ort ort-openvino ffmpeg chromium
 	$(CARGO) test --all-targets
 
 test-python: venv ort

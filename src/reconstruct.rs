@@ -71,7 +71,7 @@ impl ReconstructOptions {
             },
             filter: FilterOptions::default(),
             source: SourceOptions::default(),
-            outputs: OutputSelection::all(),
+            outputs: OutputSelection::defaults(),
             on_bad_frame: BadFrame::Fail,
             size: preprocess::Size::default(),
             emit_jsonl: false,
