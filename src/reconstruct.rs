@@ -14,7 +14,8 @@ use std::time::{Duration, Instant};
 
 use ndarray::Array3;
 
-use crate::filter::{FilterOptions, keep_mask};
+use crate::contract::GraphKind;
+use crate::filter::{FilterCounts, FilterOptions, keep_mask_counted};
 use crate::jsonl::JsonLines;
 use crate::model::{Model, ModelOptions};
 use crate::preprocess::{self, CropGeometry};
@@ -164,89 +165,29 @@ pub fn run_source(
 ) -> Result<RunReport> {
     let start = Instant::now();
     let total = source.expected_frames();
-    let mut jsonl = opts
-        .emit_jsonl
-        .then(|| JsonLines::new(Box::new(std::io::stdout())));
     let model = Model::open(&opts.models, &opts.model)?;
-    let mut sinks = Writers::new(&opts.out, &opts.outputs)?;
-    let mut stream = model.stream()?;
-    let mut clock = Clock::default();
-    let mut pending: VecDeque<Pushed> = VecDeque::new();
-    let mut skipped = Vec::new();
-    let (mut written, mut target, mut began) = (0usize, None, false);
+    let points = opts.outputs.needs_point_maps();
+    let stream = model.stream()?;
+    // Outputs that need no point map (a trajectory) skip the point head.
+    let mut stream = if points { stream } else { stream.poses_only() };
+    let mut run = Run {
+        opts,
+        model: &model,
+        sinks: Writers::new(&opts.out, &opts.outputs)?,
+        jsonl: opts
+            .emit_jsonl
+            .then(|| JsonLines::new(Box::new(std::io::stdout()))),
+        points,
+        clock: Clock::default(),
+        pending: VecDeque::new(),
+        skipped: Vec::new(),
+        written: 0,
+        filtered: FilterCounts::default(),
+        start,
+        first_frame: None,
+        last_checkpoint: None,
+    };
     progress.start(total.unwrap_or(0));
-
-    let summary = |written: usize,
-                   windows: usize,
-                   clock: &Clock,
-                   skipped: &[SkippedFrame],
-                   complete: bool,
-                   model: &Model,
-                   source: &dyn Source| {
-        let times = model.run_times();
-        let mut stages: BTreeMap<String, f64> = clock
-            .stages
-            .iter()
-            .map(|(k, v)| (k.clone(), v.as_secs_f64()))
-            .collect();
-        stages.insert("encoder".into(), times.encoder.as_secs_f64());
-        stages.insert("decoder_step".into(), times.decoder_step.as_secs_f64());
-        stages.insert("point_head".into(), times.point_head.as_secs_f64());
-        stages.insert("camera_head".into(), times.camera_head.as_secs_f64());
-        RunSummary {
-            frames: written,
-            windows,
-            stage_seconds: stages,
-            wall_seconds: start.elapsed().as_secs_f64(),
-            threads: opts.model.session.intra_threads,
-            long_edge: opts.size.long_edge(),
-            ort_version: crate::runtime::version(),
-            contract: model.manifest().summary(),
-            complete,
-            skipped: skipped.to_vec(),
-            source: Some(source.record()),
-        }
-    };
-
-    let emit = |results: Vec<FrameResult>,
-                pending: &mut VecDeque<Pushed>,
-                sinks: &mut Writers,
-                clock: &mut Clock,
-                written: &mut usize,
-                jsonl: &mut Option<JsonLines>|
-     -> Result<()> {
-        for r in results {
-            let meta = pending
-                .pop_front()
-                .ok_or_else(|| Error::Invalid("internal: result without frame".into()))?;
-            let t = Instant::now();
-            let keep = keep_mask(r.points_local.view(), r.conf.view(), &opts.filter);
-            let focal = geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()));
-            clock.add("filter", t.elapsed());
-            let t = Instant::now();
-            let g = meta.geometry;
-            let crop = writers::CropGeometry {
-                resized_w: g.resized_w as u32,
-                resized_h: g.resized_h as u32,
-                crop_x: g.crop_x as i32,
-                crop_y: g.crop_y as i32,
-                orig_w: g.orig_w as u32,
-                orig_h: g.orig_h as u32,
-            };
-            let mut ctx = FrameContext::new(meta.name, crop, meta.rgb);
-            ctx.focal = focal;
-            ctx.keep = Some(keep);
-            ctx.timestamp = meta.timestamp;
-            ctx.frame_number = meta.frame_number;
-            sinks.frame(&r, &ctx)?;
-            if let Some(j) = jsonl.as_mut() {
-                j.frame(&r, &ctx)?;
-            }
-            clock.add("write", t.elapsed());
-            *written += 1;
-        }
-        Ok(())
-    };
 
     let mut complete = true;
     let mut failure = None;
@@ -254,7 +195,7 @@ pub fn run_source(
     // A frame that cannot be read, or a stop request, leaves both sound, and the frames already
     // pushed are flushed as the end of the sequence (what a run on just those frames gives).
     let mut sound = true;
-    let mut last_checkpoint: Option<Instant> = None;
+    let (mut target, mut began) = (None, false);
     let mut i = 0usize;
     loop {
         if stop.load(Ordering::SeqCst) {
@@ -265,6 +206,7 @@ pub fn run_source(
         let Some(item) = source.next_frame(stop) else {
             break;
         };
+        run.first_frame.get_or_insert(t);
         let frame = item.and_then(|f| {
             let p = preprocess_frame(&f, opts.size, target)?;
             Ok((f, p))
@@ -278,7 +220,7 @@ pub fn run_source(
                     Error::Image { path, .. } => path.display().to_string(),
                     _ => String::new(),
                 };
-                skipped.push(SkippedFrame {
+                run.skipped.push(SkippedFrame {
                     index: i - 1,
                     name,
                     reason: e.to_string(),
@@ -290,72 +232,42 @@ pub fn run_source(
                 break;
             }
         };
-        clock.add("preprocess", t.elapsed());
+        run.clock.add("preprocess", t.elapsed());
         if !began {
-            let (w, h) = (frame.geometry.target_w, frame.geometry.target_h);
-            sinks.begin(&SequenceInfo {
-                model_width: w,
-                model_height: h,
-                expected_frames: total,
-            })?;
+            let (h, w, _) = frame.rgb.dim();
             target = Some((w, h));
             began = true;
+            if let Err(e) = run.begin(w, h, total) {
+                (failure, sound) = (Some(e), false);
+                break;
+            }
         }
-        pending.push_back(Pushed {
+        run.pending.push_back(Pushed {
             name: decoded.name,
             rgb: frame.rgb,
             geometry: frame.geometry,
             frame_number: decoded.frame_number,
             timestamp: decoded.timestamp,
         });
-        let results = match stream.push(frame.tensor.view()) {
-            Ok(r) => r,
-            Err(e) => {
-                (failure, sound) = (Some(e), false);
-                break;
-            }
-        };
-        let got = !results.is_empty();
-        if let Err(e) = emit(
-            results,
-            &mut pending,
-            &mut sinks,
-            &mut clock,
-            &mut written,
-            &mut jsonl,
-        ) {
+        let written = stream
+            .push(frame.tensor.view())
+            .and_then(|results| run.emit(results));
+        let checkpointed =
+            written.and_then(|got| run.checkpoint(got, stream.stats().windows, &*source));
+        if let Err(e) = checkpointed {
             (failure, sound) = (Some(e), false);
             break;
         }
-        if got && last_checkpoint.is_none_or(|c| c.elapsed() >= opts.checkpoint_interval) {
-            sinks.checkpoint(&summary(
-                written,
-                stream.stats().windows,
-                &clock,
-                &skipped,
-                false,
-                &model,
-                &*source,
-            ))?;
-            last_checkpoint = Some(Instant::now());
-        }
-        progress.frame_done(i, total.unwrap_or(0), start.elapsed());
+        // Frames per second from the first frame on: the model load is not frame time.
+        let since = run.first_frame.map_or(Duration::ZERO, |f| f.elapsed());
+        progress.frame_done(i, total.unwrap_or(0), since);
     }
     // A live source also ends when asked to stop.
     if stop.load(Ordering::SeqCst) {
         complete = false;
     }
     if sound && began {
-        let flushed = stream.finish().and_then(|results| {
-            emit(
-                results,
-                &mut pending,
-                &mut sinks,
-                &mut clock,
-                &mut written,
-                &mut jsonl,
-            )
-        });
+        let flushed = stream.finish().and_then(|results| run.emit(results));
         if let Err(e) = flushed {
             // The original failure, if any, is what the user must see first.
             failure = failure.or(Some(e));
@@ -364,8 +276,8 @@ pub fn run_source(
     progress.finish();
     if !began {
         return Err(failure.unwrap_or_else(|| {
-            let why = skipped.first().map_or(String::new(), |s| {
-                format!(" ({} skipped, the first: {})", skipped.len(), s.reason)
+            let why = run.skipped.first().map_or(String::new(), |s| {
+                format!(" ({} skipped, the first: {})", run.skipped.len(), s.reason)
             });
             Error::Invalid(format!(
                 "{}: no frame could be read{why}",
@@ -373,27 +285,167 @@ pub fn run_source(
             ))
         }));
     }
+    if let Some(w) = run.filter_warning() {
+        progress.warning(&w);
+    }
     let complete = complete && failure.is_none();
     // Whatever happened, the frames already finished get valid, complete files.
-    let s = summary(
-        written,
-        stream.stats().windows,
-        &clock,
-        &skipped,
-        complete,
-        &model,
-        &*source,
-    );
-    sinks.finish(&s)?;
-    if let Some(e) = failure {
+    let windows = stream.stats().windows;
+    let finished = run.sinks.finish(&run.summary(windows, complete, &*source));
+    if let Some(e) = failure.or(finished.err()) {
         return Err(e);
     }
     Ok(RunReport {
-        frames_written: written,
-        windows: stream.stats().windows,
-        skipped,
+        frames_written: run.written,
+        windows,
+        skipped: run.skipped,
         complete,
         wall_seconds: start.elapsed().as_secs_f64(),
         out: opts.out.clone(),
     })
+}
+
+/// The writing half of a run: everything between the stream's finished frames and the files.
+struct Run<'a> {
+    opts: &'a ReconstructOptions,
+    model: &'a Model,
+    sinks: Writers,
+    jsonl: Option<JsonLines>,
+    /// Whether the stream runs the point head (else frames come with empty maps).
+    points: bool,
+    clock: Clock,
+    /// The frames pushed and not written yet, in order.
+    pending: VecDeque<Pushed>,
+    skipped: Vec<SkippedFrame>,
+    written: usize,
+    filtered: FilterCounts,
+    start: Instant,
+    first_frame: Option<Instant>,
+    last_checkpoint: Option<Instant>,
+}
+
+impl Run<'_> {
+    /// Starts the sinks on the sequence's model resolution (0: maps not checked, when the
+    /// stream makes none).
+    fn begin(&mut self, width: usize, height: usize, total: Option<usize>) -> Result<()> {
+        let (w, h) = if self.points { (width, height) } else { (0, 0) };
+        self.sinks.begin(&SequenceInfo {
+            model_width: w,
+            model_height: h,
+            expected_frames: total,
+        })
+    }
+
+    /// Filters and writes the frames the stream finished; returns whether there were any.
+    fn emit(&mut self, results: Vec<FrameResult>) -> Result<bool> {
+        let got = !results.is_empty();
+        for r in results {
+            let meta = self
+                .pending
+                .pop_front()
+                .ok_or_else(|| Error::Internal("a result without a pushed frame".into()))?;
+            let t = Instant::now();
+            let (keep, counts) =
+                keep_mask_counted(r.points_local.view(), r.conf.view(), &self.opts.filter);
+            self.filtered += counts;
+            let focal = geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()));
+            self.clock.add("filter", t.elapsed());
+            let t = Instant::now();
+            let g = meta.geometry;
+            let crop = writers::CropGeometry {
+                resized_w: g.resized_w as u32,
+                resized_h: g.resized_h as u32,
+                crop_x: g.crop_x as i32,
+                crop_y: g.crop_y as i32,
+                orig_w: g.orig_w as u32,
+                orig_h: g.orig_h as u32,
+            };
+            // Without point maps the colours have nothing to colour.
+            let colors = if self.points {
+                meta.rgb
+            } else {
+                Array3::zeros((0, 0, 3))
+            };
+            let mut ctx = FrameContext::new(meta.name, crop, colors);
+            ctx.focal = focal;
+            ctx.keep = Some(keep);
+            ctx.timestamp = meta.timestamp;
+            ctx.frame_number = meta.frame_number;
+            self.sinks.frame(&r, &ctx)?;
+            if let Some(j) = self.jsonl.as_mut() {
+                j.frame(&r, &ctx)?;
+            }
+            self.clock.add("write", t.elapsed());
+            self.written += 1;
+        }
+        Ok(got)
+    }
+
+    /// Rewrites the checkpointed files after frames were written, at most once per
+    /// `checkpoint_interval` (the first time always).
+    fn checkpoint(&mut self, got: bool, windows: usize, source: &dyn Source) -> Result<()> {
+        let due = self
+            .last_checkpoint
+            .is_none_or(|c| c.elapsed() >= self.opts.checkpoint_interval);
+        if got && due {
+            self.sinks
+                .checkpoint(&self.summary(windows, false, source))?;
+            self.last_checkpoint = Some(Instant::now());
+        }
+        Ok(())
+    }
+
+    fn summary(&self, windows: usize, complete: bool, source: &dyn Source) -> RunSummary {
+        let times = self.model.run_times();
+        let mut stages: BTreeMap<String, f64> = self
+            .clock
+            .stages
+            .iter()
+            .map(|(k, v)| (k.clone(), v.as_secs_f64()))
+            .collect();
+        for kind in GraphKind::ALL {
+            stages.insert(kind.name().into(), times.of(kind).as_secs_f64());
+        }
+        RunSummary {
+            frames: self.written,
+            windows,
+            stage_seconds: stages,
+            wall_seconds: self.start.elapsed().as_secs_f64(),
+            threads: self.opts.model.session.intra_threads,
+            long_edge: self.opts.size.long_edge(),
+            ort_version: crate::runtime::version(),
+            contract: self.model.manifest().summary(),
+            complete,
+            skipped: self.skipped.clone(),
+            source: Some(source.record()),
+            filtered: self.points.then_some(self.filtered),
+        }
+    }
+
+    /// What to tell a user whose filters kept no point of any frame.
+    fn filter_warning(&self) -> Option<String> {
+        let f = &self.filtered;
+        if !self.points || f.pixels == 0 || f.kept > 0 {
+            return None;
+        }
+        let mut why = Vec::new();
+        for (n, what) in [
+            (f.non_finite, "were not finite"),
+            (f.max_depth, "were at or beyond --max-depth (0 disables it)"),
+            (f.conf_threshold, "were below --conf-threshold"),
+            (
+                f.depth_edge,
+                "were on depth edges (--no-edge-filter keeps them)",
+            ),
+        ] {
+            if n > 0 {
+                why.push(format!("{n} {what}"));
+            }
+        }
+        Some(format!(
+            "the filters kept no point of the {} pixels: {}",
+            f.pixels,
+            why.join(", ")
+        ))
+    }
 }

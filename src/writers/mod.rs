@@ -228,6 +228,8 @@ pub struct RunSummary {
     /// What the frames came from (kind, file, codec, size, frames decoded, kept, dropped), as
     /// the source describes itself. Absent: not recorded.
     pub source: Option<serde_json::Value>,
+    /// What each point filter removed, over all frames (absent without point maps).
+    pub filtered: Option<crate::filter::FilterCounts>,
 }
 
 /// Which outputs to write.
@@ -256,6 +258,27 @@ pub struct OutputSelection {
 }
 
 impl OutputSelection {
+    /// Whether any selected output is made from the point maps (all but the trajectory and
+    /// run.json: cameras.json's intrinsics are estimated from them). Without one, a run skips
+    /// the point head.
+    pub fn needs_point_maps(&self) -> bool {
+        let OutputSelection {
+            points_ply,
+            cameras_json,
+            trajectory_tum: _,
+            depth,
+            colmap,
+            glb,
+            html,
+            nerfstudio,
+            preview,
+            run_json: _,
+            images_dir: _,
+            max_points: _,
+        } = *self;
+        points_ply || cameras_json || depth || colmap || glb || html || nerfstudio || preview
+    }
+
     pub fn all() -> OutputSelection {
         OutputSelection {
             points_ply: true,

@@ -35,6 +35,9 @@ struct File<'a> {
     skipped_frames: &'a [SkippedFrame],
     #[serde(skip_serializing_if = "Option::is_none")]
     source: Option<&'a serde_json::Value>,
+    /// Pixels of all frames, those kept for the point cloud, and those each filter removed.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    filtered: Option<crate::filter::FilterCounts>,
     /// The COLMAP model's observations and mean reprojection error, once written.
     #[serde(skip_serializing_if = "Option::is_none")]
     colmap: Option<ColmapReport>,
@@ -70,6 +73,7 @@ impl RunJson {
             contract: &s.contract,
             skipped_frames: &s.skipped,
             source: s.source.as_ref(),
+            filtered: s.filtered,
             colmap: self.colmap.as_ref().and_then(ColmapReportSlot::get),
         };
         let mut bytes = serde_json::to_vec_pretty(&file)
@@ -123,11 +127,21 @@ mod tests {
                 reason: "unreadable".into(),
             }],
             source: None,
+            filtered: Some(crate::filter::FilterCounts {
+                pixels: 12,
+                kept: 5,
+                non_finite: 1,
+                max_depth: 2,
+                conf_threshold: 0,
+                depth_edge: 4,
+            }),
         };
         r.checkpoint(&s).unwrap();
         let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
         assert_eq!(v["complete"], false);
         assert_eq!(v["frames_per_second"], Value::Null);
+        assert_eq!(v["filtered"]["kept"], 5);
+        assert_eq!(v["filtered"]["depth_edge"], 4);
         s.complete = true;
         s.wall_seconds = 4.0;
         r.finish(&s).unwrap();
