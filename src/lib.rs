@@ -37,6 +37,7 @@
 //! frames are handed to the caller and dropped.
 
 pub mod camera_cache;
+pub mod cli;
 pub mod contract;
 pub mod error;
 pub mod eval;

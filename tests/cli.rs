@@ -1063,41 +1063,30 @@ fn interrupt_keeps_finished_frames_and_exits_130() {
     assert_eq!(tree(&out), want);
 }
 
-/// The option names of `Reconstruct` in the clap definition, as `--kebab-case`.
+/// The long option names of `reconstruct`, from clap's own definition of the command line.
 fn reconstruct_options() -> Vec<String> {
-    let src = std::fs::read_to_string(common::repo().join("src/bin/wint3r.rs")).unwrap();
-    let body = src
-        .split_once("    Reconstruct {")
-        .expect("`Reconstruct {` variant in src/bin/wint3r.rs")
-        .1;
-    let body = body.split_once("\n    },").expect("end of the variant").0;
-    let fields: Vec<String> = body
-        .lines()
-        .map(str::trim)
-        .filter(|l| !l.starts_with("//") && !l.starts_with('#'))
-        .filter_map(|l| l.split_once(':').map(|(name, _)| name.to_string()))
-        .filter(|name| name.chars().all(|c| c.is_ascii_lowercase() || c == '_'))
+    use clap::CommandFactory;
+    let cli = wint3r::cli::Cli::command();
+    let sub = cli
+        .find_subcommand("reconstruct")
+        .expect("a `reconstruct` subcommand");
+    let options: Vec<String> = sub
+        .get_arguments()
+        .filter_map(|a| a.get_long())
+        .filter(|l| *l != "help")
+        .map(|l| format!("--{l}"))
         .collect();
-    assert!(
-        fields.contains(&"input".to_string()) && fields.len() > 10,
-        "{fields:?}"
-    );
-    fields
-        .into_iter()
-        .filter(|f| f != "input")
-        .map(|f| format!("--{}", f.replace('_', "-")))
-        .collect()
+    assert!(options.len() > 10, "{options:?}");
+    options
 }
 
-/// The values of the `Output` value enum in the clap definition, lower-case.
+/// The values of `--outputs`, from clap's own definition.
 fn output_values() -> Vec<String> {
-    let src = std::fs::read_to_string(common::repo().join("src/bin/wint3r.rs")).unwrap();
-    let body = src.split_once("enum Output {").expect("enum Output").1;
-    let body = body.split_once('}').unwrap().0;
-    body.lines()
-        .map(str::trim)
-        .filter(|l| !l.starts_with("//") && !l.is_empty())
-        .map(|l| l.trim_end_matches(',').to_lowercase())
+    use clap::ValueEnum;
+    wint3r::cli::Output::value_variants()
+        .iter()
+        .filter_map(|v| v.to_possible_value())
+        .map(|v| v.get_name().to_string())
         .collect()
 }
 

@@ -11,199 +11,12 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
-use clap::{CommandFactory, Parser, Subcommand, ValueEnum};
+use clap::{CommandFactory, Parser};
+use wint3r::cli::{Cli, Command, ReconstructArgs};
 use wint3r::eval::EvalOptions;
-use wint3r::filter::FilterOptions;
-use wint3r::preprocess::Size;
-use wint3r::reconstruct::{self, BadFrame, Progress, ReconstructOptions};
+use wint3r::reconstruct::{self, Progress};
 use wint3r::runtime::SessionOptions;
-use wint3r::sources::SourceOptions;
-use wint3r::writers::OutputSelection;
 use wint3r::{Error, Model, ModelOptions};
-
-#[derive(Parser)]
-#[command(
-    name = "wint3r",
-    about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime",
-    // Ours: it also loads the runtime, to say which one and from where.
-    disable_version_flag = true
-)]
-struct Cli {
-    /// Print the version, and the ONNX Runtime library this binary loads and where from
-    #[arg(short = 'V', long)]
-    version: bool,
-    #[command(subcommand)]
-    command: Option<Command>,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum Output {
-    /// points.ply: filtered world points with colour and confidence
-    Ply,
-    /// cameras.json: per-frame pose, intrinsics, source slots
-    Cameras,
-    /// trajectory.tum: timestamp tx ty tz qx qy qz qw
-    Tum,
-    /// depth/ and conf/: float32 .npy maps and 16-bit PNG previews
-    Depth,
-    /// colmap/sparse/0/: cameras.txt, images.txt, points3D.txt
-    Colmap,
-    /// run.json: timings, counts, model contract
-    Run,
-    /// scene.glb: points, camera frustums and path (glTF 2.0, y up)
-    Glb,
-    /// view.html: self-contained web viewer, opens offline (not a default: ~27 bytes a point)
-    Html,
-    /// transforms.json: nerfstudio cameras, ply_file_path = points.ply (not a default)
-    Nerfstudio,
-    /// preview.png: a rendered view of the points and camera path
-    Preview,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum Emit {
-    /// one JSON object per final frame and line
-    Jsonl,
-}
-
-#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
-enum OnBadFrame {
-    /// stop the run at the first unreadable frame (default: a silently shorter sequence changes every pose)
-    Fail,
-    /// leave the frame out, record it in run.json and go on
-    Skip,
-}
-
-#[derive(Subcommand)]
-enum Command {
-    /// Reconstruct a sequence: a folder of images (natural order), a glob, a text file of
-    /// paths, a video file, or a live source (camera, stream URL, named pipe, `-` for stdin).
-    Reconstruct {
-        /// Folder, glob (e.g. 'frames/*.jpg'), text file with one image path per line, video
-        /// file (.mp4 .mov .mkv .webm .avi …, any codec the installed ffmpeg decodes), or a live
-        /// source: /dev/video0, rtsp://…, udp://…, a named pipe, or - (stdin). Video and live
-        /// sources are decoded by the `ffmpeg` program
-        input: PathBuf,
-        /// Model directory (manifest.json and four graphs), e.g. onnx/tiny
-        #[arg(long)]
-        models: PathBuf,
-        /// Output directory (created if needed)
-        #[arg(long)]
-        out: PathBuf,
-        /// ONNX Runtime intra-op threads
-        #[arg(long, default_value_t = 2)]
-        threads: usize,
-        /// Keep only pixels with confidence at least this (upstream keeps all)
-        #[arg(long, value_parser = non_negative)]
-        conf_threshold: Option<f32>,
-        /// Keep pixels on depth edges (upstream drops them: 3x3 depth range / depth > 0.05)
-        #[arg(long)]
-        no_edge_filter: bool,
-        /// Drop points at depth >= this (upstream: 500); 0 disables the filter
-        #[arg(long, default_value_t = 500.0, value_parser = non_negative)]
-        max_depth: f32,
-        /// Take every N-th frame: default 10 for video files (upstream's --interval), 1 for
-        /// images and live sources (whose queue keeps the newest frame when the model is ready)
-        #[arg(long, alias = "stride", value_name = "N")]
-        every: Option<usize>,
-        /// Video and live sources: keep this many frames per second of stream time, by the
-        /// frames' timestamps (for variable-frame-rate phone videos); instead of --every
-        #[arg(long, value_name = "F")]
-        fps: Option<f64>,
-        /// Stop after this many frames (after --every / --fps)
-        #[arg(long)]
-        max_frames: Option<usize>,
-        /// Video and live sources: stop at the first frame this many seconds (stream time)
-        /// after the first one
-        #[arg(long, value_name = "SECONDS")]
-        duration: Option<f64>,
-        /// Video and live sources: give up when no frame arrives for this long (a stalled
-        /// stream, an unreachable URL)
-        #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
-        read_timeout: f64,
-        /// Also print each frame on stdout the moment it is final (one window after it
-        /// arrived): `jsonl` is one JSON object per line with index, time, c2w, quaternion,
-        /// focal, point count and window. The summary line then goes to stderr
-        #[arg(long, value_enum)]
-        emit: Option<Emit>,
-        /// Outputs to write (comma-separated); default all but html and nerfstudio
-        #[arg(long, value_delimiter = ',', value_enum)]
-        outputs: Option<Vec<Output>>,
-        /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (seeded uniform random sample)
-        #[arg(long)]
-        max_points: Option<usize>,
-        /// Long edge frames are resized to: a multiple of 16 from 64 to 512. 512 is upstream's
-        /// and the checkpoint's training size; lower is faster, at an accuracy not measured here
-        #[arg(long, default_value_t = Size::default(), value_parser = size_arg)]
-        size: Size,
-        /// What to do with an unreadable image in the middle of the sequence
-        #[arg(long, value_enum, default_value_t = OnBadFrame::Fail)]
-        on_bad_frame: OnBadFrame,
-        /// Do not hash the graph files against manifest.json at load (faster for large models)
-        #[arg(long)]
-        skip_hash_check: bool,
-        /// No progress bar on stderr
-        #[arg(long, short)]
-        quiet: bool,
-        /// The ONNX Runtime library (else ORT_DYLIB_PATH, else next to this executable)
-        #[arg(long)]
-        ort_lib: Option<PathBuf>,
-        /// Run an OpenVINO bf16 model directory on a CPU without bf16 instructions, which
-        /// OpenVINO emulates (tens of times slower); refused without this flag
-        #[arg(long)]
-        allow_emulated_bf16: bool,
-    },
-    /// Score a reconstruction against ground truth: trajectory (ATE, RPE), depth, point cloud.
-    Eval {
-        /// Directory that `reconstruct` wrote
-        #[arg(long)]
-        run: PathBuf,
-        /// Ground truth: a .npz (poses, intrinsics, depths) or a folder holding condition.npz;
-        /// another run directory; a TUM trajectory file; or a folder with groundtruth.txt or
-        /// poses/, depth/ and intrinsics.txt
-        #[arg(long)]
-        gt: PathBuf,
-        /// Write the report as JSON here (atomically)
-        #[arg(long)]
-        out: Option<PathBuf>,
-        /// Timestamp tolerance in seconds when matching frames to a TUM trajectory
-        #[arg(long, default_value_t = 0.02)]
-        max_time_diff: f64,
-        /// The run's frame timestamps: lines `timestamp [image name]` (TUM rgb.txt); default the
-        /// frame index, as in trajectory.tum
-        #[arg(long)]
-        frame_times: Option<PathBuf>,
-        /// RPE over frame pairs this many frames apart
-        #[arg(long, default_value_t = 1)]
-        rpe_delta: usize,
-        /// Leave out ground-truth depth at or beyond this many metres; 0: no cap
-        #[arg(long, default_value_t = 0.0, value_parser = non_negative)]
-        max_depth: f32,
-        /// 16-bit depth PNG units per metre (1000: ScanNet, 7-Scenes; 5000: TUM)
-        #[arg(long, default_value_t = 1000.0)]
-        depth_scale: f64,
-        /// Also score only the pixels and points with confidence at least this
-        #[arg(long, value_parser = non_negative)]
-        conf_threshold: Option<f32>,
-        /// Score what matches when frames, depth maps or the run's end are missing, and say so
-        #[arg(long)]
-        allow_partial: bool,
-        /// Subsample each point cloud to at most this many points for the metrics
-        #[arg(long, default_value_t = 200_000)]
-        cloud_max_points: usize,
-        /// Write trajectory_top.png (ground truth against the aligned estimate, seen from above)
-        /// and per_frame_error.png into this folder
-        #[arg(long)]
-        plot: Option<PathBuf>,
-    },
-    /// Print a model directory's contract and each graph's inputs, outputs and size.
-    Info {
-        #[arg(long)]
-        models: PathBuf,
-        #[arg(long)]
-        ort_lib: Option<PathBuf>,
-    },
-}
 
 struct Bar {
     enabled: bool,
@@ -244,56 +57,12 @@ impl Progress for Bar {
     }
 }
 
-/// A finite number >= 0: NaN would make every comparison of a filter false and keep or drop
-/// everything without a word.
-fn non_negative(s: &str) -> Result<f32, String> {
-    let v: f32 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
-    if v.is_finite() && v >= 0.0 {
-        Ok(v)
-    } else {
-        Err(format!("{s} must be a finite number >= 0"))
-    }
-}
-
-fn size_arg(s: &str) -> Result<Size, String> {
-    let px = s
-        .parse()
-        .map_err(|_| format!("{s:?} is not a whole number of pixels"))?;
-    Size::new(px).map_err(|e| e.to_string())
-}
-
 /// 2 for bad input or arguments; 1 for the rest: the model, the runtime, I/O, internal bugs.
 fn exit_code(e: &Error) -> u8 {
     match e {
         Error::Invalid(_) | Error::Image { .. } => 2,
         _ => 1,
     }
-}
-
-fn selection(outputs: Option<Vec<Output>>, max_points: Option<usize>) -> OutputSelection {
-    let mut s = match outputs {
-        None => OutputSelection::defaults(),
-        Some(list) => {
-            let mut s = OutputSelection::none();
-            for o in list {
-                match o {
-                    Output::Ply => s.points_ply = true,
-                    Output::Cameras => s.cameras_json = true,
-                    Output::Tum => s.trajectory_tum = true,
-                    Output::Depth => s.depth = true,
-                    Output::Colmap => s.colmap = true,
-                    Output::Run => s.run_json = true,
-                    Output::Glb => s.glb = true,
-                    Output::Html => s.html = true,
-                    Output::Nerfstudio => s.nerfstudio = true,
-                    Output::Preview => s.preview = true,
-                }
-            }
-            s
-        }
-    };
-    s.max_points = max_points;
-    s
 }
 
 fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
@@ -450,131 +219,9 @@ fn main() -> ExitCode {
             .exit();
     };
     let result = match command {
-        Command::Info { models, ort_lib } => info(models, ort_lib).map(|_| 0u8),
-        Command::Eval {
-            run,
-            gt,
-            out,
-            max_time_diff,
-            frame_times,
-            rpe_delta,
-            max_depth,
-            depth_scale,
-            conf_threshold,
-            allow_partial,
-            cloud_max_points,
-            plot,
-        } => {
-            let mut opts = EvalOptions::new(run, gt);
-            opts.max_time_diff = max_time_diff;
-            opts.frame_times = frame_times;
-            opts.rpe_delta = rpe_delta;
-            opts.max_depth = (max_depth > 0.0).then_some(f64::from(max_depth));
-            opts.png_depth_scale = depth_scale;
-            opts.conf_threshold = conf_threshold;
-            opts.allow_partial = allow_partial;
-            opts.cloud_max_points = cloud_max_points;
-            eval(&opts, out, plot)
-        }
-
-        Command::Reconstruct {
-            input,
-            models,
-            out,
-            threads,
-            conf_threshold,
-            no_edge_filter,
-            max_depth,
-            every,
-            fps,
-            max_frames,
-            duration,
-            read_timeout,
-            emit,
-            outputs,
-            max_points,
-            on_bad_frame,
-            size,
-            skip_hash_check,
-            quiet,
-            ort_lib,
-            allow_emulated_bf16,
-        } => {
-            let mut opts = ReconstructOptions::new(input, models, out);
-            opts.model = ModelOptions {
-                ort_lib,
-                session: SessionOptions {
-                    intra_threads: threads.max(1),
-                    allow_emulated_bf16,
-                    ..SessionOptions::default()
-                },
-                skip_hash_check,
-            };
-            opts.filter = FilterOptions {
-                max_depth: (max_depth > 0.0).then_some(max_depth),
-                edge_rtol: (!no_edge_filter).then_some(0.05),
-                min_conf: conf_threshold,
-            };
-            opts.size = size;
-            if !(read_timeout.is_finite() && read_timeout > 0.0) {
-                eprintln!("error: --read-timeout {read_timeout}: must be above 0");
-                return ExitCode::from(2);
-            }
-            opts.source = SourceOptions {
-                every,
-                fps,
-                max_frames,
-                duration,
-                read_timeout: Duration::from_secs_f64(read_timeout),
-            };
-            opts.emit_jsonl = emit == Some(Emit::Jsonl);
-            opts.outputs = selection(outputs, max_points);
-            // transforms.json names the images inside an input folder.
-            opts.outputs.images_dir = opts.input.is_dir().then(|| opts.input.clone());
-            opts.on_bad_frame = if on_bad_frame == OnBadFrame::Skip {
-                BadFrame::Skip
-            } else {
-                BadFrame::Fail
-            };
-            let stop = Arc::new(AtomicBool::new(false));
-            let flag = stop.clone();
-            // The first Ctrl-C finishes the frames pushed so far and writes them; a second one
-            // exits at once (every file already written is complete: writes are atomic).
-            if let Err(e) = ctrlc::set_handler(move || {
-                if flag.swap(true, Ordering::SeqCst) {
-                    eprintln!("\ninterrupted again: exiting without the last window");
-                    std::process::exit(130);
-                }
-            }) {
-                eprintln!("warning: cannot handle Ctrl-C: {e}");
-            }
-            let mut bar = Bar {
-                enabled: !quiet && std::io::stderr().is_terminal(),
-            };
-            let jsonl = opts.emit_jsonl;
-            reconstruct::run(&opts, &stop, &mut bar).map(|report| {
-                let line = format!(
-                    "{} frames, {} windows, {:.1} s ({:.2} frames/s) -> {}{}",
-                    report.frames_written,
-                    report.windows,
-                    report.wall_seconds,
-                    report.frames_written as f64 / report.wall_seconds.max(1e-9),
-                    report.out.display(),
-                    if report.skipped.is_empty() {
-                        String::new()
-                    } else {
-                        format!(" ({} skipped)", report.skipped.len())
-                    }
-                );
-                // stdout carries only the JSON lines when they are asked for.
-                if jsonl {
-                    eprintln!("{line}");
-                } else {
-                    println!("{line}");
-                }
-                if report.complete { 0 } else { 130 }
-            })
-        }
+        Command::Info(a) => info(a.models, a.ort_lib).map(|_| 0u8),
+        Command::Eval(a) => eval(&EvalOptions::from(&a), a.out, a.plot),
+        Command::Reconstruct(a) => run_reconstruct(&a),
     };
     match result {
         Ok(code) => ExitCode::from(code),
@@ -583,4 +230,44 @@ fn main() -> ExitCode {
             ExitCode::from(exit_code(&e))
         }
     }
+}
+
+fn run_reconstruct(args: &ReconstructArgs) -> Result<u8, Error> {
+    let opts = args.options()?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    // The first Ctrl-C finishes the frames pushed so far and writes them; a second one exits
+    // at once (every file already written is complete: writes are atomic).
+    if let Err(e) = ctrlc::set_handler(move || {
+        if flag.swap(true, Ordering::SeqCst) {
+            eprintln!("\ninterrupted again: exiting without the last window");
+            std::process::exit(130);
+        }
+    }) {
+        eprintln!("warning: cannot handle Ctrl-C: {e}");
+    }
+    let mut bar = Bar {
+        enabled: !args.quiet && std::io::stderr().is_terminal(),
+    };
+    let report = reconstruct::run(&opts, &stop, &mut bar)?;
+    let line = format!(
+        "{} frames, {} windows, {:.1} s ({:.2} frames/s) -> {}{}",
+        report.frames_written,
+        report.windows,
+        report.wall_seconds,
+        report.frames_written as f64 / report.wall_seconds.max(1e-9),
+        report.out.display(),
+        if report.skipped.is_empty() {
+            String::new()
+        } else {
+            format!(" ({} skipped)", report.skipped.len())
+        }
+    );
+    // stdout carries only the JSON lines when they are asked for.
+    if opts.emit_jsonl {
+        eprintln!("{line}");
+    } else {
+        println!("{line}");
+    }
+    Ok(if report.complete { 0 } else { 130 })
 }

@@ -1,0 +1,317 @@
+//! The command line's definition: clap's types for `reconstruct`, `eval` and `info`, and how
+//! their arguments become the library's options.
+//!
+//! It lives in the library, not in the binary, so that tests read the options through clap's own
+//! introspection (`Cli::command()`) rather than from the source text, and so that the binary
+//! (`src/bin/wint3r.rs`) is only main, the progress bar and the printing.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use clap::{Args, Parser, Subcommand, ValueEnum};
+
+use crate::eval::EvalOptions;
+use crate::filter::FilterOptions;
+use crate::model::ModelOptions;
+use crate::preprocess::Size;
+use crate::reconstruct::{BadFrame, ReconstructOptions};
+use crate::runtime::SessionOptions;
+use crate::sources::SourceOptions;
+use crate::writers::OutputSelection;
+use crate::{Error, Result};
+
+#[derive(Parser)]
+#[command(
+    name = "wint3r",
+    about = "Streaming WinT3R 3D reconstruction on CPU ONNX Runtime",
+    // Ours: it also loads the runtime, to say which one and from where.
+    disable_version_flag = true
+)]
+pub struct Cli {
+    /// Print the version, and the ONNX Runtime library this binary loads and where from
+    #[arg(short = 'V', long)]
+    pub version: bool,
+    #[command(subcommand)]
+    pub command: Option<Command>,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Output {
+    /// points.ply: filtered world points with colour and confidence
+    Ply,
+    /// cameras.json: per-frame pose, intrinsics, source slots
+    Cameras,
+    /// trajectory.tum: timestamp tx ty tz qx qy qz qw
+    Tum,
+    /// depth/ and conf/: float32 .npy maps and 16-bit PNG previews
+    Depth,
+    /// colmap/sparse/0/: cameras.txt, images.txt, points3D.txt
+    Colmap,
+    /// run.json: timings, counts, model contract
+    Run,
+    /// scene.glb: points, camera frustums and path (glTF 2.0, y up)
+    Glb,
+    /// view.html: self-contained web viewer, opens offline (not a default: ~27 bytes a point)
+    Html,
+    /// transforms.json: nerfstudio cameras, ply_file_path = points.ply (not a default)
+    Nerfstudio,
+    /// preview.png: a rendered view of the points and camera path
+    Preview,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Emit {
+    /// one JSON object per final frame and line
+    Jsonl,
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum OnBadFrame {
+    /// stop the run at the first unreadable frame (default: a silently shorter sequence changes every pose)
+    Fail,
+    /// leave the frame out, record it in run.json and go on
+    Skip,
+}
+
+#[derive(Subcommand)]
+pub enum Command {
+    /// Reconstruct a sequence: a folder of images (natural order), a glob, a text file of
+    /// paths, a video file, or a live source (camera, stream URL, named pipe, `-` for stdin).
+    Reconstruct(ReconstructArgs),
+    /// Score a reconstruction against ground truth: trajectory (ATE, RPE), depth, point cloud.
+    Eval(EvalArgs),
+    /// Print a model directory's contract and each graph's inputs, outputs and size.
+    Info(InfoArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ReconstructArgs {
+    /// Folder, glob (e.g. 'frames/*.jpg'), text file with one image path per line, video
+    /// file (.mp4 .mov .mkv .webm .avi …, any codec the installed ffmpeg decodes), or a live
+    /// source: /dev/video0, rtsp://…, udp://…, a named pipe, or - (stdin). Video and live
+    /// sources are decoded by the `ffmpeg` program
+    pub input: PathBuf,
+    /// Model directory (manifest.json and four graphs), e.g. onnx/tiny
+    #[arg(long)]
+    pub models: PathBuf,
+    /// Output directory (created if needed)
+    #[arg(long)]
+    pub out: PathBuf,
+    /// ONNX Runtime intra-op threads
+    #[arg(long, default_value_t = 2)]
+    pub threads: usize,
+    /// Keep only pixels with confidence at least this (upstream keeps all)
+    #[arg(long, value_parser = non_negative)]
+    pub conf_threshold: Option<f32>,
+    /// Keep pixels on depth edges (upstream drops them: 3x3 depth range / depth > 0.05)
+    #[arg(long)]
+    pub no_edge_filter: bool,
+    /// Drop points at depth >= this (upstream: 500); 0 disables the filter
+    #[arg(long, default_value_t = 500.0, value_parser = non_negative)]
+    pub max_depth: f32,
+    /// Take every N-th frame: default 10 for video files (upstream's --interval), 1 for
+    /// images and live sources (whose queue keeps the newest frame when the model is ready)
+    #[arg(long, alias = "stride", value_name = "N")]
+    pub every: Option<usize>,
+    /// Video and live sources: keep this many frames per second of stream time, by the
+    /// frames' timestamps (for variable-frame-rate phone videos); instead of --every
+    #[arg(long, value_name = "F")]
+    pub fps: Option<f64>,
+    /// Stop after this many frames (after --every / --fps)
+    #[arg(long)]
+    pub max_frames: Option<usize>,
+    /// Video and live sources: stop at the first frame this many seconds (stream time)
+    /// after the first one
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// Video and live sources: give up when no frame arrives for this long (a stalled
+    /// stream, an unreachable URL)
+    #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
+    pub read_timeout: f64,
+    /// Also print each frame on stdout the moment it is final (one window after it
+    /// arrived): `jsonl` is one JSON object per line with index, time, c2w, quaternion,
+    /// focal, point count and window. The summary line then goes to stderr
+    #[arg(long, value_enum)]
+    pub emit: Option<Emit>,
+    /// Outputs to write (comma-separated); default all but html and nerfstudio
+    #[arg(long, value_delimiter = ',', value_enum)]
+    pub outputs: Option<Vec<Output>>,
+    /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (seeded uniform random sample)
+    #[arg(long)]
+    pub max_points: Option<usize>,
+    /// Long edge frames are resized to: a multiple of 16 from 64 to 512. 512 is upstream's
+    /// and the checkpoint's training size; lower is faster, at an accuracy not measured here
+    #[arg(long, default_value_t = Size::default(), value_parser = size_arg)]
+    pub size: Size,
+    /// What to do with an unreadable image in the middle of the sequence
+    #[arg(long, value_enum, default_value_t = OnBadFrame::Fail)]
+    pub on_bad_frame: OnBadFrame,
+    /// Do not hash the graph files against manifest.json at load (faster for large models)
+    #[arg(long)]
+    pub skip_hash_check: bool,
+    /// No progress bar on stderr
+    #[arg(long, short)]
+    pub quiet: bool,
+    /// The ONNX Runtime library (else ORT_DYLIB_PATH, else next to this executable)
+    #[arg(long)]
+    pub ort_lib: Option<PathBuf>,
+    /// Run an OpenVINO bf16 model directory on a CPU without bf16 instructions, which
+    /// OpenVINO emulates (tens of times slower); refused without this flag
+    #[arg(long)]
+    allow_emulated_bf16: bool,
+}
+
+#[derive(Args, Debug)]
+pub struct EvalArgs {
+    /// Directory that `reconstruct` wrote
+    #[arg(long)]
+    pub run: PathBuf,
+    /// Ground truth: a .npz (poses, intrinsics, depths) or a folder holding condition.npz;
+    /// another run directory; a TUM trajectory file; or a folder with groundtruth.txt or
+    /// poses/, depth/ and intrinsics.txt
+    #[arg(long)]
+    pub gt: PathBuf,
+    /// Write the report as JSON here (atomically)
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Timestamp tolerance in seconds when matching frames to a TUM trajectory
+    #[arg(long, default_value_t = 0.02)]
+    pub max_time_diff: f64,
+    /// The run's frame timestamps: lines `timestamp [image name]` (TUM rgb.txt); default the
+    /// frame index, as in trajectory.tum
+    #[arg(long)]
+    pub frame_times: Option<PathBuf>,
+    /// RPE over frame pairs this many frames apart
+    #[arg(long, default_value_t = 1)]
+    pub rpe_delta: usize,
+    /// Leave out ground-truth depth at or beyond this many metres; 0: no cap
+    #[arg(long, default_value_t = 0.0, value_parser = non_negative)]
+    pub max_depth: f32,
+    /// 16-bit depth PNG units per metre (1000: ScanNet, 7-Scenes; 5000: TUM)
+    #[arg(long, default_value_t = 1000.0)]
+    pub depth_scale: f64,
+    /// Also score only the pixels and points with confidence at least this
+    #[arg(long, value_parser = non_negative)]
+    pub conf_threshold: Option<f32>,
+    /// Score what matches when frames, depth maps or the run's end are missing, and say so
+    #[arg(long)]
+    pub allow_partial: bool,
+    /// Subsample each point cloud to at most this many points for the metrics
+    #[arg(long, default_value_t = 200_000)]
+    pub cloud_max_points: usize,
+    /// Write trajectory_top.png (ground truth against the aligned estimate, seen from above)
+    /// and per_frame_error.png into this folder
+    #[arg(long)]
+    pub plot: Option<PathBuf>,
+}
+
+#[derive(Args, Debug)]
+pub struct InfoArgs {
+    #[arg(long)]
+    pub models: PathBuf,
+    #[arg(long)]
+    pub ort_lib: Option<PathBuf>,
+}
+
+impl ReconstructArgs {
+    /// The library's options for these arguments; a value clap cannot check is refused here.
+    pub fn options(&self) -> Result<ReconstructOptions> {
+        if !(self.read_timeout.is_finite() && self.read_timeout > 0.0) {
+            return Err(Error::Invalid(format!(
+                "--read-timeout {}: must be above 0",
+                self.read_timeout
+            )));
+        }
+        let mut opts = ReconstructOptions::new(&self.input, &self.models, &self.out);
+        opts.model = ModelOptions {
+            ort_lib: self.ort_lib.clone(),
+            session: SessionOptions {
+                intra_threads: self.threads.max(1),
+                allow_emulated_bf16: self.allow_emulated_bf16,
+                ..SessionOptions::default()
+            },
+            skip_hash_check: self.skip_hash_check,
+        };
+        opts.filter = FilterOptions {
+            max_depth: (self.max_depth > 0.0).then_some(self.max_depth),
+            edge_rtol: (!self.no_edge_filter).then_some(0.05),
+            min_conf: self.conf_threshold,
+        };
+        opts.size = self.size;
+        opts.source = SourceOptions {
+            every: self.every,
+            fps: self.fps,
+            max_frames: self.max_frames,
+            duration: self.duration,
+            read_timeout: Duration::from_secs_f64(self.read_timeout),
+        };
+        opts.emit_jsonl = self.emit == Some(Emit::Jsonl);
+        opts.outputs = selection(self.outputs.clone(), self.max_points);
+        // transforms.json names the images inside an input folder.
+        opts.outputs.images_dir = opts.input.is_dir().then(|| opts.input.clone());
+        opts.on_bad_frame = match self.on_bad_frame {
+            OnBadFrame::Skip => BadFrame::Skip,
+            OnBadFrame::Fail => BadFrame::Fail,
+        };
+        Ok(opts)
+    }
+}
+
+impl From<&EvalArgs> for EvalOptions {
+    fn from(a: &EvalArgs) -> EvalOptions {
+        let mut opts = EvalOptions::new(a.run.clone(), a.gt.clone());
+        opts.max_time_diff = a.max_time_diff;
+        opts.frame_times = a.frame_times.clone();
+        opts.rpe_delta = a.rpe_delta;
+        opts.max_depth = (a.max_depth > 0.0).then_some(f64::from(a.max_depth));
+        opts.png_depth_scale = a.depth_scale;
+        opts.conf_threshold = a.conf_threshold;
+        opts.allow_partial = a.allow_partial;
+        opts.cloud_max_points = a.cloud_max_points;
+        opts
+    }
+}
+
+pub fn selection(outputs: Option<Vec<Output>>, max_points: Option<usize>) -> OutputSelection {
+    let mut s = match outputs {
+        None => OutputSelection::defaults(),
+        Some(list) => {
+            let mut s = OutputSelection::none();
+            for o in list {
+                match o {
+                    Output::Ply => s.points_ply = true,
+                    Output::Cameras => s.cameras_json = true,
+                    Output::Tum => s.trajectory_tum = true,
+                    Output::Depth => s.depth = true,
+                    Output::Colmap => s.colmap = true,
+                    Output::Run => s.run_json = true,
+                    Output::Glb => s.glb = true,
+                    Output::Html => s.html = true,
+                    Output::Nerfstudio => s.nerfstudio = true,
+                    Output::Preview => s.preview = true,
+                }
+            }
+            s
+        }
+    };
+    s.max_points = max_points;
+    s
+}
+
+/// A finite number >= 0: NaN would make every comparison of a filter false and keep or drop
+/// everything without a word.
+pub fn non_negative(s: &str) -> Result<f32, String> {
+    let v: f32 = s.parse().map_err(|_| format!("{s:?} is not a number"))?;
+    if v.is_finite() && v >= 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{s} must be a finite number >= 0"))
+    }
+}
+
+pub fn size_arg(s: &str) -> Result<Size, String> {
+    let px = s
+        .parse()
+        .map_err(|_| format!("{s:?} is not a whole number of pixels"))?;
+    Size::new(px).map_err(|e| e.to_string())
+}
