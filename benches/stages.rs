@@ -25,10 +25,10 @@ use ndarray::{Array3, Array4};
 use wint3r::camera_cache::CameraCache;
 use wint3r::contract::GraphKind;
 use wint3r::finite::Site;
+use wint3r::fs::atomic;
 use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
 use wint3r::synthetic::noise;
-use wint3r::writers::atomic;
 use wint3r::{Model, ModelOptions};
 
 const H: usize = 384;

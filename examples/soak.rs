@@ -22,10 +22,10 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use ndarray::Array3;
+use wint3r::fs::atomic;
 use wint3r::graphs::RunTimes;
 use wint3r::runtime::SessionOptions;
 use wint3r::synthetic::noise;
-use wint3r::writers::atomic;
 use wint3r::{Model, ModelOptions};
 
 /// Streams generated frames through a model and samples the resident memory.

@@ -44,6 +44,7 @@ pub mod eval;
 pub mod filter;
 pub mod finite;
 pub mod frame;
+pub mod fs;
 pub mod geometry;
 pub mod graphs;
 pub mod inputs;

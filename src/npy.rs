@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 use ndarray::{ArrayD, ArrayViewD};
 use ndarray_npy::{ReadNpyExt, ViewNpyError, ViewNpyExt};
 
-use crate::writers::atomic;
+use crate::fs::atomic;
 use crate::{Error, Result};
 
 /// The dtype this module reads and writes.

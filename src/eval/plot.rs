@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 use image::{Rgb, RgbImage};
 
 use super::report::Report;
-use crate::writers::atomic;
+use crate::fs::atomic;
 use crate::{Error, Result};
 
 const WHITE: Rgb<u8> = Rgb([255, 255, 255]);

@@ -9,7 +9,7 @@ use serde::Serialize;
 use super::cloud::CloudScores;
 use super::depth::{DepthMetrics, DepthScores};
 use super::trajectory::{Stats, TrajectoryScores};
-use crate::writers::atomic;
+use crate::fs::atomic;
 use crate::{Error, Result};
 
 #[derive(Debug, Serialize)]

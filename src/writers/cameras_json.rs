@@ -10,7 +10,8 @@ use serde::Serialize;
 
 use super::intrinsics::{FocalSource, Intrinsics, model_intrinsics};
 use super::pose::Rigid;
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic, check_frame};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
+use crate::fs::atomic;
 use crate::{FrameResult, Result, Slot};
 
 /// Writes cameras.json.

@@ -23,7 +23,8 @@ use super::intrinsics::{Intrinsics, model_intrinsics};
 use super::ply::Vertex;
 use super::points::{CloudHandoff, Observation};
 use super::pose::Rigid;
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic, check_frame};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
+use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
 /// What run.json says of the COLMAP model.

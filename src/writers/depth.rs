@@ -14,7 +14,8 @@ use image::ImageEncoder;
 use image::codecs::png::PngEncoder;
 use ndarray::{Array2, Axis};
 
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic, check_frame, frame_stem};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame, frame_stem};
+use crate::fs::atomic;
 use crate::{Error, FrameResult, Result, npy};
 
 /// Writes depth/ and conf/ files per frame.

@@ -18,7 +18,8 @@ use super::scene::{
     FRUSTUM_EDGES, SceneCameras, central_box, frustum_corners, frustum_size, gl_centre, gl_matrix,
     gl_point, path_colour,
 };
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink};
+use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
 /// Bytes of one point in the binary chunk: position f32×3, colour u8×4, confidence f32.

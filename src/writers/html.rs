@@ -17,7 +17,8 @@ use super::scene::{
     SceneCameras, central_box, frustum_corners, frustum_size, gl_centre, gl_matrix, gl_point,
     path_colour,
 };
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink};
+use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
 const TEMPLATE: &str = include_str!("../../viewer/view.html");

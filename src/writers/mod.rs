@@ -24,7 +24,6 @@
 //! Every file is replaced atomically ([`atomic`]), so a crash mid-run leaves complete files
 //! from the last write (per-frame maps, checkpoints) and no half-written ones.
 
-pub mod atomic;
 mod cameras_json;
 mod colmap;
 mod depth;

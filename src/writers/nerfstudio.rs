@@ -15,7 +15,8 @@ use serde_json::json;
 
 use super::points::CloudHandoff;
 use super::scene::SceneCameras;
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink};
+use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
 /// Writes transforms.json at finish (and at checkpoints, without `ply_file_path`).

@@ -21,9 +21,9 @@ use std::sync::{Arc, Mutex};
 
 use tempfile::NamedTempFile;
 
-use super::atomic::AtomicFile;
 use super::ply::{self, RECORD, RESERVED_HEADER, Vertex};
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
+use crate::fs::atomic::AtomicFile;
 use crate::{Error, FrameResult, Result};
 
 /// Seed of the subsampling generator.

@@ -15,7 +15,8 @@ use super::scene::{
     FRUSTUM_EDGES, SceneCameras, central_box, frustum_corners, frustum_size, gl_centre, gl_matrix,
     gl_point, path_colour,
 };
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink};
+use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
 pub(crate) const WIDTH: u32 = 1024;

@@ -7,7 +7,8 @@ use std::path::PathBuf;
 use serde::Serialize;
 
 use super::colmap::{ColmapReport, ColmapReportSlot};
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, SkippedFrame, atomic};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink, SkippedFrame};
+use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
 /// Writes run.json.

@@ -9,7 +9,8 @@ use std::io::Write;
 use std::path::PathBuf;
 
 use super::pose::Rigid;
-use super::{FrameContext, RunSummary, SequenceInfo, Sink, atomic};
+use super::{FrameContext, RunSummary, SequenceInfo, Sink};
+use crate::fs::atomic;
 use crate::{FrameResult, Result};
 
 /// Writes trajectory.tum.
