@@ -1,4 +1,4 @@
-//! The small value types that travel from the stream to the writers.
+//! The small value types that travel from preprocessing and the stream to the writers.
 
 use ndarray::{Array2, Array3};
 
@@ -50,4 +50,77 @@ pub struct FrameResult {
     pub point_slot: Slot,
     /// The slot that gave the pose (the newest one).
     pub pose_slot: Slot,
+}
+
+/// How a model-resolution image was cut from the original one.
+///
+/// The original image (`orig_w` × `orig_h`) was resized to `resized_w` × `resized_h`, then the
+/// model image was taken with its top-left corner at (`crop_x`, `crop_y`) of the resized image.
+/// A negative offset means the model image extends past the resized one (black padding).
+///
+/// With `s_x = resized_w / orig_w` and `s_y = resized_h / orig_h`, a model pixel coordinate
+/// (u, v) is original coordinate `((u + crop_x) / s_x, (v + crop_y) / s_y)`. Coordinates are
+/// continuous with the image spanning `[0, width] × [0, height]` (pixel centres at +0.5, the
+/// COLMAP convention), which is what makes this mapping exact for a pure resize.
+/// One type from preprocessing (which makes it) to the writers and `eval` (which map pixels
+/// back through it).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct CropGeometry {
+    pub resized_w: u32,
+    pub resized_h: u32,
+    pub crop_x: i32,
+    pub crop_y: i32,
+    pub orig_w: u32,
+    pub orig_h: u32,
+}
+
+impl CropGeometry {
+    /// No resize, no crop: model image = original image.
+    pub fn identity(width: u32, height: u32) -> CropGeometry {
+        CropGeometry {
+            resized_w: width,
+            resized_h: height,
+            crop_x: 0,
+            crop_y: 0,
+            orig_w: width,
+            orig_h: height,
+        }
+    }
+
+    pub fn original_size(&self) -> (u32, u32) {
+        (self.orig_w, self.orig_h)
+    }
+
+    /// (s_x, s_y): resized pixels per original pixel.
+    pub fn scale(&self) -> (f64, f64) {
+        (
+            f64::from(self.resized_w) / f64::from(self.orig_w),
+            f64::from(self.resized_h) / f64::from(self.orig_h),
+        )
+    }
+
+    /// Model coordinate → original coordinate.
+    pub fn model_to_original(&self, u: f64, v: f64) -> (f64, f64) {
+        let (sx, sy) = self.scale();
+        (
+            (u + f64::from(self.crop_x)) / sx,
+            (v + f64::from(self.crop_y)) / sy,
+        )
+    }
+
+    /// Original coordinate → model coordinate.
+    pub fn original_to_model(&self, x: f64, y: f64) -> (f64, f64) {
+        let (sx, sy) = self.scale();
+        (
+            x * sx - f64::from(self.crop_x),
+            y * sy - f64::from(self.crop_y),
+        )
+    }
+
+    pub(crate) fn validate(&self) -> std::result::Result<(), String> {
+        if self.resized_w == 0 || self.resized_h == 0 || self.orig_w == 0 || self.orig_h == 0 {
+            return Err(format!("crop geometry has a zero size: {self:?}"));
+        }
+        Ok(())
+    }
 }

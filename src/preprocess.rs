@@ -127,30 +127,9 @@ pub const STD: [f32; 3] = [0.229, 0.224, 0.225];
 /// Largest accepted image, in pixels (width × height from the header).
 pub const PIXEL_LIMIT: u64 = 100_000_000;
 
-/// Where the model's pixels come from. Sizes after EXIF orientation; the crop box is in pixels of
-/// the resized image and may start at a negative offset (black padding).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
-pub struct CropGeometry {
-    pub orig_w: usize,
-    pub orig_h: usize,
-    pub resized_w: usize,
-    pub resized_h: usize,
-    pub crop_x: i64,
-    pub crop_y: i64,
-    pub target_w: usize,
-    pub target_h: usize,
-}
-
-impl CropGeometry {
-    /// Maps a continuous model-image position (pixel centres at `i + 0.5`) to the oriented
-    /// original image, through the crop offset and the per-axis resize scale (Pillow's resize
-    /// maps pixel centres linearly: `x_in + 0.5 = (x_out + 0.5) * in / out`).
-    pub fn model_to_original(&self, u: f64, v: f64) -> (f64, f64) {
-        let sx = self.orig_w as f64 / self.resized_w as f64;
-        let sy = self.orig_h as f64 / self.resized_h as f64;
-        ((u + self.crop_x as f64) * sx, (v + self.crop_y as f64) * sy)
-    }
-}
+/// Where the model's pixels come from (sizes after EXIF orientation; the crop box may start at
+/// a negative offset: black padding). The model image's own size is `rgb`'s.
+pub use crate::frame::CropGeometry;
 
 /// One preprocessed frame.
 #[derive(Clone, Debug)]
@@ -160,6 +139,14 @@ pub struct Preprocessed {
     /// The cropped RGB image (H, W, 3) that the tensor was made from.
     pub rgb: Array3<u8>,
     pub geometry: CropGeometry,
+}
+
+impl Preprocessed {
+    /// The model image's (W, H): the sequence's target once this is its first frame.
+    pub fn target(&self) -> (usize, usize) {
+        let (h, w, _) = self.rgb.dim();
+        (w, h)
+    }
 }
 
 /// Size of a (w, h) image after the long-edge resize; `None` when a side would be 0 pixels.
@@ -232,7 +219,7 @@ pub fn load_sequence<P: AsRef<Path> + Sync>(paths: &[P], size: Size) -> Result<V
         return Err(Error::Invalid("load_sequence: no images".into()));
     };
     let first = load(first.as_ref(), size, None)?;
-    let target = Some((first.geometry.target_w, first.geometry.target_h));
+    let target = Some(first.target());
     let rest = paths[1..]
         .par_iter()
         .map(|p| load(p.as_ref(), size, target))
@@ -599,15 +586,14 @@ pub fn resize_crop(
         (rh / 2) as i64 - (th / 2) as i64,
     );
     let rgb = crop_or_pad(&resized, rw, rh, x0, y0, tw, th);
+    // Sizes fit u32 (decoded images are bounded by PIXEL_LIMIT), offsets i32.
     let geometry = CropGeometry {
-        orig_w: w,
-        orig_h: h,
-        resized_w: rw,
-        resized_h: rh,
-        crop_x: x0,
-        crop_y: y0,
-        target_w: tw,
-        target_h: th,
+        orig_w: w as u32,
+        orig_h: h as u32,
+        resized_w: rw as u32,
+        resized_h: rh as u32,
+        crop_x: x0 as i32,
+        crop_y: y0 as i32,
     };
     Ok((rgb, geometry))
 }
@@ -933,22 +919,6 @@ mod tests {
         assert_eq!(out[[2, 4, 2]], src[(4 + 3) * 3 + 2]);
     }
 
-    #[test]
-    fn model_to_original_maps_pixel_centres() {
-        let g = CropGeometry {
-            orig_w: 1024,
-            orig_h: 640,
-            resized_w: 512,
-            resized_h: 320,
-            crop_x: 0,
-            crop_y: 16,
-            target_w: 512,
-            target_h: 288,
-        };
-        assert_eq!(g.model_to_original(0.0, 0.0), (0.0, 32.0));
-        assert_eq!(g.model_to_original(512.0, 288.0), (1024.0, 608.0));
-    }
-
     fn encode(img: &image::RgbImage, format: ImageFormat) -> Vec<u8> {
         let mut out = Cursor::new(Vec::new());
         img.write_to(&mut out, format).expect("encode");
@@ -1124,7 +1094,7 @@ mod tests {
             ImageFormat::Png,
         );
         let p = from_bytes(&one, Path::new("one.png"), D, None).expect("1x1");
-        assert_eq!((p.geometry.target_w, p.geometry.target_h), (512, 384));
+        assert_eq!(p.target(), (512, 384));
         assert!(
             p.rgb
                 .outer_iter()

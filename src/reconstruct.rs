@@ -22,7 +22,7 @@ use crate::preprocess::{self, CropGeometry};
 use crate::runtime::SessionOptions;
 use crate::sources::{self, Source, SourceOptions};
 use crate::writers::{
-    self, FrameContext, OutputSelection, RunSummary, SequenceInfo, Sink, SkippedFrame, Writers,
+    FrameContext, OutputSelection, RunSummary, SequenceInfo, Sink, SkippedFrame, Writers,
 };
 use crate::{Error, FrameResult, Result, geometry};
 
@@ -351,22 +351,13 @@ impl Run<'_> {
             let focal = geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()));
             self.clock.add("filter", t.elapsed());
             let t = Instant::now();
-            let g = meta.geometry;
-            let crop = writers::CropGeometry {
-                resized_w: g.resized_w as u32,
-                resized_h: g.resized_h as u32,
-                crop_x: g.crop_x as i32,
-                crop_y: g.crop_y as i32,
-                orig_w: g.orig_w as u32,
-                orig_h: g.orig_h as u32,
-            };
             // Without point maps the colours have nothing to colour.
             let colors = if self.points {
                 meta.rgb
             } else {
                 Array3::zeros((0, 0, 3))
             };
-            let mut ctx = FrameContext::new(meta.name, crop, colors);
+            let mut ctx = FrameContext::new(meta.name, meta.geometry, colors);
             ctx.focal = focal;
             ctx.keep = Some(keep);
             ctx.timestamp = meta.timestamp;

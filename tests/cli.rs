@@ -349,7 +349,7 @@ fn library_run(paths: &[PathBuf], size: Size) -> LibraryRun {
     let (mut target, mut results, mut rgb) = (None, Vec::new(), Vec::new());
     for p in paths {
         let f = wint3r::preprocess::load(p, size, target).expect("preprocess");
-        target.get_or_insert((f.geometry.target_w, f.geometry.target_h));
+        target.get_or_insert(f.target());
         rgb.push(f.rgb.clone());
         results.extend(stream.push(f.tensor.view()).expect("push"));
     }

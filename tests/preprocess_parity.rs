@@ -32,19 +32,19 @@ fn manifest() -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}; {REGENERATE}", path.display()))
 }
 
-fn geometry(v: &serde_json::Value) -> CropGeometry {
-    let u = |k: &str| v[k].as_u64().unwrap_or_else(|| panic!("geometry.{k}")) as usize;
-    let i = |k: &str| v[k].as_i64().unwrap_or_else(|| panic!("geometry.{k}"));
-    CropGeometry {
+/// The fixture's geometry and its target (W, H), the model image's size.
+fn geometry(v: &serde_json::Value) -> (CropGeometry, (usize, usize)) {
+    let u = |k: &str| v[k].as_u64().unwrap_or_else(|| panic!("geometry.{k}")) as u32;
+    let i = |k: &str| v[k].as_i64().unwrap_or_else(|| panic!("geometry.{k}")) as i32;
+    let g = CropGeometry {
         orig_w: u("orig_w"),
         orig_h: u("orig_h"),
         resized_w: u("resized_w"),
         resized_h: u("resized_h"),
         crop_x: i("crop_x"),
         crop_y: i("crop_y"),
-        target_w: u("target_w"),
-        target_h: u("target_h"),
-    }
+    };
+    (g, (u("target_w") as usize, u("target_h") as usize))
 }
 
 fn target(v: &serde_json::Value) -> Option<(usize, usize)> {
@@ -121,20 +121,18 @@ fn fixtures_match_pillow() {
         };
         let got = preprocess::load(&source, size, target(&entry["target"]))
             .unwrap_or_else(|e| panic!("{name}: {e}"));
-        let want_geometry = geometry(&entry["geometry"]);
-        if got.geometry != want_geometry {
+        let (want_geometry, want_target) = geometry(&entry["geometry"]);
+        if got.geometry != want_geometry || got.target() != want_target {
             failures.push(format!(
-                "{name}: geometry {:?} != {:?}",
-                got.geometry, want_geometry
+                "{name}: geometry {:?} (target {:?}) != {:?} (target {want_target:?})",
+                got.geometry,
+                got.target(),
+                want_geometry
             ));
             continue;
         }
         let (w, h, want) = read_expected(&fixtures().join(entry["expected"].as_str().unwrap()));
-        assert_eq!(
-            (w, h),
-            (want_geometry.target_w, want_geometry.target_h),
-            "{name}: expected size"
-        );
+        assert_eq!((w, h), want_target, "{name}: expected size");
         assert_eq!(got.tensor.dim(), (3, h, w), "{name}: tensor shape");
         let rgb = got.rgb.as_slice().expect("contiguous");
         let (mean, max, n) = diff(rgb, &want);
@@ -218,7 +216,7 @@ fn room_sequence_matches_pillow() {
     for ((frame, want), path) in frames.iter().zip(room).zip(&paths) {
         let name = path.file_name().unwrap().to_string_lossy();
         assert_eq!(
-            frame.geometry,
+            (frame.geometry, frame.target()),
             geometry(&want["geometry"]),
             "{name}: geometry"
         );
