@@ -74,6 +74,7 @@ test-python: venv ort
 lint: venv
 	$(CARGO) fmt --check
 	$(CARGO) clippy --all-targets -- -D warnings
+	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --no-deps --quiet
 	.venv/bin/ruff check export scripts
 	.venv/bin/ruff format --check export scripts
 

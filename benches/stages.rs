@@ -28,8 +28,11 @@ use wint3r::finite::Site;
 use wint3r::fs::atomic;
 use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
-use wint3r::synthetic::noise;
 use wint3r::{Model, ModelOptions};
+
+#[path = "../tests/common/noise.rs"]
+mod synthetic;
+use synthetic::noise;
 
 const H: usize = 384;
 const W: usize = 512;

@@ -25,8 +25,11 @@ use ndarray::Array3;
 use wint3r::fs::atomic;
 use wint3r::graphs::RunTimes;
 use wint3r::runtime::SessionOptions;
-use wint3r::synthetic::noise;
 use wint3r::{Model, ModelOptions};
+
+#[path = "../tests/common/noise.rs"]
+mod synthetic;
+use synthetic::noise;
 
 /// Streams generated frames through a model and samples the resident memory.
 #[derive(Parser)]

@@ -51,14 +51,13 @@ pub mod inputs;
 pub mod jsonl;
 pub mod merge;
 pub mod model;
-pub mod npy;
+pub(crate) mod npy;
 pub mod preprocess;
 pub mod reconstruct;
 pub mod runtime;
 pub mod schedule;
 pub mod sources;
 pub mod stream;
-pub mod synthetic;
 pub mod writers;
 
 pub use error::{Error, Result};

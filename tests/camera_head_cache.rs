@@ -4,10 +4,10 @@
 
 mod common;
 
+use common::noise::noise;
 use ndarray::{Array2, Array4};
 use wint3r::camera_cache::CameraCache;
 use wint3r::graphs::{CameraOut, Graphs};
-use wint3r::synthetic::noise;
 
 /// The largest relative difference of the three outputs, each relative to its own magnitude;
 /// fails on a non-finite value or a shape mismatch.

@@ -75,7 +75,8 @@ fn full_disk_fails_clearly_and_keeps_finished_files() {
         let name = p.file_name().unwrap().to_string_lossy().into_owned();
         assert!(!name.starts_with('.'), "temporary file left: {name}");
         if name.ends_with(".npy") {
-            let a = wint3r::npy::read_f32(&p).unwrap_or_else(|e| panic!("{e}"));
+            let a: ndarray::ArrayD<f32> =
+                ndarray_npy::read_npy(&p).unwrap_or_else(|e| panic!("{}: {e}", p.display()));
             assert_eq!(a.shape(), [384, 512]);
             complete += 1;
         }

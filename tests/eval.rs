@@ -94,17 +94,13 @@ fn write_run(dir: &Path, frames: usize, complete: bool) {
     let mut count = 0;
     for i in 0..frames {
         let d = gt_depth(i);
-        wint3r::npy::write_f32(
-            &dir.join("depth").join(format!("{i:06}.npy")),
-            d.mapv(|x| 2.0 * x).into_dyn().view(),
+        ndarray_npy::write_npy(
+            dir.join("depth").join(format!("{i:06}.npy")),
+            &d.mapv(|x| 2.0 * x),
         )
         .unwrap();
         let conf = Array2::from_shape_fn((H, W), |(v, _)| if v < H / 2 { 1.0f32 } else { 5.0 });
-        wint3r::npy::write_f32(
-            &dir.join("conf").join(format!("{i:06}.npy")),
-            conf.into_dyn().view(),
-        )
-        .unwrap();
+        ndarray_npy::write_npy(dir.join("conf").join(format!("{i:06}.npy")), &conf).unwrap();
         for p in world_points(&gt_pose(i), &d) {
             let q = r.inverse() * (p - t) / s;
             for x in [q.x, q.y, q.z] {
@@ -152,11 +148,7 @@ fn write_gt_folder(dir: &Path, frames: usize) {
             })
             .collect();
         std::fs::write(dir.join("poses").join(format!("{i}.txt")), text.join("\n")).unwrap();
-        wint3r::npy::write_f32(
-            &dir.join("depth").join(format!("{i}.npy")),
-            gt_depth(i).into_dyn().view(),
-        )
-        .unwrap();
+        ndarray_npy::write_npy(dir.join("depth").join(format!("{i}.npy")), &gt_depth(i)).unwrap();
     }
     // The principal point the run's points were made with (world_points).
     std::fs::write(
@@ -364,7 +356,7 @@ fn nan_poses_are_named() {
 fn depth_of_another_size_is_named() {
     let c = Case::new(FRAMES, FRAMES, true);
     let small = Array2::<f32>::from_elem((H - 1, W), 1.0);
-    wint3r::npy::write_f32(&c.root.join("gt/depth/2.npy"), small.into_dyn().view()).unwrap();
+    ndarray_npy::write_npy(c.root.join("gt/depth/2.npy"), &small).unwrap();
     let err = c.refused(&c.p("gt"), &[]);
     assert!(
         err.contains("frame 2") && err.contains("(11, 16)") && err.contains("(12, 16)"),
@@ -409,8 +401,7 @@ fn npz_ground_truth_in_the_shared_room_layout() {
         ("depths.npy", depths),
     ] {
         zip.start_file(name, stored).unwrap();
-        std::io::Write::write_all(&mut zip, &wint3r::npy::to_bytes_f32(a.into_dyn().view()))
-            .unwrap();
+        ndarray_npy::WriteNpyExt::write_npy(&a, &mut zip).unwrap();
     }
     zip.finish().unwrap();
     let r = c.report(&c.p("condition.npz"), &[]);

@@ -21,7 +21,7 @@
 //! The point cloud is collected once ([`PointCloud`]); COLMAP, the GLB, the viewer, the
 //! preview and nerfstudio are made from it at finish, after it, so their points agree.
 //!
-//! Every file is replaced atomically ([`atomic`]), so a crash mid-run leaves complete files
+//! Every file is replaced atomically ([`crate::fs::atomic`]), so a crash mid-run leaves complete files
 //! from the last write (per-frame maps, checkpoints) and no half-written ones.
 
 mod cameras_json;

@@ -4,6 +4,7 @@
 
 pub mod cli;
 pub mod compare;
+pub mod noise;
 
 #[allow(unused_imports)] // each test binary uses its own subset
 pub use compare::{assert_rel_close, rel_err};
@@ -90,7 +91,8 @@ pub const GOLDEN_SEQUENCES: [&str; 6] =
 
 fn npy(dir: &Path, name: &str) -> ArrayD<f32> {
     let p = dir.join(name);
-    wint3r::npy::read_f32(&p).unwrap_or_else(|e| panic!("{e} (regenerate with `make fixtures`)"))
+    ndarray_npy::read_npy(&p)
+        .unwrap_or_else(|e| panic!("{}: {e} (regenerate with `make fixtures`)", p.display()))
 }
 
 pub fn golden(name: &str) -> Golden {

@@ -1,10 +1,12 @@
-//! The comparison helpers of the golden, parity and cache tests fail on what would hide a
-//! broken output: a NaN or an infinity on either side, and an array of the wrong length.
+//! The tests' own helpers: the comparisons of the golden, parity and cache tests fail on what
+//! would hide a broken output (a NaN or an infinity on either side, an array of the wrong
+//! length), and the synthetic noise is deterministic.
 
 mod common;
 
 use std::panic::catch_unwind;
 
+use common::noise::noise;
 use common::{assert_rel_close, rel_err};
 
 fn fails(f: impl FnOnce() + std::panic::UnwindSafe) -> String {
@@ -59,4 +61,14 @@ fn a_short_array_fails() {
 fn an_error_above_the_tolerance_fails() {
     let msg = fails(|| assert_rel_close("x", &[7.001f32], &[7.0], 1e-6));
     assert!(msg.contains("relative error"), "{msg}");
+}
+
+#[test]
+fn noise_is_deterministic_and_in_range() {
+    let a = noise(1000, 7);
+    assert_eq!(a, noise(1000, 7));
+    assert_ne!(a, noise(1000, 8));
+    assert!(a.iter().all(|v| (-1.0..1.0).contains(v)));
+    let mean = a.iter().sum::<f32>() / a.len() as f32;
+    assert!(mean.abs() < 0.1, "{mean}");
 }

@@ -1,5 +1,6 @@
 //! Deterministic pseudo-random inputs, for benches, soaks and tests that need data of the right
-//! shape without image files.
+//! shape without image files. Not part of the library: the benches and the soak example
+//! include this file by path.
 
 /// `n` values in [-1, 1) from a 64-bit LCG seeded by `seed`; the same seed gives the same values
 /// on every platform.
@@ -15,19 +16,4 @@ pub fn noise(n: usize, seed: u64) -> Vec<f32> {
             ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
         })
         .collect()
-}
-
-#[cfg(test)]
-mod tests {
-    use super::noise;
-
-    #[test]
-    fn noise_is_deterministic_and_in_range() {
-        let a = noise(1000, 7);
-        assert_eq!(a, noise(1000, 7));
-        assert_ne!(a, noise(1000, 8));
-        assert!(a.iter().all(|v| (-1.0..1.0).contains(v)));
-        let mean = a.iter().sum::<f32>() / a.len() as f32;
-        assert!(mean.abs() < 0.1, "{mean}");
-    }
 }
