@@ -5,6 +5,8 @@ import pytest
 import torch
 from tolerance import EPS32, assert_close, rel_err
 
+from wint3r_export.fixtures import GOLDEN_RTOL, golden_matches
+
 
 def test_close_values_pass_relative_to_the_magnitude():
     want = np.array([6.7, -3.0, 0.5])
@@ -36,3 +38,14 @@ def test_an_error_above_the_tolerance_fails():
         assert_close([7.0 + 1e-4], [7.0], 1e-6)
     with pytest.raises(AssertionError, match="relative error"):
         assert_close([1e-6], [0.0], 1e-3, scale=1e-4)
+
+
+def test_the_fixtures_check_sees_nan_short_arrays_and_real_changes():
+    want = np.linspace(-7.0, 7.0, 12).reshape(3, 4).astype(np.float32)
+    assert golden_matches(want, want * (1 + GOLDEN_RTOL / 10))
+    assert not golden_matches(want, want * (1 + 10 * GOLDEN_RTOL))
+    nan = want.copy()
+    nan[1, 2] = np.nan
+    assert not golden_matches(nan, want) and not golden_matches(want, nan) and not golden_matches(nan, nan)
+    assert not golden_matches(want[:2], want)
+    assert not golden_matches(want.ravel(), want)

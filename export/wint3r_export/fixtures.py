@@ -119,6 +119,22 @@ def _strip_volatile(m: dict) -> dict:
     return m
 
 
+# How far a regenerated golden may be from the committed one. The goldens are PyTorch runs of the
+# tiny model, whose float32 results differ between CPU classes: regenerated on an AVX2 CPU, the
+# ones made on an AMX CPU differ by up to 1.24e-5 relative (points of room8). 1e-4 is the Rust
+# parity tests' own tolerance, so a difference below it cannot change what they check; a change of
+# the generator or the model moves them far more.
+GOLDEN_RTOL = 1e-4
+
+
+def golden_matches(committed: np.ndarray, regenerated: np.ndarray) -> bool:
+    """Same shape, everything finite, and within GOLDEN_RTOL of the regenerated magnitude."""
+    x, y = np.asarray(committed, np.float64), np.asarray(regenerated, np.float64)
+    if x.shape != y.shape or not (np.isfinite(x).all() and np.isfinite(y).all()):
+        return False
+    return bool(np.abs(x - y).max(initial=0) <= GOLDEN_RTOL * max(np.abs(y).max(initial=0), 1e-30))
+
+
 def check(root: Path, room_dir: Path, log=print) -> list[str]:
     """Regenerates into a temporary tree and returns the differences (empty when in sync)."""
     root = Path(root)
@@ -148,21 +164,15 @@ def check(root: Path, room_dir: Path, log=print) -> list[str]:
                     ):
                         problems.append(f"{p}: differs")
                 elif p.suffix == ".npy" and "golden" in p.parts:
-                    x, y = np.load(a), np.load(b)
-                    # Written as "not <=" so that a NaN on either side counts as a difference.
-                    if x.shape != y.shape or not (
-                        np.isfinite(x).all()
-                        and np.isfinite(y).all()
-                        and np.abs(x - y).max(initial=0) <= 1e-6 * max(np.abs(y).max(initial=0), 1e-30)
-                    ):
-                        problems.append(f"{p}: differs beyond 1e-6 relative (or is not finite)")
+                    if not golden_matches(np.load(a), np.load(b)):
+                        problems.append(f"{p}: differs beyond {GOLDEN_RTOL:.0e} relative (or is not finite)")
                 elif p.name == "meta.json" and "golden" in p.parts:
                     x, y = json.loads(a.read_text()), json.loads(b.read_text())
                     xs, ys = x.pop("conf_sum"), y.pop("conf_sum")
                     if (
                         x != y
                         or len(xs) != len(ys)
-                        or not np.allclose(xs, ys, rtol=1e-6, atol=0, equal_nan=False)
+                        or not np.allclose(xs, ys, rtol=GOLDEN_RTOL, atol=0, equal_nan=False)
                     ):
                         problems.append(f"{p}: differs")
                 elif not filecmp.cmp(a, b, shallow=False):
