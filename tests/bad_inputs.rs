@@ -343,7 +343,7 @@ fn decompression_bombs_are_refused_from_the_header() {
 // ---------------------------------------------------------------------------------------------
 // Odd but valid images: they must succeed.
 
-/// preprocess.rs accepts tiny images (upscaled, as upstream): 1×1 and 15×15 give 512×384 maps.
+/// Preprocessing accepts tiny images (upscaled, as upstream): 1×1 and 15×15 give 512×384 maps.
 #[test]
 fn tiny_images_are_upscaled() {
     let dir = tempfile::tempdir().unwrap();
