@@ -110,6 +110,8 @@ struct Pushed {
     geometry: CropGeometry,
     frame_number: Option<u64>,
     timestamp: Option<f64>,
+    /// The decoded frame, kept only where an output writes it (see FrameContext::original).
+    original: Option<image::RgbImage>,
 }
 
 #[derive(Default)]
@@ -242,12 +244,15 @@ pub fn run_source(
                 break;
             }
         }
+        // A video frame has no file for transforms.json to name: it is written beside it.
+        let keep_original = opts.outputs.nerfstudio && decoded.frame_number.is_some();
         run.pending.push_back(Pushed {
             name: decoded.name,
             rgb: frame.rgb,
             geometry: frame.geometry,
             frame_number: decoded.frame_number,
             timestamp: decoded.timestamp,
+            original: keep_original.then_some(decoded.image),
         });
         let written = stream
             .push(frame.tensor.view())
@@ -362,6 +367,7 @@ impl Run<'_> {
             ctx.keep = Some(keep);
             ctx.timestamp = meta.timestamp;
             ctx.frame_number = meta.frame_number;
+            ctx.original = meta.original;
             self.sinks.frame(&r, &ctx)?;
             if let Some(j) = self.jsonl.as_mut() {
                 j.frame(&r, &ctx)?;

@@ -951,3 +951,54 @@ fn interrupting_a_live_run_keeps_the_finished_frames() {
     assert_eq!(tum_rows(&out).len() as u64, frames);
     assert_eq!(frames_of(&out).len() as u64, frames);
 }
+
+/// transforms.json for a video names the decoded frames, written beside it at their original
+/// size: here pixel for pixel the generator's frames, since FFV1 is lossless.
+#[test]
+fn nerfstudio_output_of_a_video_writes_its_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let n = 5;
+    let folder = pngs(dir.path(), 10, n);
+    let video = dir.path().join("frames.mkv");
+    let pattern = folder.join("%06d.png");
+    ffmpeg(&[
+        "-framerate",
+        "10",
+        "-start_number",
+        "0",
+        "-i",
+        p(&pattern),
+        "-c:v",
+        "ffv1",
+        "-pix_fmt",
+        "bgr0",
+        p(&video),
+    ]);
+    let out = dir.path().join("out");
+    let args = [
+        "--size",
+        "64",
+        "--every",
+        "1",
+        "--no-edge-filter",
+        "--outputs",
+        "ply,nerfstudio",
+    ];
+    reconstruct(&video, &out, &args).assert_ok();
+    let doc: Value =
+        serde_json::from_slice(&std::fs::read(out.join("transforms.json")).unwrap()).unwrap();
+    let frames = doc["frames"].as_array().unwrap();
+    assert_eq!(frames.len(), n);
+    for (i, f) in frames.iter().enumerate() {
+        let file = f["file_path"].as_str().unwrap();
+        assert_eq!(file, format!("images/frame_{i:06}.png"));
+        let got = read_png(&out.join(file));
+        assert_eq!((got.width(), got.height()), (W, H));
+        assert_eq!(
+            (f["w"].as_u64(), f["h"].as_u64()),
+            (Some(u64::from(W)), Some(u64::from(H)))
+        );
+        let want = read_png(&folder.join(format!("{i:06}.png")));
+        assert!(got == want, "frame {i}: not the decoded frame");
+    }
+}

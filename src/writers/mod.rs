@@ -101,6 +101,9 @@ pub struct FrameContext {
     pub keep: Option<Array2<bool>>,
     /// Seconds, for trajectory.tum and cameras.json. Absent: the frame index.
     pub timestamp: Option<f64>,
+    /// The decoded frame at its original size, for an output that must reference an image
+    /// file where the input has none (transforms.json for a video). Absent for image files.
+    pub original: Option<image::RgbImage>,
     /// The frame's number in its video (decoding order), for cameras.json. Absent for images.
     pub frame_number: Option<u64>,
 }
@@ -119,6 +122,7 @@ impl FrameContext {
             focal: None,
             keep: None,
             timestamp: None,
+            original: None,
             frame_number: None,
         }
     }

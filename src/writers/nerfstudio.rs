@@ -7,8 +7,10 @@
 //! `transform_matrix = c2w · diag(1, −1, −1, 1)` of the OpenCV pose. The world itself stays the
 //! model's (frame 0's camera, OpenCV axes), which is also points.ply's, so the points need no
 //! change. `file_path` is relative to transforms.json: into the input folder when the caller
-//! gave one, else the bare image name.
+//! gave one; for a video, the decoded frame (original size) written as `images/NAME.png`; else
+//! the bare image name.
 
+use std::collections::BTreeMap;
 use std::path::{Component, Path, PathBuf};
 
 use serde_json::json;
@@ -19,6 +21,9 @@ use super::{FrameContext, RunSummary, SequenceInfo, Sink};
 use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
+/// The folder beside transforms.json that decoded video frames are written to.
+pub const IMAGES: &str = "images";
+
 /// Writes transforms.json at finish (and at checkpoints, without `ply_file_path`).
 pub struct Transforms {
     path: PathBuf,
@@ -26,6 +31,8 @@ pub struct Transforms {
     /// The input images' folder as seen from transforms.json's folder.
     images: Option<PathBuf>,
     cameras: SceneCameras,
+    /// Frame index → the decoded frame written beside transforms.json (video input).
+    written: BTreeMap<usize, PathBuf>,
 }
 
 impl Transforms {
@@ -38,6 +45,7 @@ impl Transforms {
             cloud,
             images,
             cameras: SceneCameras::default(),
+            written: BTreeMap::new(),
         }
     }
 
@@ -52,9 +60,10 @@ impl Transforms {
                     .iter()
                     .map(|r| [r[0], -r[1], -r[2], r[3]].map(|v| v + 0.0))
                     .collect();
-                let file = match &self.images {
-                    Some(dir) => dir.join(&c.name),
-                    None => PathBuf::from(&c.name),
+                let file = match (self.written.get(&c.index), &self.images) {
+                    (Some(png), _) => png.clone(),
+                    (None, Some(dir)) => dir.join(&c.name),
+                    (None, None) => PathBuf::from(&c.name),
                 };
                 let k = &c.k;
                 json!({
@@ -108,6 +117,18 @@ impl Sink for Transforms {
     }
 
     fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()> {
+        if let Some(img) = &ctx.original {
+            let rel = PathBuf::from(IMAGES).join(format!("{}.png", ctx.image_name));
+            let path = self.path.parent().unwrap_or(Path::new("")).join(&rel);
+            let mut png = Vec::new();
+            img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+                .map_err(|e| Error::io(&path, std::io::Error::other(e)))?;
+            if let Some(dir) = path.parent() {
+                std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+            }
+            atomic::write_bytes(&path, &png)?;
+            self.written.insert(f.index, rel);
+        }
         self.cameras.record(f, ctx)
     }
 
