@@ -82,6 +82,27 @@ fn pngs(dir: &Path, rate: u32, frames: usize) -> PathBuf {
     d
 }
 
+/// The generator's first `n` frames as PNGs (see [`pngs`]) and as a lossless FFV1 video of them.
+fn lossless_clip(dir: &Path, n: usize) -> (PathBuf, PathBuf) {
+    let folder = pngs(dir, 10, n);
+    let video = dir.join("frames.mkv");
+    let pattern = folder.join("%06d.png");
+    ffmpeg(&[
+        "-framerate",
+        "10",
+        "-start_number",
+        "0",
+        "-i",
+        p(&pattern),
+        "-c:v",
+        "ffv1",
+        "-pix_fmt",
+        "bgr0",
+        p(&video),
+    ]);
+    (folder, video)
+}
+
 fn read_png(path: &Path) -> image::RgbImage {
     image::open(path).unwrap().to_rgb8()
 }
@@ -368,22 +389,7 @@ fn tum_rows(out: &Path) -> Vec<Vec<String>> {
 fn lossless_video_reconstructs_like_its_frames_as_images() {
     let dir = tempfile::tempdir().unwrap();
     let n = 10;
-    let folder = pngs(dir.path(), 10, n);
-    let video = dir.path().join("frames.mkv");
-    let pattern = folder.join("%06d.png");
-    ffmpeg(&[
-        "-framerate",
-        "10",
-        "-start_number",
-        "0",
-        "-i",
-        p(&pattern),
-        "-c:v",
-        "ffv1",
-        "-pix_fmt",
-        "bgr0",
-        p(&video),
-    ]);
+    let (folder, video) = lossless_clip(dir.path(), n);
     let (a, b) = (dir.path().join("images"), dir.path().join("video"));
     let args = ["--size", "64", "--no-edge-filter", "--max-depth", "2"];
     reconstruct(&folder, &a, &args).assert_ok();
@@ -958,22 +964,7 @@ fn interrupting_a_live_run_keeps_the_finished_frames() {
 fn nerfstudio_output_of_a_video_writes_its_frames() {
     let dir = tempfile::tempdir().unwrap();
     let n = 5;
-    let folder = pngs(dir.path(), 10, n);
-    let video = dir.path().join("frames.mkv");
-    let pattern = folder.join("%06d.png");
-    ffmpeg(&[
-        "-framerate",
-        "10",
-        "-start_number",
-        "0",
-        "-i",
-        p(&pattern),
-        "-c:v",
-        "ffv1",
-        "-pix_fmt",
-        "bgr0",
-        p(&video),
-    ]);
+    let (folder, video) = lossless_clip(dir.path(), n);
     let out = dir.path().join("out");
     let args = [
         "--size",

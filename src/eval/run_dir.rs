@@ -8,23 +8,13 @@ use ndarray::{Array2, Ix2};
 use serde::Deserialize;
 
 use super::ply::{self, Cloud};
-use crate::writers::CropGeometry;
+use crate::writers::{CropGeometry, Intrinsics};
 use crate::{Error, Result};
 
 #[derive(Deserialize)]
 struct CamerasFile {
     format: String,
     frames: Vec<CameraRecord>,
-}
-
-#[derive(Clone, Debug, Deserialize)]
-pub struct Intrinsics {
-    pub width: u32,
-    pub height: u32,
-    pub fx: f64,
-    pub fy: f64,
-    pub cx: f64,
-    pub cy: f64,
 }
 
 #[derive(Clone, Debug, Deserialize)]

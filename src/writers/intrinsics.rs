@@ -6,7 +6,7 @@ use crate::FrameResult;
 
 /// A pinhole camera: focal lengths and principal point in pixels of a `width` × `height`
 /// image, in the continuous convention where the image spans `[0, width] × [0, height]`.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Intrinsics {
     pub width: u32,
     pub height: u32,
