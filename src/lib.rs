@@ -48,7 +48,6 @@ pub mod fs;
 pub mod geometry;
 pub mod graphs;
 pub mod inputs;
-pub mod jsonl;
 pub mod merge;
 pub mod model;
 pub(crate) mod npy;

@@ -16,13 +16,12 @@ use ndarray::Array3;
 
 use crate::contract::GraphKind;
 use crate::filter::{FilterCounts, FilterOptions, keep_mask_counted};
-use crate::jsonl::JsonLines;
 use crate::model::{Model, ModelOptions};
 use crate::preprocess::{self, CropGeometry};
 use crate::runtime::SessionOptions;
 use crate::sources::{self, Source, SourceOptions};
 use crate::writers::{
-    FrameContext, OutputSelection, RunSummary, SequenceInfo, Sink, SkippedFrame, Writers,
+    FrameContext, JsonLines, OutputSelection, RunSummary, SequenceInfo, Sink, SkippedFrame, Writers,
 };
 use crate::{Error, FrameResult, Result, geometry};
 

@@ -4,10 +4,10 @@
 
 use std::io::Write;
 
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use serde::Serialize;
 
-use crate::writers::FrameContext;
+use super::FrameContext;
+use super::pose::Rigid;
 use crate::{Error, FrameResult, Result};
 
 /// Writes one line per final frame and flushes it.
@@ -41,23 +41,8 @@ impl JsonLines {
     }
 
     pub fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()> {
-        let [x, y, z, w] = f.pose.q.map(f64::from);
-        let q = Quaternion::new(w, x, y, z);
-        let norm = q.norm();
-        if !(norm.is_finite() && norm > 1e-12) {
-            return Err(Error::Frame {
-                index: f.index,
-                reason: format!("pose quaternion {:?} cannot be normalised", f.pose.q),
-            });
-        }
-        let u = UnitQuaternion::new_unchecked(q / norm);
-        let r = u.to_rotation_matrix().into_inner();
-        let t = Vector3::from(f.pose.t.map(f64::from));
-        let mut c2w = [[0.0, 0.0, 0.0, 1.0]; 4];
-        for (i, row) in c2w.iter_mut().take(3).enumerate() {
-            *row = [r[(i, 0)], r[(i, 1)], r[(i, 2)], t[i]];
-        }
-        let s = if u.w < 0.0 { -1.0 } else { 1.0 };
+        // The same normalised pose, matrix and quaternion as cameras.json's.
+        let c2w = Rigid::from_pose(&f.pose, f.index)?;
         let points = ctx.keep.as_ref().map_or_else(
             || f.points_world.len() / 3,
             |k| k.iter().filter(|&&b| b).count(),
@@ -67,8 +52,8 @@ impl JsonLines {
             image: &ctx.image_name,
             frame_number: ctx.frame_number,
             time: ctx.timestamp,
-            c2w,
-            quaternion: [s * u.i, s * u.j, s * u.k, s * u.w],
+            c2w: c2w.matrix_rows(),
+            quaternion: c2w.xyzw(),
             focal: ctx.focal,
             points,
             window: f.pose_slot.window,
