@@ -124,25 +124,6 @@ impl Clock {
     }
 }
 
-/// Steps 2–5 of preprocessing on a decoded frame (see [`preprocess`]); an image too
-/// elongated to resize is bad input naming it.
-fn preprocess_frame(
-    frame: &sources::Frame,
-    size: preprocess::Size,
-    target: Option<(usize, usize)>,
-) -> Result<preprocess::Preprocessed> {
-    let (rgb, geometry) =
-        preprocess::resize_crop(&frame.image, size, target).map_err(|reason| Error::Image {
-            path: frame.label.clone().into(),
-            reason,
-        })?;
-    Ok(preprocess::Preprocessed {
-        tensor: preprocess::normalise(rgb.view()),
-        rgb,
-        geometry,
-    })
-}
-
 /// Reconstructs `opts.input`: a folder, glob or list of images, a video file, or a live source
 /// (see [`sources::open`]).
 pub fn run(
@@ -209,7 +190,7 @@ pub fn run_source(
         };
         run.first_frame.get_or_insert(t);
         let frame = item.and_then(|f| {
-            let p = preprocess_frame(&f, opts.size, target)?;
+            let p = preprocess::from_rgb(&f.image, f.label.as_ref(), opts.size, target)?;
             Ok((f, p))
         });
         i += 1;

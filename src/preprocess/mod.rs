@@ -164,9 +164,18 @@ pub fn from_bytes(
     size: Size,
     target: Option<(usize, usize)>,
 ) -> Result<Preprocessed> {
-    let img = decode_rgb(bytes, name)?;
+    from_rgb(&decode_rgb(bytes, name)?, name, size, target)
+}
+
+/// Steps 2-5 on a decoded upright image (a video frame, say); `name` is used in errors only.
+pub fn from_rgb(
+    img: &image::RgbImage,
+    name: &Path,
+    size: Size,
+    target: Option<(usize, usize)>,
+) -> Result<Preprocessed> {
     let (rgb, geometry) =
-        resize_crop(&img, size, target).map_err(|reason| image_error(name, reason))?;
+        resize_crop(img, size, target).map_err(|reason| image_error(name, reason))?;
     Ok(Preprocessed {
         tensor: normalise(rgb.view()),
         rgb,
