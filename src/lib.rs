@@ -3,7 +3,7 @@
 //! The trip of one frame: [`sources`] (image files, a video or a live stream through ffmpeg) →
 //! [`preprocess`] → [`Stream::push`] → [`schedule`] says a window is full → [`graphs`] (encoder
 //! for the frames new to the window, decoder step, point head, incremental camera head) →
-//! [`merge`] → [`FrameResult`] → [`writers`] (and [`jsonl`] lines as frames become final).
+//! [`merge`] → [`FrameResult`] → [`writers`] (and [`writers::JsonLines`] as frames become final).
 //!
 //! [`Model`] holds the checked contract ([`contract::Manifest`]) and the four ONNX Runtime
 //! sessions and never changes; a [`Stream`] owns everything of one sequence: the encoder tokens
