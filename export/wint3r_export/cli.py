@@ -50,6 +50,46 @@ def cmd_export(args) -> int:
     return 0
 
 
+def cmd_quantize(args) -> int:
+    from . import quant_study
+    from .quantize import RECIPES, quantize_dir
+
+    work = args.work or args.out.with_name(args.out.name + ".study")
+    if args.recipe == "auto":
+        res = quant_study.study(args.models, work, args.threads, args.rounds)
+        recipe = quant_study.choose(res)
+        res["chosen"] = recipe
+        work.mkdir(parents=True, exist_ok=True)
+        (work / "study.json").write_text(json.dumps(res, indent=1))
+        print(f"chosen on this CPU: {recipe} (figures in {work / 'study.json'})")
+    elif args.recipe in RECIPES:
+        recipe = args.recipe
+    else:
+        path = Path(args.recipe)
+        if not path.is_file():
+            print(
+                f"--recipe {args.recipe}: not one of auto, {', '.join(RECIPES)}, nor a JSON file",
+                file=sys.stderr,
+            )
+            return 2
+        data = json.loads(path.read_text())
+        recipe = data.get("chosen", data)  # a study's output, or a bare graph -> scheme mapping
+
+    def done(graph, scheme):
+        p = quant_study.graph_path(
+            work, json.loads((args.models / "manifest.json").read_text()), graph, scheme
+        )
+        return p if scheme != "fp32" and p.is_file() else None
+
+    try:
+        quantize_dir(args.models, args.out, recipe, graph_file=done)
+    except ValueError as e:
+        print(f"--recipe {args.recipe}: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_verify(args) -> int:
     from . import parity
     from .reference import OnnxGraphs
@@ -124,6 +164,21 @@ def main(argv=None) -> int:
         help="also write DIR-openvino: graphs for the OpenVINO execution provider at bf16",
     )
     e.set_defaults(fn=cmd_export)
+
+    q = sub.add_parser("quantize", help="write an int8 variant of a model directory, a scheme per graph")
+    q.add_argument("models", type=Path, help="the fp32 model directory")
+    q.add_argument("--out", type=Path, required=True, help="the int8 model directory to write")
+    q.add_argument(
+        "--recipe",
+        default="int8",
+        help="a named recipe (int8: per-tensor dynamic, as every earlier release), `auto` (measure every "
+        "scheme on this CPU and keep per graph the fastest no less accurate than int8's), or a JSON "
+        "file (a graph -> scheme mapping, or an `auto` run's study.json)",
+    )
+    q.add_argument("--work", type=Path, help="where `auto` keeps its quantized graphs (default: OUT.study)")
+    q.add_argument("--threads", type=int, default=2)
+    q.add_argument("--rounds", type=int, default=3, help="timed rounds of `auto`")
+    q.set_defaults(fn=cmd_quantize)
 
     v = sub.add_parser("verify", help="check a model directory against PyTorch")
     v.add_argument("model_dir", type=Path)

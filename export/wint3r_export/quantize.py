@@ -1,9 +1,26 @@
-"""int8 variants of a model directory: dynamic quantization with signed 8-bit weights.
+"""int8 variants of a model directory, chosen per stage from a few quantization schemes.
 
-ONNX Runtime runs u8-activation x s8-weight products on the CPU's AMX/VNNI units (about 6x the
-fp32 GEMM rate on the target machine; u8 weights get no such gain). Only MatMuls with constant
-weights are quantized: the attention products and the point head's convolutions stay fp32.
-The deviation from fp32 is measured by `verify`, not assumed.
+The schemes (`SCHEMES`) and what they trade:
+
+- `dynamic`: ONNX Runtime's dynamic quantization, u8 activations (one scale per tensor, found at
+  run time) × s8 weights (one scale per tensor). The fastest int8 product on every CPU class
+  (VNNI/AMX where present, `vpmaddubsw` on AVX2), and the least accurate: one outlier channel of an
+  activation coarsens the grid of all others.
+- `dynamic-channel`: the same with one weight scale per output channel, on 7 of the 8 bits. Without
+  VNNI, ONNX Runtime multiplies u8 × s8 pairs with `vpmaddubsw`, whose 16-bit sums saturate when
+  both weights of a pair are near full range; per-channel scales put many more weights there (on
+  a 3072×1024×1024 product on an AVX2 EPYC: max error 2.4e-1 with 8-bit per-channel weights, 5.2e-2
+  with 7-bit). ONNX Runtime's own `reduce_range` is that 7-bit range.
+- `nbits8-b32`, `nbits8-b128`: `MatMulNBits` with 8-bit weights in blocks of 32 or 128 along the
+  reduction, `accuracy_level=4` (activations quantized per block too, int8 compute). Several times
+  more accurate than `dynamic`; its speed depends on the class (on AVX2 it is no faster than fp32).
+- `conv-dynamic`: the point head's convolutions as `ConvInteger` (dynamic u8 activations × s8
+  weights); its transposed convolutions stay fp32 (ONNX Runtime has no integer kernel for them).
+
+Only products with constant weights are quantized: the attention products (QKᵀ, PV) stay fp32.
+A recipe names one scheme (or `fp32`) per graph; `RECIPES` holds the ones the project ships, and
+the manifest records each graph's scheme (`graphs.NAME.quantization`). Which recipe is fastest at
+what accuracy on which CPU class is measured by `wint3r_export.quant_study`, not assumed.
 """
 
 from __future__ import annotations
@@ -17,21 +34,99 @@ import onnx
 from . import manifest as manifest_mod
 from .checkpoint import sha256_file
 
+# The schemes for graphs of linear layers (encoder, decoder step, camera head).
+MATMUL_SCHEMES = ("dynamic", "dynamic-channel", "nbits8-b32", "nbits8-b128")
+# The schemes for the point head (convolutions).
+CONV_SCHEMES = ("conv-dynamic",)
+SCHEMES = ("fp32", *MATMUL_SCHEMES, *CONV_SCHEMES)
+GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 
-def quantize_graph(src: Path, dst: Path) -> None:
+# "int8": the recipe of every earlier release (per-tensor dynamic, point head fp32).
+RECIPES = {
+    "int8": {
+        "encoder": "dynamic",
+        "decoder_step": "dynamic",
+        "point_head": "fp32",
+        "camera_head": "dynamic",
+    },
+}
+
+# ONNX's shape inference does not know com.microsoft ops (MultiHeadAttention), so it cannot
+# type their outputs; every tensor here is float.
+_EXTRA = {"MatMulConstBOnly": True, "DefaultTensorType": onnx.TensorProto.FLOAT}
+
+
+def check_scheme(graph: str, scheme: str) -> None:
+    allowed = ("fp32", *(CONV_SCHEMES if graph == "point_head" else MATMUL_SCHEMES))
+    if scheme not in allowed:
+        raise ValueError(f"graph {graph}: scheme {scheme!r} is not one of {', '.join(allowed)}")
+
+
+def _dynamic(src: Path, dst: Path, ops: list[str], per_channel: bool, reduce_range: bool) -> None:
     from onnxruntime.quantization import QuantType, quantize_dynamic
 
-    tmp = dst.with_suffix(".onnx.tmp")
     quantize_dynamic(
         str(src),
-        str(tmp),
+        str(dst),
         weight_type=QuantType.QInt8,
-        op_types_to_quantize=["MatMul", "Gemm"],
-        per_channel=False,
-        # DefaultTensorType: ONNX's shape inference does not know com.microsoft ops
-        # (MultiHeadAttention), so it cannot type their outputs; every tensor here is float.
-        extra_options={"MatMulConstBOnly": True, "DefaultTensorType": onnx.TensorProto.FLOAT},
+        op_types_to_quantize=ops,
+        per_channel=per_channel,
+        reduce_range=reduce_range,
+        extra_options=_EXTRA,
     )
+
+
+def _nbits(src: Path, dst: Path, block: int) -> None:
+    from onnxruntime.quantization.matmul_nbits_quantizer import MatMulNBitsQuantizer
+
+    q = MatMulNBitsQuantizer(
+        onnx.load(str(src)), bits=8, block_size=block, is_symmetric=True, accuracy_level=4
+    )
+    q.process()
+    q.model.save_model_to_file(str(dst), use_external_data_format=False)
+
+
+def _declare_conv_inputs_float(src: Path, dst: Path) -> None:
+    """Writes `src` with every Conv input declared float. The point head pads with sizes computed
+    at run time, and ONNX's shape inference cannot type those Pads' outputs; the quantizer then
+    leaves the convolutions after them in fp32 (12 of the point head's 19)."""
+    model = onnx.load(str(src))
+    typed = {v.name for v in (*model.graph.value_info, *model.graph.input, *model.graph.output)}
+    typed |= {i.name for i in model.graph.initializer}
+    for n in model.graph.node:
+        if n.op_type == "Conv" and n.input[0] not in typed:
+            model.graph.value_info.append(
+                onnx.helper.make_tensor_value_info(n.input[0], onnx.TensorProto.FLOAT, None)
+            )
+            typed.add(n.input[0])
+    onnx.save_model(model, str(dst))
+
+
+def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic") -> None:
+    """Writes `src` quantized with `scheme` to `dst` (atomically); `fp32` copies it."""
+    # Absolute: ONNX Runtime's quantizer writes and reads a shape-inferred copy beside `src`, and
+    # loses a relative path on the way.
+    src, dst = Path(src).resolve(), Path(dst).resolve()
+    tmp = dst.with_suffix(".onnx.tmp")
+    if scheme == "fp32":
+        shutil.copyfile(src, tmp)
+        tmp.replace(dst)
+        return
+    if scheme == "dynamic":
+        _dynamic(src, tmp, ["MatMul", "Gemm"], per_channel=False, reduce_range=False)
+    elif scheme == "dynamic-channel":
+        _dynamic(src, tmp, ["MatMul", "Gemm"], per_channel=True, reduce_range=True)
+    elif scheme.startswith("nbits8-b"):
+        _nbits(src, tmp, int(scheme.removeprefix("nbits8-b")))
+    elif scheme == "conv-dynamic":
+        typed = dst.with_suffix(".typed.onnx")
+        try:
+            _declare_conv_inputs_float(src, typed)
+            _dynamic(typed, tmp, ["Conv"], per_channel=False, reduce_range=False)
+        finally:
+            typed.unlink(missing_ok=True)
+    else:
+        raise ValueError(f"unknown quantization scheme {scheme!r}; choose from {', '.join(SCHEMES)}")
     model = onnx.load(str(tmp))
     for p in model.metadata_props:
         if p.key == "wint3r.precision":
@@ -40,23 +135,34 @@ def quantize_graph(src: Path, dst: Path) -> None:
     tmp.replace(dst)
 
 
-def quantize_dir(src: Path, dst: Path, precision: str = "int8", log=print) -> dict:
-    if precision != "int8":
-        raise ValueError(f"unknown precision {precision!r}")
+def quantize_dir(src: Path, dst: Path, recipe: str | dict = "int8", log=print, graph_file=None) -> dict:
+    """Writes the int8 model directory `dst` from the fp32 one `src`: each graph with its scheme
+    in `recipe` (a name from `RECIPES` or a graph → scheme mapping). `graph_file(name, scheme)`,
+    when given, returns an already quantized file to copy instead of quantizing again."""
+    schemes = RECIPES[recipe] if isinstance(recipe, str) and recipe in RECIPES else recipe
+    if not isinstance(schemes, dict):
+        raise ValueError(f"unknown recipe {recipe!r}; choose from {', '.join(RECIPES)}")
+    if set(schemes) != set(GRAPHS):
+        raise ValueError(f"a recipe names a scheme for each of {', '.join(GRAPHS)}; got {sorted(schemes)}")
+    for name, scheme in schemes.items():
+        check_scheme(name, scheme)
     src, dst = Path(src), Path(dst)
     m = json.loads((src / "manifest.json").read_text())
     dst.mkdir(parents=True, exist_ok=True)
     for name, g in m["graphs"].items():
-        # The point head is convolutional: no constant-weight MatMul to quantize, keep it as is.
-        if name == "point_head":
-            shutil.copyfile(src / g["file"], dst / g["file"])
+        scheme = schemes[name]
+        done = graph_file(name, scheme) if graph_file else None
+        if done is not None:
+            shutil.copyfile(done, dst / g["file"])
         else:
-            log(f"quantizing {name} -> {dst / g['file']}")
-            quantize_graph(src / g["file"], dst / g["file"])
+            log(f"quantizing {name} ({scheme}) -> {dst / g['file']}")
+            quantize_graph(src / g["file"], dst / g["file"], scheme)
         g["sha256"] = sha256_file(dst / g["file"])
-        g["precision"] = "fp32" if name == "point_head" else precision
+        g["precision"] = "fp32" if scheme == "fp32" else "int8"
+        g["quantization"] = scheme
     shutil.copyfile(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
-    m["precision"] = precision
+    m["precision"] = "int8"
     m["source"]["quantized_from"] = str(src.name)
+    m["source"]["quantization_recipe"] = recipe if isinstance(recipe, str) else "custom"
     manifest_mod.write(dst / "manifest.json", m)
     return m

@@ -1,0 +1,184 @@
+"""The int8 schemes (what each writes into a graph), recipes, and the study's choice rule."""
+
+import json
+from collections import Counter
+
+import numpy as np
+import onnx
+import pytest
+from onnx import numpy_helper
+
+from wint3r_export import quant_study
+from wint3r_export.quantize import GRAPHS, RECIPES, quantize_dir, quantize_graph
+
+
+def ops(path) -> Counter:
+    return Counter(n.op_type for n in onnx.load(str(path)).graph.node)
+
+
+def constant_matmuls(path) -> int:
+    g = onnx.load(str(path)).graph
+    weights = {i.name for i in g.initializer}
+    return sum(n.op_type == "MatMul" and n.input[1] in weights for n in g.node)
+
+
+def scale_of(node) -> str:
+    """The weight scale of a MatMulInteger the quantizer wrote (`W_quantized` has `W_scale`)."""
+    return node.input[1].removesuffix("_quantized") + "_scale"
+
+
+@pytest.fixture(scope="module")
+def camera_head(repo):
+    return repo / "onnx" / "tiny" / "camera_head.onnx"
+
+
+def test_dynamic_quantizes_every_constant_weight_product_per_tensor(camera_head, tmp_path):
+    dst = tmp_path / "q.onnx"
+    quantize_graph(camera_head, dst, "dynamic")
+    linear = constant_matmuls(camera_head)
+    assert linear > 0
+    assert ops(dst)["MatMulInteger"] == linear
+    model = onnx.load(str(dst))
+    inits = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+    scales = [inits[scale_of(n)] for n in model.graph.node if n.op_type == "MatMulInteger"]
+    assert all(s.size == 1 for s in scales)
+
+
+def test_dynamic_channel_has_a_scale_per_output_channel_and_7_bit_weights(camera_head, tmp_path):
+    dst = tmp_path / "q.onnx"
+    quantize_graph(camera_head, dst, "dynamic-channel")
+    model = onnx.load(str(dst))
+    inits = {i.name: numpy_helper.to_array(i) for i in model.graph.initializer}
+    products = [n for n in model.graph.node if n.op_type == "MatMulInteger"]
+    assert len(products) == constant_matmuls(camera_head)
+    for n in products:
+        w = inits[n.input[1]]
+        assert w.dtype == np.int8
+        # 7 bits: no u8 x s8 pair can saturate vpmaddubsw's 16-bit sums.
+        assert w.min() >= -64 and w.max() <= 64, (n.name, w.min(), w.max())
+        assert inits[scale_of(n)].shape == (w.shape[1],)
+
+
+@pytest.mark.parametrize("block", [32, 128])
+def test_nbits8_writes_matmulnbits_with_8_bit_blocks(camera_head, tmp_path, block):
+    dst = tmp_path / "q.onnx"
+    quantize_graph(camera_head, dst, f"nbits8-b{block}")
+    nodes = [n for n in onnx.load(str(dst)).graph.node if n.op_type == "MatMulNBits"]
+    assert len(nodes) == constant_matmuls(camera_head)
+    for n in nodes:
+        attrs = {a.name: onnx.helper.get_attribute_value(a) for a in n.attribute}
+        assert (attrs["bits"], attrs["block_size"], attrs["accuracy_level"]) == (8, block, 4)
+
+
+def test_conv_dynamic_makes_the_point_heads_convolutions_integer(repo, tmp_path):
+    src = repo / "onnx" / "tiny" / "point_head.onnx"
+    dst = tmp_path / "q.onnx"
+    quantize_graph(src, dst, "conv-dynamic")
+    before, after = ops(src), ops(dst)
+    assert after["ConvInteger"] == before["Conv"] > 0
+    assert after["ConvTranspose"] == before["ConvTranspose"]
+
+
+def test_unknown_scheme_and_incomplete_recipes_are_refused(repo, tmp_path):
+    with pytest.raises(ValueError, match="unknown quantization scheme"):
+        quantize_graph(repo / "onnx" / "tiny" / "camera_head.onnx", tmp_path / "q.onnx", "int4")
+    with pytest.raises(ValueError, match="a recipe names a scheme for each"):
+        quantize_dir(repo / "onnx" / "tiny", tmp_path / "d", {"encoder": "dynamic"})
+    bad = {**RECIPES["int8"], "point_head": "dynamic"}
+    with pytest.raises(ValueError, match="graph point_head: scheme 'dynamic'"):
+        quantize_dir(repo / "onnx" / "tiny", tmp_path / "d", bad)
+    with pytest.raises(ValueError, match="unknown recipe"):
+        quantize_dir(repo / "onnx" / "tiny", tmp_path / "d", "int3")
+
+
+def test_the_manifest_records_each_graphs_scheme(repo, tmp_path):
+    recipe = {
+        "encoder": "fp32",
+        "decoder_step": "dynamic-channel",
+        "point_head": "fp32",
+        "camera_head": "dynamic",
+    }
+    m = quantize_dir(repo / "onnx" / "tiny", tmp_path / "d", recipe, log=lambda _: None)
+    on_disk = json.loads((tmp_path / "d" / "manifest.json").read_text())
+    assert on_disk == m
+    assert {g: m["graphs"][g]["quantization"] for g in GRAPHS} == recipe
+    assert m["graphs"]["encoder"]["precision"] == "fp32"
+    assert m["graphs"]["decoder_step"]["precision"] == "int8"
+
+
+def test_deviation_is_relative_and_fails_on_nan():
+    ref = np.array([1.0, -4.0, 2.0, 1e-9])
+    got = ref + np.array([0.1, 0.0, -0.2, 1.0])
+    d = quant_study.deviation(got, ref)
+    assert d["max"] == pytest.approx(1.0 / 4.0)
+    # Elements under 1e-3 of the maximum are left out of the median: |0.1/1|, 0, |0.2/2|.
+    assert d["median"] == pytest.approx(0.1)
+    assert quant_study.deviation(np.array([np.nan, 1.0]), np.array([1.0, 1.0]))["max"] == float("inf")
+    with pytest.raises(ValueError):
+        quant_study.deviation(np.zeros(3), np.zeros(4))
+
+
+def _row(seconds: float, dev: float, outputs=("out",)) -> dict:
+    seq = {o: {"max": dev, "median": dev / 10} for o in outputs}
+    return {"median_s": seconds, "deviation": {"room": seq, "random": seq}}
+
+
+def _result(stages: dict) -> dict:
+    return {"stages": {g: {"schemes": rows} for g, rows in stages.items()}}
+
+
+def test_choose_keeps_the_fastest_scheme_no_worse_than_dynamic():
+    judged = {g: quant_study.JUDGED[g] for g in GRAPHS}
+    res = _result(
+        {
+            "encoder": {
+                "fp32": _row(10, 0, judged["encoder"]),
+                "dynamic": _row(4, 0.1, judged["encoder"]),
+                "dynamic-channel": _row(3, 0.2, judged["encoder"]),  # faster but worse
+                "nbits8-b32": _row(9, 0.01, judged["encoder"]),
+            },
+            "decoder_step": {
+                "fp32": _row(10, 0, judged["decoder_step"]),
+                "dynamic": _row(5, 0.3, judged["decoder_step"]),
+                "dynamic-channel": _row(5.1, 0.02, judged["decoder_step"]),
+                "nbits8-b32": _row(4.9, 0.3, judged["decoder_step"]),  # as bad as dynamic: allowed
+            },
+            "camera_head": {
+                "fp32": _row(1, 0, judged["camera_head"]),
+                "dynamic": _row(2, 0.1, judged["camera_head"]),  # slower than fp32
+            },
+            "point_head": {
+                "fp32": _row(2, 0, judged["point_head"]),
+                "conv-dynamic": _row(1, 0.5, judged["point_head"]),  # worse than every stage kept
+            },
+        }
+    )
+    assert quant_study.choose(res) == {
+        "encoder": "dynamic",
+        "decoder_step": "nbits8-b32",
+        "point_head": "fp32",
+        "camera_head": "fp32",
+    }
+    # A point head within the worst kept stage's deviation is quantized.
+    res["stages"]["point_head"]["schemes"]["conv-dynamic"] = _row(1, 0.25, judged["point_head"])
+    assert quant_study.choose(res)["point_head"] == "conv-dynamic"
+
+
+def test_choose_ignores_outputs_a_stage_is_not_judged_by():
+    rows = {
+        "fp32": _row(10, 0, ("tokens", "other")),
+        "dynamic": _row(5, 0.1, ("tokens",)),
+        "dynamic-channel": {
+            "median_s": 4,
+            "deviation": {
+                s: {"tokens": {"max": 0.05, "median": 0}, "other": {"max": 9.0, "median": 0}}
+                for s in ("room", "random")
+            },
+        },
+    }
+    rest = {
+        g: {"fp32": _row(1, 0, quant_study.JUDGED[g]), "dynamic": _row(2, 0, quant_study.JUDGED[g])}
+        for g in ("decoder_step", "camera_head")
+    }
+    res = _result({"encoder": rows, **rest, "point_head": {"fp32": _row(1, 0, ("points", "conf"))}})
+    assert quant_study.choose(res)["encoder"] == "dynamic-channel"

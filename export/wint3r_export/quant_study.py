@@ -1,0 +1,386 @@
+"""Which int8 scheme each stage should use on this CPU: speed and deviation from fp32, per stage.
+
+For every graph and every scheme of `quantize.SCHEMES` that applies to it, the quantized graph is
+run on the inputs the fp32 pipeline gives that graph in its second window (frames 2-5; the
+camera head then sees the first window's cache), for two sequences: the shared room's real frames
+and random frames. Deviation per output = max |q - fp32| / max |fp32| ("max") and the median of
+|q - fp32| / |fp32| over the elements larger than 1e-3 of the maximum ("median"). Times are
+medians over interleaved rounds (every scheme of a stage once per round), on the room input.
+
+`choose` keeps, per stage, the fastest scheme whose deviation (its worst output, on either
+sequence) is no worse than the per-tensor `dynamic` scheme's, the one every earlier int8 release
+used; the point head, fp32 in those releases, takes `conv-dynamic` only where its deviation is no
+worse than the worst of the stages chosen before it. `end_to_end` then runs whole sequences
+through recipes and reports points, confidence and poses against fp32.
+
+python -m wint3r_export.quant_study --models models/full --work DIR [--out study.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from . import preprocess
+from .quantize import CONV_SCHEMES, GRAPHS, MATMUL_SCHEMES, quantize_dir, quantize_graph
+from .reference import OnnxGraphs, camera_cache, run_onnx, schedule
+
+REPO = Path(__file__).resolve().parents[2]
+ROOM = REPO.parent / "shared" / "data" / "room" / "rgb"
+TARGET = (512, 384)  # (w, h): the report's resolution, the 4:3 bucket
+FRAMES = 6  # two windows of 4 with stride 2
+
+
+def deviation(got: np.ndarray, ref: np.ndarray) -> dict:
+    got, ref = np.asarray(got, np.float64), np.asarray(ref, np.float64)
+    if got.shape != ref.shape:
+        raise ValueError(f"shape {got.shape} != {ref.shape}")
+    if not (np.isfinite(got).all() and np.isfinite(ref).all()):
+        return {"max": float("inf"), "median": float("inf")}
+    diff = np.abs(got - ref)
+    scale = float(np.abs(ref).max())
+    big = np.abs(ref) > 1e-3 * scale
+    median = float(np.median(diff[big] / np.abs(ref[big]))) if big.any() else 0.0
+    return {"max": float(diff.max() / max(scale, 1e-30)), "median": median}
+
+
+def room_images(n: int = FRAMES) -> np.ndarray:
+    paths = sorted(ROOM.glob("*.png"), key=lambda p: int(p.stem))[:n]
+    if len(paths) < n:
+        raise RuntimeError(f"{ROOM}: {len(paths)} frames, {n} needed")
+    return np.stack([preprocess.load(p, TARGET)[0] for p in paths])
+
+
+def random_images(n: int = FRAMES, seed: int = 0) -> np.ndarray:
+    """Uniform noise pictures, normalised as real frames are."""
+    rgb = np.random.default_rng(seed).integers(0, 256, (n, TARGET[1], TARGET[0], 3), dtype=np.uint8)
+    return np.stack([preprocess.normalise(x) for x in rgb])
+
+
+def stage_inputs(graphs: OnnxGraphs, images: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
+    """Each graph's inputs in the second window of `images`, from the fp32 graphs."""
+    windows = schedule(
+        images.shape[0], graphs.manifest["window"]["size"], graphs.manifest["window"]["stride"]
+    )
+    cache = camera_cache(graphs.manifest)
+    state = graphs.initial_state
+    tokens = {}
+    feeds: dict[str, dict[str, np.ndarray]] = {}
+    for t, frames in enumerate(windows[:2]):
+        new = [f for f in frames if f not in tokens]
+        enc_in = {"images": np.ascontiguousarray(images[new])}
+        tokens.update(zip(new, graphs.run("encoder", **enc_in)["tokens"], strict=True))
+        dec_in = {"tokens": np.stack([tokens[f] for f in frames]), "state": state}
+        dec = graphs.run("decoder_step", **dec_in)
+        head_in = {"feat_global": dec["feat_global"], "feat_final": dec["feat_final"]}
+        cam_in = {"camera": dec["camera"], **cache.inputs()}
+        cam = graphs.run("camera_head", **cam_in)
+        cache.append(cam["present_keys"], cam["present_values"])
+        state = dec["state_out"]
+        if t == 1:
+            feeds = {"encoder": enc_in, "decoder_step": dec_in, "point_head": head_in, "camera_head": cam_in}
+    return feeds
+
+
+def _session(path: Path, threads: int):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
+
+
+def schemes_for(graph: str) -> tuple[str, ...]:
+    return ("fp32", *(CONV_SCHEMES if graph == "point_head" else MATMUL_SCHEMES))
+
+
+def graph_path(work: Path, manifest: dict, graph: str, scheme: str) -> Path:
+    return work / scheme / manifest["graphs"][graph]["file"]
+
+
+def study(fp32_dir: Path, work: Path, threads: int = 2, rounds: int = 3, log=print) -> dict:
+    """Speed and deviation of every scheme, per stage (see the module's doc)."""
+    fp32_dir, work = Path(fp32_dir), Path(work)
+    graphs = OnnxGraphs(fp32_dir, threads=threads, cpu_only=True)
+    manifest = graphs.manifest
+    inputs = {"room": stage_inputs(graphs, room_images()), "random": stage_inputs(graphs, random_images())}
+    del graphs
+    out: dict = {"threads": threads, "rounds": rounds, "resolution": list(TARGET), "stages": {}}
+    for graph in GRAPHS:
+        src = fp32_dir / manifest["graphs"][graph]["file"]
+        sessions = {}
+        for scheme in schemes_for(graph):
+            path = src if scheme == "fp32" else graph_path(work, manifest, graph, scheme)
+            if not path.is_file():
+                log(f"quantizing {graph} with {scheme}")
+                path.parent.mkdir(parents=True, exist_ok=True)
+                t0 = time.time()
+                quantize_graph(src, path, scheme)
+                log(f"  {time.time() - t0:.0f} s")
+            sessions[scheme] = _session(path, threads)
+        refs = {k: sessions["fp32"].run(None, feed[graph]) for k, feed in inputs.items()}
+        names = [o.name for o in sessions["fp32"].get_outputs()]
+        rows = {}
+        for scheme, sess in sessions.items():
+            dev = {}
+            for k, feed in inputs.items():
+                got = sess.run(None, feed[graph])
+                dev[k] = {n: deviation(g, r) for n, g, r in zip(names, got, refs[k], strict=True)}
+            path = src if scheme == "fp32" else graph_path(work, manifest, graph, scheme)
+            rows[scheme] = {"deviation": dev, "seconds": [], "bytes": path.stat().st_size}
+        for _ in range(rounds):
+            for scheme, sess in sessions.items():
+                t0 = time.perf_counter()
+                sess.run(None, inputs["room"][graph])
+                rows[scheme]["seconds"].append(time.perf_counter() - t0)
+        for scheme, r in rows.items():
+            r["median_s"] = statistics.median(r["seconds"])
+            log(f"{graph:13s} {scheme:16s} {r['median_s'] * 1e3:9.1f} ms  worst max rel {worst(r):.2e}")
+        out["stages"][graph] = {"calls": _calls(graph, inputs["room"][graph]), "schemes": rows}
+        del sessions
+    return out
+
+
+def _calls(graph: str, feed: dict) -> str:
+    lead = next(iter(feed.values())).shape[0]
+    return {"encoder": f"{lead} frames", "camera_head": "one window"}.get(graph, "one window of 4 frames")
+
+
+def worst(row: dict, outputs: tuple[str, ...] | None = None) -> float:
+    """A scheme's worst max-relative deviation over its outputs and both sequences."""
+    return max(
+        d["max"]
+        for seq in row["deviation"].values()
+        for name, d in seq.items()
+        if outputs is None or name in outputs
+    )
+
+
+# The outputs a stage is judged by: what later stages or the user read (the camera head's keys
+# and values feed later windows, and follow from the same products as its poses).
+JUDGED = {
+    "encoder": ("tokens",),
+    "decoder_step": ("state_out", "feat_final", "feat_global", "camera"),
+    "point_head": ("points", "conf"),
+    "camera_head": ("poses", "present_keys", "present_values"),
+}
+
+
+def choose(result: dict) -> dict[str, str]:
+    """The recipe the study's rule picks (see the module's doc)."""
+    recipe, bound = {}, 0.0
+    for graph in ("encoder", "decoder_step", "camera_head", "point_head"):
+        rows = result["stages"][graph]["schemes"]
+        if graph == "point_head":
+            limit = bound
+        else:
+            limit = worst(rows["dynamic"], JUDGED[graph])
+        ok = [s for s, r in rows.items() if worst(r, JUDGED[graph]) <= limit or s == "fp32"]
+        best = min(ok, key=lambda s: rows[s]["median_s"])
+        recipe[graph] = best
+        if graph != "point_head":
+            bound = max(bound, worst(rows[best], JUDGED[graph]))
+    return {g: recipe[g] for g in GRAPHS}
+
+
+def end_to_end(
+    fp32_dir: Path,
+    recipes: dict[str, dict[str, str]],
+    work: Path,
+    threads: int = 2,
+    frames: int = 8,
+    log=print,
+) -> dict:
+    """Whole sequences (the room's first `frames` frames and as many random frames) through each
+    recipe's directory, against fp32: points (world), confidence and poses, max and median."""
+    fp32_dir, work = Path(fp32_dir), Path(work)
+    manifest = json.loads((fp32_dir / "manifest.json").read_text())
+    seqs = {"room": room_images(frames), "random": random_images(frames, seed=1)}
+    ref_graphs = OnnxGraphs(fp32_dir, threads=threads, cpu_only=True)
+    refs = {k: run_onnx(ref_graphs, imgs) for k, imgs in seqs.items()}
+    del ref_graphs
+    out = {}
+    for name, recipe in recipes.items():
+        d = work / f"recipe-{name}"
+
+        def done(graph, scheme):
+            p = graph_path(work, manifest, graph, scheme)
+            return p if scheme != "fp32" and p.is_file() else None
+
+        quantize_dir(fp32_dir, d, recipe, log=log, graph_file=done)
+        graphs = OnnxGraphs(d, threads=threads, cpu_only=True)
+        res = {"recipe": recipe}
+        for k, imgs in seqs.items():
+            t0 = time.perf_counter()
+            got = run_onnx(graphs, imgs)
+            seconds = time.perf_counter() - t0
+            ref = refs[k]
+            res[k] = {
+                "points": deviation(got.points_world, ref.points_world),
+                "conf": deviation(got.conf, ref.conf),
+                "poses": deviation(got.poses, ref.poses),
+                "same_slots": bool((got.point_slot == ref.point_slot).all()),
+                "seconds": seconds,
+            }
+            dev = " ".join(f"{o} {res[k][o]['max']:.2e}" for o in ("points", "conf", "poses"))
+            log(f"{name:14s} {k:6s} max rel: {dev}")
+        out[name] = res
+        del graphs
+    return out
+
+
+def _attention_graphs(batch: int, tokens: int, heads: int, dim: int) -> dict[str, bytes]:
+    """One attention over (batch, heads, tokens, dim) inputs q, k, v, four ways: ONNX Runtime's
+    `MultiHeadAttention` (flash, what the fp32 graphs use for whole windows), the materialised
+    fp32 chain, and int8 chains where QKᵀ, PV or both multiply u8 activations (dynamic, per
+    tensor) by symmetric s8 keys or values (the fast int8 kernels need s8 on one side)."""
+    from onnx import TensorProto as T
+    from onnx import helper as h
+    from onnx import numpy_helper as nh
+
+    def graph(nodes, inits):
+        inputs = [h.make_tensor_value_info(n, T.FLOAT, [batch, heads, tokens, dim]) for n in "qkv"]
+        g = h.make_graph(nodes, "attention", inputs, [h.make_tensor_value_info("o", T.FLOAT, None)], inits)
+        m = h.make_model(g, opset_imports=[h.make_opsetid("", 21), h.make_opsetid("com.microsoft", 1)])
+        m.ir_version = 10
+        return m.SerializeToString()
+
+    consts = [
+        nh.from_array(np.array(dim**-0.5, np.float32), "scale"),
+        nh.from_array(np.array(0, np.int8), "z8"),
+        nh.from_array(np.array(1 / 127, np.float32), "c127"),
+        nh.from_array(np.array([batch, tokens, heads * dim], np.int64), "bnd"),
+    ]
+
+    def s8(x):  # symmetric int8: scale = max|x| / 127
+        return [
+            h.make_node("Abs", [x], [x + "_abs"]),
+            h.make_node("ReduceMax", [x + "_abs"], [x + "_max"], keepdims=0),
+            h.make_node("Mul", [x + "_max", "c127"], [x + "_s"]),
+            h.make_node("QuantizeLinear", [x, x + "_s", "z8"], [x + "_q"]),
+        ]
+
+    scores_fp32 = [
+        h.make_node("Transpose", ["k"], ["kT"], perm=[0, 1, 3, 2]),
+        h.make_node("MatMul", ["q", "kT"], ["s"]),
+        h.make_node("Mul", ["s", "scale"], ["logits"]),
+    ]
+    scores_int8 = [
+        h.make_node("DynamicQuantizeLinear", ["q"], ["q_q", "q_s", "q_z"]),
+        h.make_node("Transpose", ["k"], ["kT"], perm=[0, 1, 3, 2]),
+        *s8("kT"),
+        h.make_node("MatMulInteger", ["q_q", "kT_q", "q_z", "z8"], ["s_i"]),
+        h.make_node("Cast", ["s_i"], ["s_f"], to=T.FLOAT),
+        h.make_node("Mul", ["q_s", "kT_s"], ["s_scale"]),
+        h.make_node("Mul", ["s_scale", "scale"], ["s_scale2"]),
+        h.make_node("Mul", ["s_f", "s_scale2"], ["logits"]),
+    ]
+    softmax = [h.make_node("Softmax", ["logits"], ["p"], axis=-1)]
+    pv_fp32 = [h.make_node("MatMul", ["p", "v"], ["o"])]
+    pv_int8 = [
+        h.make_node("DynamicQuantizeLinear", ["p"], ["p_q", "p_s", "p_z"]),
+        *s8("v"),
+        h.make_node("MatMulInteger", ["p_q", "v_q", "p_z", "z8"], ["o_i"]),
+        h.make_node("Cast", ["o_i"], ["o_f"], to=T.FLOAT),
+        h.make_node("Mul", ["p_s", "v_s"], ["o_scale"]),
+        h.make_node("Mul", ["o_f", "o_scale"], ["o"]),
+    ]
+    to_bnd = []
+    for x in "qkv":
+        to_bnd += [
+            h.make_node("Transpose", [x], [x + "_t"], perm=[0, 2, 1, 3]),
+            h.make_node("Reshape", [x + "_t", "bnd"], [x + "_3"]),
+        ]
+    mha = h.make_node(
+        "MultiHeadAttention", ["q_3", "k_3", "v_3"], ["o"], domain="com.microsoft", num_heads=heads
+    )
+    return {
+        "fp32 MultiHeadAttention": graph([*to_bnd, mha], consts),
+        "fp32 MatMul chain": graph([*scores_fp32, *softmax, *pv_fp32], consts),
+        "int8 QKᵀ": graph([*scores_int8, *softmax, *pv_fp32], consts),
+        "int8 PV": graph([*scores_fp32, *softmax, *pv_int8], consts),
+        "int8 QKᵀ and PV": graph([*scores_int8, *softmax, *pv_int8], consts),
+    }
+
+
+def attention(manifest: dict, threads: int = 2, rounds: int = 5, seed: int = 0, log=print) -> dict:
+    """The decoder's attention products in int8 (which `dynamic` leaves in fp32): time and
+    deviation from an exact float64 attention, at the image branch's two self-attention sizes at
+    512×384: over the whole window (one sequence) and within each frame (4 sequences)."""
+    import onnxruntime as ort
+
+    cfg = manifest["config"]
+    heads, dim = cfg["dec_heads"], cfg["dec_dim"] // cfg["dec_heads"]
+    patches = (TARGET[0] // cfg["patch_size"]) * (TARGET[1] // cfg["patch_size"])
+    window = manifest["window"]["size"]
+    # Each frame's patches and its camera token.
+    sizes = {"window": (1, window * (patches + 1)), "frame": (window, patches + 1)}
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    rng = np.random.default_rng(seed)
+    out = {}
+    for label, (batch, tokens) in sizes.items():
+        q, k, v = (rng.standard_normal((batch, heads, tokens, dim)).astype(np.float32) for _ in range(3))
+        s = np.einsum("bhnd,bhmd->bhnm", q.astype(np.float64), k.astype(np.float64)) * dim**-0.5
+        p = np.exp(s - s.max(-1, keepdims=True))
+        exact = np.einsum("bhnm,bhmd->bhnd", p / p.sum(-1, keepdims=True), v.astype(np.float64))
+        del s, p
+        sessions = {
+            name: ort.InferenceSession(g, opts, providers=["CPUExecutionProvider"])
+            for name, g in _attention_graphs(batch, tokens, heads, dim).items()
+        }
+        feed = {"q": q, "k": k, "v": v}
+        rows = {}
+        for name, sess in sessions.items():
+            got = sess.run(None, feed)[0]
+            if got.ndim == 3:  # MultiHeadAttention's (batch, tokens, heads·dim)
+                got = got.reshape(batch, tokens, heads, dim).transpose(0, 2, 1, 3)
+            rows[name] = {"deviation": deviation(got, exact), "seconds": []}
+        for _ in range(rounds):
+            for name, sess in sessions.items():
+                t0 = time.perf_counter()
+                sess.run(None, feed)
+                rows[name]["seconds"].append(time.perf_counter() - t0)
+        for name, r in rows.items():
+            r["median_s"] = statistics.median(r["seconds"])
+            ms, dev = r["median_s"] * 1e3, r["deviation"]["max"]
+            log(f"attention {label} ({batch}×{tokens}) {name:24s} {ms:8.1f} ms  max rel {dev:.2e}")
+        out[label] = {"batch": batch, "tokens": tokens, "heads": heads, "head_dim": dim, "variants": rows}
+    return out
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--models", type=Path, required=True, help="the fp32 model directory")
+    ap.add_argument("--work", type=Path, required=True, help="where the quantized graphs are kept")
+    ap.add_argument("--out", type=Path, help="write the results here (JSON)")
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--rounds", type=int, default=3)
+    ap.add_argument("--frames", type=int, default=8, help="frames of the end-to-end sequences")
+    args = ap.parse_args(argv)
+    res = study(args.models, args.work, args.threads, args.rounds)
+    chosen = choose(res)
+    print("chosen:", chosen)
+    res["chosen"] = chosen
+    res["end_to_end"] = end_to_end(
+        args.models,
+        {"int8": {**dict.fromkeys(GRAPHS, "dynamic"), "point_head": "fp32"}, "chosen": chosen},
+        args.work,
+        args.threads,
+        args.frames,
+    )
+    if args.out:
+        args.out.write_text(json.dumps(res, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
