@@ -10,6 +10,7 @@ import re
 import subprocess
 from pathlib import Path
 
+from ..classes import cpu_class
 from ..common import OPENVINO_LIB, ORT_LIB, REPO, rel
 
 
@@ -58,6 +59,8 @@ def measure(args, dirs: dict) -> dict:
         "dirty": bool(out(["git", "status", "--porcelain", "--untracked-files=no"])),
         "cpu": model.group(1).strip() if model else "?",
         "cpu_flags": have,
+        # The report's section: classes.CLASSES (from all the flags, not only those listed).
+        "cpu_class": cpu_class(flags),
         "cores": os.cpu_count(),
         "mem_gib": int(mem.group(1)) / 2**20 if mem else None,
         "threads": args.threads,
