@@ -1,6 +1,9 @@
-"""Measure the runtime and write docs/performance.md (`make bench-report`).
+"""Measure the runtime and write this CPU class's section of docs/performance.md (`make bench-report`).
 
-Everything in the report is measured by this package in one run, on this machine:
+docs/performance.md keeps one section per CPU class (classes.py: AMX Xeon, AVX-512 without AMX,
+AVX2 without AVX-512); a run rewrites its own class's section and that class's row of README.md's
+Performance table (full model only), and keeps the rest of both files byte for byte (splice.py).
+Everything in a section is measured by this package in one run, on that machine:
 
 - the Rust criterion benches (benches/stages.rs) for the fp32 model, its int8 variant and its
   OpenVINO bf16 export: milliseconds per stage, steady state per frame, the orchestration share;
@@ -18,5 +21,7 @@ Heavy measurements run in subprocesses (`--worker ...`), one at a time; the resu
 `--render-only` rewrites the markdown from them (render.py).
 
 Layout: steps/ (one module per measurement), schema.py (the results documents), flops.py (the
-FLOP model), derived.py (numbers computed from the results), render.py (the markdown).
+FLOP model), derived.py (numbers computed from the results), classes.py (the CPU classes),
+render.py (the markdown of a class's section and of its README row), splice.py (putting them in
+place).
 """

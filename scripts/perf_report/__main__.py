@@ -12,8 +12,10 @@ from pathlib import Path
 
 from . import __doc__ as DOC
 from . import schema
+from .classes import cpu_class, results_class
 from .common import OPENVINO_LIB, ORT_LIB, REPO, RESULTS, WORK, LoadSampler, log, rel
-from .render import render
+from .render import readme, render
+from .splice import SpliceError
 from .steps import ORDER, STEPS, WORKERS, coverage, env
 from .steps.env import cpu_flags
 
@@ -38,7 +40,18 @@ def main(argv=None) -> int:
         type=Path,
         help="its OpenVINO bf16 export (default: DIR-openvino, measured if present)",
     )
-    ap.add_argument("--out", type=Path, default=REPO / "docs" / "performance.md")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=REPO / "docs" / "performance.md",
+        help="the report: its CPU class's section is replaced, the rest kept (a new file if missing)",
+    )
+    ap.add_argument(
+        "--readme",
+        type=Path,
+        help="the README whose Performance table gets the class's row (default: README.md when "
+        "--out is docs/performance.md, else none)",
+    )
     ap.add_argument(
         "--results",
         type=Path,
@@ -110,8 +123,15 @@ def main(argv=None) -> int:
         out = WORKERS[args.worker](json.loads(args.params))
         Path(args.out).write_text(json.dumps(out, indent=1))
         return 0
+    if args.readme is None and args.out.resolve() == (REPO / "docs" / "performance.md"):
+        args.readme = REPO / "README.md"
     if args.render_only:
-        return write_report(load_results(args.results), args.out)
+        return write_report(load_results(args.results), args.out, args.readme)
+    try:
+        cls = cpu_class(cpu_flags())
+    except ValueError as e:
+        ap.error(str(e))
+    log(f"CPU class {cls}: this run rewrites that section of {rel(args.out)}")
     sys.path.insert(0, str(REPO / "export"))  # wint3r_export.quantize, of this checkout
 
     os.environ.setdefault("ORT_DYLIB_PATH", str(ORT_LIB))
@@ -199,22 +219,39 @@ def main(argv=None) -> int:
     res["coverage"] = coverage.measure(dirs)
     res["wall_s"] = time.time() - t_start + (old.get("wall_s", 0) if args.only else 0)
     schema.dump(args.results, res, schema.RESULTS)
-    return write_report(res, args.out)
+    return write_report(res, args.out, args.readme)
 
 
 def load_results(path: Path) -> dict:
     return schema.load(path, schema.RESULTS)
 
 
-def write_report(res: dict, out: Path) -> int:
-    schema.write_text(out, render(res))
-    log(f"wrote {out}")
+def write_report(res: dict, out: Path, readme_path: Path | None = None) -> int:
+    """Replaces the results' class section of `out` (a new report if it does not exist) and,
+    for a full-model run, that class's row of `readme_path`'s Performance table. Both texts are
+    made before either file is written: a file whose markers are wrong leaves both as they are."""
+    out = Path(out)
+    cls = results_class(res)
+    existing = out.read_text() if out.is_file() else None
+    report = render(res, existing, str(out))
+    text = None
+    if readme_path is not None and res["env"]["tiny_only"]:
+        log(
+            f"{readme_path} not updated: its table quotes the full model, this run is the tiny one"
+        )
+    elif readme_path is not None:
+        text = readme(res, Path(readme_path).read_text(), str(readme_path))
+    schema.write_text(out, report)
+    log(f"wrote the {cls.title} section of {out}")
+    if text is not None:
+        schema.write_text(readme_path, text)
+        log(f"wrote the {cls.title} row of {readme_path}")
     return 0
 
 
 if __name__ == "__main__":
     try:
         sys.exit(main())
-    except schema.SchemaError as e:
+    except (schema.SchemaError, SpliceError) as e:
         log(str(e))
         sys.exit(2)

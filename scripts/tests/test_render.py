@@ -1,13 +1,16 @@
 """The report's renderer, snapshot-tested from a committed results file.
 
 fixtures/perf/results.json is a real run of the tiny model (`make bench-report` without
-models/full, at a shorter soak and fewer repeats); fixtures/perf/performance.md is its rendering.
-After a deliberate change to render.py (or to the FLOP model), regenerate the rendering with
+models/full, at a shorter soak and fewer repeats) on the AVX2 class; fixtures/perf/performance.md
+is its rendering into a new report (the header, the other classes' placeholders and its own
+section). After a deliberate change to render.py (or to the FLOP model), regenerate the rendering
+with
 
     PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only \\
         --results scripts/tests/fixtures/perf/results.json --out scripts/tests/fixtures/perf/performance.md
 
-and review the diff.
+(which replaces the AVX2 section of the file there; delete it first for a header or placeholder
+change) and review the diff.
 """
 
 import copy
@@ -16,7 +19,8 @@ from pathlib import Path
 
 import pytest
 from perf_report import schema
-from perf_report.render import render
+from perf_report.render import document, readme, readme_row, render, section
+from perf_report.splice import class_blocks
 
 FIXTURES = Path(__file__).parent / "fixtures" / "perf"
 
@@ -44,35 +48,183 @@ def test_the_rendering_of_the_committed_results_is_unchanged(results):
 
 
 def test_the_committed_results_cover_every_measured_section(results):
-    """The snapshot is only as good as what it renders: every step's section is in it."""
-    text = render(results)
+    """The snapshot is only as good as what it renders: every step's section is in it, a level
+    below the class's heading and tagged with the class."""
+    text = section(results)
+    assert text.startswith("## AVX2 without AVX-512\n\n")
     for heading in (
-        "## Setup",
-        "## Targets",
-        "### Why, in numbers",
-        "## Milliseconds per stage",
-        "## GEMM reference",
-        "## PyTorch reference",
-        "## Memory",
-        "## Orchestration",
-        "## Lower resolution (`--size`)",
-        "## Levers measured and not kept",
-        "## int8",
-        "## Profiles",
-        "## FLOPs per stage",
-        "## How to reproduce",
+        "### Setup — AVX2",
+        "### Targets — AVX2",
+        "#### Why, in numbers — AVX2",
+        "### Milliseconds per stage — AVX2",
+        "### GEMM reference (ONNX Runtime, Python) — AVX2",
+        "### PyTorch reference — AVX2",
+        "### Memory — AVX2",
+        "### Orchestration — AVX2",
+        "### Lower resolution (`--size`) — AVX2",
+        "### Levers measured and not kept — AVX2",
+        "### int8 — AVX2",
+        "### Profiles — AVX2",
+        "#### fp32 worst stage (time lost vs the GEMM rate per frame): `point_head` — AVX2",
+        "### FLOPs per stage — AVX2",
+        "### How to reproduce — AVX2",
     ):
-        assert f"\n{heading}" in text, heading
+        assert f"\n{heading}\n" in text, heading
+    # No heading but the class's is left at the report's own levels; the code block of How to
+    # reproduce keeps its shell comment.
+    top = [line for line in text.splitlines() if line.startswith(("# ", "## "))]
+    assert top == [
+        "## AVX2 without AVX-512",
+        "# the OpenVINO bf16 mode is measured when models/full-openvino exists: add --openvino to the export",
+    ]
+
+
+def test_a_new_report_has_the_header_and_every_other_class_as_a_placeholder(results):
+    text = render(results)
+    assert text.startswith(document().split("<!--")[0])
+    assert [k for k, _, _ in class_blocks(text)] == ["amx", "avx512", "avx2"]
+    assert text.count("Not measured yet") == 2
+    assert "## AMX Xeon\n\nNot measured yet" in text
+    assert "## AVX-512 without AMX\n\nNot measured yet" in text
+
+
+def test_rendering_into_a_report_replaces_only_its_class(results):
+    committed = (FIXTURES.parents[3] / "docs" / "performance.md").read_text()
+    got = render(results, committed)
+    b = next(b for k, b, _ in class_blocks(committed) if k == "avx2")
+    old_lines = committed.splitlines(keepends=True)
+    new_lines = got.splitlines(keepends=True)
+    assert new_lines[:b] == old_lines[:b]  # the header, the AMX and AVX-512 sections
+    assert "".join(new_lines[b:]).startswith(
+        "<!-- perf-class:avx2:begin -->\n## AVX2 without"
+    )
+    assert got.endswith(section(results) + "<!-- perf-class:avx2:end -->\n")
+    # A second rendering of the same results is the same file.
+    assert render(results, got) == got
+
+
+def with_class(results: dict, key: str) -> dict:
+    res = copy.deepcopy(results)
+    res["env"]["cpu_class"] = key
+    return res
+
+
+def targets(text: str) -> list[str]:
+    part = text.split("### Targets")[1].split("#### Why")[0]
+    return [
+        line
+        for line in part.splitlines()
+        if line.startswith("| ") and "---" not in line
+    ][1:]
+
+
+def test_the_fastest_mode_target_is_the_classs(results):
+    avx2 = [t for t in targets(section(results)) if t.startswith("| fastest mode")]
+    assert avx2 and avx2[0].startswith(
+        "| fastest mode ≥ 2.5× faster per frame than the PyTorch loop (AVX2 without AVX-512) |"
+    )
+    # The fixture's fastest mode reaches 7.17×: above 5×, below the AMX stretch of 8×.
+    assert avx2[0].endswith("| **met**, margin 2.87× |")
+    amx = [
+        t
+        for t in targets(section(with_class(results, "amx")))
+        if t.startswith("| fastest mode")
+    ]
+    assert amx[0].startswith(
+        "| fastest mode ≥ 5× faster per frame than the PyTorch loop (AMX Xeon, stretch 8×) |"
+    )
+    assert amx[0].endswith("| **met**, margin 1.43×; stretch 8×: 90% of it reached |")
+    avx512 = section(with_class(results, "avx512"))
+    assert avx512.startswith("## AVX-512 without AMX\n")
+    assert "(AVX-512 without AMX) |" in avx512 and "### Setup — AVX-512\n" in avx512
+
+
+def test_the_targets_of_the_issue_and_the_kept_ones(results):
+    rows = [t.split(" | ")[0] for t in targets(section(results))]
+    assert rows == [
+        "| fp32 per-frame pipeline ≥ 85% of the fp32 GEMM rate",
+        "| fp32 ≥ 1.2× faster per frame than the PyTorch loop",
+        "| fastest mode ≥ 2.5× faster per frame than the PyTorch loop (AVX2 without AVX-512)",
+        "| int8 deviation from fp32 on points ≤ 5e-02 max relative",
+        "| orchestration ≤ 1% of wall time",
+        (
+            "| camera head growth with the cache (reported: the pool is exact and block-causal, "
+            "so the head reads all of it once per window)"
+        ),
+        "| RSS growth ≤ 0.5 MB/frame over 2,000 frames (tiny)",
+    ]
+    text = section(results)
+    assert "within 10% of pool 8" not in text.split("#### Why")[0]
+    # The fixture's int8 points deviate by 9.34e-1 (points_world): missed, and why is said.
+    assert "| 9.34e-01 (points_world, sequence N=8 96x64; " in text
+    assert "**missed** by 18.68× (why: below)" in text
+    assert (
+        "- int8 points deviation 9.34e-01 (points_world, sequence N=8 96x64), 18.68× the"
+        in text
+    )
+
+
+def test_the_camera_head_growth_is_the_cache_read_against_the_read_rate(results):
+    cfg = results["config"]
+    per_slot = 2 * cfg["cam_iters"] * cfg["cam_depth"] * cfg["cam_dim"] * 4
+    row = next(
+        t for t in targets(section(results)) if t.startswith("| camera head growth")
+    )
+    assert f"{4096 * per_slot / 1e6:,.1f} MB (f32 keys and values)" in row
+    t = {
+        b: results["bench"]["fp32"]["benches"][b]["median_ms"]
+        for b in ("camera_head_pool_8", "camera_head_pool_4096")
+    }
+    grown = t["camera_head_pool_4096"] - t["camera_head_pool_8"]
+    rate = (4096 - 8) * per_slot / (grown / 1e3) / 1e9
+    assert "fp32: pool 512 " in row
+    assert (
+        f"pool 4,096 +{grown:,.1f} ms for +{(4096 - 8) * per_slot / 1e6:,.0f} MB = {rate:,.1f} GB/s"
+        in row
+    )
+    assert row.endswith("| reported |")
 
 
 def test_a_step_that_failed_is_listed_and_its_section_left_out(results):
     res = copy.deepcopy(results)
     del res["torch"]
     res["errors"] = {"torch": "worker torch failed (exit 1)"}
-    text = render(res)
-    assert "## PyTorch reference\n\nNot measured in this run." in text
-    assert text.endswith("## Not measured\n\n- torch: worker torch failed (exit 1)\n")
-    assert "≥ 1.3× faster per frame than the PyTorch reference" not in text
+    text = section(res)
+    assert "### PyTorch reference — AVX2\n\nNot measured in this run." in text
+    assert text.endswith(
+        "### Not measured — AVX2\n\n- torch: worker torch failed (exit 1)\n"
+    )
+    assert "faster per frame than the PyTorch loop" not in text
+
+
+def test_the_readme_row_of_the_results(results):
+    row = readme_row(results)
+    fr = {
+        k: results["bench"][k]["benches"]["steady_state_2_frames"]["median_ms"] / 2e3
+        for k in ("fp32", "int8")
+    }
+    tpf = results["torch"]["seconds_per_frame"]
+    assert row == (
+        "| [AVX2 without AVX-512](docs/performance.md#avx2-without-avx-512) | "
+        f"{fr['fp32']:.2f} s / {fr['int8']:.2f} s / – | "
+        # The fixture streamed no Rust windows between PyTorch's: ratios of the steady state.
+        f"{tpf / fr['fp32']:.2f}×* / {tpf / fr['int8']:.2f}×* / – | {tpf:.2f} s | 2026-12-18 |"
+    )
+    res = copy.deepcopy(results)
+    res["torch"]["interleaved"] = {"int8": [{"ms_per_frame": [400.0, 500.0, 600.0]}]}
+    assert f" / {tpf / 0.5:.2f}× / – | " in readme_row(res)
+
+
+def test_the_readme_gets_the_row_of_its_class_only():
+    readme_text = (FIXTURES.parents[3] / "README.md").read_text()
+    res = schema.load(FIXTURES / "results.json", schema.RESULTS)
+    got = readme(res, readme_text)
+    row = readme_row(res)
+    amx = next(
+        line for line in readme_text.splitlines() if line.startswith("| [AMX Xeon]")
+    )
+    assert got == readme_text.replace(amx + "\n", amx + "\n" + row + "\n")
+    assert readme(res, got) == got
 
 
 def test_the_renderer_reads_nothing_but_its_argument(results, monkeypatch):
@@ -82,9 +234,12 @@ def test_the_renderer_reads_nothing_but_its_argument(results, monkeypatch):
     def refuse(*a, **k):
         raise AssertionError(f"render opened {a[0] if a else k}")
 
+    existing = render(results)
     monkeypatch.setattr(builtins, "open", refuse)
     monkeypatch.setattr(Path, "read_text", refuse)
     render(results)
+    render(results, existing)
+    readme_row(results)
 
 
 def test_render_only_refuses_results_of_another_layout_naming_the_file(tmp_path):
@@ -116,3 +271,59 @@ def test_render_only_refuses_results_of_another_layout_naming_the_file(tmp_path)
     assert p.returncode == 2, p.stderr
     assert f"{old}: field `schema` is None, expected 'wint3r.perf-results'" in p.stderr
     assert not out.exists()
+
+
+def render_only(tmp_path: Path, res: dict, *extra: str):
+    import subprocess
+    import sys
+
+    path = tmp_path / "results.json"
+    schema.dump(path, res, schema.RESULTS)
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "perf_report",
+            "--render-only",
+            "--results",
+            str(path),
+            *extra,
+        ],
+        check=False,
+        cwd=tmp_path,
+        env={"PYTHONPATH": str(Path(__file__).resolve().parents[1]), "PATH": ""},
+        capture_output=True,
+        text=True,
+    )
+
+
+def test_render_only_rewrites_its_class_in_the_report_and_the_readme(tmp_path, results):
+    repo = FIXTURES.parents[3]
+    report, readme_path = tmp_path / "performance.md", tmp_path / "README.md"
+    report.write_text((repo / "docs" / "performance.md").read_text())
+    readme_path.write_text((repo / "README.md").read_text())
+    full = copy.deepcopy(results)
+    full["env"]["tiny_only"] = False  # a full-model run updates the README's row too
+    p = render_only(tmp_path, full, "--out", str(report), "--readme", str(readme_path))
+    assert p.returncode == 0, p.stderr
+    assert report.read_text() == render(
+        full, (repo / "docs" / "performance.md").read_text()
+    )
+    assert readme_path.read_text() == readme(full, (repo / "README.md").read_text())
+    # The tiny model's figures stay out of the README's table.
+    readme_path.write_text((repo / "README.md").read_text())
+    p = render_only(
+        tmp_path, results, "--out", str(report), "--readme", str(readme_path)
+    )
+    assert p.returncode == 0, p.stderr
+    assert "not updated: its table quotes the full model" in p.stderr
+    assert readme_path.read_text() == (repo / "README.md").read_text()
+
+
+def test_render_only_refuses_a_report_without_class_markers(tmp_path, results):
+    report = tmp_path / "performance.md"
+    report.write_text("# Performance\n\nthe single report of one machine\n")
+    p = render_only(tmp_path, results, "--out", str(report))
+    assert p.returncode == 2, p.stderr
+    assert f"{report}: no <!-- perf-class:KEY:begin -->" in p.stderr
+    assert report.read_text() == "# Performance\n\nthe single report of one machine\n"

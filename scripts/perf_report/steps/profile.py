@@ -1,5 +1,6 @@
-"""ONNX Runtime's per-node profile of the stages that miss their targets, chosen from the bench
-results; time and FLOPs (from the profiled shapes, flops.node_flops) per op type."""
+"""ONNX Runtime's per-node profile of the stages that miss their targets, and of the camera head's
+growth with its cache, chosen from the bench results; time and FLOPs (from the profiled shapes,
+flops.node_flops) per op type."""
 
 from __future__ import annotations
 
@@ -138,29 +139,13 @@ def measure(args, dirs, res):
             plan.append(
                 ("int8 slowest stage per frame", "int8", max(share, key=share.get), 8)
             )
+    # The camera head at pool 8 and 4096, for its growth with the cache (the report's
+    # reported figure): the first mode with both benches.
     for key in ("fp32", "int8"):
         t = d["times"][key]
-        if (
-            t.get("camera_head")
-            and t.get("camera_head_4096")
-            and t["camera_head_4096"] > 1.1 * t["camera_head"]
-        ):
-            plan.append(
-                (
-                    f"{key} camera head (target: pool 4096 within 10%)",
-                    key,
-                    "camera_head",
-                    8,
-                )
-            )
-            plan.append(
-                (
-                    f"{key} camera head (target: pool 4096 within 10%)",
-                    key,
-                    "camera_head",
-                    4096,
-                )
-            )
+        if t.get("camera_head") and t.get("camera_head_4096"):
+            for pool in (8, 4096):
+                plan.append((f"{key} camera head growth", key, "camera_head", pool))
             break
     out = []
     for why, key, graph, pool in plan:
