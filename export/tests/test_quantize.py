@@ -141,7 +141,7 @@ def test_choose_keeps_the_fastest_scheme_no_worse_than_dynamic():
                 "fp32": _row(10, 0, judged["decoder_step"]),
                 "dynamic": _row(5, 0.3, judged["decoder_step"]),
                 "dynamic-channel": _row(5.1, 0.02, judged["decoder_step"]),
-                "nbits8-b32": _row(4.9, 0.3, judged["decoder_step"]),  # as bad as dynamic: allowed
+                "nbits8-b32": _row(4.0, 0.3, judged["decoder_step"]),  # as bad as dynamic: allowed
             },
             "camera_head": {
                 "fp32": _row(1, 0, judged["camera_head"]),
@@ -164,6 +164,48 @@ def test_choose_keeps_the_fastest_scheme_no_worse_than_dynamic():
     assert quant_study.choose(res)["point_head"] == "conv-dynamic"
 
 
+def test_choose_breaks_a_speed_tie_by_accuracy():
+    judged = {g: quant_study.JUDGED[g] for g in GRAPHS}
+    res = _result(
+        {
+            "encoder": {
+                "fp32": _row(10, 0, judged["encoder"]),
+                "dynamic": _row(4.0, 0.3, judged["encoder"]),
+                "dynamic-channel": _row(4.1, 0.02, judged["encoder"]),  # 2.5% slower: a tie
+            },
+            **{
+                g: {"fp32": _row(1, 0, judged[g]), "dynamic": _row(2, 0, judged[g])}
+                for g in ("decoder_step", "camera_head")
+            },
+            "point_head": {"fp32": _row(1, 0, judged["point_head"])},
+        }
+    )
+    assert quant_study.choose(res)["encoder"] == "dynamic-channel"
+    res["stages"]["encoder"]["schemes"]["dynamic-channel"]["median_s"] = 4.4  # 10% slower
+    assert quant_study.choose(res)["encoder"] == "dynamic"
+
+
+def test_a_stage_that_costs_nothing_next_to_the_window_stays_accurate():
+    judged = {g: quant_study.JUDGED[g] for g in GRAPHS}
+    res = _result(
+        {
+            "encoder": {"fp32": _row(9, 0, judged["encoder"]), "dynamic": _row(4.5, 0.3, judged["encoder"])},
+            "decoder_step": {
+                "fp32": _row(37, 0, judged["decoder_step"]),
+                "dynamic": _row(25, 0.3, judged["decoder_step"]),
+            },
+            "point_head": {"fp32": _row(5.8, 0, judged["point_head"])},
+            # 127 ms against 65 ms: half the time, but 0.1% of a 52 s window.
+            "camera_head": {
+                "fp32": _row(0.127, 0, judged["camera_head"]),
+                "dynamic": _row(0.065, 0.3, judged["camera_head"]),
+            },
+        }
+    )
+    assert quant_study.choose(res)["camera_head"] == "fp32"
+    assert quant_study.choose(res)["decoder_step"] == "dynamic"
+
+
 def test_choose_ignores_outputs_a_stage_is_not_judged_by():
     rows = {
         "fp32": _row(10, 0, ("tokens", "other")),
@@ -182,3 +224,39 @@ def test_choose_ignores_outputs_a_stage_is_not_judged_by():
     }
     res = _result({"encoder": rows, **rest, "point_head": {"fp32": _row(1, 0, ("points", "conf"))}})
     assert quant_study.choose(res)["encoder"] == "dynamic-channel"
+
+
+def test_the_quantize_command_takes_a_named_or_a_file_recipe(repo, tmp_path, capsys):
+    from wint3r_export import cli
+
+    out = tmp_path / "tiny-int8"
+    assert (
+        cli.main(["quantize", str(repo / "onnx" / "tiny"), "--out", str(out), "--recipe", "int8-avx2"]) == 0
+    )
+    m = json.loads((out / "manifest.json").read_text())
+    assert {g: m["graphs"][g]["quantization"] for g in GRAPHS} == RECIPES["int8-avx2"]
+    assert m["source"]["quantization_recipe"] == "int8-avx2"
+
+    mapping = tmp_path / "recipe.json"
+    mapping.write_text(json.dumps({"chosen": {**RECIPES["int8"], "encoder": "nbits8-b128"}}))
+    out2 = tmp_path / "custom"
+    assert (
+        cli.main(["quantize", str(repo / "onnx" / "tiny"), "--out", str(out2), "--recipe", str(mapping)]) == 0
+    )
+    assert (
+        json.loads((out2 / "manifest.json").read_text())["graphs"]["encoder"]["quantization"] == "nbits8-b128"
+    )
+
+    assert (
+        cli.main(["quantize", str(repo / "onnx" / "tiny"), "--out", str(tmp_path / "x"), "--recipe", "int3"])
+        == 2
+    )
+    assert "not one of auto" in capsys.readouterr().err
+    mapping.write_text(json.dumps({"encoder": "dynamic"}))
+    assert (
+        cli.main(
+            ["quantize", str(repo / "onnx" / "tiny"), "--out", str(tmp_path / "y"), "--recipe", str(mapping)]
+        )
+        == 2
+    )
+    assert "a recipe names a scheme for each" in capsys.readouterr().err

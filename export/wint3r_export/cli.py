@@ -15,6 +15,7 @@ from .checkpoint import CheckpointError, load_strict, sha256_file
 from .config import CONFIGS, get_config
 from .init import randomize
 from .model import WinT3R
+from .quantize import RECIPES
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -52,7 +53,7 @@ def cmd_export(args) -> int:
 
 def cmd_quantize(args) -> int:
     from . import quant_study
-    from .quantize import RECIPES, quantize_dir
+    from .quantize import quantize_dir
 
     work = args.work or args.out.with_name(args.out.name + ".study")
     if args.recipe == "auto":
@@ -157,7 +158,11 @@ def main(argv=None) -> int:
     src.add_argument("--random-init", type=int, metavar="SEED", help="seeded random weights instead")
     e.add_argument("--config", choices=sorted(CONFIGS), default="full")
     e.add_argument("--out", type=Path, required=True, help="model directory to write")
-    e.add_argument("--quantize", choices=["int8"], help="also write DIR-int8: dynamic int8, s8 weights")
+    e.add_argument(
+        "--quantize",
+        choices=sorted(RECIPES),
+        help="also write DIR-<recipe>: int8 by that recipe (see the quantize command)",
+    )
     e.add_argument(
         "--openvino",
         action="store_true",

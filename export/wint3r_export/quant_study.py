@@ -8,9 +8,11 @@ and random frames. Deviation per output = max |q - fp32| / max |fp32| ("max") an
 medians over interleaved rounds (every scheme of a stage once per round), on the room input.
 
 `choose` keeps, per stage, the fastest scheme whose deviation (its worst output, on either
-sequence) is no worse than the per-tensor `dynamic` scheme's, the one every earlier int8 release
-used; the point head, fp32 in those releases, takes `conv-dynamic` only where its deviation is no
-worse than the worst of the stages chosen before it. `end_to_end` then runs whole sequences
+sequence) is no worse than that of `dynamic`, the per-tensor scheme every earlier int8 release
+used. Schemes within 5% of the fastest, or within 0.5% of a whole window's fp32 time, count as
+tied, and the most accurate of them wins. The point head, fp32 in those releases, takes
+`conv-dynamic` only where its deviation is no worse than the worst of the stages chosen before
+it. `end_to_end` then runs whole sequences
 through recipes and reports points, confidence and poses against fp32.
 
 python -m wint3r_export.quant_study --models models/full --work DIR [--out study.json]
@@ -173,9 +175,17 @@ JUDGED = {
 }
 
 
+# Speeds this close count as equal: medians of a few rounds on a shared 2-core machine.
+TIE = 0.05
+# A difference this small against a whole window's fp32 time is no speed a user can see.
+WINDOW_TIE = 0.005
+
+
 def choose(result: dict) -> dict[str, str]:
     """The recipe the study's rule picks (see the module's doc)."""
     recipe, bound = {}, 0.0
+    # One window in fp32: each stage is timed on one steady-state window's call.
+    window = sum(st["schemes"]["fp32"]["median_s"] for st in result["stages"].values())
     for graph in ("encoder", "decoder_step", "camera_head", "point_head"):
         rows = result["stages"][graph]["schemes"]
         if graph == "point_head":
@@ -183,7 +193,13 @@ def choose(result: dict) -> dict[str, str]:
         else:
             limit = worst(rows["dynamic"], JUDGED[graph])
         ok = [s for s, r in rows.items() if worst(r, JUDGED[graph]) <= limit or s == "fp32"]
-        best = min(ok, key=lambda s: rows[s]["median_s"])
+        fastest = min(rows[s]["median_s"] for s in ok)
+        # A tie, won by the more accurate: within TIE of the fastest (two schemes on one kernel
+        # differ by noise only), or within WINDOW_TIE of a whole window's time (a stage that
+        # costs nothing next to the others buys no speed with its accuracy).
+        slack = max(fastest * TIE, window * WINDOW_TIE)
+        tied = [s for s in ok if rows[s]["median_s"] <= fastest + slack]
+        best = min(tied, key=lambda s: (worst(rows[s], JUDGED[graph]), rows[s]["median_s"]))
         recipe[graph] = best
         if graph != "point_head":
             bound = max(bound, worst(rows[best], JUDGED[graph]))
@@ -216,7 +232,7 @@ def end_to_end(
 
         quantize_dir(fp32_dir, d, recipe, log=log, graph_file=done)
         graphs = OnnxGraphs(d, threads=threads, cpu_only=True)
-        res = {"recipe": recipe}
+        res = {"recipe": recipe, "frames": frames}
         for k, imgs in seqs.items():
             t0 = time.perf_counter()
             got = run_onnx(graphs, imgs)
@@ -247,6 +263,8 @@ def _attention_graphs(batch: int, tokens: int, heads: int, dim: int) -> dict[str
 
     def graph(nodes, inits):
         inputs = [h.make_tensor_value_info(n, T.FLOAT, [batch, heads, tokens, dim]) for n in "qkv"]
+        used = {i for n in nodes for i in n.input}
+        inits = [i for i in inits if i.name in used]
         g = h.make_graph(nodes, "attention", inputs, [h.make_tensor_value_info("o", T.FLOAT, None)], inits)
         m = h.make_model(g, opset_imports=[h.make_opsetid("", 21), h.make_opsetid("com.microsoft", 1)])
         m.ir_version = 10

@@ -42,12 +42,22 @@ SCHEMES = ("fp32", *MATMUL_SCHEMES, *CONV_SCHEMES)
 GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 
 # "int8": the recipe of every earlier release (per-tensor dynamic, point head fp32).
+# "int8-avx2": what `quant_study` chose on an AVX2-only AMD EPYC (Zen 3, 2 threads, full model at
+# 512×384; docs/performance.md, its AVX2 section): per-channel weights, as fast as per-tensor
+# there and about 8× closer to fp32; the point head's ConvInteger was 3.2× slower than fp32, and
+# the camera head (0.2% of a window) buys nothing with its accuracy. Other classes: `auto`.
 RECIPES = {
     "int8": {
         "encoder": "dynamic",
         "decoder_step": "dynamic",
         "point_head": "fp32",
         "camera_head": "dynamic",
+    },
+    "int8-avx2": {
+        "encoder": "dynamic-channel",
+        "decoder_step": "dynamic-channel",
+        "point_head": "fp32",
+        "camera_head": "fp32",
     },
 }
 

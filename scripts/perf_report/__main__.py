@@ -87,6 +87,18 @@ def main(argv=None) -> int:
         help="criterion measurement time, full-size benches",
     )
     ap.add_argument("--gemm-repeats", type=int, default=11)
+    ap.add_argument(
+        "--quant-rounds",
+        type=int,
+        default=3,
+        help="timed rounds per stage of the int8 scheme study (step quant)",
+    )
+    ap.add_argument(
+        "--int8-recipe",
+        default="auto",
+        help="the recipe of a missing int8 directory: auto (step quant's choice for this CPU), "
+        "or a name of wint3r_export.quantize.RECIPES",
+    )
     ap.add_argument("--profile-runs", type=int, default=2)
     ap.add_argument(
         "--quiet-wait-heavy",
@@ -172,11 +184,13 @@ def main(argv=None) -> int:
         ap.error(
             f"unknown steps {sorted(only - set(STEPS))}; choose from {', '.join(STEPS)}"
         )
-    if not (int8 / "manifest.json").is_file():
-        log(f"quantizing {fp32} -> {int8} (dynamic int8, s8 weights)")
-        from wint3r_export.quantize import quantize_dir
-
-        quantize_dir(fp32, int8)
+    if args.int8_recipe == "auto" and not (int8 / "manifest.json").is_file():
+        if "quant" not in only:
+            ap.error(
+                f"{int8} is missing and --int8-recipe auto needs step quant: add it to --only"
+            )
+    else:
+        make_int8(fp32, int8, args.int8_recipe)
     t_start = time.time()
     res = dict(old)
     res["env"] = env.measure(args, dirs)
@@ -198,6 +212,9 @@ def main(argv=None) -> int:
                 res[name] = STEPS[name](args, dirs, res, when)
             else:
                 res[name] = STEPS[name](args, dirs, res)
+            if name == "quant" and not (int8 / "manifest.json").is_file():
+                make_int8(fp32, int8, res["quant"]["chosen"])
+                res["env"] = env.measure(args, dirs)
             label = name if when == "start" else f"{name} (again)"
             res.setdefault("steps", {})[label] = {
                 **sampler.since(t0),
@@ -220,6 +237,25 @@ def main(argv=None) -> int:
     res["wall_s"] = time.time() - t_start + (old.get("wall_s", 0) if args.only else 0)
     schema.dump(args.results, res, schema.RESULTS)
     return write_report(res, args.out, args.readme)
+
+
+def make_int8(fp32: Path, int8: Path, recipe: str | dict) -> None:
+    """Writes the int8 directory the report measures, reusing step quant's quantized graphs."""
+    if (int8 / "manifest.json").is_file():
+        return
+    from wint3r_export.quant_study import graph_path
+    from wint3r_export.quantize import quantize_dir
+
+    from .steps.quant import GRAPHS
+
+    log(f"quantizing {fp32} -> {int8} (recipe {recipe})")
+    manifest = json.loads((fp32 / "manifest.json").read_text())
+
+    def done(graph: str, scheme: str) -> Path | None:
+        p = graph_path(GRAPHS, manifest, graph, scheme)
+        return p if scheme != "fp32" and p.is_file() else None
+
+    quantize_dir(fp32, int8, recipe, log=log, graph_file=done)
 
 
 def load_results(path: Path) -> dict:

@@ -64,6 +64,7 @@ def test_the_committed_results_cover_every_measured_section(results):
         "### Lower resolution (`--size`) — AVX2",
         "### Levers measured and not kept — AVX2",
         "### int8 — AVX2",
+        "### int8 recipes per stage — AVX2",
         "### Profiles — AVX2",
         "#### fp32 worst stage (time lost vs the GEMM rate per frame): `point_head` — AVX2",
         "### FLOPs per stage — AVX2",

@@ -15,6 +15,7 @@ from . import (
     gemm,
     levers,
     profile,
+    quant,
     rss,
     size,
     soak,
@@ -24,6 +25,7 @@ from . import (
 
 STEPS = {
     "build": build.measure,
+    "quant": quant.measure,
     "gemm": gemm.measure,
     "bench": bench.measure,
     "torch": torch_ref.measure,
@@ -35,10 +37,11 @@ STEPS = {
     "profile": profile.measure,
     "levers": levers.measure,
 }
-# The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
+# `quant` first: it picks the int8 recipe the later steps measure. The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
 # comparisons), the rest (memory, deviation, op profiles) after.
 ORDER = (
     "build",
+    "quant",
     "gemm",
     "bench",
     "torch",
@@ -56,4 +59,5 @@ WORKERS = {
     "torch": torch_ref.work,
     "profile": profile.work,
     "optimizer": levers.work,
+    "quant": quant.work,
 }

@@ -32,7 +32,12 @@ def measure(dirs: dict) -> list[dict]:
             {
                 "graph": name,
                 "quantized": ops.get("MatMulInteger", 0)
-                + ops.get("DynamicQuantizeMatMul", 0),
+                + ops.get("DynamicQuantizeMatMul", 0)
+                + ops.get("MatMulNBits", 0),
+                "scheme": g.get(
+                    "quantization", "dynamic" if name != "point_head" else "fp32"
+                ),
+                "conv_int8": ops.get("ConvInteger", 0),
                 "float_matmul": ops.get("MatMul", 0),
                 "float_matmul_on_weights": weight_mm,
                 "conv": ops.get("Conv", 0) + ops.get("ConvTranspose", 0),
