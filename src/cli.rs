@@ -12,6 +12,7 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use crate::eval::EvalOptions;
 use crate::filter::FilterOptions;
+use crate::graph_cache::CacheLocation;
 use crate::model::ModelOptions;
 use crate::preprocess::Size;
 use crate::reconstruct::{BadFrame, ReconstructOptions};
@@ -149,6 +150,13 @@ pub struct ReconstructArgs {
     /// Do not hash the graph files against manifest.json at load (faster for large models)
     #[arg(long)]
     pub skip_hash_check: bool,
+    /// Keep the graphs ONNX Runtime optimised for this CPU, and the digests of verified model
+    /// files, in this folder (default: $XDG_CACHE_HOME/wint3r, else ~/.cache/wint3r)
+    #[arg(long, value_name = "DIR", conflicts_with = "no_cache")]
+    pub cache_dir: Option<PathBuf>,
+    /// Open the model without the cache: optimise every graph and hash every file again
+    #[arg(long)]
+    pub no_cache: bool,
     /// No progress bar on stderr
     #[arg(long, short)]
     pub quiet: bool,
@@ -228,6 +236,11 @@ impl ReconstructArgs {
             session: SessionOptions {
                 intra_threads: self.threads.max(1),
                 allow_emulated_bf16: self.allow_emulated_bf16,
+                cache: match (&self.cache_dir, self.no_cache) {
+                    (_, true) => CacheLocation::Off,
+                    (Some(d), false) => CacheLocation::Dir(d.clone()),
+                    (None, false) => CacheLocation::Auto,
+                },
                 ..SessionOptions::default()
             },
             skip_hash_check: self.skip_hash_check,

@@ -277,7 +277,7 @@ impl Manifest {
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
         let m = Manifest::parse(&text, &path)?;
         if verify_hashes {
-            m.check_files(dir, &path)?;
+            m.verify_files(dir, &mut |p| sha256_file(p))?;
         }
         Ok(m)
     }
@@ -523,7 +523,14 @@ impl Manifest {
         Ok(())
     }
 
-    fn check_files(&self, dir: &Path, path: &Path) -> Result<()> {
+    /// Checks that every file the manifest names exists and has its sha256, as `digest` gives
+    /// it (a hash of the file, or one remembered for the file as it is now).
+    pub fn verify_files(
+        &self,
+        dir: &Path,
+        digest: &mut dyn FnMut(&Path) -> Result<String>,
+    ) -> Result<()> {
+        let path = dir.join("manifest.json");
         let files = std::iter::once((
             "initial_state".to_string(),
             &self.initial_state.file,
@@ -542,10 +549,10 @@ impl Manifest {
                     reason: format!("{field}: {} is missing", p.display()),
                 });
             }
-            let got = sha256_file(&p)?;
+            let got = digest(&p)?;
             if &got != sha {
                 return Err(Error::Manifest {
-                    path: path.into(),
+                    path: path.clone(),
                     field: format!("{field}.sha256"),
                     expected: sha.clone(),
                     found: format!("{got} (of {})", p.display()),

@@ -5,17 +5,21 @@
 //! in place, one key and one value tensor per layer, without a copy.
 
 use std::borrow::Cow;
+use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
 use ndarray::{Array2, Array4, ArrayD, ArrayView2, ArrayView4, Dimension, Ix2, Ix3, Ix4};
 use ort::session::{Session, SessionInputValue};
 use ort::value::{PrimitiveTensorElementType, TensorElementType, TensorRef};
+use serde::Serialize;
 
 use crate::camera_cache::CameraCache;
-use crate::contract::{GraphIo, GraphKind, Manifest};
-use crate::runtime::{self, SessionOptions};
+use crate::contract::{GraphIo, GraphKind, Manifest, Provider};
+use crate::graph_cache::{CacheDir, CachedGraph, Key, Lookup};
+use crate::runtime::{self, Build, ParallelOpen, SessionOptions};
 use crate::{Error, Result};
 
 /// Output of one decoder step over a window.
@@ -130,6 +134,197 @@ fn graph_err(graph: &str, reason: impl std::fmt::Display) -> Error {
     }
 }
 
+/// One graph's session and how it was built, or why it could not be.
+type Opened = Result<(Session, GraphOpen)>;
+
+/// How one graph's session was built, for [`crate::model::OpenReport`].
+#[derive(Clone, Debug, Serialize)]
+pub struct GraphOpen {
+    /// Wall time of this graph's build (builds overlap when they run in parallel).
+    pub seconds: f64,
+    /// What the cache of optimised graphs gave.
+    pub cache: CacheUse,
+    /// Whether this build saved its optimised graph in the cache.
+    pub written: bool,
+    /// Why an entry was not used, or not written.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub note: Option<String>,
+}
+
+/// What the cache of optimised graphs gave one graph.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CacheUse {
+    /// No cache: no folder, an OpenVINO graph, or no trusted digest to key it by.
+    Off,
+    /// Opened from its optimised graph.
+    Hit,
+    /// No entry for this graph.
+    Miss,
+    /// Entries of another runtime, CPU or level only.
+    Stale,
+    /// An entry whose files were missing, changed or refused by ONNX Runtime.
+    Corrupt,
+}
+
+/// What [`OrtGraphs::open_with`] may use to open a graph faster.
+pub struct OpenWith<'a> {
+    /// The cache folder, if any.
+    pub cache: Option<&'a CacheDir>,
+    /// The sha256 of each graph file (by graph name) where it is known: the manifest's when
+    /// the files are verified, else one remembered for the file as it is. A graph without one
+    /// is opened from its file, without the cache.
+    pub digests: BTreeMap<String, String>,
+}
+
+/// Opens one graph's session (through the cache where it can) and checks it against the
+/// contract.
+fn open_graph(
+    dir: &Path,
+    manifest: &Manifest,
+    env: &ort::environment::Environment,
+    opts: &SessionOptions,
+    with: &OpenWith<'_>,
+    g: &GraphIo,
+) -> Result<(Session, GraphOpen)> {
+    let start = Instant::now();
+    let (name, inputs, outputs) = (g.graph.name(), &g.inputs, &g.outputs);
+    let entry = &manifest.graphs[name];
+    let file = manifest.file(dir, &entry.file);
+    if !file.is_file() {
+        return Err(Error::ModelDir {
+            dir: dir.into(),
+            reason: format!("graph `{name}`: {} is missing", file.display()),
+        });
+    }
+    let provider = entry
+        .provider()
+        .map_err(|found| graph_err(name, format!("unknown provider {found}")))?;
+    let (session, mut how) = match cache_key(manifest, opts, with, name) {
+        Some((cache, key)) => open_cached(env, &file, opts, cache, &key)?,
+        None => (
+            runtime::open_session(env, &file, opts, provider)?,
+            GraphOpen {
+                seconds: 0.0,
+                cache: CacheUse::Off,
+                written: false,
+                note: None,
+            },
+        ),
+    };
+    let got_in: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
+    let got_out: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
+    if got_in != *inputs || got_out != *outputs {
+        return Err(graph_err(
+            name,
+            format!(
+                "{} has inputs {got_in:?} and outputs {got_out:?}; the contract says {inputs:?} and {outputs:?}",
+                file.display()
+            ),
+        ));
+    }
+    for o in session.inputs().iter().chain(session.outputs()) {
+        let want = match g.dtype(o.name()) {
+            "int64" => ("int64", TensorElementType::Int64),
+            _ => ("float32", TensorElementType::Float32),
+        };
+        if o.dtype().tensor_type() != Some(want.1) {
+            return Err(graph_err(
+                name,
+                format!(
+                    "tensor `{}` has type {:?}; the contract says {}",
+                    o.name(),
+                    o.dtype(),
+                    want.0
+                ),
+            ));
+        }
+    }
+    how.seconds = start.elapsed().as_secs_f64();
+    Ok((session, how))
+}
+
+/// The cache and key a graph is opened through, if any.
+fn cache_key<'a>(
+    manifest: &Manifest,
+    opts: &SessionOptions,
+    with: &OpenWith<'a>,
+    name: &str,
+) -> Option<(&'a CacheDir, Key)> {
+    // OpenVINO compiles the graph itself: ONNX Runtime's optimised graph is not what it runs.
+    let cpu = manifest.graphs[name].provider() == Ok(Provider::Cpu);
+    let (cache, sha) = (with.cache?, with.digests.get(name)?);
+    cpu.then(|| Key::new(sha, opts.optimization, opts.cached_graph))
+        .flatten()
+        .map(|k| (cache, k))
+}
+
+/// Opens a CPU graph from its optimised copy in `cache`; where there is none, or it is not
+/// usable, from the exported file, saving the optimised graph for the next open. A failure to
+/// save is a note, never a failed open.
+fn open_cached(
+    env: &ort::environment::Environment,
+    file: &Path,
+    opts: &SessionOptions,
+    cache: &CacheDir,
+    key: &Key,
+) -> Result<(Session, GraphOpen)> {
+    let mut how = GraphOpen {
+        seconds: 0.0,
+        cache: CacheUse::Miss,
+        written: false,
+        note: None,
+    };
+    match cache.lookup(key) {
+        Lookup::Hit(optimized) => {
+            match runtime::open_session_as(env, &optimized, opts, Provider::Cpu, Build::Optimized) {
+                Ok(s) => {
+                    how.cache = CacheUse::Hit;
+                    return Ok((s, how));
+                }
+                Err(e) => {
+                    how.cache = CacheUse::Corrupt;
+                    how.note = Some(format!("ONNX Runtime refused the optimised graph: {e}"));
+                }
+            }
+        }
+        Lookup::Miss => {}
+        Lookup::Stale => how.cache = CacheUse::Stale,
+        Lookup::Corrupt(why) => {
+            how.cache = CacheUse::Corrupt;
+            how.note = Some(why);
+        }
+    }
+    let pending = match cache.begin(key) {
+        Ok(p) => p,
+        Err(e) => {
+            how.note = Some(format!("not saved: {e}"));
+            return Ok((runtime::open_session(env, file, opts, Provider::Cpu)?, how));
+        }
+    };
+    let graph = pending.graph_path();
+    let build = Build::OptimizeAndSave {
+        to: &graph,
+        prepacked: opts.cached_graph == CachedGraph::Prepacked,
+    };
+    match runtime::open_session_as(env, file, opts, Provider::Cpu, build) {
+        Ok(s) => {
+            match pending.commit(cache) {
+                Ok(()) => how.written = true,
+                Err(e) => how.note = Some(format!("not saved: {e}")),
+            }
+            Ok((s, how))
+        }
+        // Saving may be what failed (a full disk): the graph itself is opened as usual.
+        Err(e) => {
+            drop(pending);
+            let s = runtime::open_session(env, file, opts, Provider::Cpu)?;
+            how.note = Some(format!("not saved: {e}"));
+            Ok((s, how))
+        }
+    }
+}
+
 impl OrtGraphs {
     /// Opens the graphs named in `manifest` and checks each session's I/O names and dtypes.
     pub fn open(
@@ -138,60 +333,90 @@ impl OrtGraphs {
         env: &ort::environment::Environment,
         opts: &SessionOptions,
     ) -> Result<OrtGraphs> {
-        let mut sessions = Vec::with_capacity(4);
+        let with = OpenWith {
+            cache: None,
+            digests: BTreeMap::new(),
+        };
+        OrtGraphs::open_with(dir, manifest, env, opts, &with).map(|(g, _, _)| g)
+    }
+
+    /// [`OrtGraphs::open`], through the cache of optimised graphs, with the sessions built in
+    /// parallel where `opts` says so; also how each graph was opened, by name, and whether
+    /// they were built in parallel.
+    pub fn open_with(
+        dir: &Path,
+        manifest: &Manifest,
+        env: &ort::environment::Environment,
+        opts: &SessionOptions,
+        with: &OpenWith<'_>,
+    ) -> Result<(OrtGraphs, BTreeMap<String, GraphOpen>, bool)> {
         let io = manifest.graph_io();
-        for g in &io {
-            let (name, inputs, outputs) = (g.graph.name(), &g.inputs, &g.outputs);
-            let entry = &manifest.graphs[name];
-            let file = manifest.file(dir, &entry.file);
-            if !file.is_file() {
-                return Err(Error::ModelDir {
-                    dir: dir.into(),
-                    reason: format!("graph `{name}`: {} is missing", file.display()),
-                });
-            }
-            let provider = entry
-                .provider()
-                .map_err(|found| graph_err(name, format!("unknown provider {found}")))?;
-            let session = runtime::open_session(env, &file, opts, provider)?;
-            let got_in: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
-            let got_out: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();
-            if got_in != *inputs || got_out != *outputs {
-                return Err(graph_err(
-                    name,
-                    format!(
-                        "{} has inputs {got_in:?} and outputs {got_out:?}; the contract says {inputs:?} and {outputs:?}",
-                        file.display()
-                    ),
-                ));
-            }
-            for o in session.inputs().iter().chain(session.outputs()) {
-                let want = match g.dtype(o.name()) {
-                    "int64" => ("int64", TensorElementType::Int64),
-                    _ => ("float32", TensorElementType::Float32),
-                };
-                if o.dtype().tensor_type() != Some(want.1) {
-                    return Err(graph_err(
-                        name,
-                        format!(
-                            "tensor `{}` has type {:?}; the contract says {}",
-                            o.name(),
-                            o.dtype(),
-                            want.0
-                        ),
-                    ));
+        let open = |g: &GraphIo| open_graph(dir, manifest, env, opts, with, g);
+        let parallel = match opts.parallel_open {
+            ParallelOpen::Never => false,
+            ParallelOpen::Always => true,
+            ParallelOpen::FromCache => io.iter().all(|g| {
+                cache_key(manifest, opts, with, g.graph.name())
+                    .is_some_and(|(cache, key)| matches!(cache.lookup(&key), Lookup::Hit(_)))
+            }),
+        };
+        let opened: Vec<Opened> = if parallel {
+            // Largest file first, as many at once as there are cores: the longest build starts
+            // at once, and the peak memory of four builds at a time is not paid on two cores.
+            let size = |g: &GraphIo| {
+                let file = manifest.file(dir, &manifest.graphs[g.graph.name()].file);
+                std::fs::metadata(file).map_or(0, |m| m.len())
+            };
+            let mut order: Vec<usize> = (0..io.len()).collect();
+            order.sort_by_key(|&i| std::cmp::Reverse(size(&io[i])));
+            let workers = std::thread::available_parallelism()
+                .map_or(1, |n| n.get())
+                .clamp(1, io.len());
+            let next = AtomicUsize::new(0);
+            let slots: Vec<Mutex<Option<Opened>>> = io.iter().map(|_| Mutex::new(None)).collect();
+            std::thread::scope(|s| {
+                for _ in 0..workers {
+                    s.spawn(|| {
+                        while let Some(&i) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
+                            let got = open(&io[i]);
+                            if let Ok(mut slot) = slots[i].lock() {
+                                *slot = Some(got);
+                            }
+                        }
+                    });
                 }
-            }
+            });
+            slots
+                .into_iter()
+                .zip(&io)
+                .map(|(slot, g)| {
+                    slot.into_inner().ok().flatten().unwrap_or_else(|| {
+                        Err(graph_err(g.graph.name(), "its session build panicked"))
+                    })
+                })
+                .collect()
+        } else {
+            io.iter().map(open).collect()
+        };
+        let mut sessions = Vec::with_capacity(4);
+        let mut report = BTreeMap::new();
+        for (got, g) in opened.into_iter().zip(&io) {
+            let (session, how) = got?;
             sessions.push(Mutex::new(session));
+            report.insert(g.graph.name().to_string(), how);
         }
         let sessions: [Mutex<Session>; 4] = sessions
             .try_into()
             .map_err(|_| graph_err("(all)", "four graphs expected"))?;
-        Ok(OrtGraphs {
-            sessions,
-            io,
-            times: Mutex::new(RunTimes::default()),
-        })
+        Ok((
+            OrtGraphs {
+                sessions,
+                io,
+                times: Mutex::new(RunTimes::default()),
+            },
+            report,
+            parallel,
+        ))
     }
 
     /// Time spent inside ONNX Runtime so far.

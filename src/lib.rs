@@ -46,6 +46,7 @@ pub mod finite;
 pub mod frame;
 pub mod fs;
 pub mod geometry;
+pub mod graph_cache;
 pub mod graphs;
 pub mod inputs;
 pub mod merge;

@@ -1,9 +1,14 @@
 //! `Model`: a checked model directory with its four sessions; immutable once opened.
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use serde::Serialize;
 
 use crate::contract::Manifest;
-use crate::graphs::{OrtGraphs, RunTimes};
+use crate::graph_cache::{CacheDir, Verified};
+use crate::graphs::{GraphOpen, OpenWith, OrtGraphs, RunTimes};
 use crate::runtime::{self, SessionOptions};
 use crate::stream::{Stream, StreamSpec};
 use crate::{Error, Result, npy};
@@ -18,17 +23,154 @@ pub struct ModelOptions {
     pub skip_hash_check: bool,
 }
 
+/// Where the time of [`Model::open`] went: `run.json`'s `open`.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct OpenReport {
+    /// From the call to the opened model.
+    pub seconds: f64,
+    /// Reading and checking manifest.json (not its files' digests).
+    pub manifest_seconds: f64,
+    /// Loading the ONNX Runtime library and making its environment (once per process).
+    pub runtime_seconds: f64,
+    /// Reading the initial state (.npy).
+    pub state_seconds: f64,
+    pub hash: HashReport,
+    /// Wall time of building the four sessions (the hashing runs meanwhile `while_building`).
+    pub sessions_seconds: f64,
+    /// Whether the sessions were built in parallel.
+    pub parallel: bool,
+    /// Each graph's build, by name.
+    pub graphs: BTreeMap<String, GraphOpen>,
+    /// The cache folder used; None: none.
+    pub cache_dir: Option<PathBuf>,
+    /// What the user should know: a cache folder that could not be used, an entry not saved.
+    pub notes: Vec<String>,
+}
+
+/// The check of the files' sha256 against the manifest.
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct HashReport {
+    /// `before` the sessions, `while_building` them, or `skipped` (`--skip-hash-check`).
+    pub mode: &'static str,
+    /// Time spent hashing or looking digests up (it overlaps the builds `while_building`).
+    pub seconds: f64,
+    /// Files hashed, and files whose digest was remembered from an earlier open of the same,
+    /// unchanged file.
+    pub hashed: usize,
+    pub remembered: usize,
+}
+
 pub struct Model {
     dir: PathBuf,
     manifest: Manifest,
     graphs: OrtGraphs,
     spec: StreamSpec,
+    report: OpenReport,
+}
+
+fn secs(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64()
 }
 
 impl Model {
     pub fn open(dir: &Path, options: &ModelOptions) -> Result<Model> {
-        let manifest = Manifest::load(dir, !options.skip_hash_check)?;
+        let start = Instant::now();
+        let mut report = OpenReport::default();
+        let t = Instant::now();
+        let manifest = Manifest::load(dir, false)?;
+        report.manifest_seconds = secs(t);
+        let t = Instant::now();
         let env = runtime::environment(options.ort_lib.as_deref())?;
+        report.runtime_seconds = secs(t);
+
+        let (cache, note) = CacheDir::resolve(&options.session.cache);
+        report.notes.extend(note);
+        report.cache_dir = cache.as_ref().map(|c| c.path().to_path_buf());
+        let mut verified = Verified::load(cache.as_ref());
+        let verify = !options.skip_hash_check;
+        // The digest an optimised graph is keyed by: the manifest's where the files are
+        // verified (a mismatch fails the open below), else only one remembered for the file
+        // as it is now.
+        let digests = manifest
+            .graphs
+            .iter()
+            .filter_map(|(name, g)| {
+                let sha = if verify {
+                    Some(g.sha256.clone())
+                } else {
+                    verified
+                        .known(&manifest.file(dir, &g.file))
+                        .map(str::to_string)
+                };
+                sha.map(|s| (name.clone(), s))
+            })
+            .collect();
+        let with = OpenWith {
+            cache: cache.as_ref(),
+            digests,
+        };
+        report.hash.mode = match (verify, options.session.hash_while_building) {
+            (false, _) => "skipped",
+            (true, false) => "before",
+            (true, true) => "while_building",
+        };
+        let check = |verified: &Verified| {
+            let t = Instant::now();
+            let (mut hashed, mut remembered, mut records) = (0, 0, Vec::new());
+            let checked = manifest.verify_files(dir, &mut |p| {
+                if let Some(sha) = verified.known(p) {
+                    remembered += 1;
+                    return Ok(sha.to_string());
+                }
+                hashed += 1;
+                let (sha, record) = Verified::hash(p)?;
+                records.push(record);
+                Ok(sha)
+            });
+            let how = HashReport {
+                mode: "",
+                seconds: secs(t),
+                hashed,
+                remembered,
+            };
+            (checked, how, records)
+        };
+        let build = || {
+            let t = Instant::now();
+            let graphs = OrtGraphs::open_with(dir, &manifest, env, &options.session, &with);
+            (graphs, secs(t))
+        };
+        let (graphs, hashed) = std::thread::scope(|s| {
+            if verify && !options.session.hash_while_building {
+                let hashed = check(&verified);
+                if hashed.0.is_err() {
+                    return (None, Some(hashed));
+                }
+                return (Some(build()), Some(hashed));
+            }
+            let hasher = verify.then(|| s.spawn(|| check(&verified)));
+            let graphs = build();
+            let hashed = hasher.map(|h| {
+                h.join().unwrap_or_else(|_| {
+                    let e = Error::Internal("the hash check panicked".into());
+                    (Err(e), HashReport::default(), Vec::new())
+                })
+            });
+            (Some(graphs), hashed)
+        });
+        // A file that is not what the manifest says is the first thing to tell.
+        if let Some((checked, how, records)) = hashed {
+            report.hash = HashReport {
+                mode: report.hash.mode,
+                ..how
+            };
+            for r in records {
+                verified.record(r);
+            }
+            verified.save();
+            checked?;
+        }
+        let t = Instant::now();
         let state_path = manifest.file(dir, &manifest.initial_state.file);
         let state = npy::read_f32(&state_path)?;
         let want = [manifest.config.state_size, manifest.config.dec_dim];
@@ -40,7 +182,18 @@ impl Model {
                 dir: dir.into(),
                 reason: format!("{} is not a float32 {want:?} array", state_path.display()),
             })?;
-        let graphs = OrtGraphs::open(dir, &manifest, env, &options.session)?;
+        report.state_seconds = secs(t);
+        let (graphs, built) =
+            graphs.ok_or_else(|| Error::Internal("no graphs and no hash error".into()))?;
+        report.sessions_seconds = built;
+        let (graphs, opened, parallel) = graphs?;
+        report.parallel = parallel;
+        for (name, g) in &opened {
+            if let Some(n) = &g.note {
+                report.notes.push(format!("graph `{name}`: {n}"));
+            }
+        }
+        report.graphs = opened;
         let d = &manifest.config;
         let spec = StreamSpec {
             window: manifest.window.size,
@@ -51,11 +204,13 @@ impl Model {
             cache_head_dim: d.cam_dim / d.cam_heads,
             initial_state,
         };
+        report.seconds = secs(start);
         Ok(Model {
             dir: dir.into(),
             manifest,
             graphs,
             spec,
+            report,
         })
     }
 
@@ -73,6 +228,11 @@ impl Model {
 
     pub fn graphs(&self) -> &OrtGraphs {
         &self.graphs
+    }
+
+    /// Where the time of [`Model::open`] went, and how each graph was opened.
+    pub fn open_report(&self) -> &OpenReport {
+        &self.report
     }
 
     /// A new sequence.

@@ -148,6 +148,9 @@ pub fn run_source(
     let start = Instant::now();
     let total = source.expected_frames();
     let model = Model::open(&opts.models, &opts.model)?;
+    for note in &model.open_report().notes {
+        progress.warning(note);
+    }
     let points = opts.outputs.needs_point_maps();
     let stream = model.stream()?;
     // Outputs that need no point map (a trajectory) skip the point head.
@@ -167,6 +170,7 @@ pub fn run_source(
         filtered: FilterCounts::default(),
         start,
         first_frame: None,
+        first_written: None,
         last_checkpoint: None,
     };
     progress.start(total.unwrap_or(0));
@@ -306,6 +310,8 @@ struct Run<'a> {
     filtered: FilterCounts,
     start: Instant,
     first_frame: Option<Instant>,
+    /// From the run's start (the model's open included) to the first frame written.
+    first_written: Option<Duration>,
     last_checkpoint: Option<Instant>,
 }
 
@@ -354,6 +360,8 @@ impl Run<'_> {
             }
             self.clock.add("write", t.elapsed());
             self.written += 1;
+            self.first_written
+                .get_or_insert_with(|| self.start.elapsed());
         }
         Ok(got)
     }
@@ -396,6 +404,8 @@ impl Run<'_> {
             skipped: self.skipped.clone(),
             source: Some(source.record()),
             filtered: self.points.then_some(self.filtered),
+            open: serde_json::to_value(self.model.open_report()).ok(),
+            first_frame_seconds: self.first_written.map(|d| d.as_secs_f64()),
         }
     }
 

@@ -15,6 +15,7 @@ use ort::session::Session;
 use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 
 use crate::contract::Provider;
+use crate::graph_cache::{self, CacheLocation, CachedGraph};
 
 use crate::{Error, Result};
 
@@ -55,6 +56,35 @@ pub struct SessionOptions {
     /// fp32, so by default such a graph is refused with an error that says so (see
     /// [`native_bf16`]).
     pub allow_emulated_bf16: bool,
+    /// When the four sessions are built at once rather than one after another.
+    pub parallel_open: ParallelOpen,
+    /// Hash the model's files against the manifest while the sessions build (default), rather
+    /// than before; a mismatch fails the open either way.
+    pub hash_while_building: bool,
+    /// Where graphs optimised once and the digests of verified files are kept
+    /// ([`crate::graph_cache`]).
+    pub cache: CacheLocation,
+    /// What the cache keeps of an optimised graph.
+    pub cached_graph: CachedGraph,
+}
+
+/// When [`SessionOptions::parallel_open`] builds the sessions at once: on as many threads as
+/// there are cores, largest graph first.
+///
+/// Builds from the exported graphs copy every weight out of the protobuf and allocate as much
+/// again; two of them at once on 2 cores fought over memory and the kernel's page faults and
+/// took longer than one after another (full fp32 model, AVX2 AMD EPYC: 20.2 s against 17.8 s,
+/// medians of 5 interleaved opens). Builds from the cache of optimised graphs map their weights
+/// and mostly compute, and gain from running at once.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ParallelOpen {
+    /// One after another.
+    Never,
+    /// At once when every graph is opened from the cache, else one after another.
+    #[default]
+    FromCache,
+    /// Always at once.
+    Always,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -73,6 +103,10 @@ impl Default for SessionOptions {
             optimization: Optimization::All,
             spinning: false,
             allow_emulated_bf16: false,
+            parallel_open: ParallelOpen::FromCache,
+            hash_while_building: true,
+            cache: CacheLocation::Auto,
+            cached_graph: CachedGraph::Prepacked,
         }
     }
 }
@@ -197,6 +231,19 @@ pub fn native_bf16() -> bool {
     }
 }
 
+/// How a session treats its graph file.
+#[derive(Clone, Copy, Debug)]
+pub enum Build<'a> {
+    /// An exported graph, optimised at [`SessionOptions::optimization`].
+    Optimize,
+    /// The same, and the optimised graph saved to `to`, its weights beside it in
+    /// [`graph_cache::DATA_FILE`] (external data, which ONNX Runtime maps when it loads it);
+    /// `prepacked`: with the weights as ONNX Runtime pre-packed them for its kernels too.
+    OptimizeAndSave { to: &'a Path, prepacked: bool },
+    /// A graph ONNX Runtime already optimised (for this runtime and CPU): optimisation off.
+    Optimized,
+}
+
 /// Opens one graph file as a session with the project's options, on `provider`. A provider the
 /// loaded library lacks is an error naming the library to load instead, never a silent fallback.
 pub fn open_session(
@@ -205,17 +252,28 @@ pub fn open_session(
     opts: &SessionOptions,
     provider: Provider,
 ) -> Result<Session> {
+    open_session_as(env, file, opts, provider, Build::Optimize)
+}
+
+/// [`open_session`], for a graph `build` says how to treat.
+pub fn open_session_as(
+    env: &Environment,
+    file: &Path,
+    opts: &SessionOptions,
+    provider: Provider,
+    build: Build<'_>,
+) -> Result<Session> {
     // The builder's errors carry the builder back; the message is what is kept.
     let err = |e: &dyn std::fmt::Display| Error::Ort {
         graph: file.display().to_string(),
         what: "ONNX Runtime refused it".into(),
         source: ort::Error::new(e.to_string()),
     };
-    let level = match opts.optimization {
-        Optimization::Disable => GraphOptimizationLevel::Disable,
-        Optimization::Basic => GraphOptimizationLevel::Level1,
-        Optimization::Extended => GraphOptimizationLevel::Level2,
-        Optimization::All => GraphOptimizationLevel::All,
+    let level = match (build, opts.optimization) {
+        (Build::Optimized, _) | (_, Optimization::Disable) => GraphOptimizationLevel::Disable,
+        (_, Optimization::Basic) => GraphOptimizationLevel::Level1,
+        (_, Optimization::Extended) => GraphOptimizationLevel::Level2,
+        (_, Optimization::All) => GraphOptimizationLevel::All,
     };
     let mut builder = Session::builder(env)
         .map_err(|e| err(&e))?
@@ -229,6 +287,28 @@ pub fn open_session(
         .map_err(|e| err(&e))?
         .with_inter_op_spinning(opts.spinning)
         .map_err(|e| err(&e))?;
+    if let Build::OptimizeAndSave { to, prepacked } = build {
+        // Every weight of 1 KiB or more goes to the data file (ONNX Runtime's default size),
+        // aligned so that it can be mapped.
+        builder = builder
+            .with_optimized_model_path(to)
+            .map_err(|e| err(&e))?
+            .with_config_entry(
+                "session.optimized_model_external_initializers_file_name",
+                graph_cache::DATA_FILE,
+            )
+            .map_err(|e| err(&e))?
+            .with_config_entry(
+                "session.optimized_model_external_initializers_min_size_in_bytes",
+                "1024",
+            )
+            .map_err(|e| err(&e))?
+            .with_config_entry(
+                "session.save_external_prepacked_constant_initializers",
+                if prepacked { "1" } else { "0" },
+            )
+            .map_err(|e| err(&e))?;
+    }
     if let Provider::OpenVino { bf16 } = provider {
         builder = with_openvino(builder, file, opts, bf16)?;
     }

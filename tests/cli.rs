@@ -803,7 +803,15 @@ fn same_input_gives_byte_identical_outputs() {
         if f == "run.json" {
             let strip = |bytes: &[u8]| {
                 let mut v: Value = serde_json::from_slice(bytes).unwrap();
-                for k in ["wall_seconds", "frames_per_second", "stage_seconds"] {
+                // Timings, and how the model was opened (from the cache of optimised graphs
+                // the second time): the outputs themselves must not differ.
+                for k in [
+                    "wall_seconds",
+                    "frames_per_second",
+                    "stage_seconds",
+                    "first_frame_seconds",
+                    "open",
+                ] {
                     assert!(
                         v.as_object_mut().unwrap().remove(k).is_some(),
                         "run.json has {k}"

@@ -165,6 +165,10 @@ pub struct RunSummary {
     pub source: Option<serde_json::Value>,
     /// What each point filter removed, over all frames (absent without point maps).
     pub filtered: Option<crate::filter::FilterCounts>,
+    /// Where the time to open the model went, as the caller records it. Absent: not recorded.
+    pub open: Option<serde_json::Value>,
+    /// Seconds from the run's start (the model's open included) to the first frame written.
+    pub first_frame_seconds: Option<f64>,
 }
 
 /// Which outputs to write.

@@ -29,6 +29,12 @@ struct File<'a> {
     /// `frames / wall_seconds`; null before any time has passed.
     frames_per_second: Option<f64>,
     stage_seconds: &'a BTreeMap<String, f64>,
+    /// From the run's start (the model's open included) to the first frame written; null
+    /// before it.
+    first_frame_seconds: Option<f64>,
+    /// Where the time to open the model went (`Model::open_report`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    open: Option<&'a serde_json::Value>,
     threads: usize,
     long_edge: usize,
     ort_version: &'a str,
@@ -68,6 +74,8 @@ impl RunJson {
             wall_seconds: s.wall_seconds,
             frames_per_second: fps,
             stage_seconds: &s.stage_seconds,
+            first_frame_seconds: s.first_frame_seconds,
+            open: s.open.as_ref(),
             threads: s.threads,
             long_edge: s.long_edge,
             ort_version: &s.ort_version,
@@ -136,20 +144,28 @@ mod tests {
                 conf_threshold: 0,
                 depth_edge: 4,
             }),
+            open: None,
+            first_frame_seconds: None,
         };
         r.checkpoint(&s).unwrap();
         let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
         assert_eq!(v["complete"], false);
         assert_eq!(v["frames_per_second"], Value::Null);
+        assert_eq!(v["first_frame_seconds"], Value::Null);
+        assert!(v.get("open").is_none());
         assert_eq!(v["filtered"]["kept"], 5);
         assert_eq!(v["filtered"]["depth_edge"], 4);
         s.complete = true;
         s.wall_seconds = 4.0;
+        s.first_frame_seconds = Some(1.25);
+        s.open = Some(json!({"seconds": 0.5, "graphs": {"encoder": {"cache": "hit"}}}));
         r.finish(&s).unwrap();
         let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
         assert_eq!(v["complete"], true);
         assert_eq!(v["frames_per_second"], 2.5);
         assert_eq!(v["stage_seconds"]["decoder"], 2.0);
+        assert_eq!(v["first_frame_seconds"], 1.25);
+        assert_eq!(v["open"]["graphs"]["encoder"]["cache"], "hit");
         assert_eq!(v["threads"], 2);
         assert_eq!(v["long_edge"], 384);
         assert_eq!(v["ort_version"], "1.22.0");
