@@ -36,6 +36,15 @@ from .schema import BENCHES
 from .splice import block, splice_class, splice_row
 
 
+def _int8_label(res: dict) -> str:
+    """The int8 directory's schemes per graph, as its manifest recorded them (coverage)."""
+    cov = res.get("coverage") or []
+    schemes = {r["graph"]: r.get("scheme") for r in cov}
+    if not cov or set(schemes.values()) <= {"dynamic", "fp32", None}:
+        return "dynamic int8, s8 weights per tensor"
+    return "int8 per graph: " + ", ".join(f"{g} `{sch}`" for g, sch in schemes.items())
+
+
 def f1(x, nd=1, unit=""):
     if x is None or (isinstance(x, float) and not math.isfinite(x)):
         return "n/a"
@@ -307,7 +316,7 @@ def _setup(v: View) -> list[str]:
         f"| commit | `{env['commit'][:12]}`{' + uncommitted changes' if env['dirty'] else ''} |"
     )
     add(
-        f"| models | `{name32}` (config `{cfg['name']}`, fp32), `{name8}` (dynamic int8, s8 weights)"
+        f"| models | `{name32}` (config `{cfg['name']}`, fp32), `{name8}` ({_int8_label(v.res)})"
         + (
             f", `{env['models']['bf16']}` (OpenVINO execution provider at bf16)"
             if "bf16" in env["models"]
@@ -1770,6 +1779,11 @@ def why_section(res: dict, d: dict) -> str:
                 "initializer (each used by all refinement iterations), which `quantize_dynamic` with "
                 "`MatMulConstBOnly` skips; so int8 cannot speed it up, and its measured ratio "
                 f"({f1(ratio(t32.get('camera_head'), t8.get('camera_head')), 2)}× at pool 8) is load drift "
+                "(see the load control below)."
+                if r["graph"] == "camera_head" and r.get("scheme", "dynamic") != "fp32"
+                else f"- int8: `{r['graph']}` stays fp32 in this int8 directory (its recipe's choice "
+                "for this CPU class), so its int8 ratio "
+                f"({f1(ratio(t32.get(r['graph']), t8.get(r['graph'])), 2)}× at pool 8) is load drift "
                 "(see the load control below)."
                 if r["graph"] == "camera_head"
                 else f"- int8: `{r['graph']}` kept {r['float_matmul_on_weights']} weight MatMuls in float."

@@ -224,7 +224,13 @@ def test_the_readme_gets_the_row_of_its_class_only():
     amx = next(
         line for line in readme_text.splitlines() if line.startswith("| [AMX Xeon]")
     )
-    assert got == readme_text.replace(amx + "\n", amx + "\n" + row + "\n")
+    # Its row replaces the class's row where the README has one, else follows the AMX row.
+    without = "".join(
+        line
+        for line in readme_text.splitlines(keepends=True)
+        if not line.startswith("| [AVX2 without AVX-512]")
+    )
+    assert got == without.replace(amx + "\n", amx + "\n" + row + "\n")
     assert readme(res, got) == got
 
 
