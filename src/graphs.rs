@@ -18,7 +18,7 @@ use serde::Serialize;
 
 use crate::camera_cache::CameraCache;
 use crate::contract::{GraphIo, GraphKind, Manifest, Provider};
-use crate::graph_cache::{CacheDir, CachedGraph, Key, Lookup};
+use crate::graph_cache::{CacheDir, CachedGraph, Key, Lookup, Pending};
 use crate::runtime::{self, Build, ParallelOpen, SessionOptions};
 use crate::{Error, Result};
 
@@ -134,8 +134,38 @@ fn graph_err(graph: &str, reason: impl std::fmt::Display) -> Error {
     }
 }
 
-/// One graph's session and how it was built, or why it could not be.
-type Opened = Result<(Session, GraphOpen)>;
+/// One graph's session, how it was built and the optimised graph it saved but did not yet enter
+/// in the cache; or why it could not be built.
+type Opened = Result<(Session, GraphOpen, Option<Pending>)>;
+
+/// What [`OrtGraphs::open_with`] did besides building the sessions.
+pub struct OpenOutcome {
+    /// How each graph was opened, by name.
+    pub graphs: BTreeMap<String, GraphOpen>,
+    /// Whether the sessions were built in parallel.
+    pub parallel: bool,
+    /// Optimised graphs saved in the cache folder but not yet its entries, by graph name.
+    unsaved: Vec<(String, Pending)>,
+}
+
+impl OpenOutcome {
+    /// Enters the saved optimised graphs in the cache. Call it only once the exported files
+    /// are known to be what their digests (the cache keys) say: an entry made from a file
+    /// that fails its check would serve the wrong graph to the next open of the right one.
+    /// Dropping the outcome instead removes them.
+    pub fn commit(&mut self, cache: Option<&CacheDir>) {
+        let Some(cache) = cache else { return };
+        for (name, pending) in self.unsaved.drain(..) {
+            let Some(how) = self.graphs.get_mut(&name) else {
+                continue;
+            };
+            match pending.commit(cache) {
+                Ok(()) => how.written = true,
+                Err(e) => how.note = Some(format!("not saved: {e}")),
+            }
+        }
+    }
+}
 
 /// How one graph's session was built, for [`crate::model::OpenReport`].
 #[derive(Clone, Debug, Serialize)]
@@ -186,7 +216,7 @@ fn open_graph(
     opts: &SessionOptions,
     with: &OpenWith<'_>,
     g: &GraphIo,
-) -> Result<(Session, GraphOpen)> {
+) -> Opened {
     let start = Instant::now();
     let (name, inputs, outputs) = (g.graph.name(), &g.inputs, &g.outputs);
     let entry = &manifest.graphs[name];
@@ -200,7 +230,7 @@ fn open_graph(
     let provider = entry
         .provider()
         .map_err(|found| graph_err(name, format!("unknown provider {found}")))?;
-    let (session, mut how) = match cache_key(manifest, opts, with, name) {
+    let (session, mut how, pending) = match cache_key(manifest, opts, with, name) {
         Some((cache, key)) => open_cached(env, &file, opts, cache, &key)?,
         None => (
             runtime::open_session(env, &file, opts, provider)?,
@@ -210,6 +240,7 @@ fn open_graph(
                 written: false,
                 note: None,
             },
+            None,
         ),
     };
     let got_in: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
@@ -241,7 +272,7 @@ fn open_graph(
         }
     }
     how.seconds = start.elapsed().as_secs_f64();
-    Ok((session, how))
+    Ok((session, how, pending))
 }
 
 /// The cache and key a graph is opened through, if any.
@@ -260,15 +291,15 @@ fn cache_key<'a>(
 }
 
 /// Opens a CPU graph from its optimised copy in `cache`; where there is none, or it is not
-/// usable, from the exported file, saving the optimised graph for the next open. A failure to
-/// save is a note, never a failed open.
+/// usable, from the exported file, saving the optimised graph for the next open (entered in the
+/// cache by [`OpenOutcome::commit`]). A failure to save is a note, never a failed open.
 fn open_cached(
     env: &ort::environment::Environment,
     file: &Path,
     opts: &SessionOptions,
     cache: &CacheDir,
     key: &Key,
-) -> Result<(Session, GraphOpen)> {
+) -> Opened {
     let mut how = GraphOpen {
         seconds: 0.0,
         cache: CacheUse::Miss,
@@ -280,7 +311,7 @@ fn open_cached(
             match runtime::open_session_as(env, &optimized, opts, Provider::Cpu, Build::Optimized) {
                 Ok(s) => {
                     how.cache = CacheUse::Hit;
-                    return Ok((s, how));
+                    return Ok((s, how, None));
                 }
                 Err(e) => {
                     how.cache = CacheUse::Corrupt;
@@ -299,7 +330,8 @@ fn open_cached(
         Ok(p) => p,
         Err(e) => {
             how.note = Some(format!("not saved: {e}"));
-            return Ok((runtime::open_session(env, file, opts, Provider::Cpu)?, how));
+            let s = runtime::open_session(env, file, opts, Provider::Cpu)?;
+            return Ok((s, how, None));
         }
     };
     let graph = pending.graph_path();
@@ -308,19 +340,13 @@ fn open_cached(
         prepacked: opts.cached_graph == CachedGraph::Prepacked,
     };
     match runtime::open_session_as(env, file, opts, Provider::Cpu, build) {
-        Ok(s) => {
-            match pending.commit(cache) {
-                Ok(()) => how.written = true,
-                Err(e) => how.note = Some(format!("not saved: {e}")),
-            }
-            Ok((s, how))
-        }
+        Ok(s) => Ok((s, how, Some(pending))),
         // Saving may be what failed (a full disk): the graph itself is opened as usual.
         Err(e) => {
             drop(pending);
             let s = runtime::open_session(env, file, opts, Provider::Cpu)?;
             how.note = Some(format!("not saved: {e}"));
-            Ok((s, how))
+            Ok((s, how, None))
         }
     }
 }
@@ -337,19 +363,19 @@ impl OrtGraphs {
             cache: None,
             digests: BTreeMap::new(),
         };
-        OrtGraphs::open_with(dir, manifest, env, opts, &with).map(|(g, _, _)| g)
+        OrtGraphs::open_with(dir, manifest, env, opts, &with).map(|(g, _)| g)
     }
 
     /// [`OrtGraphs::open`], through the cache of optimised graphs, with the sessions built in
-    /// parallel where `opts` says so; also how each graph was opened, by name, and whether
-    /// they were built in parallel.
+    /// parallel where `opts` says so; also how each graph was opened, with the optimised graphs
+    /// it saved, for the caller to [`OpenOutcome::commit`] once the files are verified.
     pub fn open_with(
         dir: &Path,
         manifest: &Manifest,
         env: &ort::environment::Environment,
         opts: &SessionOptions,
         with: &OpenWith<'_>,
-    ) -> Result<(OrtGraphs, BTreeMap<String, GraphOpen>, bool)> {
+    ) -> Result<(OrtGraphs, OpenOutcome)> {
         let io = manifest.graph_io();
         let open = |g: &GraphIo| open_graph(dir, manifest, env, opts, with, g);
         let parallel = match opts.parallel_open {
@@ -399,11 +425,19 @@ impl OrtGraphs {
             io.iter().map(open).collect()
         };
         let mut sessions = Vec::with_capacity(4);
-        let mut report = BTreeMap::new();
+        let mut outcome = OpenOutcome {
+            graphs: BTreeMap::new(),
+            parallel,
+            unsaved: Vec::new(),
+        };
         for (got, g) in opened.into_iter().zip(&io) {
-            let (session, how) = got?;
+            let (session, how, pending) = got?;
             sessions.push(Mutex::new(session));
-            report.insert(g.graph.name().to_string(), how);
+            let name = g.graph.name().to_string();
+            if let Some(p) = pending {
+                outcome.unsaved.push((name.clone(), p));
+            }
+            outcome.graphs.insert(name, how);
         }
         let sessions: [Mutex<Session>; 4] = sessions
             .try_into()
@@ -414,8 +448,7 @@ impl OrtGraphs {
                 io,
                 times: Mutex::new(RunTimes::default()),
             },
-            report,
-            parallel,
+            outcome,
         ))
     }
 

@@ -186,14 +186,17 @@ impl Model {
         let (graphs, built) =
             graphs.ok_or_else(|| Error::Internal("no graphs and no hash error".into()))?;
         report.sessions_seconds = built;
-        let (graphs, opened, parallel) = graphs?;
-        report.parallel = parallel;
-        for (name, g) in &opened {
+        let (graphs, mut outcome) = graphs?;
+        // Only now, with every file verified (or none asked for, and the keys the digests of
+        // the files as they are), do the optimised graphs saved meanwhile become entries.
+        outcome.commit(cache.as_ref());
+        report.parallel = outcome.parallel;
+        for (name, g) in &outcome.graphs {
             if let Some(n) = &g.note {
                 report.notes.push(format!("graph `{name}`: {n}"));
             }
         }
-        report.graphs = opened;
+        report.graphs = outcome.graphs;
         let d = &manifest.config;
         let spec = StreamSpec {
             window: manifest.window.size,

@@ -260,6 +260,37 @@ fn stale_corrupt_and_refused_entries_fall_back_to_the_exported_graph() {
     assert!(results(&model) == want, "from the rewritten entries");
 }
 
+/// An open that fails its check saves nothing: an entry keyed by the manifest's digest but made
+/// from another file would be served to the next open of the right one.
+#[test]
+fn a_file_that_fails_its_check_leaves_no_entry() {
+    let dir = tempfile::tempdir().unwrap();
+    let model_dir = settled_tiny_copy(dir.path());
+    let cache = dir.path().join("cache");
+    let opts = cached(&cache, CachedGraph::Prepacked);
+    let file = model_dir.join("decoder_step.onnx");
+    let good = std::fs::read(&file).unwrap();
+    // Still a valid graph (a doc string appended), so its session builds; only its digest is wrong.
+    let mut changed = good.clone();
+    changed.extend_from_slice(&[0x32, 0x03, b'a', b'b', b'c']);
+    std::fs::write(&file, &changed).unwrap();
+    let msg = Model::open(&model_dir, &opts)
+        .err()
+        .expect("a changed graph")
+        .to_string();
+    assert!(msg.contains("graphs.decoder_step.sha256"), "{msg}");
+    let saved: Vec<_> = std::fs::read_dir(cache.join("graphs"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name())
+        .collect();
+    assert!(saved.is_empty(), "a failed open left {saved:?}");
+
+    std::fs::write(&file, &good).unwrap();
+    let model = open(&model_dir, &opts);
+    assert_eq!(uses(&model), all(CacheUse::Miss, true));
+    assert!(results(&model) == reference());
+}
+
 /// Sets the `graph` stamp of `entry` to what `file` is now.
 #[cfg(unix)]
 fn restamp(entry: &Path, file: &Path) {
