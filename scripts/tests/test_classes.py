@@ -3,6 +3,7 @@
 import pytest
 from perf_report import schema
 from perf_report.classes import BY_KEY, CLASSES, anchor, cpu_class, results_class
+from perf_report.steps.env import RECORDED_FLAGS
 
 
 # Flag sets as /proc/cpuinfo lists them (abridged), one per class seen on the project's CPUs.
@@ -30,18 +31,7 @@ ZEN3 = flags("fpu sse4_2 avx avx2 fma f16c bmi2 sha_ni vaes vpclmulqdq")
         (ZEN3 + ["avx_vnni"], "avx2"),  # AVX-VNNI is not AVX-512
         (["avx2", "avx512f", "amx_tile"], "amx"),  # any amx_* flag is the AMX class
         # The subset the results' env records (steps/env.py) names the same classes.
-        (
-            [
-                "avx2",
-                "avx512f",
-                "avx512_vnni",
-                "avx512_bf16",
-                "amx_tile",
-                "amx_int8",
-                "amx_bf16",
-            ],
-            "amx",
-        ),
+        (list(RECORDED_FLAGS), "amx"),
         (["avx2", "avx512f", "avx512_vnni"], "avx512"),
         (["avx2"], "avx2"),
     ],

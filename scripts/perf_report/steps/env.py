@@ -13,6 +13,17 @@ from pathlib import Path
 from ..classes import cpu_class
 from ..common import OPENVINO_LIB, ORT_LIB, REPO, rel
 
+# The flags the results' env records: enough to name the class again (classes.results_class).
+RECORDED_FLAGS = (
+    "avx2",
+    "avx512f",
+    "avx512_vnni",
+    "avx512_bf16",
+    "amx_tile",
+    "amx_int8",
+    "amx_bf16",
+)
+
 
 def cpu_flags() -> set[str]:
     flags = re.search(
@@ -24,17 +35,8 @@ def cpu_flags() -> set[str]:
 def measure(args, dirs: dict) -> dict:
     cpu = Path("/proc/cpuinfo").read_text()
     model = re.search(r"^model name\s*:\s*(.*)$", cpu, re.MULTILINE)
-    wanted = (
-        "avx2",
-        "avx512f",
-        "avx512_vnni",
-        "avx512_bf16",
-        "amx_tile",
-        "amx_int8",
-        "amx_bf16",
-    )
     flags = cpu_flags()
-    have = [f for f in wanted if f in flags]
+    have = [f for f in RECORDED_FLAGS if f in flags]
     mem = re.search(
         r"^MemTotal:\s*(\d+)", Path("/proc/meminfo").read_text(), re.MULTILINE
     )
