@@ -259,7 +259,7 @@ impl CacheDir {
 
 const ENTRY_FORMAT: &str = "wint3r-optimized-graph";
 const GRAPH_FILE: &str = "graph.onnx";
-/// The external data ONNX Runtime writes beside [`GRAPH_FILE`], and maps when it loads it.
+/// The external data ONNX Runtime writes beside the graph (`graph.onnx`), and maps when it loads it.
 pub const DATA_FILE: &str = "graph.onnx.data";
 
 #[derive(Serialize, Deserialize)]
