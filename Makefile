@@ -78,7 +78,7 @@ lint: venv
 	.venv/bin/ruff check export scripts
 	.venv/bin/ruff format --check export scripts
 
-## Regenerate every committed fixture (samples, preprocess fixtures, onnx/tiny and
+## Regenerate every committed fixture (samples, preprocess fixtures, onnx/tiny, its half-cache and
 ## onnx/tiny-openvino, goldens).
 fixtures: venv
 	$(PY) -m wint3r_export.cli fixtures

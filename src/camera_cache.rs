@@ -15,12 +15,118 @@
 //! which keeps appends amortised O(1) and the padding at most ~25%. Padding slots are zero (the
 //! graph ignores them, but they must be finite).
 
-use ndarray::{ArrayView3, ArrayView4};
+//! The cache stores float32, or float16 for a camera head exported with `half-cache` (half the
+//! memory per slot; the graph widens each layer's buffers to float32 before its attention). A
+//! window's float32 keys and values are then rounded to nearest on append, and one beyond
+//! float16's range is refused rather than stored as an infinity.
+
+use half::f16;
+use ndarray::{Array3, ArrayView3, ArrayView4};
+use serde::Serialize;
 
 use crate::{Error, Result};
 
 /// Capacities are multiples of this many slots.
 const GRANULE: usize = 64;
+
+/// The element type of the cache: what the camera head's `past_keys.*` / `past_values.*` read.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CacheDtype {
+    #[default]
+    Float32,
+    Float16,
+}
+
+impl CacheDtype {
+    /// From a manifest dtype (`float32`, `float16`); None for any other.
+    pub fn from_manifest(dtype: &str) -> Option<CacheDtype> {
+        match dtype {
+            "float32" => Some(CacheDtype::Float32),
+            "float16" => Some(CacheDtype::Float16),
+            _ => None,
+        }
+    }
+
+    /// The manifest's name for it.
+    pub const fn name(self) -> &'static str {
+        match self {
+            CacheDtype::Float32 => "float32",
+            CacheDtype::Float16 => "float16",
+        }
+    }
+
+    /// Bytes per element.
+    pub const fn size(self) -> usize {
+        match self {
+            CacheDtype::Float32 => 4,
+            CacheDtype::Float16 => 2,
+        }
+    }
+}
+
+/// A type the cache stores: converted from the graph's float32 outputs.
+trait Element: Copy + Default {
+    /// `x` as stored, or None where `x` is finite and the type cannot hold it.
+    fn store(x: f32) -> Option<Self>;
+}
+
+impl Element for f32 {
+    fn store(x: f32) -> Option<f32> {
+        Some(x)
+    }
+}
+
+impl Element for f16 {
+    fn store(x: f32) -> Option<f16> {
+        let h = f16::from_f32(x); // round to nearest, ties to even
+        (h.is_finite() || !x.is_finite()).then_some(h)
+    }
+}
+
+/// Per-layer buffers of keys and of values, in the cache's dtype.
+#[derive(Clone, Debug)]
+enum Store {
+    Float32 {
+        keys: Vec<Vec<f32>>,
+        values: Vec<Vec<f32>>,
+    },
+    Float16 {
+        keys: Vec<Vec<f16>>,
+        values: Vec<Vec<f16>>,
+    },
+}
+
+/// One layer's keys or values, `[heads, capacity, head_dim]`, as the graph reads them.
+#[derive(Clone, Debug)]
+pub enum LayerView<'a> {
+    Float32(ArrayView3<'a, f32>),
+    Float16(ArrayView3<'a, f16>),
+}
+
+impl LayerView<'_> {
+    pub fn dim(&self) -> (usize, usize, usize) {
+        match self {
+            LayerView::Float32(a) => a.dim(),
+            LayerView::Float16(a) => a.dim(),
+        }
+    }
+
+    pub fn is_standard_layout(&self) -> bool {
+        match self {
+            LayerView::Float32(a) => a.is_standard_layout(),
+            LayerView::Float16(a) => a.is_standard_layout(),
+        }
+    }
+
+    /// The values widened to float32 (exact).
+    pub fn to_f32(&self) -> Array3<f32> {
+        match self {
+            LayerView::Float32(a) => a.to_owned(),
+            LayerView::Float16(a) => a.mapv(f16::to_f32),
+        }
+    }
+}
 
 /// Keys and values of the camera head's earlier windows, one `[heads, capacity, head_dim]` buffer
 /// per layer; slot `s` of head `h` is at offset `(h * capacity + s) * head_dim`.
@@ -33,21 +139,39 @@ pub struct CameraCache {
     len: usize,
     /// Allocated slots per (layer, head); slots `len..capacity` are zero.
     capacity: usize,
-    keys: Vec<Vec<f32>>,
-    values: Vec<Vec<f32>>,
+    store: Store,
 }
 
 impl CameraCache {
-    /// An empty cache (capacity 0) for `layers` = iterations × blocks.
+    /// An empty float32 cache (capacity 0) for `layers` = iterations × blocks.
     pub fn new(layers: usize, heads: usize, head_dim: usize) -> CameraCache {
+        CameraCache::with_dtype(layers, heads, head_dim, CacheDtype::Float32)
+    }
+
+    /// An empty cache of `dtype`.
+    pub fn with_dtype(
+        layers: usize,
+        heads: usize,
+        head_dim: usize,
+        dtype: CacheDtype,
+    ) -> CameraCache {
+        let store = match dtype {
+            CacheDtype::Float32 => Store::Float32 {
+                keys: vec![Vec::new(); layers],
+                values: vec![Vec::new(); layers],
+            },
+            CacheDtype::Float16 => Store::Float16 {
+                keys: vec![Vec::new(); layers],
+                values: vec![Vec::new(); layers],
+            },
+        };
         CameraCache {
             layers,
             heads,
             head_dim,
             len: 0,
             capacity: 0,
-            keys: vec![Vec::new(); layers],
-            values: vec![Vec::new(); layers],
+            store,
         }
     }
 
@@ -61,6 +185,13 @@ impl CameraCache {
 
     pub fn head_dim(&self) -> usize {
         self.head_dim
+    }
+
+    pub fn dtype(&self) -> CacheDtype {
+        match self.store {
+            Store::Float32 { .. } => CacheDtype::Float32,
+            Store::Float16 { .. } => CacheDtype::Float16,
+        }
     }
 
     /// Valid slots (the graph's `past_length`).
@@ -79,41 +210,51 @@ impl CameraCache {
 
     /// Bytes allocated for keys and values.
     pub fn bytes(&self) -> usize {
-        self.keys
-            .iter()
-            .chain(&self.values)
-            .map(|b| b.capacity() * std::mem::size_of::<f32>())
-            .sum()
+        fn sum<T>(bufs: &[Vec<T>]) -> usize {
+            bufs.iter().map(|b| b.capacity() * size_of::<T>()).sum()
+        }
+        match &self.store {
+            Store::Float32 { keys, values } => sum(keys) + sum(values),
+            Store::Float16 { keys, values } => sum(keys) + sum(values),
+        }
     }
 
     /// Layer `l`'s keys, `[heads, capacity, head_dim]` (the graph input `past_keys.{l}`).
     ///
     /// Panics if `l >= layers()`, like slice indexing.
-    pub fn keys(&self, l: usize) -> ArrayView3<'_, f32> {
-        self.view(&self.keys[l])
+    pub fn keys(&self, l: usize) -> LayerView<'_> {
+        match &self.store {
+            Store::Float32 { keys, .. } => LayerView::Float32(self.view(&keys[l])),
+            Store::Float16 { keys, .. } => LayerView::Float16(self.view(&keys[l])),
+        }
     }
 
     /// Layer `l`'s values, `[heads, capacity, head_dim]` (the graph input `past_values.{l}`).
     ///
     /// Panics if `l >= layers()`, like slice indexing.
-    pub fn values(&self, l: usize) -> ArrayView3<'_, f32> {
-        self.view(&self.values[l])
+    pub fn values(&self, l: usize) -> LayerView<'_> {
+        match &self.store {
+            Store::Float32 { values, .. } => LayerView::Float32(self.view(&values[l])),
+            Store::Float16 { values, .. } => LayerView::Float16(self.view(&values[l])),
+        }
     }
 
-    fn view<'a>(&self, buf: &'a [f32]) -> ArrayView3<'a, f32> {
+    fn view<'a, T>(&self, buf: &'a [T]) -> ArrayView3<'a, T> {
         ArrayView3::from_shape((self.heads, self.capacity, self.head_dim), buf)
             .expect("a layer buffer always holds heads * capacity * head_dim values")
     }
 
     /// Appends one window's keys and values, each `[layers, heads, window, head_dim]`, at slots
-    /// `len..len + window`, growing the buffers first if they are full.
+    /// `len..len + window`, growing the buffers first if they are full. On an error the cache is
+    /// unchanged.
     pub fn append(
         &mut self,
         present_keys: ArrayView4<'_, f32>,
         present_values: ArrayView4<'_, f32>,
     ) -> Result<()> {
-        let (l, h, w, d) = present_keys.dim();
-        if (l, h, d) != (self.layers, self.heads, self.head_dim)
+        let (_, h, w, _) = present_keys.dim();
+        if (present_keys.dim().0, h, present_keys.dim().3)
+            != (self.layers, self.heads, self.head_dim)
             || present_values.dim() != present_keys.dim()
         {
             return Err(Error::Graph {
@@ -128,6 +269,14 @@ impl CameraCache {
                 ),
             });
         }
+        if self.dtype() == CacheDtype::Float16 {
+            for (name, present) in [
+                ("present_keys", &present_keys),
+                ("present_values", &present_values),
+            ] {
+                out_of_range::<f16>(name, present)?;
+            }
+        }
         let end = self
             .len
             .checked_add(w)
@@ -136,20 +285,14 @@ impl CameraCache {
             self.grow(end)?;
         }
         let (cap, hd, start) = (self.capacity, self.head_dim, self.len);
-        for (bufs, present) in [
-            (&mut self.keys, &present_keys),
-            (&mut self.values, &present_values),
-        ] {
-            for (layer, buf) in bufs.iter_mut().enumerate() {
-                for head in 0..h {
-                    let at = (head * cap + start) * hd;
-                    let dst = &mut buf[at..at + w * hd];
-                    let src = present.slice(ndarray::s![layer, head, .., ..]);
-                    match src.as_slice() {
-                        Some(s) => dst.copy_from_slice(s),
-                        None => dst.iter_mut().zip(src.iter()).for_each(|(o, x)| *o = *x),
-                    }
-                }
+        match &mut self.store {
+            Store::Float32 { keys, values } => {
+                write(keys, &present_keys, cap, hd, start);
+                write(values, &present_values, cap, hd, start);
+            }
+            Store::Float16 { keys, values } => {
+                write(keys, &present_keys, cap, hd, start);
+                write(values, &present_values, cap, hd, start);
             }
         }
         self.len = end;
@@ -184,22 +327,83 @@ impl CameraCache {
             .checked_mul(cap)
             .and_then(|x| x.checked_mul(self.head_dim))
             .ok_or_else(overflow)?;
-        let (old_cap, hd, len) = (self.capacity, self.head_dim, self.len);
-        if size > isize::MAX as usize / std::mem::size_of::<f32>() {
+        if size > isize::MAX as usize / self.dtype().size() {
             return Err(overflow());
         }
-        // One layer buffer at a time, so the peak is the old cache plus one new buffer.
-        for buf in self.keys.iter_mut().chain(self.values.iter_mut()) {
-            let mut new = vec![0.0f32; size];
-            for head in 0..self.heads {
-                let (from, to) = (head * old_cap * hd, head * cap * hd);
-                new[to..to + len * hd].copy_from_slice(&buf[from..from + len * hd]);
+        let (heads, old_cap, hd, len) = (self.heads, self.capacity, self.head_dim, self.len);
+        match &mut self.store {
+            Store::Float32 { keys, values } => {
+                for buf in keys.iter_mut().chain(values.iter_mut()) {
+                    widen(buf, size, heads, old_cap, cap, hd, len);
+                }
             }
-            *buf = new;
+            Store::Float16 { keys, values } => {
+                for buf in keys.iter_mut().chain(values.iter_mut()) {
+                    widen(buf, size, heads, old_cap, cap, hd, len);
+                }
+            }
         }
         self.capacity = cap;
         Ok(())
     }
+}
+
+/// The first element of `present` ([layers, heads, window, head_dim]) that `T` cannot hold.
+fn out_of_range<T: Element>(name: &str, present: &ArrayView4<'_, f32>) -> Result<()> {
+    match present
+        .indexed_iter()
+        .find(|(_, x)| T::store(**x).is_none())
+    {
+        None => Ok(()),
+        Some(((l, h, s, d), x)) => Err(Error::Graph {
+            graph: "camera_head".into(),
+            reason: format!(
+                "{name}[{l}, {h}, {s}, {d}] = {x:e} is beyond the float16 cache's range \
+                 (±65504); use the model directory this half-cache one was made from"
+            ),
+        }),
+    }
+}
+
+/// Writes `present` ([layers, heads, window, head_dim]) at slots `start..` of every (layer, head)
+/// of `bufs`, converted to `T` (checked beforehand).
+fn write<T: Element>(
+    bufs: &mut [Vec<T>],
+    present: &ArrayView4<'_, f32>,
+    cap: usize,
+    hd: usize,
+    start: usize,
+) {
+    let (_, h, w, _) = present.dim();
+    for (layer, buf) in bufs.iter_mut().enumerate() {
+        for head in 0..h {
+            let at = (head * cap + start) * hd;
+            let dst = &mut buf[at..at + w * hd];
+            let src = present.slice(ndarray::s![layer, head, .., ..]);
+            for (o, x) in dst.iter_mut().zip(src.iter()) {
+                *o = T::store(*x).unwrap_or_default();
+            }
+        }
+    }
+}
+
+/// Replaces `buf` by a zeroed buffer of `size` = heads × `cap` × `hd` holding its first `len`
+/// slots per head. One layer buffer at a time, so the peak is the old cache plus one new buffer.
+fn widen<T: Element>(
+    buf: &mut Vec<T>,
+    size: usize,
+    heads: usize,
+    old_cap: usize,
+    cap: usize,
+    hd: usize,
+    len: usize,
+) {
+    let mut new = vec![T::default(); size];
+    for head in 0..heads {
+        let (from, to) = (head * old_cap * hd, head * cap * hd);
+        new[to..to + len * hd].copy_from_slice(&buf[from..from + len * hd]);
+    }
+    *buf = new;
 }
 
 #[cfg(test)]
@@ -211,30 +415,53 @@ mod tests {
     const H: usize = 2;
     const D: usize = 5;
 
-    /// A distinct value for every (slot, layer, head, dim); values are the negated keys.
-    fn code(slot: usize, l: usize, h: usize, d: usize) -> f32 {
-        1.0 + (slot * 1000 + l * 100 + h * 10 + d) as f32
+    /// A distinct value for every (slot, layer, head, dim); values are the negated keys. In a
+    /// float16 cache the values are a thousandth of these (float16 holds up to 65504).
+    fn code(dtype: CacheDtype, slot: usize, l: usize, h: usize, d: usize) -> f32 {
+        let x = 1.0 + (slot * 1000 + l * 100 + h * 10 + d) as f32;
+        match dtype {
+            CacheDtype::Float32 => x,
+            CacheDtype::Float16 => x * 1e-3,
+        }
     }
 
-    /// The window of `w` slots starting at slot `first`.
+    /// What a cache of `dtype` holds for `x`.
+    fn stored(dtype: CacheDtype, x: f32) -> f32 {
+        match dtype {
+            CacheDtype::Float32 => x,
+            CacheDtype::Float16 => f16::from_f32(x).to_f32(),
+        }
+    }
+
+    /// The window of `w` slots starting at slot `first`, for a float32 cache.
     fn window(first: usize, w: usize) -> (Array4<f32>, Array4<f32>) {
-        let k = Array4::from_shape_fn((L, H, w, D), |(l, h, j, d)| code(first + j, l, h, d));
+        window_in(CacheDtype::Float32, first, w)
+    }
+
+    fn window_in(dtype: CacheDtype, first: usize, w: usize) -> (Array4<f32>, Array4<f32>) {
+        let k = Array4::from_shape_fn((L, H, w, D), |(l, h, j, d)| code(dtype, first + j, l, h, d));
         let v = k.mapv(|x| -x);
         (k, v)
     }
 
     fn check(c: &CameraCache) {
+        let dtype = c.dtype();
         assert!(c.capacity() >= c.len());
         assert_eq!(c.capacity() % GRANULE, 0);
-        assert_eq!(c.bytes(), 2 * L * H * c.capacity() * D * 4);
+        assert_eq!(c.bytes(), 2 * L * H * c.capacity() * D * dtype.size());
         for l in 0..L {
-            let (k, v) = (c.keys(l), c.values(l));
-            assert_eq!(k.dim(), (H, c.capacity(), D));
-            assert!(k.is_standard_layout() && v.is_standard_layout());
+            let (kv, vv) = (c.keys(l), c.values(l));
+            assert_eq!(kv.dim(), (H, c.capacity(), D));
+            assert!(kv.is_standard_layout() && vv.is_standard_layout());
+            let (k, v) = (kv.to_f32(), vv.to_f32());
             for h in 0..H {
                 for s in 0..c.capacity() {
                     for d in 0..D {
-                        let want = if s < c.len() { code(s, l, h, d) } else { 0.0 };
+                        let want = if s < c.len() {
+                            stored(dtype, code(dtype, s, l, h, d))
+                        } else {
+                            0.0
+                        };
                         assert_eq!(k[[h, s, d]], want, "key l{l} h{h} s{s} d{d}");
                         assert_eq!(v[[h, s, d]], -want, "value l{l} h{h} s{s} d{d}");
                         // The graph's addressing: (h * C + s) * hd.
@@ -257,10 +484,17 @@ mod tests {
 
     #[test]
     fn appends_across_growths_keep_every_slot_in_place() {
-        let mut c = CameraCache::new(L, H, D);
+        for dtype in [CacheDtype::Float32, CacheDtype::Float16] {
+            grows_keeping_slots(dtype);
+        }
+    }
+
+    fn grows_keeping_slots(dtype: CacheDtype) {
+        let mut c = CameraCache::with_dtype(L, H, D, dtype);
+        assert_eq!(c.dtype(), dtype);
         let mut capacities = vec![];
         while c.len() < 700 {
-            let (k, v) = window(c.len(), 4);
+            let (k, v) = window_in(dtype, c.len(), 4);
             c.append(k.view(), v.view()).unwrap();
             if capacities.last() != Some(&c.capacity()) {
                 capacities.push(c.capacity());
@@ -356,5 +590,59 @@ mod tests {
         assert!(c.append(k5.view(), v.view()).is_err());
         assert_eq!((c.len(), c.capacity()), (4, 64));
         check(&c);
+    }
+
+    #[test]
+    fn a_float16_cache_rounds_to_nearest_and_takes_half_the_bytes() {
+        let mut c16 = CameraCache::with_dtype(L, H, D, CacheDtype::Float16);
+        let mut c32 = CameraCache::new(L, H, D);
+        // 1 + 2^-11 is a tie between 1 and the next float16 (1 + 2^-10): to even, 1.
+        let tie = 1.0 + 2f32.powi(-11);
+        let k = Array4::from_elem((L, H, 4, D), tie);
+        let v = Array4::from_elem((L, H, 4, D), 0.1f32);
+        c16.append(k.view(), v.view()).unwrap();
+        c32.append(k.view(), v.view()).unwrap();
+        assert_eq!(c16.bytes() * 2, c32.bytes());
+        let (k16, v16) = (c16.keys(1).to_f32(), c16.values(1).to_f32());
+        assert_eq!(k16[[1, 3, 4]], 1.0);
+        assert_eq!(v16[[0, 0, 0]], f16::from_f32(0.1).to_f32());
+        assert!((v16[[0, 0, 0]] - 0.1).abs() < 0.1 * 2f32.powi(-11));
+        assert!(matches!(c16.keys(0), LayerView::Float16(_)));
+        assert!(matches!(c32.keys(0), LayerView::Float32(_)));
+    }
+
+    #[test]
+    fn a_value_beyond_float16_is_refused_and_leaves_the_cache_unchanged() {
+        let mut c = CameraCache::with_dtype(L, H, D, CacheDtype::Float16);
+        let (k, v) = window_in(CacheDtype::Float16, 0, 4);
+        c.append(k.view(), v.view()).unwrap();
+        // The largest float16 is 65504; 65519 still rounds down to it, 65520 does not.
+        let (mut k, v) = window_in(CacheDtype::Float16, 4, 4);
+        k[[0, 0, 0, 0]] = 65519.0;
+        c.append(k.view(), v.view()).unwrap();
+        assert_eq!(c.keys(0).to_f32()[[0, 4, 0]], 65504.0);
+        let (k, mut v) = window_in(CacheDtype::Float16, 8, 4);
+        v[[2, 1, 3, 4]] = -7.0e4;
+        let err = c.append(k.view(), v.view()).unwrap_err().to_string();
+        assert!(
+            err.contains("camera_head")
+                && err.contains("present_values[2, 1, 3, 4]")
+                && err.contains("float16"),
+            "{err}"
+        );
+        assert_eq!((c.len(), c.capacity()), (8, 64));
+        assert!(
+            c.values(2)
+                .to_f32()
+                .iter()
+                .skip(8 * D)
+                .take(56 * D)
+                .all(|x| *x == 0.0)
+        );
+        // Infinities and NaN are not a range error here: the graphs' outputs are checked for
+        // them where they are read, with the frame they belong to.
+        let (mut k, v) = window_in(CacheDtype::Float16, 8, 4);
+        k[[0, 0, 0, 0]] = f32::INFINITY;
+        assert!(c.append(k.view(), v.view()).is_ok());
     }
 }

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use sha2::{Digest, Sha256};
 
+use crate::camera_cache::CacheDtype;
 use crate::{Error, Result};
 
 pub const SCHEMA: &str = "wint3r-onnx";
@@ -211,6 +212,13 @@ pub struct GraphIo {
     pub graph: GraphKind,
     pub inputs: Vec<String>,
     pub outputs: Vec<String>,
+    /// The dtype of the camera head's `past_keys.*` / `past_values.*`.
+    pub cache_dtype: CacheDtype,
+}
+
+/// Whether `tensor` is one of the camera head's cache inputs.
+fn is_cache_input(tensor: &str) -> bool {
+    tensor.starts_with("past_keys.") || tensor.starts_with("past_values.")
 }
 
 impl GraphIo {
@@ -220,24 +228,25 @@ impl GraphIo {
             graph,
             inputs: owned(inputs),
             outputs: owned(outputs),
+            cache_dtype: CacheDtype::Float32,
         }
     }
 
     /// The dtype the contract gives this graph's tensor `tensor`: `int64` for the camera
-    /// head's `past_length`, else `float32`.
+    /// head's `past_length`, the cache's dtype for its cache inputs, else `float32`.
     pub fn dtype(&self, tensor: &str) -> &'static str {
-        if self.graph == GraphKind::CameraHead && tensor == "past_length" {
-            "int64"
-        } else {
-            "float32"
+        match (self.graph, tensor) {
+            (GraphKind::CameraHead, "past_length") => "int64",
+            (GraphKind::CameraHead, t) if is_cache_input(t) => self.cache_dtype.name(),
+            _ => "float32",
         }
     }
 }
 
 /// The tensors of the four graphs (in [`GRAPH_NAMES`] order) for a camera head of
 /// `camera_layers` layers: its inputs are `camera`, `past_length`, `past_keys.0` …
-/// `past_keys.{L-1}`, `past_values.0` … `past_values.{L-1}`.
-pub fn graph_io(camera_layers: usize) -> [GraphIo; 4] {
+/// `past_keys.{L-1}`, `past_values.0` … `past_values.{L-1}`, the last 2L of `cache_dtype`.
+pub fn graph_io(camera_layers: usize, cache_dtype: CacheDtype) -> [GraphIo; 4] {
     let mut camera: Vec<String> = vec!["camera".into(), "past_length".into()];
     for kind in ["past_keys", "past_values"] {
         camera.extend((0..camera_layers).map(|l| format!("{kind}.{l}")));
@@ -260,6 +269,7 @@ pub fn graph_io(camera_layers: usize) -> [GraphIo; 4] {
             outputs: ["poses", "present_keys", "present_values"]
                 .map(String::from)
                 .into(),
+            cache_dtype,
         },
     ]
 }
@@ -364,7 +374,14 @@ impl Manifest {
                 layers.to_string(),
             ));
         }
-        for io in graph_io(layers) {
+        let cache_dtype = self.camera_cache_dtype().map_err(|found| {
+            bad(
+                "graphs.camera_head.inputs.past_keys.0.dtype".into(),
+                "\"float32\", or \"float16\" (a half-cache camera head)".into(),
+                found,
+            )
+        })?;
+        for io in graph_io(layers, cache_dtype) {
             let name = io.graph.name();
             let g = self
                 .graphs
@@ -567,9 +584,24 @@ impl Manifest {
         self.config.cam_iters * self.config.cam_depth
     }
 
+    /// The dtype of the camera cache, from the camera head's `past_keys.0` (the contract then
+    /// holds every cache input to it); float32 where the manifest has no such input (the name
+    /// check reports that). Err: the dtype found, if it is neither float32 nor float16.
+    pub fn camera_cache_dtype(&self) -> std::result::Result<CacheDtype, String> {
+        let declared = self
+            .graphs
+            .get(GraphKind::CameraHead.name())
+            .and_then(|g| g.inputs.iter().find(|t| t.name == "past_keys.0"));
+        match declared {
+            None => Ok(CacheDtype::Float32),
+            Some(t) => CacheDtype::from_manifest(&t.dtype).ok_or_else(|| format!("{:?}", t.dtype)),
+        }
+    }
+
     /// The tensors of the four graphs of this model, in [`GRAPH_NAMES`] order.
     pub fn graph_io(&self) -> [GraphIo; 4] {
-        graph_io(self.camera_layers())
+        let dtype = self.camera_cache_dtype().unwrap_or_default();
+        graph_io(self.camera_layers(), dtype)
     }
 
     /// Path of a file named in the manifest (names are relative to the model directory).
@@ -584,6 +616,7 @@ impl Manifest {
             "schema_version": self.schema_version,
             "config": self.config.name,
             "precision": self.precision,
+            "camera_cache": self.camera_cache_dtype().unwrap_or_default().name(),
             "source": self.source,
             "graphs": self.graphs.iter().map(|(k, g)| (k.clone(), g.sha256.clone())).collect::<BTreeMap<_, _>>(),
         })
@@ -691,7 +724,7 @@ mod tests {
 
     #[test]
     fn camera_head_names_follow_the_layer_count() {
-        let io = graph_io(2);
+        let io = graph_io(2, CacheDtype::Float32);
         assert_eq!(io.each_ref().map(|g| g.graph), GraphKind::ALL);
         assert_eq!(GraphKind::ALL.map(GraphKind::name), GRAPH_NAMES);
         assert!(
@@ -796,6 +829,45 @@ mod tests {
         v["graphs"]["decoder_step"]["provider"] = json!("cuda");
         let e = err(&v);
         assert!(e.contains("found \"cuda\""), "{e}");
+    }
+
+    #[test]
+    fn a_camera_cache_is_float32_or_float16_in_every_layer() {
+        let mut m = manifest();
+        assert_eq!(
+            parse(&m).unwrap().camera_cache_dtype(),
+            Ok(CacheDtype::Float32)
+        );
+        let names: Vec<String> = m["graphs"]["camera_head"]["inputs"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|t| t["name"].as_str().unwrap().to_string())
+            .filter(|n| n.starts_with("past_keys.") || n.starts_with("past_values."))
+            .collect();
+        for n in &names {
+            camera_input(&mut m, n)["dtype"] = json!("float16");
+        }
+        let parsed = parse(&m).unwrap();
+        assert_eq!(parsed.camera_cache_dtype(), Ok(CacheDtype::Float16));
+        assert_eq!(parsed.graph_io()[3].dtype("past_values.0"), "float16");
+        assert_eq!(parsed.graph_io()[3].dtype("past_length"), "int64");
+        assert_eq!(parsed.graph_io()[3].dtype("camera"), "float32");
+        // One layer left float32: named.
+        let last = names.last().unwrap();
+        camera_input(&mut m, last)["dtype"] = json!("float32");
+        let e = err(&m);
+        assert!(
+            e.contains(&format!("camera_head.inputs.{last}.dtype")) && e.contains("float16"),
+            "{e}"
+        );
+        // Another type: named, with what is accepted.
+        camera_input(&mut m, "past_keys.0")["dtype"] = json!("bfloat16");
+        let e = err(&m);
+        assert!(
+            e.contains("past_keys.0.dtype") && e.contains("bfloat16") && e.contains("float16"),
+            "{e}"
+        );
     }
 
     #[test]

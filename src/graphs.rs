@@ -16,7 +16,7 @@ use ort::session::{Session, SessionInputValue};
 use ort::value::{PrimitiveTensorElementType, TensorElementType, TensorRef};
 use serde::Serialize;
 
-use crate::camera_cache::CameraCache;
+use crate::camera_cache::{CameraCache, LayerView};
 use crate::contract::{GraphIo, GraphKind, Manifest, Provider};
 use crate::graph_cache::{CacheDir, CachedGraph, Key, Lookup, Pending};
 use crate::runtime::{self, Build, ParallelOpen, SessionOptions};
@@ -257,6 +257,7 @@ fn open_graph(
     for o in session.inputs().iter().chain(session.outputs()) {
         let want = match g.dtype(o.name()) {
             "int64" => ("int64", TensorElementType::Int64),
+            "float16" => ("float16", TensorElementType::Float16),
             _ => ("float32", TensorElementType::Float32),
         };
         if o.dtype().tensor_type() != Some(want.1) {
@@ -585,6 +586,17 @@ impl Graphs for OrtGraphs {
                 ),
             ));
         }
+        let want = self.io[G.index()].cache_dtype;
+        if cache.dtype() != want {
+            return Err(graph_err(
+                G.name(),
+                format!(
+                    "the graph reads a {} cache; this one is {}",
+                    want.name(),
+                    cache.dtype().name()
+                ),
+            ));
+        }
         let past_length = [i64::try_from(cache.len())
             .map_err(|_| graph_err(G.name(), "the cache has more slots than int64 holds"))?];
         let mut inputs = Vec::with_capacity(names.len());
@@ -595,11 +607,16 @@ impl Graphs for OrtGraphs {
             ndarray::ArrayView1::from(&past_length[..]),
         )?);
         // The cache's own buffers, [heads, capacity, head_dim] each: bound in place.
-        for l in 0..layers {
-            inputs.push(view(G, &names[2 + l], cache.keys(l))?);
-        }
-        for l in 0..layers {
-            inputs.push(view(G, &names[2 + layers + l], cache.values(l))?);
+        for (l, name) in names[2..].iter().enumerate() {
+            let layer = if l < layers {
+                cache.keys(l)
+            } else {
+                cache.values(l - layers)
+            };
+            inputs.push(match layer {
+                LayerView::Float32(a) => view(G, name, a)?,
+                LayerView::Float16(a) => view(G, name, a)?,
+            });
         }
         let out = self.run(G, inputs)?;
         let [p, k, v]: [ArrayD<f32>; 3] = out

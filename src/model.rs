@@ -205,6 +205,7 @@ impl Model {
             cache_layers: d.cam_iters * d.cam_depth,
             cache_heads: d.cam_heads,
             cache_head_dim: d.cam_dim / d.cam_heads,
+            cache_dtype: manifest.camera_cache_dtype().unwrap_or_default(),
             initial_state,
         };
         report.seconds = secs(start);

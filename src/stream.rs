@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 
 use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis};
 
-use crate::camera_cache::CameraCache;
+use crate::camera_cache::{CacheDtype, CameraCache};
 use crate::contract::GraphKind;
 use crate::finite::Site;
 use crate::frame::{FrameResult, Pose};
@@ -29,6 +29,8 @@ pub struct StreamSpec {
     pub cache_layers: usize,
     pub cache_heads: usize,
     pub cache_head_dim: usize,
+    /// What the camera head reads its cache in (float16 for a `half-cache` model directory).
+    pub cache_dtype: CacheDtype,
     /// (state_size, dec_dim): the state before the first window.
     pub initial_state: Array2<f32>,
 }
@@ -36,7 +38,7 @@ pub struct StreamSpec {
 impl StreamSpec {
     /// Bytes the camera cache grows by per slot (keys and values).
     pub fn cache_bytes_per_slot(&self) -> usize {
-        2 * self.cache_layers * self.cache_heads * self.cache_head_dim * std::mem::size_of::<f32>()
+        2 * self.cache_layers * self.cache_heads * self.cache_head_dim * self.cache_dtype.size()
     }
 }
 
@@ -84,7 +86,12 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             images: BTreeMap::new(),
             tokens: BTreeMap::new(),
             state: spec.initial_state.clone(),
-            cache: CameraCache::new(spec.cache_layers, spec.cache_heads, spec.cache_head_dim),
+            cache: CameraCache::with_dtype(
+                spec.cache_layers,
+                spec.cache_heads,
+                spec.cache_head_dim,
+                spec.cache_dtype,
+            ),
             pending: BTreeMap::new(),
             anchor: None,
             next_emit: 0,

@@ -1,12 +1,13 @@
 //! The real tiny camera head over [`CameraCache`]s: it reads only the `past_length` valid slots,
 //! whatever the capacity (padding) and however the cache got there (one append or many, with
-//! growths in between), and it does read them.
+//! growths in between), and it does read them. And the float16 cache of a `half-cache` model
+//! directory: its only deviation is the rounding of what it stores.
 
 mod common;
 
 use common::noise::noise;
-use ndarray::{Array2, Array4};
-use wint3r::camera_cache::CameraCache;
+use ndarray::{Array2, Array3, Array4, Axis};
+use wint3r::camera_cache::{CacheDtype, CameraCache};
 use wint3r::graphs::{CameraOut, Graphs};
 
 /// The largest relative difference of the three outputs, each relative to its own magnitude;
@@ -117,5 +118,125 @@ fn a_cache_of_other_dims_is_an_error() {
             .expect_err("wrong cache dims")
             .to_string();
         assert!(err.contains("camera_head"), "{err}");
+    }
+}
+
+/// The cache's valid slots as one float32 `[layers, heads, len, head_dim]` array per kind.
+fn widened(cache: &CameraCache) -> (Array4<f32>, Array4<f32>) {
+    let stack = |layer: &dyn Fn(usize) -> Array3<f32>| {
+        let views: Vec<Array3<f32>> = (0..cache.layers())
+            .map(|l| layer(l).slice_move(ndarray::s![.., ..cache.len(), ..]))
+            .collect();
+        ndarray::stack(Axis(0), &views.iter().map(|a| a.view()).collect::<Vec<_>>()).unwrap()
+    };
+    (
+        stack(&|l| cache.keys(l).to_f32()),
+        stack(&|l| cache.values(l).to_f32()),
+    )
+}
+
+#[test]
+fn a_half_cache_head_computes_what_the_float32_head_computes_on_the_rounded_cache() {
+    let full = common::open_tiny();
+    let half = common::open_dir(&common::tiny_half_cache_dir());
+    let spec = half.spec();
+    assert_eq!(spec.cache_dtype, CacheDtype::Float16);
+    assert_eq!(full.spec().cache_dtype, CacheDtype::Float32);
+    assert_eq!(
+        spec.cache_bytes_per_slot() * 2,
+        full.spec().cache_bytes_per_slot()
+    );
+    let (l, h, hd) = (spec.cache_layers, spec.cache_heads, spec.cache_head_dim);
+    let cam_dim = half.manifest().config.cam_dim;
+    let camera = Array2::from_shape_vec((4, cam_dim), noise(4 * cam_dim, 5)).unwrap();
+    let slots = 4 * 20;
+    let kv = |seed| Array4::from_shape_vec((l, h, slots, hd), noise(l * h * slots * hd, seed));
+    let (keys, values) = (kv(6).unwrap(), kv(7).unwrap());
+
+    let mut c16 = CameraCache::with_dtype(l, h, hd, CacheDtype::Float16);
+    c16.append(keys.view(), values.view()).unwrap();
+    let (k16, v16) = widened(&c16);
+    let rounding = common::rel_err("float16 rounding", k16.iter(), keys.iter()).1;
+    assert!(
+        rounding > 0.0 && rounding <= 2f64.powi(-11) * 1.01,
+        "rounding {rounding:.2e}"
+    );
+    let mut c32 = CameraCache::new(l, h, hd);
+    c32.append(k16.view(), v16.view()).unwrap();
+    assert_eq!(c16.bytes() * 2, c32.bytes());
+
+    let a = half
+        .graphs()
+        .camera_head(camera.view(), &c16)
+        .expect("half cache");
+    let b = full
+        .graphs()
+        .camera_head(camera.view(), &c32)
+        .expect("float32 cache");
+    let diff = max_rel_diff("half vs float32 head on the same values", &a, &b);
+    println!("half-cache head vs float32 head on the rounded cache: {diff:.2e} relative");
+    assert!(diff <= 1e-6, "{diff:.2e}");
+
+    // Against the unrounded cache: the rounding shows, and stays small.
+    let mut exact = CameraCache::new(l, h, hd);
+    exact.append(keys.view(), values.view()).unwrap();
+    let c = full.graphs().camera_head(camera.view(), &exact).unwrap();
+    let diff = max_rel_diff("half cache vs float32 cache", &a, &c);
+    println!("half cache vs float32 cache ({slots} slots): {diff:.2e} relative");
+    assert!(diff > 0.0 && diff <= 1e-4, "{diff:.2e}");
+
+    // A cache of the other dtype is refused by name, not handed to ONNX Runtime.
+    for (model, cache, want) in [(&full, &c16, "float32"), (&half, &c32, "float16")] {
+        let err = model
+            .graphs()
+            .camera_head(camera.view(), cache)
+            .expect_err("wrong dtype")
+            .to_string();
+        assert!(
+            err.contains("camera_head") && err.contains(&format!("reads a {want} cache")),
+            "{err}"
+        );
+    }
+}
+
+#[test]
+fn a_half_cache_stream_keeps_points_and_moves_poses_by_its_rounding_only() {
+    let full = common::open_tiny();
+    let half = common::open_dir(&common::tiny_half_cache_dir());
+    let (hgt, wid) = (64, 96);
+    let frames: Vec<_> = (0..40)
+        .map(|i| {
+            ndarray::Array3::from_shape_vec((3, hgt, wid), noise(3 * hgt * wid, 100 + i)).unwrap()
+        })
+        .collect();
+    let run = |model: &wint3r::Model| {
+        let mut stream = model.stream().unwrap();
+        let mut out = Vec::new();
+        for f in &frames {
+            out.extend(stream.push(f.view()).unwrap());
+        }
+        out.extend(stream.finish().unwrap());
+        (out, stream.cache_slots(), stream.cache_bytes())
+    };
+    let (a, slots_a, bytes_a) = run(&full);
+    let (b, slots_b, bytes_b) = run(&half);
+    assert_eq!((a.len(), b.len()), (40, 40));
+    assert_eq!(slots_a, slots_b);
+    assert_eq!(bytes_a, 2 * bytes_b, "half the cache memory");
+    let pose = |r: &wint3r::FrameResult| -> Vec<f32> {
+        r.pose.t.iter().chain(&r.pose.q).copied().collect()
+    };
+    let (pa, pb): (Vec<f32>, Vec<f32>) = (
+        a.iter().flat_map(pose).collect(),
+        b.iter().flat_map(pose).collect(),
+    );
+    let dev = common::rel_err("poses, half vs float32 cache", pb.iter(), pa.iter()).1;
+    println!("40 frames ({slots_a} slots): poses of the half cache within {dev:.2e} of float32's");
+    assert!(dev > 0.0 && dev <= 1e-4, "{dev:.2e}");
+    for (x, y) in a.iter().zip(&b) {
+        // The camera cache feeds only the poses: local points, confidence and slots are equal.
+        assert_eq!(x.points_local, y.points_local, "frame {}", x.index);
+        assert_eq!(x.conf, y.conf, "frame {}", x.index);
+        assert_eq!((x.point_slot, x.pose_slot), (y.point_slot, y.pose_slot));
     }
 }

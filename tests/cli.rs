@@ -1145,6 +1145,49 @@ fn help_documents_every_option() {
     );
 }
 
+/// `wint3r info` says what the camera cache is stored in and what it costs per frame, and a
+/// `half-cache` directory runs end to end, saying so in `run.json`.
+#[test]
+fn a_half_cache_directory_is_reported_and_runs() {
+    for (dir, want) in [
+        (
+            common::tiny_dir(),
+            "camera cache     float32, 8192 bytes per slot",
+        ),
+        (
+            common::tiny_half_cache_dir(),
+            "camera cache     float16, 4096 bytes per slot",
+        ),
+    ] {
+        let run = wint3r([
+            OsString::from("info"),
+            "--models".into(),
+            dir.clone().into(),
+            "--ort-lib".into(),
+            common::ort_lib().into(),
+        ]);
+        assert_eq!(run.code, Some(0), "{}", run.describe());
+        assert!(run.stdout.contains(want), "{}", run.describe());
+    }
+    let tmp = tempfile::tempdir().unwrap();
+    let input = common::repo().join("samples/scene");
+    let out = tmp.path().join("out");
+    let run = common::cli::reconstruct_with(
+        &input,
+        &common::tiny_half_cache_dir(),
+        &out,
+        &["--outputs", "run,tum"],
+    );
+    run.assert_ok();
+    let report = read_json(&out.join("run.json"));
+    assert_eq!(report["contract"]["camera_cache"], "float16", "{report}");
+    let tum = std::fs::read_to_string(out.join("trajectory.tum")).unwrap();
+    assert!(
+        tum.lines().filter(|l| !l.starts_with('#')).count() >= 2,
+        "{tum}"
+    );
+}
+
 /// `wint3r info` prints the four graphs with the inputs and outputs of the manifest.
 #[test]
 fn info_prints_the_four_graphs_with_their_tensors() {

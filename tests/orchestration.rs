@@ -119,7 +119,7 @@ impl Graphs for Fake {
         assert_eq!((cache.layers(), cache.heads(), cache.head_dim()), KV);
         assert!(cap >= past);
         for l in 0..KV.0 {
-            let (k, v) = (cache.keys(l), cache.values(l));
+            let (k, v) = (cache.keys(l).to_f32(), cache.values(l).to_f32());
             assert_eq!(k.dim(), (KV.1, cap, KV.2));
             assert_eq!(v.dim(), (KV.1, cap, KV.2));
             for ((h, slot, d), &key) in k.indexed_iter() {
@@ -168,6 +168,7 @@ fn spec() -> StreamSpec {
         cache_layers: KV.0,
         cache_heads: KV.1,
         cache_head_dim: KV.2,
+        cache_dtype: Default::default(),
         initial_state: Array2::zeros((3, 2)),
     }
 }

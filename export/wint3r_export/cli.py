@@ -91,6 +91,18 @@ def cmd_quantize(args) -> int:
     return 0
 
 
+def cmd_half_cache(args) -> int:
+    from .half_cache import half_cache_dir
+
+    try:
+        half_cache_dir(args.models, args.out)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"half-cache: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_verify(args) -> int:
     from . import parity
     from .reference import OnnxGraphs
@@ -184,6 +196,15 @@ def main(argv=None) -> int:
     q.add_argument("--threads", type=int, default=2)
     q.add_argument("--rounds", type=int, default=3, help="timed rounds of `auto`")
     q.set_defaults(fn=cmd_quantize)
+
+    h = sub.add_parser(
+        "half-cache",
+        help="write a variant of a model directory whose camera head reads a float16 key/value cache "
+        "(half the memory a long stream grows by; other files hard-linked)",
+    )
+    h.add_argument("models", type=Path, help="the model directory (any precision)")
+    h.add_argument("--out", type=Path, required=True, help="the model directory to write")
+    h.set_defaults(fn=cmd_half_cache)
 
     v = sub.add_parser("verify", help="check a model directory against PyTorch")
     v.add_argument("model_dir", type=Path)

@@ -2,6 +2,7 @@
 
 - `onnx/tiny/`: the tiny model directory (random weights, seed 0).
 - `onnx/tiny-openvino/`: the same weights exported for the OpenVINO execution provider (bf16).
+- `onnx/tiny-half-cache/`: `onnx/tiny/` with a camera head that reads a float16 cache.
 - `tests/fixtures/golden/<sequence>/`: for each golden sequence the preprocessed inputs
   (`input/NNNNNN.png`, the exact uint8 images before normalisation) and the PyTorch reference's
   outputs: `points_local.npy`, `conf.npy`, `points_world.npy` (sampled every `pixel_stride`
@@ -30,6 +31,7 @@ from . import manifest as manifest_mod
 from . import preprocess
 from .config import TINY
 from .export import export_model
+from .half_cache import half_cache_dir
 from .init import randomize
 from .model import WinT3R
 from .reference import run_torch
@@ -103,6 +105,8 @@ def generate(root: Path, room_dir: Path, log=print) -> None:
     model = randomize(WinT3R(TINY), SEED).eval()
     log("tiny model -> onnx/tiny/")
     export_model(model, root / "onnx" / "tiny", f"random:{SEED}", log=lambda *_: None)
+    log("tiny model with a float16 camera cache -> onnx/tiny-half-cache/")
+    half_cache_dir(root / "onnx" / "tiny", root / "onnx" / "tiny-half-cache", log=lambda *_: None)
     log("tiny model for OpenVINO -> onnx/tiny-openvino/")
     export_model(model, root / "onnx" / "tiny-openvino", f"random:{SEED}", log=lambda *_: None, openvino=True)
     golden = root / "tests" / "fixtures" / "golden"
@@ -148,6 +152,7 @@ def check(root: Path, room_dir: Path, log=print) -> list[str]:
             "tests/fixtures/preprocess",
             "onnx/tiny",
             "onnx/tiny-openvino",
+            "onnx/tiny-half-cache",
             "tests/fixtures/golden",
         ):
             new_files = {p.relative_to(tmp) for p in (tmp / rel).rglob("*") if p.is_file()}

@@ -60,16 +60,34 @@ def compare(check: str, output: str, got: np.ndarray, ref: np.ndarray, tol: floa
     return Row(check, output, diff, diff / max(scale, 1e-30), tol)
 
 
+def _half_inputs(graphs: OnnxGraphs, graph: str) -> set[str]:
+    """The graph's float16 inputs (a half-cache camera head's keys and values)."""
+    return {i.name for i in graphs.sessions[graph].get_inputs() if i.type == "tensor(float16)"}
+
+
+def _as_graph_reads(graphs: OnnxGraphs, spec, args: tuple) -> tuple:
+    """The example inputs as the graph reads them: float16 inputs rounded (the reference then
+    sees the same values, and a graph that widens them exactly must match it at fp32 tolerance)."""
+    half = _half_inputs(graphs, spec.name)
+    return tuple(a.half().float() if t.name in half else a for t, a in zip(spec.inputs, args, strict=True))
+
+
+def _typed(graphs: OnnxGraphs, graph: str, feeds: dict) -> dict:
+    half = _half_inputs(graphs, graph)
+    return {k: v.astype(np.float16) if k in half else v for k, v in feeds.items()}
+
+
 @torch.no_grad()
 def graph_parity(model: WinT3R, graphs: OnnxGraphs, tol: float, shapes=GRAPH_SHAPES) -> list[Row]:
     rows = []
     for spec in specs(model.cfg):
         wrapper = spec.wrapper(model).eval()
         for shape in shapes:
-            args = example_inputs(spec, model.cfg, **shape)
+            args = _as_graph_reads(graphs, spec, example_inputs(spec, model.cfg, **shape))
             ref = wrapper(*args)
             ref = (ref,) if isinstance(ref, torch.Tensor) else ref
-            got = graphs.run(spec.name, **{t.name: a.numpy() for t, a in zip(spec.inputs, args, strict=True)})
+            feeds = {t.name: a.numpy() for t, a in zip(spec.inputs, args, strict=True)}
+            got = graphs.run(spec.name, **_typed(graphs, spec.name, feeds))
             label = f"{spec.name} {shape}"
             if spec.name == "decoder_step":
                 label = f"{spec.name} rows={shape['rows']} cols={shape['cols']}"

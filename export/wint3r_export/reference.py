@@ -204,15 +204,17 @@ class CameraCache:
     One (heads, capacity, head_dim) buffer per layer for keys and one for values; the first `len`
     slots are valid, the rest zeros. A window's keys and values are written in place; when full,
     the capacity grows by a quarter (rounded up to 64 slots), so appends are amortised O(1) and
-    the padding the graph reads and masks stays within about a quarter of the cache.
+    the padding the graph reads and masks stays within about a quarter of the cache. `dtype`
+    float16 stores the keys and values rounded to nearest (a `half_cache` camera head).
     """
 
     GRANULE = 64
 
-    def __init__(self, layers: int, heads: int, head_dim: int):
+    def __init__(self, layers: int, heads: int, head_dim: int, dtype=np.float32):
         self.len = 0
-        self.keys = [np.zeros((heads, 0, head_dim), np.float32) for _ in range(layers)]
-        self.values = [np.zeros((heads, 0, head_dim), np.float32) for _ in range(layers)]
+        self.dtype = np.dtype(dtype)
+        self.keys = [np.zeros((heads, 0, head_dim), self.dtype) for _ in range(layers)]
+        self.values = [np.zeros((heads, 0, head_dim), self.dtype) for _ in range(layers)]
 
     @property
     def capacity(self) -> int:
@@ -232,7 +234,7 @@ class CameraCache:
             cap = -(-cap // self.GRANULE) * self.GRANULE
             for bufs in (self.keys, self.values):
                 for i, b in enumerate(bufs):
-                    grown = np.zeros((b.shape[0], cap, b.shape[2]), np.float32)
+                    grown = np.zeros((b.shape[0], cap, b.shape[2]), self.dtype)
                     grown[:, : self.len] = b[:, : self.len]
                     bufs[i] = grown
         for bufs, present in ((self.keys, present_keys), (self.values, present_values)):
@@ -242,9 +244,12 @@ class CameraCache:
 
 
 def camera_cache(manifest: dict) -> CameraCache:
+    """An empty cache of the dtype the manifest's camera head reads (`past_keys.0`)."""
     cfg = manifest["config"]
     heads = cfg["cam_heads"]
-    return CameraCache(cfg["cam_iters"] * cfg["cam_depth"], heads, cfg["cam_dim"] // heads)
+    inputs = {t["name"]: t["dtype"] for t in manifest["graphs"]["camera_head"]["inputs"]}
+    dtype = np.float16 if inputs.get("past_keys.0") == "float16" else np.float32
+    return CameraCache(cfg["cam_iters"] * cfg["cam_depth"], heads, cfg["cam_dim"] // heads, dtype)
 
 
 def run_onnx(graphs: OnnxGraphs, images: np.ndarray) -> SequenceResult:

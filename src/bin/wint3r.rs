@@ -108,8 +108,9 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     w(
         &mut out,
         format!(
-            "camera cache     {} bytes per slot, {} slots per frame ({:.1} KiB per frame), \
+            "camera cache     {}, {} bytes per slot, {} slots per frame ({:.1} KiB per frame), \
              allocated ahead by at most a quarter",
+            spec.cache_dtype.name(),
             spec.cache_bytes_per_slot(),
             spec.window / spec.stride.max(1),
             (spec.window / spec.stride.max(1) * spec.cache_bytes_per_slot()) as f64 / 1024.0

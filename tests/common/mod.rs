@@ -55,6 +55,25 @@ pub fn tiny_dir() -> PathBuf {
     d
 }
 
+/// `onnx/tiny/` with a camera head that reads a float16 cache (`half-cache`).
+pub fn tiny_half_cache_dir() -> PathBuf {
+    let d = repo().join("onnx/tiny-half-cache");
+    assert!(
+        d.join("manifest.json").is_file(),
+        "{} is missing: regenerate with `make fixtures`",
+        d.display()
+    );
+    d
+}
+
+pub fn open_dir(dir: &Path) -> wint3r::Model {
+    let options = wint3r::ModelOptions {
+        ort_lib: Some(ort_lib()),
+        ..Default::default()
+    };
+    wint3r::Model::open(dir, &options).unwrap_or_else(|e| panic!("open {}: {e}", dir.display()))
+}
+
 pub fn open_tiny() -> wint3r::Model {
     let options = wint3r::ModelOptions {
         ort_lib: Some(ort_lib()),
