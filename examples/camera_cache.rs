@@ -33,8 +33,11 @@ use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
 use wint3r::{Model, ModelOptions};
 
+#[path = "common/memory.rs"]
+mod memory;
 #[path = "../tests/common/noise.rs"]
 mod synthetic;
+use memory::*;
 use synthetic::noise;
 
 #[derive(Parser)]
@@ -60,24 +63,6 @@ struct Args {
     threads: usize,
     #[arg(long)]
     json: Option<PathBuf>,
-}
-
-/// VmHWM and VmRSS of this process in KiB.
-fn memory_kib() -> (u64, u64) {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    let field = |name: &str| {
-        status
-            .lines()
-            .find_map(|l| l.strip_prefix(name))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-            .unwrap_or(0)
-    };
-    (field("VmHWM:"), field("VmRSS:"))
-}
-
-/// Resets VmHWM to the current RSS (Linux: `5` to clear_refs); false where not possible.
-fn reset_peak() -> bool {
-    std::fs::write("/proc/self/clear_refs", "5").is_ok()
 }
 
 /// Max and median of |a - b| / max|b| (b the float32 reference).

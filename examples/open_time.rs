@@ -45,8 +45,11 @@ use wint3r::graph_cache::{CacheLocation, CachedGraph};
 use wint3r::runtime::{ParallelOpen, SessionOptions};
 use wint3r::{Model, ModelOptions};
 
+#[path = "common/memory.rs"]
+mod memory;
 #[path = "../tests/common/noise.rs"]
 mod synthetic;
+use memory::*;
 use synthetic::noise;
 
 const VARIANTS: &[&str] = &[
@@ -150,19 +153,6 @@ fn options(variant: &str, cache: &Path, threads: usize) -> Option<ModelOptions> 
         session,
         skip_hash_check: false,
     })
-}
-
-/// VmHWM and VmRSS of this process in KiB.
-fn memory_kib() -> (u64, u64) {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    let field = |name: &str| {
-        status
-            .lines()
-            .find_map(|l| l.strip_prefix(name))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-            .unwrap_or(0)
-    };
-    (field("VmHWM:"), field("VmRSS:"))
 }
 
 /// One measurement, in this process.

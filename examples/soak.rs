@@ -27,6 +27,8 @@ use wint3r::graphs::RunTimes;
 use wint3r::runtime::SessionOptions;
 use wint3r::{Model, ModelOptions};
 
+#[path = "common/memory.rs"]
+mod memory;
 #[path = "../tests/common/noise.rs"]
 mod synthetic;
 use synthetic::noise;
@@ -61,18 +63,6 @@ struct Args {
     /// Also write the results document (schema `wint3r.soak`) to this file, atomically.
     #[arg(long)]
     json: Option<PathBuf>,
-}
-
-/// VmRSS of this process in KiB.
-fn vm_rss_kib() -> u64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find_map(|l| l.strip_prefix("VmRSS:"))
-                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        })
-        .unwrap_or(0)
 }
 
 /// Timing of one block of frames: `push` wall time and the graph times inside it.
@@ -136,7 +126,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let model = Model::open(&a.models, &opts)?;
     let mut stream = model.stream()?;
     let (h, w) = (a.height, a.width);
-    let rss_start = vm_rss_kib();
+    let rss_start = memory::memory_kib().1;
     let mut samples = Vec::new();
     let mut rss_at = None;
     let mut emitted = 0usize;
@@ -162,19 +152,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             (block_start, block_wall, block_times) = (n, Duration::ZERO, now);
         }
         if n == a.at {
-            rss_at = Some(vm_rss_kib());
+            rss_at = Some(memory::memory_kib().1);
         }
         if n % every == 0 || n == a.frames {
             samples.push(serde_json::json!({
                 "frames": n,
-                "rss_kib": vm_rss_kib(),
+                "rss_kib": memory::memory_kib().1,
                 "cache_slots": stream.cache_slots(),
                 "cache_bytes": stream.cache_bytes(),
                 "seconds": start.elapsed().as_secs_f64(),
             }));
         }
     }
-    let rss_end = vm_rss_kib();
+    let rss_end = memory::memory_kib().1;
     let slots = stream.cache_slots();
     let cache_bytes = stream.cache_bytes();
     emitted += stream.finish()?.len();
