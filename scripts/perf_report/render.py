@@ -96,6 +96,7 @@ class View(NamedTuple):
     orch: dict
     soak: dict | None
     rss: dict
+    open: dict
 
 
 def view(res: dict) -> View:
@@ -122,6 +123,7 @@ def view(res: dict) -> View:
         orch={k: o for k, o in orch.items() if o},
         soak=res.get("soak"),
         rss=res.get("rss", {}),
+        open=res.get("open", {}),
     )
 
 
@@ -872,6 +874,72 @@ def _memory(v: View) -> list[str]:
     return L
 
 
+# The runs of step `open`, in order, and what each is.
+OPEN_RUNS = (
+    ("first", "first (cache empty)"),
+    ("later", "later (from the cache)"),
+    ("no_cache", "`--no-cache`"),
+)
+
+
+def _first_frame(v: View) -> list[str]:
+    runs = v.open
+    if not runs:
+        return []
+    env = v.env
+    first = next(iter(runs.values()))
+    window = v.cfg["window_size"]
+    L: list[str] = []
+    add = L.append
+    add("## Time to the first frame")
+    add("")
+    add(
+        f"`target/release/wint3r reconstruct samples/scene --models DIR --max-frames {window} --outputs run` "
+        f"({env['threads']} threads), each run a fresh process: a user's first run, whose cache of optimised "
+        "graphs is empty (every graph is optimised, then saved), a later run (the graphs from that cache, "
+        "their weights memory-mapped) and one without the cache. From each run's `run.json`: the model's "
+        "open (the sessions, built at once, and the files' sha256 check) and the time from the run's start "
+        f"to its first frame written; peak RSS from {first['first']['how']}."
+    )
+    add("")
+    add(
+        "| model | run | open s | sessions s | sha256 check | first frame s | peak RSS | graphs from the cache |"
+    )
+    add("| --- | --- | ---: | ---: | --- | ---: | ---: | --- |")
+    for k in MODES:
+        r = runs.get(k)
+        if not r:
+            continue
+        for name, label in OPEN_RUNS:
+            x = r.get(name)
+            if not x:
+                continue
+            h = x.get("hash") or {}
+            check = (
+                f"{h.get('mode', '?').replace('_', ' ')}: {h.get('hashed', 0)} hashed, "
+                f"{h.get('remembered', 0)} remembered"
+            )
+            graphs = x.get("graphs") or {}
+            hits = sum(g.get("cache") == "hit" for g in graphs.values())
+            saved = sum(bool(g.get("written")) for g in graphs.values())
+            cached = f"{hits} of {len(graphs)}" + (f", {saved} saved" if saved else "")
+            add(
+                f"| {env['models'][k]} | {label} | {f1(x['open_s'], 2)} | {f1(x['sessions_s'], 2)} | {check} | "
+                f"{f1(x['first_frame_s'], 2)} | {size(x['max_rss_kib'] * 1024)} | {cached} |"
+            )
+    add("")
+    ratios = [
+        f"{env['models'][k]} {f1(r['later']['open_s'] / r['first']['open_s'], 2)}×"
+        for k, r in runs.items()
+        if r.get("first", {}).get("open_s")
+        and r.get("later", {}).get("open_s") is not None
+    ]
+    if ratios:
+        add(f"A later open takes, of the first one's time: {', '.join(ratios)}.")
+        add("")
+    return L
+
+
 def _orchestration(v: View) -> list[str]:
     env = v.env
     orch = v.orch
@@ -1380,6 +1448,7 @@ SECTIONS = (
     _gemm,
     _pytorch,
     _memory,
+    _first_frame,
     _orchestration,
     _size,
     _levers,

@@ -1,7 +1,8 @@
 """The report's renderer, snapshot-tested from a committed results file.
 
 fixtures/perf/results.json is a real run of the tiny model (`make bench-report` without
-models/full, at a shorter soak and fewer repeats) on the AVX2 class; fixtures/perf/performance.md
+models/full, at a shorter soak and fewer repeats) on the AVX2 class, with step `open` added from
+a later `--only open` run on the same class (`env` is the first run's); fixtures/perf/performance.md
 is its rendering into a new report (the header, the other classes' placeholders and its own
 section). After a deliberate change to render.py (or to the FLOP model), regenerate the rendering
 with
@@ -60,6 +61,7 @@ def test_the_committed_results_cover_every_measured_section(results):
         "### GEMM reference (ONNX Runtime, Python) — AVX2",
         "### PyTorch reference — AVX2",
         "### Memory — AVX2",
+        "### Time to the first frame — AVX2",
         "### Orchestration — AVX2",
         "### Lower resolution (`--size`) — AVX2",
         "### Levers measured and not kept — AVX2",
