@@ -185,7 +185,7 @@ pub struct GraphOpen {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum CacheUse {
-    /// No cache: no folder, an OpenVINO graph, or no trusted digest to key it by.
+    /// No cache: no folder, or no trusted digest to key it by.
     Off,
     /// Opened from its optimised graph.
     Hit,
@@ -195,7 +195,12 @@ pub enum CacheUse {
     Stale,
     /// An entry whose files were missing, changed or refused by ONNX Runtime.
     Corrupt,
+    /// An OpenVINO graph, compiled through OpenVINO's own cache ([`OPENVINO_CACHE`]).
+    Openvino,
 }
+
+/// The folder of the cache where OpenVINO keeps the graphs it compiled.
+pub const OPENVINO_CACHE: &str = "openvino";
 
 /// What [`OrtGraphs::open_with`] may use to open a graph faster.
 pub struct OpenWith<'a> {
@@ -232,16 +237,33 @@ fn open_graph(
         .map_err(|found| graph_err(name, format!("unknown provider {found}")))?;
     let (session, mut how, pending) = match cache_key(manifest, opts, with, name) {
         Some((cache, key)) => open_cached(env, &file, opts, cache, &key)?,
-        None => (
-            runtime::open_session(env, &file, opts, provider)?,
-            GraphOpen {
+        None => {
+            // OpenVINO compiles the graph itself, and keeps what it compiled in its own folder
+            // of the cache.
+            let openvino = match (provider, with.cache) {
+                (Provider::OpenVino { .. }, Some(c)) => Some(c.path().join(OPENVINO_CACHE)),
+                _ => None,
+            };
+            let session = runtime::open_session_with(
+                env,
+                &file,
+                opts,
+                provider,
+                Build::Optimize,
+                openvino.as_deref(),
+            )?;
+            let how = GraphOpen {
                 seconds: 0.0,
-                cache: CacheUse::Off,
+                cache: if openvino.is_some() {
+                    CacheUse::Openvino
+                } else {
+                    CacheUse::Off
+                },
                 written: false,
                 note: None,
-            },
-            None,
-        ),
+            };
+            (session, how, None)
+        }
     };
     let got_in: Vec<&str> = session.inputs().iter().map(|o| o.name()).collect();
     let got_out: Vec<&str> = session.outputs().iter().map(|o| o.name()).collect();

@@ -263,6 +263,20 @@ pub fn open_session_as(
     provider: Provider,
     build: Build<'_>,
 ) -> Result<Session> {
+    open_session_with(env, file, opts, provider, build, None)
+}
+
+/// [`open_session_as`]; an OpenVINO graph is compiled through OpenVINO's own cache of compiled
+/// graphs in `openvino_cache` (its `cache_dir`: a later open imports the compiled graph instead
+/// of compiling it again; OpenVINO keys an entry by the graph and its settings).
+pub fn open_session_with(
+    env: &Environment,
+    file: &Path,
+    opts: &SessionOptions,
+    provider: Provider,
+    build: Build<'_>,
+    openvino_cache: Option<&Path>,
+) -> Result<Session> {
     // The builder's errors carry the builder back; the message is what is kept.
     let err = |e: &dyn std::fmt::Display| Error::Ort {
         graph: file.display().to_string(),
@@ -310,7 +324,7 @@ pub fn open_session_as(
             .map_err(|e| err(&e))?;
     }
     if let Provider::OpenVino { bf16 } = provider {
-        builder = with_openvino(builder, file, opts, bf16)?;
+        builder = with_openvino(builder, file, opts, bf16, openvino_cache)?;
     }
     builder.commit_from_file(file).map_err(|e| err(&e))
 }
@@ -320,6 +334,7 @@ fn with_openvino(
     file: &Path,
     opts: &SessionOptions,
     bf16: bool,
+    cache: Option<&Path>,
 ) -> Result<SessionBuilder> {
     let graph = file.display().to_string();
     let ep = ep::OpenVINO::default();
@@ -351,12 +366,14 @@ fn with_openvino(
         "INFERENCE_NUM_THREADS": opts.intra_threads.to_string(),
         "PERFORMANCE_HINT": "LATENCY",
     }});
-    let ep = ep
+    let mut ep = ep
         .with_device_type("CPU")
         .with_num_threads(opts.intra_threads)
-        .with_arbitrary_config("load_config", config)
-        .build()
-        .error_on_failure();
+        .with_arbitrary_config("load_config", config);
+    if let Some(dir) = cache {
+        ep = ep.with_cache_dir(dir.display());
+    }
+    let ep = ep.build().error_on_failure();
     builder
         .with_execution_providers([ep])
         .map_err(|e| Error::Graph {

@@ -13,6 +13,7 @@ use std::path::PathBuf;
 
 use common::cli::{read_json, reconstruct_with, wint3r};
 use common::*;
+use wint3r::graphs::Graphs;
 
 /// Per frame, max |Δ| / max |reference|. Measured on the six goldens: at most 8.5e-2 (room8
 /// world points, where the pose's error adds to the local points'), local points at most
@@ -133,4 +134,39 @@ fn openvino_directory_on_the_default_library_is_refused() {
         ],
     );
     assert!(!out.exists(), "a model failure must come before any output");
+}
+
+/// With a cache folder, OpenVINO keeps the graphs it compiled in its `openvino` subfolder, and
+/// a later open imports them: the same outputs, and every graph reported as opened through it.
+#[test]
+fn openvino_compiles_through_its_cache_folder() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut options = openvino_options(true);
+    options.session.cache = wint3r::graph_cache::CacheLocation::Dir(tmp.path().to_path_buf());
+    let blobs = tmp.path().join(wint3r::graphs::OPENVINO_CACHE);
+    let count = || std::fs::read_dir(&blobs).map_or(0, |d| d.count());
+    let first = wint3r::Model::open(&openvino_dir(), &options).expect("first open");
+    let written = count();
+    assert!(written >= 4, "{written} files in {}", blobs.display());
+    let later = wint3r::Model::open(&openvino_dir(), &options).expect("later open");
+    assert_eq!(count(), written, "a later open compiles nothing new");
+    for model in [&first, &later] {
+        let report = model.open_report();
+        for (name, g) in &report.graphs {
+            assert_eq!(g.cache, wint3r::graphs::CacheUse::Openvino, "{name}");
+        }
+    }
+    println!(
+        "OpenVINO open: {:.2} s, then {:.2} s from its cache",
+        first.open_report().seconds,
+        later.open_report().seconds
+    );
+    let frames =
+        ndarray::Array4::from_shape_vec((2, 3, 64, 96), noise::noise(2 * 3 * 64 * 96, 9)).unwrap();
+    let a = first.graphs().encode(frames.view()).unwrap();
+    let b = later.graphs().encode(frames.view()).unwrap();
+    assert_eq!(
+        a, b,
+        "the imported graph computes what the compiled one did"
+    );
 }

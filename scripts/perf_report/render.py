@@ -922,7 +922,10 @@ def _first_frame(v: View) -> list[str]:
             graphs = x.get("graphs") or {}
             hits = sum(g.get("cache") == "hit" for g in graphs.values())
             saved = sum(bool(g.get("written")) for g in graphs.values())
+            ov = sum(g.get("cache") == "openvino" for g in graphs.values())
             cached = f"{hits} of {len(graphs)}" + (f", {saved} saved" if saved else "")
+            if ov:
+                cached = f"OpenVINO's own, {ov} of {len(graphs)}"
             add(
                 f"| {env['models'][k]} | {label} | {f1(x['open_s'], 2)} | {f1(x['sessions_s'], 2)} | {check} | "
                 f"{f1(x['first_frame_s'], 2)} | {size(x['max_rss_kib'] * 1024)} | {cached} |"
