@@ -33,8 +33,9 @@
 //! [`StreamSpec::cache_bytes_per_slot`](stream::StreamSpec::cache_bytes_per_slot) per slot, two
 //! slots per frame: 8 KiB per slot for `tiny`, 192 KiB for `full` (2 × 16 layers × 16 heads ×
 //! 96 × 4 bytes), i.e. 384 KiB per frame, plus at most ~25% of padding
-//! ([`camera_cache::CameraCache`] grows geometrically and the graph reads it in place). Finished
-//! frames are handed to the caller and dropped.
+//! ([`camera_cache::CameraCache`] grows geometrically and the graph reads it in place); half of
+//! that for a model directory made by `half-cache` (a float16 cache). Finished frames are handed
+//! to the caller and dropped.
 
 pub mod camera_cache;
 pub mod cli;
