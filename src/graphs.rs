@@ -212,7 +212,11 @@ pub struct OpenWith<'a> {
     pub digests: BTreeMap<String, String>,
 }
 
-/// Opens one graph's session (through the cache where it can) and checks it against the
+/// A graph's way through the cache of optimised graphs: the folder, the graph's key, and what
+/// the folder held for it when the open began.
+type Planned<'a> = (&'a CacheDir, Key, Lookup);
+
+/// Opens one graph's session (through the cache where `plan` says) and checks it against the
 /// contract.
 fn open_graph(
     dir: &Path,
@@ -221,6 +225,7 @@ fn open_graph(
     opts: &SessionOptions,
     with: &OpenWith<'_>,
     g: &GraphIo,
+    plan: Option<&Planned<'_>>,
 ) -> Opened {
     let start = Instant::now();
     let (name, inputs, outputs) = (g.graph.name(), &g.inputs, &g.outputs);
@@ -235,8 +240,8 @@ fn open_graph(
     let provider = entry
         .provider()
         .map_err(|found| graph_err(name, format!("unknown provider {found}")))?;
-    let (session, mut how, pending) = match cache_key(manifest, opts, with, name) {
-        Some((cache, key)) => open_cached(env, &file, opts, cache, &key)?,
+    let (session, mut how, pending) = match plan {
+        Some((cache, key, lookup)) => open_cached(env, &file, opts, cache, key, lookup)?,
         None => {
             // OpenVINO compiles the graph itself, and keeps what it compiled in its own folder
             // of the cache.
@@ -313,15 +318,17 @@ fn cache_key<'a>(
         .map(|k| (cache, k))
 }
 
-/// Opens a CPU graph from its optimised copy in `cache`; where there is none, or it is not
-/// usable, from the exported file, saving the optimised graph for the next open (entered in the
-/// cache by [`OpenOutcome::commit`]). A failure to save is a note, never a failed open.
+/// Opens a CPU graph from its optimised copy in `cache` (`lookup`: what the cache held for
+/// `key`); where there is none, or it is not usable, from the exported file, saving the optimised
+/// graph for the next open (entered in the cache by [`OpenOutcome::commit`]). A failure to save
+/// is a note, never a failed open.
 fn open_cached(
     env: &ort::environment::Environment,
     file: &Path,
     opts: &SessionOptions,
     cache: &CacheDir,
     key: &Key,
+    lookup: &Lookup,
 ) -> Opened {
     let mut how = GraphOpen {
         seconds: 0.0,
@@ -329,9 +336,9 @@ fn open_cached(
         written: false,
         note: None,
     };
-    match cache.lookup(key) {
+    match lookup {
         Lookup::Hit(optimized) => {
-            match runtime::open_session_as(env, &optimized, opts, Provider::Cpu, Build::Optimized) {
+            match runtime::open_session_as(env, optimized, opts, Provider::Cpu, Build::Optimized) {
                 Ok(s) => {
                     how.cache = CacheUse::Hit;
                     return Ok((s, how, None));
@@ -346,7 +353,7 @@ fn open_cached(
         Lookup::Stale => how.cache = CacheUse::Stale,
         Lookup::Corrupt(why) => {
             how.cache = CacheUse::Corrupt;
-            how.note = Some(why);
+            how.note = Some(why.clone());
         }
     }
     let pending = match cache.begin(key) {
@@ -400,14 +407,24 @@ impl OrtGraphs {
         with: &OpenWith<'_>,
     ) -> Result<(OrtGraphs, OpenOutcome)> {
         let io = manifest.graph_io();
-        let open = |g: &GraphIo| open_graph(dir, manifest, env, opts, with, g);
+        // One look into the cache per graph: it decides whether the builds run at once, and
+        // each build opens what it found.
+        let plans: Vec<Option<Planned<'_>>> = io
+            .iter()
+            .map(|g| {
+                cache_key(manifest, opts, with, g.graph.name()).map(|(cache, key)| {
+                    let lookup = cache.lookup(&key);
+                    (cache, key, lookup)
+                })
+            })
+            .collect();
+        let open = |i: usize| open_graph(dir, manifest, env, opts, with, &io[i], plans[i].as_ref());
         let parallel = match opts.parallel_open {
             ParallelOpen::Never => false,
             ParallelOpen::Always => true,
-            ParallelOpen::FromCache => io.iter().all(|g| {
-                cache_key(manifest, opts, with, g.graph.name())
-                    .is_some_and(|(cache, key)| matches!(cache.lookup(&key), Lookup::Hit(_)))
-            }),
+            ParallelOpen::FromCache => plans
+                .iter()
+                .all(|p| matches!(p, Some((_, _, Lookup::Hit(_))))),
         };
         let opened: Vec<Opened> = if parallel {
             // Largest file first, as many at once as there are cores: the longest build starts
@@ -427,7 +444,7 @@ impl OrtGraphs {
                 for _ in 0..workers {
                     s.spawn(|| {
                         while let Some(&i) = order.get(next.fetch_add(1, Ordering::Relaxed)) {
-                            let got = open(&io[i]);
+                            let got = open(i);
                             if let Ok(mut slot) = slots[i].lock() {
                                 *slot = Some(got);
                             }
@@ -445,7 +462,7 @@ impl OrtGraphs {
                 })
                 .collect()
         } else {
-            io.iter().map(open).collect()
+            (0..io.len()).map(open).collect()
         };
         let mut sessions = Vec::with_capacity(4);
         let mut outcome = OpenOutcome {
