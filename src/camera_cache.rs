@@ -84,17 +84,18 @@ impl Element for f16 {
     }
 }
 
-/// Per-layer buffers of keys and of values, in the cache's dtype.
+/// One buffer of keys and one of values per layer, of one element type.
+#[derive(Clone, Debug)]
+struct Layers<T> {
+    keys: Vec<Vec<T>>,
+    values: Vec<Vec<T>>,
+}
+
+/// The buffers in the cache's dtype.
 #[derive(Clone, Debug)]
 enum Store {
-    Float32 {
-        keys: Vec<Vec<f32>>,
-        values: Vec<Vec<f32>>,
-    },
-    Float16 {
-        keys: Vec<Vec<f16>>,
-        values: Vec<Vec<f16>>,
-    },
+    Float32(Layers<f32>),
+    Float16(Layers<f16>),
 }
 
 /// One layer's keys or values, `[heads, capacity, head_dim]`, as the graph reads them.
@@ -156,14 +157,8 @@ impl CameraCache {
         dtype: CacheDtype,
     ) -> CameraCache {
         let store = match dtype {
-            CacheDtype::Float32 => Store::Float32 {
-                keys: vec![Vec::new(); layers],
-                values: vec![Vec::new(); layers],
-            },
-            CacheDtype::Float16 => Store::Float16 {
-                keys: vec![Vec::new(); layers],
-                values: vec![Vec::new(); layers],
-            },
+            CacheDtype::Float32 => Store::Float32(Layers::new(layers)),
+            CacheDtype::Float16 => Store::Float16(Layers::new(layers)),
         };
         CameraCache {
             layers,
@@ -189,8 +184,8 @@ impl CameraCache {
 
     pub fn dtype(&self) -> CacheDtype {
         match self.store {
-            Store::Float32 { .. } => CacheDtype::Float32,
-            Store::Float16 { .. } => CacheDtype::Float16,
+            Store::Float32(_) => CacheDtype::Float32,
+            Store::Float16(_) => CacheDtype::Float16,
         }
     }
 
@@ -210,12 +205,9 @@ impl CameraCache {
 
     /// Bytes allocated for keys and values.
     pub fn bytes(&self) -> usize {
-        fn sum<T>(bufs: &[Vec<T>]) -> usize {
-            bufs.iter().map(|b| b.capacity() * size_of::<T>()).sum()
-        }
         match &self.store {
-            Store::Float32 { keys, values } => sum(keys) + sum(values),
-            Store::Float16 { keys, values } => sum(keys) + sum(values),
+            Store::Float32(b) => b.bytes(),
+            Store::Float16(b) => b.bytes(),
         }
     }
 
@@ -224,8 +216,8 @@ impl CameraCache {
     /// Panics if `l >= layers()`, like slice indexing.
     pub fn keys(&self, l: usize) -> LayerView<'_> {
         match &self.store {
-            Store::Float32 { keys, .. } => LayerView::Float32(self.view(&keys[l])),
-            Store::Float16 { keys, .. } => LayerView::Float16(self.view(&keys[l])),
+            Store::Float32(b) => LayerView::Float32(self.view(&b.keys[l])),
+            Store::Float16(b) => LayerView::Float16(self.view(&b.keys[l])),
         }
     }
 
@@ -234,8 +226,8 @@ impl CameraCache {
     /// Panics if `l >= layers()`, like slice indexing.
     pub fn values(&self, l: usize) -> LayerView<'_> {
         match &self.store {
-            Store::Float32 { values, .. } => LayerView::Float32(self.view(&values[l])),
-            Store::Float16 { values, .. } => LayerView::Float16(self.view(&values[l])),
+            Store::Float32(b) => LayerView::Float32(self.view(&b.values[l])),
+            Store::Float16(b) => LayerView::Float16(self.view(&b.values[l])),
         }
     }
 
@@ -252,9 +244,8 @@ impl CameraCache {
         present_keys: ArrayView4<'_, f32>,
         present_values: ArrayView4<'_, f32>,
     ) -> Result<()> {
-        let (_, h, w, _) = present_keys.dim();
-        if (present_keys.dim().0, h, present_keys.dim().3)
-            != (self.layers, self.heads, self.head_dim)
+        let (l, h, w, d) = present_keys.dim();
+        if (l, h, d) != (self.layers, self.heads, self.head_dim)
             || present_values.dim() != present_keys.dim()
         {
             return Err(Error::Graph {
@@ -269,13 +260,10 @@ impl CameraCache {
                 ),
             });
         }
-        if self.dtype() == CacheDtype::Float16 {
-            for (name, present) in [
-                ("present_keys", &present_keys),
-                ("present_values", &present_values),
-            ] {
-                out_of_range::<f16>(name, present)?;
-            }
+        // Before anything changes: a value the cache's type cannot hold is refused.
+        match &self.store {
+            Store::Float32(_) => Layers::<f32>::check(&present_keys, &present_values)?,
+            Store::Float16(_) => Layers::<f16>::check(&present_keys, &present_values)?,
         }
         let end = self
             .len
@@ -286,14 +274,8 @@ impl CameraCache {
         }
         let (cap, hd, start) = (self.capacity, self.head_dim, self.len);
         match &mut self.store {
-            Store::Float32 { keys, values } => {
-                write(keys, &present_keys, cap, hd, start);
-                write(values, &present_values, cap, hd, start);
-            }
-            Store::Float16 { keys, values } => {
-                write(keys, &present_keys, cap, hd, start);
-                write(values, &present_values, cap, hd, start);
-            }
+            Store::Float32(b) => b.write(&present_keys, &present_values, cap, hd, start),
+            Store::Float16(b) => b.write(&present_keys, &present_values, cap, hd, start),
         }
         self.len = end;
         Ok(())
@@ -332,78 +314,84 @@ impl CameraCache {
         }
         let (heads, old_cap, hd, len) = (self.heads, self.capacity, self.head_dim, self.len);
         match &mut self.store {
-            Store::Float32 { keys, values } => {
-                for buf in keys.iter_mut().chain(values.iter_mut()) {
-                    widen(buf, size, heads, old_cap, cap, hd, len);
-                }
-            }
-            Store::Float16 { keys, values } => {
-                for buf in keys.iter_mut().chain(values.iter_mut()) {
-                    widen(buf, size, heads, old_cap, cap, hd, len);
-                }
-            }
+            Store::Float32(b) => b.realloc(heads, old_cap, cap, hd, len),
+            Store::Float16(b) => b.realloc(heads, old_cap, cap, hd, len),
         }
         self.capacity = cap;
         Ok(())
     }
 }
 
-/// The first element of `present` ([layers, heads, window, head_dim]) that `T` cannot hold.
-fn out_of_range<T: Element>(name: &str, present: &ArrayView4<'_, f32>) -> Result<()> {
-    match present
-        .indexed_iter()
-        .find(|(_, x)| T::store(**x).is_none())
-    {
-        None => Ok(()),
-        Some(((l, h, s, d), x)) => Err(Error::Graph {
-            graph: "camera_head".into(),
-            reason: format!(
-                "{name}[{l}, {h}, {s}, {d}] = {x:e} is beyond the float16 cache's range \
-                 (±65504); use the model directory this half-cache one was made from"
-            ),
-        }),
+impl<T: Element> Layers<T> {
+    fn new(layers: usize) -> Layers<T> {
+        Layers {
+            keys: vec![Vec::new(); layers],
+            values: vec![Vec::new(); layers],
+        }
     }
-}
 
-/// Writes `present` ([layers, heads, window, head_dim]) at slots `start..` of every (layer, head)
-/// of `bufs`, converted to `T` (checked beforehand).
-fn write<T: Element>(
-    bufs: &mut [Vec<T>],
-    present: &ArrayView4<'_, f32>,
-    cap: usize,
-    hd: usize,
-    start: usize,
-) {
-    let (_, h, w, _) = present.dim();
-    for (layer, buf) in bufs.iter_mut().enumerate() {
-        for head in 0..h {
-            let at = (head * cap + start) * hd;
-            let dst = &mut buf[at..at + w * hd];
-            let src = present.slice(ndarray::s![layer, head, .., ..]);
-            for (o, x) in dst.iter_mut().zip(src.iter()) {
-                *o = T::store(*x).unwrap_or_default();
+    fn bytes(&self) -> usize {
+        let buffers = self.keys.iter().chain(&self.values);
+        buffers.map(|b| b.capacity() * size_of::<T>()).sum()
+    }
+
+    /// Ok if `T` holds every value of the window's keys and values; else the first it cannot.
+    fn check(keys: &ArrayView4<'_, f32>, values: &ArrayView4<'_, f32>) -> Result<()> {
+        for (name, present) in [("present_keys", keys), ("present_values", values)] {
+            if let Some(((l, h, s, d), x)) = present
+                .indexed_iter()
+                .find(|(_, x)| T::store(**x).is_none())
+            {
+                return Err(Error::Graph {
+                    graph: "camera_head".into(),
+                    reason: format!(
+                        "{name}[{l}, {h}, {s}, {d}] = {x:e} is beyond the float16 cache's range \
+                         (±65504); use the model directory this half-cache one was made from"
+                    ),
+                });
+            }
+        }
+        Ok(())
+    }
+
+    /// Writes the window's keys and values ([layers, heads, window, head_dim], checked) at slots
+    /// `start..` of every (layer, head), converted to `T`.
+    fn write(
+        &mut self,
+        keys: &ArrayView4<'_, f32>,
+        values: &ArrayView4<'_, f32>,
+        cap: usize,
+        hd: usize,
+        start: usize,
+    ) {
+        for (bufs, present) in [(&mut self.keys, keys), (&mut self.values, values)] {
+            let (_, h, w, _) = present.dim();
+            for (layer, buf) in bufs.iter_mut().enumerate() {
+                for head in 0..h {
+                    let at = (head * cap + start) * hd;
+                    let dst = &mut buf[at..at + w * hd];
+                    let src = present.slice(ndarray::s![layer, head, .., ..]);
+                    for (o, x) in dst.iter_mut().zip(src.iter()) {
+                        *o = T::store(*x).unwrap_or_default();
+                    }
+                }
             }
         }
     }
-}
 
-/// Replaces `buf` by a zeroed buffer of `size` = heads × `cap` × `hd` holding its first `len`
-/// slots per head. One layer buffer at a time, so the peak is the old cache plus one new buffer.
-fn widen<T: Element>(
-    buf: &mut Vec<T>,
-    size: usize,
-    heads: usize,
-    old_cap: usize,
-    cap: usize,
-    hd: usize,
-    len: usize,
-) {
-    let mut new = vec![T::default(); size];
-    for head in 0..heads {
-        let (from, to) = (head * old_cap * hd, head * cap * hd);
-        new[to..to + len * hd].copy_from_slice(&buf[from..from + len * hd]);
+    /// Moves every buffer to a zeroed one of `heads` × `cap` × `hd` values (checked by the
+    /// caller), keeping the first `len` of the `old_cap` slots of every head. One buffer at a
+    /// time, so the peak is the old cache plus one new buffer.
+    fn realloc(&mut self, heads: usize, old_cap: usize, cap: usize, hd: usize, len: usize) {
+        for buf in self.keys.iter_mut().chain(self.values.iter_mut()) {
+            let mut new = vec![T::default(); heads * cap * hd];
+            for head in 0..heads {
+                let (from, to) = (head * old_cap * hd, head * cap * hd);
+                new[to..to + len * hd].copy_from_slice(&buf[from..from + len * hd]);
+            }
+            *buf = new;
+        }
     }
-    *buf = new;
 }
 
 #[cfg(test)]
