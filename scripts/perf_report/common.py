@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import statistics
 import subprocess
 import sys
@@ -152,3 +153,56 @@ def ort_session(
 def ort_lib(res: dict) -> str:
     """The ONNX Runtime library of this run (recorded relative to the repository)."""
     return str(REPO / res["env"]["ort_lib"])
+
+
+def max_rss_child(
+    cmd: list, env: dict, timeout: float
+) -> tuple[int, float, float, str]:
+    """(exit code, peak RSS KiB, wall s, how measured); /usr/bin/time -v where it exists."""
+    timer = Path("/usr/bin/time")
+    t0 = time.time()
+    if timer.is_file():
+        p = run(
+            [timer, "-v", *cmd],
+            timeout,
+            env,
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+        )
+        m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr)
+        sys.stderr.write(p.stderr[-2000:])
+        return (
+            p.returncode,
+            float(m.group(1)) if m else float("nan"),
+            time.time() - t0,
+            "/usr/bin/time -v",
+        )
+    log("$ " + " ".join(map(str, cmd)))
+    proc = subprocess.Popen([str(c) for c in cmd], cwd=REPO, env={**os.environ, **env})
+    _, status, usage = os.wait4(proc.pid, 0)
+    return (
+        os.waitstatus_to_exitcode(status),
+        float(usage.ru_maxrss),
+        time.time() - t0,
+        "wait4 rusage",
+    )
+
+
+def reconstruct_measured(
+    models: Path, lib: Path | str, threads: int, extra: list
+) -> dict:
+    """`wint3r reconstruct samples/scene --outputs run` of `models` plus `extra`, a fresh process:
+    its run.json (`run`), peak RSS (`max_rss_kib`, measured `how`) and wall time (`wall_s`)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [
+            REPO / "target" / "release" / "wint3r", "reconstruct", REPO / "samples" / "scene",
+            "--models", models, "--out", tmp, "--outputs", "run", "--quiet",
+            "--threads", threads, "--ort-lib", lib, *extra,
+        ]  # fmt: skip
+        code, rss, wall, how = max_rss_child(cmd, {}, 7200)
+        if code != 0:
+            raise RuntimeError(
+                f"wint3r reconstruct with {models} {' '.join(map(str, extra))} failed (exit {code})"
+            )
+        run_json = json.loads((Path(tmp) / "run.json").read_text())
+    return {"max_rss_kib": rss, "wall_s": wall, "how": how, "run": run_json}

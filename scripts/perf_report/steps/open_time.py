@@ -6,12 +6,9 @@ start of the run to its first frame written) and the process's peak resident mem
 
 from __future__ import annotations
 
-import json
 import tempfile
-from pathlib import Path
 
-from ..common import OPENVINO_LIB, REPO, ort_lib, wait_for_quiet
-from .rss import _max_rss_child
+from ..common import OPENVINO_LIB, ort_lib, reconstruct_measured, wait_for_quiet
 
 # (name, extra reconstruct flags; CACHE is the run's cache folder)
 RUNS = (
@@ -30,24 +27,17 @@ def measure(args, dirs, res):
         with tempfile.TemporaryDirectory() as cache:
             for name, extra in RUNS:
                 load = wait_for_quiet(args.quiet_wait, args.quiet_load)
-                with tempfile.TemporaryDirectory() as tmp:
-                    cmd = [
-                        REPO / "target" / "release" / "wint3r", "reconstruct", REPO / "samples" / "scene",
-                        "--models", d, "--out", tmp, "--max-frames", window, "--outputs", "run",
-                        "--quiet", "--threads", args.threads, "--ort-lib", lib,
-                        *(cache if x == "CACHE" else x for x in extra),
-                    ]  # fmt: skip
-                    code, rss, wall, how = _max_rss_child(cmd, {}, 7200)
-                    if code != 0:
-                        raise RuntimeError(
-                            f"wint3r reconstruct with {d} ({name}) failed (exit {code})"
-                        )
-                    run_json = json.loads((Path(tmp) / "run.json").read_text())
-                o = run_json.get("open") or {}
+                flags = [
+                    "--max-frames",
+                    window,
+                    *(cache if x == "CACHE" else x for x in extra),
+                ]
+                r = reconstruct_measured(d, lib, args.threads, flags)
+                run_json, o = r["run"], r["run"].get("open") or {}
                 runs[name] = {
-                    "wall_s": wall,
-                    "max_rss_kib": rss,
-                    "how": how,
+                    "wall_s": r["wall_s"],
+                    "max_rss_kib": r["max_rss_kib"],
+                    "how": r["how"],
                     "load": load,
                     "frames": run_json["frames"],
                     "first_frame_s": run_json.get("first_frame_seconds"),

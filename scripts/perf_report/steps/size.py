@@ -9,6 +9,7 @@ from pathlib import Path
 
 from ..common import OPENVINO_LIB, REPO, STAGES, loadavg, ort_lib, run, wait_for_quiet
 
+# `wint3r reconstruct --size`: the long edges measured, upstream's 512 first.
 SIZES = (512, 384, 256)
 
 
