@@ -70,11 +70,7 @@ def half_cache_graph(src: Path, dst: Path) -> int:
         nodes.insert(pos + offset, cast)
     del g.node[:]
     g.node.extend(nodes)
-    for p in model.metadata_props:
-        if p.key == "wint3r.camera_cache":
-            break
-    else:
-        model.metadata_props.add(key="wint3r.camera_cache", value="float16")
+    model.metadata_props.add(key="wint3r.camera_cache", value="float16")  # a half graph is refused above
     onnx.checker.check_model(model)
     tmp = Path(dst).with_suffix(".onnx.tmp")
     onnx.save_model(model, str(tmp))
