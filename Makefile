@@ -89,8 +89,8 @@ check-fixtures: venv
 bench: ort
 	$(CARGO) bench --bench stages
 
-## Measure everything in docs/performance.md and rewrite this CPU class's section of it, and its
-## row of the README's Performance table (models/full and its int8 variant when models/full
+## Measure everything in docs/performance.md and rewrite the section of this CPU class and core,
+## and its row of the README's Performance table (models/full and its int8 variant when models/full
 ## exists, else the tiny model only and no README row; ~45 min for full on 2 cores).
 .PHONY: bench-report
 bench-report: ort ort-openvino venv

@@ -12,7 +12,14 @@ from pathlib import Path
 
 from . import __doc__ as DOC
 from . import schema
-from .classes import cpu_class, results_class
+from .classes import (
+    BY_KEY,
+    Section,
+    check_same_section,
+    core_name,
+    cpu_class,
+    results_section,
+)
 from .common import OPENVINO_LIB, ORT_LIB, REPO, RESULTS, WORK, LoadSampler, log, rel
 from .render import readme, render
 from .splice import SpliceError
@@ -140,10 +147,14 @@ def main(argv=None) -> int:
     if args.render_only:
         return write_report(load_results(args.results), args.out, args.readme)
     try:
-        cls = cpu_class(cpu_flags())
+        sec = Section(
+            BY_KEY[cpu_class(cpu_flags())], core_name(Path("/proc/cpuinfo").read_text())
+        )
     except ValueError as e:
         ap.error(str(e))
-    log(f"CPU class {cls}: this run rewrites that section of {rel(args.out)}")
+    log(
+        f"{sec.title}: this run rewrites that section of {rel(args.out)} (key {sec.key})"
+    )
     sys.path.insert(0, str(REPO / "export"))  # wint3r_export.quantize, of this checkout
 
     os.environ.setdefault("ORT_DYLIB_PATH", str(ORT_LIB))
@@ -179,6 +190,8 @@ def main(argv=None) -> int:
 
     WORK.mkdir(parents=True, exist_ok=True)
     old = load_results(args.results) if args.only and args.results.is_file() else {}
+    if old:
+        check_same_section(old, sec)
     only = set(args.only.split(",")) if args.only else set(STEPS)
     if only - set(STEPS):
         ap.error(
@@ -263,11 +276,11 @@ def load_results(path: Path) -> dict:
 
 
 def write_report(res: dict, out: Path, readme_path: Path | None = None) -> int:
-    """Replaces the results' class section of `out` (a new report if it does not exist) and,
-    for a full-model run, that class's row of `readme_path`'s Performance table. Both texts are
+    """Replaces the results' section of `out` (a new report if it does not exist) and, for a
+    full-model run, that section's row of `readme_path`'s Performance table. Both texts are
     made before either file is written: a file whose markers are wrong leaves both as they are."""
     out = Path(out)
-    cls = results_class(res)
+    sec = results_section(res)
     existing = out.read_text() if out.is_file() else None
     report = render(res, existing, str(out))
     text = None
@@ -278,10 +291,10 @@ def write_report(res: dict, out: Path, readme_path: Path | None = None) -> int:
     elif readme_path is not None:
         text = readme(res, Path(readme_path).read_text(), str(readme_path))
     schema.write_text(out, report)
-    log(f"wrote the {cls.title} section of {out}")
+    log(f"wrote the {sec.title} section of {out}")
     if text is not None:
         schema.write_text(readme_path, text)
-        log(f"wrote the {cls.title} row of {readme_path}")
+        log(f"wrote the {sec.title} row of {readme_path}")
     return 0
 
 

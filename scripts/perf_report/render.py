@@ -2,19 +2,19 @@
 (`wint3r.perf-results`): pure functions of the results and of the file's present text.
 
 The file: a common header (HEADER: what the report is, how to regenerate it, the policy), then one
-block per CPU class (classes.CLASSES, in that order), each between its marker lines
-(splice.py). `render(res, existing)` replaces the block of the results' class in `existing`
-and keeps every other byte; with no file yet it starts from the header and every class's
-placeholder. `readme(res, existing)` does the same for the class's row of README.md's
-Performance table.
+block per section, a CPU class and core (classes.Section; the classes in the order of
+classes.CLASSES), each between its marker lines (splice.py). `render(res, existing)` replaces the
+block of the results' section in `existing` and keeps every other byte; with no file yet it
+starts from the header and every class's placeholder. `readme(res, existing)` does the same for
+the section's row of README.md's Performance table.
 
-A class's block is `section(res)`: its heading, then the sections of SECTIONS in order (Setup,
+A section's block is `section(res)`: its heading, then the sections of SECTIONS in order (Setup,
 Targets with Why in numbers, Milliseconds per stage, GEMM reference, PyTorch reference, Memory,
 Orchestration, Lower resolution, Levers, int8, OpenVINO bf16, accuracy, Profiles, FLOPs per
 stage, How to reproduce, Not measured). A section function takes the View and returns its
 lines, headings at `##` and `###`, and nothing when its step's results (`res[name]`) are
-missing; `section` demotes every heading one level and tags it with the class, so the classes'
-sections never share an anchor. A new section is one such function, listed in SECTIONS at its
+missing; `section` demotes every heading one level and tags it with the class (and core), so no
+two sections share an anchor. A new section is one such function, listed in SECTIONS at its
 place. scripts/tests/fixtures/perf/ holds a results file and its rendering (the snapshot test).
 """
 
@@ -27,7 +27,7 @@ import statistics
 from pathlib import Path
 from typing import NamedTuple
 
-from .classes import CLASSES, CpuClass, anchor, results_class
+from .classes import CLASSES, CpuClass, Section, anchor, results_section
 from .common import HEIGHT, MODE_LABEL, MODES, OPENVINO_LIB, REPO, STAGES, WIDTH
 from .common import rel as repo_relative
 from .derived import derived, interleaved, ratio, rust_frame_ms, stage_times
@@ -79,6 +79,7 @@ class View(NamedTuple):
     """What several sections read, computed once from the results."""
 
     res: dict
+    sec: Section
     cls: CpuClass
     env: dict
     cfg: dict
@@ -104,9 +105,11 @@ def view(res: dict) -> View:
     d = derived(res)
     torch_r = res.get("torch")
     orch = {k: res.get("bench", {}).get(k, {}).get("orchestration") for k in MODES}
+    sec = results_section(res)
     return View(
         res=res,
-        cls=results_class(res),
+        sec=sec,
+        cls=sec.cls,
         env=env,
         cfg=cfg,
         d=d,
@@ -132,23 +135,31 @@ HEADER = """# Performance
 The runtime's speed, memory and deviation from fp32, measured by `make bench-report`
 (`scripts/perf_report/`): the full model with random weights at 512×384, 2 threads, against the
 PyTorch reference loop on the same machine. The CPU decides which kernels run (int8 and bf16 on
-AMX tiles, int8 on AVX-512 VNNI, or AVX2 alone), so the report keeps one section per CPU class,
+AMX tiles, int8 on AVX-512 VNNI, or AVX2 alone), so the report keeps sections per CPU class,
 told apart by the flags in `/proc/cpuinfo`:
 
 {classes}
 
-**Figures are per class, ratios are within one run.** Each section is one run on one machine,
+Within a class the core sets the pace (two AVX2 EPYCs measured here differ 1.8× in fp32 GEMM
+rate, and int8 gains 1.65× on one and nothing on the other), so a section is one class on one
+core: its heading names the core as `/proc/cpuinfo` does (vendor, CPU family, model). A heading
+without a core is a run from before the report recorded it.
+
+**Figures are per section, ratios are within one run.** Each section is one run on one machine,
 and names its CPU, flags, date and commit; a ratio divides two numbers of the same run (the
 Rust runtime streamed between the PyTorch windows, where the run interleaved them), never
 numbers of two sections or two runs. Figures are medians; the 1-minute load average is
 recorded next to each measurement.
 
-To regenerate a section, run `make bench-report` on a machine of its class (with `models/full`
-exported: see *How to reproduce* in a section). A run rewrites only its own class's section, the
-lines between `<!-- perf-class:KEY:begin -->` and `<!-- perf-class:KEY:end -->`, and its class's
-row of the README's Performance table; it keeps the rest of both files byte for byte.
-`PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only` re-renders a section from the
-results a run kept (`target/perf-report/results.json`). Do not edit the sections by hand.
+To regenerate a section, run `make bench-report` on a machine of its class and core (with
+`models/full` exported: see *How to reproduce* in a section). A run rewrites only its own
+section, the lines between `<!-- perf-class:KEY:begin -->` and `<!-- perf-class:KEY:end -->` (KEY:
+the class, then `@` and the core), and its row of the README's Performance table; a core the report
+does not have yet gets a new section after its class's others. It keeps the rest of both files
+byte for byte. `PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only` re-renders a
+section from the results a run kept (`target/perf-report/results.json`). Do not edit the
+sections by hand; one that is out of date may be deleted whole (markers included) with its
+README row.
 """
 
 
@@ -190,19 +201,19 @@ def demote(text: str, tag: str) -> str:
 
 
 def section(res: dict) -> str:
-    """The block of the results' class: its heading, then the sections of SECTIONS."""
+    """The block of the results' section: its heading, then the sections of SECTIONS."""
     v = view(res)
     body = "\n".join(line for s in SECTIONS for line in s(v))
-    return f"## {v.cls.title}\n\n{demote(body, v.cls.tag)}"
+    return f"## {v.sec.title}\n\n{demote(body, v.sec.tag)}"
 
 
 def render(
     res: dict, existing: str | None = None, source: str = "docs/performance.md"
 ) -> str:
     """docs/performance.md: `existing` (its present text; `source` names it in errors) with the
-    block of the results' CPU class replaced, or inserted at its place; a new document when
+    block of the results' section replaced, or inserted at its place; a new document when
     there is none yet."""
-    key = results_class(res).key
+    key = results_section(res).key
     return splice_class(
         document() if existing is None else existing, key, section(res), source
     )
@@ -221,7 +232,7 @@ def readme_row(res: dict) -> str:
     per new frame and the ratio to the PyTorch loop (interleaved where the run streamed the
     mode between PyTorch's windows, else marked *), the PyTorch loop's s/frame, the date."""
     v = view(res)
-    link = f"[{v.cls.title}](docs/performance.md#{anchor(v.cls.title)})"
+    link = f"[{v.sec.title}](docs/performance.md#{anchor(v.sec.title)})"
     steady = " / ".join(
         f"{ms / 1e3:.2f} s" if (ms := v.d["times"][k].get("frame")) else "–"
         for k in MODES
@@ -242,9 +253,9 @@ def readme_row(res: dict) -> str:
 
 
 def readme(res: dict, existing: str, source: str = "README.md") -> str:
-    """README.md with the results' class's row of its Performance table replaced (or
+    """README.md with the results' section's row of its Performance table replaced (or
     inserted at its place)."""
-    return splice_row(existing, results_class(res).key, readme_row(res), source)
+    return splice_row(existing, results_section(res).key, readme_row(res), source)
 
 
 def _setup(v: View) -> list[str]:
@@ -257,8 +268,8 @@ def _setup(v: View) -> list[str]:
     add = L.append
     add(
         f"Generated by `make bench-report` (`scripts/perf_report/`) on {env['date']}, commit "
-        f"`{env['commit'][:12]}`{' + uncommitted changes' if env['dirty'] else ''}, on {env['cpu']} "
-        f"({v.cls.title}: {' '.join(env['cpu_flags']) or 'none of the listed flags'}); every figure below "
+        f"`{env['commit'][:12]}`{' + uncommitted changes' if env['dirty'] else ''}, on {env['cpu']}"
+        f"{f', {v.sec.core}' if v.sec.core else ''} ({v.cls.title}: {' '.join(env['cpu_flags']) or 'none of the listed flags'}); every figure below "
         "was measured by that one run on the machine described here."
     )
     add("")
@@ -297,7 +308,7 @@ def _setup(v: View) -> list[str]:
     add("| | |")
     add("| --- | --- |")
     add(
-        f"| CPU | {env['cpu']}, {env['cores']} cores, {f1(env['mem_gib'], 0)} GiB; {' '.join(env['cpu_flags'])} |"
+        f"| CPU | {env['cpu']}{f' ({v.sec.core})' if v.sec.core else ''}, {env['cores']} cores, {f1(env['mem_gib'], 0)} GiB; {' '.join(env['cpu_flags'])} |"
     )
     add(
         f"| threads | {env['threads']} intra-op (ONNX Runtime, Rust and Python), 1 inter-op; `torch.set_num_threads({env['threads']})` |"

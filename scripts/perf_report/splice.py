@@ -1,26 +1,43 @@
-"""Replacing one CPU class's part of a file and keeping the rest byte for byte.
+"""Replacing one section's part of a file and keeping the rest byte for byte.
 
-docs/performance.md holds one block per class, each between two marker lines,
+docs/performance.md holds one block per section (a CPU class and core: classes.Section), each
+between two marker lines,
 
     <!-- perf-class:KEY:begin -->
     ...
     <!-- perf-class:KEY:end -->
 
-in the order of classes.CLASSES; README.md holds one table between `<!-- perf-summary:begin -->`
-and `<!-- perf-summary:end -->`, one row per class, told by the link to its section in the
-row's first cell. A run replaces its own class's block (or row), or inserts it at its place in
-the order; everything else is kept as it is. A marker line is a whole line; markers that do
-not pair up, repeat, name an unknown class or come out of order are a SpliceError.
+(KEY: the class, or `class@core`), the classes in the order of classes.CLASSES and a class's
+cores in the order they were added; README.md holds one table between `<!-- perf-summary:begin -->`
+and `<!-- perf-summary:end -->`, one row per section, told by the link to its section in the
+row's first cell. A run replaces its own section's block (or row), or inserts it after the last of
+its class (a new class at its place in the order); everything else is kept as it is. A marker
+line is a whole line; markers that do not pair up, repeat, name an unknown class or come out of
+order are a SpliceError.
 """
 
 from __future__ import annotations
 
 import re
 
-from .classes import BY_KEY, CLASSES, anchor
+from .classes import BY_KEY, CLASSES, class_of_key, section_of_anchor
 
 ORDER = [c.key for c in CLASSES]
 CLASS_MARK = re.compile(r"<!-- perf-class:([^ :]+):(begin|end) -->")
+
+
+def rank(key: str) -> int:
+    """Where a section's class comes in the report's order."""
+    return ORDER.index(class_of_key(key))
+
+
+def insert_after(keys: list[str], key: str) -> int | None:
+    """The index in `keys` (present sections, in order, `key` not among them) after which a new
+    section `key` goes: after the last of its class or of a class before it; None: first."""
+    before = [i for i, k in enumerate(keys) if rank(k) <= rank(key)]
+    return before[-1] if before else None
+
+
 SUMMARY_BEGIN = "<!-- perf-summary:begin -->"
 SUMMARY_END = "<!-- perf-summary:end -->"
 
@@ -56,9 +73,10 @@ def class_blocks(text: str, source: str = "document") -> list[tuple[str, int, in
             continue
         key, what = m.groups()
         where = f"{source}, line {i + 1}"
-        if key not in BY_KEY:
+        if class_of_key(key) not in BY_KEY:
             raise SpliceError(
-                f"{where}: unknown CPU class {key!r} in a marker (known: {', '.join(ORDER)})"
+                f"{where}: unknown CPU class {class_of_key(key)!r} in a marker "
+                f"(known: {', '.join(ORDER)})"
             )
         if what == "begin":
             if open_:
@@ -82,7 +100,7 @@ def class_blocks(text: str, source: str = "document") -> list[tuple[str, int, in
             f"{source}, line {open_[1] + 1}: {begin(open_[0])} without its {end(open_[0])}"
         )
     keys = [k for k, _, _ in out]
-    if keys != sorted(keys, key=ORDER.index):
+    if keys != sorted(keys, key=rank):
         raise SpliceError(
             f"{source}: class blocks in the order {', '.join(keys)}; the report keeps them in "
             f"the order {', '.join(ORDER)}"
@@ -91,9 +109,9 @@ def class_blocks(text: str, source: str = "document") -> list[tuple[str, int, in
 
 
 def splice_class(text: str, key: str, body: str, source: str = "document") -> str:
-    """`text` with the block of class `key` replaced by `body` (between its markers), or
-    inserted at its place in the class order (a blank line from its neighbour); every other
-    byte kept. A text with no class block at all is a SpliceError: it is not a per-class
+    """`text` with the block of section `key` replaced by `body` (between its markers), or
+    inserted after the last section of its class (at its class's place in the order when it has
+    none; a blank line from its neighbour); every other byte kept. A text with no class block at all is a SpliceError: it is not a per-class
     report, and nothing says where the block goes."""
     blocks = class_blocks(text, source)
     if not blocks:
@@ -108,24 +126,28 @@ def splice_class(text: str, key: str, body: str, source: str = "document") -> st
     for k, b, e in blocks:
         if k == key:
             return "".join(lines[:b] + new + lines[e + 1 :])
-    before = [e for k, _, e in blocks if ORDER.index(k) < ORDER.index(key)]
-    if before:
-        at = before[-1] + 1
+    after = insert_after([k for k, _, _ in blocks], key)
+    if after is not None:
+        at = blocks[after][2] + 1
         return "".join(lines[:at] + ["\n"] + new + lines[at:])
     at = blocks[0][1]
     return "".join(lines[:at] + new + ["\n"] + lines[at:])
 
 
-def row_class(row: str) -> str | None:
-    """The class of a summary table row: the one whose section its first cell links to."""
+LINK = re.compile(r"\(docs/performance\.md#([^)\s]+)\)")
+
+
+def row_key(row: str) -> str | None:
+    """The section of a summary table row: the one its first cell links to."""
     first = row.strip().strip("|").split("|")[0]
-    hits = [c.key for c in CLASSES if f"#{anchor(c.title)})" in first]
-    return hits[0] if len(hits) == 1 else None
+    hits = LINK.findall(first)
+    return section_of_anchor(hits[0]) if len(hits) == 1 else None
 
 
 def splice_row(text: str, key: str, row: str, source: str = "README") -> str:
-    """`text` with the summary table's row of class `key` replaced by `row`, or inserted at
-    its place in the class order; every other byte kept. The table is the lines between
+    """`text` with the summary table's row of section `key` replaced by `row`, or inserted
+    after the last row of its class (at its class's place when it has none); every other byte
+    kept. The table is the lines between
     SUMMARY_BEGIN and SUMMARY_END: a header row, its `---` row, then the rows."""
     lines = text.splitlines(keepends=True)
     marks = {
@@ -151,11 +173,11 @@ def splice_row(text: str, key: str, row: str, source: str = "README") -> str:
     if len(table) < 2 or table != list(range(table[0], table[0] + len(table))):
         raise SpliceError(
             f"{source}, lines {b + 1}–{e + 1}: expected one table (a header row and its `---` "
-            "row, then one row per class) between the summary markers"
+            "row, then one row per section) between the summary markers"
         )
     rows = []
     for i in table[2:]:
-        k = row_class(lines[i])
+        k = row_key(lines[i])
         if k is None:
             raise SpliceError(
                 f"{source}, line {i + 1}: a summary row whose first cell links to no one CPU "
@@ -165,7 +187,7 @@ def splice_row(text: str, key: str, row: str, source: str = "README") -> str:
             raise SpliceError(f"{source}, line {i + 1}: a second row for {k}")
         rows.append((k, i))
     keys = [k for k, _ in rows]
-    if keys != sorted(keys, key=ORDER.index):
+    if keys != sorted(keys, key=rank):
         raise SpliceError(
             f"{source}: summary rows in the order {', '.join(keys)}; expected {', '.join(ORDER)}"
         )
@@ -173,6 +195,6 @@ def splice_row(text: str, key: str, row: str, source: str = "README") -> str:
     for k, i in rows:
         if k == key:
             return "".join(lines[:i] + [new] + lines[i + 1 :])
-    before = [i for k, i in rows if ORDER.index(k) < ORDER.index(key)]
-    at = before[-1] + 1 if before else table[1] + 1
+    after = insert_after(keys, key)
+    at = rows[after][1] + 1 if after is not None else table[1] + 1
     return "".join(lines[:at] + [new] + lines[at:])

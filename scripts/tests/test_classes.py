@@ -1,8 +1,20 @@
-"""The CPU class a machine's flags name, and the class a results document was measured on."""
+"""The CPU class a machine's flags name, its core, and the section a results document goes to."""
 
 import pytest
 from perf_report import schema
-from perf_report.classes import BY_KEY, CLASSES, anchor, cpu_class, results_class
+from perf_report.classes import (
+    BY_KEY,
+    CLASSES,
+    Section,
+    anchor,
+    check_same_section,
+    class_of_key,
+    core_name,
+    cpu_class,
+    results_class,
+    results_section,
+    section_of_anchor,
+)
 from perf_report.steps.env import RECORDED_FLAGS
 
 
@@ -94,3 +106,82 @@ def test_results_of_no_known_class_are_refused():
         results_class({"env": {"cpu_class": "sse", "cpu_flags": ["avx2"]}})
     with pytest.raises(schema.SchemaError, match="no avx2 flag"):
         results_class({"env": {"cpu_flags": []}})
+
+
+# /proc/cpuinfo's first lines on the cores seen here (abridged); the model name alone does not
+# tell them apart: both EPYCs call themselves "AMD EPYC".
+ZEN1_INFO = """processor\t: 0
+vendor_id\t: AuthenticAMD
+cpu family\t: 23
+model\t\t: 1
+model name\t: AMD EPYC
+stepping\t: 2
+flags\t\t: fpu avx avx2 fma
+"""
+SAPPHIRE_RAPIDS_INFO = """processor\t: 0
+vendor_id\t: GenuineIntel
+cpu family\t: 6
+model\t\t: 143
+model name\t: Intel(R) Xeon(R) Platinum 8481C CPU @ 2.70GHz
+"""
+ARM_INFO = """processor\t: 0
+BogoMIPS\t: 50.00
+CPU implementer\t: 0x41
+CPU part\t: 0xd0c
+"""
+
+
+def test_the_core_is_the_vendor_family_and_model():
+    assert core_name(ZEN1_INFO) == "AMD family 23 model 1"
+    assert core_name(SAPPHIRE_RAPIDS_INFO) == "Intel family 6 model 143"
+    # Another vendor keeps its vendor_id; a format without the three fields names no core.
+    assert (
+        core_name(ZEN1_INFO.replace("AuthenticAMD", "HygonGenuine"))
+        == "HygonGenuine family 23 model 1"
+    )
+    assert core_name(ARM_INFO) is None
+    assert core_name("") is None
+
+
+def test_a_section_is_its_class_or_its_class_and_core():
+    avx2 = BY_KEY["avx2"]
+    old = Section(avx2, None)
+    assert (old.key, old.title, old.tag) == ("avx2", "AVX2 without AVX-512", "AVX2")
+    zen1 = Section(avx2, "AMD family 23 model 1")
+    assert zen1.key == "avx2@amd-family-23-model-1"
+    assert zen1.title == "AVX2 without AVX-512, AMD family 23 model 1"
+    assert zen1.tag == "AVX2, AMD family 23 model 1"
+    assert class_of_key(zen1.key) == class_of_key(old.key) == "avx2"
+    # The heading's anchor names the section again: README rows link to it.
+    for c in CLASSES:
+        for sec in (Section(c, None), Section(c, "Intel family 6 model 143")):
+            assert section_of_anchor(anchor(sec.title)) == sec.key
+    assert section_of_anchor("setup--avx2") is None
+    assert section_of_anchor("avx2-without-avx-512-") is None
+
+
+def test_the_results_section_is_the_recorded_core_or_none():
+    env = {"cpu_class": "avx2", "cpu_flags": ["avx2"]}
+    assert results_section({"env": env}) == Section(BY_KEY["avx2"], None)
+    assert results_section(
+        {"env": {**env, "cpu_core": "AMD family 23 model 1"}}
+    ).key == ("avx2@amd-family-23-model-1")
+
+
+def test_kept_results_of_another_class_or_core_are_not_merged():
+    zen1 = Section(BY_KEY["avx2"], "AMD family 23 model 1")
+    kept = {"env": {"cpu_class": "avx2", "cpu_flags": ["avx2"]}}
+    check_same_section(kept, zen1)  # no core recorded: taken to be this one's
+    check_same_section(
+        {"env": {**kept["env"], "cpu_core": "AMD family 23 model 1"}}, zen1
+    )
+    with pytest.raises(
+        schema.SchemaError,
+        match="measured on AVX2 without AVX-512, AMD family 25 model 1, this machine is "
+        "AVX2 without AVX-512, AMD family 23 model 1",
+    ):
+        check_same_section(
+            {"env": {**kept["env"], "cpu_core": "AMD family 25 model 1"}}, zen1
+        )
+    with pytest.raises(schema.SchemaError, match="measured on AMX Xeon, this machine"):
+        check_same_section({"env": {"cpu_class": "amx", "cpu_flags": []}}, zen1)

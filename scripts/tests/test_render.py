@@ -106,6 +106,57 @@ def test_rendering_into_a_report_replaces_only_its_class(results):
     assert render(results, got) == got
 
 
+def with_core(results: dict, core: str = "AMD family 23 model 1") -> dict:
+    res = copy.deepcopy(results)
+    res["env"]["cpu_core"] = core
+    return res
+
+
+def test_a_run_that_names_its_core_gets_its_own_section_beside_the_classs(results):
+    """The committed report's AVX2 section names no core; a run that does adds its own section
+    after it, heading and tags naming the core, and leaves the class's other section as it is."""
+    res = with_core(results)
+    text = section(res)
+    assert text.startswith("## AVX2 without AVX-512, AMD family 23 model 1\n\n")
+    assert "\n### Setup — AVX2, AMD family 23 model 1\n" in text
+    assert "on AMD EPYC, AMD family 23 model 1 (AVX2 without AVX-512: avx2)" in text
+    assert "| CPU | AMD EPYC (AMD family 23 model 1), 2 cores" in text
+    committed = (FIXTURES.parents[3] / "docs" / "performance.md").read_text()
+    got = render(res, committed)
+    keys = [k for k, _, _ in class_blocks(got)]
+    assert keys == [k for k, _, _ in class_blocks(committed)] + [
+        "avx2@amd-family-23-model-1"
+    ]
+    assert got.startswith(committed.rstrip("\n"))
+    assert got.endswith(
+        "<!-- perf-class:avx2@amd-family-23-model-1:begin -->\n"
+        + text
+        + "<!-- perf-class:avx2@amd-family-23-model-1:end -->\n"
+    )
+    assert render(res, got) == got
+    # Another core of the class is one more section; the first core's is kept.
+    other = render(with_core(results, "AMD family 25 model 1"), got)
+    assert other.startswith(got.rstrip("\n"))
+    assert render(res, other) == other
+
+
+def test_the_readme_row_of_a_core_links_its_section_and_keeps_the_classs():
+    readme_text = (FIXTURES.parents[3] / "README.md").read_text()
+    res = with_core(schema.load(FIXTURES / "results.json", schema.RESULTS))
+    row = readme_row(res)
+    assert row.startswith(
+        "| [AVX2 without AVX-512, AMD family 23 model 1]"
+        "(docs/performance.md#avx2-without-avx-512-amd-family-23-model-1) | "
+    )
+    got = readme(res, readme_text)
+    lines = got.splitlines()
+    at = next(i for i, line in enumerate(lines) if line.startswith("| [AVX2 without"))
+    assert lines[at] in readme_text.splitlines()  # the class's row, kept
+    assert lines[at + 1] == row  # then the core's
+    assert got.count(row) == 1
+    assert readme(res, got) == got
+
+
 def with_class(results: dict, key: str) -> dict:
     res = copy.deepcopy(results)
     res["env"]["cpu_class"] = key

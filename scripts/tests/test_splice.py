@@ -78,6 +78,37 @@ def test_a_new_class_is_inserted_at_its_place(present, key, order):
     assert new.replace(piece, "") == old
 
 
+ZEN1, ZEN3 = "avx2@amd-family-23-model-1", "avx2@amd-family-25-model-1"
+SKYLAKE = "avx512@intel-family-6-model-85"
+
+
+@pytest.mark.parametrize(
+    ("present", "key", "order"),
+    [
+        # A core the report lacks goes after its class's last section, whatever its name.
+        (("amx", "avx2"), ZEN1, ["amx", "avx2", ZEN1]),
+        (("amx", "avx2", ZEN3), ZEN1, ["amx", "avx2", ZEN3, ZEN1]),
+        ((SKYLAKE, "avx2"), ZEN1, [SKYLAKE, "avx2", ZEN1]),
+        # The class's section without a core is one more section of the class.
+        (("amx", SKYLAKE, "avx2"), "avx512", ["amx", SKYLAKE, "avx512", "avx2"]),
+        ((ZEN3,), "amx", ["amx", ZEN3]),
+    ],
+)
+def test_a_new_core_is_inserted_after_its_class_and_no_other_core_replaced(
+    present, key, order
+):
+    old = doc(*present)
+    new = splice_class(old, key, f"## {key} now\n")
+    keys = [k for k, _, _ in class_blocks(new)]
+    assert keys == order
+    assert part(new, key) == block(key, f"## {key} now\n")
+    for k in present:
+        assert part(new, k) == part(old, k)
+    # Its own core's block, and only that one, is replaced the next time.
+    again = splice_class(new, key, "## again\n")
+    assert outside(again, key) == outside(new, key)
+
+
 def test_a_body_without_its_last_newline_gets_one():
     new = splice_class(doc("avx2"), "avx2", "## avx2\n\nno newline at the end")
     assert (
@@ -137,6 +168,15 @@ N2 = len(doc("amx", "avx2").splitlines())
         ),
         (doc("amx") + block("sse", "x\n"), "unknown CPU class 'sse'"),
         (
+            doc("amx") + block("sse@amd-family-23-model-1", "x\n"),
+            "unknown CPU class 'sse'",
+        ),
+        (
+            doc(ZEN1, "amx"),
+            f"in the order {ZEN1}, amx; the report keeps them in the order amx, avx512, avx2",
+        ),
+        (doc("avx2", ZEN1, ZEN1), f"a second {begin(ZEN1)}"),
+        (
             doc("avx2", "amx"),
             "in the order avx2, amx; the report keeps them in the order amx, avx512, avx2",
         ),
@@ -173,6 +213,10 @@ ROW = {
     "avx2": "| [AVX2 without AVX-512](docs/performance.md#avx2-without-avx-512) | 10 s | 1.2× | 12 s | 2026-12-17 |",
 }
 NEW = "| [AVX2 without AVX-512](docs/performance.md#avx2-without-avx-512) | 7 s | 2.0× | 14 s | 2026-12-19 |"
+ZEN1_ROW = (
+    "| [AVX2 without AVX-512, AMD family 23 model 1]"
+    "(docs/performance.md#avx2-without-avx-512-amd-family-23-model-1) | 28 s | 1.4× | 41 s | 2026-12-18 |"
+)
 
 
 def test_the_own_row_is_replaced_and_the_others_kept():
@@ -197,6 +241,18 @@ def test_a_new_row_is_inserted_at_its_place(present, key, want):
     assert splice_row(old, key, ROW[key]) == table(*(ROW[k] for k in want))
 
 
+def test_a_core_gets_its_own_row_after_its_class():
+    old = table(ROW["amx"], ROW["avx2"])
+    new = splice_row(old, ZEN1, ZEN1_ROW)
+    assert new == table(ROW["amx"], ROW["avx2"], ZEN1_ROW)
+    # The class's row without a core is never the core's: each is replaced by its own.
+    assert splice_row(new, ZEN1, ZEN1_ROW.replace("28 s", "27 s")) == table(
+        ROW["amx"], ROW["avx2"], ZEN1_ROW.replace("28 s", "27 s")
+    )
+    assert splice_row(new, "avx2", NEW) == table(ROW["amx"], NEW, ZEN1_ROW)
+    assert splice_row(table(ZEN1_ROW), "amx", ROW["amx"]) == table(ROW["amx"], ZEN1_ROW)
+
+
 @pytest.mark.parametrize(
     ("text", "message"),
     [
@@ -215,6 +271,8 @@ def test_a_new_row_is_inserted_at_its_place(present, key, want):
             "line 9: a summary row whose first cell",
         ),
         (table(ROW["avx2"], ROW["amx"]), "summary rows in the order avx2, amx"),
+        (table(ZEN1_ROW, ROW["amx"]), f"summary rows in the order {ZEN1}, amx"),
+        (table(ZEN1_ROW, ZEN1_ROW), f"line 9: a second row for {ZEN1}"),
         (table().replace(SUMMARY_HEAD, ""), "expected one table"),
     ],
 )

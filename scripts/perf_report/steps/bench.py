@@ -11,11 +11,15 @@ import time
 from .. import schema
 from ..common import OPENVINO_LIB, REPO, WORK, loadavg, ort_lib, run, wait_for_quiet
 
+# A file's mtime comes from the kernel's coarse clock, which may lag time.time() by a tick: a file
+# written just after `since` can carry an mtime a few ms before it.
+MTIME_SLACK_S = 1.0
+
 
 def _criterion(bench_id: str, since: float) -> dict | None:
     """Criterion's estimates of one bench (`<model>/<bench>`), None unless written since `since`."""
     f = REPO / "target" / "criterion" / bench_id / "new" / "estimates.json"
-    if not f.is_file() or f.stat().st_mtime < since:
+    if not f.is_file() or f.stat().st_mtime < since - MTIME_SLACK_S:
         return None
     e = json.loads(f.read_text())
     sample = f.parent / "sample.json"

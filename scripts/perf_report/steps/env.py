@@ -10,7 +10,7 @@ import re
 import subprocess
 from pathlib import Path
 
-from ..classes import cpu_class
+from ..classes import core_name, cpu_class
 from ..common import OPENVINO_LIB, ORT_LIB, REPO, rel
 
 # The flags the results' env records: enough to name the class again (classes.results_class).
@@ -63,6 +63,8 @@ def measure(args, dirs: dict) -> dict:
         "cpu_flags": have,
         # The report's section: classes.CLASSES (from all the flags, not only those listed).
         "cpu_class": cpu_class(flags),
+        # And within it the core (vendor, family, model): the section is the class and the core.
+        "cpu_core": core_name(cpu),
         "cores": os.cpu_count(),
         "mem_gib": int(mem.group(1)) / 2**20 if mem else None,
         "threads": args.threads,
