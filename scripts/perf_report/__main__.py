@@ -229,9 +229,12 @@ def main(argv=None) -> int:
                 make_int8(fp32, int8, res["quant"]["chosen"])
                 res["env"] = env.measure(args, dirs)
             label = name if when == "start" else f"{name} (again)"
+            # The commit each step ran at: a run with --only keeps the others' results.
             res.setdefault("steps", {})[label] = {
                 **sampler.since(t0),
                 "seconds": time.time() - t0,
+                "commit": res["env"]["commit"],
+                "dirty": res["env"]["dirty"],
             }
             res.get("errors", {}).pop(name, None)
         except (

@@ -91,17 +91,25 @@ def test_a_new_report_has_the_header_and_every_other_class_as_a_placeholder(resu
     assert "## AVX-512 without AMX\n\nNot measured yet" in text
 
 
+def block_lines(text: str, key: str) -> tuple[int, int]:
+    return next((b, e) for k, b, e in class_blocks(text) if k == key)
+
+
 def test_rendering_into_a_report_replaces_only_its_class(results):
     committed = (FIXTURES.parents[3] / "docs" / "performance.md").read_text()
     got = render(results, committed)
-    b = next(b for k, b, _ in class_blocks(committed) if k == "avx2")
+    b, e = block_lines(committed, "avx2")
     old_lines = committed.splitlines(keepends=True)
     new_lines = got.splitlines(keepends=True)
     assert new_lines[:b] == old_lines[:b]  # the header, the AMX and AVX-512 sections
-    assert "".join(new_lines[b:]).startswith(
-        "<!-- perf-class:avx2:begin -->\n## AVX2 without"
+    nb, ne = block_lines(got, "avx2")
+    assert nb == b
+    assert "".join(new_lines[nb : ne + 1]) == (
+        "<!-- perf-class:avx2:begin -->\n"
+        + section(results)
+        + "<!-- perf-class:avx2:end -->\n"
     )
-    assert got.endswith(section(results) + "<!-- perf-class:avx2:end -->\n")
+    assert new_lines[ne + 1 :] == old_lines[e + 1 :]  # the class's other cores, kept
     # A second rendering of the same results is the same file.
     assert render(results, got) == got
 
@@ -113,31 +121,34 @@ def with_core(results: dict, core: str = "AMD family 23 model 1") -> dict:
 
 
 def test_a_run_that_names_its_core_gets_its_own_section_beside_the_classs(results):
-    """The committed report's AVX2 section names no core; a run that does adds its own section
-    after it, heading and tags naming the core, and leaves the class's other section as it is."""
-    res = with_core(results)
+    """A run that names its core renders its own section: heading and tags name the core. A
+    core the report lacks is added after its class's sections, which stay as they are; a core
+    it has replaces that section only."""
+    res = with_core(results, "AMD family 25 model 1")
     text = section(res)
-    assert text.startswith("## AVX2 without AVX-512, AMD family 23 model 1\n\n")
-    assert "\n### Setup — AVX2, AMD family 23 model 1\n" in text
-    assert "on AMD EPYC, AMD family 23 model 1 (AVX2 without AVX-512: avx2)" in text
-    assert "| CPU | AMD EPYC (AMD family 23 model 1), 2 cores" in text
+    assert text.startswith("## AVX2 without AVX-512, AMD family 25 model 1\n\n")
+    assert "\n### Setup — AVX2, AMD family 25 model 1\n" in text
+    assert "on AMD EPYC, AMD family 25 model 1 (AVX2 without AVX-512: avx2)" in text
+    assert "| CPU | AMD EPYC (AMD family 25 model 1), 2 cores" in text
     committed = (FIXTURES.parents[3] / "docs" / "performance.md").read_text()
     got = render(res, committed)
-    keys = [k for k, _, _ in class_blocks(got)]
-    assert keys == [k for k, _, _ in class_blocks(committed)] + [
-        "avx2@amd-family-23-model-1"
-    ]
+    key = "avx2@amd-family-25-model-1"
+    assert [k for k, _, _ in class_blocks(got)] == [
+        k for k, _, _ in class_blocks(committed)
+    ] + [key]
     assert got.startswith(committed.rstrip("\n"))
     assert got.endswith(
-        "<!-- perf-class:avx2@amd-family-23-model-1:begin -->\n"
-        + text
-        + "<!-- perf-class:avx2@amd-family-23-model-1:end -->\n"
+        f"<!-- perf-class:{key}:begin -->\n{text}<!-- perf-class:{key}:end -->\n"
     )
     assert render(res, got) == got
-    # Another core of the class is one more section; the first core's is kept.
-    other = render(with_core(results, "AMD family 25 model 1"), got)
-    assert other.startswith(got.rstrip("\n"))
-    assert render(res, other) == other
+    # The report's own core section is replaced by a run of that core, and only it.
+    zen1 = "avx2@amd-family-23-model-1"
+    again = render(with_core(results), got)
+    b, e = block_lines(got, zen1)
+    nb, ne = block_lines(again, zen1)
+    old_lines, new_lines = got.splitlines(True), again.splitlines(True)
+    assert (new_lines[:nb], new_lines[ne + 1 :]) == (old_lines[:b], old_lines[e + 1 :])
+    assert "".join(new_lines[nb + 1 : ne]) == section(with_core(results))
 
 
 def test_the_readme_row_of_a_core_links_its_section_and_keeps_the_classs():
@@ -387,3 +398,23 @@ def test_render_only_refuses_a_report_without_class_markers(tmp_path, results):
     assert p.returncode == 2, p.stderr
     assert f"{report}: no <!-- perf-class:KEY:begin -->" in p.stderr
     assert report.read_text() == "# Performance\n\nthe single report of one machine\n"
+
+
+def test_a_run_continued_with_only_names_the_commit_of_each_step(results):
+    res = copy.deepcopy(results)
+    names = list(res["steps"])
+    assert len(names) >= 3
+    for i, name in enumerate(names):
+        res["steps"][name]["commit"] = ("a" if i < 2 else "b") * 40
+        res["steps"][name]["dirty"] = False
+    text = section(res)
+    assert "by runs at 2 commits" in text
+    assert (
+        f"| steps per commit | `{'a' * 12}`: {', '.join(names[:2])}; "
+        f"`{'b' * 12}`: {', '.join(names[2:])} |"
+    ) in text
+    took = sum(st["seconds"] for st in res["steps"].values())
+    assert f"| report run | {took / 60:,.0f} min (the steps' times summed) |" in text
+    # One commit (or steps from before it was kept): one run, no such row.
+    assert "steps per commit" not in section(results)
+    assert "was measured by that one run" in section(results)

@@ -191,8 +191,16 @@ def test_markers_that_do_not_say_where_the_block_goes_are_refused(text, message)
 
 def test_the_committed_report_has_every_class_in_order_under_the_header():
     text = (REPO / "docs" / "performance.md").read_text()
-    assert [k for k, _, _ in class_blocks(text)] == ["amx", "avx512", "avx2"]
-    assert text.startswith(header())
+    blocks = class_blocks(text)
+    assert [k for k, _, _ in blocks] == [
+        "amx",
+        "avx512",
+        "avx2",
+        "avx2@amd-family-23-model-1",
+    ]
+    # The header, a blank line, then the first block: nothing else before it.
+    first = blocks[0][1]
+    assert "".join(text.splitlines(keepends=True)[:first]) == header() + "\n"
 
 
 def table(*rows: str) -> str:
