@@ -249,7 +249,7 @@ fn open_graph(
                 (Provider::OpenVino { .. }, Some(c)) => Some(c.path().join(OPENVINO_CACHE)),
                 _ => None,
             };
-            let session = runtime::open_session_with(
+            let session = runtime::open_session(
                 env,
                 &file,
                 opts,
@@ -338,7 +338,8 @@ fn open_cached(
     };
     match lookup {
         Lookup::Hit(optimized) => {
-            match runtime::open_session_as(env, optimized, opts, Provider::Cpu, Build::Optimized) {
+            match runtime::open_session(env, optimized, opts, Provider::Cpu, Build::Optimized, None)
+            {
                 Ok(s) => {
                     how.cache = CacheUse::Hit;
                     return Ok((s, how, None));
@@ -360,7 +361,7 @@ fn open_cached(
         Ok(p) => p,
         Err(e) => {
             how.note = Some(format!("not saved: {e}"));
-            let s = runtime::open_session(env, file, opts, Provider::Cpu)?;
+            let s = runtime::open_session(env, file, opts, Provider::Cpu, Build::Optimize, None)?;
             return Ok((s, how, None));
         }
     };
@@ -369,12 +370,12 @@ fn open_cached(
         to: &graph,
         prepacked: opts.cached_graph == CachedGraph::Prepacked,
     };
-    match runtime::open_session_as(env, file, opts, Provider::Cpu, build) {
+    match runtime::open_session(env, file, opts, Provider::Cpu, build, None) {
         Ok(s) => Ok((s, how, Some(pending))),
         // Saving may be what failed (a full disk): the graph itself is opened as usual.
         Err(e) => {
             drop(pending);
-            let s = runtime::open_session(env, file, opts, Provider::Cpu)?;
+            let s = runtime::open_session(env, file, opts, Provider::Cpu, Build::Optimize, None)?;
             how.note = Some(format!("not saved: {e}"));
             Ok((s, how, None))
         }

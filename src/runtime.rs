@@ -244,32 +244,12 @@ pub enum Build<'a> {
     Optimized,
 }
 
-/// Opens one graph file as a session with the project's options, on `provider`. A provider the
-/// loaded library lacks is an error naming the library to load instead, never a silent fallback.
+/// Opens one graph file as a session with the project's options, on `provider`, treating the file
+/// as `build` says. A provider the loaded library lacks is an error naming the library to load
+/// instead, never a silent fallback. An OpenVINO graph is compiled through OpenVINO's own cache of
+/// compiled graphs in `openvino_cache` (its `cache_dir`: a later open imports the compiled graph
+/// instead of compiling it again; OpenVINO keys an entry by the graph and its settings).
 pub fn open_session(
-    env: &Environment,
-    file: &Path,
-    opts: &SessionOptions,
-    provider: Provider,
-) -> Result<Session> {
-    open_session_as(env, file, opts, provider, Build::Optimize)
-}
-
-/// [`open_session`], for a graph `build` says how to treat.
-pub fn open_session_as(
-    env: &Environment,
-    file: &Path,
-    opts: &SessionOptions,
-    provider: Provider,
-    build: Build<'_>,
-) -> Result<Session> {
-    open_session_with(env, file, opts, provider, build, None)
-}
-
-/// [`open_session_as`]; an OpenVINO graph is compiled through OpenVINO's own cache of compiled
-/// graphs in `openvino_cache` (its `cache_dir`: a later open imports the compiled graph instead
-/// of compiling it again; OpenVINO keys an entry by the graph and its settings).
-pub fn open_session_with(
     env: &Environment,
     file: &Path,
     opts: &SessionOptions,
