@@ -91,7 +91,8 @@ bench: ort
 
 ## Measure everything in docs/performance.md and rewrite the section of this CPU class and core,
 ## and its row of the README's Performance table (models/full and its int8 variant when models/full
-## exists, else the tiny model only and no README row; ~45 min for full on 2 cores).
+## exists, else the tiny model only and no README row; for full on 2 cores ~50 min to 2.6 h,
+## by core).
 .PHONY: bench-report
 bench-report: ort ort-openvino venv
 	PYTHONPATH=scripts $(PY) -m perf_report
