@@ -24,6 +24,8 @@ from .classes import BY_KEY, CLASSES, class_of_key, section_of_anchor
 
 ORDER = [c.key for c in CLASSES]
 CLASS_MARK = re.compile(r"<!-- perf-class:([^ :]+):(begin|end) -->")
+SUMMARY_BEGIN = "<!-- perf-summary:begin -->"
+SUMMARY_END = "<!-- perf-summary:end -->"
 
 
 def rank(key: str) -> int:
@@ -36,10 +38,6 @@ def insert_after(keys: list[str], key: str) -> int | None:
     section `key` goes: after the last of its class or of a class before it; None: first."""
     before = [i for i, k in enumerate(keys) if rank(k) <= rank(key)]
     return before[-1] if before else None
-
-
-SUMMARY_BEGIN = "<!-- perf-summary:begin -->"
-SUMMARY_END = "<!-- perf-summary:end -->"
 
 
 class SpliceError(ValueError):
@@ -111,8 +109,9 @@ def class_blocks(text: str, source: str = "document") -> list[tuple[str, int, in
 def splice_class(text: str, key: str, body: str, source: str = "document") -> str:
     """`text` with the block of section `key` replaced by `body` (between its markers), or
     inserted after the last section of its class (at its class's place in the order when it has
-    none; a blank line from its neighbour); every other byte kept. A text with no class block at all is a SpliceError: it is not a per-class
-    report, and nothing says where the block goes."""
+    none; a blank line from its neighbour); every other byte kept. A text with no class block
+    at all is a SpliceError: it is not a per-class report, and nothing says where the block
+    goes."""
     blocks = class_blocks(text, source)
     if not blocks:
         raise SpliceError(
@@ -147,8 +146,8 @@ def row_key(row: str) -> str | None:
 def splice_row(text: str, key: str, row: str, source: str = "README") -> str:
     """`text` with the summary table's row of section `key` replaced by `row`, or inserted
     after the last row of its class (at its class's place when it has none); every other byte
-    kept. The table is the lines between
-    SUMMARY_BEGIN and SUMMARY_END: a header row, its `---` row, then the rows."""
+    kept. The table is the lines between SUMMARY_BEGIN and SUMMARY_END: a header row, its `---`
+    row, then the rows."""
     lines = text.splitlines(keepends=True)
     marks = {
         m: [i for i, line in enumerate(lines) if line.strip() == m]
