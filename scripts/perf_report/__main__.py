@@ -12,14 +12,7 @@ from pathlib import Path
 
 from . import __doc__ as DOC
 from . import schema
-from .classes import (
-    BY_KEY,
-    Section,
-    check_same_section,
-    core_name,
-    cpu_class,
-    results_section,
-)
+from .classes import check_same_section, results_section
 from .common import OPENVINO_LIB, ORT_LIB, REPO, RESULTS, WORK, LoadSampler, log, rel
 from .render import readme, render
 from .splice import SpliceError
@@ -147,9 +140,7 @@ def main(argv=None) -> int:
     if args.render_only:
         return write_report(load_results(args.results), args.out, args.readme)
     try:
-        sec = Section(
-            BY_KEY[cpu_class(cpu_flags())], core_name(Path("/proc/cpuinfo").read_text())
-        )
+        sec = env.section()
     except ValueError as e:
         ap.error(str(e))
     log(
@@ -204,7 +195,6 @@ def main(argv=None) -> int:
             )
     else:
         make_int8(fp32, int8, args.int8_recipe)
-    t_start = time.time()
     res = dict(old)
     res["env"] = env.measure(args, dirs)
     res["config"] = json.loads((fp32 / "manifest.json").read_text())["config"]
@@ -250,7 +240,6 @@ def main(argv=None) -> int:
         log(f"step {name} took {time.time() - t0:.0f} s")
         schema.dump(args.results, res, schema.RESULTS)
     res["coverage"] = coverage.measure(dirs)
-    res["wall_s"] = time.time() - t_start + (old.get("wall_s", 0) if args.only else 0)
     schema.dump(args.results, res, schema.RESULTS)
     return write_report(res, args.out, args.readme)
 

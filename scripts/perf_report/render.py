@@ -261,12 +261,11 @@ def readme(res: dict, existing: str, source: str = "README.md") -> str:
 def step_commits(res: dict) -> dict[str, list[str]]:
     """The steps of the results by the commit they ran at (12 digits, `+` for uncommitted
     changes), in step order; steps recorded before the commit was kept count as the env's."""
-    env = res["env"]
     out: dict[str, list[str]] = {}
     for name, st in res.get("steps", {}).items():
-        c = st.get("commit", env["commit"])[:12]
-        dirty = st.get("dirty", env["dirty"] if "commit" not in st else False)
-        out.setdefault(c + ("+" if dirty else ""), []).append(name)
+        at = st if "commit" in st else res["env"]
+        c = at["commit"][:12] + ("+" if at.get("dirty") else "")
+        out.setdefault(c, []).append(name)
     return out
 
 

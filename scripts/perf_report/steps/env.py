@@ -10,7 +10,7 @@ import re
 import subprocess
 from pathlib import Path
 
-from ..classes import core_name, cpu_class
+from ..classes import BY_KEY, Section, core_name, cpu_class
 from ..common import OPENVINO_LIB, ORT_LIB, REPO, rel
 
 # The flags the results' env records: enough to name the class again (classes.results_class).
@@ -32,10 +32,19 @@ def cpu_flags() -> set[str]:
     return set(flags.group(1).split()) if flags else set()
 
 
+def section() -> Section:
+    """This machine's section of the report: its class (from the flags) and its core. A CPU of
+    none of the report's classes is a ValueError."""
+    return Section(
+        BY_KEY[cpu_class(cpu_flags())], core_name(Path("/proc/cpuinfo").read_text())
+    )
+
+
 def measure(args, dirs: dict) -> dict:
     cpu = Path("/proc/cpuinfo").read_text()
     model = re.search(r"^model name\s*:\s*(.*)$", cpu, re.MULTILINE)
     flags = cpu_flags()
+    here = section()
     have = [f for f in RECORDED_FLAGS if f in flags]
     mem = re.search(
         r"^MemTotal:\s*(\d+)", Path("/proc/meminfo").read_text(), re.MULTILINE
@@ -61,10 +70,10 @@ def measure(args, dirs: dict) -> dict:
         "dirty": bool(out(["git", "status", "--porcelain", "--untracked-files=no"])),
         "cpu": model.group(1).strip() if model else "?",
         "cpu_flags": have,
-        # The report's section: classes.CLASSES (from all the flags, not only those listed).
-        "cpu_class": cpu_class(flags),
-        # And within it the core (vendor, family, model): the section is the class and the core.
-        "cpu_core": core_name(cpu),
+        # The report's section (classes.results_section): the class, from all the flags (not
+        # only those listed), and the core (vendor, family, model).
+        "cpu_class": here.cls.key,
+        "cpu_core": here.core,
         "cores": os.cpu_count(),
         "mem_gib": int(mem.group(1)) / 2**20 if mem else None,
         "threads": args.threads,
