@@ -213,10 +213,18 @@ def render(
     """docs/performance.md: `existing` (its present text; `source` names it in errors) with the
     block of the results' section replaced, or inserted at its place; a new document when
     there is none yet."""
-    key = results_section(res).key
-    return splice_class(
-        document() if existing is None else existing, key, section(res), source
+    sec = results_section(res)
+    text = splice_class(
+        document() if existing is None else existing, sec.key, section(res), source
     )
+    return drop_placeholder(text, sec.cls)
+
+
+def drop_placeholder(text: str, cls: CpuClass) -> str:
+    """`text` without the "not measured yet" block of `cls` and the blank line after it (a new
+    section goes after its class's blocks, a blank line between): the placeholder promises that
+    a run replaces it, and a run that names its core writes a block of its own."""
+    return text.replace(block(cls.key, placeholder(cls)) + "\n", "", 1)
 
 
 # The head of README.md's Performance table, whose rows readme_row writes.

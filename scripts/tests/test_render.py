@@ -151,6 +151,20 @@ def test_a_run_that_names_its_core_gets_its_own_section_beside_the_classs(result
     assert "".join(new_lines[nb + 1 : ne]) == section(with_core(results))
 
 
+def test_the_first_core_of_a_class_replaces_its_placeholder(results):
+    """A class no run has measured holds a "not measured yet" block, which promises that a run
+    replaces it: the first section of that class with a core takes its place."""
+    res = with_core(results, "AMD family 26 model 2")
+    res["env"]["cpu_class"] = "avx512"
+    text = render(results)  # a new report: AMX and AVX-512 are placeholders
+    got = render(res, text)
+    key = "avx512@amd-family-26-model-2"
+    assert [k for k, _, _ in class_blocks(got)] == ["amx", key, "avx2"]
+    assert got.count("Not measured yet") == 1
+    assert "\n\n\n" not in got.split("<!-- perf-class:amx:begin")[1]
+    assert render(res, got) == got
+
+
 def test_the_readme_row_of_a_core_links_its_section_and_keeps_the_classs():
     readme_text = (FIXTURES.parents[3] / "README.md").read_text()
     res = with_core(schema.load(FIXTURES / "results.json", schema.RESULTS))
