@@ -27,13 +27,21 @@ import statistics
 from pathlib import Path
 from typing import NamedTuple
 
-from .classes import CLASSES, CpuClass, Section, anchor, results_section
+from .classes import (
+    BY_KEY,
+    CLASSES,
+    CpuClass,
+    Section,
+    anchor,
+    class_of_key,
+    results_section,
+)
 from .common import HEIGHT, MODE_LABEL, MODES, OPENVINO_LIB, REPO, STAGES, WIDTH
 from .common import rel as repo_relative
 from .derived import derived, interleaved, ratio, rust_frame_ms, stage_times
 from .flops import flop_terms, flops
 from .schema import BENCHES
-from .splice import block, splice_class, splice_row
+from .splice import block, class_blocks, splice_class, splice_row
 
 
 def _int8_label(res: dict) -> str:
@@ -135,8 +143,8 @@ HEADER = """# Performance
 The runtime's speed, memory and deviation from fp32, measured by `make bench-report`
 (`scripts/perf_report/`): the full model with random weights at 512×384, 2 threads, against the
 PyTorch reference loop on the same machine. The CPU decides which kernels run (int8 and bf16 on
-AMX tiles, int8 on AVX-512 VNNI, or AVX2 alone), so the report keeps sections per CPU class,
-told apart by the flags in `/proc/cpuinfo`:
+AMX tiles; int8 on AVX-512 VNNI and bf16 on AVX512-BF16 without them; or AVX2 alone), so the
+report keeps sections per CPU class, told apart by the flags in `/proc/cpuinfo`:
 
 {classes}
 
@@ -155,19 +163,51 @@ To regenerate a section, run `make bench-report` on a machine of its class and c
 `models/full` exported: see *How to reproduce* in a section). A run rewrites only its own
 section, the lines between `<!-- perf-class:KEY:begin -->` and `<!-- perf-class:KEY:end -->` (KEY:
 the class, then `@` and the core), and its row of the README's Performance table; a core the report
-does not have yet gets a new section after its class's others. It keeps the rest of both files
-byte for byte. `PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only` re-renders a
-section from the results a run kept (`target/perf-report/results.json`). Do not edit the
-sections by hand; one that is out of date may be deleted whole (markers included) with its
-README row.
+does not have yet gets a new section after its class's others. It keeps the other sections of both
+files byte for byte, and writes the table above anew from the sections there are.
+`PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only` re-renders a section from the
+results a run kept (`target/perf-report/results.json`). Do not edit the sections by hand; one
+that is out of date may be deleted whole (markers included) with its README row.
 """
 
 
-def header() -> str:
-    rows = "\n".join(
-        f"| [{c.title}](#{anchor(c.title)}) | {c.flags} |" for c in CLASSES
-    )
-    return HEADER.format(classes=f"| class | flags |\n| --- | --- |\n{rows}")
+def header(text: str = "") -> str:
+    """The report's head, its table linking each class to the sections `text` has of it."""
+    rows = []
+    for c in CLASSES:
+        links = [
+            f"[{label}](#{anchor(title)})"
+            for key, title, label in sections_of(text)
+            if class_of_key(key) == c.key
+        ]
+        rows.append(f"| {c.title} | {c.flags} | {', '.join(links) or '–'} |")
+    table = "| class | flags | sections |\n| --- | --- | --- |\n" + "\n".join(rows)
+    return HEADER.format(classes=table)
+
+
+def sections_of(text: str) -> list[tuple[str, str, str]]:
+    """(key, heading, link label) of each block of `text`: the label is the core, or what the
+    block is when its heading names none."""
+    lines = text.splitlines()
+    out = []
+    for key, first, _ in class_blocks(text):
+        title = lines[first + 1].removeprefix("## ")
+        cls_title = BY_KEY[class_of_key(key)].title
+        if "@" in key:
+            label = title.removeprefix(cls_title + ", ")
+        elif lines[first + 3].startswith("Not measured yet"):
+            label = "not measured yet"
+        else:
+            label = "core not recorded"
+        out.append((key, title, label))
+    return out
+
+
+def with_header(text: str) -> str:
+    """`text` with everything above its first block replaced by the header of its blocks."""
+    first = class_blocks(text)[0][1]
+    body = "".join(text.splitlines(keepends=True)[first:])
+    return header(body) + "\n" + body
 
 
 def placeholder(cls: CpuClass) -> str:
@@ -182,7 +222,7 @@ def placeholder(cls: CpuClass) -> str:
 
 def document() -> str:
     """A report no run has written to yet: the header and every class's placeholder."""
-    return header() + "".join(f"\n{block(c.key, placeholder(c))}" for c in CLASSES)
+    return with_header("\n".join(block(c.key, placeholder(c)) for c in CLASSES))
 
 
 HEADING = re.compile(r"(#{1,5}) (.*)")
@@ -217,7 +257,7 @@ def render(
     text = splice_class(
         document() if existing is None else existing, sec.key, section(res), source
     )
-    return drop_placeholder(text, sec.cls)
+    return with_header(drop_placeholder(text, sec.cls))
 
 
 def drop_placeholder(text: str, cls: CpuClass) -> str:
@@ -1285,13 +1325,15 @@ def _openvino(v: View) -> list[str]:
     L: list[str] = []
     add = L.append
     if "bf16" in env["models"]:
+        # The bf16 units this CPU has: AMX tiles, or AVX512-BF16's dot product (AMD Zen 4 on).
+        units = "AMX-BF16" if "amx_bf16" in env["cpu_flags"] else "AVX512-BF16"
         add("## OpenVINO bf16")
         add("")
         add(
             f"`{env['models']['bf16']}` is the same model exported with `--openvino`: opset 18 graphs (OpenVINO "
             "2025.4 reads no `Attention` op and fuses the attention chains itself), fp32 weights in the files, run "
             "by ONNX Runtime's OpenVINO execution provider with the CPU plugin's `INFERENCE_PRECISION_HINT` = "
-            "`bf16`, so every product runs on AMX-BF16 with fp32 accumulation. The Rust runtime loads "
+            f"`bf16`, so every product runs on {units} with fp32 accumulation. The Rust runtime loads "
             f"`{repo_relative(OPENVINO_LIB)}` (ONNX Runtime {env.get('openvino_lib_version', '?')} from the "
             "`onnxruntime-openvino` wheel, `scripts/fetch-onnxruntime.sh openvino`) for it; the manifest's "
             "`provider` and `precision` say so, and a library without the provider is refused, never replaced."

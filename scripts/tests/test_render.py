@@ -20,7 +20,7 @@ from pathlib import Path
 
 import pytest
 from perf_report import schema
-from perf_report.render import document, readme, readme_row, render, section
+from perf_report.render import document, header, readme, readme_row, render, section
 from perf_report.splice import class_blocks
 
 FIXTURES = Path(__file__).parent / "fixtures" / "perf"
@@ -83,12 +83,31 @@ def test_the_committed_results_cover_every_measured_section(results):
 
 
 def test_a_new_report_has_the_header_and_every_other_class_as_a_placeholder(results):
+    assert (
+        "| AVX2 without AVX-512 | `avx2`, no `avx512f` | [not measured yet](#avx2-without-avx-512) |"
+        in document()
+    )
     text = render(results)
-    assert text.startswith(document().split("<!--")[0])
+    head = text.removesuffix(blocks_text(text))
+    assert head == header(text) + "\n"
+    # The header's table links each class to its section, saying what the section is.
+    assert (
+        "| AMX Xeon | `amx_int8`, `amx_bf16` or any other `amx_*` | [not measured yet](#amx-xeon) |"
+        in head
+    )
+    assert (
+        "| AVX2 without AVX-512 | `avx2`, no `avx512f` | [core not recorded](#avx2-without-avx-512) |"
+        in head
+    )
     assert [k for k, _, _ in class_blocks(text)] == ["amx", "avx512", "avx2"]
     assert text.count("Not measured yet") == 2
     assert "## AMX Xeon\n\nNot measured yet" in text
     assert "## AVX-512 without AMX\n\nNot measured yet" in text
+
+
+def blocks_text(text: str) -> str:
+    """`text` from its first class block on: the report without its header."""
+    return "".join(text.splitlines(keepends=True)[class_blocks(text)[0][1] :])
 
 
 def block_lines(text: str, key: str) -> tuple[int, int]:
@@ -136,7 +155,13 @@ def test_a_run_that_names_its_core_gets_its_own_section_beside_the_classs(result
     assert [k for k, _, _ in class_blocks(got)] == [
         k for k, _, _ in class_blocks(committed)
     ] + [key]
-    assert got.startswith(committed.rstrip("\n"))
+    # Past the header, whose table gains the new section's link, the report is kept as it was.
+    assert blocks_text(got).startswith(blocks_text(committed).rstrip("\n"))
+    assert got == header(blocks_text(got)) + "\n" + blocks_text(got)
+    assert (
+        "(#avx2-without-avx-512-amd-family-23-model-1), "
+        "[AMD family 25 model 1](#avx2-without-avx-512-amd-family-25-model-1) |"
+    ) in got
     assert got.endswith(
         f"<!-- perf-class:{key}:begin -->\n{text}<!-- perf-class:{key}:end -->\n"
     )
@@ -299,16 +324,19 @@ def test_the_readme_gets_the_row_of_its_class_only():
     res = schema.load(FIXTURES / "results.json", schema.RESULTS)
     got = readme(res, readme_text)
     row = readme_row(res)
-    amx = next(
-        line for line in readme_text.splitlines() if line.startswith("| [AMX Xeon]")
-    )
-    # Its row replaces the class's row where the README has one, else follows the AMX row.
+    before = [
+        line
+        for line in readme_text.splitlines()
+        if line.startswith(("| [AMX Xeon]", "| [AVX-512 without AMX"))
+    ][-1]
+    # Its row replaces the class's row where the README has one, else follows the rows of the
+    # classes before it.
     without = "".join(
         line
         for line in readme_text.splitlines(keepends=True)
         if not line.startswith("| [AVX2 without AVX-512]")
     )
-    assert got == without.replace(amx + "\n", amx + "\n" + row + "\n")
+    assert got == without.replace(before + "\n", before + "\n" + row + "\n")
     assert readme(res, got) == got
 
 

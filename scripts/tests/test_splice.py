@@ -194,13 +194,14 @@ def test_the_committed_report_has_every_class_in_order_under_the_header():
     blocks = class_blocks(text)
     assert [k for k, _, _ in blocks] == [
         "amx",
-        "avx512",
+        "avx512@amd-family-26-model-2",
         "avx2",
         "avx2@amd-family-23-model-1",
     ]
-    # The header, a blank line, then the first block: nothing else before it.
+    # The header of these blocks, a blank line, then the first block: nothing else before it.
     first = blocks[0][1]
-    assert "".join(text.splitlines(keepends=True)[:first]) == header() + "\n"
+    body = "".join(text.splitlines(keepends=True)[first:])
+    assert "".join(text.splitlines(keepends=True)[:first]) == header(body) + "\n"
 
 
 def table(*rows: str) -> str:
