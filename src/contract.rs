@@ -122,6 +122,10 @@ pub struct GraphEntry {
     /// The execution provider the graph was exported for; absent means the CPU provider.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub provider: Option<String>,
+    /// The int8 scheme `wint3r_export.quantize` gave the graph (`fp32`, `dynamic`,
+    /// `nbits8-b32`, …); absent in a directory it did not write.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub quantization: Option<String>,
     pub inputs: Vec<TensorEntry>,
     pub outputs: Vec<TensorEntry>,
 }
@@ -136,6 +140,17 @@ pub enum Provider {
 }
 
 impl GraphEntry {
+    /// Whether ONNX Runtime can save this graph with its weights pre-packed and read it back.
+    /// It cannot for `MatMulNBits` (the `nbits*` schemes): ONNX Runtime 1.31.1 saves their
+    /// packed blocks, and the graph read back from them computes NaN (seen on the tiny and the
+    /// full camera head, from Rust and from Python alike).
+    pub fn prepacks_safely(&self) -> bool {
+        !self
+            .quantization
+            .as_deref()
+            .is_some_and(|q| q.starts_with("nbits"))
+    }
+
     /// The provider this entry asks for, or the reason it names none this runtime has.
     pub fn provider(&self) -> std::result::Result<Provider, String> {
         match (self.provider.as_deref(), self.precision.as_str()) {

@@ -311,9 +311,14 @@ fn cache_key<'a>(
     name: &str,
 ) -> Option<(&'a CacheDir, Key)> {
     // OpenVINO compiles the graph itself: ONNX Runtime's optimised graph is not what it runs.
-    let cpu = manifest.graphs[name].provider() == Ok(Provider::Cpu);
+    let entry = &manifest.graphs[name];
+    let cpu = entry.provider() == Ok(Provider::Cpu);
     let (cache, sha) = (with.cache?, with.digests.get(name)?);
-    cpu.then(|| Key::new(sha, opts.optimization, opts.cached_graph))
+    let weights = match opts.cached_graph {
+        CachedGraph::Prepacked if !entry.prepacks_safely() => CachedGraph::Mapped,
+        w => w,
+    };
+    cpu.then(|| Key::new(sha, opts.optimization, weights))
         .flatten()
         .map(|k| (cache, k))
 }
@@ -368,7 +373,7 @@ fn open_cached(
     let graph = pending.graph_path();
     let build = Build::OptimizeAndSave {
         to: &graph,
-        prepacked: opts.cached_graph == CachedGraph::Prepacked,
+        prepacked: key.weights == CachedGraph::Prepacked,
     };
     match runtime::open_session(env, file, opts, Provider::Cpu, build, None) {
         Ok(s) => Ok((s, how, Some(pending))),

@@ -448,3 +448,64 @@ fn run_json_records_the_open_and_the_first_frame() {
     ];
     wint3r(args.iter().chain(&flags).copied()).assert_fails(2, &["--no-cache", "--cache-dir"]);
 }
+
+/// A copy of onnx/tiny whose camera head is `tests/fixtures/nbits/camera_head.onnx` (the same
+/// head with `MatMulNBits` products), its manifest entry saying so.
+fn tiny_with_nbits_camera_head(dir: &Path) -> PathBuf {
+    use sha2::{Digest, Sha256};
+    let m = settled_tiny_copy(dir);
+    let head = common::repo().join("tests/fixtures/nbits/camera_head.onnx");
+    std::fs::copy(&head, m.join("camera_head.onnx")).unwrap();
+    let sha: String = Sha256::digest(std::fs::read(&head).unwrap())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    let mut manifest = read_json(&m.join("manifest.json"));
+    let entry = &mut manifest["graphs"]["camera_head"];
+    entry["sha256"] = Value::String(sha);
+    entry["precision"] = Value::String("int8".into());
+    entry["quantization"] = Value::String("nbits8-b32".into());
+    std::fs::write(
+        m.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest).unwrap(),
+    )
+    .unwrap();
+    m
+}
+
+#[test]
+fn a_matmul_nbits_graph_is_cached_without_its_packed_weights() {
+    // ONNX Runtime reads a MatMulNBits graph saved with pre-packed weights back as one that
+    // computes NaN: that graph is cached with its plain weights, the others pre-packed.
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tiny_with_nbits_camera_head(tmp.path());
+    let want = results(&open(&dir, &uncached()));
+    let cache = tempfile::tempdir().unwrap();
+    let opts = cached(cache.path(), CachedGraph::Prepacked);
+    let first = open(&dir, &opts);
+    assert_eq!(uses(&first), all(CacheUse::Miss, true));
+    assert!(results(&first) == want, "the open that fills the cache");
+    drop(first);
+    let second = open(&dir, &opts);
+    assert_eq!(uses(&second), all(CacheUse::Hit, false));
+    assert!(results(&second) == want, "from the cache");
+    let manifest = read_json(&dir.join("manifest.json"));
+    for g in GRAPHS {
+        let sha = manifest["graphs"][g]["sha256"].as_str().unwrap();
+        let entry = std::fs::read_dir(cache.path().join("graphs"))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| {
+                let name = p.file_name().unwrap().to_string_lossy();
+                name.starts_with(&sha[..16]) && name.ends_with(".json")
+            })
+            .unwrap_or_else(|| panic!("{g}: no cache entry"));
+        let weights = read_json(&entry)["key"]["weights"].clone();
+        let expect = if g == "camera_head" {
+            "mapped"
+        } else {
+            "prepacked"
+        };
+        assert_eq!(weights, expect, "{g}");
+    }
+}

@@ -3,6 +3,8 @@
 - `onnx/tiny/`: the tiny model directory (random weights, seed 0).
 - `onnx/tiny-openvino/`: the same weights exported for the OpenVINO execution provider (bf16).
 - `onnx/tiny-half-cache/`: `onnx/tiny/` with a camera head that reads a float16 cache.
+- `tests/fixtures/nbits/camera_head.onnx`: `onnx/tiny/`'s camera head quantized with
+  `nbits8-b32` (`MatMulNBits`), for the Rust tests of opening such a graph through the cache.
 - `tests/fixtures/golden/<sequence>/`: for each golden sequence the preprocessed inputs
   (`input/NNNNNN.png`, the exact uint8 images before normalisation) and the PyTorch reference's
   outputs: `points_local.npy`, `conf.npy`, `points_world.npy` (sampled every `pixel_stride`
@@ -34,6 +36,7 @@ from .export import export_model
 from .half_cache import half_cache_dir
 from .init import randomize
 from .model import WinT3R
+from .quantize import quantize_graph
 from .reference import run_torch
 
 SEED = 0
@@ -109,6 +112,10 @@ def generate(root: Path, room_dir: Path, log=print) -> None:
     half_cache_dir(root / "onnx" / "tiny", root / "onnx" / "tiny-half-cache", log=lambda *_: None)
     log("tiny model for OpenVINO -> onnx/tiny-openvino/")
     export_model(model, root / "onnx" / "tiny-openvino", f"random:{SEED}", log=lambda *_: None, openvino=True)
+    log("tiny camera head in nbits8-b32 -> tests/fixtures/nbits/")
+    nbits = root / "tests" / "fixtures" / "nbits"
+    nbits.mkdir(parents=True, exist_ok=True)
+    quantize_graph(root / "onnx" / "tiny" / "camera_head.onnx", nbits / "camera_head.onnx", "nbits8-b32")
     golden = root / "tests" / "fixtures" / "golden"
     golden.mkdir(parents=True, exist_ok=True)
     for name, rgbs, stride, sources in _golden_sequences(root, room_dir):
@@ -153,6 +160,7 @@ def check(root: Path, room_dir: Path, log=print) -> list[str]:
             "onnx/tiny",
             "onnx/tiny-openvino",
             "onnx/tiny-half-cache",
+            "tests/fixtures/nbits",
             "tests/fixtures/golden",
         ):
             new_files = {p.relative_to(tmp) for p in (tmp / rel).rglob("*") if p.is_file()}
