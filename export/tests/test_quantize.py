@@ -9,7 +9,7 @@ import pytest
 from onnx import numpy_helper
 
 from wint3r_export import quant_study
-from wint3r_export.quantize import GRAPHS, RECIPES, quantize_dir, quantize_graph
+from wint3r_export.quantize import GRAPHS, RECIPES, check_scheme, quantize_dir, quantize_graph
 
 
 def ops(path) -> Counter:
@@ -89,6 +89,13 @@ def test_unknown_scheme_and_incomplete_recipes_are_refused(repo, tmp_path):
         quantize_dir(repo / "onnx" / "tiny", tmp_path / "d", bad)
     with pytest.raises(ValueError, match="unknown recipe"):
         quantize_dir(repo / "onnx" / "tiny", tmp_path / "d", "int3")
+
+
+@pytest.mark.parametrize("name", sorted(RECIPES))
+def test_every_shipped_recipe_names_an_allowed_scheme_per_graph(name):
+    assert set(RECIPES[name]) == set(GRAPHS)
+    for graph, scheme in RECIPES[name].items():
+        check_scheme(graph, scheme)
 
 
 def test_the_manifest_records_each_graphs_scheme(repo, tmp_path):

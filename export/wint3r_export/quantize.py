@@ -45,7 +45,12 @@ GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 # "int8-avx2": what `quant_study` chose on an AVX2-only AMD EPYC (Zen 3, 2 threads, full model at
 # 512×384; docs/performance.md, its AVX2 section): per-channel weights, as fast as per-tensor
 # there and about 8× closer to fp32; the point head's ConvInteger was 3.2× slower than fp32, and
-# the camera head (0.2% of a window) buys nothing with its accuracy. Other classes: `auto`.
+# the camera head (0.2% of a window) buys nothing with its accuracy.
+# "int8-vnni": its choice on an AMD EPYC with AVX-512 VNNI (Zen 5, CPU family 26, no AMX; same
+# setup; docs/performance.md, its AVX-512 section): VNNI sums u8 x s8 products in 32 bits, so
+# per-tensor 8-bit weights beat the 7-bit per-channel ones there (2.3e-2 against 3.7e-2 in the
+# encoder) and no slower; the camera head's schemes lie within half a percent of a window's time
+# (a tie), so the most accurate, 8-bit blocks of 32, takes it. Other classes: `auto`.
 RECIPES = {
     "int8": {
         "encoder": "dynamic",
@@ -58,6 +63,12 @@ RECIPES = {
         "decoder_step": "dynamic-channel",
         "point_head": "fp32",
         "camera_head": "fp32",
+    },
+    "int8-vnni": {
+        "encoder": "dynamic",
+        "decoder_step": "dynamic",
+        "point_head": "fp32",
+        "camera_head": "nbits8-b32",
     },
 }
 
