@@ -157,8 +157,9 @@ def ort_lib(res: dict) -> str:
 
 def max_rss_child(
     cmd: list, env: dict, timeout: float
-) -> tuple[int, float, float, str]:
-    """(exit code, peak RSS KiB, wall s, how measured); /usr/bin/time -v where it exists."""
+) -> tuple[int, float, float, str, str]:
+    """(exit code, peak RSS KiB, wall s, how measured, the program's last error line or "");
+    /usr/bin/time -v where it exists."""
     timer = Path("/usr/bin/time")
     t0 = time.time()
     if timer.is_file():
@@ -171,11 +172,13 @@ def max_rss_child(
         )
         m = re.search(r"Maximum resident set size \(kbytes\): (\d+)", p.stderr)
         sys.stderr.write(p.stderr[-2000:])
+        errors = [line for line in p.stderr.splitlines() if line.startswith("Error: ")]
         return (
             p.returncode,
             float(m.group(1)) if m else float("nan"),
             time.time() - t0,
             "/usr/bin/time -v",
+            errors[-1] if errors else "",
         )
     log("$ " + " ".join(map(str, cmd)))
     proc = subprocess.Popen([str(c) for c in cmd], cwd=REPO, env={**os.environ, **env})
@@ -185,6 +188,7 @@ def max_rss_child(
         float(usage.ru_maxrss),
         time.time() - t0,
         "wait4 rusage",
+        "",
     )
 
 
@@ -199,10 +203,20 @@ def reconstruct_measured(
             "--models", models, "--out", tmp, "--outputs", "run", "--quiet",
             "--threads", threads, "--ort-lib", lib, *extra,
         ]  # fmt: skip
-        code, rss, wall, how = max_rss_child(cmd, {}, 7200)
+        code, rss, wall, how, error = max_rss_child(cmd, {}, 7200)
         if code != 0:
+            # The report is committed: it names files inside the repository only.
+            args = " ".join(
+                "TMP"
+                if str(a).startswith(tempfile.gettempdir())
+                else rel(a)
+                if isinstance(a, Path)
+                else str(a)
+                for a in extra
+            )
             raise RuntimeError(
-                f"wint3r reconstruct with {models} {' '.join(map(str, extra))} failed (exit {code})"
+                f"wint3r reconstruct with {rel(models)} {args} failed (exit {code})"
+                + (f": {error.removeprefix('Error: ')}" if error else "")
             )
         run_json = json.loads((Path(tmp) / "run.json").read_text())
     return {"max_rss_kib": rss, "wall_s": wall, "how": how, "run": run_json}
