@@ -333,9 +333,9 @@ fn with_openvino(
         return Err(Error::Graph {
             graph,
             reason: "it asks OpenVINO for bf16, and this CPU has no bf16 instructions \
-                     (AVX512-BF16, which every AMX CPU has): OpenVINO would emulate them, tens \
-                     of times slower than the fp32 export. Use the fp32 or int8 model \
-                     directory, or pass --allow-emulated-bf16"
+                     (AVX512-BF16: every AMX Xeon and AMD Zen 4 or later has them): OpenVINO \
+                     would emulate them, tens of times slower than the fp32 export. Use the \
+                     fp32 or int8 model directory, or pass --allow-emulated-bf16"
                 .into(),
         });
     }
