@@ -172,7 +172,12 @@ fn cached_graphs_give_bit_identical_results() {
 
 /// The entry files of the cache, by graph name (the manifest's sha256 prefixes them).
 fn entries(cache: &Path) -> Vec<(String, PathBuf)> {
-    let manifest = read_json(&common::tiny_dir().join("manifest.json"));
+    entries_of(cache, &common::tiny_dir())
+}
+
+/// [`entries`] of the graphs of the model directory `model`.
+fn entries_of(cache: &Path, model: &Path) -> Vec<(String, PathBuf)> {
+    let manifest = read_json(&model.join("manifest.json"));
     let mut out = Vec::new();
     for g in GRAPHS {
         let sha = manifest["graphs"][g]["sha256"].as_str().unwrap();
@@ -452,14 +457,10 @@ fn run_json_records_the_open_and_the_first_frame() {
 /// A copy of onnx/tiny whose camera head is `tests/fixtures/nbits/camera_head.onnx` (the same
 /// head with `MatMulNBits` products), its manifest entry saying so.
 fn tiny_with_nbits_camera_head(dir: &Path) -> PathBuf {
-    use sha2::{Digest, Sha256};
     let m = settled_tiny_copy(dir);
     let head = common::repo().join("tests/fixtures/nbits/camera_head.onnx");
     std::fs::copy(&head, m.join("camera_head.onnx")).unwrap();
-    let sha: String = Sha256::digest(std::fs::read(&head).unwrap())
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
+    let sha = wint3r::contract::sha256_file(&head).unwrap();
     let mut manifest = read_json(&m.join("manifest.json"));
     let entry = &mut manifest["graphs"]["camera_head"];
     entry["sha256"] = Value::String(sha);
@@ -489,17 +490,7 @@ fn a_matmul_nbits_graph_is_cached_without_its_packed_weights() {
     let second = open(&dir, &opts);
     assert_eq!(uses(&second), all(CacheUse::Hit, false));
     assert!(results(&second) == want, "from the cache");
-    let manifest = read_json(&dir.join("manifest.json"));
-    for g in GRAPHS {
-        let sha = manifest["graphs"][g]["sha256"].as_str().unwrap();
-        let entry = std::fs::read_dir(cache.path().join("graphs"))
-            .unwrap()
-            .map(|e| e.unwrap().path())
-            .find(|p| {
-                let name = p.file_name().unwrap().to_string_lossy();
-                name.starts_with(&sha[..16]) && name.ends_with(".json")
-            })
-            .unwrap_or_else(|| panic!("{g}: no cache entry"));
+    for (g, entry) in entries_of(cache.path(), &dir) {
         let weights = read_json(&entry)["key"]["weights"].clone();
         let expect = if g == "camera_head" {
             "mapped"
