@@ -26,6 +26,7 @@ what accuracy on which CPU class is measured by `wint3r_export.quant_study`, not
 from __future__ import annotations
 
 import json
+import logging
 import shutil
 from pathlib import Path
 
@@ -100,6 +101,8 @@ def _dynamic(src: Path, dst: Path, ops: list[str], per_channel: bool, reduce_ran
 def _nbits(src: Path, dst: Path, block: int) -> None:
     from onnxruntime.quantization.matmul_nbits_quantizer import MatMulNBitsQuantizer
 
+    # The quantizer logs one INFO line for every node it leaves alone (hundreds per graph).
+    logging.getLogger("onnxruntime.quantization.matmul_nbits_quantizer").setLevel(logging.WARNING)
     q = MatMulNBitsQuantizer(
         onnx.load(str(src)), bits=8, block_size=block, is_symmetric=True, accuracy_level=4
     )
