@@ -147,6 +147,7 @@ def test_choose_keeps_the_fastest_scheme_no_worse_than_dynamic():
             "decoder_step": {
                 "fp32": _row(10, 0, judged["decoder_step"]),
                 "dynamic": _row(5, 0.3, judged["decoder_step"]),
+                # 15x more accurate, but 27.5% slower than the fastest: beyond ACCURATE_TIE.
                 "dynamic-channel": _row(5.1, 0.02, judged["decoder_step"]),
                 "nbits8-b32": _row(4.0, 0.3, judged["decoder_step"]),  # as bad as dynamic: allowed
             },
@@ -188,8 +189,82 @@ def test_choose_breaks_a_speed_tie_by_accuracy():
         }
     )
     assert quant_study.choose(res)["encoder"] == "dynamic-channel"
-    res["stages"]["encoder"]["schemes"]["dynamic-channel"]["median_s"] = 4.4  # 10% slower
+    enc = res["stages"]["encoder"]["schemes"]
+    # 10% slower, but 15x closer to fp32: accuracy bought at a price within ACCURATE_TIE.
+    enc["dynamic-channel"]["median_s"] = 4.4
+    assert quant_study.choose(res)["encoder"] == "dynamic-channel"
+    # 30% slower: the speed wins.
+    enc["dynamic-channel"]["median_s"] = 5.2
     assert quant_study.choose(res)["encoder"] == "dynamic"
+    # 10% slower and less than twice as accurate: the speed wins.
+    enc["dynamic-channel"] = _row(4.4, 0.2, judged["encoder"])
+    assert quant_study.choose(res)["encoder"] == "dynamic"
+
+
+# Studies on two CPU classes (full model, 512x384, 2 threads; ms per call, worst max relative
+# deviation). Zen 3 (AVX2 only): per-tensor weights saturate its 16-bit pair sums, and the
+# per-tensor encoder was 9% faster at 8.6x the deviation. Zen 5 (AVX-512 VNNI): export/README.md.
+STUDIES = {
+    "int8-avx2": {
+        "encoder": {
+            "fp32": (12314.6, 0),
+            "dynamic": (7481.7, 3.28e-1),
+            "dynamic-channel": (8161.8, 3.83e-2),
+            "nbits8-b32": (15828.7, 1.97e-2),
+            "nbits8-b128": (14205.0, 2.41e-2),
+        },
+        "decoder_step": {
+            "fp32": (26966.0, 0),
+            "dynamic": (18462.6, 2.59e-1),
+            "dynamic-channel": (18421.4, 3.21e-2),
+            "nbits8-b32": (34285.1, 2.27e-2),
+            "nbits8-b128": (30703.5, 2.65e-2),
+        },
+        "point_head": {"fp32": (4494.7, 0), "conv-dynamic": (17605.4, 9.34e-2)},
+        "camera_head": {
+            "fp32": (158.7, 0),
+            "dynamic": (87.8, 3.34e-1),
+            "dynamic-channel": (84.5, 4.14e-2),
+            "nbits8-b32": (122.5, 2.71e-2),
+            "nbits8-b128": (108.7, 2.81e-2),
+        },
+    },
+    "int8-vnni": {
+        "encoder": {
+            "fp32": (4160, 0),
+            "dynamic": (1670, 2.3e-2),
+            "dynamic-channel": (1630, 3.7e-2),
+            "nbits8-b32": (3110, 1.9e-2),
+            "nbits8-b128": (2740, 2.3e-2),
+        },
+        "decoder_step": {
+            "fp32": (6580, 0),
+            "dynamic": (3780, 2.5e-2),
+            "dynamic-channel": (3770, 3.3e-2),
+            "nbits8-b32": (5950, 2.2e-2),
+            "nbits8-b128": (5350, 2.6e-2),
+        },
+        "point_head": {"fp32": (1290, 0), "conv-dynamic": (6520, 1.1e-1)},
+        "camera_head": {
+            "fp32": (133, 0),
+            "dynamic": (44, 3.5e-2),
+            "dynamic-channel": (79, 4.0e-2),
+            "nbits8-b32": (74, 2.3e-2),
+            "nbits8-b128": (57, 3.0e-2),
+        },
+    },
+}
+
+
+@pytest.mark.parametrize("recipe", sorted(STUDIES))
+def test_choose_gives_each_shipped_recipe_from_the_study_it_came_from(recipe):
+    res = _result(
+        {
+            g: {s: _row(ms / 1e3, d, quant_study.JUDGED[g]) for s, (ms, d) in rows.items()}
+            for g, rows in STUDIES[recipe].items()
+        }
+    )
+    assert quant_study.choose(res) == RECIPES[recipe]
 
 
 def test_a_stage_that_costs_nothing_next_to_the_window_stays_accurate():

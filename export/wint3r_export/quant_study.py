@@ -10,10 +10,12 @@ medians over interleaved rounds (every scheme of a stage once per round), on the
 `choose` keeps, per stage, the fastest scheme whose deviation (its worst output, on either
 sequence) is no worse than that of `dynamic`, the per-tensor scheme every earlier int8 release
 used. Schemes within 5% of the fastest, or within 0.5% of a whole window's fp32 time, count as
-tied, and the most accurate of them wins. The point head, fp32 in those releases, takes
-`conv-dynamic` only where its deviation is no worse than the worst of the stages chosen before
-it. `end_to_end` then runs whole sequences
-through recipes and reports points, confidence and poses against fp32.
+tied, and the most accurate of them wins; a scheme within 25% of the fastest with at most half
+the winner's deviation wins instead (per-tensor weights saturate AVX2's 16-bit pair sums: on a
+Zen 3 EPYC the per-tensor encoder was 9% faster than the per-channel one at 8.6x its deviation).
+The point head, fp32 in those releases, takes `conv-dynamic` only where its deviation is no worse
+than the worst of the stages chosen before it. `end_to_end` then runs whole sequences through
+recipes and reports points, confidence and poses against fp32.
 
 python -m wint3r_export.quant_study --models models/full --work DIR [--out study.json]
 """
@@ -179,6 +181,9 @@ JUDGED = {
 TIE = 0.05
 # A difference this small against a whole window's fp32 time is no speed a user can see.
 WINDOW_TIE = 0.005
+# A scheme this much slower than the fastest still wins if it at least halves its deviation:
+# int8 is chosen for speed, but not at any cost in accuracy.
+ACCURATE_TIE, ACCURATE_GAIN = 0.25, 2.0
 
 
 def choose(result: dict) -> dict[str, str]:
@@ -192,17 +197,26 @@ def choose(result: dict) -> dict[str, str]:
             limit = bound
         else:
             limit = worst(rows["dynamic"], JUDGED[graph])
-        ok = [s for s, r in rows.items() if worst(r, JUDGED[graph]) <= limit or s == "fp32"]
+        dev = {s: worst(r, JUDGED[graph]) for s, r in rows.items()}
+        ok = [s for s in rows if dev[s] <= limit or s == "fp32"]
         fastest = min(rows[s]["median_s"] for s in ok)
         # A tie, won by the more accurate: within TIE of the fastest (two schemes on one kernel
         # differ by noise only), or within WINDOW_TIE of a whole window's time (a stage that
         # costs nothing next to the others buys no speed with its accuracy).
         slack = max(fastest * TIE, window * WINDOW_TIE)
         tied = [s for s in ok if rows[s]["median_s"] <= fastest + slack]
-        best = min(tied, key=lambda s: (worst(rows[s], JUDGED[graph]), rows[s]["median_s"]))
+        best = min(tied, key=lambda s: (dev[s], rows[s]["median_s"]))
+        # A slower scheme within ACCURATE_TIE of the fastest that cuts the winner's deviation
+        # ACCURATE_GAIN-fold wins instead (the most accurate of such).
+        better = [
+            s
+            for s in ok
+            if rows[s]["median_s"] <= fastest * (1 + ACCURATE_TIE) and dev[s] * ACCURATE_GAIN <= dev[best]
+        ]
+        best = min([best, *better], key=lambda s: (dev[s], rows[s]["median_s"]))
         recipe[graph] = best
         if graph != "point_head":
-            bound = max(bound, worst(rows[best], JUDGED[graph]))
+            bound = max(bound, dev[best])
     return {g: recipe[g] for g in GRAPHS}
 
 
