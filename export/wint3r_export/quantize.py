@@ -45,8 +45,9 @@ GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 # "int8": the recipe of every earlier release (per-tensor dynamic, point head fp32).
 # "int8-avx2": what `quant_study` chose on an AVX2-only AMD EPYC (Zen 3, 2 threads, full model at
 # 512×384; docs/performance.md, its AVX2 section): per-channel weights, as fast as per-tensor
-# there (9% slower in a second study on the same core) and about 8× closer to fp32; the point head's ConvInteger was 3.2× slower than fp32, and
-# the camera head (0.2% of a window) buys nothing with its accuracy.
+# there (9% slower in a second study on the same core) and about 8× closer to fp32; the point
+# head's ConvInteger was 3.2× slower than fp32, and the camera head (0.2% of a window) buys
+# nothing with its accuracy.
 # "int8-vnni": its choice on an AMD EPYC with AVX-512 VNNI (Zen 5, CPU family 26, no AMX; same
 # setup; docs/performance.md, its AVX-512 section): VNNI sums u8 x s8 products in 32 bits, so
 # per-tensor 8-bit weights beat the 7-bit per-channel ones there (2.3e-2 against 3.7e-2 in the
