@@ -193,11 +193,8 @@ def choose(result: dict) -> dict[str, str]:
     window = sum(st["schemes"]["fp32"]["median_s"] for st in result["stages"].values())
     for graph in ("encoder", "decoder_step", "camera_head", "point_head"):
         rows = result["stages"][graph]["schemes"]
-        if graph == "point_head":
-            limit = bound
-        else:
-            limit = worst(rows["dynamic"], JUDGED[graph])
         dev = {s: worst(r, JUDGED[graph]) for s, r in rows.items()}
+        limit = bound if graph == "point_head" else dev["dynamic"]
         ok = [s for s in rows if dev[s] <= limit or s == "fp32"]
         fastest = min(rows[s]["median_s"] for s in ok)
         # A tie, won by the more accurate: within TIE of the fastest (two schemes on one kernel
