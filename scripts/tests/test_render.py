@@ -143,15 +143,16 @@ def test_a_run_that_names_its_core_gets_its_own_section_beside_the_classs(result
     """A run that names its core renders its own section: heading and tags name the core. A
     core the report lacks is added after its class's sections, which stay as they are; a core
     it has replaces that section only."""
-    res = with_core(results, "AMD family 25 model 1")
+    # A core the committed report has no section for yet (Zen 3, desktop).
+    res = with_core(results, "AMD family 25 model 33")
     text = section(res)
-    assert text.startswith("## AVX2 without AVX-512, AMD family 25 model 1\n\n")
-    assert "\n### Setup — AVX2, AMD family 25 model 1\n" in text
-    assert "on AMD EPYC, AMD family 25 model 1 (AVX2 without AVX-512: avx2)" in text
-    assert "| CPU | AMD EPYC (AMD family 25 model 1), 2 cores" in text
+    assert text.startswith("## AVX2 without AVX-512, AMD family 25 model 33\n\n")
+    assert "\n### Setup — AVX2, AMD family 25 model 33\n" in text
+    assert "on AMD EPYC, AMD family 25 model 33 (AVX2 without AVX-512: avx2)" in text
+    assert "| CPU | AMD EPYC (AMD family 25 model 33), 2 cores" in text
     committed = (FIXTURES.parents[3] / "docs" / "performance.md").read_text()
     got = render(res, committed)
-    key = "avx2@amd-family-25-model-1"
+    key = "avx2@amd-family-25-model-33"
     assert [k for k, _, _ in class_blocks(got)] == [
         k for k, _, _ in class_blocks(committed)
     ] + [key]
@@ -159,8 +160,8 @@ def test_a_run_that_names_its_core_gets_its_own_section_beside_the_classs(result
     assert blocks_text(got).startswith(blocks_text(committed).rstrip("\n"))
     assert got == header(blocks_text(got)) + "\n" + blocks_text(got)
     assert (
-        "(#avx2-without-avx-512-amd-family-23-model-1), "
-        "[AMD family 25 model 1](#avx2-without-avx-512-amd-family-25-model-1) |"
+        "(#avx2-without-avx-512-amd-family-25-model-1), "
+        "[AMD family 25 model 33](#avx2-without-avx-512-amd-family-25-model-33) |"
     ) in got
     assert got.endswith(
         f"<!-- perf-class:{key}:begin -->\n{text}<!-- perf-class:{key}:end -->\n"

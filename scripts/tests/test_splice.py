@@ -197,6 +197,7 @@ def test_the_committed_report_has_every_class_in_order_under_the_header():
         "avx512@amd-family-26-model-2",
         "avx2",
         "avx2@amd-family-23-model-1",
+        "avx2@amd-family-25-model-1",
     ]
     # The header of these blocks, a blank line, then the first block: nothing else before it.
     first = blocks[0][1]
