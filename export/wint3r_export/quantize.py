@@ -52,7 +52,9 @@ GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 # setup; docs/performance.md, its AVX-512 section): VNNI sums u8 x s8 products in 32 bits, so
 # per-tensor 8-bit weights beat the 7-bit per-channel ones there (2.3e-2 against 3.7e-2 in the
 # encoder) and no slower; the camera head's schemes lie within half a percent of a window's time
-# (a tie), so the most accurate, 8-bit blocks of 32, takes it. Other classes: `auto`.
+# (a tie), so the most accurate, 8-bit blocks of 32, takes it. A study on Zen 4 (family 25
+# model 17, VNNI) chose the same encoder and decoder step and, its window being 2.3x longer,
+# fp32 in the tied camera head (export/README.md). Other classes: `auto`.
 RECIPES = {
     "int8": {
         "encoder": "dynamic",
