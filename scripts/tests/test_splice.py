@@ -195,6 +195,7 @@ def test_the_committed_report_has_every_class_in_order_under_the_header():
     assert [k for k, _, _ in blocks] == [
         "amx",
         "avx512@amd-family-26-model-2",
+        "avx512@amd-family-25-model-17",
         "avx2",
         "avx2@amd-family-23-model-1",
         "avx2@amd-family-25-model-1",
