@@ -113,10 +113,20 @@ pub struct FileEntry {
     pub shape: Vec<usize>,
 }
 
+/// A graph's weights kept outside its file (ONNX external data), in `file` beside it.
+#[derive(Clone, Debug, Deserialize, serde::Serialize)]
+pub struct DataEntry {
+    pub file: String,
+    pub sha256: String,
+}
+
 #[derive(Clone, Debug, Deserialize, serde::Serialize)]
 pub struct GraphEntry {
     pub file: String,
     pub sha256: String,
+    /// The graph's external weights; absent: they are inside the graph file.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub data: Option<DataEntry>,
     pub opset: u64,
     pub precision: String,
     /// The execution provider the graph was exported for; absent means the CPU provider.
@@ -568,11 +578,13 @@ impl Manifest {
             &self.initial_state.file,
             &self.initial_state.sha256,
         ))
-        .chain(
-            self.graphs
-                .iter()
-                .map(|(n, g)| (format!("graphs.{n}"), &g.file, &g.sha256)),
-        );
+        .chain(self.graphs.iter().flat_map(|(n, g)| {
+            std::iter::once((format!("graphs.{n}"), &g.file, &g.sha256)).chain(
+                g.data
+                    .iter()
+                    .map(move |d| (format!("graphs.{n}.data"), &d.file, &d.sha256)),
+            )
+        }));
         for (field, file, sha) in files {
             let p = self.file(dir, file);
             if !p.is_file() {
@@ -636,6 +648,15 @@ impl Manifest {
             "graphs": self.graphs.iter().map(|(k, g)| (k.clone(), g.sha256.clone())).collect::<BTreeMap<_, _>>(),
         })
     }
+}
+
+/// One digest of two (a graph's and its data file's): either changing changes it.
+pub fn joint_sha256(graph: &str, data: &str) -> String {
+    let mut h = Sha256::new();
+    h.update(graph.as_bytes());
+    h.update(b"+");
+    h.update(data.as_bytes());
+    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
 }
 
 pub fn sha256_file(path: &Path) -> Result<String> {
@@ -931,5 +952,59 @@ mod tests {
         m["config"]["cam_depth"] = json!(65536);
         let e = err(&m);
         assert!(e.contains("cam_iters * config.cam_depth"), "{e}");
+    }
+
+    /// A graph's external weights are checked like its file: missing, or with another sha256,
+    /// is an error naming the field and the file.
+    #[test]
+    fn a_graphs_data_file_is_verified_with_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut m = manifest();
+        m["graphs"]["decoder_step"]["data"] = json!({"file": "d.onnx.data", "sha256": "1"});
+        let m = parse(&m).unwrap();
+        assert_eq!(
+            m.graphs["decoder_step"].data.as_ref().unwrap().file,
+            "d.onnx.data"
+        );
+        for f in ["g.onnx", "s.npy"] {
+            std::fs::write(dir.path().join(f), b"x").unwrap();
+        }
+        // Every file hashes to "0" but the data file, whose digest is its contents.
+        let mut digest = |p: &Path| -> Result<String> {
+            Ok(if p.ends_with("d.onnx.data") {
+                std::fs::read_to_string(p).unwrap()
+            } else {
+                "0".into()
+            })
+        };
+        let missing = m
+            .verify_files(dir.path(), &mut digest)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            missing.contains("graphs.decoder_step.data") && missing.contains("d.onnx.data"),
+            "{missing}"
+        );
+        std::fs::write(dir.path().join("d.onnx.data"), "2").unwrap();
+        let changed = m
+            .verify_files(dir.path(), &mut digest)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            changed.contains("graphs.decoder_step.data.sha256") && changed.contains("d.onnx.data"),
+            "{changed}"
+        );
+        std::fs::write(dir.path().join("d.onnx.data"), "1").unwrap();
+        m.verify_files(dir.path(), &mut digest).unwrap();
+    }
+
+    #[test]
+    fn a_joint_digest_changes_with_either_file() {
+        let (a, b) = ("a".repeat(64), "b".repeat(64));
+        let j = joint_sha256(&a, &b);
+        assert_eq!(j.len(), 64);
+        assert_ne!(j, joint_sha256(&b, &a));
+        assert_ne!(j, joint_sha256(&a, &a));
+        assert_eq!(j, joint_sha256(&a, &b));
     }
 }

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::contract::Manifest;
+use crate::contract::{self, Manifest};
 use crate::graph_cache::{CacheDir, Verified};
 use crate::graphs::{GraphOpen, OpenWith, OrtGraphs, RunTimes};
 use crate::runtime::{self, SessionOptions};
@@ -90,19 +90,26 @@ impl Model {
         let verify = !options.skip_hash_check;
         // The digest an optimised graph is keyed by: the manifest's where the files are
         // verified (a mismatch fails the open below), else only one remembered for the file
-        // as it is now.
+        // as it is now; for a graph with its weights beside it, one digest of both files'.
+        let known = |file: &str, sha: &str| {
+            if verify {
+                Some(sha.to_string())
+            } else {
+                verified
+                    .known(&manifest.file(dir, file))
+                    .map(str::to_string)
+            }
+        };
         let digests = manifest
             .graphs
             .iter()
             .filter_map(|(name, g)| {
-                let sha = if verify {
-                    Some(g.sha256.clone())
-                } else {
-                    verified
-                        .known(&manifest.file(dir, &g.file))
-                        .map(str::to_string)
+                let graph = known(&g.file, &g.sha256)?;
+                let sha = match &g.data {
+                    None => graph,
+                    Some(d) => contract::joint_sha256(&graph, &known(&d.file, &d.sha256)?),
                 };
-                sha.map(|s| (name.clone(), s))
+                Some((name.clone(), sha))
             })
             .collect();
         let with = OpenWith {

@@ -106,11 +106,49 @@ def test_openvino_directory_is_declared_for_openvino_at_bf16(repo):
         model = onnx.load(str(d / g["file"]))
         ops = {n.op_type for n in model.graph.node}
         assert not ops & OPENVINO_UNREADABLE, f"{name}: {ops & OPENVINO_UNREADABLE}"
+        # OpenVINO's CPU plugin has no float64: ONNX Runtime would run such ops itself, between
+        # OpenVINO subgraphs.
+        double = onnx.TensorProto.DOUBLE
+        casts = [n.name for n in model.graph.node if n.op_type == "Cast" and n.attribute[0].i == double]
+        consts = [t.name for t in model.graph.initializer if t.data_type == double]
+        assert not casts + consts, f"{name}: float64 in {(casts + consts)[:3]}"
         meta = {p.key: p.value for p in model.metadata_props}
         assert meta["wint3r.precision"] == "bf16"
     # The fp32 directory names no provider: the CPU one.
     m = json.loads((repo / "onnx" / "tiny" / "manifest.json").read_text())
     assert all("provider" not in g for g in m["graphs"].values())
+
+
+def test_openvino_graphs_keep_their_weights_in_the_data_file_the_manifest_names(repo):
+    """ONNX Runtime hands OpenVINO the graph it parsed: weights inside the file would be parsed
+    and held twice, so every weight of 1 KiB or more is in `<graph>.onnx.data` beside it."""
+    from onnx.external_data_helper import uses_external_data
+
+    from wint3r_export.checkpoint import sha256_file
+
+    d = repo / "onnx" / "tiny-openvino"
+    m = json.loads((d / "manifest.json").read_text())
+    for name, g in m["graphs"].items():
+        data = g["data"]
+        assert data["file"] == g["file"] + ".data", name
+        assert sha256_file(d / data["file"]) == data["sha256"], name
+        assert (d / data["file"]).stat().st_mode & 0o044 == 0o044, f"{name}: not readable by all"
+        model = onnx.load(str(d / g["file"]), load_external_data=False)
+        inline = [
+            t.name for t in model.graph.initializer if not uses_external_data(t) and len(t.raw_data) >= 1024
+        ]
+        assert not inline, f"{name}: weights inside the graph file: {inline[:3]}"
+        outside = {
+            e.value
+            for t in model.graph.initializer
+            if uses_external_data(t)
+            for e in t.external_data
+            if e.key == "location"
+        }
+        assert outside == {data["file"]}, name
+    # The CPU directory keeps its weights inline (ONNX Runtime's cache saves a mapped copy).
+    m = json.loads((repo / "onnx" / "tiny" / "manifest.json").read_text())
+    assert all("data" not in g for g in m["graphs"].values())
 
 
 def test_openvino_graphs_are_the_same_model_in_fp32(repo, tiny_model):

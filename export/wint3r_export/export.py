@@ -9,7 +9,9 @@ from __future__ import annotations
 import contextlib
 import io
 import logging
+import os
 import subprocess
+import tempfile
 import warnings
 from pathlib import Path
 
@@ -124,6 +126,7 @@ def export_graph(
     verbose: bool = False,
     opset: int = manifest.OPSET,
     precision: str = "fp32",
+    external_data: bool = False,
 ) -> None:
     wrapper = spec.wrapper(model).eval()
     args = example_inputs(spec, cfg)
@@ -149,9 +152,40 @@ def export_graph(
     mha.rewrite(proto)  # opset 18 (OpenVINO) has no Attention op: nothing to rewrite there
     _strip_debug_info(proto)
     _set_metadata(proto, cfg, spec, precision)
-    tmp = path.with_suffix(".onnx.tmp")
-    onnx.save_model(proto, str(tmp))
-    tmp.replace(path)
+    save_graph(proto, path, external_data)
+
+
+def data_file(graph_file: str) -> str:
+    """The name of a graph's external weights file, beside it."""
+    return graph_file + ".data"
+
+
+def save_graph(proto: onnx.ModelProto, path: Path, external_data: bool = False) -> None:
+    """Writes `proto` to `path` atomically; `external_data`: every weight of 1 KiB or more in
+    `data_file(path.name)` beside it (written first, so that a graph file never names weights
+    that are not there yet)."""
+    tmp = path.with_name(path.name + ".tmp")
+    if not external_data:
+        onnx.save_model(proto, str(tmp))
+        tmp.replace(path)
+        return
+    with tempfile.TemporaryDirectory(dir=path.parent, prefix=".export-") as work:
+        staged = Path(work) / path.name
+        onnx.save_model(
+            proto,
+            str(staged),
+            save_as_external_data=True,
+            all_tensors_to_one_file=True,
+            location=data_file(path.name),
+            size_threshold=1024,
+        )
+        data = staged.with_name(data_file(path.name))
+        # onnx creates the data file owner-only; a model directory is read by whoever runs it.
+        umask = os.umask(0)
+        os.umask(umask)
+        data.chmod(0o666 & ~umask)
+        data.replace(path.with_name(data.name))
+        staged.replace(path)
 
 
 def git_commit() -> str:
@@ -183,7 +217,10 @@ def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print, openv
 
     `openvino`: graphs for ONNX Runtime's OpenVINO execution provider, run at bf16 (opset 18,
     which OpenVINO reads, written as `lowering.for_openvino` says; the files stay fp32 and
-    OpenVINO lowers the products to AMX-BF16)."""
+    OpenVINO lowers the products to AMX-BF16). Their weights go to a data file beside each graph:
+    the provider hands OpenVINO the graph ONNX Runtime parsed, so inline weights are parsed and
+    held twice (on a Zen 4 EPYC the full model opened in 27-30 s at 10.8 GB peak, and in 8-13 s
+    at 8.3 GB with the weights beside the graphs)."""
     opset, precision, provider = (
         (manifest.OPENVINO_OPSET, "bf16", "openvino") if openvino else (manifest.OPSET, "fp32", "cpu")
     )
@@ -195,9 +232,21 @@ def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print, openv
     for spec in specs(cfg):
         log(f"exporting {spec.name} -> {out_dir / spec.file}")
         with lowering.for_openvino() if openvino else contextlib.nullcontext():
-            export_graph(spec, model, cfg, out_dir / spec.file, opset=opset, precision=precision)
+            export_graph(
+                spec,
+                model,
+                cfg,
+                out_dir / spec.file,
+                opset=opset,
+                precision=precision,
+                external_data=openvino,
+            )
         sha = sha256_file(out_dir / spec.file)
-        graphs[spec.name] = manifest.graph_entry(spec, sha, precision, opset, provider)
+        data = None
+        if openvino:
+            name = data_file(spec.file)
+            data = {"file": name, "sha256": sha256_file(out_dir / name)}
+        graphs[spec.name] = manifest.graph_entry(spec, sha, precision, opset, provider, data)
     state = write_initial_state(model, out_dir / "initial_state.npy")
     source = {
         "checkpoint": checkpoint,

@@ -95,11 +95,13 @@ def half_cache_dir(src: Path, dst: Path, log=print) -> dict:
     dst.mkdir(parents=True, exist_ok=True)
     for name, g in m["graphs"].items():
         if name != "camera_head":
-            _link_or_copy(src / g["file"], dst / g["file"])
+            for f in (g["file"], *([g["data"]["file"]] if "data" in g else [])):
+                _link_or_copy(src / f, dst / f)
             continue
         log(f"camera head with a float16 cache -> {dst / g['file']}")
         half_cache_graph(src / g["file"], dst / g["file"])
         g["sha256"] = sha256_file(dst / g["file"])
+        g.pop("data", None)  # the rewritten graph holds its weights inline
         for t in g["inputs"]:
             if _is_cache_input(t["name"]):
                 t["dtype"] = "float16"

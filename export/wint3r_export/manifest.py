@@ -44,13 +44,21 @@ def tensor_entry(t) -> dict:
 
 
 def graph_entry(
-    spec: GraphSpec, sha256: str, precision: str, opset: int = OPSET, provider: str = "cpu"
+    spec: GraphSpec,
+    sha256: str,
+    precision: str,
+    opset: int = OPSET,
+    provider: str = "cpu",
+    data: dict | None = None,
 ) -> dict:
+    """`data`: the graph's external weights (`file` beside it and its `sha256`), where the graph
+    keeps them outside its own file; absent, they are inline."""
     if provider not in PROVIDERS:
         raise ValueError(f"unknown execution provider {provider!r}")
     entry = {
         "file": spec.file,
         "sha256": sha256,
+        **({"data": data} if data else {}),
         "opset": opset,
         "precision": precision,
         "inputs": [tensor_entry(t) for t in spec.inputs],

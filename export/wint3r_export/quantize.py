@@ -185,6 +185,7 @@ def quantize_dir(src: Path, dst: Path, recipe: str | dict = "int8", log=print, g
             log(f"quantizing {name} ({scheme}) -> {dst / g['file']}")
             quantize_graph(src / g["file"], dst / g["file"], scheme)
         g["sha256"] = sha256_file(dst / g["file"])
+        g.pop("data", None)  # the quantized graph holds its weights inline
         g["precision"] = "fp32" if scheme == "fp32" else "int8"
         g["quantization"] = scheme
     shutil.copyfile(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])

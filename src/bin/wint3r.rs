@@ -117,14 +117,19 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
         ),
     )?;
     for (name, g) in &m.graphs {
-        let size = std::fs::metadata(models.join(&g.file))
-            .map(|md| md.len())
-            .unwrap_or(0);
+        // A graph with its weights beside it: both files, and their size together.
+        let files: Vec<&str> = std::iter::once(g.file.as_str())
+            .chain(g.data.as_ref().map(|d| d.file.as_str()))
+            .collect();
+        let size: u64 = files
+            .iter()
+            .map(|f| std::fs::metadata(models.join(f)).map_or(0, |md| md.len()))
+            .sum();
         w(
             &mut out,
             format!(
                 "graph {name:<13} {} ({:.1} MB, opset {}, {} on {}, sha256 {})",
-                g.file,
+                files.join(" + "),
                 size as f64 / 1e6,
                 g.opset,
                 g.precision,
