@@ -157,6 +157,10 @@ pub struct ReconstructArgs {
     /// Open the model without the cache: optimise every graph and hash every file again
     #[arg(long)]
     pub no_cache: bool,
+    /// Let OpenVINO keep the graphs it compiles in the cache folder, to import them at a later
+    /// open instead of compiling them (off: on the full model compiling was the faster)
+    #[arg(long, conflicts_with = "no_cache")]
+    pub openvino_cache: bool,
     /// No progress bar on stderr
     #[arg(long, short)]
     pub quiet: bool,
@@ -236,6 +240,7 @@ impl ReconstructArgs {
             session: SessionOptions {
                 intra_threads: self.threads.max(1),
                 allow_emulated_bf16: self.allow_emulated_bf16,
+                openvino_cache: self.openvino_cache,
                 cache: match (&self.cache_dir, self.no_cache) {
                     (_, true) => CacheLocation::Off,
                     (Some(d), false) => CacheLocation::Dir(d.clone()),

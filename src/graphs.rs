@@ -195,7 +195,8 @@ pub enum CacheUse {
     Stale,
     /// An entry whose files were missing, changed or refused by ONNX Runtime.
     Corrupt,
-    /// An OpenVINO graph, compiled through OpenVINO's own cache ([`OPENVINO_CACHE`]).
+    /// An OpenVINO graph, compiled through OpenVINO's own cache ([`OPENVINO_CACHE`]; only with
+    /// [`SessionOptions::openvino_cache`]).
     Openvino,
 }
 
@@ -237,16 +238,30 @@ fn open_graph(
             reason: format!("graph `{name}`: {} is missing", file.display()),
         });
     }
+    if let Some(data) = &entry.data {
+        let weights = manifest.file(dir, &data.file);
+        if !weights.is_file() {
+            return Err(Error::ModelDir {
+                dir: dir.into(),
+                reason: format!(
+                    "graph `{name}`: its weights, {}, are missing",
+                    weights.display()
+                ),
+            });
+        }
+    }
     let provider = entry
         .provider()
         .map_err(|found| graph_err(name, format!("unknown provider {found}")))?;
     let (session, mut how, pending) = match plan {
         Some((cache, key, lookup)) => open_cached(env, &file, opts, cache, key, lookup)?,
         None => {
-            // OpenVINO compiles the graph itself, and keeps what it compiled in its own folder
-            // of the cache.
+            // OpenVINO compiles the graph itself, and where asked keeps what it compiled in its
+            // own folder of the cache.
             let openvino = match (provider, with.cache) {
-                (Provider::OpenVino { .. }, Some(c)) => Some(c.path().join(OPENVINO_CACHE)),
+                (Provider::OpenVino { .. }, Some(c)) if opts.openvino_cache => {
+                    Some(c.path().join(OPENVINO_CACHE))
+                }
                 _ => None,
             };
             let session = runtime::open_session(
@@ -436,8 +451,11 @@ impl OrtGraphs {
             // Largest file first, as many at once as there are cores: the longest build starts
             // at once, and the peak memory of four builds at a time is not paid on two cores.
             let size = |g: &GraphIo| {
-                let file = manifest.file(dir, &manifest.graphs[g.graph.name()].file);
-                std::fs::metadata(file).map_or(0, |m| m.len())
+                let entry = &manifest.graphs[g.graph.name()];
+                std::iter::once(&entry.file)
+                    .chain(entry.data.as_ref().map(|d| &d.file))
+                    .map(|f| std::fs::metadata(manifest.file(dir, f)).map_or(0, |m| m.len()))
+                    .sum::<u64>()
             };
             let mut order: Vec<usize> = (0..io.len()).collect();
             order.sort_by_key(|&i| std::cmp::Reverse(size(&io[i])));

@@ -66,6 +66,13 @@ pub struct SessionOptions {
     pub cache: CacheLocation,
     /// What the cache keeps of an optimised graph.
     pub cached_graph: CachedGraph,
+    /// Let OpenVINO keep the graphs it compiled in the cache folder and import them at a later
+    /// open (off by default). On the full model it cost more than it saved on both CPUs with
+    /// bf16 measured: a later open took 24.8 s importing against 17.2 s compiling on a Zen 5
+    /// EPYC, 15.4-16.8 s against 7.9-12.7 s on a Zen 4 one (weights beside the graphs), and the
+    /// cache held 2.9 GB. OpenVINO hashes the whole graph, weights included, to find an entry,
+    /// then reads a compiled graph as large as the weights.
+    pub openvino_cache: bool,
 }
 
 /// When [`SessionOptions::parallel_open`] builds the sessions at once: on as many threads as
@@ -107,6 +114,7 @@ impl Default for SessionOptions {
             hash_while_building: true,
             cache: CacheLocation::Auto,
             cached_graph: CachedGraph::Prepacked,
+            openvino_cache: false,
         }
     }
 }

@@ -112,6 +112,7 @@ fn reconstruct_and_info_name_the_provider_and_precision() {
     assert_eq!(graphs.len(), 4, "{}", info.stdout);
     for l in graphs {
         assert!(l.contains("opset 18, bf16 on openvino"), "{l}");
+        assert!(l.contains(".onnx + ") && l.contains(".onnx.data ("), "{l}");
     }
 }
 
@@ -136,13 +137,33 @@ fn openvino_directory_on_the_default_library_is_refused() {
     assert!(!out.exists(), "a model failure must come before any output");
 }
 
-/// With a cache folder, OpenVINO keeps the graphs it compiled in its `openvino` subfolder, and
-/// a later open imports them: the same outputs, and every graph reported as opened through it.
+/// By default OpenVINO compiles every graph at each open (on the full model that was faster than
+/// its cache): a cache folder gets no `openvino` subfolder, and no graph is reported as opened
+/// through it.
 #[test]
-fn openvino_compiles_through_its_cache_folder() {
+fn openvino_compiles_without_its_cache_by_default() {
     let tmp = tempfile::tempdir().unwrap();
     let mut options = openvino_options(true);
     options.session.cache = wint3r::graph_cache::CacheLocation::Dir(tmp.path().to_path_buf());
+    let model = wint3r::Model::open(&openvino_dir(), &options).expect("open");
+    let blobs = tmp.path().join(wint3r::graphs::OPENVINO_CACHE);
+    assert!(!blobs.exists(), "{} was written", blobs.display());
+    let report = model.open_report();
+    assert_eq!(report.graphs.len(), 4);
+    for (name, g) in &report.graphs {
+        assert_eq!(g.cache, wint3r::graphs::CacheUse::Off, "{name}");
+    }
+}
+
+/// With `openvino_cache`, OpenVINO keeps the graphs it compiled in the cache folder's `openvino`
+/// subfolder, and a later open imports them: the same outputs, and every graph reported as
+/// opened through it.
+#[test]
+fn openvino_compiles_through_its_cache_folder_when_asked() {
+    let tmp = tempfile::tempdir().unwrap();
+    let mut options = openvino_options(true);
+    options.session.cache = wint3r::graph_cache::CacheLocation::Dir(tmp.path().to_path_buf());
+    options.session.openvino_cache = true;
     let blobs = tmp.path().join(wint3r::graphs::OPENVINO_CACHE);
     let count = || std::fs::read_dir(&blobs).map_or(0, |d| d.count());
     let first = wint3r::Model::open(&openvino_dir(), &options).expect("first open");
@@ -169,4 +190,46 @@ fn openvino_compiles_through_its_cache_folder() {
         a, b,
         "the imported graph computes what the compiled one did"
     );
+}
+
+/// The OpenVINO graphs keep their weights in a data file beside each graph (`*.onnx.data`,
+/// named in the manifest): a missing or changed one is refused before any output, naming the
+/// field and the file, with the hash check and without it.
+#[test]
+fn a_missing_or_changed_weights_file_is_refused_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let model = dir.path().join("model");
+    std::fs::create_dir(&model).unwrap();
+    for e in std::fs::read_dir(openvino_dir()).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), model.join(e.file_name())).unwrap();
+    }
+    let manifest = read_json(&model.join("manifest.json"));
+    for (name, g) in manifest["graphs"].as_object().unwrap() {
+        let file = g["file"].as_str().unwrap();
+        assert_eq!(g["data"]["file"], format!("{file}.data"), "{name}");
+    }
+    let lib = openvino_lib().display().to_string();
+    let input = repo().join("samples/portrait");
+    let out = dir.path().join("out");
+    let run = |extra: &[&str], needles: &[&str]| {
+        let mut args = vec!["--ort-lib", &lib, "--allow-emulated-bf16", "--no-cache"];
+        args.extend_from_slice(extra);
+        reconstruct_with(&input, &model, &out, &args).assert_fails(1, needles);
+        assert!(!out.exists(), "a model failure must come before any output");
+    };
+    let weights = model.join("encoder.onnx.data");
+    let kept = std::fs::read(&weights).unwrap();
+    std::fs::remove_file(&weights).unwrap();
+    let path = weights.display().to_string();
+    run(&[], &["graphs.encoder.data", &path, "is missing"]);
+    run(
+        &["--skip-hash-check"],
+        &["graph `encoder`", "its weights", &path, "missing"],
+    );
+    let mut changed = kept.clone();
+    let mid = changed.len() / 2;
+    changed[mid] ^= 0x40;
+    std::fs::write(&weights, changed).unwrap();
+    run(&[], &["graphs.encoder.data.sha256", &path]);
 }

@@ -48,7 +48,15 @@ def _int8_label(res: dict) -> str:
     """The int8 directory's schemes per graph, as its manifest recorded them (coverage)."""
     cov = res.get("coverage") or []
     schemes = {r["graph"]: r.get("scheme") for r in cov}
-    if not cov or set(schemes.values()) <= {"dynamic", "fp32", None}:
+    # The first recipe (`int8`): per-tensor `dynamic` in every graph but the point head; runs
+    # from before the manifest recorded schemes have none.
+    first = {
+        "encoder": "dynamic",
+        "decoder_step": "dynamic",
+        "point_head": "fp32",
+        "camera_head": "dynamic",
+    }
+    if not cov or set(schemes.values()) == {None} or schemes == first:
         return "dynamic int8, s8 weights per tensor"
     return "int8 per graph: " + ", ".join(f"{g} `{sch}`" for g, sch in schemes.items())
 
@@ -983,7 +991,8 @@ def _first_frame(v: View) -> list[str]:
         f"({env['threads']} threads), each run a fresh process: a user's first run, whose cache of optimised "
         "graphs is empty (every graph is optimised, then saved), a later run (the graphs from that cache, "
         "their weights memory-mapped) and one without the cache. From each run's `run.json`: the model's "
-        "open (the sessions, built at once, and the files' sha256 check) and the time from the run's start "
+        "open (the sessions, built at once where every graph comes from the cache, else one after another, "
+        "and the files' sha256 check) and the time from the run's start "
         f"to its first frame written; peak RSS from {first['first']['how']}."
     )
     add("")
@@ -1011,6 +1020,8 @@ def _first_frame(v: View) -> list[str]:
             cached = f"{hits} of {len(graphs)}" + (f", {saved} saved" if saved else "")
             if ov:
                 cached = f"OpenVINO's own, {ov} of {len(graphs)}"
+            elif k == "bf16":
+                cached = "none: OpenVINO compiles each graph at open"
             add(
                 f"| {env['models'][k]} | {label} | {f1(x['open_s'], 2)} | {f1(x['sessions_s'], 2)} | {check} | "
                 f"{f1(x['first_frame_s'], 2)} | {size(x['max_rss_kib'] * 1024)} | {cached} |"

@@ -461,3 +461,28 @@ def test_a_run_continued_with_only_names_the_commit_of_each_step(results):
     # One commit (or steps from before it was kept): one run, no such row.
     assert "steps per commit" not in section(results)
     assert "was measured by that one run" in section(results)
+
+
+def test_the_int8_models_row_names_each_graphs_scheme_unless_it_is_the_first_recipe():
+    from perf_report.render import _int8_label
+
+    def cov(**schemes):
+        return {"coverage": [{"graph": g, "scheme": s} for g, s in schemes.items()]}
+
+    first = cov(
+        encoder="dynamic",
+        decoder_step="dynamic",
+        point_head="fp32",
+        camera_head="dynamic",
+    )
+    assert _int8_label(first) == "dynamic int8, s8 weights per tensor"
+    assert _int8_label({}) == _int8_label(
+        first
+    )  # a run from before schemes were recorded
+    # A camera head kept in fp32 is said, not hidden behind the first recipe's name.
+    vnni = cov(
+        encoder="dynamic", decoder_step="dynamic", point_head="fp32", camera_head="fp32"
+    )
+    assert _int8_label(vnni) == (
+        "int8 per graph: encoder `dynamic`, decoder_step `dynamic`, point_head `fp32`, camera_head `fp32`"
+    )
