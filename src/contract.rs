@@ -150,6 +150,12 @@ pub enum Provider {
 }
 
 impl GraphEntry {
+    /// Whether its build leaves the weights where they are rather than copying them out of the
+    /// graph's protobuf: an OpenVINO graph with its weights in a data file beside it.
+    pub fn maps_its_weights(&self) -> bool {
+        self.data.is_some() && matches!(self.provider(), Ok(Provider::OpenVino { .. }))
+    }
+
     /// Whether ONNX Runtime can save this graph with its weights pre-packed and read it back.
     /// It cannot for `MatMulNBits` (the `nbits*` schemes): ONNX Runtime 1.31.1 saves their
     /// packed blocks, and the graph read back from them computes NaN (seen on the tiny and the

@@ -443,9 +443,10 @@ impl OrtGraphs {
         let parallel = match opts.parallel_open {
             ParallelOpen::Never => false,
             ParallelOpen::Always => true,
-            ParallelOpen::FromCache => plans
-                .iter()
-                .all(|p| matches!(p, Some((_, _, Lookup::Hit(_))))),
+            ParallelOpen::FromCache => io.iter().zip(&plans).all(|(g, p)| {
+                matches!(p, Some((_, _, Lookup::Hit(_))))
+                    || manifest.graphs[g.graph.name()].maps_its_weights()
+            }),
         };
         let opened: Vec<Opened> = if parallel {
             // Largest file first, as many at once as there are cores: the longest build starts

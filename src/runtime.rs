@@ -82,12 +82,16 @@ pub struct SessionOptions {
 /// again; two of them at once on 2 cores fought over memory and the kernel's page faults and
 /// took longer than one after another (full fp32 model, AVX2 AMD EPYC: 20.2 s against 17.8 s,
 /// medians of 5 interleaved opens). Builds from the cache of optimised graphs map their weights
-/// and mostly compute, and gain from running at once.
+/// and mostly compute, and gain from running at once; so do OpenVINO's builds of graphs whose
+/// weights are in a data file beside them (full model, Zen 4 EPYC: 4.9-5.5 s at once against
+/// 6.8-8.9 s one after another in 3 interleaved rounds, the same 6.5 GB peak;
+/// `examples/open_time.rs`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum ParallelOpen {
     /// One after another.
     Never,
-    /// At once when every graph is opened from the cache, else one after another.
+    /// At once when every graph is opened from the cache or maps its weights
+    /// ([`crate::contract::GraphEntry::maps_its_weights`]), else one after another.
     #[default]
     FromCache,
     /// Always at once.

@@ -149,6 +149,10 @@ fn openvino_compiles_without_its_cache_by_default() {
     let blobs = tmp.path().join(wint3r::graphs::OPENVINO_CACHE);
     assert!(!blobs.exists(), "{} was written", blobs.display());
     let report = model.open_report();
+    assert!(
+        report.parallel,
+        "graphs with their weights beside them build at once"
+    );
     assert_eq!(report.graphs.len(), 4);
     for (name, g) in &report.graphs {
         assert_eq!(g.cache, wint3r::graphs::CacheUse::Off, "{name}");
