@@ -983,25 +983,23 @@ mod tests {
                 "0".into()
             })
         };
-        let missing = m
-            .verify_files(dir.path(), &mut digest)
-            .unwrap_err()
-            .to_string();
+        let mut check = || {
+            m.verify_files(dir.path(), &mut digest)
+                .map_err(|e| e.to_string())
+        };
+        let missing = check().unwrap_err();
         assert!(
             missing.contains("graphs.decoder_step.data") && missing.contains("d.onnx.data"),
             "{missing}"
         );
         std::fs::write(dir.path().join("d.onnx.data"), "2").unwrap();
-        let changed = m
-            .verify_files(dir.path(), &mut digest)
-            .unwrap_err()
-            .to_string();
+        let changed = check().unwrap_err();
         assert!(
             changed.contains("graphs.decoder_step.data.sha256") && changed.contains("d.onnx.data"),
             "{changed}"
         );
         std::fs::write(dir.path().join("d.onnx.data"), "1").unwrap();
-        m.verify_files(dir.path(), &mut digest).unwrap();
+        check().unwrap();
     }
 
     #[test]
