@@ -106,12 +106,6 @@ def test_openvino_directory_is_declared_for_openvino_at_bf16(repo):
         model = onnx.load(str(d / g["file"]))
         ops = {n.op_type for n in model.graph.node}
         assert not ops & OPENVINO_UNREADABLE, f"{name}: {ops & OPENVINO_UNREADABLE}"
-        # OpenVINO's CPU plugin has no float64: ONNX Runtime would run such ops itself, between
-        # OpenVINO subgraphs.
-        double = onnx.TensorProto.DOUBLE
-        casts = [n.name for n in model.graph.node if n.op_type == "Cast" and n.attribute[0].i == double]
-        consts = [t.name for t in model.graph.initializer if t.data_type == double]
-        assert not casts + consts, f"{name}: float64 in {(casts + consts)[:3]}"
         meta = {p.key: p.value for p in model.metadata_props}
         assert meta["wint3r.precision"] == "bf16"
     # The fp32 directory names no provider: the CPU one.

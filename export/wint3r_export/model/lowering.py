@@ -5,10 +5,7 @@ By default attention is `F.scaled_dot_product_attention` (exported at opset 23 a
 (`for_openvino()`, opset 18) attention is the explicit `softmax(q kᵀ · scale) v`, a chain that
 OpenVINO's CPU plugin fuses whole, and the patch embedding is one matrix product over flattened
 16×16 patches: OpenVINO's convolution kernel for 3 input channels is slow (on the full encoder
-it took 12% of the time for 0.2% of the FLOPs). The point head's UV grid, computed in float64 to
-round exactly as `torch.linspace` does, is computed in float32 for OpenVINO: its CPU plugin has
-no float64, and ONNX Runtime ran each float64 island on its own kernels, which cut the point head
-into 27 OpenVINO subgraphs.
+it took 12% of the time for 0.2% of the FLOPs).
 """
 
 from __future__ import annotations
@@ -53,9 +50,3 @@ def patch_embed(conv: torch.nn.Conv2d, images: torch.Tensor) -> torch.Tensor:
     patches = images.reshape(f, c, h // p, p, w // p, p).permute(0, 2, 4, 1, 3, 5)
     patches = patches.reshape(f, h // p, w // p, c * p * p)
     return patches @ conv.weight.reshape(conv.out_channels, -1).t() + conv.bias
-
-
-def exact_float() -> torch.dtype:
-    """The dtype of arithmetic that must round as upstream's float64 does: float64, except for
-    OpenVINO (float32, one more rounding of about 6e-8 relative)."""
-    return torch.float32 if _openvino else torch.float64

@@ -12,7 +12,6 @@ import torch.nn.functional as F
 from torch import nn
 
 from ..config import Config
-from . import lowering
 
 
 def conv3x3(cin: int, cout: int) -> nn.Conv2d:
@@ -36,9 +35,8 @@ class ResidualConvBlock(nn.Module):
 
 
 def _count(n) -> torch.Tensor:
-    """n (an int or a symbolic size) as a float64 tensor of shape (1,), kept symbolic on export
-    (float32 for OpenVINO: `lowering.exact_float`)."""
-    return torch.arange(n, dtype=lowering.exact_float())[-1:] + 1
+    """n (an int or a symbolic size) as a float64 tensor of shape (1,), kept symbolic on export."""
+    return torch.arange(n, dtype=torch.float64)[-1:] + 1
 
 
 def linspace_centres(n, span: torch.Tensor) -> torch.Tensor:
@@ -54,9 +52,8 @@ def linspace_centres(n, span: torch.Tensor) -> torch.Tensor:
     i = torch.arange(n, dtype=torch.float32)
     n32 = n_f.to(torch.float32)
     step = (end - start) / torch.clamp(n32 - 1, min=1)
-    exact = lowering.exact_float()
-    head = (start.to(exact) + step.to(exact) * i.to(exact)).float()
-    tail = (end.to(exact) - step.to(exact) * (n32 - 1 - i).to(exact)).float()
+    head = (start.double() + step.double() * i.double()).float()
+    tail = (end.double() - step.double() * (n32 - 1 - i).double()).float()
     return torch.where(i < torch.floor(n32 / 2), head, tail)
 
 
