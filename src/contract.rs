@@ -150,6 +150,11 @@ pub enum Provider {
 }
 
 impl GraphEntry {
+    /// Its files in the model directory: the graph, then its weights file where it has one.
+    pub fn files(&self) -> impl Iterator<Item = &str> {
+        std::iter::once(self.file.as_str()).chain(self.data.as_ref().map(|d| d.file.as_str()))
+    }
+
     /// Whether its build leaves the weights where they are rather than copying them out of the
     /// graph's protobuf: an OpenVINO graph with its weights in a data file beside it.
     pub fn maps_its_weights(&self) -> bool {

@@ -452,9 +452,8 @@ impl OrtGraphs {
             // Largest file first, as many at once as there are cores: the longest build starts
             // at once, and the peak memory of four builds at a time is not paid on two cores.
             let size = |g: &GraphIo| {
-                let entry = &manifest.graphs[g.graph.name()];
-                std::iter::once(&entry.file)
-                    .chain(entry.data.as_ref().map(|d| &d.file))
+                manifest.graphs[g.graph.name()]
+                    .files()
                     .map(|f| std::fs::metadata(manifest.file(dir, f)).map_or(0, |m| m.len()))
                     .sum::<u64>()
             };

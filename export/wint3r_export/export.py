@@ -219,8 +219,8 @@ def export_model(model: WinT3R, out_dir: Path, checkpoint: str, log=print, openv
     which OpenVINO reads, written as `lowering.for_openvino` says; the files stay fp32 and
     OpenVINO lowers the products to AMX-BF16). Their weights go to a data file beside each graph:
     the provider hands OpenVINO the graph ONNX Runtime parsed, so inline weights are parsed and
-    held twice (on a Zen 4 EPYC the full model opened in 27-30 s at 10.8 GB peak, and in 8-13 s
-    at 8.3 GB with the weights beside the graphs)."""
+    held twice (on a Zen 4 EPYC, AVX-512 without AMX, the full model opened in 27-30 s at 10.8 GB
+    peak, and in 8-13 s at 8.3 GB with the weights beside the graphs)."""
     opset, precision, provider = (
         (manifest.OPENVINO_OPSET, "bf16", "openvino") if openvino else (manifest.OPSET, "fp32", "cpu")
     )

@@ -43,20 +43,22 @@ from .flops import flop_terms, flops
 from .schema import BENCHES
 from .splice import block, class_blocks, splice_class, splice_row
 
+# wint3r_export.quantize.RECIPES["int8"] (the renderer imports nothing; a test keeps them equal):
+# per-tensor `dynamic` in every graph but the point head.
+FIRST_RECIPE = {
+    "encoder": "dynamic",
+    "decoder_step": "dynamic",
+    "point_head": "fp32",
+    "camera_head": "dynamic",
+}
+
 
 def _int8_label(res: dict) -> str:
     """The int8 directory's schemes per graph, as its manifest recorded them (coverage)."""
     cov = res.get("coverage") or []
     schemes = {r["graph"]: r.get("scheme") for r in cov}
-    # The first recipe (`int8`): per-tensor `dynamic` in every graph but the point head; runs
-    # from before the manifest recorded schemes have none.
-    first = {
-        "encoder": "dynamic",
-        "decoder_step": "dynamic",
-        "point_head": "fp32",
-        "camera_head": "dynamic",
-    }
-    if not cov or set(schemes.values()) == {None} or schemes == first:
+    # Runs from before the manifest recorded schemes have none.
+    if not cov or set(schemes.values()) == {None} or schemes == FIRST_RECIPE:
         return "dynamic int8, s8 weights per tensor"
     return "int8 per graph: " + ", ".join(f"{g} `{sch}`" for g, sch in schemes.items())
 

@@ -464,7 +464,10 @@ def test_a_run_continued_with_only_names_the_commit_of_each_step(results):
 
 
 def test_the_int8_models_row_names_each_graphs_scheme_unless_it_is_the_first_recipe():
-    from perf_report.render import _int8_label
+    from perf_report.render import FIRST_RECIPE, _int8_label
+    from wint3r_export.quantize import RECIPES
+
+    assert FIRST_RECIPE == RECIPES["int8"]
 
     def cov(**schemes):
         return {"coverage": [{"graph": g, "scheme": s} for g, s in schemes.items()]}

@@ -118,9 +118,7 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     )?;
     for (name, g) in &m.graphs {
         // A graph with its weights beside it: both files, and their size together.
-        let files: Vec<&str> = std::iter::once(g.file.as_str())
-            .chain(g.data.as_ref().map(|d| d.file.as_str()))
-            .collect();
+        let files: Vec<&str> = g.files().collect();
         let size: u64 = files
             .iter()
             .map(|f| std::fs::metadata(models.join(f)).map_or(0, |md| md.len()))
