@@ -391,7 +391,31 @@ fn open_cached(
         prepacked: key.weights == CachedGraph::Prepacked,
     };
     match runtime::open_session(env, file, opts, Provider::Cpu, build, None) {
-        Ok(s) => Ok((s, how, Some(pending))),
+        // The session that optimised and saved the graph keeps the weights it copied out of the
+        // exported file (full fp32 model, Zen 4 EPYC: 6.2 GiB resident after a first open
+        // against 0.2 GiB after a later one); a session mapping what it saved holds none of
+        // them, and runs the very graph every later open will.
+        Ok(saving) => {
+            drop(saving);
+            match runtime::open_session(env, &graph, opts, Provider::Cpu, Build::Optimized, None) {
+                Ok(s) => Ok((s, how, Some(pending))),
+                Err(e) => {
+                    drop(pending);
+                    how.note = Some(format!(
+                        "not saved: ONNX Runtime refused the optimised graph it saved: {e}"
+                    ));
+                    let s = runtime::open_session(
+                        env,
+                        file,
+                        opts,
+                        Provider::Cpu,
+                        Build::Optimize,
+                        None,
+                    )?;
+                    Ok((s, how, None))
+                }
+            }
+        }
         // Saving may be what failed (a full disk): the graph itself is opened as usual.
         Err(e) => {
             drop(pending);

@@ -50,6 +50,7 @@ pub mod geometry;
 pub mod graph_cache;
 pub mod graphs;
 pub mod inputs;
+pub mod memory;
 pub mod merge;
 pub mod model;
 pub(crate) mod npy;

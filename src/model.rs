@@ -197,6 +197,7 @@ impl Model {
         // Only now, with every file verified (or none asked for, and the keys the digests of
         // the files as they are), do the optimised graphs saved meanwhile become entries.
         outcome.commit(cache.as_ref());
+        crate::memory::release_freed();
         report.parallel = outcome.parallel;
         for (name, g) in &outcome.graphs {
             if let Some(n) = &g.note {

@@ -158,6 +158,17 @@ fn cached_graphs_give_bit_identical_results() {
             !first.open_report().parallel,
             "a miss builds one after another"
         );
+        // The open that fills the cache runs what it saved, as every later open will: each
+        // graph's session maps the weights of its entry, not a copy of the exported ones.
+        let mapped = std::fs::read_to_string("/proc/self/maps").unwrap();
+        for (g, entry) in entries(cache.path()) {
+            let data = entry_graph(&entry).with_file_name("graph.onnx.data");
+            assert!(
+                mapped.contains(data.to_str().unwrap()),
+                "{graph:?}: {g}'s session does not map {}",
+                data.display()
+            );
+        }
         drop(first);
         let second = open(&common::tiny_dir(), &opts);
         assert_eq!(uses(&second), all(CacheUse::Hit, false), "{graph:?}");
