@@ -467,10 +467,11 @@ impl OrtGraphs {
         let parallel = match opts.parallel_open {
             ParallelOpen::Never => false,
             ParallelOpen::Always => true,
-            ParallelOpen::FromCache => io.iter().zip(&plans).all(|(g, p)| {
-                matches!(p, Some((_, _, Lookup::Hit(_))))
-                    || manifest.graphs[g.graph.name()].maps_its_weights()
-            }),
+            // Every graph with a plan is either opened from the cache or saved to it.
+            ParallelOpen::FromCache => io
+                .iter()
+                .zip(&plans)
+                .all(|(g, p)| p.is_some() || manifest.graphs[g.graph.name()].maps_its_weights()),
         };
         let opened: Vec<Opened> = if parallel {
             // Largest file first, as many at once as there are cores: the longest build starts

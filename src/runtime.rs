@@ -84,13 +84,16 @@ pub struct SessionOptions {
 /// medians of 5 interleaved opens). Builds from the cache of optimised graphs map their weights
 /// and mostly compute, and gain from running at once; so do OpenVINO's builds of graphs whose
 /// weights are in a data file beside them (full model, Zen 4 EPYC: 4.9-5.5 s at once against
-/// 6.8-8.9 s one after another in 3 interleaved rounds, the same 6.5 GB peak;
+/// 6.8-8.9 s one after another in 3 interleaved rounds, the same 6.5 GB peak), and the builds
+/// of a first open that save each optimised graph to the cache, which spend about half their
+/// time writing it (full fp32 model, Zen 4 EPYC: 17.5-23.2 s at once against 28.4-33.0 s, peak
+/// 4.3-5.1 against 2.4-2.7 GiB, 5 interleaved rounds; not measured on an AVX2 CPU;
 /// `examples/open_time.rs`).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum ParallelOpen {
     /// One after another.
     Never,
-    /// At once when every graph is opened from the cache or maps its weights
+    /// At once when every graph is opened from the cache, saved to it, or maps its weights
     /// ([`crate::contract::GraphEntry::maps_its_weights`]), else one after another.
     #[default]
     FromCache,

@@ -155,8 +155,8 @@ fn cached_graphs_give_bit_identical_results() {
             "{graph:?}, the open that fills the cache"
         );
         assert!(
-            !first.open_report().parallel,
-            "a miss builds one after another"
+            first.open_report().parallel,
+            "builds that save to the cache run at once"
         );
         // The open that fills the cache runs what it saved, as every later open will: each
         // graph's session maps the weights of its entry, not a copy of the exported ones.
@@ -419,7 +419,7 @@ fn run_json_records_the_open_and_the_first_frame() {
     };
     let cache_flag = ["--cache-dir", cache.to_str().unwrap()];
     for (i, (flags, want, parallel)) in [
-        (&cache_flag[..], "miss", false),
+        (&cache_flag[..], "miss", true),
         (&cache_flag[..], "hit", true),
         (&["--no-cache"][..], "off", false),
     ]

@@ -991,10 +991,11 @@ def _first_frame(v: View) -> list[str]:
     add(
         f"`target/release/wint3r reconstruct samples/scene --models DIR --max-frames {window} --outputs run` "
         f"({env['threads']} threads), each run a fresh process: a user's first run, whose cache of optimised "
-        "graphs is empty (every graph is optimised, then saved), a later run (the graphs from that cache, "
-        "their weights memory-mapped) and one without the cache. From each run's `run.json`: the model's "
-        "open (the sessions, built at once where every graph comes from the cache, else one after another, "
-        "and the files' sha256 check) and the time from the run's start "
+        "graphs is empty (every graph is optimised and saved, then opened from what was saved), a later run "
+        "(the graphs from that cache, their weights memory-mapped) and one without the cache. From each "
+        "run's `run.json`: the model's open (the sessions, built at once where every graph comes from the "
+        "cache, is saved to it or keeps its weights in a file beside it, else one after another, and the "
+        "files' sha256 check) and the time from the run's start "
         f"to its first frame written; peak RSS from {first['first']['how']}."
     )
     add("")
