@@ -94,6 +94,13 @@ def main(argv=None) -> int:
         help="timed rounds per stage of the int8 scheme study (step quant)",
     )
     ap.add_argument(
+        "--open-rounds",
+        type=int,
+        default=3,
+        help="rounds of step open (each mode's first, later and uncached run once per round, "
+        "every round with an empty cache); the report gives medians and ranges",
+    )
+    ap.add_argument(
         "--int8-recipe",
         default="auto",
         help="the recipe of a missing int8 directory: auto (step quant's choice for this CPU), "

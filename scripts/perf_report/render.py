@@ -983,7 +983,22 @@ def _first_frame(v: View) -> list[str]:
         return []
     env = v.env
     first = next(iter(runs.values()))
+    rounds = len(first["first"].get("samples") or [None])
     window = v.cfg["window_size"]
+
+    def fig(x: dict, k: str, show) -> str:
+        """x's median of k, with the range over the rounds where there were several."""
+        got = [s[k] for s in x.get("samples") or [] if s.get(k) is not None]
+        if len(got) < 2:
+            return show(x[k])
+        return f"{show(x[k])} ({show(min(got))}–{show(max(got))})"
+
+    def secs(t):
+        return f1(t, 2)
+
+    def rss(kib):
+        return size(kib * 1024)
+
     L: list[str] = []
     add = L.append
     add("## Time to the first frame")
@@ -997,6 +1012,12 @@ def _first_frame(v: View) -> list[str]:
         "cache, is saved to it or keeps its weights in a file beside it, else one after another, and the "
         "files' sha256 check) and the time from the run's start "
         f"to its first frame written; peak RSS from {first['first']['how']}."
+        + (
+            f" Each figure is the median of {rounds} rounds (every mode's three runs once per round, "
+            "each round with an empty cache), its range in brackets."
+            if rounds > 1
+            else ""
+        )
     )
     add("")
     add(
@@ -1026,8 +1047,8 @@ def _first_frame(v: View) -> list[str]:
             elif k == "bf16":
                 cached = "none: OpenVINO compiles each graph at open"
             add(
-                f"| {env['models'][k]} | {label} | {f1(x['open_s'], 2)} | {f1(x['sessions_s'], 2)} | {check} | "
-                f"{f1(x['first_frame_s'], 2)} | {size(x['max_rss_kib'] * 1024)} | {cached} |"
+                f"| {env['models'][k]} | {label} | {fig(x, 'open_s', secs)} | {fig(x, 'sessions_s', secs)} | "
+                f"{check} | {fig(x, 'first_frame_s', secs)} | {fig(x, 'max_rss_kib', rss)} | {cached} |"
             )
     add("")
     ratios = [

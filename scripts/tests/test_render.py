@@ -489,3 +489,28 @@ def test_the_int8_models_row_names_each_graphs_scheme_unless_it_is_the_first_rec
     assert _int8_label(vnni) == (
         "int8 per graph: encoder `dynamic`, decoder_step `dynamic`, point_head `fp32`, camera_head `fp32`"
     )
+
+
+def test_the_open_step_gives_medians_and_ranges_over_its_rounds(results):
+    """Step open's runs in rounds (`--open-rounds`): the table shows each figure's median with its
+    range, the text says how many rounds; one round (the committed results) shows bare figures."""
+    from perf_report.steps.open_time import summarise
+
+    res = copy.deepcopy(results)
+    mode, run = next(iter(res["open"])), "first"
+    one = res["open"][mode][run]
+    rounds = [
+        dict(one, open_s=t, first_frame_s=t + 10, max_rss_kib=kib)
+        for t, kib in ((3.0, 2**20), (1.0, 3 * 2**20), (2.0, 2 * 2**20))
+    ]
+    for name in res["open"][mode]:
+        res["open"][mode][name] = summarise(
+            [dict(res["open"][mode][name]) for _ in range(3)] if name != run else rounds
+        )
+    text = section(res)
+    assert "Each figure is the median of 3 rounds" in text
+    row = next(line for line in text.splitlines() if "| first (cache empty) |" in line)
+    assert "| 2.00 (1.00–3.00) |" in row, row
+    assert "| 12.00 (11.00–13.00) |" in row, row
+    assert "| 2.00 GiB (1.00 GiB–3.00 GiB) |" in row, row
+    assert "Each figure is the median" not in section(results)
