@@ -991,7 +991,11 @@ def _first_frame(v: View) -> list[str]:
         got = [s[k] for s in x.get("samples") or [] if s.get(k) is not None]
         if len(got) < 2:
             return show(x[k])
-        return f"{show(x[k])} ({show(min(got))}–{show(max(got))})"
+        low, high = show(min(got)), show(max(got))
+        unit = high.rpartition(" ")[2] if " " in high else None
+        if unit and low.endswith(" " + unit):
+            low = low.removesuffix(" " + unit)  # one unit for the range: 4.69–5.00 GiB
+        return f"{show(x[k])} ({low}–{high})"
 
     def secs(t):
         return f1(t, 2)

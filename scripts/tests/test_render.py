@@ -512,5 +512,5 @@ def test_the_open_step_gives_medians_and_ranges_over_its_rounds(results):
     row = next(line for line in text.splitlines() if "| first (cache empty) |" in line)
     assert "| 2.00 (1.00–3.00) |" in row, row
     assert "| 12.00 (11.00–13.00) |" in row, row
-    assert "| 2.00 GiB (1.00 GiB–3.00 GiB) |" in row, row
+    assert "| 2.00 GiB (1.00–3.00 GiB) |" in row, row
     assert "Each figure is the median" not in section(results)
