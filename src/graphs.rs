@@ -377,51 +377,40 @@ fn open_cached(
             how.note = Some(why.clone());
         }
     }
+    // The exported graph, optimised in memory: what an open falls back to when nothing is saved.
+    let unsaved = |mut how: GraphOpen, note: String| -> Opened {
+        let s = runtime::open_session(env, file, opts, Provider::Cpu, Build::Optimize, None)?;
+        how.note = Some(note);
+        Ok((s, how, None))
+    };
     let pending = match cache.begin(key) {
         Ok(p) => p,
-        Err(e) => {
-            how.note = Some(format!("not saved: {e}"));
-            let s = runtime::open_session(env, file, opts, Provider::Cpu, Build::Optimize, None)?;
-            return Ok((s, how, None));
-        }
+        Err(e) => return unsaved(how, format!("not saved: {e}")),
     };
     let graph = pending.graph_path();
     let build = Build::OptimizeAndSave {
         to: &graph,
         prepacked: key.weights == CachedGraph::Prepacked,
     };
-    match runtime::open_session(env, file, opts, Provider::Cpu, build, None) {
-        // The session that optimised and saved the graph keeps the weights it copied out of the
-        // exported file (full fp32 model, Zen 4 EPYC: 6.2 GiB resident after a first open
-        // against 0.2 GiB after a later one); a session mapping what it saved holds none of
-        // them, and runs the very graph every later open will.
-        Ok(saving) => {
+    // The session that optimised and saved the graph keeps the weights it copied out of the
+    // exported file (full fp32 model, Zen 4 EPYC: 6.2 GiB resident after a first open against
+    // 0.2 GiB after a later one); a session mapping what it saved holds none of them, and runs
+    // the very graph every later open will.
+    let saved = runtime::open_session(env, file, opts, Provider::Cpu, build, None)
+        .map_err(|e| format!("not saved: {e}"))
+        .and_then(|saving| {
             drop(saving);
-            match runtime::open_session(env, &graph, opts, Provider::Cpu, Build::Optimized, None) {
-                Ok(s) => Ok((s, how, Some(pending))),
-                Err(e) => {
-                    drop(pending);
-                    how.note = Some(format!(
-                        "not saved: ONNX Runtime refused the optimised graph it saved: {e}"
-                    ));
-                    let s = runtime::open_session(
-                        env,
-                        file,
-                        opts,
-                        Provider::Cpu,
-                        Build::Optimize,
-                        None,
-                    )?;
-                    Ok((s, how, None))
-                }
-            }
-        }
-        // Saving may be what failed (a full disk): the graph itself is opened as usual.
-        Err(e) => {
+            runtime::open_session(env, &graph, opts, Provider::Cpu, Build::Optimized, None).map_err(
+                |e| format!("not saved: ONNX Runtime refused the optimised graph it saved: {e}"),
+            )
+        });
+    match saved {
+        Ok(s) => Ok((s, how, Some(pending))),
+        // Saving may be what failed (a full disk), or reading it back: the graph itself is
+        // opened as usual, and nothing is entered in the cache.
+        Err(note) => {
             drop(pending);
-            let s = runtime::open_session(env, file, opts, Provider::Cpu, Build::Optimize, None)?;
-            how.note = Some(format!("not saved: {e}"));
-            Ok((s, how, None))
+            unsaved(how, note)
         }
     }
 }
