@@ -133,7 +133,8 @@ pub struct GraphEntry {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub provider: Option<String>,
     /// The int8 scheme `wint3r_export.quantize` gave the graph (`fp32`, `dynamic`,
-    /// `nbits8-b32`, …); absent in a directory it did not write.
+    /// `nbits8-b32`, …), or `int8-weights` (`wint3r_export.int8_weights`: int8 weights in an
+    /// OpenVINO graph, the products in its precision); absent in a directory neither wrote.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub quantization: Option<String>,
     pub inputs: Vec<TensorEntry>,

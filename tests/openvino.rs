@@ -24,7 +24,16 @@ use wint3r::graphs::Graphs;
 const TOL_BF16: f64 = 1.5e-1;
 
 fn openvino_dir() -> PathBuf {
-    let d = repo().join("onnx/tiny-openvino");
+    fixture_dir("onnx/tiny-openvino")
+}
+
+/// `onnx/tiny-openvino` with int8 weights in its linear layers (`wint3r-export int8-weights`).
+fn int8_weights_dir() -> PathBuf {
+    fixture_dir("onnx/tiny-openvino-int8-weights")
+}
+
+fn fixture_dir(rel: &str) -> PathBuf {
+    let d = repo().join(rel);
     assert!(
         d.join("manifest.json").is_file(),
         "{} is missing: regenerate with `make fixtures`",
@@ -79,6 +88,22 @@ fn goldens_at_bf16() {
     }
 }
 
+/// Int8 weights add their rounding (up to half of a column's largest magnitude ÷ 127) to
+/// bf16's, and the stream carries it on through the state and the camera cache. Measured on the
+/// six goldens (Zen 4, AVX512-BF16): at most 1.67e-1 (small5 world points; poses up to 1.20e-1),
+/// local points 4.6e-2, confidence 1.4e-2; in the same run bf16 alone: world points 8.0e-2,
+/// poses 5.0e-2, local points 3.8e-2.
+const TOL_INT8_WEIGHTS: f64 = 3e-1;
+
+#[test]
+fn goldens_with_int8_weights() {
+    let model = wint3r::Model::open(&int8_weights_dir(), &openvino_options(true))
+        .expect("open onnx/tiny-openvino-int8-weights");
+    for name in GOLDEN_SEQUENCES {
+        check_golden(&model, name, TOL_INT8_WEIGHTS, Slots::PaddedTwinMaySwap);
+    }
+}
+
 /// The binary on the OpenVINO library: a complete run, and `run.json` and `info` say what ran.
 #[test]
 fn reconstruct_and_info_name_the_provider_and_precision() {
@@ -113,6 +138,27 @@ fn reconstruct_and_info_name_the_provider_and_precision() {
     for l in graphs {
         assert!(l.contains("opset 18, bf16 on openvino"), "{l}");
         assert!(l.contains(".onnx + ") && l.contains(".onnx.data ("), "{l}");
+    }
+}
+
+/// `info` names each graph's quantization where the manifest records one.
+#[test]
+fn info_names_the_int8_weights() {
+    let info = wint3r([
+        OsString::from("info"),
+        "--models".into(),
+        int8_weights_dir().into(),
+        "--ort-lib".into(),
+        openvino_lib().into(),
+    ]);
+    assert_eq!(info.code, Some(0), "{}", info.describe());
+    for l in info.stdout.lines().filter(|l| l.starts_with("graph ")) {
+        let want = if l.starts_with("graph point_head") {
+            "bf16 on openvino, quantization fp32,"
+        } else {
+            "bf16 on openvino, quantization int8-weights,"
+        };
+        assert!(l.contains(want), "{want:?} missing from: {l}");
     }
 }
 

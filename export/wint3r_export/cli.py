@@ -91,6 +91,18 @@ def cmd_quantize(args) -> int:
     return 0
 
 
+def cmd_int8_weights(args) -> int:
+    from .int8_weights import int8_weights_dir
+
+    try:
+        int8_weights_dir(args.models, args.out)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"int8-weights: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_half_cache(args) -> int:
     from .half_cache import half_cache_dir
 
@@ -205,6 +217,15 @@ def main(argv=None) -> int:
     h.add_argument("models", type=Path, help="the model directory (any precision)")
     h.add_argument("--out", type=Path, required=True, help="the model directory to write")
     h.set_defaults(fn=cmd_half_cache)
+
+    w = sub.add_parser(
+        "int8-weights",
+        help="write a variant of an OpenVINO model directory whose linear layers keep int8 weights, one "
+        "scale per output column (a quarter of the bytes; the products stay in its precision)",
+    )
+    w.add_argument("models", type=Path, help="the OpenVINO model directory (exported with --openvino)")
+    w.add_argument("--out", type=Path, required=True, help="the model directory to write")
+    w.set_defaults(fn=cmd_int8_weights)
 
     v = sub.add_parser("verify", help="check a model directory against PyTorch")
     v.add_argument("model_dir", type=Path)

@@ -2,6 +2,7 @@
 
 - `onnx/tiny/`: the tiny model directory (random weights, seed 0).
 - `onnx/tiny-openvino/`: the same weights exported for the OpenVINO execution provider (bf16).
+- `onnx/tiny-openvino-int8-weights/`: `onnx/tiny-openvino/` with int8 weights in its linear layers.
 - `onnx/tiny-half-cache/`: `onnx/tiny/` with a camera head that reads a float16 cache.
 - `tests/fixtures/nbits/camera_head.onnx`: `onnx/tiny/`'s camera head quantized with
   `nbits8-b32` (`MatMulNBits`), for the Rust tests of opening such a graph through the cache.
@@ -35,6 +36,7 @@ from .config import TINY
 from .export import export_model
 from .half_cache import half_cache_dir
 from .init import randomize
+from .int8_weights import int8_weights_dir
 from .model import WinT3R
 from .quantize import quantize_graph
 from .reference import run_torch
@@ -112,6 +114,10 @@ def generate(root: Path, room_dir: Path, log=print) -> None:
     half_cache_dir(root / "onnx" / "tiny", root / "onnx" / "tiny-half-cache", log=lambda *_: None)
     log("tiny model for OpenVINO -> onnx/tiny-openvino/")
     export_model(model, root / "onnx" / "tiny-openvino", f"random:{SEED}", log=lambda *_: None, openvino=True)
+    log("tiny OpenVINO model with int8 weights -> onnx/tiny-openvino-int8-weights/")
+    int8_weights_dir(
+        root / "onnx" / "tiny-openvino", root / "onnx" / "tiny-openvino-int8-weights", log=lambda *_: None
+    )
     log("tiny camera head in nbits8-b32 -> tests/fixtures/nbits/")
     nbits = root / "tests" / "fixtures" / "nbits"
     nbits.mkdir(parents=True, exist_ok=True)
@@ -159,6 +165,7 @@ def check(root: Path, room_dir: Path, log=print) -> list[str]:
             "tests/fixtures/preprocess",
             "onnx/tiny",
             "onnx/tiny-openvino",
+            "onnx/tiny-openvino-int8-weights",
             "onnx/tiny-half-cache",
             "tests/fixtures/nbits",
             "tests/fixtures/golden",

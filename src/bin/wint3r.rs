@@ -126,12 +126,16 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
         w(
             &mut out,
             format!(
-                "graph {name:<13} {} ({:.1} MB, opset {}, {} on {}, sha256 {})",
+                "graph {name:<13} {} ({:.1} MB, opset {}, {} on {}{}, sha256 {})",
                 files.join(" + "),
                 size as f64 / 1e6,
                 g.opset,
                 g.precision,
                 g.provider.as_deref().unwrap_or("cpu"),
+                g.quantization
+                    .as_deref()
+                    .map(|q| format!(", quantization {q}"))
+                    .unwrap_or_default(),
                 g.sha256.get(..12).unwrap_or(&g.sha256)
             ),
         )?;
