@@ -10,7 +10,7 @@ the section's row of README.md's Performance table.
 
 A section's block is `section(res)`: its heading, then the sections of SECTIONS in order (Setup,
 Targets with Why in numbers, Milliseconds per stage, GEMM reference, PyTorch reference, Memory,
-Orchestration, Lower resolution, Levers, int8, OpenVINO bf16, accuracy, Profiles, FLOPs per
+Orchestration, Lower resolution, Levers, int8, OpenVINO bf16, its int8 weights, accuracy, Profiles, FLOPs per
 stage, How to reproduce, Not measured). A section function takes the View and returns its
 lines, headings at `##` and `###`, and nothing when its step's results (`res[name]`) are
 missing; `section` demotes every heading one level and tags it with the class (and core), so no
@@ -1391,6 +1391,106 @@ def _openvino(v: View) -> list[str]:
     return L
 
 
+def _weights(v: View) -> list[str]:
+    """The weights step: the OpenVINO mode with the export's fp32 weights and with int8 ones."""
+    w, env = v.res.get("weights"), v.env
+    if not w:
+        return []
+    runs = w["runs"]
+    rounds = len(runs["bf16"].get("samples") or [None])
+
+    def fig(x: dict, k: str, show) -> str:
+        got = [s[k] for s in x.get("samples") or [] if s.get(k) is not None]
+        if len(got) < 2:
+            return show(x[k])
+        return f"{show(x[k])} ({show(min(got))}–{show(max(got))})"
+
+    def secs(t):
+        return f1(t, 2)
+
+    def gib(kib):
+        return f1(kib / 2**20, 2)
+
+    labels = {"bf16": "fp32 (as exported)", "bf16_int8w": "int8, a scale per column"}
+    L = [
+        "## OpenVINO bf16 with int8 weights",
+        "",
+        (
+            f"`{w['dirs']['bf16_int8w']}` is `{w['dirs']['bf16']}` rewritten by `wint3r-export int8-weights`: each "
+            "`MatMul` on a constant weight of the encoder, the decoder step and the camera head reads s8 values with one "
+            "scale per output column through `DequantizeLinear`; the point head (convolutions) keeps its fp32 weights. "
+            "OpenVINO keeps the weights compressed and still multiplies in bf16. In one run, "
+            f"`target/release/wint3r reconstruct samples/scene --max-frames {w['frames']} --no-cache` ({env['threads']} "
+            "threads, a fresh process each): the open and the first frame from `run.json`, the four graphs' time "
+            f"(its `stage_seconds`) per frame, peak RSS from {runs['bf16']['how']}"
+            + (
+                f"; medians of {rounds} interleaved rounds, the range in brackets."
+                if rounds > 1
+                else "."
+            )
+        ),
+        "",
+        "| weights | files | open s | first frame s | graphs s per frame | peak RSS GiB |",
+        "| --- | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for k in ("bf16", "bf16_int8w"):
+        x = runs[k]
+        L.append(
+            f"| {labels[k]} | {size(w['bytes'][k])} | {fig(x, 'open_s', secs)} | {fig(x, 'first_frame_s', secs)} | "
+            f"{fig(x, 'stage_s_per_frame', secs)} | {fig(x, 'max_rss_kib', gib)} |"
+        )
+    a, b = runs["bf16"], runs["bf16_int8w"]
+    L.append(
+        f"| int8 ÷ fp32 | {f1(w['bytes']['bf16_int8w'] / w['bytes']['bf16'], 2)}× | "
+        f"{f1(ratio(b['open_s'], a['open_s']), 2)}× | {f1(ratio(b['first_frame_s'], a['first_frame_s']), 2)}× | "
+        f"{f1(ratio(b['stage_s_per_frame'], a['stage_s_per_frame']), 2)}× | "
+        f"{f1(ratio(b['max_rss_kib'], a['max_rss_kib']), 2)}× |"
+    )
+    L.append("")
+    ver = w.get("verify") or {}
+    if ver.get("bf16") and ver.get("bf16_int8w"):
+        fp, q = (
+            deviation_table(ver["bf16"]["rows"]),
+            deviation_table(ver["bf16_int8w"]["rows"]),
+        )
+        L += [
+            (
+                "Deviation from the fp32 PyTorch model, each directory's `verify --quick` in this run (max |Δ| / max "
+                "|ref|, the worst row; sequences: the streaming loop at 96×64, N = 1…8):"
+            ),
+            "",
+            "| output | fp32 weights | int8 weights | int8 ÷ fp32 |",
+            "| --- | ---: | ---: | ---: |",
+        ]
+        for name in (n for n in q if n in fp):
+            L.append(
+                f"| {name} | {fp[name][0]:.2e} | {q[name][0]:.2e} | {f1(ratio(q[name][0], fp[name][0]), 2)}× |"
+            )
+        L.append("")
+    room, acc = w.get("room"), v.res.get("accuracy", {}).get("bf16")
+    if room:
+        L += [
+            (
+                "The shared room (8 frames, `--no-edge-filter`) with int8 weights, scored by `wint3r eval` against "
+                "the accuracy step's fp32 run (as in *What the reduced precisions change in the answer*):"
+            ),
+            "",
+            "| weights | ATE rmse | Sim(3) scale | RPE trans rmse | RPE rot rmse (deg) | depth Abs Rel | cloud accuracy |",
+            "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
+        ]
+        for label, x in (("fp32 (the accuracy step's run)", acc), ("int8", room)):
+            if not x:
+                continue
+            dep = x["depth"] or {}
+            cloud = "–" if x["accuracy"] is None else f"{x['accuracy']:.3g}"
+            L.append(
+                f"| {label} | {x['ate_rmse']:.3g} | {x['scale']:.4f} | {x['rpe_trans_rmse']:.3g} | "
+                f"{x['rpe_rot_deg_rmse']:.3g} | {dep.get('abs_rel', float('nan')):.3g} | {cloud} |"
+            )
+        L.append("")
+    return L
+
+
 def _accuracy(v: View) -> list[str]:
     """The accuracy step: each reduced precision's output scored against fp32's."""
     acc, env = v.res.get("accuracy"), v.env
@@ -1585,6 +1685,7 @@ SECTIONS = (
     _int8,
     _quant,
     _openvino,
+    _weights,
     _accuracy,
     _profiles,
     _flops,

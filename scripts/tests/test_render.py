@@ -514,3 +514,74 @@ def test_the_open_step_gives_medians_and_ranges_over_its_rounds(results):
     assert "| 12.00 (11.00–13.00) |" in row, row
     assert "| 2.00 GiB (1.00–3.00 GiB) |" in row, row
     assert "Each figure is the median" not in section(results)
+
+
+def test_the_weights_step_sets_int8_weights_beside_the_exported_ones(results):
+    """Step weights: one row per directory with medians and ranges, the ratio row, the
+    deviation of each, and nothing at all when the step did not run."""
+    from perf_report.steps.open_time import summarise
+
+    assert "with int8 weights" not in section(results)
+
+    def rounds(open_s, per_frame, kib):
+        return summarise(
+            [
+                {
+                    "open_s": open_s * f,
+                    "first_frame_s": open_s * f + 5,
+                    "stage_s_per_frame": per_frame * f,
+                    "max_rss_kib": kib * f,
+                    "wall_s": 1.0,
+                    "load": 1.0,
+                    "sessions_s": 1.0,
+                    "how": "wait4",
+                    "frames": 8,
+                }
+                for f in (1.0, 0.5, 1.5)
+            ],
+            ("open_s", "first_frame_s", "stage_s_per_frame", "max_rss_kib"),
+        )
+
+    def rows(points):
+        return [
+            {
+                "check": "sequence N=3 96x64",
+                "output": "points_local",
+                "max_abs": 1.0,
+                "rel": points,
+            },
+            {
+                "check": "decoder_step rows=8 cols=6",
+                "output": "state_out",
+                "max_abs": 1.0,
+                "rel": points / 10,
+            },
+        ]
+
+    res = copy.deepcopy(results)
+    res["weights"] = {
+        "dirs": {
+            "bf16": "models/full-openvino",
+            "bf16_int8w": "models/full-openvino-int8-weights",
+        },
+        "frames": 8,
+        "bytes": {"bf16": 4 * 2**30, "bf16_int8w": 2**30},
+        "runs": {
+            "bf16": rounds(8.0, 6.0, 8 * 2**20),
+            "bf16_int8w": rounds(6.0, 6.0, 2 * 2**20),
+        },
+        "verify": {"bf16": {"rows": rows(0.05)}, "bf16_int8w": {"rows": rows(0.1)}},
+        "room": None,
+    }
+    text = section(res)
+    assert "medians of 3 interleaved rounds" in text
+    lines = text.splitlines()
+    exported = next(line for line in lines if line.startswith("| fp32 (as exported) |"))
+    assert (
+        exported
+        == "| fp32 (as exported) | 4.00 GiB | 8.00 (4.00–12.00) | 13.00 (9.00–17.00) | 6.00 (3.00–9.00) | 8.00 (4.00–12.00) |"
+    )
+    assert "| int8 ÷ fp32 | 0.25× | 0.75× | 0.85× | 1.00× | 0.25× |" in lines
+    assert "| points_local (sequence) | 5.00e-02 | 1.00e-01 | 2.00× |" in lines
+    assert "| state_out (decoder_step) | 5.00e-03 | 1.00e-02 | 2.00× |" in lines
+    assert "shared room" not in text.split("with int8 weights", 1)[1].split("## ", 1)[0]

@@ -22,6 +22,7 @@ from . import (
     soak,
     torch_ref,
     verify,
+    weights,
 )
 
 STEPS = {
@@ -38,6 +39,7 @@ STEPS = {
     "accuracy": accuracy.measure,
     "profile": profile.measure,
     "levers": levers.measure,
+    "weights": weights.measure,
 }
 # `quant` first: it picks the int8 recipe the later steps measure. The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
 # comparisons), the rest (memory, deviation, op profiles) after.
@@ -54,6 +56,7 @@ ORDER = (
     "size",
     "verify",
     "accuracy",
+    "weights",
     "profile",
     "levers",
 )

@@ -35,19 +35,23 @@ def measure(args, dirs, res):
         cmd = [exe, "eval", "--run", runs[key], "--gt", runs["fp32"], "--out", report]
         if run(cmd, 3600).returncode != 0:
             raise RuntimeError(f"wint3r eval of {key} against fp32 failed")
-        r = json.loads(report.read_text())
-        t = r["trajectory"]["sim3"]
-        scores[key] = {
-            "ate_rmse": t["ate"]["rmse"],
-            "scale": t["scale"],
-            "rpe_trans_rmse": t["rpe_translation"]["rmse"],
-            "rpe_rot_deg_rmse": t["rpe_rotation_deg"]["rmse"],
-            "depth": (r["depth"] or {}).get("per_sequence_median"),
-            "accuracy": (r["point_cloud"] or {}).get("accuracy_mean"),
-            # The size of fp32's trajectory, to read the ATE against.
-            "extent": extent(runs["fp32"]),
-        }
+        scores[key] = scores_of(json.loads(report.read_text()), runs["fp32"])
     return scores
+
+
+def scores_of(r: dict, fp32_run: Path) -> dict:
+    """The figures the report keeps of a `wint3r eval` report against fp32's run."""
+    t = r["trajectory"]["sim3"]
+    return {
+        "ate_rmse": t["ate"]["rmse"],
+        "scale": t["scale"],
+        "rpe_trans_rmse": t["rpe_translation"]["rmse"],
+        "rpe_rot_deg_rmse": t["rpe_rotation_deg"]["rmse"],
+        "depth": (r["depth"] or {}).get("per_sequence_median"),
+        "accuracy": (r["point_cloud"] or {}).get("accuracy_mean"),
+        # The size of fp32's trajectory, to read the ATE against.
+        "extent": extent(fp32_run),
+    }
 
 
 def extent(run_dir: Path) -> float:

@@ -14,7 +14,7 @@ from __future__ import annotations
 import statistics
 import tempfile
 
-from ..common import OPENVINO_LIB, ort_lib, reconstruct_measured, wait_for_quiet
+from ..common import OPENVINO_LIB, STAGES, ort_lib, reconstruct_measured, wait_for_quiet
 
 # (name, extra reconstruct flags; CACHE is the run's cache folder)
 RUNS = (
@@ -41,6 +41,10 @@ def one_run(d, lib, args, flags) -> dict:
         "first_frame_s": run_json.get("first_frame_seconds"),
         "open_s": o.get("seconds"),
         "sessions_s": o.get("sessions_seconds"),
+        # The four graphs' time over the run (its stages without preprocessing and writing).
+        "stages_s": sum(
+            (run_json.get("stage_seconds") or {}).get(g, 0.0) for g in STAGES
+        ),
         "hash": o.get("hash"),
         "graphs": {
             g: {k: v.get(k) for k in ("cache", "seconds", "written")}
@@ -49,13 +53,13 @@ def one_run(d, lib, args, flags) -> dict:
     }
 
 
-def summarise(samples: list[dict]) -> dict:
-    """The first round's record with each timed figure the median over `samples`."""
+def summarise(samples: list[dict], timed: tuple[str, ...] = TIMED) -> dict:
+    """The first round's record with each `timed` figure the median over `samples`."""
     out = dict(samples[0])
-    for k in TIMED:
+    for k in timed:
         values = [s[k] for s in samples if s.get(k) is not None]
         out[k] = statistics.median(values) if values else None
-    out["samples"] = [{k: s.get(k) for k in TIMED} for s in samples]
+    out["samples"] = [{k: s.get(k) for k in timed} for s in samples]
     return out
 
 

@@ -17,10 +17,16 @@ ROW = re.compile(
 
 def measure(args, dirs, res):
     """Each reduced-precision mode against the fp32 PyTorch model (`verify --quick`)."""
-    return {k: _verify(args, dirs[k], k) for k in ("int8", "bf16") if k in dirs}
+    return {
+        k: run_verify(args, dirs[k], k, openvino=k == "bf16")
+        for k in ("int8", "bf16")
+        if k in dirs
+    }
 
 
-def _verify(args, model_dir: Path, key: str) -> dict:
+def run_verify(args, model_dir: Path, key: str, openvino: bool) -> dict:
+    """`verify --quick` of `model_dir` (through the OpenVINO wheel's onnxruntime where
+    `openvino`), its stdout kept as verify-KEY.stdout."""
     wait_for_quiet(args.quiet_wait, args.quiet_load)
     t0 = time.time()
     cmd = [
@@ -33,7 +39,7 @@ def _verify(args, model_dir: Path, key: str) -> dict:
         "--threads",
         args.threads,
     ]
-    env = {"PYTHONPATH": str(OPENVINO_PY)} if key == "bf16" else None
+    env = {"PYTHONPATH": str(OPENVINO_PY)} if openvino else None
     p = run(cmd, 4 * 3600, env, stdout=subprocess.PIPE)
     (WORK / f"verify-{key}.stdout").write_text(p.stdout)
     if p.returncode != 0:

@@ -1,0 +1,106 @@
+"""OpenVINO bf16 with int8 weights (`wint3r-export int8-weights`) against the same mode with the
+fp32 weights of the export, in one run: the files' size, and `wint3r reconstruct samples/scene`
+(8 frames, without the cache, a fresh process each) for the open, the first frame, the stages'
+time per frame and the peak RSS, in interleaved rounds (`--open-rounds`, medians); then each
+directory's deviation from the fp32 PyTorch model (`verify --quick`) and, where the accuracy step
+left fp32's run of the shared room, the int8-weights run of the room scored against it."""
+
+from __future__ import annotations
+
+import json
+import tempfile
+
+from ..common import OPENVINO_LIB, REPO, WORK, rel, run
+from . import accuracy, open_time, verify
+
+KEYS = ("bf16", "bf16_int8w")
+FRAMES = 8
+
+
+def int8_weights_dir(bf16):
+    """The int8-weights variant of the OpenVINO directory, written if missing."""
+    out = bf16.with_name(bf16.name + "-int8-weights")
+    if not (out / "manifest.json").is_file():
+        from wint3r_export.int8_weights import int8_weights_dir as write
+
+        write(bf16, out)
+    return out
+
+
+def measure(args, dirs, res):
+    if "bf16" not in dirs:
+        raise RuntimeError(
+            "the OpenVINO bf16 directory is not measured on this CPU (see the log)"
+        )
+    models = {"bf16": dirs["bf16"], "bf16_int8w": int8_weights_dir(dirs["bf16"])}
+    out = {
+        "dirs": {k: rel(d) for k, d in models.items()},
+        "frames": FRAMES,
+        "bytes": {},
+        "runs": {},
+    }
+    for k, d in models.items():
+        m = json.loads((d / "manifest.json").read_text())
+        out["bytes"][k] = sum(
+            (d / f).stat().st_size
+            for g in m["graphs"].values()
+            for f in (g["file"], *([g["data"]["file"]] if "data" in g else []))
+        )
+    samples = {k: [] for k in models}
+    for _ in range(max(1, args.open_rounds)):
+        for k, d in models.items():
+            r = open_time.one_run(
+                d, OPENVINO_LIB, args, ["--no-cache", "--max-frames", FRAMES]
+            )
+            r["stage_s_per_frame"] = r["stages_s"] / r["frames"]
+            samples[k].append(r)
+    timed = (*open_time.TIMED, "stage_s_per_frame")
+    out["runs"] = {k: open_time.summarise(s, timed) for k, s in samples.items()}
+    out["verify"] = {
+        k: verify.run_verify(args, d, f"weights-{k}", openvino=True)
+        for k, d in models.items()
+    }
+    fp32_room = WORK / "room-fp32"
+    out["room"] = (
+        _room(args, models["bf16_int8w"], fp32_room)
+        if (fp32_room / "run.json").is_file()
+        else None
+    )
+    return out
+
+
+def _room(args, models, fp32_room):
+    """The shared room through `models`, scored against the accuracy step's fp32 run."""
+    exe = REPO / "target" / "release" / "wint3r"
+    with tempfile.TemporaryDirectory() as tmp:
+        cmd = [
+            exe, "reconstruct", accuracy.ROOM / "rgb", "--models", models, "--out", f"{tmp}/run",
+            "--no-edge-filter", "--skip-hash-check", "--quiet", "--threads", args.threads,
+            "--ort-lib", OPENVINO_LIB,
+        ]  # fmt: skip
+        if run(cmd, 7200).returncode != 0:
+            raise RuntimeError(
+                f"wint3r reconstruct of the room with {rel(models)} failed"
+            )
+        report = f"{tmp}/eval.json"
+        if (
+            run(
+                [
+                    exe,
+                    "eval",
+                    "--run",
+                    f"{tmp}/run",
+                    "--gt",
+                    fp32_room,
+                    "--out",
+                    report,
+                ],
+                3600,
+            ).returncode
+            != 0
+        ):
+            raise RuntimeError(
+                "wint3r eval of the int8-weights run against fp32 failed"
+            )
+        with open(report) as f:
+            return accuracy.scores_of(json.load(f), fp32_room)
