@@ -1420,9 +1420,10 @@ def _weights(v: View) -> list[str]:
             "`MatMul` on a constant weight of the encoder, the decoder step and the camera head reads s8 values with one "
             "scale per output column through `DequantizeLinear`; the point head (convolutions) keeps its fp32 weights. "
             "OpenVINO keeps the weights compressed and still multiplies in bf16. In one run, "
-            f"`target/release/wint3r reconstruct samples/scene --max-frames {w['frames']} --no-cache` ({env['threads']} "
-            "threads, a fresh process each): the open and the first frame from `run.json`, the four graphs' time "
-            f"(its `stage_seconds`) per frame, peak RSS from {runs['bf16']['how']}"
+            f"`target/release/wint3r reconstruct samples/scene --max-frames {w['frames']} --no-cache --outputs run` "
+            f"({env['threads']} threads, a fresh process each): the open and the first frame from `run.json`, the "
+            "graphs' time (its `stage_seconds`) per frame — a run that writes no point map runs no point head, whose "
+            f"weights are the same fp32 in both — and peak RSS from {runs['bf16']['how']}"
             + (
                 f"; medians of {rounds} interleaved rounds, the range in brackets."
                 if rounds > 1
@@ -1439,14 +1440,34 @@ def _weights(v: View) -> list[str]:
             f"| {labels[k]} | {size(w['bytes'][k])} | {fig(x, 'open_s', secs)} | {fig(x, 'first_frame_s', secs)} | "
             f"{fig(x, 'stage_s_per_frame', secs)} | {fig(x, 'max_rss_kib', gib)} |"
         )
-    a, b = runs["bf16"], runs["bf16_int8w"]
+
+    def paired(k: str) -> str:
+        """The median of the rounds' own ratios: both directories ran in each round, one after
+        the other, so a round's ratio is free of the machine's drift between rounds."""
+        pairs = zip(
+            runs["bf16"].get("samples") or [runs["bf16"]],
+            runs["bf16_int8w"].get("samples") or [runs["bf16_int8w"]],
+        )
+        got = [ratio(y[k], x[k]) for x, y in pairs if x.get(k) and y.get(k) is not None]
+        if not got:
+            return "n/a"
+        if len(got) < 2:
+            return f"{f1(got[0], 2)}×"
+        return f"{f1(statistics.median(got), 2)}× ({f1(min(got), 2)}–{f1(max(got), 2)})"
+
     L.append(
-        f"| int8 ÷ fp32 | {f1(w['bytes']['bf16_int8w'] / w['bytes']['bf16'], 2)}× | "
-        f"{f1(ratio(b['open_s'], a['open_s']), 2)}× | {f1(ratio(b['first_frame_s'], a['first_frame_s']), 2)}× | "
-        f"{f1(ratio(b['stage_s_per_frame'], a['stage_s_per_frame']), 2)}× | "
-        f"{f1(ratio(b['max_rss_kib'], a['max_rss_kib']), 2)}× |"
+        f"| int8 ÷ fp32{', per round' if rounds > 1 else ''} | {f1(w['bytes']['bf16_int8w'] / w['bytes']['bf16'], 2)}× | "
+        f"{paired('open_s')} | {paired('first_frame_s')} | {paired('stage_s_per_frame')} | {paired('max_rss_kib')} |"
     )
     L.append("")
+    if rounds > 1:
+        L += [
+            (
+                "The ratios are the median of each round's own (both directories ran in every round, one after "
+                "the other), the range in brackets."
+            ),
+            "",
+        ]
     ver = w.get("verify") or {}
     if ver.get("bf16") and ver.get("bf16_int8w"):
         fp, q = (

@@ -581,7 +581,11 @@ def test_the_weights_step_sets_int8_weights_beside_the_exported_ones(results):
         exported
         == "| fp32 (as exported) | 4.00 GiB | 8.00 (4.00–12.00) | 13.00 (9.00–17.00) | 6.00 (3.00–9.00) | 8.00 (4.00–12.00) |"
     )
-    assert "| int8 ÷ fp32 | 0.25× | 0.75× | 0.85× | 1.00× | 0.25× |" in lines
+    # Each round's own ratio, then their median: rounds 1, 0.5 and 1.5 give the same ratio.
+    assert (
+        "| int8 ÷ fp32, per round | 0.25× | 0.75× (0.75–0.75) | 0.85× (0.82–0.89) | 1.00× (1.00–1.00) | 0.25× (0.25–0.25) |"
+        in lines
+    )
     assert "| points_local (sequence) | 5.00e-02 | 1.00e-01 | 2.00× |" in lines
     assert "| state_out (decoder_step) | 5.00e-03 | 1.00e-02 | 2.00× |" in lines
     assert "shared room" not in text.split("with int8 weights", 1)[1].split("## ", 1)[0]
