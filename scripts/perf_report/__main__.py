@@ -216,7 +216,7 @@ def main(argv=None) -> int:
         when = "end" if name in seen else "start"
         seen.add(name)
         log(f"step {name}{' (again)' if when == 'end' else ''}")
-        t0 = time.time()
+        t0 = sampler.start()
         try:
             if name == "gemm":
                 res[name] = STEPS[name](args, dirs, res, when)

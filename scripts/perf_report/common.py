@@ -58,11 +58,35 @@ def wait_for_quiet(max_wait: float, threshold: float) -> float:
     return loadavg()
 
 
+def cpu_times() -> tuple[int, int] | None:
+    """(steal, total) jiffies of all CPUs so far (/proc/stat), or None where it cannot be read."""
+    try:
+        fields = [
+            int(x) for x in Path("/proc/stat").read_text().split("\n", 1)[0].split()[1:]
+        ]
+    except (OSError, ValueError):
+        return None
+    # user nice system idle iowait irq softirq steal [guest guest_nice, already in user/nice]
+    return (fields[7], sum(fields[:8])) if len(fields) >= 8 else None
+
+
+def steal_pct(
+    before: tuple[int, int] | None, after: tuple[int, int] | None
+) -> float | None:
+    """The share of CPU time the hypervisor gave to others between two `cpu_times()`."""
+    if before is None or after is None or after[1] <= before[1]:
+        return None
+    return 100.0 * (after[0] - before[0]) / (after[1] - before[1])
+
+
 class LoadSampler:
-    """The 1-minute load average every 15 s, in a daemon thread, for the report."""
+    """The 1-minute load average every 15 s, in a daemon thread, for the report; and the steal
+    time over a step (CPU time a virtual machine's host gave to other guests: the load average
+    does not see it, and it slows every figure measured meanwhile)."""
 
     def __init__(self, every: float = 15.0):
         self.samples: list[tuple[float, float]] = [(time.time(), loadavg())]
+        self.times: dict[float, tuple[int, int] | None] = {}
 
         def loop():
             while True:
@@ -71,14 +95,24 @@ class LoadSampler:
 
         threading.Thread(target=loop, daemon=True).start()
 
+    def start(self) -> float:
+        """Marks a step's start; returns the time to pass to `since`."""
+        t0 = time.time()
+        self.times[t0] = cpu_times()
+        return t0
+
     def since(self, t0: float) -> dict:
         vals = [v for t, v in self.samples if t >= t0] or [loadavg()]
         vals.append(loadavg())
-        return {
+        out = {
             "load_mean": statistics.mean(vals),
             "load_max": max(vals),
             "load_n": len(vals),
         }
+        steal = steal_pct(self.times.get(t0), cpu_times())
+        if steal is not None:
+            out["steal_pct"] = steal
+        return out
 
 
 def run(

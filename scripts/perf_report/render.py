@@ -433,6 +433,16 @@ def _setup(v: View) -> list[str]:
     took = sum(st.get("seconds", 0) for st in steps.values())
     add(f"| report run | {f1(took / 60, 0)} min (the steps' times summed) |")
     add(f"| 1-min load average per step, mean (max) | {load_txt or 'n/a'} |")
+    steal = {
+        k: v["steal_pct"] for k, v in steps.items() if v.get("steal_pct") is not None
+    }
+    if steal:
+        # Recorded by runs since the report kept it; a step measured before shows none.
+        add(
+            "| CPU time stolen by the host per step (`/proc/stat` steal) | "
+            + ", ".join(f"{k} {v:.1f}%" for k, v in steal.items())
+            + " |"
+        )
     add("")
 
     return L
@@ -1419,7 +1429,7 @@ def _weights(v: View) -> list[str]:
             f"`{w['dirs']['bf16_int8w']}` is `{w['dirs']['bf16']}` rewritten by `wint3r-export int8-weights`: each "
             "`MatMul` on a constant weight of the encoder, the decoder step and the camera head reads s8 values with one "
             "scale per output column through `DequantizeLinear`; the point head (convolutions) keeps its fp32 weights. "
-            "OpenVINO keeps the weights compressed and still multiplies in bf16. In one run, "
+            "The products still run in bf16. In one run, "
             f"`target/release/wint3r reconstruct samples/scene --max-frames {w['frames']} --no-cache --outputs run` "
             f"({env['threads']} threads, a fresh process each): the open and the first frame from `run.json`, the "
             "graphs' time (its `stage_seconds`) per frame — a run that writes no point map runs no point head, whose "

@@ -589,3 +589,21 @@ def test_the_weights_step_sets_int8_weights_beside_the_exported_ones(results):
     assert "| points_local (sequence) | 5.00e-02 | 1.00e-01 | 2.00× |" in lines
     assert "| state_out (decoder_step) | 5.00e-03 | 1.00e-02 | 2.00× |" in lines
     assert "shared room" not in text.split("with int8 weights", 1)[1].split("## ", 1)[0]
+
+
+def test_the_setup_table_shows_steal_time_where_a_step_recorded_it(results):
+    from perf_report.common import cpu_times, steal_pct
+
+    assert "stolen by the host" not in section(results)
+    res = copy.deepcopy(results)
+    first = next(iter(res["steps"]))
+    res["steps"][first]["steal_pct"] = 42.94
+    row = next(
+        line for line in section(res).splitlines() if "stolen by the host" in line
+    )
+    assert row.endswith(f"| {first} 42.9% |"), row
+    # From /proc/stat's counters: steal over all the time that passed between two readings.
+    assert steal_pct((10, 1000), (60, 1200)) == 25.0
+    assert steal_pct((10, 1000), (10, 1000)) is None and steal_pct(None, (1, 2)) is None
+    now = cpu_times()
+    assert now is not None and 0 <= now[0] <= now[1]
