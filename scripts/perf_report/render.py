@@ -1502,14 +1502,18 @@ def _weights(v: View) -> list[str]:
     if room:
         L += [
             (
-                "The shared room (8 frames, `--no-edge-filter`) with int8 weights, scored by `wint3r eval` against "
-                "the accuracy step's fp32 run (as in *What the reduced precisions change in the answer*):"
+                "The shared room (8 frames, `--no-edge-filter`) in the OpenVINO mode with each kind of weights, "
+                "scored by `wint3r eval` against the fp32 CPU mode's run of the accuracy step (as in *What the "
+                "reduced precisions change in the answer*):"
             ),
             "",
             "| weights | ATE rmse | Sim(3) scale | RPE trans rmse | RPE rot rmse (deg) | depth Abs Rel | cloud accuracy |",
             "| --- | ---: | ---: | ---: | ---: | ---: | ---: |",
         ]
-        for label, x in (("fp32 (the accuracy step's run)", acc), ("int8", room)):
+        for label, x in (
+            (f"fp32 (`{w['dirs']['bf16']}`, the accuracy step's run)", acc),
+            (f"int8 (`{w['dirs']['bf16_int8w']}`)", room),
+        ):
             if not x:
                 continue
             dep = x["depth"] or {}
