@@ -6,8 +6,9 @@ scale per output column (symmetric: the column's largest magnitude maps to 127).
 such a graph at the directory's precision as before, so a bf16 run multiplies what it multiplied
 before up to the weights' rounding, and holds far less memory for them; ONNX Runtime's own CPU
 kernels would widen the weights to fp32 and ran slower than the fp32 graph (the full decoder step
-at 512×384 on a Zen 4 EPYC: 20.6 s against 18.0 s), so only OpenVINO directories are taken. Attention products (activations ×
-activations) and the point head's convolutions are left as they are; that graph is hard-linked.
+at 512×384 on a Zen 4 EPYC: 20.6 s against 18.0 s), so only OpenVINO directories are taken.
+Attention products (activations × activations) and the point head's convolutions are left as
+they are; that graph is hard-linked.
 
 What it costs in accuracy and buys in memory is measured, per CPU class, in docs/performance.md.
 """
