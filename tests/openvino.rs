@@ -121,38 +121,37 @@ fn reconstruct_and_info_name_the_provider_and_precision() {
         "{}",
         run["ort_version"]
     );
-    let info = wint3r([
-        OsString::from("info"),
-        "--models".into(),
-        openvino_dir().into(),
-        "--ort-lib".into(),
-        openvino_lib().into(),
-    ]);
-    assert_eq!(info.code, Some(0), "{}", info.describe());
-    let graphs: Vec<&str> = info
-        .stdout
-        .lines()
-        .filter(|l| l.starts_with("graph "))
-        .collect();
-    assert_eq!(graphs.len(), 4, "{}", info.stdout);
+    let graphs = info_graph_lines(&openvino_dir());
+    assert_eq!(graphs.len(), 4, "{graphs:?}");
     for l in graphs {
         assert!(l.contains("opset 18, bf16 on openvino"), "{l}");
         assert!(l.contains(".onnx + ") && l.contains(".onnx.data ("), "{l}");
     }
 }
 
-/// `info` names each graph's quantization where the manifest records one.
-#[test]
-fn info_names_the_int8_weights() {
+/// `wint3r info` of a model directory on the OpenVINO library: its `graph …` lines.
+fn info_graph_lines(models: &std::path::Path) -> Vec<String> {
     let info = wint3r([
         OsString::from("info"),
         "--models".into(),
-        int8_weights_dir().into(),
+        models.into(),
         "--ort-lib".into(),
         openvino_lib().into(),
     ]);
     assert_eq!(info.code, Some(0), "{}", info.describe());
-    for l in info.stdout.lines().filter(|l| l.starts_with("graph ")) {
+    info.stdout
+        .lines()
+        .filter(|l| l.starts_with("graph "))
+        .map(str::to_owned)
+        .collect()
+}
+
+/// `info` names each graph's quantization where the manifest records one.
+#[test]
+fn info_names_the_int8_weights() {
+    let graphs = info_graph_lines(&int8_weights_dir());
+    assert_eq!(graphs.len(), 4, "{graphs:?}");
+    for l in graphs {
         let want = if l.starts_with("graph point_head") {
             "bf16 on openvino, quantization fp32,"
         } else {

@@ -91,28 +91,27 @@ def cmd_quantize(args) -> int:
     return 0
 
 
-def cmd_int8_weights(args) -> int:
-    from .int8_weights import int8_weights_dir
-
+def _write_variant(command: str, write, args) -> int:
+    """Runs `write(models, out)` of a command that derives one model directory from another."""
     try:
-        int8_weights_dir(args.models, args.out)
+        write(args.models, args.out)
     except (ValueError, FileNotFoundError) as e:
-        print(f"int8-weights: {e}", file=sys.stderr)
+        print(f"{command}: {e}", file=sys.stderr)
         return 2
     print(f"wrote {args.out}")
     return 0
+
+
+def cmd_int8_weights(args) -> int:
+    from .int8_weights import int8_weights_dir
+
+    return _write_variant("int8-weights", int8_weights_dir, args)
 
 
 def cmd_half_cache(args) -> int:
     from .half_cache import half_cache_dir
 
-    try:
-        half_cache_dir(args.models, args.out)
-    except (ValueError, FileNotFoundError) as e:
-        print(f"half-cache: {e}", file=sys.stderr)
-        return 2
-    print(f"wrote {args.out}")
-    return 0
+    return _write_variant("half-cache", half_cache_dir, args)
 
 
 def cmd_verify(args) -> int:

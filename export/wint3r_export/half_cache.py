@@ -18,14 +18,13 @@ Every other file of the directory is hard-linked (copied where links are not pos
 from __future__ import annotations
 
 import json
-import os
-import shutil
 from pathlib import Path
 
 import onnx
 
 from . import manifest as manifest_mod
 from .checkpoint import sha256_file
+from .files import link_or_copy
 
 CACHE_INPUTS = ("past_keys.", "past_values.")
 
@@ -78,14 +77,6 @@ def half_cache_graph(src: Path, dst: Path) -> int:
     return len(changed)
 
 
-def _link_or_copy(src: Path, dst: Path) -> None:
-    dst.unlink(missing_ok=True)
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copyfile(src, dst)
-
-
 def half_cache_dir(src: Path, dst: Path, log=print) -> dict:
     """Writes the model directory `dst`: `src` with a camera head that reads a float16 cache."""
     src, dst = Path(src), Path(dst)
@@ -96,7 +87,7 @@ def half_cache_dir(src: Path, dst: Path, log=print) -> dict:
     for name, g in m["graphs"].items():
         if name != "camera_head":
             for f in (g["file"], *([g["data"]["file"]] if "data" in g else [])):
-                _link_or_copy(src / f, dst / f)
+                link_or_copy(src / f, dst / f)
             continue
         log(f"camera head with a float16 cache -> {dst / g['file']}")
         half_cache_graph(src / g["file"], dst / g["file"])
@@ -105,7 +96,7 @@ def half_cache_dir(src: Path, dst: Path, log=print) -> dict:
         for t in g["inputs"]:
             if _is_cache_input(t["name"]):
                 t["dtype"] = "float16"
-    _link_or_copy(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
+    link_or_copy(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
     m["source"]["camera_cache_from"] = str(src.name)
     manifest_mod.write(dst / "manifest.json", m)
     return m

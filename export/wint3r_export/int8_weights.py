@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
 import tempfile
 from pathlib import Path
 
@@ -27,6 +26,7 @@ from onnx import numpy_helper
 
 from . import manifest as manifest_mod
 from .checkpoint import sha256_file
+from .files import link_or_copy
 
 SCHEME = "int8-weights"
 # The graphs whose linear layers are rewritten; the point head is convolutions.
@@ -99,14 +99,6 @@ def int8_weights_model(model: onnx.ModelProto) -> int:
     return rewritten
 
 
-def _link_or_copy(src: Path, dst: Path) -> None:
-    dst.unlink(missing_ok=True)
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copyfile(src, dst)
-
-
 def int8_weights_graph(src: Path, dst: Path) -> int:
     """Writes the graph `src` (with its weights file, if any) rewritten to `dst` and
     `dst`.data; returns the number of `MatMul`s rewritten. Both files appear at once: they are
@@ -148,7 +140,7 @@ def int8_weights_dir(src: Path, dst: Path, log=print) -> dict:
     for name, g in m["graphs"].items():
         if name not in GRAPHS:
             for f in (g["file"], *([g["data"]["file"]] if "data" in g else [])):
-                _link_or_copy(src / f, dst / f)
+                link_or_copy(src / f, dst / f)
             g["quantization"] = "fp32"
             continue
         log(f"{name} with int8 weights -> {dst / g['file']}")
@@ -158,7 +150,7 @@ def int8_weights_dir(src: Path, dst: Path, log=print) -> dict:
         data = g["file"] + ".data"
         g["data"] = {"file": data, "sha256": sha256_file(dst / data)}
         g["quantization"] = SCHEME
-    _link_or_copy(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
+    link_or_copy(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
     m["source"]["quantized_from"] = str(src.name)
     m["source"]["quantization_recipe"] = SCHEME
     manifest_mod.write(dst / "manifest.json", m)
