@@ -86,7 +86,7 @@ def half_cache_dir(src: Path, dst: Path, log=print) -> dict:
     dst.mkdir(parents=True, exist_ok=True)
     for name, g in m["graphs"].items():
         if name != "camera_head":
-            for f in (g["file"], *([g["data"]["file"]] if "data" in g else [])):
+            for f in manifest_mod.graph_files(g):
                 link_or_copy(src / f, dst / f)
             continue
         log(f"camera head with a float16 cache -> {dst / g['file']}")

@@ -139,7 +139,7 @@ def int8_weights_dir(src: Path, dst: Path, log=print) -> dict:
     dst.mkdir(parents=True, exist_ok=True)
     for name, g in m["graphs"].items():
         if name not in GRAPHS:
-            for f in (g["file"], *([g["data"]["file"]] if "data" in g else [])):
+            for f in manifest_mod.graph_files(g):
                 link_or_copy(src / f, dst / f)
             g["quantization"] = "fp32"
             continue

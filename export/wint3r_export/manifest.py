@@ -83,6 +83,11 @@ def build(cfg: Config, graphs: dict, initial_state: dict, source: dict, precisio
     }
 
 
+def graph_files(entry: dict) -> tuple[str, ...]:
+    """A graph entry's files in its directory: the graph, then its weights file where it has one."""
+    return (entry["file"], *((entry["data"]["file"],) if "data" in entry else ()))
+
+
 def write(path: Path, manifest: dict) -> None:
     tmp = path.with_suffix(".json.tmp")
     tmp.write_text(json.dumps(manifest, indent=2) + "\n")

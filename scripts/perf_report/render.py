@@ -987,6 +987,19 @@ OPEN_RUNS = (
 )
 
 
+def median_range(x: dict, k: str, show) -> str:
+    """A record's median of `k` (`open_time.summarise`), with the range over its rounds where
+    there were several, each value through `show`."""
+    got = [s[k] for s in x.get("samples") or [] if s.get(k) is not None]
+    if len(got) < 2:
+        return show(x[k])
+    low, high = show(min(got)), show(max(got))
+    unit = high.rpartition(" ")[2] if " " in high else None
+    if unit and low.endswith(" " + unit):
+        low = low.removesuffix(" " + unit)  # one unit for the range: 4.69–5.00 GiB
+    return f"{show(x[k])} ({low}–{high})"
+
+
 def _first_frame(v: View) -> list[str]:
     runs = v.open
     if not runs:
@@ -995,17 +1008,6 @@ def _first_frame(v: View) -> list[str]:
     first = next(iter(runs.values()))
     rounds = len(first["first"].get("samples") or [None])
     window = v.cfg["window_size"]
-
-    def fig(x: dict, k: str, show) -> str:
-        """x's median of k, with the range over the rounds where there were several."""
-        got = [s[k] for s in x.get("samples") or [] if s.get(k) is not None]
-        if len(got) < 2:
-            return show(x[k])
-        low, high = show(min(got)), show(max(got))
-        unit = high.rpartition(" ")[2] if " " in high else None
-        if unit and low.endswith(" " + unit):
-            low = low.removesuffix(" " + unit)  # one unit for the range: 4.69–5.00 GiB
-        return f"{show(x[k])} ({low}–{high})"
 
     def secs(t):
         return f1(t, 2)
@@ -1061,8 +1063,8 @@ def _first_frame(v: View) -> list[str]:
             elif k == "bf16":
                 cached = "none: OpenVINO compiles each graph at open"
             add(
-                f"| {env['models'][k]} | {label} | {fig(x, 'open_s', secs)} | {fig(x, 'sessions_s', secs)} | "
-                f"{check} | {fig(x, 'first_frame_s', secs)} | {fig(x, 'max_rss_kib', rss)} | {cached} |"
+                f"| {env['models'][k]} | {label} | {median_range(x, 'open_s', secs)} | {median_range(x, 'sessions_s', secs)} | "
+                f"{check} | {median_range(x, 'first_frame_s', secs)} | {median_range(x, 'max_rss_kib', rss)} | {cached} |"
             )
     add("")
     ratios = [
@@ -1409,12 +1411,6 @@ def _weights(v: View) -> list[str]:
     runs = w["runs"]
     rounds = len(runs["bf16"].get("samples") or [None])
 
-    def fig(x: dict, k: str, show) -> str:
-        got = [s[k] for s in x.get("samples") or [] if s.get(k) is not None]
-        if len(got) < 2:
-            return show(x[k])
-        return f"{show(x[k])} ({show(min(got))}–{show(max(got))})"
-
     def secs(t):
         return f1(t, 2)
 
@@ -1447,8 +1443,8 @@ def _weights(v: View) -> list[str]:
     for k in ("bf16", "bf16_int8w"):
         x = runs[k]
         L.append(
-            f"| {labels[k]} | {size(w['bytes'][k])} | {fig(x, 'open_s', secs)} | {fig(x, 'first_frame_s', secs)} | "
-            f"{fig(x, 'stage_s_per_frame', secs)} | {fig(x, 'max_rss_kib', gib)} |"
+            f"| {labels[k]} | {size(w['bytes'][k])} | {median_range(x, 'open_s', secs)} | {median_range(x, 'first_frame_s', secs)} | "
+            f"{median_range(x, 'stage_s_per_frame', secs)} | {median_range(x, 'max_rss_kib', gib)} |"
         )
 
     def paired(k: str) -> str:

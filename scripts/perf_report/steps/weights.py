@@ -13,7 +13,6 @@ import tempfile
 from ..common import OPENVINO_LIB, REPO, WORK, rel, run
 from . import accuracy, open_time, verify
 
-KEYS = ("bf16", "bf16_int8w")
 FRAMES = 8
 
 
@@ -39,12 +38,12 @@ def measure(args, dirs, res):
         "bytes": {},
         "runs": {},
     }
+    from wint3r_export.manifest import graph_files
+
     for k, d in models.items():
         m = json.loads((d / "manifest.json").read_text())
         out["bytes"][k] = sum(
-            (d / f).stat().st_size
-            for g in m["graphs"].values()
-            for f in (g["file"], *([g["data"]["file"]] if "data" in g else []))
+            (d / f).stat().st_size for g in m["graphs"].values() for f in graph_files(g)
         )
     samples = {k: [] for k in models}
     for _ in range(max(1, args.open_rounds)):
