@@ -83,12 +83,26 @@ def cmd_quantize(args) -> int:
         return p if scheme != "fp32" and p.is_file() else None
 
     try:
-        quantize_dir(args.models, args.out, recipe, graph_file=done)
-    except ValueError as e:
+        calibration = _calibration_frames(args.calibration) if args.calibration else None
+        quantize_dir(args.models, args.out, recipe, graph_file=done, calibration=calibration)
+    except (ValueError, FileNotFoundError) as e:
         print(f"--recipe {args.recipe}: {e}", file=sys.stderr)
         return 2
     print(f"wrote {args.out}")
     return 0
+
+
+def _calibration_frames(folder: Path, n: int = 6):
+    """The first `n` frames of `folder` (by name), preprocessed at the report's 512×384."""
+    import numpy as np
+
+    from . import preprocess
+    from .quant_study import TARGET
+
+    paths = sorted(p for p in Path(folder).iterdir() if p.suffix.lower() in (".png", ".jpg", ".jpeg"))[:n]
+    if not paths:
+        raise FileNotFoundError(f"--calibration {folder}: no .png or .jpg frames there")
+    return np.stack([preprocess.load(p, TARGET)[0] for p in paths])
 
 
 def _write_variant(command: str, write, args) -> int:
@@ -202,6 +216,12 @@ def main(argv=None) -> int:
         help="a named recipe (int8: per-tensor dynamic, as every earlier release), `auto` (measure every "
         "scheme on this CPU and keep per graph the fastest no less accurate than int8's), or a JSON "
         "file (a graph -> scheme mapping, or an `auto` run's study.json)",
+    )
+    q.add_argument(
+        "--calibration",
+        type=Path,
+        help="a folder of frames like the ones the model will see (its first 6 are used): the "
+        "activation ranges of a recipe's conv-static point head",
     )
     q.add_argument("--work", type=Path, help="where `auto` keeps its quantized graphs (default: OUT.study)")
     q.add_argument("--threads", type=int, default=2)

@@ -13,9 +13,9 @@ used. Schemes within 5% of the fastest, or within 0.5% of a whole window's fp32 
 tied, and the most accurate of them wins; a scheme within 25% of the fastest with at most half
 the winner's deviation wins instead (per-tensor weights saturate AVX2's 16-bit pair sums: on a
 Zen 3 EPYC the per-tensor encoder was 9% faster than the per-channel one at 8.6x its deviation).
-The point head, fp32 in those releases, takes `conv-dynamic` only where its deviation is no worse
-than the worst of the stages chosen before it. `end_to_end` then runs whole sequences through
-recipes and reports points, confidence and poses against fp32.
+The point head, fp32 in those releases, takes a convolution scheme (`conv-dynamic`, `conv-static`)
+only where its deviation is no worse than the worst of the stages chosen before it. `end_to_end`
+then runs whole sequences through recipes and reports points, confidence and poses against fp32.
 
 python -m wint3r_export.quant_study --models models/full --work DIR [--out study.json]
 """
@@ -126,7 +126,7 @@ def study(fp32_dir: Path, work: Path, threads: int = 2, rounds: int = 3, log=pri
                 log(f"quantizing {graph} with {scheme}")
                 path.parent.mkdir(parents=True, exist_ok=True)
                 t0 = time.time()
-                quantize_graph(src, path, scheme)
+                quantize_graph(src, path, scheme, calibration=_per_frame(inputs["room"][graph]))
                 log(f"  {time.time() - t0:.0f} s")
             sessions[scheme] = _session(path, threads)
         refs = {k: sessions["fp32"].run(None, feed[graph]) for k, feed in inputs.items()}
@@ -150,6 +150,12 @@ def study(fp32_dir: Path, work: Path, threads: int = 2, rounds: int = 3, log=pri
         out["stages"][graph] = {"calls": _calls(graph, inputs["room"][graph]), "schemes": rows}
         del sessions
     return out
+
+
+def _per_frame(feed: dict) -> list[dict]:
+    """`feed`'s frames one at a time: calibration samples (`conv-static` calibrates on the room's
+    frames; the random ones stay unseen, a check of what it did not calibrate on)."""
+    return [{k: v[i : i + 1] for k, v in feed.items()} for i in range(next(iter(feed.values())).shape[0])]
 
 
 def _calls(graph: str, feed: dict) -> str:

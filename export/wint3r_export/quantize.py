@@ -16,6 +16,9 @@ The schemes (`SCHEMES`) and what they trade:
   more accurate than `dynamic`; its speed depends on the class (on AVX2 it is no faster than fp32).
 - `conv-dynamic`: the point head's convolutions as `ConvInteger` (dynamic u8 activations × s8
   weights); its transposed convolutions stay fp32 (ONNX Runtime has no integer kernel for them).
+- `conv-static`: the point head's convolutions in QDQ form with activation scales calibrated on
+  frames (`QLinearConv` once ONNX Runtime fuses them), each kept only while the head stays within
+  a budget of fp32 (`conv_static`). It needs calibration frames.
 
 Only products with constant weights are quantized: the attention products (QKᵀ, PV) stay fp32.
 A recipe names one scheme (or `fp32`) per graph; `RECIPES` holds the ones the project ships, and
@@ -38,7 +41,7 @@ from .checkpoint import sha256_file
 # The schemes for graphs of linear layers (encoder, decoder step, camera head).
 MATMUL_SCHEMES = ("dynamic", "dynamic-channel", "nbits8-b32", "nbits8-b128")
 # The schemes for the point head (convolutions).
-CONV_SCHEMES = ("conv-dynamic",)
+CONV_SCHEMES = ("conv-dynamic", "conv-static")
 SCHEMES = ("fp32", *MATMUL_SCHEMES, *CONV_SCHEMES)
 GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 
@@ -129,8 +132,10 @@ def _declare_conv_inputs_float(src: Path, dst: Path) -> None:
     onnx.save_model(model, str(dst))
 
 
-def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic") -> None:
-    """Writes `src` quantized with `scheme` to `dst` (atomically); `fp32` copies it."""
+def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic", calibration=None) -> None:
+    """Writes `src` quantized with `scheme` to `dst` (atomically); `fp32` copies it.
+    `calibration`: the graph's inputs, one sample each, for `conv-static` (or a function that
+    returns them, called only where needed)."""
     # Absolute: ONNX Runtime's quantizer writes and reads a shape-inferred copy beside `src`, and
     # loses a relative path on the way.
     src, dst = Path(src).resolve(), Path(dst).resolve()
@@ -145,6 +150,14 @@ def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic") -> None:
         _dynamic(src, tmp, ["MatMul", "Gemm"], per_channel=True, reduce_range=True)
     elif scheme.startswith("nbits8-b"):
         _nbits(src, tmp, int(scheme.removeprefix("nbits8-b")))
+    elif scheme == "conv-static":
+        from . import conv_static
+
+        if calibration is None:
+            raise ValueError("conv-static calibrates the point head's activations: give calibration frames")
+        feeds = calibration() if callable(calibration) else calibration
+        conv_static.quantize(src, dst, feeds)
+        return
     elif scheme == "conv-dynamic":
         typed = dst.with_suffix(".typed.onnx")
         try:
@@ -162,10 +175,13 @@ def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic") -> None:
     tmp.replace(dst)
 
 
-def quantize_dir(src: Path, dst: Path, recipe: str | dict = "int8", log=print, graph_file=None) -> dict:
+def quantize_dir(
+    src: Path, dst: Path, recipe: str | dict = "int8", log=print, graph_file=None, calibration=None
+) -> dict:
     """Writes the int8 model directory `dst` from the fp32 one `src`: each graph with its scheme
     in `recipe` (a name from `RECIPES` or a graph → scheme mapping). `graph_file(name, scheme)`,
-    when given, returns an already quantized file to copy instead of quantizing again."""
+    when given, returns an already quantized file to copy instead of quantizing again.
+    `calibration`: frames (N, 3, H, W) for the schemes that calibrate (`conv-static`)."""
     schemes = RECIPES[recipe] if isinstance(recipe, str) and recipe in RECIPES else recipe
     if not isinstance(schemes, dict):
         raise ValueError(f"unknown recipe {recipe!r}; choose from {', '.join(RECIPES)}")
@@ -173,6 +189,8 @@ def quantize_dir(src: Path, dst: Path, recipe: str | dict = "int8", log=print, g
         raise ValueError(f"a recipe names a scheme for each of {', '.join(GRAPHS)}; got {sorted(schemes)}")
     for name, scheme in schemes.items():
         check_scheme(name, scheme)
+        if scheme == "conv-static" and calibration is None and graph_file is None:
+            raise ValueError(f"graph {name}: conv-static calibrates its activations: give calibration frames")
     src, dst = Path(src), Path(dst)
     m = json.loads((src / "manifest.json").read_text())
     dst.mkdir(parents=True, exist_ok=True)
@@ -183,7 +201,7 @@ def quantize_dir(src: Path, dst: Path, recipe: str | dict = "int8", log=print, g
             shutil.copyfile(done, dst / g["file"])
         else:
             log(f"quantizing {name} ({scheme}) -> {dst / g['file']}")
-            quantize_graph(src / g["file"], dst / g["file"], scheme)
+            quantize_graph(src / g["file"], dst / g["file"], scheme, _calibration(src, calibration))
         g["sha256"] = sha256_file(dst / g["file"])
         g.pop("data", None)  # the quantized graph holds its weights inline
         g["precision"] = "fp32" if scheme == "fp32" else "int8"
@@ -194,3 +212,16 @@ def quantize_dir(src: Path, dst: Path, recipe: str | dict = "int8", log=print, g
     m["source"]["quantization_recipe"] = recipe if isinstance(recipe, str) else "custom"
     manifest_mod.write(dst / "manifest.json", m)
     return m
+
+
+def _calibration(fp32_dir: Path, images):
+    """The point head's calibration inputs from `images`, computed when first asked for."""
+    if images is None:
+        return None
+
+    def feeds():
+        from . import conv_static
+
+        return conv_static.point_head_feeds(fp32_dir, images)
+
+    return feeds

@@ -1306,12 +1306,18 @@ def _quant(v: View) -> list[str]:
                 f"{r['bytes'] / 2**20:,.0f} | {'**kept**' if chosen.get(graph) == scheme else ''} |"
             )
     add("")
+    conv = (
+        "a convolution scheme (`conv-dynamic`; `conv-static`, calibrated on the room's frames, so its random "
+        "column is the check on frames it did not see)"
+        if "conv-static" in q["stages"].get("point_head", {}).get("schemes", {})
+        else "`conv-dynamic`"
+    )
     add(
         "The rule (`quant_study.choose`): per stage, the fastest scheme whose deviation (room and random) is no "
         "worse than `dynamic`'s, the per-tensor scheme of every earlier int8 release; schemes within 5% of the "
         "fastest, or within 0.5% of a whole window's fp32 time, are tied and the most accurate wins; a scheme "
         "within 25% of the fastest with at most half the winner's deviation wins instead. The point "
-        "head (fp32 in those releases) takes `conv-dynamic` only where it is no worse than the worst stage kept "
+        f"head (fp32 in those releases) takes {conv} only where it is no worse than the worst stage kept "
         "before it. `wint3r-export quantize DIR --out DIR-int8 --recipe auto` applies the same rule on the CPU "
         "it runs on."
     )

@@ -607,3 +607,14 @@ def test_the_setup_table_shows_steal_time_where_a_step_recorded_it(results):
     assert steal_pct((10, 1000), (10, 1000)) is None and steal_pct(None, (1, 2)) is None
     now = cpu_times()
     assert now is not None and 0 <= now[0] <= now[1]
+
+
+def test_the_quant_rule_names_conv_static_where_the_study_measured_it(results):
+    rule = "takes a convolution scheme (`conv-dynamic`; `conv-static`, calibrated"
+    assert rule not in section(results)
+    res = copy.deepcopy(results)
+    schemes = res["quant"]["stages"]["point_head"]["schemes"]
+    schemes["conv-static"] = copy.deepcopy(schemes["conv-dynamic"])
+    text = section(res)
+    assert rule in text
+    assert "| point_head (one window of 4 frames) | `conv-static` |" in text

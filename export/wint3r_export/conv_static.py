@@ -1,0 +1,135 @@
+"""The point head's convolutions in int8 with calibrated activation scales (scheme `conv-static`).
+
+ONNX Runtime's `ConvInteger` (`conv-dynamic`) has no fast kernel: it ran the full point head 3-4×
+slower than fp32. A QDQ graph (`QuantizeLinear` → `Conv` → `DequantizeLinear`, activation scales
+fixed by calibration) is fused by ONNX Runtime into `QLinearConv`, whose kernels multiply in int8
+(VNNI where present). Not every convolution takes it: on the full model with random weights, six
+of the nineteen (the ones that read an upsampled or projected map, and the two that write the
+outputs) each moved the points by 3-5e-2 alone, the residual blocks' by 3-9e-3. So the
+convolutions are taken one at a time, least sensitive first, and one is kept only while the whole
+head stays within `BUDGET` of fp32 on the calibration frames; the transposed convolutions stay
+fp32 (their QDQ form ran no faster).
+
+The calibration frames should look like the frames the model will see: the scales are the
+ranges the activations reached on them.
+"""
+
+from __future__ import annotations
+
+import logging
+import tempfile
+from pathlib import Path
+
+import numpy as np
+import onnx
+
+from .reference import OnnxGraphs, schedule
+
+# The head's deviation from fp32 (max |Δ| / max |fp32| over points and confidence, on the
+# calibration frames) that the kept convolutions may cost: about what one int8 linear stage costs
+# (2.1-2.5e-2 for the encoder and decoder step on an AVX-512 EPYC; docs/performance.md).
+BUDGET = 2e-2
+
+
+def point_head_feeds(fp32_dir: Path, images: np.ndarray, threads: int = 2) -> list[dict]:
+    """The point head's inputs, one frame each, for every window of `images` (N, 3, H, W) through
+    the fp32 encoder and decoder step of `fp32_dir` (ONNX Runtime's CPU kernels)."""
+    graphs = OnnxGraphs(fp32_dir, threads=threads, cpu_only=True)
+    win = graphs.manifest["window"]
+    state, tokens, feeds = graphs.initial_state, {}, []
+    for frames in schedule(images.shape[0], win["size"], win["stride"]):
+        new = [f for f in frames if f not in tokens]
+        enc = graphs.run("encoder", images=np.ascontiguousarray(images[new]))["tokens"]
+        tokens.update(zip(new, enc, strict=True))
+        dec = graphs.run("decoder_step", tokens=np.stack([tokens[f] for f in frames]), state=state)
+        state = dec["state_out"]
+        for j in range(len(frames)):
+            feeds.append({k: dec[k][j : j + 1] for k in ("feat_global", "feat_final")})
+    return feeds
+
+
+def quantize(
+    src: Path, dst: Path, feeds: list[dict], budget: float = BUDGET, threads: int = 2, log=print
+) -> dict:
+    """Writes `src` (a point head) to `dst` with its convolutions int8 where `budget` allows (see
+    the module's doc); returns the convolutions kept and each one's deviation alone."""
+    from .quant_study import deviation
+    from .quantize import _declare_conv_inputs_float
+
+    if not feeds:
+        raise ValueError("conv-static needs calibration frames: none were given")
+    logging.getLogger().setLevel(logging.ERROR)  # the quantizer warns about every fp32 tensor
+    with tempfile.TemporaryDirectory() as tmp:
+        typed = Path(tmp) / "typed.onnx"
+        _declare_conv_inputs_float(Path(src), typed)
+        graph = onnx.load(str(typed), load_external_data=False).graph
+        convs = [n.name for n in graph.node if n.op_type == "Conv"]
+        if not convs:
+            raise ValueError(f"{src}: no convolution to quantize")
+        ref = [_session(typed, threads).run(None, f) for f in feeds]
+        trial = Path(tmp) / "trial.onnx"
+
+        def cost(keep: list[str]) -> float:
+            _qdq(typed, trial, feeds, keep)
+            sess = _session(trial, threads)
+            return max(
+                deviation(g, r)["max"]
+                for f, want in zip(feeds, ref, strict=True)
+                for g, r in zip(sess.run(None, f), want, strict=True)
+            )
+
+        alone = {c: cost([c]) for c in convs}
+        kept, worst = [], 0.0
+        for c in sorted(convs, key=alone.get):
+            d = cost([*kept, c])
+            if d <= budget:
+                kept, worst = [*kept, c], d
+        log(
+            f"conv-static: {len(kept)} of {len(convs)} convolutions in int8, "
+            f"{worst:.2e} from fp32 (budget {budget:.0e})"
+        )
+        if not kept:
+            raise ValueError(f"{src}: no convolution stays within {budget:.0e} of fp32 in int8")
+        _qdq(typed, trial, feeds, kept)
+        model = onnx.load(str(trial))
+    for p in model.metadata_props:
+        if p.key == "wint3r.precision":
+            p.value = "int8"
+    tmp_dst = Path(dst).with_suffix(".onnx.tmp")
+    onnx.save_model(model, str(tmp_dst))
+    tmp_dst.replace(dst)
+    return {"kept": kept, "convolutions": len(convs), "deviation": worst, "alone": alone, "budget": budget}
+
+
+def _qdq(src: Path, dst: Path, feeds: list[dict], keep: list[str]) -> None:
+    """`src` with the convolutions `keep` in QDQ form: u8 activations (ranges from `feeds`), s8
+    weights with a scale per output channel."""
+    from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.it = iter(feeds)
+
+        def get_next(self):
+            return next(self.it, None)
+
+    quantize_static(
+        str(src),
+        str(dst),
+        Reader(),
+        quant_format=QuantFormat.QDQ,
+        nodes_to_quantize=keep,
+        op_types_to_quantize=["Conv"],
+        per_channel=True,
+        activation_type=QuantType.QUInt8,
+        weight_type=QuantType.QInt8,
+    )
+
+
+def _session(path: Path, threads: int):
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.intra_op_num_threads = threads
+    opts.inter_op_num_threads = 1
+    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
