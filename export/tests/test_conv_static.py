@@ -119,3 +119,18 @@ def test_the_quantize_command_calibrates_on_a_folder_of_frames(repo, tmp_path, c
     assert m["graphs"]["point_head"]["precision"] == "int8"
     ops = Counter(n.op_type for n in onnx.load(str(out / "point_head.onnx")).graph.node)
     assert ops["QuantizeLinear"] > 0 and ops["Conv"] > 0
+
+
+def test_auto_measures_on_the_given_frames_and_says_when_it_has_none(repo, tmp_path, capsys, monkeypatch):
+    from wint3r_export import cli, quant_study
+
+    monkeypatch.setattr(quant_study, "ROOM", tmp_path / "no-room")  # a user's clone has no shared room
+    args = ["quantize", str(repo / "onnx" / "tiny"), "--recipe", "auto", "--rounds", "1", "--threads", "1"]
+    assert cli.main([*args, "--out", str(tmp_path / "x")]) == 2
+    assert "--calibration DIR" in capsys.readouterr().err
+    out = tmp_path / "tiny-int8"
+    assert cli.main([*args, "--out", str(out), "--calibration", str(repo / "samples" / "scene")]) == 0
+    study = json.loads((tmp_path / "tiny-int8.study" / "study.json").read_text())
+    assert set(study["stages"]["point_head"]["schemes"]) == {"fp32", "conv-dynamic", "conv-static"}
+    m = json.loads((out / "manifest.json").read_text())
+    assert {g: m["graphs"][g]["quantization"] for g in GRAPHS} == study["chosen"]

@@ -56,8 +56,17 @@ def cmd_quantize(args) -> int:
     from .quantize import quantize_dir
 
     work = args.work or args.out.with_name(args.out.name + ".study")
+    try:
+        calibration = _calibration_frames(args.calibration) if args.calibration else None
+    except FileNotFoundError as e:
+        print(e, file=sys.stderr)
+        return 2
     if args.recipe == "auto":
-        res = quant_study.study(args.models, work, args.threads, args.rounds)
+        try:
+            res = quant_study.study(args.models, work, args.threads, args.rounds, frames=calibration)
+        except (ValueError, FileNotFoundError) as e:
+            print(f"--recipe auto: {e}", file=sys.stderr)
+            return 2
         recipe = quant_study.choose(res)
         res["chosen"] = recipe
         work.mkdir(parents=True, exist_ok=True)
@@ -83,9 +92,8 @@ def cmd_quantize(args) -> int:
         return p if scheme != "fp32" and p.is_file() else None
 
     try:
-        calibration = _calibration_frames(args.calibration) if args.calibration else None
         quantize_dir(args.models, args.out, recipe, graph_file=done, calibration=calibration)
-    except (ValueError, FileNotFoundError) as e:
+    except ValueError as e:
         print(f"--recipe {args.recipe}: {e}", file=sys.stderr)
         return 2
     print(f"wrote {args.out}")
@@ -221,7 +229,8 @@ def main(argv=None) -> int:
         "--calibration",
         type=Path,
         help="a folder of frames like the ones the model will see (its first 6 are used): the "
-        "activation ranges of a recipe's conv-static point head",
+        "activation ranges of a recipe's conv-static point head, and the real frames `auto` measures "
+        "on (default: the shared room's)",
     )
     q.add_argument("--work", type=Path, help="where `auto` keeps its quantized graphs (default: OUT.study)")
     q.add_argument("--threads", type=int, default=2)

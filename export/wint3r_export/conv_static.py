@@ -11,7 +11,9 @@ head stays within `BUDGET` of fp32 on the calibration frames; the transposed con
 fp32 (their QDQ form ran no faster).
 
 The calibration frames should look like the frames the model will see: the scales are the
-ranges the activations reached on them.
+ranges the activations reached on them. Quantize on the CPU class that will run the graph: without
+VNNI, ONNX Runtime's u8 × s8 kernels sum pairs in 16 bits, which full-range weights can saturate
+(`quantize.py`'s `dynamic-channel`), and the budget is checked on the kernels of the CPU it runs on.
 """
 
 from __future__ import annotations

@@ -23,6 +23,7 @@ python -m wint3r_export.quant_study --models models/full --work DIR [--out study
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import statistics
 import sys
@@ -32,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from . import preprocess
+from .conv_static import point_head_feeds
 from .quantize import CONV_SCHEMES, GRAPHS, MATMUL_SCHEMES, quantize_dir, quantize_graph
 from .reference import OnnxGraphs, camera_cache, run_onnx, schedule
 
@@ -57,7 +59,10 @@ def deviation(got: np.ndarray, ref: np.ndarray) -> dict:
 def room_images(n: int = FRAMES) -> np.ndarray:
     paths = sorted(ROOM.glob("*.png"), key=lambda p: int(p.stem))[:n]
     if len(paths) < n:
-        raise RuntimeError(f"{ROOM}: {len(paths)} frames, {n} needed")
+        raise FileNotFoundError(
+            f"{ROOM}: {len(paths)} frames, {n} needed (the study measures on real frames: "
+            "give it a folder of frames like the ones the model will run on, --calibration DIR)"
+        )
     return np.stack([preprocess.load(p, TARGET)[0] for p in paths])
 
 
@@ -109,12 +114,21 @@ def graph_path(work: Path, manifest: dict, graph: str, scheme: str) -> Path:
     return work / scheme / manifest["graphs"][graph]["file"]
 
 
-def study(fp32_dir: Path, work: Path, threads: int = 2, rounds: int = 3, log=print) -> dict:
-    """Speed and deviation of every scheme, per stage (see the module's doc)."""
+def study(
+    fp32_dir: Path, work: Path, threads: int = 2, rounds: int = 3, log=print, frames: np.ndarray | None = None
+) -> dict:
+    """Speed and deviation of every scheme, per stage (see the module's doc). `frames`: the real
+    frames to measure on (at least `FRAMES`), the shared room's unless given."""
     fp32_dir, work = Path(fp32_dir), Path(work)
+    real = room_images() if frames is None else frames
+    if real.shape[0] < FRAMES:
+        raise ValueError(f"the study needs {FRAMES} real frames, got {real.shape[0]}")
     graphs = OnnxGraphs(fp32_dir, threads=threads, cpu_only=True)
     manifest = graphs.manifest
-    inputs = {"room": stage_inputs(graphs, room_images()), "random": stage_inputs(graphs, random_images())}
+    inputs = {"room": stage_inputs(graphs, real), "random": stage_inputs(graphs, random_images())}
+    # conv-static calibrates on every window of the real frames (the first window's point maps,
+    # from the initial state, span a wider range); the random frames stay unseen.
+    calibration = functools.partial(point_head_feeds, fp32_dir, real, threads)
     del graphs
     out: dict = {"threads": threads, "rounds": rounds, "resolution": list(TARGET), "stages": {}}
     for graph in GRAPHS:
@@ -126,7 +140,7 @@ def study(fp32_dir: Path, work: Path, threads: int = 2, rounds: int = 3, log=pri
                 log(f"quantizing {graph} with {scheme}")
                 path.parent.mkdir(parents=True, exist_ok=True)
                 t0 = time.time()
-                quantize_graph(src, path, scheme, calibration=_per_frame(inputs["room"][graph]))
+                quantize_graph(src, path, scheme, calibration=calibration)
                 log(f"  {time.time() - t0:.0f} s")
             sessions[scheme] = _session(path, threads)
         refs = {k: sessions["fp32"].run(None, feed[graph]) for k, feed in inputs.items()}
@@ -150,12 +164,6 @@ def study(fp32_dir: Path, work: Path, threads: int = 2, rounds: int = 3, log=pri
         out["stages"][graph] = {"calls": _calls(graph, inputs["room"][graph]), "schemes": rows}
         del sessions
     return out
-
-
-def _per_frame(feed: dict) -> list[dict]:
-    """`feed`'s frames one at a time: calibration samples (`conv-static` calibrates on the room's
-    frames; the random ones stay unseen, a check of what it did not calibrate on)."""
-    return [{k: v[i : i + 1] for k, v in feed.items()} for i in range(next(iter(feed.values())).shape[0])]
 
 
 def _calls(graph: str, feed: dict) -> str:
