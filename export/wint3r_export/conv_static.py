@@ -55,12 +55,22 @@ def quantize(
 ) -> dict:
     """Writes `src` (a point head) to `dst` with its convolutions int8 where `budget` allows (see
     the module's doc); returns the convolutions kept and each one's deviation alone."""
+    if not feeds:
+        raise ValueError("conv-static needs calibration frames: none were given")
+    # ONNX Runtime's quantizer warns on the root logger about every tensor it leaves in fp32.
+    root = logging.getLogger()
+    level = root.level
+    root.setLevel(logging.ERROR)
+    try:
+        return _quantize(src, dst, feeds, budget, threads, log)
+    finally:
+        root.setLevel(level)
+
+
+def _quantize(src: Path, dst: Path, feeds: list[dict], budget: float, threads: int, log) -> dict:
     from .quant_study import deviation
     from .quantize import _declare_conv_inputs_float
 
-    if not feeds:
-        raise ValueError("conv-static needs calibration frames: none were given")
-    logging.getLogger().setLevel(logging.ERROR)  # the quantizer warns about every fp32 tensor
     with tempfile.TemporaryDirectory() as tmp:
         typed = Path(tmp) / "typed.onnx"
         _declare_conv_inputs_float(Path(src), typed)
