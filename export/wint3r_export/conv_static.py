@@ -68,7 +68,7 @@ def quantize(
 
 
 def _quantize(src: Path, dst: Path, feeds: list[dict], budget: float, threads: int, log) -> dict:
-    from .quant_study import deviation
+    from .quant_study import _session, deviation
     from .quantize import _declare_conv_inputs_float
 
     with tempfile.TemporaryDirectory() as tmp:
@@ -136,12 +136,3 @@ def _qdq(src: Path, dst: Path, feeds: list[dict], keep: list[str]) -> None:
         activation_type=QuantType.QUInt8,
         weight_type=QuantType.QInt8,
     )
-
-
-def _session(path: Path, threads: int):
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
