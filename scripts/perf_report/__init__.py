@@ -13,7 +13,9 @@ Everything in a section is measured by this package in one run, on that machine:
 - peak RSS of `wint3r reconstruct` (under /usr/bin/time -v) and its run.json;
 - a 10,000-frame soak of the tiny model (examples/soak.rs): RSS growth and time per frame;
 - the int8 and bf16 deviation from fp32 (`wint3r_export.cli verify --quick`);
-- ONNX Runtime's per-node profile of the stages that miss their targets.
+- ONNX Runtime's per-node profile of the stages that miss their targets;
+- OpenVINO's own runtimes (2025.4, the OpenVINO mode's, and 2026.4, the plugin's) on the decoder
+  step: which kernels its attention compiles into, and their speed.
 
 Without models/full it says how to export it and reports the committed tiny model only.
 Heavy measurements run in subprocesses (`--worker ...`), one at a time; the results
@@ -22,6 +24,7 @@ Heavy measurements run in subprocesses (`--worker ...`), one at a time; the resu
 
 Layout: steps/ (one module per measurement), schema.py (the results documents), flops.py (the
 FLOP model), derived.py (numbers computed from the results), classes.py (the CPU classes),
-render.py (the markdown of a class's section and of its README row), splice.py (putting them in
+render.py (the markdown of a class's section and of its README row; render_ov_kernels.py, the
+section of step openvino), splice.py (putting them in
 place).
 """

@@ -106,6 +106,13 @@ def main(argv=None) -> int:
         help="the recipe of a missing int8 directory: auto (step quant's choice for this CPU), "
         "or a name of wint3r_export.quantize.RECIPES",
     )
+    ap.add_argument(
+        "--ov-rounds",
+        type=int,
+        default=3,
+        help="rounds of step openvino (each OpenVINO runtime and graph once per round, a fresh "
+        "process each)",
+    )
     ap.add_argument("--profile-runs", type=int, default=2)
     ap.add_argument(
         "--quiet-wait-heavy",

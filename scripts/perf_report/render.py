@@ -40,6 +40,7 @@ from .common import HEIGHT, MODE_LABEL, MODES, OPENVINO_LIB, REPO, STAGES, WIDTH
 from .common import rel as repo_relative
 from .derived import derived, interleaved, ratio, rust_frame_ms, stage_times
 from .flops import flop_terms, flops
+from .render_ov_kernels import section as ov_kernels_section
 from .schema import BENCHES
 from .splice import block, class_blocks, splice_class, splice_row
 
@@ -1528,6 +1529,10 @@ def _weights(v: View) -> list[str]:
     return L
 
 
+def _ov_kernels(v: View) -> list[str]:
+    return ov_kernels_section(v.res, v.env["threads"])
+
+
 def _accuracy(v: View) -> list[str]:
     """The accuracy step: each reduced precision's output scored against fp32's."""
     acc, env = v.res.get("accuracy"), v.env
@@ -1723,6 +1728,7 @@ SECTIONS = (
     _quant,
     _openvino,
     _weights,
+    _ov_kernels,
     _accuracy,
     _profiles,
     _flops,

@@ -15,6 +15,7 @@ from . import (
     gemm,
     levers,
     open_time,
+    ov_kernels,
     profile,
     quant,
     rss,
@@ -40,6 +41,7 @@ STEPS = {
     "profile": profile.measure,
     "levers": levers.measure,
     "weights": weights.measure,
+    "openvino": ov_kernels.measure,
 }
 # `quant` first: it picks the int8 recipe the later steps measure. The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
 # comparisons), the rest (memory, deviation, op profiles) after.
@@ -57,6 +59,7 @@ ORDER = (
     "verify",
     "accuracy",
     "weights",
+    "openvino",
     "profile",
     "levers",
 )
@@ -66,4 +69,5 @@ WORKERS = {
     "profile": profile.work,
     "optimizer": levers.work,
     "quant": quant.work,
+    "ov_kernels": ov_kernels.work,
 }
