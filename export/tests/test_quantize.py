@@ -113,6 +113,28 @@ def test_the_manifest_records_each_graphs_scheme(repo, tmp_path):
     assert m["graphs"]["decoder_step"]["precision"] == "int8"
 
 
+def test_a_studied_graph_is_reused_only_while_its_key_matches(tmp_path, monkeypatch):
+    manifest = {"graphs": {"point_head": {"file": "point_head.onnx", "sha256": "aa"}}}
+    path = quant_study.graph_path(tmp_path, manifest, "point_head", "conv-static")
+    path.parent.mkdir(parents=True)
+    path.write_bytes(b"graph")
+    frames = np.zeros((2, 3, 4, 4), np.float32)
+    assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") is None  # no key
+    key = path.with_name(path.name + ".key.json")
+    key.write_text("{not json")
+    assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") is None
+    key.write_text(json.dumps(quant_study.graph_key(manifest, "point_head", "conv-static", frames)))
+    assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static", frames) == path
+    assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") == path
+    assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static", frames + 1) is None
+    assert quant_study.made_graph(tmp_path, manifest, "point_head", "fp32") is None
+    changed = {"graphs": {"point_head": {"file": "point_head.onnx", "sha256": "bb"}}}
+    assert quant_study.made_graph(tmp_path, changed, "point_head", "conv-static") is None
+    # other quantizing code: as after an edit of quantize.py or conv_static.py
+    monkeypatch.setattr(quant_study, "_QUANTIZERS", ("quantize.py",))
+    assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") is None
+
+
 def test_deviation_is_relative_and_fails_on_nan():
     ref = np.array([1.0, -4.0, 2.0, 1e-9])
     got = ref + np.array([0.1, 0.0, -0.2, 1.0])

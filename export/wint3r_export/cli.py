@@ -85,12 +85,7 @@ def cmd_quantize(args) -> int:
         data = json.loads(path.read_text())
         recipe = data.get("chosen", data)  # a study's output, or a bare graph -> scheme mapping
 
-    def done(graph, scheme):
-        p = quant_study.graph_path(
-            work, json.loads((args.models / "manifest.json").read_text()), graph, scheme
-        )
-        return p if scheme != "fp32" and p.is_file() else None
-
+    done = quant_study.made_graphs(work, json.loads((args.models / "manifest.json").read_text()))
     try:
         quantize_dir(args.models, args.out, recipe, graph_file=done, calibration=calibration)
     except ValueError as e:

@@ -17,6 +17,10 @@ The point head, fp32 in those releases, takes a convolution scheme (`conv-dynami
 only where its deviation is no worse than the worst of the stages chosen before it. `end_to_end`
 then runs whole sequences through recipes and reports points, confidence and poses against fp32.
 
+The quantized graphs stay in the work folder, each with a key beside it (the fp32 graph's
+sha256, the scheme, the quantizing code's sha256, the calibration frames' where the scheme has
+them): a later study or recipe reuses a graph only while its key matches.
+
 python -m wint3r_export.quant_study --models models/full --work DIR [--out study.json]
 """
 
@@ -24,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import functools
+import hashlib
 import json
 import statistics
 import sys
@@ -34,7 +39,7 @@ import numpy as np
 
 from . import preprocess
 from .conv_static import point_head_feeds
-from .quantize import CONV_SCHEMES, GRAPHS, MATMUL_SCHEMES, quantize_dir, quantize_graph
+from .quantize import CALIBRATED, CONV_SCHEMES, GRAPHS, MATMUL_SCHEMES, quantize_dir, quantize_graph
 from .reference import OnnxGraphs, camera_cache, run_onnx, schedule
 
 REPO = Path(__file__).resolve().parents[2]
@@ -114,6 +119,52 @@ def graph_path(work: Path, manifest: dict, graph: str, scheme: str) -> Path:
     return work / scheme / manifest["graphs"][graph]["file"]
 
 
+# The code that writes a quantized graph: a graph in the work folder is reused only while these
+# are what made it (an edit of either makes it anew, as it would otherwise measure old code).
+_QUANTIZERS = ("quantize.py", "conv_static.py")
+
+
+def graph_key(manifest: dict, graph: str, scheme: str, frames: np.ndarray | None = None) -> dict:
+    """What a quantized graph in the work folder was made from: the fp32 graph, the scheme, the
+    quantizing code and, for a scheme that calibrates, the frames."""
+    code = hashlib.sha256()
+    for name in _QUANTIZERS:
+        code.update((Path(__file__).parent / name).read_bytes())
+    key = {
+        "fp32_sha256": manifest["graphs"][graph]["sha256"],
+        "scheme": scheme,
+        "code_sha256": code.hexdigest(),
+    }
+    if frames is not None and scheme in CALIBRATED:
+        key["frames_sha256"] = hashlib.sha256(np.ascontiguousarray(frames).tobytes()).hexdigest()
+    return key
+
+
+def _key_path(path: Path) -> Path:
+    return path.with_name(path.name + ".key.json")
+
+
+def made_graph(
+    work: Path, manifest: dict, graph: str, scheme: str, frames: np.ndarray | None = None
+) -> Path | None:
+    """The quantized graph a study left in `work`, if its key matches (the frames only where
+    given: a recipe applied after a study takes the graphs that study calibrated)."""
+    path = graph_path(work, manifest, graph, scheme)
+    if scheme == "fp32" or not path.is_file() or not _key_path(path).is_file():
+        return None
+    try:
+        have = json.loads(_key_path(path).read_text())
+    except (OSError, ValueError):
+        return None
+    want = graph_key(manifest, graph, scheme, frames)
+    return path if all(have.get(k) == v for k, v in want.items()) else None
+
+
+def made_graphs(work: Path, manifest: dict):
+    """`quantize_dir`'s `graph_file`: the graphs a study made in `work` that are still current."""
+    return functools.partial(made_graph, work, manifest)
+
+
 def study(
     fp32_dir: Path, work: Path, threads: int = 2, rounds: int = 3, log=print, frames: np.ndarray | None = None
 ) -> dict:
@@ -136,11 +187,13 @@ def study(
         sessions = {}
         for scheme in schemes_for(graph):
             path = src if scheme == "fp32" else graph_path(work, manifest, graph, scheme)
-            if not path.is_file():
+            if scheme != "fp32" and made_graph(work, manifest, graph, scheme, real) is None:
                 log(f"quantizing {graph} with {scheme}")
                 path.parent.mkdir(parents=True, exist_ok=True)
+                _key_path(path).unlink(missing_ok=True)
                 t0 = time.time()
                 quantize_graph(src, path, scheme, calibration=calibration)
+                _key_path(path).write_text(json.dumps(graph_key(manifest, graph, scheme, real)))
                 log(f"  {time.time() - t0:.0f} s")
             sessions[scheme] = _session(path, threads)
         refs = {k: sessions["fp32"].run(None, feed[graph]) for k, feed in inputs.items()}
@@ -250,12 +303,7 @@ def end_to_end(
     out = {}
     for name, recipe in recipes.items():
         d = work / f"recipe-{name}"
-
-        def done(graph, scheme):
-            p = graph_path(work, manifest, graph, scheme)
-            return p if scheme != "fp32" and p.is_file() else None
-
-        quantize_dir(fp32_dir, d, recipe, log=log, graph_file=done)
+        quantize_dir(fp32_dir, d, recipe, log=log, graph_file=made_graphs(work, manifest))
         graphs = OnnxGraphs(d, threads=threads, cpu_only=True)
         res = {"recipe": recipe, "frames": frames}
         for k, imgs in seqs.items():

@@ -43,6 +43,7 @@ MATMUL_SCHEMES = ("dynamic", "dynamic-channel", "nbits8-b32", "nbits8-b128")
 # The schemes for the point head (convolutions).
 CONV_SCHEMES = ("conv-dynamic", "conv-static")
 SCHEMES = ("fp32", *MATMUL_SCHEMES, *CONV_SCHEMES)
+CALIBRATED = ("conv-static",)  # the schemes whose ranges come from calibration frames
 GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 
 # "int8": the recipe of every earlier release (per-tensor dynamic, point head fp32).

@@ -262,19 +262,14 @@ def make_int8(fp32: Path, int8: Path, recipe: str | dict) -> None:
     """Writes the int8 directory the report measures, reusing step quant's quantized graphs."""
     if (int8 / "manifest.json").is_file():
         return
-    from wint3r_export.quant_study import graph_path
+    from wint3r_export.quant_study import made_graphs
     from wint3r_export.quantize import quantize_dir
 
     from .steps.quant import GRAPHS
 
     log(f"quantizing {fp32} -> {int8} (recipe {recipe})")
     manifest = json.loads((fp32 / "manifest.json").read_text())
-
-    def done(graph: str, scheme: str) -> Path | None:
-        p = graph_path(GRAPHS, manifest, graph, scheme)
-        return p if scheme != "fp32" and p.is_file() else None
-
-    quantize_dir(fp32, int8, recipe, log=log, graph_file=done)
+    quantize_dir(fp32, int8, recipe, log=log, graph_file=made_graphs(GRAPHS, manifest))
 
 
 def load_results(path: Path) -> dict:
