@@ -46,6 +46,23 @@ def test_each_window_gives_a_calibration_sample_per_frame(quantized):
     assert all(f["feat_global"].shape[0] == 1 and f.keys() == {"feat_global", "feat_final"} for f in feeds)
 
 
+def test_ranges_read_back_from_the_first_trial_make_the_same_graph(quantized, tmp_path):
+    """The budget search calibrates once: a later trial with the ranges file must write what a
+    calibration of its own would."""
+    from wint3r_export.quantize import _declare_conv_inputs_float
+
+    src, _, feeds, report = quantized
+    typed = tmp_path / "typed.onnx"
+    _declare_conv_inputs_float(src, typed)
+    convs = [n.name for n in onnx.load(str(typed)).graph.node if n.op_type == "Conv"]
+    ranges = tmp_path / "ranges.json"
+    conv_static._qdq(typed, tmp_path / "first.onnx", feeds, convs[:1], ranges)
+    assert ranges.is_file()
+    conv_static._qdq(typed, tmp_path / "cached.onnx", feeds, report["kept"], ranges)
+    conv_static._qdq(typed, tmp_path / "own.onnx", feeds, report["kept"])
+    assert (tmp_path / "cached.onnx").read_bytes() == (tmp_path / "own.onnx").read_bytes()
+
+
 def test_the_kept_convolutions_are_int8_and_the_head_stays_within_the_budget(quantized):
     src, dst, feeds, report = quantized
     convs = Counter(n.op_type for n in onnx.load(str(src)).graph.node)["Conv"]
@@ -134,3 +151,15 @@ def test_auto_measures_on_the_given_frames_and_says_when_it_has_none(repo, tmp_p
     assert set(study["stages"]["point_head"]["schemes"]) == {"fp32", "conv-dynamic", "conv-static"}
     m = json.loads((out / "manifest.json").read_text())
     assert {g: m["graphs"][g]["quantization"] for g in GRAPHS} == study["chosen"]
+    # Every graph the study made is keyed to what made it: the calibrated one to its frames too.
+    work, fp32 = (
+        tmp_path / "tiny-int8.study",
+        json.loads((repo / "onnx" / "tiny" / "manifest.json").read_text()),
+    )
+    frames = cli._calibration_frames(repo / "samples" / "scene")
+    for graph, stage in study["stages"].items():
+        for scheme in set(stage["schemes"]) - {"fp32"}:
+            assert quant_study.made_graph(work, fp32, graph, scheme, frames) is not None, (graph, scheme)
+    other = frames[::-1].copy()
+    assert quant_study.made_graph(work, fp32, "point_head", "conv-static", other) is None
+    assert quant_study.made_graph(work, fp32, "point_head", "conv-dynamic", other) is not None

@@ -80,9 +80,12 @@ def _quantize(src: Path, dst: Path, feeds: list[dict], budget: float, threads: i
             raise ValueError(f"{src}: no convolution to quantize")
         ref = [_session(typed, threads).run(None, f) for f in feeds]
         trial = Path(tmp) / "trial.onnx"
+        # Every trial quantizes the same fp32 graph on the same frames: the activation ranges are
+        # calibrated by the first and read back by the rest.
+        ranges = Path(tmp) / "ranges.json"
 
         def cost(keep: list[str]) -> float:
-            _qdq(typed, trial, feeds, keep)
+            _qdq(typed, trial, feeds, keep, ranges)
             sess = _session(trial, threads)
             return max(
                 deviation(g, r)["max"]
@@ -102,7 +105,7 @@ def _quantize(src: Path, dst: Path, feeds: list[dict], budget: float, threads: i
         )
         if not kept:
             raise ValueError(f"{src}: no convolution stays within {budget:.0e} of fp32 in int8")
-        _qdq(typed, trial, feeds, kept)
+        _qdq(typed, trial, feeds, kept, ranges)
         model = onnx.load(str(trial))
     for p in model.metadata_props:
         if p.key == "wint3r.precision":
@@ -113,8 +116,9 @@ def _quantize(src: Path, dst: Path, feeds: list[dict], budget: float, threads: i
     return {"kept": kept, "convolutions": len(convs), "deviation": worst, "alone": alone, "budget": budget}
 
 
-def _qdq(src: Path, dst: Path, feeds: list[dict], keep: list[str]) -> None:
-    """`src` with the convolutions `keep` in QDQ form: u8 activations (ranges from `feeds`), s8
+def _qdq(src: Path, dst: Path, feeds: list[dict], keep: list[str], ranges: Path | None = None) -> None:
+    """`src` with the convolutions `keep` in QDQ form: u8 activations (ranges from `feeds`, or
+    from the file `ranges` where an earlier call with the same `src` and `feeds` left them), s8
     weights with a scale per output channel."""
     from onnxruntime.quantization import CalibrationDataReader, QuantFormat, QuantType, quantize_static
 
@@ -135,4 +139,5 @@ def _qdq(src: Path, dst: Path, feeds: list[dict], keep: list[str]) -> None:
         per_channel=True,
         activation_type=QuantType.QUInt8,
         weight_type=QuantType.QInt8,
+        calibration_cache_path=ranges,
     )
