@@ -1530,7 +1530,7 @@ def _weights(v: View) -> list[str]:
 
 
 def _ov_kernels(v: View) -> list[str]:
-    return ov_kernels_section(v.res, v.env["threads"])
+    return ov_kernels_section(v.res)
 
 
 def _accuracy(v: View) -> list[str]:

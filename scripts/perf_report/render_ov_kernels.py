@@ -63,12 +63,19 @@ def _where(s: dict) -> str:
     return ", ".join(parts) or "none"
 
 
-def section(res: dict, threads: int) -> list[str]:
+def section(res: dict) -> list[str]:
     o = res.get("openvino")
     if not o:
         return []
     rounds, variants = o["rounds"], o["variants"]
     lin_flops, att_flops = _flops(res["config"])
+    env = res["env"]
+    plugin = (
+        "which offers no device on AMD CPUs such as this one: the table shows what the plugin's OpenVINO "
+        "would do with the same graph"
+        if env.get("cpu_core", "").startswith("AMD")
+        else "the OpenVINO these graphs would get through the plugin"
+    )
 
     def runs(k: str) -> list[float]:
         return [statistics.median(r[k]["run_s"]) for r in rounds if k in r]
@@ -82,10 +89,9 @@ def section(res: dict, threads: int) -> list[str]:
         (
             f"The decoder step at {WIDTH}×{HEIGHT} (one window, the state's {res['config']['state_size']} tokens) "
             "on OpenVINO's own runtime, without ONNX Runtime: its PyPI wheel, a fresh process per run, "
-            f"{threads} threads, `INFERENCE_PRECISION_HINT` = `{o['precision']}`. OpenVINO 2025.4 is the one "
-            "inside the `onnxruntime-openvino` wheel the OpenVINO mode loads; 2026.4 the one inside the "
-            "`onnxruntime-ep-openvino` plugin, which offers no device on AMD CPUs, so this is what the plugin's "
-            "OpenVINO does with the same graph. Run time: the median of 3 runs after a warm-up; "
+            f"{env['threads']} threads, `INFERENCE_PRECISION_HINT` = `{o['precision']}`. OpenVINO 2025.4 is the "
+            "one inside the `onnxruntime-openvino` wheel the OpenVINO mode loads; 2026.4 the one inside the "
+            f"`onnxruntime-ep-openvino` plugin, {plugin}. Run time: the median of 3 runs after a warm-up; "
             f"{len(rounds)} interleaved round{'s' if len(rounds) != 1 else ''}, median (range). "
             "Linear, attention and other: OpenVINO's per-layer profile of a round's last run (medians); "
             "an attention is the compiled layer that holds the read graph's softmax or `ScaledDotProductAttention` op."
@@ -143,7 +149,7 @@ def _reading(o: dict, lin_flops: float, att_flops: float) -> list[str]:
             "every variant is compiled into a `Subgraph`, OpenVINO's Snippets kernel for the whole "
             "MatMul–Softmax–MatMul chain (the scores are never written out)."
             + (
-                f" Where the reader made `ScaledDotProductAttention` ops ({', '.join(read_sdpa)}), the CPU plugin "
+                f" Where the reader made `ScaledDotProductAttention` ops ({', '.join(k.replace('opset', 'opset ') for k in read_sdpa)}), the CPU plugin "
                 "decomposed them into the same kind of `Subgraph`."
                 if read_sdpa
                 else ""

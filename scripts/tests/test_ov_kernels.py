@@ -95,8 +95,11 @@ def test_the_section_compares_the_versions_round_by_round(results):
             "2026.4.1 opset23": sample([5.0, 5.0, 5.0], sdpa, fused),
         },
     ]
-    text = section(with_step(results, rounds))
+    res = with_step(results, rounds)
+    res["env"]["cpu_core"] = "AMD family 25 model 1"
+    text = section(res)
     assert "### OpenVINO's kernels for the decoder step — AVX2" in text
+    assert "plugin, which offers no device on AMD CPUs such as this one" in text
     lines = text.splitlines()
     row = next(x for x in lines if x.startswith("| 2026.4.1 | opset 18"))
     cells = [c.strip() for c in row.split("|")[1:-1]]
@@ -112,7 +115,10 @@ def test_the_section_compares_the_versions_round_by_round(results):
     assert "| 8 `ScaledDotProductAttention` | 8 in `Subgraph` |" in opset23
     assert "0.80× (0.80–0.80)" in opset23
     assert "No run has a `ScaledDotProductAttention` layer" in text
-    assert "decomposed them into the same kind of `Subgraph`" in text
+    assert (
+        "ops (2026.4.1 opset 23), the CPU plugin decomposed them into the same kind of `Subgraph`"
+        in text
+    )
     assert (
         "- OpenVINO 2026.4.1 opset 18 against 2025.4 on opset 18: 1.25× (1.25–1.25)"
         in text
