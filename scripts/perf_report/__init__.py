@@ -24,7 +24,7 @@ Heavy measurements run in subprocesses (`--worker ...`), one at a time; the resu
 
 Layout: steps/ (one module per measurement), schema.py (the results documents), flops.py (the
 FLOP model), derived.py (numbers computed from the results), classes.py (the CPU classes),
-render.py (the markdown of a class's section and of its README row; render_ov_kernels.py, the
-section of step openvino), splice.py (putting them in
+render.py (the markdown of a class's section and of its README row), sections/ (the parts of a
+section, one module per topic), splice.py (putting them in
 place).
 """

@@ -4,8 +4,8 @@ fixtures/perf/results.json is a real run of the tiny model (`make bench-report` 
 models/full, at a shorter soak and fewer repeats) on the AVX2 class, with step `open` added from
 a later `--only open` run on the same class (`env` is the first run's); fixtures/perf/performance.md
 is its rendering into a new report (the header, the other classes' placeholders and its own
-section). After a deliberate change to render.py (or to the FLOP model), regenerate the rendering
-with
+section). After a deliberate change to the renderer (render.py, sections/) or to the FLOP
+model, regenerate the rendering with
 
     PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only \\
         --results scripts/tests/fixtures/perf/results.json --out scripts/tests/fixtures/perf/performance.md
@@ -464,7 +464,7 @@ def test_a_run_continued_with_only_names_the_commit_of_each_step(results):
 
 
 def test_the_int8_models_row_names_each_graphs_scheme_unless_it_is_the_first_recipe():
-    from perf_report.render import FIRST_RECIPE, _int8_label
+    from perf_report.sections.setup import FIRST_RECIPE, _int8_label
     from wint3r_export.quantize import RECIPES
 
     assert FIRST_RECIPE == RECIPES["int8"]

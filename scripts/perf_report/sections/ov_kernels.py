@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import statistics
 
-from .common import HEIGHT, WIDTH
-from .flops import flop_terms
+from ..common import HEIGHT, WIDTH
+from ..flops import flop_terms
 
 BASE = "2025.4.1 opset18"
 LABEL = {
