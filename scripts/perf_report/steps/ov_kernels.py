@@ -42,9 +42,9 @@ def runtime_dir(version: str) -> Path:
     if (dest / "openvino" / "__init__.py").is_file():
         return dest
     log(f"fetching the OpenVINO {version} runtime wheel into {rel(dest)}")
-    with tempfile.TemporaryDirectory(
-        dir=dest.parent if dest.parent.is_dir() else None
-    ) as tmp:
+    # Unpacked beside its destination, then renamed into place: a partial fetch leaves nothing.
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=dest.parent) as tmp:
         req = Path(tmp) / "requirements.txt"
         req.write_text(f"openvino=={version} --hash=sha256:{RUNTIMES[version]}\n")
         into = Path(tmp) / "runtime"
@@ -54,7 +54,6 @@ def runtime_dir(version: str) -> Path:
             raise RuntimeError(
                 f"pip could not install openvino=={version} with its pinned sha256"
             )
-        dest.parent.mkdir(parents=True, exist_ok=True)
         into.rename(dest)
     return dest
 
