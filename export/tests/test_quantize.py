@@ -130,6 +130,13 @@ def test_a_studied_graph_is_reused_only_while_its_key_matches(tmp_path, monkeypa
     assert quant_study.made_graph(tmp_path, manifest, "point_head", "fp32") is None
     changed = {"graphs": {"point_head": {"file": "point_head.onnx", "sha256": "bb"}}}
     assert quant_study.made_graph(tmp_path, changed, "point_head", "conv-static") is None
+    # another ONNX Runtime quantizer
+    import onnxruntime
+
+    with monkeypatch.context() as m:
+        m.setattr(onnxruntime, "__version__", "0.0.0")
+        assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") is None
+    assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") == path
     # other quantizing code: as after an edit of quantize.py or conv_static.py
     monkeypatch.setattr(quant_study, "_QUANTIZERS", ("quantize.py",))
     assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") is None

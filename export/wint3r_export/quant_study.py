@@ -18,8 +18,9 @@ only where its deviation is no worse than the worst of the stages chosen before 
 then runs whole sequences through recipes and reports points, confidence and poses against fp32.
 
 The quantized graphs stay in the work folder, each with a key beside it (the fp32 graph's
-sha256, the scheme, the quantizing code's sha256, the calibration frames' where the scheme has
-them): a later study or recipe reuses a graph only while its key matches.
+sha256, the scheme, the quantizing code's sha256 and ONNX Runtime's version, the calibration
+frames' sha256 where the scheme has them): a later study or recipe reuses a graph only while its
+key matches.
 
 python -m wint3r_export.quant_study --models models/full --work DIR [--out study.json]
 """
@@ -126,7 +127,10 @@ _QUANTIZERS = ("quantize.py", "conv_static.py")
 
 def graph_key(manifest: dict, graph: str, scheme: str, frames: np.ndarray | None = None) -> dict:
     """What a quantized graph in the work folder was made from: the fp32 graph, the scheme, the
-    quantizing code and, for a scheme that calibrates, the frames."""
+    quantizing code (ours and ONNX Runtime's quantizer) and, for a scheme that calibrates, the
+    frames."""
+    import onnxruntime
+
     code = hashlib.sha256()
     for name in _QUANTIZERS:
         code.update((Path(__file__).parent / name).read_bytes())
@@ -134,6 +138,7 @@ def graph_key(manifest: dict, graph: str, scheme: str, frames: np.ndarray | None
         "fp32_sha256": manifest["graphs"][graph]["sha256"],
         "scheme": scheme,
         "code_sha256": code.hexdigest(),
+        "onnxruntime": onnxruntime.__version__,
     }
     if frames is not None and scheme in CALIBRATED:
         key["frames_sha256"] = hashlib.sha256(np.ascontiguousarray(frames).tobytes()).hexdigest()
