@@ -45,9 +45,15 @@ def point_head_feeds(fp32_dir: Path, images: np.ndarray, threads: int = 2) -> li
         tokens.update(zip(new, enc, strict=True))
         dec = graphs.run("decoder_step", tokens=np.stack([tokens[f] for f in frames]), state=state)
         state = dec["state_out"]
-        for j in range(len(frames)):
-            feeds.append({k: dec[k][j : j + 1] for k in ("feat_global", "feat_final")})
+        feeds += frame_feeds(dec)
     return feeds
+
+
+def frame_feeds(dec: dict) -> list[dict]:
+    """A decoder step's outputs as the point head's inputs, one frame each (calibration samples)."""
+    return [
+        {k: dec[k][j : j + 1] for k in ("feat_global", "feat_final")} for j in range(len(dec["feat_final"]))
+    ]
 
 
 def quantize(

@@ -39,7 +39,7 @@ from pathlib import Path
 import numpy as np
 
 from . import preprocess
-from .conv_static import point_head_feeds
+from .conv_static import frame_feeds
 from .quantize import CALIBRATED, CONV_SCHEMES, GRAPHS, MATMUL_SCHEMES, quantize_dir, quantize_graph
 from .reference import OnnxGraphs, camera_cache, run_onnx, schedule
 
@@ -78,8 +78,12 @@ def random_images(n: int = FRAMES, seed: int = 0) -> np.ndarray:
     return np.stack([preprocess.normalise(x) for x in rgb])
 
 
-def stage_inputs(graphs: OnnxGraphs, images: np.ndarray) -> dict[str, dict[str, np.ndarray]]:
-    """Each graph's inputs in the second window of `images`, from the fp32 graphs."""
+def stage_inputs(
+    graphs: OnnxGraphs, images: np.ndarray, head_feeds: list[dict] | None = None
+) -> dict[str, dict[str, np.ndarray]]:
+    """Each graph's inputs in the second window of `images`, from the fp32 graphs. `head_feeds`,
+    if given, gets the point head's inputs of every window, one frame each (conv-static's
+    calibration samples, as `conv_static.point_head_feeds` makes them), from the same run."""
     windows = schedule(
         images.shape[0], graphs.manifest["window"]["size"], graphs.manifest["window"]["stride"]
     )
@@ -87,7 +91,7 @@ def stage_inputs(graphs: OnnxGraphs, images: np.ndarray) -> dict[str, dict[str, 
     state = graphs.initial_state
     tokens = {}
     feeds: dict[str, dict[str, np.ndarray]] = {}
-    for t, frames in enumerate(windows[:2]):
+    for t, frames in enumerate(windows if head_feeds is not None else windows[:2]):
         new = [f for f in frames if f not in tokens]
         enc_in = {"images": np.ascontiguousarray(images[new])}
         tokens.update(zip(new, graphs.run("encoder", **enc_in)["tokens"], strict=True))
@@ -98,6 +102,8 @@ def stage_inputs(graphs: OnnxGraphs, images: np.ndarray) -> dict[str, dict[str, 
         cam = graphs.run("camera_head", **cam_in)
         cache.append(cam["present_keys"], cam["present_values"])
         state = dec["state_out"]
+        if head_feeds is not None:
+            head_feeds += frame_feeds(dec)
         if t == 1:
             feeds = {"encoder": enc_in, "decoder_step": dec_in, "point_head": head_in, "camera_head": cam_in}
     return feeds
@@ -125,19 +131,25 @@ def graph_path(work: Path, manifest: dict, graph: str, scheme: str) -> Path:
 _QUANTIZERS = ("quantize.py", "conv_static.py")
 
 
+@functools.cache
+def _code_sha256(names: tuple[str, ...]) -> str:
+    """The quantizing code's sha256, read once per process (the code that process runs)."""
+    code = hashlib.sha256()
+    for name in names:
+        code.update((Path(__file__).parent / name).read_bytes())
+    return code.hexdigest()
+
+
 def graph_key(manifest: dict, graph: str, scheme: str, frames: np.ndarray | None = None) -> dict:
     """What a quantized graph in the work folder was made from: the fp32 graph, the scheme, the
     quantizing code (ours and ONNX Runtime's quantizer) and, for a scheme that calibrates, the
     frames."""
     import onnxruntime
 
-    code = hashlib.sha256()
-    for name in _QUANTIZERS:
-        code.update((Path(__file__).parent / name).read_bytes())
     key = {
         "fp32_sha256": manifest["graphs"][graph]["sha256"],
         "scheme": scheme,
-        "code_sha256": code.hexdigest(),
+        "code_sha256": _code_sha256(_QUANTIZERS),
         "onnxruntime": onnxruntime.__version__,
     }
     if frames is not None and scheme in CALIBRATED:
@@ -181,10 +193,13 @@ def study(
         raise ValueError(f"the study needs {FRAMES} real frames, got {real.shape[0]}")
     graphs = OnnxGraphs(fp32_dir, threads=threads, cpu_only=True)
     manifest = graphs.manifest
-    inputs = {"room": stage_inputs(graphs, real), "random": stage_inputs(graphs, random_images())}
     # conv-static calibrates on every window of the real frames (the first window's point maps,
     # from the initial state, span a wider range); the random frames stay unseen.
-    calibration = functools.partial(point_head_feeds, fp32_dir, real, threads)
+    calibration: list[dict] = []
+    inputs = {
+        "room": stage_inputs(graphs, real, calibration),
+        "random": stage_inputs(graphs, random_images()),
+    }
     del graphs
     out: dict = {"threads": threads, "rounds": rounds, "resolution": list(TARGET), "stages": {}}
     for graph in GRAPHS:
