@@ -371,3 +371,137 @@ def test_the_quantize_command_takes_a_named_or_a_file_recipe(repo, tmp_path, cap
         == 2
     )
     assert "a recipe names a scheme for each" in capsys.readouterr().err
+
+
+def float_constant_matmuls(path) -> list[str]:
+    g = onnx.load(str(path)).graph
+    weights = {i.name for i in g.initializer}
+    made_by = {o: n for n in g.node for o in n.output}
+
+    def weight(b):
+        return b in weights or (
+            b in made_by and made_by[b].op_type == "Transpose" and made_by[b].input[0] in weights
+        )
+
+    return [n.name for n in g.node if n.op_type == "MatMul" and weight(n.input[1])]
+
+
+@pytest.mark.parametrize("base", ["dynamic", "dynamic-channel"])
+def test_a_lead_scheme_keeps_the_first_share_of_linear_layers_fp32(repo, tmp_path, base):
+    from wint3r_export.quantize import leading_linear_layers
+
+    src = repo / "onnx" / "tiny" / "encoder.onnx"
+    linear = float_constant_matmuls(src)
+    assert len(linear) >= 8
+    keep = leading_linear_layers(src, 33)
+    assert keep == linear[: round(len(linear) * 0.33)] and keep
+    dst = tmp_path / "q.onnx"
+    quantize_graph(src, dst, f"{base}+lead33")
+    assert float_constant_matmuls(dst) == keep  # the first ones, in graph order, and no others
+    assert ops(dst)["MatMulInteger"] == len(linear) - len(keep)
+    check_scheme("decoder_step", f"{base}+lead50")
+    with pytest.raises(ValueError, match="graph point_head"):
+        check_scheme("point_head", f"{base}+lead17")
+    with pytest.raises(ValueError, match="unknown quantization scheme"):
+        quantize_graph(src, dst, f"{base}+lead20")
+
+
+def _ladder_result(chosen_base: str) -> dict:
+    judged = {g: quant_study.JUDGED[g] for g in GRAPHS}
+    rows = {}
+    for g in ("encoder", "decoder_step"):
+        rows[g] = {"fp32": _row(10, 0, judged[g]), "dynamic": _row(4, 0.1, judged[g])}
+        rows[g]["dynamic-channel"] = _row(4, 0.05, judged[g])
+        for p, s in zip((17, 33, 50), (5, 6, 7), strict=True):
+            rows[g][f"{chosen_base}+lead{p}"] = _row(s, 0.1 / (p / 10), judged[g])
+    rows["point_head"] = {
+        "fp32": _row(2, 0, judged["point_head"]),
+        "conv-static": _row(1, 0.1, judged["point_head"]),
+    }
+    rows["camera_head"] = {"fp32": _row(0.1, 0, judged["camera_head"])}
+    return _result(rows)
+
+
+def test_the_ladder_keeps_a_growing_lead_on_the_chosen_base():
+    res = _ladder_result("dynamic-channel")
+    chosen = {
+        "encoder": "dynamic-channel",
+        "decoder_step": "nbits8-b32",
+        "point_head": "conv-static",
+        "camera_head": "fp32",
+    }
+    rungs = quant_study.ladder(res, chosen)
+    assert list(rungs) == ["chosen", "lead17", "lead33", "lead50"]
+    assert rungs["chosen"] == chosen
+    # The decoder step's nbits has no lead variant: it keeps its scheme; the rest are untouched.
+    assert rungs["lead33"] == {**chosen, "encoder": "dynamic-channel+lead33"}
+    # A chosen lead is not undone: only larger shares make rungs.
+    chosen = {**chosen, "encoder": "dynamic-channel+lead33", "decoder_step": "fp32"}
+    assert list(quant_study.ladder(res, chosen)) == ["chosen", "lead50"]
+
+
+def test_accurate_takes_the_fastest_rung_within_the_bound():
+    res = _ladder_result("dynamic")
+    chosen = {
+        "encoder": "dynamic",
+        "decoder_step": "dynamic",
+        "point_head": "conv-static",
+        "camera_head": "fp32",
+    }
+    res["ladder"] = quant_study.ladder(res, chosen)
+    points = {"chosen": 0.08, "lead17": 0.04, "lead33": 0.06, "lead50": 0.03}  # not monotonic
+    res["end_to_end"] = {
+        n: {
+            "recipe": r,
+            **{k: {"points": {"max": points[n] * (0.5 if k == "room" else 1)}} for k in ("room", "random")},
+        }
+        for n, r in res["ladder"].items()
+    }
+    a = quant_study.accurate(res)
+    assert a["bound"] == quant_study.POINTS_BOUND == 5e-2
+    assert a["name"] == "lead17" and a["recipe"] == res["ladder"]["lead17"]
+    assert a["rungs"]["lead33"]["within"] is False  # random's 0.06, though room's is 0.03
+    # fp32 window 10 + 10 + 2 + 0.1; lead17's 5 + 5 + 1 + 0.1
+    assert a["rungs"]["lead17"]["speedup"] == pytest.approx(22.1 / 11.1)
+    none = quant_study.accurate(res, bound=0.01)
+    assert none["name"] is None and none["recipe"] is None
+
+
+def test_the_accurate_recipe_is_the_fastest_within_the_bound_or_refused(repo, tmp_path, capsys, monkeypatch):
+    from wint3r_export import cli
+
+    work = tmp_path / "work"
+    args = ["quantize", str(repo / "onnx" / "tiny"), "--recipe", "accurate", "--work", str(work)]
+    args += ["--rounds", "1", "--threads", "1", "--calibration", str(repo / "samples" / "scene")]
+    monkeypatch.setattr(quant_study, "POINTS_BOUND", float("inf"))
+    # The tiny model's int8 is no faster than its fp32 on a window of its size: start the ladder
+    # from the per-tensor recipe whatever the rule picks here.
+    monkeypatch.setattr(quant_study, "choose", lambda res: dict(RECIPES["int8"], camera_head="fp32"))
+    out = tmp_path / "tiny-int8"
+    assert cli.main([*args, "--out", str(out)]) == 0
+    study = json.loads((work / "study.json").read_text())
+    a = study["accurate"]
+    assert list(a["rungs"]) == list(study["ladder"]) == ["chosen", "lead17", "lead33", "lead50"]
+    fastest = min(a["rungs"], key=lambda n: a["rungs"][n]["window_s"])
+    assert a["name"] == fastest and study["recipe"] == study["ladder"][fastest]
+    m = json.loads((out / "manifest.json").read_text())
+    assert {g: m["graphs"][g]["quantization"] for g in GRAPHS} == study["recipe"]
+    for name, rung in a["rungs"].items():  # the bound is judged on the sequences' points
+        e2e = study["end_to_end"][name]
+        assert rung["points"] == max(e2e[k]["points"]["max"] for k in ("room", "random")) > 0
+
+    monkeypatch.setattr(quant_study, "POINTS_BOUND", 0.0)
+    refused = tmp_path / "refused"
+    assert cli.main([*args, "--out", str(refused)]) == 2
+    err = capsys.readouterr().err
+    assert "no recipe keeps the points within 0 of fp32" in err and "closest" in err
+    assert not refused.exists()
+
+
+def test_confident_keeps_each_frames_upper_half_by_fp32_confidence():
+    conf = np.array([[[1.0, 2.0], [3.0, 4.0]], [[40.0, 30.0], [20.0, 10.0]]])
+    ref = np.arange(2 * 2 * 2 * 3, dtype=np.float64).reshape(2, 2, 2, 3)
+    got, kept = quant_study.confident(ref + 1, ref, conf)
+    # frame 0: conf 3 and 4 (pixels (1, 0), (1, 1)); frame 1: 40 and 30 (pixels (0, 0), (0, 1))
+    assert np.array_equal(kept, np.concatenate([ref[0, 1], ref[1, 0]]))
+    assert np.array_equal(got, kept + 1)

@@ -61,16 +61,29 @@ def cmd_quantize(args) -> int:
     except FileNotFoundError as e:
         print(e, file=sys.stderr)
         return 2
-    if args.recipe == "auto":
+    if args.recipe in ("auto", "accurate"):
         try:
             res = quant_study.study(args.models, work, args.threads, args.rounds, frames=calibration)
         except (ValueError, FileNotFoundError) as e:
-            print(f"--recipe auto: {e}", file=sys.stderr)
+            print(f"--recipe {args.recipe}: {e}", file=sys.stderr)
             return 2
         recipe = quant_study.choose(res)
         res["chosen"] = recipe
+        if args.recipe == "accurate":
+            recipe = _accurate(args, res, work, calibration)
+        res["recipe"] = recipe
         work.mkdir(parents=True, exist_ok=True)
         (work / "study.json").write_text(json.dumps(res, indent=1))
+        if recipe is None:
+            a = res["accurate"]
+            closest = min(a["rungs"], key=lambda n: a["rungs"][n]["points"])
+            print(
+                f"--recipe accurate: no recipe keeps the points within {a['bound']:g} of fp32 on this "
+                f"model (closest: {res['ladder'][closest]}, {a['rungs'][closest]['points']:.2e}; "
+                f"figures in {work / 'study.json'}); the fp32 directory is exact, `auto` the fastest int8",
+                file=sys.stderr,
+            )
+            return 2
         print(f"chosen on this CPU: {recipe} (figures in {work / 'study.json'})")
     elif args.recipe in RECIPES:
         recipe = args.recipe
@@ -78,12 +91,13 @@ def cmd_quantize(args) -> int:
         path = Path(args.recipe)
         if not path.is_file():
             print(
-                f"--recipe {args.recipe}: not one of auto, {', '.join(RECIPES)}, nor a JSON file",
+                f"--recipe {args.recipe}: not one of auto, accurate, {', '.join(RECIPES)}, nor a JSON file",
                 file=sys.stderr,
             )
             return 2
         data = json.loads(path.read_text())
-        recipe = data.get("chosen", data)  # a study's output, or a bare graph -> scheme mapping
+        # a study's output (the recipe it wrote), or a bare graph -> scheme mapping
+        recipe = data.get("recipe", data.get("chosen", data))
 
     done = quant_study.made_graphs(work, json.loads((args.models / "manifest.json").read_text()))
     try:
@@ -93,6 +107,17 @@ def cmd_quantize(args) -> int:
         return 2
     print(f"wrote {args.out}")
     return 0
+
+
+def _accurate(args, res: dict, work: Path, frames):
+    """`accurate`'s recipe: the study's ladder run end to end (on `frames`, the room's if None),
+    the fastest rung within bound."""
+    from . import quant_study
+
+    res["ladder"] = quant_study.ladder(res, res["chosen"])
+    res["end_to_end"] = quant_study.end_to_end(args.models, res["ladder"], work, args.threads, real=frames)
+    res["accurate"] = quant_study.accurate(res)
+    return res["accurate"]["recipe"]
 
 
 def _calibration_frames(folder: Path, n: int = 6):
@@ -217,8 +242,10 @@ def main(argv=None) -> int:
         "--recipe",
         default="int8",
         help="a named recipe (int8: per-tensor dynamic, as every earlier release), `auto` (measure every "
-        "scheme on this CPU and keep per graph the fastest no less accurate than int8's), or a JSON "
-        "file (a graph -> scheme mapping, or an `auto` run's study.json)",
+        "scheme on this CPU and keep per graph the fastest no less accurate than int8's), `accurate` "
+        "(auto's study, then whole sequences through recipes that keep a growing share of the "
+        "encoder's and decoder's first layers fp32: the fastest whose points stay within 5e-2 of "
+        "fp32), or a JSON file (a graph -> scheme mapping, or an `auto` run's study.json)",
     )
     q.add_argument(
         "--calibration",

@@ -17,6 +17,11 @@ The point head, fp32 in those releases, takes a convolution scheme (`conv-dynami
 only where its deviation is no worse than the worst of the stages chosen before it. `end_to_end`
 then runs whole sequences through recipes and reports points, confidence and poses against fp32.
 
+For the encoder and the decoder step the study also measures lead variants (`BASE+leadP`: the
+first P% of the linear layers kept fp32) of each base as accurate as `dynamic`. `ladder` builds
+from the chosen recipe a rung per share, and `accurate` takes the fastest rung whose points, run
+end to end, stay within `POINTS_BOUND` of fp32 (`--recipe accurate`).
+
 The quantized graphs stay in the work folder, each with a key beside it (the fp32 graph's
 sha256, the scheme, the quantizing code's sha256 and ONNX Runtime's version, the calibration
 frames' sha256 where the scheme has them): a later study or recipe reuses a graph only while its
@@ -40,7 +45,18 @@ import numpy as np
 
 from . import preprocess
 from .conv_static import frame_feeds
-from .quantize import CALIBRATED, CONV_SCHEMES, GRAPHS, MATMUL_SCHEMES, quantize_dir, quantize_graph
+from .quantize import (
+    CALIBRATED,
+    CONV_SCHEMES,
+    GRAPHS,
+    LEAD_BASES,
+    LEADS,
+    MATMUL_SCHEMES,
+    lead_scheme,
+    quantize_dir,
+    quantize_graph,
+    split_lead,
+)
 from .reference import OnnxGraphs, camera_cache, run_onnx, schedule
 
 REPO = Path(__file__).resolve().parents[2]
@@ -120,6 +136,22 @@ def _session(path: Path, threads: int):
 
 def schemes_for(graph: str) -> tuple[str, ...]:
     return ("fp32", *(CONV_SCHEMES if graph == "point_head" else MATMUL_SCHEMES))
+
+
+# The graphs whose leading layers `accurate` keeps fp32: the deep ones whose early errors grow
+# (the camera head is a fifth of a percent of a window; the point head has its own schemes).
+LEAD_GRAPHS = ("encoder", "decoder_step")
+
+
+def lead_schemes_for(graph: str, rows: dict) -> list[str]:
+    """The lead variants worth measuring once a graph's schemes are: those of each base at least
+    as accurate as `dynamic` (per-tensor weights saturate AVX2's 16-bit sums, so there the
+    per-channel base is the accurate one)."""
+    if graph not in LEAD_GRAPHS:
+        return []
+    limit = worst(rows["dynamic"], JUDGED[graph])
+    bases = [b for b in LEAD_BASES if worst(rows[b], JUDGED[graph]) <= limit]
+    return [lead_scheme(b, p) for b in bases for p in LEADS]
 
 
 def graph_path(work: Path, manifest: dict, graph: str, scheme: str) -> Path:
@@ -203,40 +235,66 @@ def study(
     del graphs
     out: dict = {"threads": threads, "rounds": rounds, "resolution": list(TARGET), "stages": {}}
     for graph in GRAPHS:
-        src = fp32_dir / manifest["graphs"][graph]["file"]
-        sessions = {}
+        stage = _Stage(graph, fp32_dir, work, manifest, inputs, threads, real, calibration, log)
         for scheme in schemes_for(graph):
-            path = src if scheme == "fp32" else graph_path(work, manifest, graph, scheme)
-            if scheme != "fp32" and made_graph(work, manifest, graph, scheme, real) is None:
-                log(f"quantizing {graph} with {scheme}")
-                path.parent.mkdir(parents=True, exist_ok=True)
-                _key_path(path).unlink(missing_ok=True)
-                t0 = time.time()
-                quantize_graph(src, path, scheme, calibration=calibration)
-                _key_path(path).write_text(json.dumps(graph_key(manifest, graph, scheme, real)))
-                log(f"  {time.time() - t0:.0f} s")
-            sessions[scheme] = _session(path, threads)
-        refs = {k: sessions["fp32"].run(None, feed[graph]) for k, feed in inputs.items()}
-        names = [o.name for o in sessions["fp32"].get_outputs()]
-        rows = {}
-        for scheme, sess in sessions.items():
-            dev = {}
-            for k, feed in inputs.items():
-                got = sess.run(None, feed[graph])
-                dev[k] = {n: deviation(g, r) for n, g, r in zip(names, got, refs[k], strict=True)}
-            path = src if scheme == "fp32" else graph_path(work, manifest, graph, scheme)
-            rows[scheme] = {"deviation": dev, "seconds": [], "bytes": path.stat().st_size}
-        for _ in range(rounds):
-            for scheme, sess in sessions.items():
-                t0 = time.perf_counter()
-                sess.run(None, inputs["room"][graph])
-                rows[scheme]["seconds"].append(time.perf_counter() - t0)
-        for scheme, r in rows.items():
-            r["median_s"] = statistics.median(r["seconds"])
-            log(f"{graph:13s} {scheme:16s} {r['median_s'] * 1e3:9.1f} ms  worst max rel {worst(r):.2e}")
-        out["stages"][graph] = {"calls": _calls(graph, inputs["room"][graph]), "schemes": rows}
-        del sessions
+            stage.measure(scheme)
+        for scheme in lead_schemes_for(graph, stage.rows):
+            stage.measure(scheme)
+        stage.time(rounds)
+        out["stages"][graph] = {"calls": _calls(graph, inputs["room"][graph]), "schemes": stage.rows}
+        del stage
     return out
+
+
+class _Stage:
+    """One graph's schemes in the study: each quantized (or reused), its deviation from fp32 on
+    every input, then all timed in interleaved rounds."""
+
+    def __init__(self, graph, fp32_dir, work, manifest, inputs, threads, real, calibration, log):
+        self.graph, self.work, self.manifest = graph, work, manifest
+        self.src = fp32_dir / manifest["graphs"][graph]["file"]
+        self.inputs, self.threads, self.real, self.calibration, self.log = (
+            inputs,
+            threads,
+            real,
+            calibration,
+            log,
+        )
+        self.sessions: dict = {}
+        self.rows: dict = {}
+        self.refs: dict = {}
+
+    def measure(self, scheme: str) -> None:
+        graph, work, manifest = self.graph, self.work, self.manifest
+        path = self.src if scheme == "fp32" else graph_path(work, manifest, graph, scheme)
+        if scheme != "fp32" and made_graph(work, manifest, graph, scheme, self.real) is None:
+            self.log(f"quantizing {graph} with {scheme}")
+            path.parent.mkdir(parents=True, exist_ok=True)
+            _key_path(path).unlink(missing_ok=True)
+            t0 = time.time()
+            quantize_graph(self.src, path, scheme, calibration=self.calibration)
+            _key_path(path).write_text(json.dumps(graph_key(manifest, graph, scheme, self.real)))
+            self.log(f"  {time.time() - t0:.0f} s")
+        sess = self.sessions[scheme] = _session(path, self.threads)
+        names = [o.name for o in sess.get_outputs()]
+        dev = {}
+        for k, feed in self.inputs.items():
+            got = sess.run(None, feed[graph])
+            ref = self.refs.setdefault(k, got)  # fp32 is measured first
+            dev[k] = {n: deviation(g, r) for n, g, r in zip(names, got, ref, strict=True)}
+        self.rows[scheme] = {"deviation": dev, "seconds": [], "bytes": path.stat().st_size}
+
+    def time(self, rounds: int) -> None:
+        for _ in range(rounds):
+            for scheme, sess in self.sessions.items():
+                t0 = time.perf_counter()
+                sess.run(None, self.inputs["room"][self.graph])
+                self.rows[scheme]["seconds"].append(time.perf_counter() - t0)
+        for scheme, r in self.rows.items():
+            r["median_s"] = statistics.median(r["seconds"])
+            self.log(
+                f"{self.graph:13s} {scheme:20s} {r['median_s'] * 1e3:9.1f} ms  worst max rel {worst(r):.2e}"
+            )
 
 
 def _calls(graph: str, feed: dict) -> str:
@@ -304,6 +362,64 @@ def choose(result: dict) -> dict[str, str]:
     return {g: recipe[g] for g in GRAPHS}
 
 
+# The bound on int8's points the project aims at: max relative deviation from fp32 over whole
+# sequences (docs/performance.md, Targets).
+POINTS_BOUND = 5e-2
+SEQUENCES = ("room", "random")
+
+
+def ladder(result: dict, chosen: dict[str, str]) -> dict[str, dict[str, str]]:
+    """Recipes from `chosen` towards fp32: for each share in `LEADS`, `chosen` with that leading
+    share of the encoder's and decoder step's linear layers kept fp32, on the base each was
+    chosen with (where the study measured that variant; a graph without one keeps its scheme)."""
+    rungs = {"chosen": dict(chosen)}
+    for percent in LEADS:
+        recipe = dict(chosen)
+        for graph in LEAD_GRAPHS:
+            base, had = split_lead(chosen[graph])
+            lead = lead_scheme(base, percent)
+            if percent > had and lead in result["stages"][graph]["schemes"]:
+                recipe[graph] = lead
+        if recipe not in rungs.values():
+            rungs[f"lead{percent}"] = recipe
+    return rungs
+
+
+def window_seconds(result: dict, recipe: dict[str, str]) -> float:
+    """One steady-state window's time through `recipe`, from the study's stage medians."""
+    return sum(result["stages"][g]["schemes"][s]["median_s"] for g, s in recipe.items())
+
+
+def accurate(result: dict, bound: float | None = None) -> dict:
+    """Of the ladder's recipes run end to end (`result["end_to_end"]`), the fastest whose points
+    stay within `bound` (`POINTS_BOUND`) of fp32 on every sequence: `name` and `recipe`, None
+    where none does."""
+    bound = POINTS_BOUND if bound is None else bound
+    e2e = result["end_to_end"]
+    fp32 = window_seconds(result, dict.fromkeys(GRAPHS, "fp32"))
+    rungs = {}
+    for name in result["ladder"]:
+        window = window_seconds(result, e2e[name]["recipe"])
+        points = max(e2e[name][k]["points"]["max"] for k in SEQUENCES)
+        rungs[name] = {
+            "window_s": window,
+            "speedup": fp32 / window,
+            "points": points,
+            "within": points <= bound,
+        }
+    within = [n for n, r in rungs.items() if r["within"]]
+    best = min(within, key=lambda n: rungs[n]["window_s"]) if within else None
+    return {"bound": bound, "rungs": rungs, "name": best, "recipe": e2e[best]["recipe"] if best else None}
+
+
+def confident(got: np.ndarray, ref: np.ndarray, conf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points (N, H, W, 3) whose fp32 confidence (N, H, W) is at least its frame's median:
+    the half a viewer or a mesher keeps. The max over all points is set by a few of the least
+    confident (on the room, Zen 4: at the 0.7th percentile of its frame's confidence)."""
+    keep = conf >= np.median(conf.reshape(conf.shape[0], -1), axis=1)[:, None, None]
+    return got[keep], ref[keep]
+
+
 def end_to_end(
     fp32_dir: Path,
     recipes: dict[str, dict[str, str]],
@@ -311,12 +427,16 @@ def end_to_end(
     threads: int = 2,
     frames: int = 8,
     log=print,
+    real: np.ndarray | None = None,
 ) -> dict:
-    """Whole sequences (the room's first `frames` frames and as many random frames) through each
-    recipe's directory, against fp32: points (world), confidence and poses, max and median."""
+    """Whole sequences (the room's first `frames` frames, or the real frames `real`, and as many
+    random frames) through each recipe's directory, against fp32: points (world), confidence
+    and poses, max and median; and the points a user keeps after the usual confidence filter
+    (`confident`)."""
     fp32_dir, work = Path(fp32_dir), Path(work)
     manifest = json.loads((fp32_dir / "manifest.json").read_text())
-    seqs = {"room": room_images(frames), "random": random_images(frames, seed=1)}
+    real = room_images(frames) if real is None else real
+    seqs = {"room": real, "random": random_images(real.shape[0], seed=1)}
     ref_graphs = OnnxGraphs(fp32_dir, threads=threads, cpu_only=True)
     refs = {k: run_onnx(ref_graphs, imgs) for k, imgs in seqs.items()}
     del ref_graphs
@@ -333,6 +453,7 @@ def end_to_end(
             ref = refs[k]
             res[k] = {
                 "points": deviation(got.points_world, ref.points_world),
+                "points_confident": deviation(*confident(got.points_world, ref.points_world, ref.conf)),
                 "conf": deviation(got.conf, ref.conf),
                 "poses": deviation(got.poses, ref.poses),
                 "same_slots": bool((got.point_slot == ref.point_slot).all()),
@@ -481,13 +602,16 @@ def main(argv=None) -> int:
     chosen = choose(res)
     print("chosen:", chosen)
     res["chosen"] = chosen
+    res["ladder"] = ladder(res, chosen)
     res["end_to_end"] = end_to_end(
         args.models,
-        {"int8": {**dict.fromkeys(GRAPHS, "dynamic"), "point_head": "fp32"}, "chosen": chosen},
+        {"int8": {**dict.fromkeys(GRAPHS, "dynamic"), "point_head": "fp32"}, **res["ladder"]},
         args.work,
         args.threads,
         args.frames,
     )
+    res["accurate"] = accurate(res)
+    print(f"accurate (points within {POINTS_BOUND:g} of fp32):", res["accurate"]["recipe"])
     if args.out:
         args.out.write_text(json.dumps(res, indent=1))
     return 0
