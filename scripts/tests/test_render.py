@@ -618,3 +618,60 @@ def test_the_quant_rule_names_conv_static_where_the_study_measured_it(results):
     text = section(res)
     assert rule in text
     assert "| point_head (one window of 4 frames) | `conv-static` |" in text
+
+
+def test_the_accurate_recipe_gets_its_ladder_and_its_target_verdict(results):
+    res = copy.deepcopy(results)
+    q = res["quant"]
+    e2e = q["end_to_end"]
+    for seq in ("room", "random"):
+        for r in e2e.values():
+            r[seq]["points_confident"] = {
+                "max": r[seq]["points"]["max"] / 4,
+                "median": 0.0,
+            }
+    e2e["lead33"] = copy.deepcopy(e2e["chosen"])
+    e2e["lead33"]["recipe"] = {**e2e["chosen"]["recipe"], "encoder": "dynamic+lead33"}
+    q["ladder"] = {n: e2e[n]["recipe"] for n in ("chosen", "lead33")}
+    q["accurate"] = {
+        "bound": 5e-2,
+        "name": "lead33",
+        "recipe": e2e["lead33"]["recipe"],
+        "rungs": {
+            "chosen": {
+                "window_s": 10.0,
+                "speedup": 2.5,
+                "points": 6.7e-2,
+                "within": False,
+            },
+            "lead33": {
+                "window_s": 12.5,
+                "speedup": 2.0,
+                "points": 3.0e-2,
+                "within": True,
+            },
+        },
+    }
+    text = section(res)
+    assert "#### The accurate recipe (`--recipe accurate`)" in text
+    assert (
+        "| **lead33** | `dynamic+lead33` |" in text
+        and "| 12.50 | 2.00× | 3.0e-02 |" in text
+    )
+    assert (
+        "`--recipe accurate` takes `lead33`, the fastest rung within the bound: points 3.0e-02 at 2.00×"
+        in text
+    )
+    assert "**met** by `--recipe accurate` at 2.00× fp32's window" in text
+    assert "points max, confident half" in text
+    if (
+        "over the confident half" in text
+    ):  # the why bullet, written where int8 misses the bound
+        assert "the max is made by the least confident points" in text
+    q["accurate"].update(name=None, recipe=None)
+    text = section(res)
+    assert "No rung keeps the points within 5e-02" in text
+    assert (
+        "`--recipe accurate` finds no recipe within it (closest `lead33`, 3.0e-02)"
+        in text
+    )

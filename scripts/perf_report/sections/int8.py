@@ -55,6 +55,60 @@ QUANT_JUDGED = {
 }
 
 
+def _ladder(q: dict) -> list[str]:
+    """`quant_study.accurate`: the recipes from `chosen` towards fp32 and the one it takes."""
+    a, e2e = q.get("accurate"), q.get("end_to_end", {})
+    if not a:
+        return []
+    L = [
+        "### The accurate recipe (`--recipe accurate`)",
+        "",
+        (
+            "The ladder from `chosen` towards fp32 (`quant_study.ladder`): each rung keeps a larger leading "
+            "share of the encoder's and the decoder step's linear layers in fp32 (`BASE+leadP`: the first P% in "
+            "graph order, its first blocks; an error made early is grown by every later block). Window = one "
+            "steady-state window through the recipe, summed from the stage medians above; points = the worst "
+            f"of the two sequences above, max relative; the bound is {a['bound']:.0e}."
+        ),
+        "",
+        "| rung | encoder | decoder_step | window s | speed-up vs fp32 | points max | confident half | within |",
+        "| --- | --- | --- | ---: | ---: | ---: | ---: | --- |",
+    ]
+    for name, r in a["rungs"].items():
+        recipe = e2e[name]["recipe"]
+        half = max(
+            (
+                e2e[name][k].get("points_confident", {}).get("max", 0.0)
+                for k in ("room", "random")
+            ),
+            default=0.0,
+        )
+        L.append(
+            f"| {'**' + name + '**' if name == a['name'] else name} | `{recipe['encoder']}` | "
+            f"`{recipe['decoder_step']}` | {f1(r['window_s'], 2)} | {f1(r['speedup'], 2)}× | "
+            f"{r['points']:.1e} | {half:.1e} | {'yes' if r['within'] else 'no'} |"
+        )
+    L.append("")
+    if a["name"]:
+        r, fast = a["rungs"][a["name"]], a["rungs"].get("chosen")
+        L.append(
+            f"`--recipe accurate` takes `{a['name']}`, the fastest rung within the bound: points "
+            f"{r['points']:.1e} at {f1(r['speedup'], 2)}× fp32's window"
+            + (
+                f", against `chosen`'s {fast['points']:.1e} at {f1(fast['speedup'], 2)}×."
+                if fast and a["name"] != "chosen"
+                else "."
+            )
+        )
+    else:
+        L.append(
+            f"No rung keeps the points within {a['bound']:.0e}: `--recipe accurate` refuses on this model and CPU, "
+            "naming the closest."
+        )
+    L.append("")
+    return L
+
+
 def _quant_worst(row: dict, graph: str, seq: str, key: str) -> float:
     return max(
         d[key] for o, d in row["deviation"][seq].items() if o in QUANT_JUDGED[graph]
@@ -117,27 +171,43 @@ def _quant(v: View) -> list[str]:
             f"graphs: {next(iter(e2e.values())).get('frames', 8)} frames each; points in world coordinates):"
         )
         add("")
+        confident = all("points_confident" in r["room"] for r in e2e.values())
         add(
-            "| recipe | sequence | points max / median | confidence max / median | poses max / median | same slots |"
+            "| recipe | sequence | points max / median | "
+            + ("points max, confident half | " if confident else "")
+            + "confidence max / median | poses max / median | same slots |"
         )
-        add("| --- | --- | --- | --- | --- | --- |")
+        add(
+            "| --- | --- | --- | "
+            + ("---: | " if confident else "")
+            + "--- | --- | --- |"
+        )
         for name, r in e2e.items():
             for seq in ("room", "random"):
                 d = r[seq]
-                cells = " | ".join(
+                cells = [
                     f"{d[k]['max']:.1e} / {d[k]['median']:.1e}"
                     for k in ("points", "conf", "poses")
-                )
+                ]
+                if confident:
+                    cells.insert(1, f"{d['points_confident']['max']:.1e}")
                 add(
-                    f"| {name} | {seq} | {cells} | {'yes' if d['same_slots'] else 'no'} |"
+                    f"| {name} | {seq} | {' | '.join(cells)} | {'yes' if d['same_slots'] else 'no'} |"
                 )
         add("")
+        if confident:
+            add(
+                "The confident half: the points whose fp32 confidence is at least their frame's median "
+                "(what a viewer or a mesher keeps), the same max relative measure over them alone."
+            )
+            add("")
         recipe = ", ".join(
             f"{g} `{s}`" for g, s in e2e.get("chosen", {}).get("recipe", {}).items()
         )
         if recipe:
             add(f"`chosen` is {recipe}; `int8` is the earlier per-tensor recipe.")
             add("")
+    L += _ladder(q)
     att = q.get("attention")
     if att:
         add(

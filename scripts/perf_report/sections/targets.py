@@ -124,16 +124,19 @@ def _targets(v: View) -> list[str]:
     pts = points_deviation(res, "int8")
     if pts:
         rel, where = pts
+        acc = accurate_text(res)
         targets.append(
             (
                 f"int8 deviation from fp32 on points ≤ {POINTS_LIMIT:.0e} max relative",
-                f"{rel:.2e} ({where}; the sequences of `verify --quick`)",
+                f"{rel:.2e} ({where}; the sequences of `verify --quick`)"
+                + (f"; {acc[1]}" if acc else ""),
                 verdict(
                     rel <= POINTS_LIMIT,
                     f"{POINTS_LIMIT / rel:.2f}×"
                     if rel <= POINTS_LIMIT
                     else f"{rel / POINTS_LIMIT:.2f}× (why: below)",
-                ),
+                )
+                + (f"; {acc[0]}" if acc else ""),
             )
         )
     if orch:
@@ -228,6 +231,48 @@ def deviation_summary(res: dict, key: str) -> dict[str, float]:
             name = "points" if r["output"] == "points_local" else r["output"]
             out[name] = max(out.get(name, 0.0), r["rel"])
     return out
+
+
+def confident_text(res: dict) -> str:
+    """How much of the max the least confident points make, from the study's `chosen` sequences."""
+    chosen = ((res.get("quant") or {}).get("end_to_end") or {}).get("chosen")
+    if not chosen or "points_confident" not in chosen["room"]:
+        return ""
+    seqs = ("room", "random")
+    every = max(chosen[k]["points"]["max"] for k in seqs)
+    half = max(chosen[k]["points_confident"]["max"] for k in seqs)
+    why = (
+        "the max is made by the least confident points"
+        if half * 1.5 <= every
+        else "the confident points deviate as much"
+    )
+    return (
+        f" In the study's whole sequences (step quant) the `chosen` recipe's points deviate {every:.1e} over all "
+        f"points and {half:.1e} over the confident half (fp32 confidence at least its frame's median): {why}."
+    )
+
+
+def accurate_text(res: dict) -> tuple[str, str] | None:
+    """(verdict, measured) of the study's accurate recipe (step quant), when it ran."""
+    q = res.get("quant") or {}
+    a = q.get("accurate")
+    if not a:
+        return None
+    frames = next(iter(q["end_to_end"].values())).get("frames", 8)
+    w, h = q["resolution"]
+    where = f"{frames} frames at {w}×{h}, room and random"
+    if not a["name"]:
+        best = min(a["rungs"], key=lambda n: a["rungs"][n]["points"])
+        r = a["rungs"][best]
+        return (
+            f"`--recipe accurate` finds no recipe within it (closest `{best}`, {r['points']:.1e})",
+            f"the study's ladder ({where}): closest `{best}`, {r['points']:.1e}",
+        )
+    r = a["rungs"][a["name"]]
+    return (
+        f"**met** by `--recipe accurate` at {f1(r['speedup'], 2)}× fp32's window",
+        f"`--recipe accurate` ({where}): `{a['name']}`, points {r['points']:.1e}",
+    )
 
 
 def points_deviation(res: dict, key: str) -> tuple[float, str] | None:
@@ -451,6 +496,7 @@ def why_section(res: dict, d: dict) -> str:
                 else ""
             )
             + "."
+            + confident_text(res)
         )
     cov = res.get("coverage") or []
     if cov and t8.get("frame"):
