@@ -498,10 +498,14 @@ def test_the_accurate_recipe_is_the_fastest_within_the_bound_or_refused(repo, tm
     assert not refused.exists()
 
 
-def test_confident_keeps_each_frames_upper_half_by_fp32_confidence():
+def test_the_confident_half_is_each_frames_upper_half_on_the_scale_of_all_points():
     conf = np.array([[[1.0, 2.0], [3.0, 4.0]], [[40.0, 30.0], [20.0, 10.0]]])
     ref = np.arange(2 * 2 * 2 * 3, dtype=np.float64).reshape(2, 2, 2, 3)
-    got, kept = quant_study.confident(ref + 1, ref, conf)
-    # frame 0: conf 3 and 4 (pixels (1, 0), (1, 1)); frame 1: 40 and 30 (pixels (0, 0), (0, 1))
-    assert np.array_equal(kept, np.concatenate([ref[0, 1], ref[1, 0]]))
-    assert np.array_equal(got, kept + 1)
+    got = ref.copy()
+    got[0, 0, 0, 0] += 10.0  # conf 1: below frame 0's median
+    got[1, 0, 1, 2] += 2.3  # conf 30: kept
+    # frame 0 keeps conf 3 and 4, frame 1 conf 40 and 30; the scale is max |ref| = 23, over all
+    assert quant_study.confident_deviation(got, ref, conf)["max"] == pytest.approx(2.3 / 23)
+    assert quant_study.deviation(got, ref)["max"] == pytest.approx(10 / 23)
+    got[1, 1, 1, 0] += 50.0  # conf 10: left out
+    assert quant_study.confident_deviation(got, ref, conf)["max"] == pytest.approx(2.3 / 23)

@@ -65,14 +65,15 @@ TARGET = (512, 384)  # (w, h): the report's resolution, the 4:3 bucket
 FRAMES = 6  # two windows of 4 with stride 2
 
 
-def deviation(got: np.ndarray, ref: np.ndarray) -> dict:
+def deviation(got: np.ndarray, ref: np.ndarray, scale: float | None = None) -> dict:
+    """max |got - ref| / `scale` (max |ref| unless given) and the median relative error."""
     got, ref = np.asarray(got, np.float64), np.asarray(ref, np.float64)
     if got.shape != ref.shape:
         raise ValueError(f"shape {got.shape} != {ref.shape}")
     if not (np.isfinite(got).all() and np.isfinite(ref).all()):
         return {"max": float("inf"), "median": float("inf")}
     diff = np.abs(got - ref)
-    scale = float(np.abs(ref).max())
+    scale = float(np.abs(ref).max()) if scale is None else scale
     big = np.abs(ref) > 1e-3 * scale
     median = float(np.median(diff[big] / np.abs(ref[big]))) if big.any() else 0.0
     return {"max": float(diff.max() / max(scale, 1e-30)), "median": median}
@@ -412,12 +413,13 @@ def accurate(result: dict, bound: float | None = None) -> dict:
     return {"bound": bound, "rungs": rungs, "name": best, "recipe": e2e[best]["recipe"] if best else None}
 
 
-def confident(got: np.ndarray, ref: np.ndarray, conf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The points (N, H, W, 3) whose fp32 confidence (N, H, W) is at least its frame's median:
-    the half a viewer or a mesher keeps. The max over all points is set by a few of the least
+def confident_deviation(got: np.ndarray, ref: np.ndarray, conf: np.ndarray) -> dict:
+    """`deviation` over the points (N, H, W, 3) whose fp32 confidence (N, H, W) is at least its
+    frame's median, the half a viewer or a mesher keeps, on the scale of all points (max |ref|),
+    so that it compares with theirs. The max over all points can sit at a few of the least
     confident (on the room, Zen 4: at the 0.7th percentile of its frame's confidence)."""
     keep = conf >= np.median(conf.reshape(conf.shape[0], -1), axis=1)[:, None, None]
-    return got[keep], ref[keep]
+    return deviation(got[keep], ref[keep], scale=float(np.abs(np.asarray(ref, np.float64)).max()))
 
 
 def end_to_end(
@@ -432,7 +434,7 @@ def end_to_end(
     """Whole sequences (the room's first `frames` frames, or the real frames `real`, and as many
     random frames) through each recipe's directory, against fp32: points (world), confidence
     and poses, max and median; and the points a user keeps after the usual confidence filter
-    (`confident`)."""
+    (`confident_deviation`)."""
     fp32_dir, work = Path(fp32_dir), Path(work)
     manifest = json.loads((fp32_dir / "manifest.json").read_text())
     real = room_images(frames) if real is None else real
@@ -453,7 +455,7 @@ def end_to_end(
             ref = refs[k]
             res[k] = {
                 "points": deviation(got.points_world, ref.points_world),
-                "points_confident": deviation(*confident(got.points_world, ref.points_world, ref.conf)),
+                "points_confident": confident_deviation(got.points_world, ref.points_world, ref.conf),
                 "conf": deviation(got.conf, ref.conf),
                 "poses": deviation(got.poses, ref.poses),
                 "same_slots": bool((got.point_slot == ref.point_slot).all()),

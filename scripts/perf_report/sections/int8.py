@@ -198,7 +198,8 @@ def _quant(v: View) -> list[str]:
         if confident:
             add(
                 "The confident half: the points whose fp32 confidence is at least their frame's median "
-                "(what a viewer or a mesher keeps), the same max relative measure over them alone."
+                "(what a viewer or a mesher keeps): their max |q − fp32| ÷ max |fp32| over all points, so it compares "
+                "with the column before."
             )
             add("")
         recipe = ", ".join(
