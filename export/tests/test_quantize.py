@@ -422,14 +422,13 @@ def _ladder_result(chosen_base: str) -> dict:
     return _result(rows)
 
 
+def _recipe(encoder: str, decoder: str) -> dict:
+    return {"encoder": encoder, "decoder_step": decoder, "point_head": "conv-static", "camera_head": "fp32"}
+
+
 def test_the_ladder_keeps_a_growing_lead_on_the_chosen_base():
     res = _ladder_result("dynamic-channel")
-    chosen = {
-        "encoder": "dynamic-channel",
-        "decoder_step": "nbits8-b32",
-        "point_head": "conv-static",
-        "camera_head": "fp32",
-    }
+    chosen = _recipe("dynamic-channel", "nbits8-b32")
     rungs = quant_study.ladder(res, chosen)
     assert list(rungs) == ["chosen", "lead17", "lead33", "lead50"]
     assert rungs["chosen"] == chosen
@@ -442,13 +441,7 @@ def test_the_ladder_keeps_a_growing_lead_on_the_chosen_base():
 
 def test_accurate_takes_the_fastest_rung_within_the_bound():
     res = _ladder_result("dynamic")
-    chosen = {
-        "encoder": "dynamic",
-        "decoder_step": "dynamic",
-        "point_head": "conv-static",
-        "camera_head": "fp32",
-    }
-    res["ladder"] = quant_study.ladder(res, chosen)
+    res["ladder"] = quant_study.ladder(res, _recipe("dynamic", "dynamic"))
     points = {"chosen": 0.08, "lead17": 0.04, "lead33": 0.06, "lead50": 0.03}  # not monotonic
     res["end_to_end"] = {
         n: {
