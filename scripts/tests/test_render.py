@@ -664,10 +664,8 @@ def test_the_accurate_recipe_gets_its_ladder_and_its_target_verdict(results):
     )
     assert "**met** by `--recipe accurate` at 2.00× fp32's window" in text
     assert "points max, confident half" in text
-    if (
-        "over the confident half" in text
-    ):  # the why bullet, written where int8 misses the bound
-        assert "the max is made by the least confident points" in text
+    # The why bullet of the fixture's int8, which misses the bound: the confident half at a quarter.
+    assert "over the confident half (made by the least confident points)" in text
     q["accurate"].update(name=None, recipe=None)
     text = section(res)
     assert "No rung keeps the points within 5e-02" in text

@@ -238,17 +238,24 @@ def confident_text(res: dict) -> str:
     chosen = ((res.get("quant") or {}).get("end_to_end") or {}).get("chosen")
     if not chosen or "points_confident" not in chosen["room"]:
         return ""
-    seqs = ("room", "random")
-    every = max(chosen[k]["points"]["max"] for k in seqs)
-    half = max(chosen[k]["points_confident"]["max"] for k in seqs)
-    why = (
-        "the max is made by the least confident points"
-        if half * 1.5 <= every
-        else "the confident points deviate as much"
-    )
+    parts = []
+    for seq in ("room", "random"):
+        every, half = (
+            chosen[seq]["points"]["max"],
+            chosen[seq]["points_confident"]["max"],
+        )
+        why = (
+            "made by the least confident points"
+            if half * 1.5 <= every
+            else "the confident points' too"
+        )
+        parts.append(
+            f"{seq} {every:.1e} over all points, {half:.1e} over the confident half ({why})"
+        )
     return (
-        f" In the study's whole sequences (step quant) the `chosen` recipe's points deviate {every:.1e} over all "
-        f"points and {half:.1e} over the confident half (fp32 confidence at least its frame's median): {why}."
+        " In the study's whole sequences (step quant) the `chosen` recipe's points deviate: "
+        + "; ".join(parts)
+        + " — the confident half being the points whose fp32 confidence is at least their frame's median."
     )
 
 
