@@ -245,7 +245,7 @@ def main(argv=None) -> int:
         "scheme on this CPU and keep per graph the fastest no less accurate than int8's), `accurate` "
         "(auto's study, then whole sequences through recipes that keep a growing share of the "
         "encoder's and decoder's first layers fp32: the fastest whose points stay within 5e-2 of "
-        "fp32), or a JSON file (a graph -> scheme mapping, or an `auto` run's study.json)",
+        "fp32), or a JSON file (a graph -> scheme mapping, or an `auto` or `accurate` run's study.json)",
     )
     q.add_argument(
         "--calibration",

@@ -254,13 +254,8 @@ class _Stage:
     def __init__(self, graph, fp32_dir, work, manifest, inputs, threads, real, calibration, log):
         self.graph, self.work, self.manifest = graph, work, manifest
         self.src = fp32_dir / manifest["graphs"][graph]["file"]
-        self.inputs, self.threads, self.real, self.calibration, self.log = (
-            inputs,
-            threads,
-            real,
-            calibration,
-            log,
-        )
+        self.inputs, self.threads, self.log = inputs, threads, log
+        self.real, self.calibration = real, calibration
         self.sessions: dict = {}
         self.rows: dict = {}
         self.refs: dict = {}

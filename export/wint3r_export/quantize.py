@@ -16,10 +16,10 @@ The schemes (`SCHEMES`) and what they trade:
   more accurate than `dynamic`; its speed depends on the class (on AVX2 it is no faster than fp32).
 - `dynamic+lead17`, `dynamic+lead33`, `dynamic+lead50` (and the same of `dynamic-channel`): the
   base scheme with the first 17, 33 or 50% of the graph's linear layers (in graph order: its
-  first blocks) kept fp32. An error made early
-  is carried and grown by every later block, so the first blocks weigh most: on the full model's
-  encoder (random weights, Zen 4) keeping its first 8 of 24 blocks fp32 cuts the deviation from
-  fp32 by 37%, its last 12 by 13%. They buy accuracy with speed (`quant_study.accurate`).
+  first blocks) kept fp32. An error made early is carried and grown by every later block, so
+  the first blocks weigh most: on the full model's encoder (random weights, Zen 4, AVX-512
+  without AMX) keeping its first 8 of 24 blocks fp32 cuts the deviation from fp32 by 37%, its
+  last 12 by 13%. They buy accuracy with speed (`quant_study.accurate`).
 - `conv-dynamic`: the point head's convolutions as `ConvInteger` (dynamic u8 activations × s8
   weights); its transposed convolutions stay fp32 (ONNX Runtime has no integer kernel for them).
 - `conv-static`: the point head's convolutions in QDQ form with activation scales calibrated on
@@ -46,10 +46,18 @@ from .checkpoint import sha256_file
 
 # The schemes for graphs of linear layers (encoder, decoder step, camera head).
 MATMUL_SCHEMES = ("dynamic", "dynamic-channel", "nbits8-b32", "nbits8-b128")
+# `quantize_dynamic`'s (per_channel, reduce_range) of the dynamic schemes.
+_DYNAMIC = {"dynamic": (False, False), "dynamic-channel": (True, True)}
 # A base scheme with a leading share (percent) of its linear layers kept fp32: "BASE+leadP".
-LEAD_BASES = ("dynamic", "dynamic-channel")
+LEAD_BASES = tuple(_DYNAMIC)
 LEADS = (17, 33, 50)
-LEAD_SCHEMES = tuple(f"{b}+lead{p}" for b in LEAD_BASES for p in LEADS)
+
+
+def lead_scheme(base: str, percent: int) -> str:
+    return f"{base}+lead{percent}"
+
+
+LEAD_SCHEMES = tuple(lead_scheme(b, p) for b in LEAD_BASES for p in LEADS)
 # The schemes for the point head (convolutions).
 CONV_SCHEMES = ("conv-dynamic", "conv-static")
 SCHEMES = ("fp32", *MATMUL_SCHEMES, *LEAD_SCHEMES, *CONV_SCHEMES)
@@ -101,36 +109,32 @@ def check_scheme(graph: str, scheme: str) -> None:
         raise ValueError(f"graph {graph}: scheme {scheme!r} is not one of {', '.join(allowed)}")
 
 
-def lead_scheme(base: str, percent: int) -> str:
-    return f"{base}+lead{percent}"
-
-
 def split_lead(scheme: str) -> tuple[str, int]:
     """(base, percent) of a lead scheme; (scheme, 0) of any other."""
     base, _, percent = scheme.partition("+lead")
     return base, int(percent or 0)
 
 
-def leading_linear_layers(src: Path, percent: int) -> list[str]:
-    """The names of the first `percent`% of the graph's MatMuls on constant weights (directly or
-    through a `Transpose` of one), in graph order: the exporter writes blocks in depth order."""
-    graph = onnx.load(str(src), load_external_data=False).graph
+def linear_matmuls(graph: onnx.GraphProto) -> list[onnx.NodeProto]:
+    """The graph's MatMuls on constant weights (B an initializer, directly or through a
+    `Transpose` of one: the linear layers), in graph order."""
     weights = {i.name for i in graph.initializer}
     made_by = {o: n for n in graph.node for o in n.output}
-    linear = []
-    for n in graph.node:
-        if n.op_type != "MatMul":
-            continue
-        b = n.input[1]
-        if b in made_by and made_by[b].op_type == "Transpose":
-            b = made_by[b].input[0]
-        if b in weights:
-            if not n.name:
-                raise ValueError(
-                    f"{src}: a MatMul on weights {b} has no name; the quantizer excludes nodes by name"
-                )
-            linear.append(n.name)
-    return linear[: round(len(linear) * percent / 100)]
+
+    def weight(b: str) -> bool:
+        t = made_by.get(b)
+        return b in weights or (t is not None and t.op_type == "Transpose" and t.input[0] in weights)
+
+    return [n for n in graph.node if n.op_type == "MatMul" and weight(n.input[1])]
+
+
+def leading_linear_layers(src: Path, percent: int) -> list[str]:
+    """The names of the first `percent`% of the graph's linear layers, in graph order: the
+    exporter writes blocks in depth order."""
+    linear = linear_matmuls(onnx.load(str(src), load_external_data=False).graph)
+    if any(not n.name for n in linear):
+        raise ValueError(f"{src}: a MatMul on weights has no name (nodes are kept fp32 by name)")
+    return [n.name for n in linear[: round(len(linear) * percent / 100)]]
 
 
 def _dynamic(src: Path, dst: Path, ops: list[str], per_channel: bool, reduce_range: bool, exclude=()) -> None:
@@ -188,15 +192,10 @@ def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic", calibration=No
         shutil.copyfile(src, tmp)
         tmp.replace(dst)
         return
-    if scheme == "dynamic":
-        _dynamic(src, tmp, ["MatMul", "Gemm"], per_channel=False, reduce_range=False)
-    elif scheme in LEAD_SCHEMES:
-        base, percent = split_lead(scheme)
-        keep = leading_linear_layers(src, percent)
-        channel = base == "dynamic-channel"
-        _dynamic(src, tmp, ["MatMul", "Gemm"], per_channel=channel, reduce_range=channel, exclude=keep)
-    elif scheme == "dynamic-channel":
-        _dynamic(src, tmp, ["MatMul", "Gemm"], per_channel=True, reduce_range=True)
+    base, percent = split_lead(scheme)
+    if base in _DYNAMIC and (percent == 0 or scheme in LEAD_SCHEMES):
+        keep = leading_linear_layers(src, percent) if percent else []
+        _dynamic(src, tmp, ["MatMul", "Gemm"], *_DYNAMIC[base], exclude=keep)
     elif scheme.startswith("nbits8-b"):
         _nbits(src, tmp, int(scheme.removeprefix("nbits8-b")))
     elif scheme == "conv-static":

@@ -7,6 +7,8 @@ import json
 
 def measure(dirs: dict) -> list[dict]:
     """Per graph of the int8 directory: matmul-like nodes quantized vs left in float."""
+    from wint3r_export.quantize import linear_matmuls
+
     import onnx
 
     rows = []
@@ -14,20 +16,10 @@ def measure(dirs: dict) -> list[dict]:
     m32 = json.loads((dirs["fp32"] / "manifest.json").read_text())
     for name, g in m["graphs"].items():
         model = onnx.load(str(dirs["int8"] / g["file"]), load_external_data=False)
-        inits = {i.name for i in model.graph.initializer}
-        producers = {o: n for n in model.graph.node for o in n.output}
         ops: dict[str, int] = {}
-        weight_mm = 0
         for n in model.graph.node:
             ops[n.op_type] = ops.get(n.op_type, 0) + 1
-            if n.op_type == "MatMul" and len(n.input) > 1:
-                src = producers.get(n.input[1])
-                if n.input[1] in inits or (
-                    src is not None
-                    and src.op_type == "Transpose"
-                    and src.input[0] in inits
-                ):
-                    weight_mm += 1
+        weight_mm = len(linear_matmuls(model.graph))
         rows.append(
             {
                 "graph": name,
