@@ -19,8 +19,10 @@ Everything in a section is measured by this package in one run, on that machine:
 
 Without models/full it says how to export it and reports the committed tiny model only.
 Heavy measurements run in subprocesses (`--worker ...`), one at a time; the results
-(schema.py: `wint3r.perf-results`) go to target/perf-report/results.json, and
-`--render-only` rewrites the markdown from them (render.py).
+(schema.py: `wint3r.perf-results`) go beside the report, one file per section
+(docs/performance-results/KEY.json, committed with it), so a later run with `--only` keeps the
+other steps' figures on a fresh checkout, and `--render-only` rewrites the markdown from them
+(render.py).
 
 Layout: steps/ (one module per measurement), schema.py (the results documents), flops.py (the
 FLOP model), derived.py (numbers computed from the results), classes.py (the CPU classes),

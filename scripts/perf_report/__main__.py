@@ -13,9 +13,20 @@ from pathlib import Path
 from . import __doc__ as DOC
 from . import schema
 from .classes import check_same_section, results_section
-from .common import OPENVINO_LIB, ORT_LIB, REPO, RESULTS, WORK, LoadSampler, log, rel
+from .common import (
+    OPENVINO_LIB,
+    ORT_LIB,
+    REPO,
+    REPORT,
+    WORK,
+    LoadSampler,
+    log,
+    rel,
+    results_dir,
+    results_path,
+)
 from .render import readme, render
-from .splice import SpliceError
+from .splice import SpliceError, class_blocks
 from .steps import ORDER, STEPS, WORKERS, coverage, env
 from .steps.env import cpu_flags
 
@@ -43,7 +54,7 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--out",
         type=Path,
-        default=REPO / "docs" / "performance.md",
+        default=REPORT,
         help="the report: its CPU class's section is replaced, the rest kept (a new file if missing)",
     )
     ap.add_argument(
@@ -55,8 +66,9 @@ def main(argv=None) -> int:
     ap.add_argument(
         "--results",
         type=Path,
-        default=RESULTS,
-        help="the results document written by the steps and read by --only and --render-only",
+        help="the results document written by the steps and read by --only and --render-only "
+        "(default: this machine's section's file in OUT's results folder, e.g. "
+        "docs/performance-results/KEY.json; --render-only without it renders every file there)",
     )
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument(
@@ -134,12 +146,12 @@ def main(argv=None) -> int:
     )
     ap.add_argument(
         "--only",
-        help=f"comma-separated steps to (re)measure, the rest from results.json: {','.join(STEPS)}",
+        help=f"comma-separated steps to (re)measure, the rest from the section's results: {','.join(STEPS)}",
     )
     ap.add_argument(
         "--render-only",
         action="store_true",
-        help="rewrite the markdown from results.json",
+        help="rewrite the markdown from the kept results, measuring nothing",
     )
     ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
     ap.add_argument("--params", help=argparse.SUPPRESS)
@@ -149,13 +161,21 @@ def main(argv=None) -> int:
         out = WORKERS[args.worker](json.loads(args.params))
         Path(args.out).write_text(json.dumps(out, indent=1))
         return 0
-    if args.readme is None and args.out.resolve() == (REPO / "docs" / "performance.md"):
+    if args.readme is None and args.out.resolve() == REPORT:
         args.readme = REPO / "README.md"
     if args.render_only:
-        return write_report(load_results(args.results), args.out, args.readme)
+        try:
+            return render_kept(args.out, args.readme, args.results)
+        except (OSError, schema.SchemaError, SpliceError) as e:
+            ap.error(str(e))
     try:
         sec = env.section()
     except ValueError as e:
+        ap.error(str(e))
+    results = args.results = args.results or results_path(args.out, sec.key)
+    try:
+        old = kept_results(results, args.out, sec, args.only)
+    except (OSError, schema.SchemaError, SpliceError) as e:
         ap.error(str(e))
     log(
         f"{sec.title}: this run rewrites that section of {rel(args.out)} (key {sec.key})"
@@ -194,9 +214,6 @@ def main(argv=None) -> int:
         )
 
     WORK.mkdir(parents=True, exist_ok=True)
-    old = load_results(args.results) if args.only and args.results.is_file() else {}
-    if old:
-        check_same_section(old, sec)
     only = set(args.only.split(",")) if args.only else set(STEPS)
     if only - set(STEPS):
         ap.error(
@@ -208,7 +225,10 @@ def main(argv=None) -> int:
                 f"{int8} is missing and --int8-recipe auto needs step quant: add it to --only"
             )
     else:
-        make_int8(fp32, int8, args.int8_recipe)
+        try:
+            make_int8(fp32, int8, args.int8_recipe)
+        except ValueError as e:  # an unknown recipe, before anything is measured
+            ap.error(f"--int8-recipe: {e}")
     res = dict(old)
     res["env"] = env.measure(args, dirs)
     res["config"] = json.loads((fp32 / "manifest.json").read_text())["config"]
@@ -250,11 +270,13 @@ def main(argv=None) -> int:
             schema.SchemaError,
         ) as e:
             log(f"step {name} failed: {e}")
-            res.setdefault("errors", {})[name] = str(e)
+            # Kept in a committed file: the checkout's own paths as the report writes them.
+            res.setdefault("errors", {})[name] = str(e).replace(f"{REPO}/", "")
         log(f"step {name} took {time.time() - t0:.0f} s")
-        schema.dump(args.results, res, schema.RESULTS)
+        schema.dump(results, res, schema.RESULTS)
     res["coverage"] = coverage.measure(dirs)
-    schema.dump(args.results, res, schema.RESULTS)
+    schema.dump(results, res, schema.RESULTS)
+    log(f"kept the results in {rel(results)}")
     return write_report(res, args.out, args.readme)
 
 
@@ -274,6 +296,49 @@ def make_int8(fp32: Path, int8: Path, recipe: str | dict) -> None:
 
 def load_results(path: Path) -> dict:
     return schema.load(path, schema.RESULTS)
+
+
+def kept_results(results: Path, out: Path, sec, only: str | None) -> dict:
+    """The results a run with --only keeps (none without it): those of this machine's section.
+    A partial run renders the whole section from them, so it is refused where the report
+    already has the section and its results are not there: the steps not run would be lost."""
+    if not only:
+        return {}
+    if results.is_file():
+        old = load_results(results)
+        check_same_section(old, sec)
+        return old
+    if out.is_file() and any(
+        k == sec.key for k, _, _ in class_blocks(out.read_text(), str(out))
+    ):
+        raise schema.SchemaError(
+            f"--only {only}: {rel(out)} has a section {sec.title} ({sec.key}) but its results "
+            f"{rel(results)} are missing, and that section would be rendered from these steps "
+            "alone, dropping the others' figures. Measure every step (no --only), or point "
+            "--results at the results the section was rendered from"
+        )
+    return {}
+
+
+def render_kept(out: Path, readme_path: Path | None, results: Path | None) -> int:
+    """--render-only: the section of `results`, or of every file in `out`'s results folder, each
+    of which must hold the section its name says."""
+    if results is not None:
+        return write_report(load_results(results), out, readme_path)
+    files = sorted(results_dir(out).glob("*.json"))
+    if not files:
+        raise schema.SchemaError(
+            f"{rel(results_dir(out))} holds no section's results (KEY.json): nothing to render"
+        )
+    for f in files:
+        res = load_results(f)
+        if results_section(res).key != f.stem:
+            raise schema.SchemaError(
+                f"{rel(f)} holds the results of section {results_section(res).key}, "
+                f"not {f.stem}: rename it to {results_section(res).key}.json"
+            )
+        write_report(res, out, readme_path)
+    return 0
 
 
 def write_report(res: dict, out: Path, readme_path: Path | None = None) -> int:

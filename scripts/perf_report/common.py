@@ -16,7 +16,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 SCRIPTS = REPO / "scripts"
 WORK = REPO / "target" / "perf-report"
-RESULTS = WORK / "results.json"
+REPORT = REPO / "docs" / "performance.md"
 ORT_LIB = REPO / ".cache" / "onnxruntime" / "libonnxruntime.so.1.31.1"
 # `scripts/fetch-onnxruntime.sh openvino`: the unpacked onnxruntime-openvino wheel, both the
 # library the Rust runtime loads and an importable `onnxruntime` for Python (PYTHONPATH).
@@ -38,6 +38,20 @@ def rel(p: Path | str) -> str:
         if p.is_absolute() and p.is_relative_to(REPO)
         else str(p)
     )
+
+
+def results_dir(report: Path) -> Path:
+    """Where a report's sections keep their results: beside it, one file per section
+    (docs/performance.md → docs/performance-results/). They are committed with the report, so a
+    later run with --only, on any machine of the section's core, keeps the other steps' figures
+    and --render-only can rewrite every section from its data."""
+    report = Path(report)
+    return report.with_name(report.stem + "-results")
+
+
+def results_path(report: Path, key: str) -> Path:
+    """The results file of section `key` (classes.Section.key) of `report`."""
+    return results_dir(report) / f"{key}.json"
 
 
 def log(msg: str) -> None:

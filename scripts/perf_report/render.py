@@ -120,9 +120,12 @@ section, the lines between `<!-- perf-class:KEY:begin -->` and `<!-- perf-class:
 the class, then `@` and the core), and its row of the README's Performance table; a core the report
 does not have yet gets a new section after its class's others. It keeps the other sections of both
 files byte for byte, and writes the table above anew from the sections there are.
-`PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only` re-renders a section from the
-results a run kept (`target/perf-report/results.json`). Do not edit the sections by hand; one
-that is out of date may be deleted whole (markers included) with its README row.
+Each section's results are kept beside this file, in `docs/performance-results/KEY.json`: a run
+with `--only STEP,...` measures those steps and keeps the others' figures from there, and
+`PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only` re-renders every section that
+has them; a section without that file (those measured before the results were kept) is
+refreshed by a whole run only. Do not edit the sections by hand; one that is out of date may be
+deleted whole (markers included) with its README row and its results.
 """
 
 

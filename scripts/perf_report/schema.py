@@ -5,8 +5,8 @@ Three documents, each a JSON object with `"schema"` (its name) and `"version"` (
 - `wint3r.bench`, written by benches/stages.rs when WINT3R_BENCH_JSON names a file: per model
   its criterion bench ids and orchestration share;
 - `wint3r.soak`, written by examples/soak.rs with `--json FILE`: memory and time along a stream;
-- `wint3r.perf-results`, written by this package (target/perf-report/results.json): every
-  step's results, what docs/performance.md is rendered from.
+- `wint3r.perf-results`, written by this package (docs/performance-results/KEY.json, one per
+  section of the report): every step's results, what that section is rendered from.
 
 A change of layout bumps the version here and in the writer (the Rust constants `SCHEMA` and
 `VERSION` of the bench and the example); a reader refuses any other version, naming the file.

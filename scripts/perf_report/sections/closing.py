@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
+from ..classes import results_section
 from .fmt import pct
 
 if TYPE_CHECKING:
@@ -91,8 +92,9 @@ def _reproduce(v: View) -> list[str]:
         "models/full-int8 --quick` (and models/full-openvino, with `PYTHONPATH=.cache/onnxruntime-openvino`) and "
         "the profiles; then rewrites this CPU class's section of docs/performance.md (and, for the full "
         "model, its row of the README's Performance table), keeping the other classes'. Raw results are kept in "
-        "`target/perf-report/results.json` (a versioned `wint3r.perf-results` document); `--render-only` rewrites the markdown from "
-        "them and `--only STEP,...` re-measures some steps (`--help` lists them and the knobs: threads, PyTorch "
+        f"`docs/performance-results/{results_section(res).key}.json` (a versioned `wint3r.perf-results` "
+        "document, committed with the report); `--render-only` rewrites the markdown from "
+        "them and `--only STEP,...` re-measures some steps, keeping the others' results (`--help` lists them and the knobs: threads, PyTorch "
         "frames, soak frames, criterion time)."
     )
     add("")

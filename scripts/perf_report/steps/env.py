@@ -11,7 +11,7 @@ import subprocess
 from pathlib import Path
 
 from ..classes import BY_KEY, Section, core_name, cpu_class
-from ..common import OPENVINO_LIB, ORT_LIB, REPO, rel
+from ..common import OPENVINO_LIB, ORT_LIB, REPO, rel, results_dir
 
 # The flags the results' env records: enough to name the class again (classes.results_class).
 RECORDED_FLAGS = (
@@ -38,6 +38,19 @@ def section() -> Section:
     return Section(
         BY_KEY[cpu_class(cpu_flags())], core_name(Path("/proc/cpuinfo").read_text())
     )
+
+
+GIT_STATUS = ("git", "status", "--porcelain", "--untracked-files=no", "--")
+
+
+def code_paths(args) -> list[str]:
+    """What `dirty` looks at: the checkout without what the report itself writes (its results,
+    its sections, the README's rows), which a run with --only finds changed by the run before."""
+    written = [args.out, results_dir(args.out)]
+    if args.readme is not None:
+        written.append(args.readme)
+    inside = [Path(p).resolve() for p in written]
+    return [".", *(f":(exclude){rel(p)}" for p in inside if p.is_relative_to(REPO))]
 
 
 def measure(args, dirs: dict) -> dict:
@@ -67,7 +80,7 @@ def measure(args, dirs: dict) -> dict:
     return {
         "date": dt.datetime.now(dt.UTC).isoformat(timespec="seconds"),
         "commit": out(["git", "rev-parse", "HEAD"]),
-        "dirty": bool(out(["git", "status", "--porcelain", "--untracked-files=no"])),
+        "dirty": bool(out([*GIT_STATUS, *code_paths(args)])),
         "cpu": model.group(1).strip() if model else "?",
         "cpu_flags": have,
         # The report's section (classes.results_section): the class, from all the flags (not
