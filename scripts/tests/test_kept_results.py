@@ -121,3 +121,16 @@ def test_dirty_ignores_what_the_report_writes(tmp_path):
     ]
     outside = argparse.Namespace(out=tmp_path / "performance.md", readme=None)
     assert env.code_paths(outside) == ["."], "git refuses a path outside the checkout"
+
+
+def test_the_committed_sections_are_their_kept_results():
+    """Each results file under docs/performance-results/ renders to its section of the
+    committed report, byte for byte: the figures a later --only run keeps are the ones shown."""
+    report = REPO / "docs" / "performance.md"
+    files = sorted(results_dir(report).glob("*.json"))
+    if not files:
+        pytest.skip("no section of docs/performance.md has kept results yet")
+    text = report.read_text()
+    for f in files:
+        res = schema.load(f, schema.RESULTS)
+        assert render(res, text) == text, f"{f.name} does not render to its section"
