@@ -52,6 +52,7 @@ from .quantize import (
     LEAD_BASES,
     LEADS,
     MATMUL_SCHEMES,
+    RECIPES,
     lead_scheme,
     quantize_dir,
     quantize_graph,
@@ -602,7 +603,7 @@ def main(argv=None) -> int:
     res["ladder"] = ladder(res, chosen)
     res["end_to_end"] = end_to_end(
         args.models,
-        {"int8": {**dict.fromkeys(GRAPHS, "dynamic"), "point_head": "fp32"}, **res["ladder"]},
+        {"int8": RECIPES["int8"], **res["ladder"]},
         args.work,
         args.threads,
         args.frames,
