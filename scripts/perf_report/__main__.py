@@ -332,10 +332,10 @@ def render_kept(out: Path, readme_path: Path | None, results: Path | None) -> in
         )
     for f in files:
         res = load_results(f)
-        if results_section(res).key != f.stem:
+        key = results_section(res).key
+        if key != f.stem:
             raise schema.SchemaError(
-                f"{rel(f)} holds the results of section {results_section(res).key}, "
-                f"not {f.stem}: rename it to {results_section(res).key}.json"
+                f"{rel(f)} holds the results of section {key}, not {f.stem}: rename it to {key}.json"
             )
         write_report(res, out, readme_path)
     return 0
