@@ -24,6 +24,7 @@ from .common import (
     rel,
     results_dir,
     results_path,
+    unfinished_path,
 )
 from .render import readme, render
 from .splice import SpliceError, class_blocks
@@ -149,6 +150,12 @@ def main(argv=None) -> int:
         help=f"comma-separated steps to (re)measure, the rest from the section's results: {','.join(STEPS)}",
     )
     ap.add_argument(
+        "--restart",
+        action="store_true",
+        help="discard the steps of an unfinished run of this section (kept in the results "
+        "folder's unfinished/) instead of continuing it",
+    )
+    ap.add_argument(
         "--render-only",
         action="store_true",
         help="rewrite the markdown from the kept results, measuring nothing",
@@ -173,8 +180,12 @@ def main(argv=None) -> int:
     except ValueError as e:
         ap.error(str(e))
     results = args.results = args.results or results_path(args.out, sec.key)
+    unfinished = unfinished_path(results)
+    if args.restart and unfinished.is_file():
+        log(f"--restart: discarding the unfinished run in {rel(unfinished)}")
+        unfinished.unlink()
     try:
-        old = kept_results(results, args.out, sec, args.only)
+        old = kept_results(results, args.out, sec, args.only, unfinished)
     except (OSError, schema.SchemaError, SpliceError) as e:
         ap.error(str(e))
     log(
@@ -214,13 +225,25 @@ def main(argv=None) -> int:
         )
 
     WORK.mkdir(parents=True, exist_ok=True)
-    only = set(args.only.split(",")) if args.only else set(STEPS)
-    if only - set(STEPS):
+    only = set(args.only.split(",")) if args.only else None
+    if only and only - set(STEPS):
         ap.error(
             f"unknown steps {sorted(only - set(STEPS))}; choose from {', '.join(STEPS)}"
         )
+    todo = plan(only, old)
+    if not todo:
+        log(f"every step is in {rel(unfinished)}: nothing left to measure")
+    elif old:
+        log(
+            f"keeping {', '.join(old.get('steps', {})) or 'no steps'} from "
+            f"{rel(unfinished if unfinished.is_file() else results)}; measuring "
+            + ", ".join(step_label(n, w) for n, w in todo)
+        )
     if args.int8_recipe == "auto" and not (int8 / "manifest.json").is_file():
-        if "quant" not in only:
+        if "quant" in old.get("steps", {}) and "quant" not in {n for n, _ in todo}:
+            # Continuing a run: the int8 directory its later steps measure is step quant's.
+            make_int8(fp32, int8, old["quant"]["chosen"])
+        elif "quant" not in {n for n, _ in todo}:
             ap.error(
                 f"{int8} is missing and --int8-recipe auto needs step quant: add it to --only"
             )
@@ -236,13 +259,9 @@ def main(argv=None) -> int:
         k: (rel(v) if isinstance(v, Path) else v) for k, v in vars(args).items()
     }
     sampler = LoadSampler()
-    seen = set()
-    for name in ORDER:
-        if name not in only or (name in seen and len(only) == 1):
-            continue
-        when = "end" if name in seen else "start"
-        seen.add(name)
-        log(f"step {name}{' (again)' if when == 'end' else ''}")
+    for name, when in todo:
+        label = step_label(name, when)
+        log(f"step {label}")
         t0 = sampler.start()
         try:
             if name == "gemm":
@@ -252,13 +271,14 @@ def main(argv=None) -> int:
             if name == "quant" and not (int8 / "manifest.json").is_file():
                 make_int8(fp32, int8, res["quant"]["chosen"])
                 res["env"] = env.measure(args, dirs)
-            label = name if when == "start" else f"{name} (again)"
-            # The commit each step ran at: a run with --only keeps the others' results.
+            # The run and commit each step ran at: a run with --only, or one continuing an
+            # unfinished run, keeps the others' results.
             res.setdefault("steps", {})[label] = {
                 **sampler.since(t0),
                 "seconds": time.time() - t0,
                 "commit": res["env"]["commit"],
                 "dirty": res["env"]["dirty"],
+                "run": res["env"]["date"],
             }
             res.get("errors", {}).pop(name, None)
         except (
@@ -272,12 +292,64 @@ def main(argv=None) -> int:
             log(f"step {name} failed: {e}")
             # Kept in a committed file: the checkout's own paths as the report writes them.
             res.setdefault("errors", {})[name] = str(e).replace(f"{REPO}/", "")
-        log(f"step {name} took {time.time() - t0:.0f} s")
-        schema.dump(results, res, schema.RESULTS)
+        log(f"step {label} took {time.time() - t0:.0f} s")
+        schema.dump(unfinished, res, schema.RESULTS)
     res["coverage"] = coverage.measure(dirs)
-    schema.dump(results, res, schema.RESULTS)
-    log(f"kept the results in {rel(results)}")
+    left = missing_steps(res)
+    if not left:
+        schema.dump(results, res, schema.RESULTS)
+        unfinished.unlink(missing_ok=True)
+        log(f"kept the results in {rel(results)}")
+        return write_report(res, args.out, args.readme)
+    schema.dump(unfinished, res, schema.RESULTS)
+    if has_section(args.out, sec):
+        log(
+            f"steps {', '.join(left)} have not run: the {sec.title} section of {rel(args.out)} "
+            f"is left as it is, and the results so far are kept in {rel(unfinished)}; "
+            "`make bench-report` on this class and core measures the rest, then renders it"
+        )
+        return 0
+    # A section the report does not have yet loses nothing by being partial.
+    log(
+        f"steps {', '.join(left)} have not run; kept the results so far in {rel(unfinished)}, "
+        "which the next `make bench-report` on this class and core continues"
+    )
     return write_report(res, args.out, args.readme)
+
+
+def step_label(name: str, when: str) -> str:
+    """A step's name in the results: the GEMM graphs run twice, the second time `gemm (again)`."""
+    return name if when == "start" else f"{name} (again)"
+
+
+def plan(only: set[str] | None, old: dict) -> list[tuple[str, str]]:
+    """The steps a run measures, in ORDER, each with `start` or `end` (its second time): those
+    named by --only (a single `gemm` once), else those not yet in `old`'s steps."""
+    out, seen = [], set()
+    for name in ORDER:
+        when = "end" if name in seen else "start"
+        seen.add(name)
+        if only is not None:
+            if name in only and not (when == "end" and len(only) == 1):
+                out.append((name, when))
+        elif step_label(name, when) not in old.get("steps", {}):
+            out.append((name, when))
+    return out
+
+
+def missing_steps(res: dict) -> list[str]:
+    """The steps of a whole run that neither ran nor failed in `res`, by name, once each."""
+    ran, failed = res.get("steps", {}), res.get("errors", {})
+    left = [
+        n for n, w in plan(None, {}) if step_label(n, w) not in ran and n not in failed
+    ]
+    return list(dict.fromkeys(left))
+
+
+def has_section(out: Path, sec) -> bool:
+    return out.is_file() and any(
+        k == sec.key for k, _, _ in class_blocks(out.read_text(), str(out))
+    )
 
 
 def make_int8(fp32: Path, int8: Path, recipe: str | dict) -> None:
@@ -298,19 +370,24 @@ def load_results(path: Path) -> dict:
     return schema.load(path, schema.RESULTS)
 
 
-def kept_results(results: Path, out: Path, sec, only: str | None) -> dict:
-    """The results a run with --only keeps (none without it): those of this machine's section.
-    A partial run renders the whole section from them, so it is refused where the report
-    already has the section and its results are not there: the steps not run would be lost."""
+def kept_results(
+    results: Path, out: Path, sec, only: str | None, unfinished: Path | None = None
+) -> dict:
+    """The results a run keeps: an unfinished run's (which it continues), else with --only those
+    of this machine's section, else none. A partial run renders the whole section from them, so
+    it is refused where the report already has the section and its results are not there: the
+    steps not run would be lost."""
+    if unfinished is not None and unfinished.is_file():
+        old = load_results(unfinished)
+        check_same_section(old, sec)
+        return old
     if not only:
         return {}
     if results.is_file():
         old = load_results(results)
         check_same_section(old, sec)
         return old
-    if out.is_file() and any(
-        k == sec.key for k, _, _ in class_blocks(out.read_text(), str(out))
-    ):
+    if has_section(out, sec):
         raise schema.SchemaError(
             f"--only {only}: {rel(out)} has a section {sec.title} ({sec.key}) but its results "
             f"{rel(results)} are missing, and that section would be rendered from these steps "

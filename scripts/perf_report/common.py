@@ -54,6 +54,15 @@ def results_path(report: Path, key: str) -> Path:
     return results_dir(report) / f"{key}.json"
 
 
+def unfinished_path(results: Path) -> Path:
+    """Where a run keeps its results until every step has run: `unfinished/` beside the section's
+    results file. A run that is stopped (or outlasts its machine) leaves its steps there, and
+    the next run on the same class and core measures only the others; the section is rendered
+    from them once all have run."""
+    results = Path(results)
+    return results.parent / "unfinished" / results.name
+
+
 def log(msg: str) -> None:
     print(
         f"[perf_report {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True

@@ -124,8 +124,12 @@ Each section's results are kept beside this file, in `docs/performance-results/K
 with `--only STEP,...` measures those steps and keeps the others' figures from there, and
 `PYTHONPATH=scripts .venv/bin/python -m perf_report --render-only` re-renders every section that
 has them; a section without that file (those measured before the results were kept) is
-refreshed by a whole run only. Do not edit the sections by hand; one that is out of date may be
-deleted whole (markers included) with its README row and its results.
+refreshed by a whole run only. A run that stops (a machine lost, a ^C) keeps the steps it
+finished in `docs/performance-results/unfinished/KEY.json`, and leaves the section as it was;
+the next `make bench-report` on the same class and core measures only the other steps (one run
+need not fit in one sitting), rewrites the section once all have run, and Setup says which step
+ran in which run (`--restart` starts over). Do not edit the sections by hand; one that is out of
+date may be deleted whole (markers included) with its README row and its results.
 """
 
 

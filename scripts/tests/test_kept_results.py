@@ -1,18 +1,21 @@
 """Where a section's results are kept (beside the report, one file per section) and what a run
 with --only or --render-only does with them: a partial run keeps the other steps' figures from
-that file, and is refused where the report has the section but the file is missing."""
+that file, and is refused where the report has the section but the file is missing. A run that
+stops keeps its steps in unfinished/, and the next run measures only the others."""
 
 import argparse
 import copy
 from pathlib import Path
 
+import perf_report.__main__ as report_main
 import pytest
 from perf_report import schema
-from perf_report.__main__ import kept_results, main, render_kept
+from perf_report.__main__ import kept_results, main, missing_steps, plan, render_kept
 from perf_report.classes import BY_KEY, Section
-from perf_report.common import REPO, results_dir, results_path
+from perf_report.common import REPO, results_dir, results_path, unfinished_path
 from perf_report.render import render
-from perf_report.steps import env
+from perf_report.splice import class_blocks
+from perf_report.steps import ORDER, STEPS, env
 
 FIXTURES = Path(__file__).parent / "fixtures" / "perf"
 
@@ -134,3 +137,129 @@ def test_the_committed_sections_are_their_kept_results():
     for f in files:
         res = schema.load(f, schema.RESULTS)
         assert render(res, text) == text, f"{f.name} does not render to its section"
+
+
+def test_a_whole_run_plans_every_step_and_a_continued_one_the_rest():
+    whole = plan(None, {})
+    assert [n for n, _ in whole] == list(ORDER)
+    assert ("gemm", "start") in whole and ("gemm", "end") in whole
+    done = {"steps": {"build": {}, "quant": {}, "gemm": {}}}
+    assert plan(None, done) == whole[3:]
+    assert plan({"gemm"}, done) == [("gemm", "start")], "a lone gemm runs once"
+    assert plan({"gemm", "build"}, {}) == [
+        ("build", "start"),
+        ("gemm", "start"),
+        ("gemm", "end"),
+    ]
+
+
+def test_missing_steps_counts_a_failed_step_as_run():
+    res = {"steps": {label: {} for label in ("build", "gemm", "gemm (again)")}}
+    res["errors"] = {"quant": "no int8"}
+    left = missing_steps(res)
+    assert "build" not in left and "quant" not in left and "gemm" not in left
+    assert set(left) == set(STEPS) - {"build", "quant", "gemm"}
+    res["steps"].pop("gemm (again)")
+    assert "gemm" in missing_steps(res), "the second GEMM run is a step of its own"
+
+
+@pytest.fixture()
+def fake_steps(monkeypatch, results):
+    """Every step replaced by one that returns the fixture's results (or its failure where the
+    fixture has none), recording what ran; `stop["at"]` names a step that stops the run the way
+    a lost machine or a ^C does. Nothing is measured, the orchestration is the real one."""
+    ran: list[str] = []
+    stop: dict = {"at": None}
+
+    def fake(name):
+        def step(args, dirs, res, when="start"):
+            ran.append(name if when == "start" else f"{name} (again)")
+            if name == stop["at"]:
+                raise KeyboardInterrupt
+            if name not in results:
+                raise RuntimeError(f"{name} is not in the fixture")
+            return copy.deepcopy(results[name])
+
+        return step
+
+    monkeypatch.setattr(report_main, "STEPS", {n: fake(n) for n in STEPS})
+    monkeypatch.setattr(report_main, "make_int8", lambda *a: None)
+    monkeypatch.setattr(
+        report_main.coverage, "measure", lambda dirs: copy.deepcopy(results["coverage"])
+    )
+    return ran, stop
+
+
+def run_report(out: Path) -> int:
+    return main(["--models", str(REPO / "onnx" / "tiny"), "--out", str(out)])
+
+
+def test_a_stopped_run_is_continued_by_the_next(tmp_path, fake_steps):
+    ran, stop = fake_steps
+    out = tmp_path / "performance.md"
+    here = env.section()
+    kept, unfinished = (
+        results_path(out, here.key),
+        unfinished_path(results_path(out, here.key)),
+    )
+    stop["at"] = "verify"
+    with pytest.raises(KeyboardInterrupt):
+        run_report(out)
+    first = list(ran)
+    assert first[-1] == "verify"
+    assert not kept.exists() and not out.exists(), (
+        "nothing is rendered from part of a run"
+    )
+    saved = schema.load(unfinished, schema.RESULTS)
+    assert list(saved["steps"]) == first[:-1]
+
+    ran.clear()
+    stop["at"] = None
+    assert run_report(out) == 0
+    assert ran[0] == "verify" and not set(ran) & set(first[:-1]), (
+        "only the rest is measured"
+    )
+    assert not unfinished.exists(), "a finished run keeps its results as the section's"
+    res = schema.load(kept, schema.RESULTS)
+    assert not missing_steps(res)
+    assert here.key in [k for k, _, _ in class_blocks(out.read_text(), str(out))]
+    assert render(res, out.read_text()) == out.read_text()
+
+
+def test_an_unfinished_run_leaves_an_existing_section_as_it_is(
+    tmp_path, fake_steps, results
+):
+    ran, stop = fake_steps
+    here = env.section()
+    out = tmp_path / "performance.md"
+    out.write_text(render(as_section(results, here)))
+    before = out.read_text()
+    stop["at"] = "bench"
+    with pytest.raises(KeyboardInterrupt):
+        run_report(out)
+    # A partial run on top of it: refused before, it now adds its step to the unfinished run.
+    stop["at"] = None
+    assert (
+        main(
+            [
+                "--models",
+                str(REPO / "onnx" / "tiny"),
+                "--out",
+                str(out),
+                "--only",
+                "size",
+            ]
+        )
+        == 0
+    )
+    assert out.read_text() == before
+    unfinished = unfinished_path(results_path(out, here.key))
+    assert "size" in schema.load(unfinished, schema.RESULTS)["steps"]
+    # --restart discards it: a whole run from the first step.
+    ran.clear()
+    assert (
+        main(["--models", str(REPO / "onnx" / "tiny"), "--out", str(out), "--restart"])
+        == 0
+    )
+    assert ran[0] == "build" and "bench" in ran
+    assert out.read_text() != before and not unfinished.exists()

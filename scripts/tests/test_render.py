@@ -451,15 +451,25 @@ def test_a_run_continued_with_only_names_the_commit_of_each_step(results):
         res["steps"][name]["commit"] = ("a" if i < 2 else "b") * 40
         res["steps"][name]["dirty"] = False
     text = section(res)
-    assert "by runs at 2 commits" in text
+    assert "by 2 runs" in text
     assert (
-        f"| steps per commit | `{'a' * 12}`: {', '.join(names[:2])}; "
+        f"| steps per run | `{'a' * 12}`: {', '.join(names[:2])}; "
         f"`{'b' * 12}`: {', '.join(names[2:])} |"
+    ) in text
+    # Two runs at one commit (a stopped run, continued): told apart by their starts.
+    for i, name in enumerate(names):
+        res["steps"][name]["commit"] = "a" * 40
+        res["steps"][name]["run"] = f"2026-12-2{1 if i < 1 else 4}T00:00:00+00:00"
+    text = section(res)
+    assert "by 2 runs" in text
+    assert (
+        f"| steps per run | `{'a' * 12}` (started 2026-12-21T00:00:00+00:00): {names[0]}; "
+        f"`{'a' * 12}` (started 2026-12-24T00:00:00+00:00): {', '.join(names[1:])} |"
     ) in text
     took = sum(st["seconds"] for st in res["steps"].values())
     assert f"| report run | {took / 60:,.0f} min (the steps' times summed) |" in text
     # One commit (or steps from before it was kept): one run, no such row.
-    assert "steps per commit" not in section(results)
+    assert "steps per run" not in section(results)
     assert "was measured by that one run" in section(results)
 
 
