@@ -21,6 +21,7 @@ from .common import (
     WORK,
     LoadSampler,
     log,
+    portable,
     rel,
     results_dir,
     results_path,
@@ -293,15 +294,15 @@ def main(argv=None) -> int:
             # Kept in a committed file: the checkout's own paths as the report writes them.
             res.setdefault("errors", {})[name] = str(e).replace(f"{REPO}/", "")
         log(f"step {label} took {time.time() - t0:.0f} s")
-        schema.dump(unfinished, res, schema.RESULTS)
+        schema.dump(unfinished, portable(res), schema.RESULTS)
     res["coverage"] = coverage.measure(dirs)
     left = missing_steps(res)
     if not left:
-        schema.dump(results, res, schema.RESULTS)
+        schema.dump(results, portable(res), schema.RESULTS)
         unfinished.unlink(missing_ok=True)
         log(f"kept the results in {rel(results)}")
         return write_report(res, args.out, args.readme)
-    schema.dump(unfinished, res, schema.RESULTS)
+    schema.dump(unfinished, portable(res), schema.RESULTS)
     if has_section(args.out, sec):
         log(
             f"steps {', '.join(left)} have not run: the {sec.title} section of {rel(args.out)} "

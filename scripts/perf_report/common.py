@@ -63,6 +63,28 @@ def unfinished_path(results: Path) -> Path:
     return results.parent / "unfinished" / results.name
 
 
+def portable(doc):
+    """`doc` (a results document's value) with this machine's own paths as a committed file
+    may hold them: inside the checkout relative to it, the temporary directory as `TMP` and the
+    home directory as `~` (the run.json of `wint3r reconstruct` names its input and cache)."""
+    if isinstance(doc, dict):
+        return {k: portable(v) for k, v in doc.items()}
+    if isinstance(doc, list):
+        return [portable(v) for v in doc]
+    if isinstance(doc, str) and doc.startswith("/"):
+        for root, name in (
+            (str(REPO), "."),
+            (tempfile.gettempdir(), "TMP"),
+            (str(Path.home()), "~"),
+        ):
+            if doc == root:
+                return name
+            if doc.startswith(root + "/"):
+                rest = doc[len(root) + 1 :]
+                return rest if name == "." else f"{name}/{rest}"
+    return doc
+
+
 def log(msg: str) -> None:
     print(
         f"[perf_report {time.strftime('%H:%M:%S')}] {msg}", file=sys.stderr, flush=True

@@ -12,7 +12,13 @@ import pytest
 from perf_report import schema
 from perf_report.__main__ import kept_results, main, missing_steps, plan, render_kept
 from perf_report.classes import BY_KEY, Section
-from perf_report.common import REPO, results_dir, results_path, unfinished_path
+from perf_report.common import (
+    REPO,
+    portable,
+    results_dir,
+    results_path,
+    unfinished_path,
+)
 from perf_report.render import render
 from perf_report.splice import class_blocks
 from perf_report.steps import ORDER, STEPS, env
@@ -263,3 +269,21 @@ def test_an_unfinished_run_leaves_an_existing_section_as_it_is(
     )
     assert ran[0] == "build" and "bench" in ran
     assert out.read_text() != before and not unfinished.exists()
+
+
+def test_a_kept_file_names_no_path_of_this_machine():
+    """The results are committed: the run.json of `wint3r reconstruct` inside them names its
+    input and cache directory, which must not carry the checkout's or the home's location."""
+    import tempfile
+
+    run = {
+        "source": {"input": str(REPO / "samples" / "scene"), "frames": 8},
+        "open": {"cache_dir": str(Path.home() / ".cache" / "wint3r")},
+        "out": [tempfile.gettempdir() + "/x/run.json", "/usr/bin/time -v", "fp32"],
+    }
+    assert portable(run) == {
+        "source": {"input": "samples/scene", "frames": 8},
+        "open": {"cache_dir": "~/.cache/wint3r"},
+        "out": ["TMP/x/run.json", "/usr/bin/time -v", "fp32"],
+    }
+    assert portable(str(REPO)) == "."
