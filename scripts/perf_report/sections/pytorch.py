@@ -102,8 +102,14 @@ def _pytorch(v: View) -> list[str]:
             if r:
                 w = r["run"]["wall_seconds"]
                 n = r["run"]["frames"]
+                # `--outputs run` needs no point map: since the runtime skips the point head
+                # for such runs, this row does less work than the PyTorch loop.
+                no_points = r["run"].get("stage_seconds", {}).get("point_head") == 0
                 add(
-                    f"| Rust {MODE_LABEL[k]} `wint3r reconstruct`, {n} frames incl. load and end padding ({f1(w, 0)} s) | {f1(w / n, 2)} | {f1(tpf / (w / n), 2)}× |"
+                    f"| Rust {MODE_LABEL[k]} `wint3r reconstruct`, {n} frames incl. load and end padding"
+                    f" ({f1(w, 0)} s)"
+                    f"{', without the point head (`--outputs run` needs no point map)' if no_points else ''}"
+                    f" | {f1(w / n, 2)} | {f1(tpf / (w / n), 2)}× |"
                 )
         add("")
     else:
