@@ -240,11 +240,12 @@ def main(argv=None) -> int:
             f"{rel(unfinished if unfinished.is_file() else results)}; measuring "
             + ", ".join(step_label(n, w) for n, w in todo)
         )
+    quant_runs = any(n == "quant" for n, _ in todo)
     if args.int8_recipe == "auto" and not (int8 / "manifest.json").is_file():
-        if "quant" in old.get("steps", {}) and "quant" not in {n for n, _ in todo}:
+        if "quant" in old.get("steps", {}) and not quant_runs:
             # Continuing a run: the int8 directory its later steps measure is step quant's.
             make_int8(fp32, int8, old["quant"]["chosen"])
-        elif "quant" not in {n for n, _ in todo}:
+        elif not quant_runs:
             ap.error(
                 f"{int8} is missing and --int8-recipe auto needs step quant: add it to --only"
             )

@@ -72,16 +72,12 @@ def portable(doc):
     if isinstance(doc, list):
         return [portable(v) for v in doc]
     if isinstance(doc, str) and doc.startswith("/"):
-        for root, name in (
-            (str(REPO), "."),
-            (tempfile.gettempdir(), "TMP"),
-            (str(Path.home()), "~"),
-        ):
-            if doc == root:
-                return name
-            if doc.startswith(root + "/"):
-                rest = doc[len(root) + 1 :]
-                return rest if name == "." else f"{name}/{rest}"
+        path = Path(doc)
+        if path.is_relative_to(REPO):
+            return rel(path)
+        for root, name in ((tempfile.gettempdir(), "TMP"), (Path.home(), "~")):
+            if Path(root) != Path("/") and path.is_relative_to(root):
+                return str(Path(name) / path.relative_to(root))
     return doc
 
 
