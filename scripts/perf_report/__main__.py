@@ -292,8 +292,7 @@ def main(argv=None) -> int:
             schema.SchemaError,
         ) as e:
             log(f"step {name} failed: {e}")
-            # Kept in a committed file: the checkout's own paths as the report writes them.
-            res.setdefault("errors", {})[name] = str(e).replace(f"{REPO}/", "")
+            res.setdefault("errors", {})[name] = str(e)
         log(f"step {label} took {time.time() - t0:.0f} s")
         schema.dump(unfinished, portable(res), schema.RESULTS)
     res["coverage"] = coverage.measure(dirs)

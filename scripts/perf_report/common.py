@@ -65,20 +65,35 @@ def unfinished_path(results: Path) -> Path:
 
 def portable(doc):
     """`doc` (a results document's value) with this machine's own paths as a committed file
-    may hold them: inside the checkout relative to it, the temporary directory as `TMP` and the
-    home directory as `~` (the run.json of `wint3r reconstruct` names its input and cache)."""
+    may hold them, wherever they appear in a string (a path, a command, an error message):
+    inside the checkout relative to it, the temporary directory as `TMP` and the home
+    directory as `~` (the run.json of `wint3r reconstruct` names its input and cache)."""
     if isinstance(doc, dict):
         return {k: portable(v) for k, v in doc.items()}
     if isinstance(doc, list):
         return [portable(v) for v in doc]
-    if isinstance(doc, str) and doc.startswith("/"):
-        path = Path(doc)
-        if path.is_relative_to(REPO):
-            return rel(path)
-        for root, name in ((tempfile.gettempdir(), "TMP"), (Path.home(), "~")):
-            if Path(root) != Path("/") and path.is_relative_to(root):
-                return str(Path(name) / path.relative_to(root))
+    if isinstance(doc, str):
+        return _PATHS.sub(lambda m: _ROOT_NAME[m.group(1)], doc)
     return doc
+
+
+# The checkout first: it may lie under the home or the temporary directory. A root matches only
+# as a whole path component (followed by `/`, the end, or anything but a letter, digit, `_`,
+# `.` or `-`), so `/tmpdir` is not `TMP` + `dir`. Inside the checkout a path becomes relative, as
+# `rel()` writes it: the root and its `/` go; the root alone is `.`.
+_ROOTS = [(str(REPO), "")] + [
+    (str(Path(root)), name + "/")
+    for root, name in ((tempfile.gettempdir(), "TMP"), (Path.home(), "~"))
+    if Path(root) != Path("/")
+]
+_ROOT_NAME = {root + "/": name for root, name in _ROOTS} | {
+    root: name.rstrip("/") or "." for root, name in _ROOTS
+}
+_PATHS = re.compile(
+    "("
+    + "|".join(f"{re.escape(root)}/|{re.escape(root)}(?![\\w.-])" for root, _ in _ROOTS)
+    + ")"
+)
 
 
 def log(msg: str) -> None:

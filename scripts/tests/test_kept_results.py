@@ -287,3 +287,13 @@ def test_a_kept_file_names_no_path_of_this_machine():
         "out": ["TMP/x/run.json", "/usr/bin/time -v", "fp32"],
     }
     assert portable(str(REPO)) == "."
+    # An error message names its paths inside a sentence.
+    tmp = tempfile.gettempdir()
+    error = (
+        f"{REPO}/target/x.json: not found (cd {REPO}; see {tmp}/a.log, not {tmp}x/b)"
+    )
+    assert portable({"errors": {"rss": error}}) == {
+        "errors": {
+            "rss": f"target/x.json: not found (cd .; see TMP/a.log, not {tmp}x/b)"
+        }
+    }
