@@ -7,6 +7,7 @@ from typing import TYPE_CHECKING
 
 from ..common import MODE_LABEL, MODES, STAGES
 from ..derived import ratio, rust_frame_ms
+from .ceiling import ceiling_line
 from .fmt import f1, pct, speed_by, verdict
 from .stages import (
     pool_label,
@@ -214,7 +215,7 @@ def _targets(v: View) -> list[str]:
     for t in targets:
         add(f"| {t[0]} | {t[1]} | {t[2]} |")
     add("")
-    add(why_section(res, d))
+    add(why_section(res, d, tpf, cls.fastest))
 
     return L
 
@@ -353,8 +354,9 @@ def speedup_line(d: dict, key: str, tail: str) -> str:
     return f"- {MODE_LABEL[key]} speed-up per stage: {sp}; the {key} GEMM graph is {gemm}× the fp32 one. {tail}"
 
 
-def why_section(res: dict, d: dict) -> str:
-    """Where targets are missed: the numbers that say why."""
+def why_section(res: dict, d: dict, tpf: float | None, fastest: float) -> str:
+    """Where targets are missed: the numbers that say why (`fastest`: the class's target for
+    its fastest mode over the PyTorch loop, `tpf` s/frame)."""
     L = []
     g32 = d["gemm"]["fp32"]
     t32, t8 = d["times"]["fp32"], d["times"]["int8"]
@@ -536,6 +538,9 @@ def why_section(res: dict, d: dict) -> str:
                 "The attention products, the point head's convolutions and everything elementwise stay fp32.",
             )
         )
+        ceiling = ceiling_line(res, d, tpf, fastest)
+        if ceiling:
+            L.append(ceiling)
     if t32.get("frame") and d["times"]["bf16"].get("frame"):
         L.append(
             speedup_line(
