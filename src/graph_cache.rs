@@ -397,58 +397,13 @@ fn hex(bytes: &[u8]) -> String {
 }
 
 /// The architecture and a digest of the CPU's feature flags as the kernel lists them
-/// (`flags` on x86, `Features` on ARM, in /proc/cpuinfo): ONNX Runtime picks layouts and
-/// kernels by these. Where the file is missing, the features Rust detects.
+/// ([`crate::cpu::flags`]): ONNX Runtime picks layouts and kernels by these.
 pub fn cpu_signature() -> &'static str {
     static SIG: OnceLock<String> = OnceLock::new();
     SIG.get_or_init(|| {
-        let flags = std::fs::read_to_string("/proc/cpuinfo")
-            .ok()
-            .and_then(|text| {
-                text.lines()
-                    .find(|l| l.starts_with("flags") || l.starts_with("Features"))
-                    .and_then(|l| l.split_once(':'))
-                    .map(|(_, v)| {
-                        let mut f: Vec<&str> = v.split_whitespace().collect();
-                        f.sort_unstable();
-                        f.dedup();
-                        f.join(" ")
-                    })
-            })
-            .unwrap_or_else(detected_features);
-        let digest = hex(&Sha256::digest(flags.as_bytes()));
+        let digest = hex(&Sha256::digest(crate::cpu::flags().join(" ").as_bytes()));
         format!("{} {}", std::env::consts::ARCH, &digest[..16])
     })
-}
-
-fn detected_features() -> String {
-    #[cfg(target_arch = "x86_64")]
-    {
-        let mut f = Vec::new();
-        macro_rules! check {
-            ($($name:tt),*) => {$(
-                if std::arch::is_x86_feature_detected!($name) { f.push($name); }
-            )*};
-        }
-        check!(
-            "sse4.1",
-            "sse4.2",
-            "avx",
-            "avx2",
-            "fma",
-            "f16c",
-            "avx512f",
-            "avx512bw",
-            "avx512vl",
-            "avx512vnni",
-            "avx512bf16"
-        );
-        f.join(" ")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        String::new()
-    }
 }
 
 /// A file's identity and last change: equal stamps mean the file was not written to in

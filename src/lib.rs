@@ -40,6 +40,7 @@
 pub mod camera_cache;
 pub mod cli;
 pub mod contract;
+pub mod cpu;
 pub mod error;
 pub mod eval;
 pub mod filter;

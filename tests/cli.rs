@@ -1263,6 +1263,8 @@ fn info_prints_the_four_graphs_with_their_tensors() {
         "{}",
         run.stdout
     );
+    let cpu = format!("cpu              {}", wint3r::cpu::class().title());
+    assert!(run.stdout.contains(&cpu), "{}", run.stdout);
 }
 
 /// Sanity of the in-test geometry helpers, so that a wrong helper cannot hide a wrong file.

@@ -58,7 +58,8 @@ fn bare(exe: &Path, args: &[&str]) -> (Option<i32>, String, String) {
     )
 }
 
-/// `--version` names the crate version, the runtime's version and the library beside `exe`.
+/// `--version` names the crate version, the runtime's version, the library beside `exe` and
+/// the CPU's class.
 fn assert_finds_runtime_beside(exe: &Path, lib_dir: &Path) {
     let (code, stdout, stderr) = bare(exe, &["--version"]);
     assert_eq!(code, Some(0), "{stdout}{stderr}");
@@ -67,6 +68,7 @@ fn assert_finds_runtime_beside(exe: &Path, lib_dir: &Path) {
         format!("wint3r {}\n", env!("CARGO_PKG_VERSION")),
         format!("onnx runtime {BUNDLED_VERSION} (commit "),
         format!("from {} (next to the executable)\n", lib.display()),
+        format!("cpu {} (", wint3r::cpu::class().title()),
     ];
     for w in &want {
         assert!(stdout.contains(w.as_str()), "{w:?} not in:\n{stdout}");

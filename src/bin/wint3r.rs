@@ -104,6 +104,10 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
         &mut out,
         format!("onnx runtime     {}", wint3r::runtime::version()),
     )?;
+    w(
+        &mut out,
+        format!("cpu              {}", wint3r::cpu::describe()),
+    )?;
     let spec = model.spec();
     w(
         &mut out,
@@ -192,7 +196,7 @@ fn eval(opts: &EvalOptions, out: Option<PathBuf>, plot: Option<PathBuf>) -> Resu
 }
 
 /// `wint3r --version`: the crate version, then the runtime that the default search (no
-/// `--ort-lib`) finds, its version and what named it.
+/// `--ort-lib`) finds, its version and what named it, and the CPU's class and kernels.
 fn version() -> Result<(), Error> {
     println!("wint3r {}", env!("CARGO_PKG_VERSION"));
     wint3r::runtime::environment(None)?;
@@ -204,6 +208,7 @@ fn version() -> Result<(), Error> {
         wint3r::runtime::version(),
         path.display()
     );
+    println!("cpu {}", wint3r::cpu::describe());
     Ok(())
 }
 

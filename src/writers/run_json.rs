@@ -38,6 +38,8 @@ struct File<'a> {
     threads: usize,
     long_edge: usize,
     ort_version: &'a str,
+    /// The CPU's class, name and kernel flags: the timings above are this CPU's.
+    cpu: crate::cpu::CpuInfo,
     contract: &'a serde_json::Value,
     skipped_frames: &'a [SkippedFrame],
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -79,6 +81,7 @@ impl RunJson {
             threads: s.threads,
             long_edge: s.long_edge,
             ort_version: &s.ort_version,
+            cpu: crate::cpu::info(),
             contract: &s.contract,
             skipped_frames: &s.skipped,
             source: s.source.as_ref(),
@@ -169,6 +172,8 @@ mod tests {
         assert_eq!(v["threads"], 2);
         assert_eq!(v["long_edge"], 384);
         assert_eq!(v["ort_version"], "1.22.0");
+        assert_eq!(v["cpu"]["class"], crate::cpu::class().key());
+        assert!(v["cpu"]["flags"].is_array());
         assert_eq!(v["contract"]["graphs"][1], "decoder_step");
         assert_eq!(v["skipped_frames"][0]["index"], 4);
         assert_eq!(v["windows"], 3);

@@ -1,0 +1,249 @@
+//! The CPU this process runs on, as far as it decides which kernels run and so which model
+//! directory is fastest: the classes of the performance report (`docs/performance.md`) and the
+//! flags behind them.
+//!
+//! The flags are the kernel's, from /proc/cpuinfo (`flags` on x86, `Features` on ARM): AMX's
+//! detection is not stable in Rust's standard library. Where the file is missing, the features
+//! Rust detects stand in, under the kernel's names.
+
+use std::sync::OnceLock;
+
+use serde::Serialize;
+
+/// The flags that decide which of ONNX Runtime's and OpenVINO's kernels run, as /proc/cpuinfo
+/// names them.
+const KERNEL_FLAGS: [&str; 12] = [
+    "avx2",
+    "fma",
+    "f16c",
+    "avx512f",
+    "avx512bw",
+    "avx512vl",
+    "avx_vnni",
+    "avx512_vnni",
+    "avx512_bf16",
+    "amx_tile",
+    "amx_int8",
+    "amx_bf16",
+];
+
+/// A CPU class of the performance report: which kernels multiply.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Class {
+    /// Any `amx_*` flag: int8 and bf16 on AMX tiles.
+    Amx,
+    /// `avx512f`, no AMX.
+    Avx512,
+    /// `avx2`, no `avx512f`.
+    Avx2,
+    /// No AVX2: none of the report's classes.
+    Other,
+}
+
+impl Class {
+    /// The report's key for the class (`docs/performance-results/KEY….json`).
+    pub fn key(self) -> &'static str {
+        match self {
+            Class::Amx => "amx",
+            Class::Avx512 => "avx512",
+            Class::Avx2 => "avx2",
+            Class::Other => "other",
+        }
+    }
+
+    /// The class as the report's headings name it.
+    pub fn title(self) -> &'static str {
+        match self {
+            Class::Amx => "AMX",
+            Class::Avx512 => "AVX-512 without AMX",
+            Class::Avx2 => "AVX2 without AVX-512",
+            Class::Other => "without AVX2",
+        }
+    }
+}
+
+/// The class of a CPU with these flags (the report's rule, `scripts/perf_report/classes.py`).
+pub fn class_of<S: AsRef<str>>(flags: &[S]) -> Class {
+    let has = |f: &str| flags.iter().any(|x| x.as_ref() == f);
+    if flags.iter().any(|x| x.as_ref().starts_with("amx_")) {
+        Class::Amx
+    } else if has("avx512f") {
+        Class::Avx512
+    } else if has("avx2") {
+        Class::Avx2
+    } else {
+        Class::Other
+    }
+}
+
+/// What int8 and bf16 products run on with these flags, in a few words.
+pub fn kernels_of<S: AsRef<str>>(flags: &[S]) -> String {
+    let has = |f: &str| flags.iter().any(|x| x.as_ref() == f);
+    let int8 = if has("amx_int8") {
+        "int8 on AMX tiles"
+    } else if has("avx512_vnni") || has("avx_vnni") {
+        "int8 on VNNI"
+    } else if has("avx2") {
+        "int8 on AVX2 without VNNI"
+    } else {
+        "int8 without AVX2"
+    };
+    let bf16 = if has("amx_bf16") {
+        "bf16 on AMX tiles"
+    } else if has("avx512_bf16") {
+        "bf16 on AVX512-BF16"
+    } else {
+        "bf16 emulated (OpenVINO bf16 refused without --allow-emulated-bf16)"
+    };
+    format!("{int8}, {bf16}")
+}
+
+/// Every flag of this CPU, sorted, each once.
+pub fn flags() -> &'static [String] {
+    static FLAGS: OnceLock<Vec<String>> = OnceLock::new();
+    FLAGS.get_or_init(|| {
+        let mut f = std::fs::read_to_string("/proc/cpuinfo")
+            .ok()
+            .and_then(|text| {
+                text.lines()
+                    .find(|l| l.starts_with("flags") || l.starts_with("Features"))
+                    .and_then(|l| l.split_once(':'))
+                    .map(|(_, v)| v.split_whitespace().map(str::to_string).collect())
+            })
+            .unwrap_or_else(detected_features);
+        f.sort_unstable();
+        f.dedup();
+        f
+    })
+}
+
+/// The CPU's name as /proc/cpuinfo gives it (`model name`), if it does.
+pub fn model_name() -> Option<&'static str> {
+    static NAME: OnceLock<Option<String>> = OnceLock::new();
+    NAME.get_or_init(|| {
+        let text = std::fs::read_to_string("/proc/cpuinfo").ok()?;
+        text.lines()
+            .find(|l| l.starts_with("model name"))
+            .and_then(|l| l.split_once(':'))
+            .map(|(_, v)| v.trim().to_string())
+    })
+    .as_deref()
+}
+
+/// This CPU's class.
+pub fn class() -> Class {
+    class_of(flags())
+}
+
+/// The CPU as run.json records it: timings mean little without it.
+#[derive(Clone, Debug, Serialize)]
+pub struct CpuInfo {
+    /// The report's class key: `amx`, `avx512`, `avx2` or `other`.
+    pub class: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<&'static str>,
+    /// The flags among those that decide the kernels.
+    pub flags: Vec<&'static str>,
+}
+
+/// This CPU, for run.json.
+pub fn info() -> CpuInfo {
+    let all = flags();
+    CpuInfo {
+        class: class().key(),
+        model: model_name(),
+        flags: KERNEL_FLAGS
+            .into_iter()
+            .filter(|k| all.iter().any(|f| f == k))
+            .collect(),
+    }
+}
+
+/// One line for `wint3r --version` and `wint3r info`: the class, the CPU, the flags that decide
+/// the kernels and what they mean for the precision modes.
+pub fn describe() -> String {
+    let i = info();
+    format!(
+        "{} ({}{}): {}",
+        class().title(),
+        i.model.map(|m| format!("{m}; ")).unwrap_or_default(),
+        if i.flags.is_empty() {
+            "none of the kernels' flags".to_string()
+        } else {
+            i.flags.join(" ")
+        },
+        kernels_of(flags())
+    )
+}
+
+fn detected_features() -> Vec<String> {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut f = Vec::new();
+        macro_rules! check {
+            ($($name:tt => $kernel:expr),*) => {$(
+                if std::arch::is_x86_feature_detected!($name) { f.push($kernel.to_string()); }
+            )*};
+        }
+        check!(
+            "sse4.1" => "sse4_1",
+            "sse4.2" => "sse4_2",
+            "avx" => "avx",
+            "avx2" => "avx2",
+            "fma" => "fma",
+            "f16c" => "f16c",
+            "avx512f" => "avx512f",
+            "avx512bw" => "avx512bw",
+            "avx512vl" => "avx512vl",
+            "avx512vnni" => "avx512_vnni",
+            "avx512bf16" => "avx512_bf16"
+        );
+        f
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        Vec::new()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn classes_follow_the_report() {
+        assert_eq!(class_of(&["avx2", "fma", "amx_tile"]), Class::Amx);
+        assert_eq!(class_of(&["avx2", "avx512f", "avx512_bf16"]), Class::Avx512);
+        assert_eq!(class_of(&["avx2", "fma"]), Class::Avx2);
+        assert_eq!(class_of(&["sse4_2"]), Class::Other);
+        assert_eq!(class_of::<&str>(&[]), Class::Other);
+    }
+
+    #[test]
+    fn kernels_name_what_multiplies() {
+        assert_eq!(
+            kernels_of(&["avx2", "avx512f", "amx_int8", "amx_bf16", "avx512_bf16"]),
+            "int8 on AMX tiles, bf16 on AMX tiles"
+        );
+        assert_eq!(
+            kernels_of(&["avx2", "avx512f", "avx512_vnni", "avx512_bf16"]),
+            "int8 on VNNI, bf16 on AVX512-BF16"
+        );
+        assert_eq!(
+            kernels_of(&["avx2", "avx512f"]),
+            "int8 on AVX2 without VNNI, bf16 emulated (OpenVINO bf16 refused without --allow-emulated-bf16)"
+        );
+    }
+
+    #[test]
+    fn this_cpu_is_described_by_its_own_flags() {
+        let i = info();
+        assert_eq!(i.class, class_of(flags()).key());
+        for f in &i.flags {
+            assert!(flags().iter().any(|x| x == f), "{f}");
+        }
+        let line = describe();
+        assert!(line.starts_with(class().title()), "{line}");
+        assert!(line.ends_with(&kernels_of(flags())), "{line}");
+    }
+}
