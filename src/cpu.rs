@@ -76,18 +76,57 @@ pub fn class_of<S: AsRef<str>>(flags: &[S]) -> Class {
     }
 }
 
+/// What multiplies int8 with these flags: `amx`, `vnni`, `avx2` or `other`. The fastest int8
+/// recipe depends on it, and `quantize` records the one it measured on as the manifest's
+/// `source.int8_chosen_on` (the same names: `export/wint3r_export/cpu.py`).
+pub fn int8_kernels_of<S: AsRef<str>>(flags: &[S]) -> &'static str {
+    let has = |f: &str| flags.iter().any(|x| x.as_ref() == f);
+    if has("amx_int8") {
+        "amx"
+    } else if has("avx512_vnni") || has("avx_vnni") {
+        "vnni"
+    } else if has("avx2") {
+        "avx2"
+    } else {
+        "other"
+    }
+}
+
+/// This CPU's int8 kernels ([`int8_kernels_of`]).
+pub fn int8_kernels() -> &'static str {
+    int8_kernels_of(flags())
+}
+
+/// The int8 kernels' name in a sentence.
+fn int8_words(kernels: &str) -> &'static str {
+    match kernels {
+        "amx" => "AMX tiles",
+        "vnni" => "VNNI",
+        "avx2" => "AVX2 without VNNI",
+        _ => "neither AVX2 nor VNNI",
+    }
+}
+
+/// A note for a model directory whose int8 recipe was measured on other int8 kernels than this
+/// CPU's (its manifest's `source`): another recipe may be faster or closer to fp32 here.
+pub fn int8_recipe_note(source: &serde_json::Value) -> Option<String> {
+    let chosen = source.get("int8_chosen_on")?.as_str()?;
+    let here = int8_kernels();
+    (chosen != here).then(|| {
+        format!(
+            "this int8 directory's recipe was chosen by measuring int8 on {}, and this CPU \
+             multiplies int8 on {}: a recipe measured here (`wint3r_export.cli quantize FP32_DIR \
+             --out DIR --recipe auto`) may be faster or closer to fp32",
+            int8_words(chosen),
+            int8_words(here)
+        )
+    })
+}
+
 /// What int8 and bf16 products run on with these flags, in a few words.
 pub fn kernels_of<S: AsRef<str>>(flags: &[S]) -> String {
     let has = |f: &str| flags.iter().any(|x| x.as_ref() == f);
-    let int8 = if has("amx_int8") {
-        "int8 on AMX tiles"
-    } else if has("avx512_vnni") || has("avx_vnni") {
-        "int8 on VNNI"
-    } else if has("avx2") {
-        "int8 on AVX2 without VNNI"
-    } else {
-        "int8 without AVX2"
-    };
+    let int8 = format!("int8 on {}", int8_words(int8_kernels_of(flags)));
     let bf16 = if has("amx_bf16") {
         "bf16 on AMX tiles"
     } else if has("avx512_bf16") {
@@ -233,6 +272,23 @@ mod tests {
             kernels_of(&["avx2", "avx512f"]),
             "int8 on AVX2 without VNNI, bf16 emulated (OpenVINO bf16 refused without --allow-emulated-bf16)"
         );
+    }
+
+    #[test]
+    fn an_int8_recipe_from_other_kernels_is_noted() {
+        let here = int8_kernels();
+        let other = if here == "avx2" { "vnni" } else { "avx2" };
+        let note = int8_recipe_note(&serde_json::json!({"int8_chosen_on": other})).unwrap();
+        assert!(
+            note.contains(int8_words(other)) && note.contains("--recipe auto"),
+            "{note}"
+        );
+        assert!(int8_recipe_note(&serde_json::json!({"int8_chosen_on": here})).is_none());
+        assert!(int8_recipe_note(&serde_json::json!({"checkpoint": "random:0"})).is_none());
+        assert_eq!(int8_kernels_of(&["avx2", "avx512f", "avx512_vnni"]), "vnni");
+        assert_eq!(int8_kernels_of(&["avx2", "avx_vnni"]), "vnni");
+        assert_eq!(int8_kernels_of(&["avx2", "amx_int8"]), "amx");
+        assert_eq!(int8_kernels_of(&["sse4_2"]), "other");
     }
 
     #[test]

@@ -79,6 +79,9 @@ impl Model {
         let t = Instant::now();
         let manifest = Manifest::load(dir, false)?;
         report.manifest_seconds = secs(t);
+        report
+            .notes
+            .extend(crate::cpu::int8_recipe_note(&manifest.source));
         let t = Instant::now();
         let env = runtime::environment(options.ort_lib.as_deref())?;
         report.runtime_seconds = secs(t);

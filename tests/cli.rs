@@ -1188,6 +1188,65 @@ fn a_half_cache_directory_is_reported_and_runs() {
     );
 }
 
+/// A model directory whose int8 recipe was measured on other int8 kernels than this CPU's is
+/// run, with a warning that says so and how to measure one here; run.json keeps the warning.
+#[test]
+fn an_int8_recipe_from_another_cpu_is_named_and_runs() {
+    let tmp = tempfile::tempdir().unwrap();
+    let model = tmp.path().join("model");
+    std::fs::create_dir(&model).unwrap();
+    for e in std::fs::read_dir(common::tiny_dir()).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), model.join(e.file_name())).unwrap();
+    }
+    let other = if wint3r::cpu::int8_kernels() == "avx2" {
+        "vnni"
+    } else {
+        "avx2"
+    };
+    let path = model.join("manifest.json");
+    let mut manifest = read_json(&path);
+    manifest["source"]["int8_chosen_on"] = other.into();
+    std::fs::write(&path, serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
+    let out = tmp.path().join("out");
+    let input = common::repo().join("samples/scene");
+    let run = common::cli::reconstruct_with(
+        &input,
+        &model,
+        &out,
+        &["--outputs", "run", "--max-frames", "4"],
+    );
+    run.assert_ok();
+    let needle = "this int8 directory's recipe was chosen by measuring int8 on";
+    assert!(
+        run.stderr.contains(needle) && run.stderr.contains("--recipe auto"),
+        "{}",
+        run.describe()
+    );
+    let notes = read_json(&out.join("run.json"))["open"]["notes"].to_string();
+    assert!(notes.contains(needle), "{notes}");
+    let info = wint3r([
+        OsString::from("info"),
+        "--models".into(),
+        model.clone().into(),
+        "--ort-lib".into(),
+        common::ort_lib().into(),
+    ]);
+    assert_eq!(info.code, Some(0), "{}", info.describe());
+    assert!(info.stderr.contains(needle), "{}", info.describe());
+    // The same directory, measured on this CPU's kernels: nothing to say.
+    manifest["source"]["int8_chosen_on"] = wint3r::cpu::int8_kernels().into();
+    std::fs::write(&path, serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
+    let run = common::cli::reconstruct_with(
+        &input,
+        &model,
+        &tmp.path().join("out2"),
+        &["--outputs", "run", "--max-frames", "4"],
+    );
+    run.assert_ok();
+    assert!(!run.stderr.contains(needle), "{}", run.describe());
+}
+
 /// `wint3r info` prints the four graphs with the inputs and outputs of the manifest.
 #[test]
 fn info_prints_the_four_graphs_with_their_tensors() {

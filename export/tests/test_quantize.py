@@ -347,6 +347,7 @@ def test_the_quantize_command_takes_a_named_or_a_file_recipe(repo, tmp_path, cap
     m = json.loads((out / "manifest.json").read_text())
     assert {g: m["graphs"][g]["quantization"] for g in GRAPHS} == RECIPES["int8-avx2"]
     assert m["source"]["quantization_recipe"] == "int8-avx2"
+    assert m["source"]["int8_chosen_on"] == "avx2"  # where the shipped recipe was measured
 
     mapping = tmp_path / "recipe.json"
     mapping.write_text(json.dumps({"chosen": {**RECIPES["int8"], "encoder": "nbits8-b128"}}))
@@ -354,9 +355,9 @@ def test_the_quantize_command_takes_a_named_or_a_file_recipe(repo, tmp_path, cap
     assert (
         cli.main(["quantize", str(repo / "onnx" / "tiny"), "--out", str(out2), "--recipe", str(mapping)]) == 0
     )
-    assert (
-        json.loads((out2 / "manifest.json").read_text())["graphs"]["encoder"]["quantization"] == "nbits8-b128"
-    )
+    m2 = json.loads((out2 / "manifest.json").read_text())
+    assert m2["graphs"]["encoder"]["quantization"] == "nbits8-b128"
+    assert "int8_chosen_on" not in m2["source"]  # a recipe from a file: measured who knows where
 
     assert (
         cli.main(["quantize", str(repo / "onnx" / "tiny"), "--out", str(tmp_path / "x"), "--recipe", "int3"])
@@ -461,7 +462,7 @@ def test_accurate_takes_the_fastest_rung_within_the_bound():
 
 
 def test_the_accurate_recipe_is_the_fastest_within_the_bound_or_refused(repo, tmp_path, capsys, monkeypatch):
-    from wint3r_export import cli
+    from wint3r_export import cli, cpu
 
     work = tmp_path / "work"
     args = ["quantize", str(repo / "onnx" / "tiny"), "--recipe", "accurate", "--work", str(work)]
@@ -479,6 +480,7 @@ def test_the_accurate_recipe_is_the_fastest_within_the_bound_or_refused(repo, tm
     assert a["name"] == fastest and study["recipe"] == study["ladder"][fastest]
     m = json.loads((out / "manifest.json").read_text())
     assert {g: m["graphs"][g]["quantization"] for g in GRAPHS} == study["recipe"]
+    assert m["source"]["int8_chosen_on"] == cpu.int8_kernels()  # measured on this CPU
     for name, rung in a["rungs"].items():  # the bound is judged on the sequences' points
         e2e = study["end_to_end"][name]
         assert rung["points"] == max(e2e[k]["points"]["max"] for k in ("room", "random")) > 0

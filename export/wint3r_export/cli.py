@@ -52,7 +52,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_quantize(args) -> int:
-    from . import quant_study
+    from . import cpu, quant_study
     from .quantize import quantize_dir
 
     work = args.work or args.out.with_name(args.out.name + ".study")
@@ -100,8 +100,12 @@ def cmd_quantize(args) -> int:
         recipe = data.get("recipe", data.get("chosen", data))
 
     done = quant_study.made_graphs(work, json.loads((args.models / "manifest.json").read_text()))
+    # A recipe measured here (auto, accurate) holds for this CPU's int8 kernels.
+    chosen_on = cpu.int8_kernels() if args.recipe in ("auto", "accurate") else None
     try:
-        quantize_dir(args.models, args.out, recipe, graph_file=done, calibration=calibration)
+        quantize_dir(
+            args.models, args.out, recipe, graph_file=done, calibration=calibration, chosen_on=chosen_on
+        )
     except ValueError as e:
         print(f"--recipe {args.recipe}: {e}", file=sys.stderr)
         return 2

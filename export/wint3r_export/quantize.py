@@ -77,6 +77,9 @@ GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 # (a tie), so the most accurate, 8-bit blocks of 32, takes it. A study on Zen 4 (family 25
 # model 17, VNNI) chose the same encoder and decoder step and, its window being 2.3x longer,
 # fp32 in the tied camera head (export/README.md). Other classes: `auto`.
+# The int8 kernels (`cpu.int8_kernels`) a shipped recipe was chosen on; "int8" was not chosen by
+# measuring, so it names none.
+CHOSEN_ON = {"int8-avx2": "avx2", "int8-vnni": "vnni"}
 RECIPES = {
     "int8": {
         "encoder": "dynamic",
@@ -224,12 +227,21 @@ def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic", calibration=No
 
 
 def quantize_dir(
-    src: Path, dst: Path, recipe: str | dict = "int8", log=print, graph_file=None, calibration=None
+    src: Path,
+    dst: Path,
+    recipe: str | dict = "int8",
+    log=print,
+    graph_file=None,
+    calibration=None,
+    chosen_on: str | None = None,
 ) -> dict:
     """Writes the int8 model directory `dst` from the fp32 one `src`: each graph with its scheme
     in `recipe` (a name from `RECIPES` or a graph → scheme mapping). `graph_file(name, scheme)`,
     when given, returns an already quantized file to copy instead of quantizing again.
-    `calibration`: frames (N, 3, H, W) for the schemes that calibrate (`conv-static`)."""
+    `calibration`: frames (N, 3, H, W) for the schemes that calibrate (`conv-static`).
+    `chosen_on`: the int8 kernels (`cpu.int8_kernels`) the recipe was measured on, recorded as
+    the manifest's `source.int8_chosen_on` (a shipped recipe's own by default), so that the
+    runtime can say when it runs on others."""
     schemes = RECIPES[recipe] if isinstance(recipe, str) and recipe in RECIPES else recipe
     if not isinstance(schemes, dict):
         raise ValueError(f"unknown recipe {recipe!r}; choose from {', '.join(RECIPES)}")
@@ -258,6 +270,9 @@ def quantize_dir(
     m["precision"] = "int8"
     m["source"]["quantized_from"] = str(src.name)
     m["source"]["quantization_recipe"] = recipe if isinstance(recipe, str) else "custom"
+    chosen_on = chosen_on or (CHOSEN_ON.get(recipe) if isinstance(recipe, str) else None)
+    if chosen_on:
+        m["source"]["int8_chosen_on"] = chosen_on
     manifest_mod.write(dst / "manifest.json", m)
     return m
 

@@ -76,6 +76,9 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
         ..Default::default()
     };
     let model = Model::open(&models, &opts)?;
+    for note in &model.open_report().notes {
+        eprintln!("warning: {note}");
+    }
     let m = model.manifest();
     let mut out = std::io::stdout().lock();
     let w =
