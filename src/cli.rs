@@ -98,9 +98,10 @@ pub struct ReconstructArgs {
     /// Output directory (created if needed)
     #[arg(long)]
     pub out: PathBuf,
-    /// ONNX Runtime intra-op threads
-    #[arg(long, default_value_t = 2)]
-    pub threads: usize,
+    /// ONNX Runtime intra-op threads [default: one per physical core this process may use, and
+    /// at least 2 where 2 CPUs are usable]
+    #[arg(long)]
+    pub threads: Option<usize>,
     /// Keep only pixels with confidence at least this (upstream keeps all)
     #[arg(long, value_parser = non_negative)]
     pub conf_threshold: Option<f32>,
@@ -238,7 +239,10 @@ impl ReconstructArgs {
         opts.model = ModelOptions {
             ort_lib: self.ort_lib.clone(),
             session: SessionOptions {
-                intra_threads: self.threads.max(1),
+                intra_threads: self
+                    .threads
+                    .unwrap_or_else(crate::cpu::default_threads)
+                    .max(1),
                 allow_emulated_bf16: self.allow_emulated_bf16,
                 openvino_cache: self.openvino_cache,
                 cache: match (&self.cache_dir, self.no_cache) {

@@ -215,6 +215,61 @@ pub fn describe() -> String {
     )
 }
 
+/// The default number of ONNX Runtime threads: one per physical core this process may run on
+/// (the CPUs of its affinity mask, SMT siblings counted once, as ONNX Runtime's own default
+/// counts them: its products gain little from a core's second thread), but at least two where
+/// two CPUs are usable, and no more than the CPU quota allows (`available_parallelism`, which
+/// reads the cgroup's limit).
+pub fn default_threads() -> usize {
+    let available = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let physical = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+                .and_then(|list| cpu_list(list.trim()))
+        })
+        .and_then(|cpus| physical_cores(&cpus));
+    physical
+        .unwrap_or(available)
+        .max(available.min(2))
+        .min(available)
+        .max(1)
+}
+
+/// The CPUs of a kernel CPU list (`0-3,8,10-11`); None if it does not parse.
+fn cpu_list(list: &str) -> Option<Vec<usize>> {
+    let mut out = Vec::new();
+    for part in list.split(',').filter(|p| !p.is_empty()) {
+        match part.split_once('-') {
+            Some((a, b)) => {
+                let (a, b) = (a.parse::<usize>().ok()?, b.parse::<usize>().ok()?);
+                if b < a || b - a > 1 << 16 {
+                    return None;
+                }
+                out.extend(a..=b);
+            }
+            None => out.push(part.parse().ok()?),
+        }
+    }
+    (!out.is_empty()).then_some(out)
+}
+
+/// How many distinct (package, core) pairs these CPUs sit on, from sysfs; None if any is
+/// missing.
+fn physical_cores(cpus: &[usize]) -> Option<usize> {
+    let read = |cpu: usize, what: &str| {
+        std::fs::read_to_string(format!("/sys/devices/system/cpu/cpu{cpu}/topology/{what}"))
+            .ok()
+            .map(|s| s.trim().to_string())
+    };
+    let mut cores = std::collections::BTreeSet::new();
+    for &c in cpus {
+        cores.insert((read(c, "physical_package_id")?, read(c, "core_id")?));
+    }
+    Some(cores.len())
+}
+
 fn detected_features() -> Vec<String> {
     #[cfg(target_arch = "x86_64")]
     {
@@ -248,6 +303,25 @@ fn detected_features() -> Vec<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cpu_lists_parse_as_the_kernel_writes_them() {
+        assert_eq!(cpu_list("0-3,8,10-11"), Some(vec![0, 1, 2, 3, 8, 10, 11]));
+        assert_eq!(cpu_list("5"), Some(vec![5]));
+        for bad in ["", "a", "3-1", "1-", "0-99999999"] {
+            assert_eq!(cpu_list(bad), None, "{bad:?}");
+        }
+    }
+
+    #[test]
+    fn default_threads_stay_within_what_the_process_may_use() {
+        let available = std::thread::available_parallelism().unwrap().get();
+        let n = default_threads();
+        assert!(
+            n >= available.min(2) && n <= available,
+            "{n} of {available}"
+        );
+    }
 
     #[test]
     fn classes_follow_the_report() {
