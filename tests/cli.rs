@@ -1188,6 +1188,34 @@ fn a_half_cache_directory_is_reported_and_runs() {
     );
 }
 
+/// Without `--threads` a run takes one thread per physical core it may use (at least 2), and
+/// run.json says how many.
+#[test]
+fn threads_default_to_the_cores_the_process_may_use() {
+    let tmp = tempfile::tempdir().unwrap();
+    let out = tmp.path().join("out");
+    let run = wint3r([
+        OsString::from("reconstruct"),
+        common::repo().join("samples/scene").into(),
+        "--models".into(),
+        common::tiny_dir().into(),
+        "--out".into(),
+        out.clone().into(),
+        "--outputs".into(),
+        "run".into(),
+        "--max-frames".into(),
+        "4".into(),
+        "--quiet".into(),
+        "--ort-lib".into(),
+        common::ort_lib().into(),
+    ]);
+    run.assert_ok();
+    let threads = read_json(&out.join("run.json"))["threads"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(threads as usize, wint3r::cpu::default_threads());
+}
+
 /// A model directory whose int8 recipe was measured on other int8 kernels than this CPU's is
 /// run, with a warning that says so and how to measure one here; run.json keeps the warning.
 #[test]

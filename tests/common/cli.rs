@@ -126,6 +126,11 @@ pub fn reconstruct_with(input: &Path, models: &Path, out: &Path, extra: &[&str])
     if !extra.contains(&"--ort-lib") {
         args.extend(["--ort-lib".into(), super::ort_lib().into()]);
     }
+    // The library's default (SessionOptions), which the CLI's own default (the machine's cores)
+    // matches only on a 2-core machine: the CLI's results are compared with the library's.
+    if !extra.contains(&"--threads") {
+        args.extend(["--threads".into(), "2".into()]);
+    }
     args.extend(extra.iter().map(OsString::from));
     wint3r(args)
 }
