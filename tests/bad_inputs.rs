@@ -217,17 +217,6 @@ fn frame_names(out: &Path) -> Vec<String> {
         .collect()
 }
 
-/// A copy of onnx/tiny to break.
-fn tiny_copy(dir: &Path) -> PathBuf {
-    let m = dir.join("model");
-    std::fs::create_dir_all(&m).unwrap();
-    for e in std::fs::read_dir(common::tiny_dir()).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), m.join(e.file_name())).unwrap();
-    }
-    m
-}
-
 fn edit_manifest(model: &Path, edit: impl FnOnce(&mut Value)) {
     let p = model.join("manifest.json");
     let mut v = read_json(&p);
@@ -988,7 +977,7 @@ fn bad_model(model: &Path, dir: &Path, extra: &[&str], needles: &[&str]) {
 #[test]
 fn missing_graph_file() {
     let dir = tempfile::tempdir().unwrap();
-    let model = tiny_copy(dir.path());
+    let model = common::tiny_copy(dir.path());
     std::fs::remove_file(model.join("encoder.onnx")).unwrap();
     let path = model.join("encoder.onnx").display().to_string();
     bad_model(
@@ -1008,7 +997,7 @@ fn missing_graph_file() {
 #[test]
 fn corrupt_graph_file() {
     let dir = tempfile::tempdir().unwrap();
-    let model = tiny_copy(dir.path());
+    let model = common::tiny_copy(dir.path());
     let garbage: Vec<u8> = (0..5000u32)
         .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
         .collect();
@@ -1032,7 +1021,7 @@ fn corrupt_graph_file() {
 #[test]
 fn graph_hash_does_not_match_the_manifest() {
     let dir = tempfile::tempdir().unwrap();
-    let model = tiny_copy(dir.path());
+    let model = common::tiny_copy(dir.path());
     edit_manifest(&model, |m| {
         m["graphs"]["decoder_step"]["sha256"] = Value::from("0".repeat(64));
     });
@@ -1049,7 +1038,7 @@ fn graph_hash_does_not_match_the_manifest() {
 #[test]
 fn swapped_graph() {
     let dir = tempfile::tempdir().unwrap();
-    let model = tiny_copy(dir.path());
+    let model = common::tiny_copy(dir.path());
     std::fs::copy(model.join("encoder.onnx"), model.join("camera_head.onnx")).unwrap();
     bad_model(&model, dir.path(), &[], &["graphs.camera_head.sha256"]);
     bad_model(
@@ -1066,7 +1055,7 @@ fn swapped_graph() {
 fn unknown_schema_version() {
     for version in [1u64, 7] {
         let dir = tempfile::tempdir().unwrap();
-        let model = tiny_copy(dir.path());
+        let model = common::tiny_copy(dir.path());
         edit_manifest(&model, |m| m["schema_version"] = Value::from(version));
         let path = model.join("manifest.json").display().to_string();
         bad_model(
@@ -1087,7 +1076,7 @@ fn unknown_schema_version() {
 #[test]
 fn inconsistent_manifest_dims() {
     let dir = tempfile::tempdir().unwrap();
-    let model = tiny_copy(dir.path());
+    let model = common::tiny_copy(dir.path());
     edit_manifest(&model, |m| m["config"]["dec_dim"] = Value::from(32));
     let path = model.join("manifest.json").display().to_string();
     bad_model(
@@ -1101,17 +1090,11 @@ fn inconsistent_manifest_dims() {
 #[test]
 fn manifest_not_json_and_missing() {
     let dir = tempfile::tempdir().unwrap();
-    let model = tiny_copy(dir.path());
+    let model = common::tiny_copy(dir.path());
     std::fs::write(model.join("manifest.json"), "{ not json").unwrap();
     let path = model.join("manifest.json").display().to_string();
     bad_model(&model, dir.path(), &[], &[&path, "JSON"]);
-    let run = wint3r([
-        OsString::from("info"),
-        "--models".into(),
-        model.clone().into(),
-        "--ort-lib".into(),
-        common::ort_lib().into(),
-    ]);
+    let run = common::cli::info(&model);
     run.assert_fails(1, &[&path, "JSON"]);
     std::fs::remove_file(model.join("manifest.json")).unwrap();
     bad_model(&model, dir.path(), &[], &[&path, "No such file"]);
@@ -1130,7 +1113,7 @@ fn manifest_not_json_and_missing() {
 #[test]
 fn graphs_returning_nan_fail_the_run_naming_the_graph() {
     let dir = tempfile::tempdir().unwrap();
-    let model = tiny_copy(dir.path());
+    let model = common::tiny_copy(dir.path());
     let state = model.join("initial_state.npy");
     let mut bytes = std::fs::read(&state).unwrap();
     assert_eq!(&bytes[..8], b"\x93NUMPY\x01\x00", "a version-1 .npy");

@@ -1159,13 +1159,7 @@ fn a_half_cache_directory_is_reported_and_runs() {
             "camera cache     float16, 4096 bytes per slot",
         ),
     ] {
-        let run = wint3r([
-            OsString::from("info"),
-            "--models".into(),
-            dir.clone().into(),
-            "--ort-lib".into(),
-            common::ort_lib().into(),
-        ]);
+        let run = common::cli::info(&dir);
         assert_eq!(run.code, Some(0), "{}", run.describe());
         assert!(run.stdout.contains(want), "{}", run.describe());
     }
@@ -1221,12 +1215,7 @@ fn threads_default_to_the_cores_the_process_may_use() {
 #[test]
 fn an_int8_recipe_from_another_cpu_is_named_and_runs() {
     let tmp = tempfile::tempdir().unwrap();
-    let model = tmp.path().join("model");
-    std::fs::create_dir(&model).unwrap();
-    for e in std::fs::read_dir(common::tiny_dir()).unwrap() {
-        let e = e.unwrap();
-        std::fs::copy(e.path(), model.join(e.file_name())).unwrap();
-    }
+    let model = common::tiny_copy(tmp.path());
     let other = if wint3r::cpu::int8_kernels() == "avx2" {
         "vnni"
     } else {
@@ -1253,13 +1242,7 @@ fn an_int8_recipe_from_another_cpu_is_named_and_runs() {
     );
     let notes = read_json(&out.join("run.json"))["open"]["notes"].to_string();
     assert!(notes.contains(needle), "{notes}");
-    let info = wint3r([
-        OsString::from("info"),
-        "--models".into(),
-        model.clone().into(),
-        "--ort-lib".into(),
-        common::ort_lib().into(),
-    ]);
+    let info = common::cli::info(&model);
     assert_eq!(info.code, Some(0), "{}", info.describe());
     assert!(info.stderr.contains(needle), "{}", info.describe());
     // The same directory, measured on this CPU's kernels: nothing to say.
@@ -1278,13 +1261,7 @@ fn an_int8_recipe_from_another_cpu_is_named_and_runs() {
 /// `wint3r info` prints the four graphs with the inputs and outputs of the manifest.
 #[test]
 fn info_prints_the_four_graphs_with_their_tensors() {
-    let run = wint3r([
-        OsString::from("info"),
-        "--models".into(),
-        common::tiny_dir().into(),
-        "--ort-lib".into(),
-        common::ort_lib().into(),
-    ]);
+    let run = common::cli::info(&common::tiny_dir());
     assert_eq!(run.code, Some(0), "{}", run.describe());
     assert!(!run.stderr.contains("panicked"), "{}", run.describe());
     let manifest = read_json(&common::tiny_dir().join("manifest.json"));

@@ -135,6 +135,17 @@ pub fn reconstruct_with(input: &Path, models: &Path, out: &Path, extra: &[&str])
     wint3r(args)
 }
 
+/// `wint3r info --models MODELS` on the ONNX Runtime library of the tests.
+pub fn info(models: &Path) -> Run {
+    wint3r([
+        OsString::from("info"),
+        "--models".into(),
+        models.into(),
+        "--ort-lib".into(),
+        super::ort_lib().into(),
+    ])
+}
+
 /// [`reconstruct_with`] the committed tiny model.
 pub fn reconstruct(input: &Path, out: &Path, extra: &[&str]) -> Run {
     reconstruct_with(input, &super::tiny_dir(), out, extra)

@@ -56,6 +56,17 @@ pub fn tiny_dir() -> PathBuf {
 }
 
 /// `onnx/tiny/` with a camera head that reads a float16 cache (`half-cache`).
+/// A copy of onnx/tiny in `dir/model`, to change.
+pub fn tiny_copy(dir: &Path) -> PathBuf {
+    let m = dir.join("model");
+    std::fs::create_dir_all(&m).unwrap();
+    for e in std::fs::read_dir(tiny_dir()).unwrap() {
+        let e = e.unwrap();
+        std::fs::copy(e.path(), m.join(e.file_name())).unwrap();
+    }
+    m
+}
+
 pub fn tiny_half_cache_dir() -> PathBuf {
     let d = repo().join("onnx/tiny-half-cache");
     assert!(
