@@ -30,3 +30,12 @@ render.py (the markdown of a class's section and of its README row), sections/ (
 section, one module per topic), splice.py (putting them in
 place).
 """
+
+import sys
+from pathlib import Path
+
+# The report measures the export pipeline of this checkout (wint3r_export), whatever else is on
+# the path; every module of the package may import it.
+_EXPORT = str(Path(__file__).resolve().parents[2] / "export")
+if _EXPORT not in sys.path:
+    sys.path.insert(0, _EXPORT)

@@ -192,8 +192,6 @@ def main(argv=None) -> int:
     log(
         f"{sec.title}: this run rewrites that section of {rel(args.out)} (key {sec.key})"
     )
-    sys.path.insert(0, str(REPO / "export"))  # wint3r_export.quantize, of this checkout
-
     os.environ.setdefault("ORT_DYLIB_PATH", str(ORT_LIB))
     fp32 = args.models.resolve()
     tiny_only = not (fp32 / "manifest.json").is_file()

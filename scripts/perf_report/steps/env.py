@@ -10,6 +10,8 @@ import re
 import subprocess
 from pathlib import Path
 
+from wint3r_export.cpu import flags as cpu_flags
+
 from ..classes import BY_KEY, Section, core_name, cpu_class
 from ..common import OPENVINO_LIB, ORT_LIB, REPO, rel, results_dir
 
@@ -23,13 +25,6 @@ RECORDED_FLAGS = (
     "amx_int8",
     "amx_bf16",
 )
-
-
-def cpu_flags() -> set[str]:
-    flags = re.search(
-        r"^flags\s*:\s*(.*)$", Path("/proc/cpuinfo").read_text(), re.MULTILINE
-    )
-    return set(flags.group(1).split()) if flags else set()
 
 
 def section() -> Section:
