@@ -137,18 +137,28 @@ pub fn kernels_of<S: AsRef<str>>(flags: &[S]) -> String {
     format!("{int8}, {bf16}")
 }
 
+/// /proc/cpuinfo, read once; None where it cannot be read.
+fn cpuinfo() -> Option<&'static str> {
+    static TEXT: OnceLock<Option<String>> = OnceLock::new();
+    TEXT.get_or_init(|| std::fs::read_to_string("/proc/cpuinfo").ok())
+        .as_deref()
+}
+
+/// The value of the first /proc/cpuinfo line whose key starts with one of `keys`.
+fn cpuinfo_field(keys: &[&str]) -> Option<&'static str> {
+    cpuinfo()?
+        .lines()
+        .find(|l| keys.iter().any(|k| l.starts_with(k)))
+        .and_then(|l| l.split_once(':'))
+        .map(|(_, v)| v.trim())
+}
+
 /// Every flag of this CPU, sorted, each once.
 pub fn flags() -> &'static [String] {
     static FLAGS: OnceLock<Vec<String>> = OnceLock::new();
     FLAGS.get_or_init(|| {
-        let mut f = std::fs::read_to_string("/proc/cpuinfo")
-            .ok()
-            .and_then(|text| {
-                text.lines()
-                    .find(|l| l.starts_with("flags") || l.starts_with("Features"))
-                    .and_then(|l| l.split_once(':'))
-                    .map(|(_, v)| v.split_whitespace().map(str::to_string).collect())
-            })
+        let mut f = cpuinfo_field(&["flags", "Features"])
+            .map(|v| v.split_whitespace().map(str::to_string).collect())
             .unwrap_or_else(detected_features);
         f.sort_unstable();
         f.dedup();
@@ -158,15 +168,7 @@ pub fn flags() -> &'static [String] {
 
 /// The CPU's name as /proc/cpuinfo gives it (`model name`), if it does.
 pub fn model_name() -> Option<&'static str> {
-    static NAME: OnceLock<Option<String>> = OnceLock::new();
-    NAME.get_or_init(|| {
-        let text = std::fs::read_to_string("/proc/cpuinfo").ok()?;
-        text.lines()
-            .find(|l| l.starts_with("model name"))
-            .and_then(|l| l.split_once(':'))
-            .map(|(_, v)| v.trim().to_string())
-    })
-    .as_deref()
+    cpuinfo_field(&["model name"])
 }
 
 /// This CPU's class.
