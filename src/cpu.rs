@@ -123,13 +123,28 @@ pub fn int8_recipe_note(source: &serde_json::Value) -> Option<String> {
     })
 }
 
+/// Whether a CPU with these flags multiplies bf16 natively (AVX512-BF16; AMX CPUs have it too).
+fn native_bf16_of<S: AsRef<str>>(flags: &[S]) -> bool {
+    flags
+        .iter()
+        .any(|f| matches!(f.as_ref(), "avx512_bf16" | "amx_bf16"))
+}
+
+/// Whether this CPU multiplies bf16 natively. Without it OpenVINO's CPU plugin still follows a
+/// bf16 precision hint, through emulated kernels: on a 2-core AVX-512 Xeon without BF16 the tiny
+/// model's decoder step at 512×384 took 19–20 s there, against 0.22–0.35 s for the same graph on
+/// ONNX Runtime's fp32 kernels.
+pub fn native_bf16() -> bool {
+    native_bf16_of(flags())
+}
+
 /// What int8 and bf16 products run on with these flags, in a few words.
 pub fn kernels_of<S: AsRef<str>>(flags: &[S]) -> String {
     let has = |f: &str| flags.iter().any(|x| x.as_ref() == f);
     let int8 = format!("int8 on {}", int8_words(int8_kernels_of(flags)));
     let bf16 = if has("amx_bf16") {
         "bf16 on AMX tiles"
-    } else if has("avx512_bf16") {
+    } else if native_bf16_of(flags) {
         "bf16 on AVX512-BF16"
     } else {
         "bf16 emulated (OpenVINO bf16 refused without --allow-emulated-bf16)"

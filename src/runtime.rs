@@ -54,7 +54,7 @@ pub struct SessionOptions {
     /// Run a graph exported for OpenVINO at bf16 on a CPU without native bf16 instructions.
     /// OpenVINO honours the bf16 hint there by emulating it, tens of times slower than
     /// fp32, so by default such a graph is refused with an error that says so (see
-    /// [`native_bf16`]).
+    /// [`crate::cpu::native_bf16`]).
     pub allow_emulated_bf16: bool,
     /// When the four sessions are built at once rather than one after another.
     pub parallel_open: ParallelOpen,
@@ -231,21 +231,6 @@ pub fn loaded_from() -> Option<(&'static Path, &'static str)> {
     LOADED.get().map(|(p, origin)| (p.as_path(), *origin))
 }
 
-/// Whether this CPU multiplies bf16 natively (AVX512-BF16; AMX CPUs have it too). Without it
-/// OpenVINO's CPU plugin still follows a bf16 precision hint, through emulated kernels: on a
-/// 2-core AVX-512 Xeon without BF16 the tiny model's decoder step at 512×384 took 19–20 s
-/// there, against 0.22–0.35 s for the same graph on ONNX Runtime's fp32 kernels.
-pub fn native_bf16() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512bf16")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
-}
-
 /// How a session treats its graph file.
 #[derive(Clone, Copy, Debug)]
 pub enum Build<'a> {
@@ -344,7 +329,7 @@ fn with_openvino(
             ),
         });
     }
-    if bf16 && !opts.allow_emulated_bf16 && !native_bf16() {
+    if bf16 && !opts.allow_emulated_bf16 && !crate::cpu::native_bf16() {
         return Err(Error::Graph {
             graph,
             reason: "it asks OpenVINO for bf16, and this CPU has no bf16 instructions \

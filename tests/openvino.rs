@@ -64,7 +64,7 @@ fn openvino_options(allow_emulated_bf16: bool) -> wint3r::ModelOptions {
 #[test]
 fn bf16_without_native_support_is_refused_unless_allowed() {
     let opened = wint3r::Model::open(&openvino_dir(), &openvino_options(false));
-    if wint3r::runtime::native_bf16() {
+    if wint3r::cpu::native_bf16() {
         assert!(opened.is_ok(), "{:?}", opened.err());
         return;
     }
