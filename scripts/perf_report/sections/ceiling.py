@@ -40,33 +40,41 @@ def kind_flops(cfg: dict) -> dict[str, float]:
     return out
 
 
+def _best_speedup(rows: dict, base: str, admit) -> tuple[float, str | None]:
+    """The largest speed-up over `rows[base]` (median seconds) among the rows whose name
+    `admit`s, and that name; 1 and None where none is faster or there is no base."""
+    t0 = rows.get(base, {}).get("median_s")
+    speedups = [
+        (t0 / r["median_s"], name)
+        for name, r in rows.items()
+        if t0 and admit(name) and r.get("median_s")
+    ]
+    return max([(1.0, None), *speedups], key=lambda t: t[0])
+
+
 def _attention_gain(res: dict) -> tuple[float, str | None]:
     """The int8 attention's best speed-up over fp32 `MultiHeadAttention` (step quant's attention
-    table), and the variant; 1 without that table."""
-    best = (1.0, None)
-    for size, a in res.get("quant", {}).get("attention", {}).items():
-        v = a["variants"]
-        base = v.get("fp32 MultiHeadAttention", {}).get("median_s")
-        for name, r in v.items():
-            if base and name.startswith("int8") and r.get("median_s"):
-                best = max(
-                    best, (base / r["median_s"], f"`{name}` on the {size} attention")
-                )
-    return best
+    table, at each of its sizes), and the variant."""
+    best = [
+        (gain, f"`{name}` on the {size} attention")
+        for size, a in res.get("quant", {}).get("attention", {}).items()
+        for gain, name in [
+            _best_speedup(
+                a["variants"], "fp32 MultiHeadAttention", lambda n: n.startswith("int8")
+            )
+        ]
+        if name
+    ]
+    return max([(1.0, None), *best], key=lambda t: t[0])
 
 
 def _conv_gain(res: dict) -> tuple[float, str | None]:
     """The point head's best speed-up over fp32 by a convolution scheme of the recipe study, and
-    the scheme; 1 where none is faster."""
+    the scheme."""
     schemes = (
         res.get("quant", {}).get("stages", {}).get("point_head", {}).get("schemes", {})
     )
-    base = schemes.get("fp32", {}).get("median_s")
-    best = (1.0, None)
-    for name, r in schemes.items():
-        if base and name != "fp32" and r.get("median_s"):
-            best = max(best, (base / r["median_s"], name))
-    return best
+    return _best_speedup(schemes, "fp32", lambda n: n != "fp32")
 
 
 def int8_ceiling(res: dict, d: dict) -> dict | None:
