@@ -22,11 +22,11 @@ use std::time::{Duration, Instant};
 
 use criterion::{BenchmarkId, Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::{Array3, Array4};
-use wint3r::camera_cache::CameraCache;
-use wint3r::contract::GraphKind;
-use wint3r::finite::Site;
+use wint3r::engine::GraphKind;
+use wint3r::engine::camera_cache::CameraCache;
+use wint3r::engine::finite::Site;
+use wint3r::engine::graphs::Graphs;
 use wint3r::fs::atomic;
-use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
 use wint3r::{Model, ModelOptions};
 

@@ -27,9 +27,9 @@ use std::time::Instant;
 use clap::Parser;
 use ndarray::{Array2, Array4};
 use serde_json::{Value, json};
-use wint3r::camera_cache::{CacheDtype, CameraCache};
+use wint3r::engine::camera_cache::{CacheDtype, CameraCache};
+use wint3r::engine::graphs::Graphs;
 use wint3r::fs::atomic;
-use wint3r::graphs::Graphs;
 use wint3r::runtime::SessionOptions;
 use wint3r::{Model, ModelOptions};
 

@@ -41,7 +41,7 @@ use clap::Parser;
 use ndarray::Array3;
 use serde_json::{Value, json};
 use wint3r::fs::atomic;
-use wint3r::graph_cache::{CacheLocation, CachedGraph};
+use wint3r::runtime::graph_cache::{CacheLocation, CachedGraph};
 use wint3r::runtime::{ParallelOpen, SessionOptions};
 use wint3r::{Model, ModelOptions};
 
@@ -428,7 +428,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         "repeats": a.repeats,
         "frame": a.frame.map(|(h, w)| json!([h, w])),
         "cpu": cpu_class(),
-        "cpu_signature": wint3r::graph_cache::cpu_signature(),
+        "cpu_signature": wint3r::runtime::graph_cache::cpu_signature(),
         "summary": summary,
         "measurements": all,
     });

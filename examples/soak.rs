@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 
 use clap::Parser;
 use ndarray::Array3;
+use wint3r::engine::graphs::RunTimes;
 use wint3r::fs::atomic;
-use wint3r::graphs::RunTimes;
 use wint3r::runtime::SessionOptions;
 use wint3r::{Model, ModelOptions};
 

@@ -11,14 +11,14 @@ use std::time::Duration;
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
 use crate::eval::EvalOptions;
-use crate::filter::FilterOptions;
-use crate::graph_cache::CacheLocation;
 use crate::model::ModelOptions;
 use crate::preprocess::Size;
 use crate::reconstruct::{BadFrame, ReconstructOptions};
 use crate::runtime::SessionOptions;
+use crate::runtime::graph_cache::CacheLocation;
 use crate::sources::SourceOptions;
 use crate::writers::OutputSelection;
+use crate::writers::filter::FilterOptions;
 use crate::{Error, Result};
 
 #[derive(Parser)]
@@ -241,7 +241,7 @@ impl ReconstructArgs {
             session: SessionOptions {
                 intra_threads: self
                     .threads
-                    .unwrap_or_else(crate::cpu::default_threads)
+                    .unwrap_or_else(crate::runtime::cpu::default_threads)
                     .max(1),
                 allow_emulated_bf16: self.allow_emulated_bf16,
                 openvino_cache: self.openvino_cache,

@@ -1,13 +1,18 @@
 //! Streaming WinT3R reconstruction in Rust over four separately exported ONNX graphs.
 //!
-//! The trip of one frame: [`sources`] (image files, a video or a live stream through ffmpeg) →
-//! [`preprocess`] → [`Stream::push`] → [`schedule`] says a window is full → [`graphs`] (encoder
-//! for the frames new to the window, decoder step, point head, incremental camera head) →
-//! [`merge`] → [`FrameResult`] → [`writers`] (and [`writers::JsonLines`] as frames become final).
+//! The trip of one frame, one folder a step: [`sources`] (image files, a video or a live stream
+//! through ffmpeg) → [`preprocess`] → the [`engine`]'s [`Stream::push`] (the
+//! [`engine::schedule`] says a window is full; the four [`engine::Graphs`] calls run: encoder for
+//! the frames new to the window, decoder step, point head, incremental camera head;
+//! [`engine::merge`] makes frames final) → [`FrameResult`] → [`writers`] (and
+//! [`writers::JsonLines`] as frames become final). Beside the engine: [`model`] (the manifest
+//! contract, opening and verifying a model directory) and [`runtime`] (ONNX Runtime: the
+//! library, sessions, the cache of optimised graphs, CPU facts); [`reconstruct`] ties them
+//! into one run, and [`eval`] scores a run against ground truth.
 //!
-//! [`Model`] holds the checked contract ([`contract::Manifest`]) and the four ONNX Runtime
-//! sessions and never changes; a [`Stream`] owns everything of one sequence: the encoder tokens
-//! of the two overlap frames, the carried state, the camera head's key/value cache and the
+//! [`Model`] holds the checked contract ([`model::contract::Manifest`]) and the four ONNX
+//! Runtime sessions and never changes; a [`Stream`] owns everything of one sequence: the encoder
+//! tokens of the two overlap frames, the carried state, the camera head's key/value cache and the
 //! frames that are not final yet.
 //!
 //! ```no_run
@@ -30,40 +35,25 @@
 //! ```
 //!
 //! Memory is bounded per sequence except for the camera cache, which grows by
-//! [`StreamSpec::cache_bytes_per_slot`](stream::StreamSpec::cache_bytes_per_slot) per slot, two
+//! [`StreamSpec::cache_bytes_per_slot`](engine::StreamSpec::cache_bytes_per_slot) per slot, two
 //! slots per frame: 8 KiB per slot for `tiny`, 192 KiB for `full` (2 × 16 layers × 16 heads ×
 //! 96 × 4 bytes), i.e. 384 KiB per frame, plus at most ~25% of padding
-//! ([`camera_cache::CameraCache`] grows geometrically and the graph reads it in place); half of
+//! ([`engine::camera_cache::CameraCache`] grows geometrically and the graph reads it in place); half of
 //! that for a model directory made by `half-cache` (a float16 cache). Finished frames are handed
 //! to the caller and dropped.
 
-pub mod camera_cache;
 pub mod cli;
-pub mod contract;
-pub mod cpu;
+pub mod engine;
 pub mod error;
 pub mod eval;
-pub mod filter;
-pub mod finite;
-pub mod frame;
 pub mod fs;
-pub mod geometry;
-pub mod graph_cache;
-pub mod graphs;
-pub mod inputs;
-pub mod memory;
-pub mod merge;
 pub mod model;
-pub(crate) mod npy;
 pub mod preprocess;
 pub mod reconstruct;
 pub mod runtime;
-pub mod schedule;
 pub mod sources;
-pub mod stream;
 pub mod writers;
 
+pub use engine::{FrameResult, Pose, Slot, Stream};
 pub use error::{Error, Result};
-pub use frame::{FrameResult, Pose, Slot};
 pub use model::{Model, ModelOptions};
-pub use stream::Stream;

@@ -14,16 +14,17 @@ use std::time::{Duration, Instant};
 
 use ndarray::Array3;
 
-use crate::contract::GraphKind;
-use crate::filter::{FilterCounts, FilterOptions, keep_mask_counted};
+use crate::engine::GraphKind;
+use crate::engine::geometry;
 use crate::model::{Model, ModelOptions};
 use crate::preprocess::{self, CropGeometry};
 use crate::runtime::SessionOptions;
 use crate::sources::{self, Source, SourceOptions};
+use crate::writers::filter::{FilterCounts, FilterOptions, keep_mask_counted};
 use crate::writers::{
     FrameContext, JsonLines, OutputSelection, RunSummary, SequenceInfo, Sink, SkippedFrame, Writers,
 };
-use crate::{Error, FrameResult, Result, geometry};
+use crate::{Error, FrameResult, Result};
 
 /// What to do with a frame that cannot be read.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

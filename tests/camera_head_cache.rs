@@ -7,8 +7,8 @@ mod common;
 
 use common::noise::noise;
 use ndarray::{Array2, Array3, Array4, Axis};
-use wint3r::camera_cache::{CacheDtype, CameraCache};
-use wint3r::graphs::{CameraOut, Graphs};
+use wint3r::engine::camera_cache::{CacheDtype, CameraCache};
+use wint3r::engine::{CameraOut, Graphs};
 
 /// The largest relative difference of the three outputs, each relative to its own magnitude;
 /// fails on a non-finite value or a shape mismatch.

@@ -589,8 +589,9 @@ fn every_output_parses_and_agrees_with_the_library() {
             (Some(512), Some(384))
         );
         let fx = k["fx"].as_f64().unwrap();
-        let want_f = wint3r::geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()))
-            .expect("a focal for the frame");
+        let want_f =
+            wint3r::engine::geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()))
+                .expect("a focal for the frame");
         assert_close(
             fx,
             want_f,
@@ -1207,7 +1208,7 @@ fn threads_default_to_the_cores_the_process_may_use() {
     let threads = read_json(&out.join("run.json"))["threads"]
         .as_u64()
         .unwrap();
-    assert_eq!(threads as usize, wint3r::cpu::default_threads());
+    assert_eq!(threads as usize, wint3r::runtime::cpu::default_threads());
 }
 
 /// A model directory whose int8 recipe was measured on other int8 kernels than this CPU's is
@@ -1216,7 +1217,7 @@ fn threads_default_to_the_cores_the_process_may_use() {
 fn an_int8_recipe_from_another_cpu_is_named_and_runs() {
     let tmp = tempfile::tempdir().unwrap();
     let model = common::tiny_copy(tmp.path());
-    let other = if wint3r::cpu::int8_kernels() == "avx2" {
+    let other = if wint3r::runtime::cpu::int8_kernels() == "avx2" {
         "vnni"
     } else {
         "avx2"
@@ -1246,7 +1247,7 @@ fn an_int8_recipe_from_another_cpu_is_named_and_runs() {
     assert_eq!(info.code, Some(0), "{}", info.describe());
     assert!(info.stderr.contains(needle), "{}", info.describe());
     // The same directory, measured on this CPU's kernels: nothing to say.
-    manifest["source"]["int8_chosen_on"] = wint3r::cpu::int8_kernels().into();
+    manifest["source"]["int8_chosen_on"] = wint3r::runtime::cpu::int8_kernels().into();
     std::fs::write(&path, serde_json::to_vec_pretty(&manifest).unwrap()).unwrap();
     let run = common::cli::reconstruct_with(
         &input,
@@ -1327,7 +1328,7 @@ fn info_prints_the_four_graphs_with_their_tensors() {
         "{}",
         run.stdout
     );
-    let cpu = format!("cpu              {}", wint3r::cpu::class().title());
+    let cpu = format!("cpu              {}", wint3r::runtime::cpu::class().title());
     assert!(run.stdout.contains(&cpu), "{}", run.stdout);
 }
 

@@ -68,7 +68,7 @@ fn assert_finds_runtime_beside(exe: &Path, lib_dir: &Path) {
         format!("wint3r {}\n", env!("CARGO_PKG_VERSION")),
         format!("onnx runtime {BUNDLED_VERSION} (commit "),
         format!("from {} (next to the executable)\n", lib.display()),
-        format!("cpu {} (", wint3r::cpu::class().title()),
+        format!("cpu {} (", wint3r::runtime::cpu::class().title()),
     ];
     for w in &want {
         assert!(stdout.contains(w.as_str()), "{w:?} not in:\n{stdout}");

@@ -10,8 +10,8 @@ use std::time::Duration;
 
 use ndarray::Array3;
 use serde_json::Value;
-use wint3r::graph_cache::{CacheLocation, CachedGraph};
-use wint3r::graphs::CacheUse;
+use wint3r::runtime::CacheUse;
+use wint3r::runtime::graph_cache::{CacheLocation, CachedGraph};
 use wint3r::runtime::{ParallelOpen, SessionOptions};
 use wint3r::{Model, ModelOptions};
 
@@ -471,7 +471,7 @@ fn tiny_with_nbits_camera_head(dir: &Path) -> PathBuf {
     let m = settled_tiny_copy(dir);
     let head = common::repo().join("tests/fixtures/nbits/camera_head.onnx");
     std::fs::copy(&head, m.join("camera_head.onnx")).unwrap();
-    let sha = wint3r::contract::sha256_file(&head).unwrap();
+    let sha = wint3r::model::verify::sha256_file(&head).unwrap();
     let mut manifest = read_json(&m.join("manifest.json"));
     let entry = &mut manifest["graphs"]["camera_head"];
     entry["sha256"] = Value::String(sha);

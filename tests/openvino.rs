@@ -13,7 +13,7 @@ use std::path::PathBuf;
 
 use common::cli::{read_json, reconstruct_with, wint3r};
 use common::*;
-use wint3r::graphs::Graphs;
+use wint3r::engine::graphs::Graphs;
 
 /// Per frame, max |Δ| / max |reference|. Measured on the six goldens: at most 8.5e-2 (room8
 /// world points, where the pose's error adds to the local points'), local points at most
@@ -64,7 +64,7 @@ fn openvino_options(allow_emulated_bf16: bool) -> wint3r::ModelOptions {
 #[test]
 fn bf16_without_native_support_is_refused_unless_allowed() {
     let opened = wint3r::Model::open(&openvino_dir(), &openvino_options(false));
-    if wint3r::cpu::native_bf16() {
+    if wint3r::runtime::cpu::native_bf16() {
         assert!(opened.is_ok(), "{:?}", opened.err());
         return;
     }
@@ -189,9 +189,10 @@ fn openvino_directory_on_the_default_library_is_refused() {
 fn openvino_compiles_without_its_cache_by_default() {
     let tmp = tempfile::tempdir().unwrap();
     let mut options = openvino_options(true);
-    options.session.cache = wint3r::graph_cache::CacheLocation::Dir(tmp.path().to_path_buf());
+    options.session.cache =
+        wint3r::runtime::graph_cache::CacheLocation::Dir(tmp.path().to_path_buf());
     let model = wint3r::Model::open(&openvino_dir(), &options).expect("open");
-    let blobs = tmp.path().join(wint3r::graphs::OPENVINO_CACHE);
+    let blobs = tmp.path().join(wint3r::runtime::OPENVINO_CACHE);
     assert!(!blobs.exists(), "{} was written", blobs.display());
     let report = model.open_report();
     assert!(
@@ -200,7 +201,7 @@ fn openvino_compiles_without_its_cache_by_default() {
     );
     assert_eq!(report.graphs.len(), 4);
     for (name, g) in &report.graphs {
-        assert_eq!(g.cache, wint3r::graphs::CacheUse::Off, "{name}");
+        assert_eq!(g.cache, wint3r::runtime::CacheUse::Off, "{name}");
     }
 }
 
@@ -211,9 +212,10 @@ fn openvino_compiles_without_its_cache_by_default() {
 fn openvino_compiles_through_its_cache_folder_when_asked() {
     let tmp = tempfile::tempdir().unwrap();
     let mut options = openvino_options(true);
-    options.session.cache = wint3r::graph_cache::CacheLocation::Dir(tmp.path().to_path_buf());
+    options.session.cache =
+        wint3r::runtime::graph_cache::CacheLocation::Dir(tmp.path().to_path_buf());
     options.session.openvino_cache = true;
-    let blobs = tmp.path().join(wint3r::graphs::OPENVINO_CACHE);
+    let blobs = tmp.path().join(wint3r::runtime::OPENVINO_CACHE);
     let count = || std::fs::read_dir(&blobs).map_or(0, |d| d.count());
     let first = wint3r::Model::open(&openvino_dir(), &options).expect("first open");
     let written = count();
@@ -223,7 +225,7 @@ fn openvino_compiles_through_its_cache_folder_when_asked() {
     for model in [&first, &later] {
         let report = model.open_report();
         for (name, g) in &report.graphs {
-            assert_eq!(g.cache, wint3r::graphs::CacheUse::Openvino, "{name}");
+            assert_eq!(g.cache, wint3r::runtime::CacheUse::Openvino, "{name}");
         }
     }
     println!(

@@ -5,9 +5,9 @@
 use std::sync::Mutex;
 
 use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView4};
-use wint3r::camera_cache::CameraCache;
-use wint3r::graphs::{CameraOut, DecoderOut, Graphs, PointsOut};
-use wint3r::stream::{Stream, StreamSpec};
+use wint3r::engine::camera_cache::CameraCache;
+use wint3r::engine::graphs::{CameraOut, DecoderOut, Graphs, PointsOut};
+use wint3r::engine::stream::{Stream, StreamSpec};
 
 const ROWS: usize = 1;
 const COLS: usize = 2;

@@ -109,7 +109,7 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     )?;
     w(
         &mut out,
-        format!("cpu              {}", wint3r::cpu::describe()),
+        format!("cpu              {}", wint3r::runtime::cpu::describe()),
     )?;
     let spec = model.spec();
     w(
@@ -211,7 +211,7 @@ fn version() -> Result<(), Error> {
         wint3r::runtime::version(),
         path.display()
     );
-    println!("cpu {}", wint3r::cpu::describe());
+    println!("cpu {}", wint3r::runtime::cpu::describe());
     Ok(())
 }
 

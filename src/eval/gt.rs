@@ -19,7 +19,7 @@ use nalgebra::{Matrix3, Matrix4, Quaternion, UnitQuaternion, Vector3};
 use ndarray::{Array2, Array3, Axis, Ix2, Ix3};
 
 use super::run_dir::RunDir;
-use crate::inputs::natural_cmp;
+use crate::sources::inputs::natural_cmp;
 use crate::{Error, Result};
 
 /// How ground-truth poses are matched to the run's frames.
@@ -173,7 +173,7 @@ fn read_npz(path: &Path) -> Result<GroundTruth> {
         let mut bytes = Vec::new();
         std::io::Read::read_to_end(&mut f, &mut bytes)
             .map_err(|e| invalid(path, format!("{entry}: {e}")))?;
-        crate::npy::from_bytes_f32(&bytes)
+        crate::fs::npy::from_bytes_f32(&bytes)
             .map(Some)
             .map_err(|e| invalid(path, format!("{entry}: {e}")))
     };
@@ -347,7 +347,7 @@ fn read_intrinsics(path: &Path) -> Result<Matrix3<f64>> {
 fn read_depth_file(path: &Path, png_scale: f64) -> Result<Array2<f32>> {
     let is_npy = path.extension().is_some_and(|e| e == "npy");
     if is_npy {
-        return crate::npy::read_f32(path)?
+        return crate::fs::npy::read_f32(path)?
             .into_dimensionality::<Ix2>()
             .map_err(|_| invalid(path, "expected a 2-D H×W depth map"));
     }

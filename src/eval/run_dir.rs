@@ -126,7 +126,7 @@ impl RunDir {
     fn map(&self, sub: &str, i: usize) -> Result<Array2<f32>> {
         let path = self.dir.join(sub).join(format!("{i:06}.npy"));
         let m = &self.frames[i].model_intrinsics;
-        let a = crate::npy::read_f32(&path)?
+        let a = crate::fs::npy::read_f32(&path)?
             .into_dimensionality::<Ix2>()
             .map_err(|_| Error::Invalid(format!("{}: expected a 2-D H×W map", path.display())))?;
         if a.dim() != (m.height as usize, m.width as usize) {

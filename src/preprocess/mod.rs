@@ -131,7 +131,7 @@ impl Size {
 
 /// Where the model's pixels come from (sizes after EXIF orientation; the crop box may start at
 /// a negative offset: black padding). The model image's own size is `rgb`'s.
-pub use crate::frame::CropGeometry;
+pub use crate::engine::frame::CropGeometry;
 
 /// One preprocessed frame.
 #[derive(Clone, Debug)]

@@ -1,11 +1,12 @@
-//! The image reader as a source: the files [`crate::inputs::list`] finds, every `every`-th one,
+//! The image reader as a source: the files [`crate::sources::inputs::list`] finds, every `every`-th one,
 //! decoded one at a time (upright by their EXIF orientation).
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
+use super::inputs;
 use super::{Frame, Source, SourceOptions};
-use crate::{Error, Result, inputs, preprocess};
+use crate::{Error, Result, preprocess};
 
 pub struct ImageSource {
     input: PathBuf,

@@ -1,7 +1,7 @@
 //! Where frames come from: a [`Source`] hands out decoded RGB frames one at a time, with a name,
 //! and for video its frame number and presentation time. It knows nothing of the model.
 //!
-//! - [`images::ImageSource`]: a folder, glob or list of image files ([`crate::inputs`]).
+//! - [`images::ImageSource`]: a folder, glob or list of image files ([`crate::sources::inputs`]).
 //! - [`video::VideoSource`]: anything the `ffmpeg` program opens — a video file, a camera
 //!   (`/dev/video0`), a stream URL (`rtsp://`, `udp://`), a named pipe, or `-` for stdin.
 //!
@@ -10,6 +10,7 @@
 //! [`crate::reconstruct::run_source`].
 
 pub mod images;
+pub mod inputs;
 pub mod live_queue;
 pub mod sampling;
 pub mod video;

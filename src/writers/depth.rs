@@ -16,7 +16,8 @@ use ndarray::{Array2, Axis};
 
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame, frame_stem};
 use crate::fs::atomic;
-use crate::{Error, FrameResult, Result, npy};
+use crate::fs::npy;
+use crate::{Error, FrameResult, Result};
 
 /// Writes depth/ and conf/ files per frame.
 pub struct DepthMaps {

@@ -27,6 +27,7 @@
 mod cameras_json;
 mod colmap;
 mod depth;
+pub mod filter;
 mod glb;
 mod html;
 mod intrinsics;
@@ -48,7 +49,7 @@ use ndarray::{Array2, Array3};
 
 use crate::{Error, FrameResult, Result};
 
-pub use crate::frame::CropGeometry;
+pub use crate::engine::frame::CropGeometry;
 pub use cameras_json::CamerasJson;
 pub use colmap::Colmap;
 pub use depth::DepthMaps;
@@ -164,7 +165,7 @@ pub struct RunSummary {
     /// the source describes itself. Absent: not recorded.
     pub source: Option<serde_json::Value>,
     /// What each point filter removed, over all frames (absent without point maps).
-    pub filtered: Option<crate::filter::FilterCounts>,
+    pub filtered: Option<crate::writers::filter::FilterCounts>,
     /// Where the time to open the model went, as the caller records it. Absent: not recorded.
     pub open: Option<serde_json::Value>,
     /// Seconds from the run's start (the model's open included) to the first frame written.

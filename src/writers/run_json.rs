@@ -39,14 +39,14 @@ struct File<'a> {
     long_edge: usize,
     ort_version: &'a str,
     /// The CPU's class, name and kernel flags: the timings above are this CPU's.
-    cpu: crate::cpu::CpuInfo,
+    cpu: crate::runtime::cpu::CpuInfo,
     contract: &'a serde_json::Value,
     skipped_frames: &'a [SkippedFrame],
     #[serde(skip_serializing_if = "Option::is_none")]
     source: Option<&'a serde_json::Value>,
     /// Pixels of all frames, those kept for the point cloud, and those each filter removed.
     #[serde(skip_serializing_if = "Option::is_none")]
-    filtered: Option<crate::filter::FilterCounts>,
+    filtered: Option<crate::writers::filter::FilterCounts>,
     /// The COLMAP model's observations and mean reprojection error, once written.
     #[serde(skip_serializing_if = "Option::is_none")]
     colmap: Option<ColmapReport>,
@@ -81,7 +81,7 @@ impl RunJson {
             threads: s.threads,
             long_edge: s.long_edge,
             ort_version: &s.ort_version,
-            cpu: crate::cpu::info(),
+            cpu: crate::runtime::cpu::info(),
             contract: &s.contract,
             skipped_frames: &s.skipped,
             source: s.source.as_ref(),
@@ -139,7 +139,7 @@ mod tests {
                 reason: "unreadable".into(),
             }],
             source: None,
-            filtered: Some(crate::filter::FilterCounts {
+            filtered: Some(crate::writers::filter::FilterCounts {
                 pixels: 12,
                 kept: 5,
                 non_finite: 1,
@@ -172,7 +172,7 @@ mod tests {
         assert_eq!(v["threads"], 2);
         assert_eq!(v["long_edge"], 384);
         assert_eq!(v["ort_version"], "1.22.0");
-        assert_eq!(v["cpu"]["class"], crate::cpu::class().key());
+        assert_eq!(v["cpu"]["class"], crate::runtime::cpu::class().key());
         assert!(v["cpu"]["flags"].is_array());
         assert_eq!(v["contract"]["graphs"][1], "decoder_step");
         assert_eq!(v["skipped_frames"][0]["index"], 4);

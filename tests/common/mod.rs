@@ -192,7 +192,8 @@ pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64, slots: Slots) {
 
     let st = g.meta.pixel_stride;
     let window = &model.manifest().window;
-    let schedule = wint3r::schedule::Schedule::new(window.size, window.stride).expect("schedule");
+    let schedule =
+        wint3r::engine::schedule::Schedule::new(window.size, window.stride).expect("schedule");
     let frame_slots = schedule.slots_of(g.meta.frames);
     let mut worst = [(0f64, 0f64); 4];
     for (i, r) in results.iter().enumerate() {

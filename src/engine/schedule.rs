@@ -19,8 +19,8 @@
 
 use std::ops::Range;
 
+use crate::engine::frame::Slot;
 use crate::error::{Error, Result};
-use crate::frame::Slot;
 
 /// Window size and stride of the sliding-window decoder.
 ///

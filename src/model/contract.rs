@@ -5,18 +5,18 @@
 //! mismatch is an [`Error::Manifest`] naming the field, what was expected and what was found.
 
 use std::collections::BTreeMap;
-use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use sha2::{Digest, Sha256};
 
-use crate::camera_cache::CacheDtype;
+use crate::engine::camera_cache::CacheDtype;
+use crate::engine::graphs::GraphKind;
+use crate::runtime::Provider;
 use crate::{Error, Result};
 
 pub const SCHEMA: &str = "wint3r-onnx";
 /// Version 2: the camera head reads its cache in place (`past_length` and one
-/// `[heads, capacity, head_dim]` key and value input per layer, see [`crate::camera_cache`]).
+/// `[heads, capacity, head_dim]` key and value input per layer, see [`crate::engine::camera_cache`]).
 pub const SCHEMA_VERSION: u64 = 2;
 
 #[derive(Clone, Debug, Deserialize, serde::Serialize)]
@@ -141,15 +141,6 @@ pub struct GraphEntry {
     pub outputs: Vec<TensorEntry>,
 }
 
-/// Where ONNX Runtime runs a graph, from its manifest entry (`provider` and `precision`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Provider {
-    /// ONNX Runtime's own CPU kernels, at the precision stored in the file.
-    Cpu,
-    /// The OpenVINO execution provider on the CPU; `bf16` lowers the products to AMX-BF16.
-    OpenVino { bf16: bool },
-}
-
 impl GraphEntry {
     /// Its files in the model directory: the graph, then its weights file where it has one.
     pub fn files(&self) -> impl Iterator<Item = &str> {
@@ -193,53 +184,6 @@ pub struct TensorEntry {
     pub shape: Vec<serde_json::Value>,
 }
 
-/// The four graphs of a model, in the order the runtime holds their sessions.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum GraphKind {
-    Encoder,
-    DecoderStep,
-    PointHead,
-    CameraHead,
-}
-
-impl GraphKind {
-    pub const ALL: [GraphKind; 4] = [
-        GraphKind::Encoder,
-        GraphKind::DecoderStep,
-        GraphKind::PointHead,
-        GraphKind::CameraHead,
-    ];
-
-    /// The graph's name in the manifest, the file names and errors.
-    pub const fn name(self) -> &'static str {
-        match self {
-            GraphKind::Encoder => "encoder",
-            GraphKind::DecoderStep => "decoder_step",
-            GraphKind::PointHead => "point_head",
-            GraphKind::CameraHead => "camera_head",
-        }
-    }
-
-    /// Its place in [`GraphKind::ALL`] (and in the runtime's session array).
-    pub const fn index(self) -> usize {
-        self as usize
-    }
-}
-
-impl std::fmt::Display for GraphKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-/// The four graphs' names, in [`GraphKind::ALL`] order.
-pub const GRAPH_NAMES: [&str; 4] = [
-    GraphKind::Encoder.name(),
-    GraphKind::DecoderStep.name(),
-    GraphKind::PointHead.name(),
-    GraphKind::CameraHead.name(),
-];
-
 /// Most camera-head layers (iterations × blocks) a manifest may declare (two inputs each).
 pub const MAX_CAMERA_LAYERS: usize = 1024;
 
@@ -280,7 +224,7 @@ impl GraphIo {
     }
 }
 
-/// The tensors of the four graphs (in [`GRAPH_NAMES`] order) for a camera head of
+/// The tensors of the four graphs (in [`crate::engine::GRAPH_NAMES`] order) for a camera head of
 /// `camera_layers` layers: its inputs are `camera`, `past_length`, `past_keys.0` …
 /// `past_keys.{L-1}`, `past_values.0` … `past_values.{L-1}`, the last 2L of `cache_dtype`.
 pub fn graph_io(camera_layers: usize, cache_dtype: CacheDtype) -> [GraphIo; 4] {
@@ -312,8 +256,9 @@ pub fn graph_io(camera_layers: usize, cache_dtype: CacheDtype) -> [GraphIo; 4] {
 }
 
 impl Manifest {
-    /// Reads and checks `dir/manifest.json`; `verify_hashes` also hashes every file.
-    pub fn load(dir: &Path, verify_hashes: bool) -> Result<Manifest> {
+    /// Reads and checks `dir/manifest.json` (its files are checked by
+    /// [`super::verify::verify_files`]).
+    pub fn load(dir: &Path) -> Result<Manifest> {
         let path = dir.join("manifest.json");
         if !dir.is_dir() {
             return Err(Error::ModelDir {
@@ -322,11 +267,7 @@ impl Manifest {
             });
         }
         let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, e))?;
-        let m = Manifest::parse(&text, &path)?;
-        if verify_hashes {
-            m.verify_files(dir, &mut |p| sha256_file(p))?;
-        }
-        Ok(m)
+        Manifest::parse(&text, &path)
     }
 
     /// Parses and checks a manifest's text (everything but the files it names); `path` is only
@@ -577,47 +518,6 @@ impl Manifest {
         Ok(())
     }
 
-    /// Checks that every file the manifest names exists and has its sha256, as `digest` gives
-    /// it (a hash of the file, or one remembered for the file as it is now).
-    pub fn verify_files(
-        &self,
-        dir: &Path,
-        digest: &mut dyn FnMut(&Path) -> Result<String>,
-    ) -> Result<()> {
-        let path = dir.join("manifest.json");
-        let files = std::iter::once((
-            "initial_state".to_string(),
-            &self.initial_state.file,
-            &self.initial_state.sha256,
-        ))
-        .chain(self.graphs.iter().flat_map(|(n, g)| {
-            std::iter::once((format!("graphs.{n}"), &g.file, &g.sha256)).chain(
-                g.data
-                    .iter()
-                    .map(move |d| (format!("graphs.{n}.data"), &d.file, &d.sha256)),
-            )
-        }));
-        for (field, file, sha) in files {
-            let p = self.file(dir, file);
-            if !p.is_file() {
-                return Err(Error::ModelDir {
-                    dir: dir.into(),
-                    reason: format!("{field}: {} is missing", p.display()),
-                });
-            }
-            let got = digest(&p)?;
-            if &got != sha {
-                return Err(Error::Manifest {
-                    path: path.clone(),
-                    field: format!("{field}.sha256"),
-                    expected: sha.clone(),
-                    found: format!("{got} (of {})", p.display()),
-                });
-            }
-        }
-        Ok(())
-    }
-
     /// Layers of the camera head's cache: iterations × blocks.
     pub fn camera_layers(&self) -> usize {
         self.config.cam_iters * self.config.cam_depth
@@ -637,7 +537,7 @@ impl Manifest {
         }
     }
 
-    /// The tensors of the four graphs of this model, in [`GRAPH_NAMES`] order.
+    /// The tensors of the four graphs of this model, in [`crate::engine::GRAPH_NAMES`] order.
     pub fn graph_io(&self) -> [GraphIo; 4] {
         let dtype = self.camera_cache_dtype().unwrap_or_default();
         graph_io(self.camera_layers(), dtype)
@@ -660,29 +560,6 @@ impl Manifest {
             "graphs": self.graphs.iter().map(|(k, g)| (k.clone(), g.sha256.clone())).collect::<BTreeMap<_, _>>(),
         })
     }
-}
-
-/// One digest of two (a graph's and its data file's): either changing changes it.
-pub fn joint_sha256(graph: &str, data: &str) -> String {
-    let mut h = Sha256::new();
-    h.update(graph.as_bytes());
-    h.update(b"+");
-    h.update(data.as_bytes());
-    h.finalize().iter().map(|b| format!("{b:02x}")).collect()
-}
-
-pub fn sha256_file(path: &Path) -> Result<String> {
-    let mut f = std::fs::File::open(path).map_err(|e| Error::io(path, e))?;
-    let mut h = Sha256::new();
-    let mut buf = vec![0u8; 1 << 20];
-    loop {
-        let n = f.read(&mut buf).map_err(|e| Error::io(path, e))?;
-        if n == 0 {
-            break;
-        }
-        h.update(&buf[..n]);
-    }
-    Ok(h.finalize().iter().map(|b| format!("{b:02x}")).collect())
 }
 
 #[cfg(test)]
@@ -774,7 +651,10 @@ mod tests {
     fn camera_head_names_follow_the_layer_count() {
         let io = graph_io(2, CacheDtype::Float32);
         assert_eq!(io.each_ref().map(|g| g.graph), GraphKind::ALL);
-        assert_eq!(GraphKind::ALL.map(GraphKind::name), GRAPH_NAMES);
+        assert_eq!(
+            GraphKind::ALL.map(GraphKind::name),
+            crate::engine::GRAPH_NAMES
+        );
         assert!(
             GraphKind::ALL
                 .iter()
@@ -990,7 +870,7 @@ mod tests {
             })
         };
         let mut check = || {
-            m.verify_files(dir.path(), &mut digest)
+            crate::model::verify::verify_files(&m, dir.path(), &mut digest)
                 .map_err(|e| e.to_string())
         };
         let missing = check().unwrap_err();
@@ -1006,15 +886,5 @@ mod tests {
         );
         std::fs::write(dir.path().join("d.onnx.data"), "1").unwrap();
         check().unwrap();
-    }
-
-    #[test]
-    fn a_joint_digest_changes_with_either_file() {
-        let (a, b) = ("a".repeat(64), "b".repeat(64));
-        let j = joint_sha256(&a, &b);
-        assert_eq!(j.len(), 64);
-        assert_ne!(j, joint_sha256(&b, &a));
-        assert_ne!(j, joint_sha256(&a, &a));
-        assert_eq!(j, joint_sha256(&a, &b));
     }
 }

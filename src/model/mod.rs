@@ -1,4 +1,8 @@
-//! `Model`: a checked model directory with its four sessions; immutable once opened.
+//! A model directory: its contract ([`contract`]), the check of its files ([`verify`]), and
+//! [`Model`], the checked directory with its four sessions, immutable once opened.
+
+pub mod contract;
+pub mod verify;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -6,12 +10,13 @@ use std::time::Instant;
 
 use serde::Serialize;
 
-use crate::contract::{self, Manifest};
-use crate::graph_cache::{CacheDir, Verified};
-use crate::graphs::{GraphOpen, OpenWith, OrtGraphs, RunTimes};
-use crate::runtime::{self, SessionOptions};
-use crate::stream::{Stream, StreamSpec};
-use crate::{Error, Result, npy};
+use self::contract::Manifest;
+use self::verify::{HashReport, Verified};
+use crate::engine::{RunTimes, Stream, StreamSpec};
+use crate::fs::npy;
+use crate::runtime::graph_cache::CacheDir;
+use crate::runtime::{self, GraphOpen, OpenWith, OrtGraphs, SessionOptions};
+use crate::{Error, Result};
 
 /// How to open a model directory.
 #[derive(Clone, Debug, Default)]
@@ -47,19 +52,6 @@ pub struct OpenReport {
     pub notes: Vec<String>,
 }
 
-/// The check of the files' sha256 against the manifest.
-#[derive(Clone, Debug, Default, Serialize)]
-pub struct HashReport {
-    /// `before` the sessions, `while_building` them, or `skipped` (`--skip-hash-check`).
-    pub mode: &'static str,
-    /// Time spent hashing or looking digests up (it overlaps the builds `while_building`).
-    pub seconds: f64,
-    /// Files hashed, and files whose digest was remembered from an earlier open of the same,
-    /// unchanged file.
-    pub hashed: usize,
-    pub remembered: usize,
-}
-
 pub struct Model {
     dir: PathBuf,
     manifest: Manifest,
@@ -77,11 +69,11 @@ impl Model {
         let start = Instant::now();
         let mut report = OpenReport::default();
         let t = Instant::now();
-        let manifest = Manifest::load(dir, false)?;
+        let manifest = Manifest::load(dir)?;
         report.manifest_seconds = secs(t);
         report
             .notes
-            .extend(crate::cpu::int8_recipe_note(&manifest.source));
+            .extend(runtime::cpu::int8_recipe_note(&manifest.source));
         let t = Instant::now();
         let env = runtime::environment(options.ort_lib.as_deref())?;
         report.runtime_seconds = secs(t);
@@ -91,60 +83,16 @@ impl Model {
         report.cache_dir = cache.as_ref().map(|c| c.path().to_path_buf());
         let mut verified = Verified::load(cache.as_ref());
         let verify = !options.skip_hash_check;
-        // The digest an optimised graph is keyed by: the manifest's where the files are
-        // verified (a mismatch fails the open below), else only one remembered for the file
-        // as it is now; for a graph with its weights beside it, one digest of both files'.
-        let known = |file: &str, sha: &str| {
-            if verify {
-                Some(sha.to_string())
-            } else {
-                verified
-                    .known(&manifest.file(dir, file))
-                    .map(str::to_string)
-            }
-        };
-        let digests = manifest
-            .graphs
-            .iter()
-            .filter_map(|(name, g)| {
-                let graph = known(&g.file, &g.sha256)?;
-                let sha = match &g.data {
-                    None => graph,
-                    Some(d) => contract::joint_sha256(&graph, &known(&d.file, &d.sha256)?),
-                };
-                Some((name.clone(), sha))
-            })
-            .collect();
         let with = OpenWith {
             cache: cache.as_ref(),
-            digests,
+            digests: verify::cache_digests(&manifest, dir, &verified, verify),
         };
         report.hash.mode = match (verify, options.session.hash_while_building) {
             (false, _) => "skipped",
             (true, false) => "before",
             (true, true) => "while_building",
         };
-        let check = |verified: &Verified| {
-            let t = Instant::now();
-            let (mut hashed, mut remembered, mut records) = (0, 0, Vec::new());
-            let checked = manifest.verify_files(dir, &mut |p| {
-                if let Some(sha) = verified.known(p) {
-                    remembered += 1;
-                    return Ok(sha.to_string());
-                }
-                hashed += 1;
-                let (sha, record) = Verified::hash(p)?;
-                records.push(record);
-                Ok(sha)
-            });
-            let how = HashReport {
-                mode: "",
-                seconds: secs(t),
-                hashed,
-                remembered,
-            };
-            (checked, how, records)
-        };
+        let check = |verified: &Verified| verify::check(&manifest, dir, verified);
         let build = || {
             let t = Instant::now();
             let graphs = OrtGraphs::open_with(dir, &manifest, env, &options.session, &with);
@@ -200,7 +148,7 @@ impl Model {
         // Only now, with every file verified (or none asked for, and the keys the digests of
         // the files as they are), do the optimised graphs saved meanwhile become entries.
         outcome.commit(cache.as_ref());
-        crate::memory::release_freed();
+        runtime::memory::release_freed();
         report.parallel = outcome.parallel;
         for (name, g) in &outcome.graphs {
             if let Some(n) = &g.note {

@@ -1,40 +1,25 @@
-//! ONNX Runtime: finding the library, the one process-wide environment, and session options.
-//!
-//! The library is loaded at run time (ort's `load-dynamic`): from an explicit path, else
-//! `ORT_DYLIB_PATH`, else a `libonnxruntime.so*` next to the executable (the real file, when it
-//! is started through a symlink). `make build`, `make install` and `make dist` put
-//! [`BUNDLED_VERSION`] there, so an installed binary finds the runtime it was set up with. A
-//! missing library or one of the wrong version is an error, never a panic.
+//! One ONNX Runtime session: the project's options, the execution provider, and how the graph
+//! file is treated (optimised, optimised and saved, or already optimised).
 
-use std::path::{Path, PathBuf};
-use std::sync::OnceLock;
+use std::path::Path;
 
 use ort::environment::Environment;
 use ort::ep::{self, ArbitrarilyConfigurableExecutionProvider, ExecutionProvider};
 use ort::session::Session;
 use ort::session::builder::{GraphOptimizationLevel, SessionBuilder};
 
-use crate::contract::Provider;
-use crate::graph_cache::{self, CacheLocation, CachedGraph};
-
+use super::graph_cache::{self, CacheLocation, CachedGraph};
+use super::library::{OPENVINO_LIB, version};
 use crate::{Error, Result};
 
-/// The ONNX Runtime version this build's API level needs at least (1.24: the newest release
-/// with the OpenVINO execution provider on PyPI; the default library is 1.31).
-pub const MIN_VERSION: &str = "1.24";
-
-/// The ONNX Runtime release `scripts/fetch-onnxruntime.sh` fetches (the `onnxruntime` wheel)
-/// and the build puts beside the binary; the dist test checks the two agree.
-pub const BUNDLED_VERSION: &str = "1.31.1";
-
-/// Where `scripts/fetch-onnxruntime.sh openvino` puts the library with the OpenVINO execution
-/// provider (ONNX Runtime 1.24.1 from the `onnxruntime-openvino` wheel, with OpenVINO 2025.4).
-pub const OPENVINO_LIB: &str =
-    ".cache/onnxruntime-openvino/onnxruntime/capi/libonnxruntime.so.1.24.1";
-
-static ENV: OnceLock<Result<Environment, String>> = OnceLock::new();
-/// The library loaded, and what named it (`--ort-lib`, `ORT_DYLIB_PATH`, next to the executable).
-static LOADED: OnceLock<(PathBuf, &'static str)> = OnceLock::new();
+/// Where ONNX Runtime runs a graph, from its manifest entry (`provider` and `precision`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Provider {
+    /// ONNX Runtime's own CPU kernels, at the precision stored in the file.
+    Cpu,
+    /// The OpenVINO execution provider on the CPU; `bf16` lowers the products to AMX-BF16.
+    OpenVino { bf16: bool },
+}
 
 /// How sessions are configured; one place for every knob.
 #[derive(Clone, Debug)]
@@ -54,7 +39,7 @@ pub struct SessionOptions {
     /// Run a graph exported for OpenVINO at bf16 on a CPU without native bf16 instructions.
     /// OpenVINO honours the bf16 hint there by emulating it, tens of times slower than
     /// fp32, so by default such a graph is refused with an error that says so (see
-    /// [`crate::cpu::native_bf16`]).
+    /// [`crate::runtime::cpu::native_bf16`]).
     pub allow_emulated_bf16: bool,
     /// When the four sessions are built at once rather than one after another.
     pub parallel_open: ParallelOpen,
@@ -62,7 +47,7 @@ pub struct SessionOptions {
     /// than before; a mismatch fails the open either way.
     pub hash_while_building: bool,
     /// Where graphs optimised once and the digests of verified files are kept
-    /// ([`crate::graph_cache`]).
+    /// ([`crate::runtime::graph_cache`]).
     pub cache: CacheLocation,
     /// What the cache keeps of an optimised graph.
     pub cached_graph: CachedGraph,
@@ -94,7 +79,7 @@ pub enum ParallelOpen {
     /// One after another.
     Never,
     /// At once when every graph is opened from the cache, saved to it, or maps its weights
-    /// ([`crate::contract::GraphEntry::maps_its_weights`]), else one after another.
+    /// ([`crate::model::contract::GraphEntry::maps_its_weights`]), else one after another.
     #[default]
     FromCache,
     /// Always at once.
@@ -124,111 +109,6 @@ impl Default for SessionOptions {
             openvino_cache: false,
         }
     }
-}
-
-/// The folders of the executable: as started, and with symlinks resolved (`make install`
-/// links `bin/wint3r` to the binary beside its library).
-fn exe_dirs() -> Vec<PathBuf> {
-    let Ok(exe) = std::env::current_exe() else {
-        return Vec::new();
-    };
-    let mut dirs: Vec<PathBuf> = [Some(exe.clone()), std::fs::canonicalize(&exe).ok()]
-        .into_iter()
-        .flatten()
-        .filter_map(|e| e.parent().map(Path::to_path_buf))
-        .collect();
-    dirs.dedup();
-    dirs
-}
-
-fn candidates(explicit: Option<&Path>) -> Vec<(PathBuf, &'static str)> {
-    let mut out = Vec::new();
-    if let Some(p) = explicit {
-        out.push((p.to_path_buf(), "--ort-lib"));
-        return out;
-    }
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
-        out.push((PathBuf::from(p), "ORT_DYLIB_PATH"));
-        return out;
-    }
-    for dir in exe_dirs() {
-        let Ok(entries) = std::fs::read_dir(&dir) else {
-            continue;
-        };
-        let mut libs: Vec<PathBuf> = entries
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("libonnxruntime.so"))
-            })
-            .collect();
-        libs.sort();
-        out.extend(
-            libs.into_iter()
-                .rev()
-                .map(|p| (p, "next to the executable")),
-        );
-    }
-    out
-}
-
-/// Loads the library and builds the environment once per process; later calls return it.
-/// `explicit` wins over `ORT_DYLIB_PATH`, which wins over a library next to the executable.
-pub fn environment(explicit: Option<&Path>) -> Result<&'static Environment> {
-    let env = ENV.get_or_init(|| {
-        let found = candidates(explicit);
-        let Some((path, origin)) = found.into_iter().next() else {
-            let dirs: Vec<String> = exe_dirs().iter().map(|d| d.display().to_string()).collect();
-            return Err(format!(
-                "no ONNX Runtime library found: no --ort-lib, no ORT_DYLIB_PATH, and no \
-                 libonnxruntime.so* in {}. Pass --ort-lib PATH, set ORT_DYLIB_PATH, or put the \
-                 library next to the executable: `scripts/fetch-onnxruntime.sh` downloads \
-                 version {BUNDLED_VERSION} from PyPI into .cache/onnxruntime/, and `make build`, \
-                 `make install` or `make dist` place it beside the binary",
-                if dirs.is_empty() {
-                    "the executable's folder".to_string()
-                } else {
-                    dirs.join(" or ")
-                }
-            ));
-        };
-        if !path.is_file() {
-            return Err(format!("{} (from {origin}) does not exist", path.display()));
-        }
-        let builder = ort::init_from(&path)
-            .map_err(|e| format!("cannot load {} (from {origin}): {e}", path.display()))?;
-        let _ = LOADED.set((path.clone(), origin));
-        builder
-            .with_name("wint3r")
-            .build()
-            .map_err(|e| format!("{} (from {origin}): {e}", path.display()))
-    });
-    env.as_ref().map_err(|e| Error::Runtime(e.clone()))
-}
-
-/// The loaded library's version, from its file name (`libonnxruntime.so.1.31.1` → "1.31.1"),
-/// and its build id; the C API's own version string is not exposed by the `ort` crate.
-pub fn version() -> String {
-    let Some((path, _)) = LOADED.get() else {
-        return "not loaded".into();
-    };
-    let name = path
-        .file_name()
-        .map(|n| n.to_string_lossy().into_owned())
-        .unwrap_or_default();
-    let version = name.strip_prefix("libonnxruntime.so.").unwrap_or("unknown");
-    let commit = ort::info()
-        .split(',')
-        .find_map(|part| part.trim().strip_prefix("git-commit-id="))
-        .unwrap_or("?");
-    format!("{version} (commit {commit})")
-}
-
-/// The library loaded, and what named it: `--ort-lib`, `ORT_DYLIB_PATH` or "next to the
-/// executable". None before [`environment`] succeeded.
-pub fn loaded_from() -> Option<(&'static Path, &'static str)> {
-    LOADED.get().map(|(p, origin)| (p.as_path(), *origin))
 }
 
 /// How a session treats its graph file.
@@ -329,7 +209,7 @@ fn with_openvino(
             ),
         });
     }
-    if bf16 && !opts.allow_emulated_bf16 && !crate::cpu::native_bf16() {
+    if bf16 && !opts.allow_emulated_bf16 && !crate::runtime::cpu::native_bf16() {
         return Err(Error::Graph {
             graph,
             reason: "it asks OpenVINO for bf16, and this CPU has no bf16 instructions \

@@ -9,8 +9,8 @@
 
 use ndarray::{Array3, ArrayView2, ArrayView3, Axis, Zip};
 
+use crate::engine::frame::Pose;
 use crate::error::{Error, Result};
-use crate::frame::Pose;
 
 /// Rotation matrix of a quaternion, normalising through `2 / |q|²` (upstream `quat_to_mat`).
 ///

@@ -7,9 +7,9 @@
 
 use ndarray::{Array2, Array3};
 
+use crate::engine::frame::{FrameResult, Pose, Slot};
+use crate::engine::geometry::{relative_to, transform_points};
 use crate::error::{Error, Result};
-use crate::frame::{FrameResult, Pose, Slot};
-use crate::geometry::{relative_to, transform_points};
 
 /// The slot outputs of one frame that is not final yet.
 #[derive(Debug, Default)]
@@ -180,7 +180,7 @@ impl PendingFrame {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::schedule::Schedule;
+    use crate::engine::schedule::Schedule;
 
     const H: usize = 3;
     const W: usize = 4;

@@ -7,7 +7,7 @@
 
 use ndarray::{ArrayViewD, Axis};
 
-use crate::contract::GraphKind;
+use crate::engine::graphs::GraphKind;
 use crate::{Error, Result};
 
 /// Where a graph output comes from: the graph, the window it ran for and the frames of its

@@ -18,14 +18,14 @@
 //! them): each write goes to a new folder, and the small JSON entry naming it is replaced
 //! atomically.
 //!
-//! The digests of the model's own files ([`Verified`]) are kept by the same file identity, so a
-//! file that did not change since it was hashed is not hashed again; a changed one always is.
+//! The digests of the model's own files ([`crate::model::verify::Verified`]) are kept by the
+//! same [`Stamp`], so a file that did not change since it was hashed is not hashed again; a
+//! changed one always is.
 //!
 //! Layout: `CACHEDIR.TAG` and a `.gitignore` of `*` (backup tools and git leave the folder
 //! alone), `verified.json`, and `graphs/<graph sha256, 16 hex>-<key, 16 hex>.json` naming the
 //! folder `graphs/<same>-<random>/` that holds `graph.onnx` and `graph.onnx.data`.
 
-use std::collections::BTreeMap;
 use std::io;
 use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
@@ -38,12 +38,12 @@ use crate::fs::atomic;
 use crate::runtime::Optimization;
 
 /// The layout of an entry; a new one makes every older entry stale.
-const FORMAT_VERSION: u32 = 1;
+pub(crate) const FORMAT_VERSION: u32 = 1;
 
 /// A file hashed less than this after its last change may change again within the same
 /// timestamp tick (2 s: FAT's granularity; local file systems tick in milliseconds) without its
 /// stamp showing it: its digest is not kept, and the next open hashes it again.
-const RACY: Duration = Duration::from_secs(2);
+pub(crate) const RACY: Duration = Duration::from_secs(2);
 
 /// A folder of the same graph but another key, left by a write that died, is removed after this.
 const ABANDONED: Duration = Duration::from_secs(3600);
@@ -397,11 +397,13 @@ fn hex(bytes: &[u8]) -> String {
 }
 
 /// The architecture and a digest of the CPU's feature flags as the kernel lists them
-/// ([`crate::cpu::flags`]): ONNX Runtime picks layouts and kernels by these.
+/// ([`crate::runtime::cpu::flags`]): ONNX Runtime picks layouts and kernels by these.
 pub fn cpu_signature() -> &'static str {
     static SIG: OnceLock<String> = OnceLock::new();
     SIG.get_or_init(|| {
-        let digest = hex(&Sha256::digest(crate::cpu::flags().join(" ").as_bytes()));
+        let digest = hex(&Sha256::digest(
+            crate::runtime::cpu::flags().join(" ").as_bytes(),
+        ));
         format!("{} {}", std::env::consts::ARCH, &digest[..16])
     })
 }
@@ -441,14 +443,14 @@ impl Stamp {
     }
 
     /// Whether the file last changed at least [`RACY`] before `t`.
-    fn settled_before(&self, t: (i64, i64)) -> bool {
+    pub(crate) fn settled_before(&self, t: (i64, i64)) -> bool {
         let last = self.mtime.max(self.ctime);
         let margin = RACY.as_secs() as i64;
         (last.0.saturating_add(margin), last.1) <= t
     }
 }
 
-fn now() -> (i64, i64) {
+pub(crate) fn now() -> (i64, i64) {
     let d = SystemTime::now()
         .duration_since(UNIX_EPOCH)
         .unwrap_or_default();
@@ -456,123 +458,6 @@ fn now() -> (i64, i64) {
         i64::try_from(d.as_secs()).unwrap_or(i64::MAX),
         i64::from(d.subsec_nanos()),
     )
-}
-
-/// The sha256 digests of files already hashed, by their [`Stamp`]: `verified.json`.
-#[derive(Debug, Default)]
-pub struct Verified {
-    /// None: not kept (no cache folder).
-    path: Option<PathBuf>,
-    files: BTreeMap<String, Known>,
-    changed: bool,
-}
-
-#[derive(Clone, Debug, Serialize, Deserialize)]
-struct Known {
-    sha256: String,
-    stamp: Stamp,
-}
-
-#[derive(Serialize, Deserialize)]
-struct VerifiedFile {
-    format: String,
-    version: u32,
-    files: BTreeMap<String, Known>,
-}
-
-const VERIFIED_FORMAT: &str = "wint3r-verified";
-
-/// A digest just computed, for [`Verified::record`].
-#[derive(Clone, Debug)]
-pub struct Hashed {
-    key: String,
-    known: Option<Known>,
-}
-
-impl Verified {
-    /// The digests kept in `cache` (none if there is none, or it is unreadable).
-    pub fn load(cache: Option<&CacheDir>) -> Verified {
-        let Some(cache) = cache else {
-            return Verified::default();
-        };
-        let path = cache.path().join("verified.json");
-        let files = std::fs::read(&path)
-            .ok()
-            .and_then(|b| serde_json::from_slice::<VerifiedFile>(&b).ok())
-            .filter(|f| f.format == VERIFIED_FORMAT && f.version == FORMAT_VERSION)
-            .map(|f| f.files)
-            .unwrap_or_default();
-        Verified {
-            path: Some(path),
-            files,
-            changed: false,
-        }
-    }
-
-    fn key(path: &Path) -> Option<String> {
-        std::fs::canonicalize(path)
-            .ok()
-            .map(|p| p.to_string_lossy().into_owned())
-    }
-
-    /// The digest of `path` if it was hashed and has not changed since.
-    pub fn known(&self, path: &Path) -> Option<&str> {
-        let k = self.files.get(&Verified::key(path)?)?;
-        (Stamp::of(path) == Some(k.stamp)).then_some(k.sha256.as_str())
-    }
-
-    /// Hashes `path`; what [`Verified::record`] keeps of it, if the file held still while it
-    /// was read and had settled before.
-    pub fn hash(path: &Path) -> crate::Result<(String, Hashed)> {
-        let started = now();
-        let before = Stamp::of(path);
-        let sha = crate::contract::sha256_file(path)?;
-        let after = Stamp::of(path);
-        let known = match (before, after) {
-            (Some(b), Some(a)) if a == b && b.settled_before(started) => Some(Known {
-                sha256: sha.clone(),
-                stamp: b,
-            }),
-            _ => None,
-        };
-        let key = Verified::key(path).unwrap_or_default();
-        Ok((sha, Hashed { key, known }))
-    }
-
-    pub fn record(&mut self, h: Hashed) {
-        if self.path.is_none() || h.key.is_empty() {
-            return;
-        }
-        match h.known {
-            Some(k) => {
-                self.files.insert(h.key, k);
-            }
-            None => {
-                self.files.remove(&h.key);
-            }
-        }
-        self.changed = true;
-    }
-
-    /// Writes the digests back if any changed; entries of files gone are dropped. Best effort:
-    /// an unwritten file only costs the next open a hash.
-    pub fn save(&mut self) {
-        let Some(path) = &self.path else { return };
-        if !self.changed {
-            return;
-        }
-        self.files.retain(|k, _| Path::new(k).is_file());
-        let file = VerifiedFile {
-            format: VERIFIED_FORMAT.into(),
-            version: FORMAT_VERSION,
-            files: std::mem::take(&mut self.files),
-        };
-        if let Ok(bytes) = serde_json::to_vec_pretty(&file) {
-            let _ = atomic::write_bytes(path, &bytes);
-        }
-        self.files = file.files;
-        self.changed = false;
-    }
 }
 
 /// The user's cache folder for wint3r: `$XDG_CACHE_HOME/wint3r`, else `$HOME/.cache/wint3r`.
@@ -740,47 +625,5 @@ mod tests {
         assert!(s.settled_before((103, 5)));
         assert!(!s.settled_before((103, 4)));
         assert!(!s.settled_before((102, 0)));
-    }
-
-    #[test]
-    fn a_digest_is_kept_only_for_a_settled_unchanged_file() {
-        let dir = tempfile::tempdir().unwrap();
-        let cache = CacheDir::prepare(&dir.path().join("c")).unwrap();
-        let f = dir.path().join("g.onnx");
-        std::fs::write(&f, b"abc").unwrap();
-        let mut v = Verified::load(Some(&cache));
-        // Just written: hashed, not kept.
-        let (sha, h) = Verified::hash(&f).unwrap();
-        assert_eq!(
-            sha,
-            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
-        );
-        v.record(h);
-        assert_eq!(v.known(&f), None);
-        // Settled: kept, and read back by the next open.
-        std::thread::sleep(RACY + Duration::from_millis(100));
-        let (_, h) = Verified::hash(&f).unwrap();
-        v.record(h);
-        assert_eq!(v.known(&f), Some(sha.as_str()));
-        v.save();
-        let mut v = Verified::load(Some(&cache));
-        assert_eq!(v.known(&f), Some(sha.as_str()));
-        // Any write forgets it, even one that keeps the length and the mtime.
-        let mtime = std::fs::metadata(&f).unwrap().modified().unwrap();
-        std::fs::write(&f, b"abd").unwrap();
-        std::fs::File::options()
-            .write(true)
-            .open(&f)
-            .unwrap()
-            .set_modified(mtime)
-            .unwrap();
-        assert_eq!(v.known(&f), None);
-        // Without a cache folder nothing is kept.
-        let mut none = Verified::load(None);
-        let (_, h) = Verified::hash(&f).unwrap();
-        none.record(h);
-        none.save();
-        assert!(none.files.is_empty());
-        v.save();
     }
 }

@@ -1,115 +1,26 @@
-//! The four graph calls as a trait, and its ONNX Runtime implementation.
+//! The ONNX Runtime implementation of [`Graphs`]: the four sessions of a model directory.
 //!
-//! The stream only sees [`Graphs`]; tests drive it with a fake that records calls. Tensors are
-//! bound by name (the names of the contract), never by position. The camera head's cache is bound
-//! in place, one key and one value tensor per layer, without a copy.
+//! Tensors are bound by name (the names of the contract), never by position. The camera head's
+//! cache is bound in place, one key and one value tensor per layer, without a copy.
 
 use std::borrow::Cow;
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::sync::Mutex;
 use std::sync::atomic::{AtomicUsize, Ordering};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 
-use ndarray::{Array2, Array4, ArrayD, ArrayView2, ArrayView4, Dimension, Ix2, Ix3, Ix4};
+use ndarray::{Array4, ArrayD, ArrayView2, ArrayView4, Dimension, Ix2, Ix3, Ix4};
 use ort::session::{Session, SessionInputValue};
 use ort::value::{PrimitiveTensorElementType, TensorElementType, TensorRef};
 use serde::Serialize;
 
-use crate::camera_cache::{CameraCache, LayerView};
-use crate::contract::{GraphIo, GraphKind, Manifest, Provider};
-use crate::graph_cache::{CacheDir, CachedGraph, Key, Lookup, Pending};
-use crate::runtime::{self, Build, ParallelOpen, SessionOptions};
+use super::graph_cache::{CacheDir, CachedGraph, Key, Lookup, Pending};
+use super::{Build, ParallelOpen, Provider, SessionOptions, open_session};
+use crate::engine::camera_cache::{CameraCache, LayerView};
+use crate::engine::graphs::{CameraOut, DecoderOut, GraphKind, Graphs, PointsOut, RunTimes};
+use crate::model::contract::{GraphIo, Manifest};
 use crate::{Error, Result};
-
-/// Output of one decoder step over a window.
-#[derive(Clone, Debug)]
-pub struct DecoderOut {
-    /// (state_size, dec_dim): replaces the carried state.
-    pub state: Array2<f32>,
-    /// (window, rows, cols, dec_dim): final, normalised tokens.
-    pub feat_final: Array4<f32>,
-    /// (window, rows, cols, dec_dim): last layer after its global stage.
-    pub feat_global: Array4<f32>,
-    /// (window, cam_dim): one camera token per frame of the window.
-    pub camera: Array2<f32>,
-}
-
-/// Output of the point head for F frames.
-#[derive(Clone, Debug)]
-pub struct PointsOut {
-    /// (F, H, W, 3) camera-frame points.
-    pub points: Array4<f32>,
-    /// (F, H, W).
-    pub conf: ndarray::Array3<f32>,
-}
-
-/// Output of the incremental camera head for one window.
-#[derive(Clone, Debug)]
-pub struct CameraOut {
-    /// (window, 7): last refinement iteration, `[t, q xyzw]`, camera-to-world.
-    pub poses: Array2<f32>,
-    /// (layers, heads, window, head_dim): this window's keys/values, to append to the cache.
-    pub keys: Array4<f32>,
-    pub values: Array4<f32>,
-}
-
-/// The four graph calls. Implementations must be pure functions of their inputs.
-pub trait Graphs: Send + Sync {
-    /// (F, 3, H, W) normalised images -> (F, rows, cols, enc_dim) tokens.
-    fn encode(&self, images: ArrayView4<'_, f32>) -> Result<Array4<f32>>;
-    /// One window's encoder tokens and the carried state.
-    fn decode(&self, tokens: ArrayView4<'_, f32>, state: ArrayView2<'_, f32>)
-    -> Result<DecoderOut>;
-    fn point_head(
-        &self,
-        feat_global: ArrayView4<'_, f32>,
-        feat_final: ArrayView4<'_, f32>,
-    ) -> Result<PointsOut>;
-    /// This window's (window, cam_dim) camera tokens against the cached keys/values of all
-    /// earlier windows (`cache.len()` valid slots of `cache.capacity()`).
-    fn camera_head(&self, camera: ArrayView2<'_, f32>, cache: &CameraCache) -> Result<CameraOut>;
-}
-
-/// Time spent inside `Session::run`, per graph (the rest of the wall time is orchestration).
-#[derive(Clone, Copy, Debug, Default)]
-pub struct RunTimes {
-    pub encoder: Duration,
-    pub decoder_step: Duration,
-    pub point_head: Duration,
-    pub camera_head: Duration,
-}
-
-impl RunTimes {
-    /// The time of one graph.
-    pub fn of(&self, kind: GraphKind) -> Duration {
-        let mut t = *self;
-        *t.of_mut(kind)
-    }
-
-    fn of_mut(&mut self, kind: GraphKind) -> &mut Duration {
-        match kind {
-            GraphKind::Encoder => &mut self.encoder,
-            GraphKind::DecoderStep => &mut self.decoder_step,
-            GraphKind::PointHead => &mut self.point_head,
-            GraphKind::CameraHead => &mut self.camera_head,
-        }
-    }
-
-    pub fn total(&self) -> Duration {
-        self.encoder + self.decoder_step + self.point_head + self.camera_head
-    }
-
-    /// The time spent since `earlier` (an earlier reading of the same counters).
-    pub fn since(&self, earlier: &RunTimes) -> RunTimes {
-        RunTimes {
-            encoder: self.encoder.saturating_sub(earlier.encoder),
-            decoder_step: self.decoder_step.saturating_sub(earlier.decoder_step),
-            point_head: self.point_head.saturating_sub(earlier.point_head),
-            camera_head: self.camera_head.saturating_sub(earlier.camera_head),
-        }
-    }
-}
 
 /// The four ONNX Runtime sessions of a model directory.
 pub struct OrtGraphs {
@@ -264,7 +175,7 @@ fn open_graph(
                 }
                 _ => None,
             };
-            let session = runtime::open_session(
+            let session = open_session(
                 env,
                 &file,
                 opts,
@@ -358,8 +269,7 @@ fn open_cached(
     };
     match lookup {
         Lookup::Hit(optimized) => {
-            match runtime::open_session(env, optimized, opts, Provider::Cpu, Build::Optimized, None)
-            {
+            match open_session(env, optimized, opts, Provider::Cpu, Build::Optimized, None) {
                 Ok(s) => {
                     how.cache = CacheUse::Hit;
                     return Ok((s, how, None));
@@ -379,7 +289,7 @@ fn open_cached(
     }
     // The exported graph, optimised in memory: what an open falls back to when nothing is saved.
     let unsaved = |mut how: GraphOpen, note: String| -> Opened {
-        let s = runtime::open_session(env, file, opts, Provider::Cpu, Build::Optimize, None)?;
+        let s = open_session(env, file, opts, Provider::Cpu, Build::Optimize, None)?;
         how.note = Some(note);
         Ok((s, how, None))
     };
@@ -396,13 +306,13 @@ fn open_cached(
     // exported file (full fp32 model, Zen 4 EPYC: 6.2 GiB resident after a first open against
     // 0.2 GiB after a later one); a session mapping what it saved holds none of them, and runs
     // the very graph every later open will.
-    let saved = runtime::open_session(env, file, opts, Provider::Cpu, build, None)
+    let saved = open_session(env, file, opts, Provider::Cpu, build, None)
         .map_err(|e| format!("not saved: {e}"))
         .and_then(|saving| {
             drop(saving);
-            runtime::open_session(env, &graph, opts, Provider::Cpu, Build::Optimized, None).map_err(
-                |e| format!("not saved: ONNX Runtime refused the optimised graph it saved: {e}"),
-            )
+            open_session(env, &graph, opts, Provider::Cpu, Build::Optimized, None).map_err(|e| {
+                format!("not saved: ONNX Runtime refused the optimised graph it saved: {e}")
+            })
         });
     match saved {
         Ok(s) => Ok((s, how, Some(pending))),

@@ -10,13 +10,13 @@ use std::time::{Duration, Instant};
 
 use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis};
 
-use crate::camera_cache::{CacheDtype, CameraCache};
-use crate::contract::GraphKind;
-use crate::finite::Site;
-use crate::frame::{FrameResult, Pose};
-use crate::graphs::Graphs;
-use crate::merge::PendingFrame;
-use crate::schedule::{Schedule, Window};
+use crate::engine::camera_cache::{CacheDtype, CameraCache};
+use crate::engine::finite::Site;
+use crate::engine::frame::{FrameResult, Pose};
+use crate::engine::graphs::GraphKind;
+use crate::engine::graphs::Graphs;
+use crate::engine::merge::PendingFrame;
+use crate::engine::schedule::{Schedule, Window};
 use crate::{Error, Result};
 
 /// The per-model constants a stream needs (from the manifest).
