@@ -10,7 +10,7 @@ import onnxruntime as ort
 import pytest
 
 from wint3r_export import conv_static, preprocess
-from wint3r_export.quant_study import deviation
+from wint3r_export.quant_common import declare_conv_inputs_float, deviation, point_head_feeds
 from wint3r_export.quantize import GRAPHS, RECIPES, quantize_dir, quantize_graph
 
 SIZE = (128, 96)
@@ -34,7 +34,7 @@ def session(path, optimized=None):
 def quantized(repo, tmp_path_factory):
     """The tiny point head in conv-static, calibrated on the first 6 sample frames."""
     tiny = repo / "onnx" / "tiny"
-    feeds = conv_static.point_head_feeds(tiny, frames(repo, 6), threads=1)
+    feeds = point_head_feeds(tiny, frames(repo, 6), threads=1)
     dst = tmp_path_factory.mktemp("conv_static") / "point_head.onnx"
     report = conv_static.quantize(tiny / "point_head.onnx", dst, feeds, threads=1, log=lambda _: None)
     return tiny / "point_head.onnx", dst, feeds, report
@@ -49,11 +49,9 @@ def test_each_window_gives_a_calibration_sample_per_frame(quantized):
 def test_ranges_read_back_from_the_first_trial_make_the_same_graph(quantized, tmp_path):
     """The budget search calibrates once: a later trial with the ranges file must write what a
     calibration of its own would."""
-    from wint3r_export.quantize import _declare_conv_inputs_float
-
     src, _, feeds, report = quantized
     typed = tmp_path / "typed.onnx"
-    _declare_conv_inputs_float(src, typed)
+    declare_conv_inputs_float(src, typed)
     convs = [n.name for n in onnx.load(str(typed)).graph.node if n.op_type == "Conv"]
     ranges = tmp_path / "ranges.json"
     conv_static._qdq(typed, tmp_path / "first.onnx", feeds, convs[:1], ranges)
@@ -83,7 +81,7 @@ def test_the_kept_convolutions_are_int8_and_the_head_stays_within_the_budget(qua
 
 def test_frames_it_was_not_calibrated_on_stay_close(repo, quantized):
     src, dst, _, _ = quantized
-    unseen = conv_static.point_head_feeds(repo / "onnx" / "tiny", frames(repo, 4, skip=4), threads=1)
+    unseen = point_head_feeds(repo / "onnx" / "tiny", frames(repo, 4, skip=4), threads=1)
     ref, got = session(src), session(dst)
     for f in unseen:
         for g, r in zip(got.run(None, f), ref.run(None, f), strict=True):

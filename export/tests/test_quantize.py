@@ -8,7 +8,7 @@ import onnx
 import pytest
 from onnx import numpy_helper
 
-from wint3r_export import quant_study
+from wint3r_export import quant_common, quant_study
 from wint3r_export.quantize import GRAPHS, RECIPES, check_scheme, quantize_dir, quantize_graph
 
 
@@ -137,7 +137,7 @@ def test_a_studied_graph_is_reused_only_while_its_key_matches(tmp_path, monkeypa
         m.setattr(onnxruntime, "__version__", "0.0.0")
         assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") is None
     assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") == path
-    # other quantizing code: as after an edit of quantize.py or conv_static.py
+    # other quantizing code: as after an edit of quantize.py, conv_static.py or quant_common.py
     monkeypatch.setattr(quant_study, "_QUANTIZERS", ("quantize.py",))
     assert quant_study.made_graph(tmp_path, manifest, "point_head", "conv-static") is None
 
@@ -145,13 +145,13 @@ def test_a_studied_graph_is_reused_only_while_its_key_matches(tmp_path, monkeypa
 def test_deviation_is_relative_and_fails_on_nan():
     ref = np.array([1.0, -4.0, 2.0, 1e-9])
     got = ref + np.array([0.1, 0.0, -0.2, 1.0])
-    d = quant_study.deviation(got, ref)
+    d = quant_common.deviation(got, ref)
     assert d["max"] == pytest.approx(1.0 / 4.0)
     # Elements under 1e-3 of the maximum are left out of the median: |0.1/1|, 0, |0.2/2|.
     assert d["median"] == pytest.approx(0.1)
-    assert quant_study.deviation(np.array([np.nan, 1.0]), np.array([1.0, 1.0]))["max"] == float("inf")
+    assert quant_common.deviation(np.array([np.nan, 1.0]), np.array([1.0, 1.0]))["max"] == float("inf")
     with pytest.raises(ValueError):
-        quant_study.deviation(np.zeros(3), np.zeros(4))
+        quant_common.deviation(np.zeros(3), np.zeros(4))
 
 
 def _row(seconds: float, dev: float, outputs=("out",)) -> dict:
@@ -501,6 +501,6 @@ def test_the_confident_half_is_each_frames_upper_half_on_the_scale_of_all_points
     got[1, 0, 1, 2] += 2.3  # conf 30: kept
     # frame 0 keeps conf 3 and 4, frame 1 conf 40 and 30; the scale is max |ref| = 23, over all
     assert quant_study.confident_deviation(got, ref, conf)["max"] == pytest.approx(2.3 / 23)
-    assert quant_study.deviation(got, ref)["max"] == pytest.approx(10 / 23)
+    assert quant_common.deviation(got, ref)["max"] == pytest.approx(10 / 23)
     got[1, 1, 1, 0] += 50.0  # conf 10: left out
     assert quant_study.confident_deviation(got, ref, conf)["max"] == pytest.approx(2.3 / 23)

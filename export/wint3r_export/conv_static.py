@@ -22,10 +22,9 @@ import logging
 import tempfile
 from pathlib import Path
 
-import numpy as np
 import onnx
 
-from .reference import OnnxGraphs, schedule
+from .quant_common import cpu_session, declare_conv_inputs_float, deviation
 
 # The head's deviation from fp32 (max |Δ| / max |fp32| over points and confidence, on the
 # calibration frames) that the kept convolutions may cost: about what one int8 linear stage costs
@@ -33,34 +32,13 @@ from .reference import OnnxGraphs, schedule
 BUDGET = 2e-2
 
 
-def point_head_feeds(fp32_dir: Path, images: np.ndarray, threads: int = 2) -> list[dict]:
-    """The point head's inputs, one frame each, for every window of `images` (N, 3, H, W) through
-    the fp32 encoder and decoder step of `fp32_dir` (ONNX Runtime's CPU kernels)."""
-    graphs = OnnxGraphs(fp32_dir, threads=threads, cpu_only=True)
-    win = graphs.manifest["window"]
-    state, tokens, feeds = graphs.initial_state, {}, []
-    for frames in schedule(images.shape[0], win["size"], win["stride"]):
-        new = [f for f in frames if f not in tokens]
-        enc = graphs.run("encoder", images=np.ascontiguousarray(images[new]))["tokens"]
-        tokens.update(zip(new, enc, strict=True))
-        dec = graphs.run("decoder_step", tokens=np.stack([tokens[f] for f in frames]), state=state)
-        state = dec["state_out"]
-        feeds += frame_feeds(dec)
-    return feeds
-
-
-def frame_feeds(dec: dict) -> list[dict]:
-    """A decoder step's outputs as the point head's inputs, one frame each (calibration samples)."""
-    return [
-        {k: dec[k][j : j + 1] for k in ("feat_global", "feat_final")} for j in range(len(dec["feat_final"]))
-    ]
-
-
 def quantize(
     src: Path, dst: Path, feeds: list[dict], budget: float = BUDGET, threads: int = 2, log=print
 ) -> dict:
     """Writes `src` (a point head) to `dst` with its convolutions int8 where `budget` allows (see
-    the module's doc); returns the convolutions kept and each one's deviation alone."""
+    the module's doc), calibrated on `feeds` (its inputs, one frame each, as
+    `quant_common.point_head_feeds` makes them); returns the convolutions kept and each one's
+    deviation alone."""
     if not feeds:
         raise ValueError("conv-static needs calibration frames: none were given")
     # ONNX Runtime's quantizer warns on the root logger about every tensor it leaves in fp32.
@@ -74,17 +52,14 @@ def quantize(
 
 
 def _quantize(src: Path, dst: Path, feeds: list[dict], budget: float, threads: int, log) -> dict:
-    from .quant_study import _session, deviation
-    from .quantize import _declare_conv_inputs_float
-
     with tempfile.TemporaryDirectory() as tmp:
         typed = Path(tmp) / "typed.onnx"
-        _declare_conv_inputs_float(Path(src), typed)
+        declare_conv_inputs_float(Path(src), typed)
         graph = onnx.load(str(typed), load_external_data=False).graph
         convs = [n.name for n in graph.node if n.op_type == "Conv"]
         if not convs:
             raise ValueError(f"{src}: no convolution to quantize")
-        ref = [_session(typed, threads).run(None, f) for f in feeds]
+        ref = [cpu_session(typed, threads).run(None, f) for f in feeds]
         trial = Path(tmp) / "trial.onnx"
         # Every trial quantizes the same fp32 graph on the same frames: the activation ranges are
         # calibrated by the first and read back by the rest.
@@ -92,7 +67,7 @@ def _quantize(src: Path, dst: Path, feeds: list[dict], budget: float, threads: i
 
         def cost(keep: list[str]) -> float:
             _qdq(typed, trial, feeds, keep, ranges)
-            sess = _session(trial, threads)
+            sess = cpu_session(trial, threads)
             return max(
                 deviation(g, r)["max"]
                 for f, want in zip(feeds, ref, strict=True)

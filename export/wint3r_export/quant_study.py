@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from . import preprocess
-from .conv_static import frame_feeds
+from .quant_common import cpu_session, deviation, frame_feeds
 from .quantize import (
     CALIBRATED,
     CONV_SCHEMES,
@@ -64,20 +64,6 @@ REPO = Path(__file__).resolve().parents[2]
 ROOM = REPO.parent / "shared" / "data" / "room" / "rgb"
 TARGET = (512, 384)  # (w, h): the report's resolution, the 4:3 bucket
 FRAMES = 6  # two windows of 4 with stride 2
-
-
-def deviation(got: np.ndarray, ref: np.ndarray, scale: float | None = None) -> dict:
-    """max |got - ref| / `scale` (max |ref| unless given) and the median relative error."""
-    got, ref = np.asarray(got, np.float64), np.asarray(ref, np.float64)
-    if got.shape != ref.shape:
-        raise ValueError(f"shape {got.shape} != {ref.shape}")
-    if not (np.isfinite(got).all() and np.isfinite(ref).all()):
-        return {"max": float("inf"), "median": float("inf")}
-    diff = np.abs(got - ref)
-    scale = float(np.abs(ref).max()) if scale is None else scale
-    big = np.abs(ref) > 1e-3 * scale
-    median = float(np.median(diff[big] / np.abs(ref[big]))) if big.any() else 0.0
-    return {"max": float(diff.max() / max(scale, 1e-30)), "median": median}
 
 
 def room_images(n: int = FRAMES) -> np.ndarray:
@@ -101,7 +87,7 @@ def stage_inputs(
 ) -> dict[str, dict[str, np.ndarray]]:
     """Each graph's inputs in the second window of `images`, from the fp32 graphs. `head_feeds`,
     if given, gets the point head's inputs of every window, one frame each (conv-static's
-    calibration samples, as `conv_static.point_head_feeds` makes them), from the same run."""
+    calibration samples, as `quant_common.point_head_feeds` makes them), from the same run."""
     windows = schedule(
         images.shape[0], graphs.manifest["window"]["size"], graphs.manifest["window"]["stride"]
     )
@@ -125,15 +111,6 @@ def stage_inputs(
         if t == 1:
             feeds = {"encoder": enc_in, "decoder_step": dec_in, "point_head": head_in, "camera_head": cam_in}
     return feeds
-
-
-def _session(path: Path, threads: int):
-    import onnxruntime as ort
-
-    opts = ort.SessionOptions()
-    opts.intra_op_num_threads = threads
-    opts.inter_op_num_threads = 1
-    return ort.InferenceSession(str(path), opts, providers=["CPUExecutionProvider"])
 
 
 def schemes_for(graph: str) -> tuple[str, ...]:
@@ -161,8 +138,8 @@ def graph_path(work: Path, manifest: dict, graph: str, scheme: str) -> Path:
 
 
 # The code that writes a quantized graph: a graph in the work folder is reused only while these
-# are what made it (an edit of either makes it anew, as it would otherwise measure old code).
-_QUANTIZERS = ("quantize.py", "conv_static.py")
+# are what made it (an edit of any makes it anew, as it would otherwise measure old code).
+_QUANTIZERS = ("quantize.py", "conv_static.py", "quant_common.py")
 
 
 @functools.cache
@@ -272,7 +249,7 @@ class _Stage:
             quantize_graph(self.src, path, scheme, calibration=self.calibration)
             _key_path(path).write_text(json.dumps(graph_key(manifest, graph, scheme, self.real)))
             self.log(f"  {time.time() - t0:.0f} s")
-        sess = self.sessions[scheme] = _session(path, self.threads)
+        sess = self.sessions[scheme] = cpu_session(path, self.threads)
         names = [o.name for o in sess.get_outputs()]
         dev = {}
         for k, feed in self.inputs.items():

@@ -41,8 +41,10 @@ from pathlib import Path
 
 import onnx
 
+from . import conv_static
 from . import manifest as manifest_mod
 from .checkpoint import sha256_file
+from .quant_common import declare_conv_inputs_float, point_head_feeds
 
 # The schemes for graphs of linear layers (encoder, decoder step, camera head).
 MATMUL_SCHEMES = ("dynamic", "dynamic-channel", "nbits8-b32", "nbits8-b128")
@@ -167,22 +169,6 @@ def _nbits(src: Path, dst: Path, block: int) -> None:
     q.model.save_model_to_file(str(dst), use_external_data_format=False)
 
 
-def _declare_conv_inputs_float(src: Path, dst: Path) -> None:
-    """Writes `src` with every Conv input declared float. The point head pads with sizes computed
-    at run time, and ONNX's shape inference cannot type those Pads' outputs; the quantizer then
-    leaves the convolutions after them in fp32 (12 of the point head's 19)."""
-    model = onnx.load(str(src))
-    typed = {v.name for v in (*model.graph.value_info, *model.graph.input, *model.graph.output)}
-    typed |= {i.name for i in model.graph.initializer}
-    for n in model.graph.node:
-        if n.op_type == "Conv" and n.input[0] not in typed:
-            model.graph.value_info.append(
-                onnx.helper.make_tensor_value_info(n.input[0], onnx.TensorProto.FLOAT, None)
-            )
-            typed.add(n.input[0])
-    onnx.save_model(model, str(dst))
-
-
 def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic", calibration=None) -> None:
     """Writes `src` quantized with `scheme` to `dst` (atomically); `fp32` copies it.
     `calibration`: the graph's inputs, one sample each, for `conv-static` (or a function that
@@ -202,8 +188,6 @@ def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic", calibration=No
     elif scheme.startswith("nbits8-b"):
         _nbits(src, tmp, int(scheme.removeprefix("nbits8-b")))
     elif scheme == "conv-static":
-        from . import conv_static
-
         if calibration is None:
             raise ValueError("conv-static calibrates the point head's activations: give calibration frames")
         feeds = calibration() if callable(calibration) else calibration
@@ -212,7 +196,7 @@ def quantize_graph(src: Path, dst: Path, scheme: str = "dynamic", calibration=No
     elif scheme == "conv-dynamic":
         typed = dst.with_suffix(".typed.onnx")
         try:
-            _declare_conv_inputs_float(src, typed)
+            declare_conv_inputs_float(src, typed)
             _dynamic(typed, tmp, ["Conv"], per_channel=False, reduce_range=False)
         finally:
             typed.unlink(missing_ok=True)
@@ -283,8 +267,6 @@ def _calibration(fp32_dir: Path, images):
         return None
 
     def feeds():
-        from . import conv_static
-
-        return conv_static.point_head_feeds(fp32_dir, images)
+        return point_head_feeds(fp32_dir, images)
 
     return feeds
