@@ -194,14 +194,14 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) -> Orchestration {
         .collect();
     let mut stream = model.stream().unwrap();
     for f in &frames[..4] {
-        stream.push(f.view()).unwrap();
+        stream.push(f.view(), ()).unwrap();
     }
     let mut i = 0usize;
     group.throughput(Throughput::Elements(2));
     group.bench_function("steady_state_2_frames", |b| {
         b.iter(|| {
             for _ in 0..2 {
-                stream.push(frames[i % frames.len()].view()).unwrap();
+                stream.push(frames[i % frames.len()].view(), ()).unwrap();
                 i += 1;
             }
         })
@@ -211,7 +211,7 @@ fn bench_model(c: &mut Criterion, name: &str, model: &Model) -> Orchestration {
     let t = Instant::now();
     let mut s = model.stream().unwrap();
     for f in &frames {
-        s.push(f.view()).unwrap();
+        s.push(f.view(), ()).unwrap();
     }
     s.finish().unwrap();
     let wall = t.elapsed();

@@ -181,7 +181,7 @@ fn child(
         let mut first = None;
         for i in 0..64u64 {
             let f = Array3::from_shape_vec((3, h, w), noise(3 * h * w, i))?;
-            if !stream.push(f.view())?.is_empty() {
+            if !stream.push(f.view(), ())?.is_empty() {
                 first = Some(start.elapsed().as_secs_f64());
                 break;
             }

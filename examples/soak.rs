@@ -137,7 +137,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     for i in 0..a.frames {
         let frame = Array3::from_shape_vec((3, h, w), noise(3 * h * w, i as u64))?;
         let t = Instant::now();
-        emitted += stream.push(frame.view())?.len();
+        emitted += stream.push(frame.view(), ())?.len();
         block_wall += t.elapsed();
         let n = i + 1;
         if n % block == 0 || n == a.frames {

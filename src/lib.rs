@@ -23,12 +23,13 @@
 //! let mut stream = model.stream()?;
 //! for path in ["a.jpg", "b.jpg", "c.jpg", "d.jpg", "e.jpg"] {
 //!     let frame = wint3r::preprocess::load(path.as_ref(), Default::default(), None)?;
-//!     for done in stream.push(frame.tensor.view())? {
-//!         println!("frame {}: pose {:?} from window {}", done.index, done.pose, done.pose_slot.window);
+//!     // Each result comes back with the tag its frame was pushed with: here, its file name.
+//!     for done in stream.push(frame.tensor.view(), path)? {
+//!         println!("{}: pose {:?} from window {}", done.tag, done.pose, done.pose_slot.window);
 //!     }
 //! }
 //! for done in stream.finish()? {
-//!     println!("frame {}: {} points", done.index, done.points_world.len() / 3);
+//!     println!("{}: {} points", done.tag, done.points_world.len() / 3);
 //! }
 //! # Ok(())
 //! # }

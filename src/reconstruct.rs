@@ -7,7 +7,7 @@
 //! as the end of the sequence and written, so the outputs are exactly those of a run on the
 //! frames before the stop.
 
-use std::collections::{BTreeMap, VecDeque};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
@@ -104,6 +104,7 @@ pub struct RunReport {
     pub out: PathBuf,
 }
 
+/// What a run needs back with each frame's result: the stream's tag.
 struct Pushed {
     name: String,
     rgb: Array3<u8>,
@@ -165,7 +166,6 @@ pub fn run_source(
             .then(|| JsonLines::new(Box::new(std::io::stdout()))),
         points,
         clock: Clock::default(),
-        pending: VecDeque::new(),
         skipped: Vec::new(),
         written: 0,
         filtered: FilterCounts::default(),
@@ -231,16 +231,16 @@ pub fn run_source(
         }
         // A video frame has no file for transforms.json to name: it is written beside it.
         let keep_original = opts.outputs.nerfstudio && decoded.frame_number.is_some();
-        run.pending.push_back(Pushed {
+        let tag = Pushed {
             name: decoded.name,
             rgb: frame.rgb,
             geometry: frame.geometry,
             frame_number: decoded.frame_number,
             timestamp: decoded.timestamp,
             original: keep_original.then_some(decoded.image),
-        });
+        };
         let written = stream
-            .push(frame.tensor.view())
+            .push(frame.tensor.view(), tag)
             .and_then(|results| run.emit(results));
         let checkpointed =
             written.and_then(|got| run.checkpoint(got, stream.stats().windows, &*source));
@@ -304,8 +304,6 @@ struct Run<'a> {
     /// Whether the stream runs the point head (else frames come with empty maps).
     points: bool,
     clock: Clock,
-    /// The frames pushed and not written yet, in order.
-    pending: VecDeque<Pushed>,
     skipped: Vec<SkippedFrame>,
     written: usize,
     filtered: FilterCounts,
@@ -329,13 +327,10 @@ impl Run<'_> {
     }
 
     /// Filters and writes the frames the stream finished; returns whether there were any.
-    fn emit(&mut self, results: Vec<FrameResult>) -> Result<bool> {
+    fn emit(&mut self, results: Vec<FrameResult<Pushed>>) -> Result<bool> {
         let got = !results.is_empty();
         for r in results {
-            let meta = self
-                .pending
-                .pop_front()
-                .ok_or_else(|| Error::Internal("a result without a pushed frame".into()))?;
+            let (r, meta) = r.split();
             let t = Instant::now();
             let (keep, counts) =
                 keep_mask_counted(r.points_local.view(), r.conf.view(), &self.opts.filter);

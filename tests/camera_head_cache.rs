@@ -213,7 +213,7 @@ fn a_half_cache_stream_keeps_points_and_moves_poses_by_its_rounding_only() {
         let mut stream = model.stream().unwrap();
         let mut out = Vec::new();
         for f in &frames {
-            out.extend(stream.push(f.view()).unwrap());
+            out.extend(stream.push(f.view(), ()).unwrap());
         }
         out.extend(stream.finish().unwrap());
         (out, stream.cache_slots(), stream.cache_bytes())

@@ -351,7 +351,7 @@ fn library_run(paths: &[PathBuf], size: Size) -> LibraryRun {
         let f = wint3r::preprocess::load(p, size, target).expect("preprocess");
         target.get_or_insert(f.target());
         rgb.push(f.rgb.clone());
-        results.extend(stream.push(f.tensor.view()).expect("push"));
+        results.extend(stream.push(f.tensor.view(), ()).expect("push"));
     }
     results.extend(stream.finish().expect("finish"));
     LibraryRun {

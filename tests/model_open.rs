@@ -59,7 +59,7 @@ fn results(model: &Model) -> Vec<u32> {
     };
     for i in 0..6u64 {
         let frame = Array3::from_shape_vec((3, h, w), noise(3 * h * w, i)).unwrap();
-        take(stream.push(frame.view()).unwrap());
+        take(stream.push(frame.view(), ()).unwrap());
     }
     take(stream.finish().unwrap());
     assert!(out.len() > 6 * 3 * h * w, "six frames with their maps");

@@ -202,7 +202,7 @@ struct Run {
     calls: Calls,
     /// (frame index, number of frames pushed when it came out; n + 1 means at finish)
     emitted: Vec<(usize, usize)>,
-    results: Vec<wint3r::FrameResult>,
+    results: Vec<wint3r::FrameResult<String>>,
     max_cached_tokens: usize,
 }
 
@@ -210,17 +210,24 @@ fn run(n: usize) -> Run {
     let fake = Fake::default();
     let spec = spec();
     let mut stream = Stream::new(&fake, &spec).unwrap();
+    assert_eq!(stream.shape(), None);
     let (mut emitted, mut results, mut max_cached_tokens) = (Vec::new(), Vec::new(), 0);
     for i in 0..n {
-        for r in stream.push(frame(i).view()).unwrap() {
+        // Each frame's tag must come back with its own result, whatever the window it ends in.
+        for r in stream.push(frame(i).view(), format!("frame-{i}")).unwrap() {
             emitted.push((r.index, i + 1));
             results.push(r);
         }
+        let (_, h, w) = frame(0).dim();
+        assert_eq!(stream.shape(), Some((h, w)));
         max_cached_tokens = max_cached_tokens.max(stream.cached_token_frames().len());
     }
     for r in stream.finish().unwrap() {
         emitted.push((r.index, n + 1));
         results.push(r);
+    }
+    for r in &results {
+        assert_eq!(r.tag, format!("frame-{}", r.index));
     }
     assert_eq!(stream.stats().frames_encoded, n);
     assert_eq!(stream.pending_frames(), 0);
@@ -284,7 +291,7 @@ fn camera_cache_grows_geometrically_and_keeps_every_slot() {
     let spec = spec();
     let mut stream = Stream::new(&fake, &spec).unwrap();
     for i in 0..200 {
-        stream.push(frame(i).view()).unwrap();
+        stream.push(frame(i).view(), ()).unwrap();
     }
     stream.finish().unwrap();
     let windows = stream.stats().windows;
@@ -403,9 +410,9 @@ fn bad_frames_are_refused_with_their_index() {
     let fake = Fake::default();
     let spec = spec();
     let mut stream = Stream::new(&fake, &spec).unwrap();
-    stream.push(frame(0).view()).unwrap();
+    stream.push(frame(0).view(), ()).unwrap();
     let err = stream
-        .push(Array3::zeros((3, 32, 16)).view())
+        .push(Array3::zeros((3, 32, 16)).view(), ())
         .unwrap_err()
         .to_string();
     assert!(
@@ -413,19 +420,19 @@ fn bad_frames_are_refused_with_their_index() {
         "{err}"
     );
     let err = stream
-        .push(Array3::zeros((3, 17, 32)).view())
+        .push(Array3::zeros((3, 17, 32)).view(), ())
         .unwrap_err()
         .to_string();
     assert!(err.contains("multiples of 16"), "{err}");
     stream.finish().unwrap();
-    assert!(stream.push(frame(1).view()).is_err());
+    assert!(stream.push(frame(1).view(), ()).is_err());
 }
 
 #[test]
 fn empty_stream_finishes_with_nothing() {
     let fake = Fake::default();
     let spec = spec();
-    let mut stream = Stream::new(&fake, &spec).unwrap();
+    let mut stream: Stream<_> = Stream::new(&fake, &spec).unwrap();
     assert!(stream.finish().unwrap().is_empty());
     assert!(fake.calls.lock().unwrap().windows.is_empty());
 }
@@ -545,7 +552,7 @@ fn a_non_finite_graph_output_fails_naming_graph_output_window_and_frames() {
         let mut done = Vec::new();
         let mut failure = None;
         for i in 0..8 {
-            match stream.push(frame(i).view()) {
+            match stream.push(frame(i).view(), ()) {
                 Ok(r) => done.extend(r.into_iter().map(|r| r.index)),
                 Err(e) => {
                     failure = Some((i, e));
@@ -583,7 +590,7 @@ fn a_poses_only_stream_skips_the_point_head_and_keeps_every_pose() {
         let mut stream = Stream::new(&fake, &spec).unwrap().poses_only();
         let mut results = Vec::new();
         for i in 0..n {
-            results.extend(stream.push(frame(i).view()).unwrap());
+            results.extend(stream.push(frame(i).view(), ()).unwrap());
         }
         results.extend(stream.finish().unwrap());
         let calls = fake.calls.into_inner().unwrap();

@@ -56,7 +56,7 @@ fn poses_only_stream_gives_the_same_poses() {
         let mut results = Vec::new();
         for rgb in &g.inputs {
             let tensor = wint3r::preprocess::normalise(rgb.view());
-            results.extend(stream.push(tensor.view()).expect("push"));
+            results.extend(stream.push(tensor.view(), ()).expect("push"));
         }
         results.extend(stream.finish().expect("finish"));
         assert_eq!(results.len(), g.meta.frames);

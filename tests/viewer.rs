@@ -69,6 +69,7 @@ fn frame(i: usize) -> (FrameResult, FrameContext) {
             window: 0,
             position: i,
         },
+        tag: (),
     };
     let crop = CropGeometry {
         resized_w: W as u32,

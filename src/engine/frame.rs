@@ -33,9 +33,10 @@ impl Pose {
     }
 }
 
-/// Everything final about one input frame.
+/// Everything final about one input frame, with the tag it was pushed with (see
+/// [`crate::Stream::push`]: a name, pixels, a timestamp — whatever the caller needs back).
 #[derive(Clone, Debug)]
-pub struct FrameResult {
+pub struct FrameResult<T = ()> {
     /// Position of the frame in the input sequence (0-based).
     pub index: usize,
     /// Camera-frame point map (H, W, 3) of the model's resolution.
@@ -50,6 +51,49 @@ pub struct FrameResult {
     pub point_slot: Slot,
     /// The slot that gave the pose (the newest one).
     pub pose_slot: Slot,
+    /// What the caller pushed with this frame.
+    pub tag: T,
+}
+
+impl<T> FrameResult<T> {
+    /// The result with another tag.
+    pub fn with_tag<U>(self, tag: U) -> FrameResult<U> {
+        let FrameResult {
+            index,
+            points_local,
+            conf,
+            points_world,
+            pose,
+            point_slot,
+            pose_slot,
+            tag: _,
+        } = self;
+        FrameResult {
+            index,
+            points_local,
+            conf,
+            points_world,
+            pose,
+            point_slot,
+            pose_slot,
+            tag,
+        }
+    }
+
+    /// The result without its tag (what the writers take), and the tag.
+    pub fn split(self) -> (FrameResult, T) {
+        let tag_less = FrameResult {
+            index: self.index,
+            points_local: self.points_local,
+            conf: self.conf,
+            points_world: self.points_world,
+            pose: self.pose,
+            point_slot: self.point_slot,
+            pose_slot: self.pose_slot,
+            tag: (),
+        };
+        (tag_less, self.tag)
+    }
 }
 
 /// How a model-resolution image was cut from the original one.

@@ -173,6 +173,7 @@ impl PendingFrame {
             pose,
             point_slot: kept.best.slot,
             pose_slot: kept.pose_slot,
+            tag: (),
         })
     }
 }

@@ -2,8 +2,9 @@
 //!
 //! The stream keeps the encoder tokens of frames a later window still needs (each frame is
 //! encoded exactly once), the carried state, the camera head's key/value cache (the only thing
-//! that grows: one entry per slot) and the frames not final yet. `push` returns the frames that
-//! became final, `finish` the rest. It knows nothing of files or formats.
+//! that grows: one entry per slot) and the frames not final yet, each with the caller's tag.
+//! `push` returns the frames that became final, `finish` the rest. It knows nothing of files or
+//! formats.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -54,7 +55,9 @@ pub struct StreamStats {
     pub merge: Duration,
 }
 
-pub struct Stream<'g, G: Graphs + ?Sized> {
+/// One sequence, fed one frame at a time; `T` is what the caller pushes with each frame and
+/// gets back in its [`FrameResult`] (a name, the pixels, a timestamp; `()` for nothing).
+pub struct Stream<'g, G: Graphs + ?Sized, T = ()> {
     graphs: &'g G,
     spec: &'g StreamSpec,
     schedule: Schedule,
@@ -67,7 +70,8 @@ pub struct Stream<'g, G: Graphs + ?Sized> {
     state: Array2<f32>,
     /// The camera head's keys/values of every earlier window, read in place by the graph.
     cache: CameraCache,
-    pending: BTreeMap<usize, PendingFrame>,
+    /// Frames not final yet: their slots so far, and their tags.
+    pending: BTreeMap<usize, (PendingFrame, T)>,
     anchor: Option<Pose>,
     next_emit: usize,
     finished: bool,
@@ -76,8 +80,8 @@ pub struct Stream<'g, G: Graphs + ?Sized> {
     stats: StreamStats,
 }
 
-impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
-    pub fn new(graphs: &'g G, spec: &'g StreamSpec) -> Result<Stream<'g, G>> {
+impl<'g, G: Graphs + ?Sized, T> Stream<'g, G, T> {
+    pub fn new(graphs: &'g G, spec: &'g StreamSpec) -> Result<Stream<'g, G, T>> {
         Ok(Stream {
             graphs,
             spec,
@@ -110,6 +114,11 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         self
     }
 
+    /// (height, width) of the sequence's model images, fixed by the first frame; None before it.
+    pub fn shape(&self) -> Option<(usize, usize)> {
+        self.shape
+    }
+
     pub fn stats(&self) -> &StreamStats {
         &self.stats
     }
@@ -129,10 +138,11 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         &self.cache
     }
 
-    /// Adds the next frame: a normalised (3, H, W) image. Returns the frames that became final.
+    /// Adds the next frame: a normalised (3, H, W) image, and the `tag` its result comes back
+    /// with. Returns the frames that became final.
     ///
     /// Every frame must have the first frame's size, a multiple of the patch size.
-    pub fn push(&mut self, image: ArrayView3<'_, f32>) -> Result<Vec<FrameResult>> {
+    pub fn push(&mut self, image: ArrayView3<'_, f32>, tag: T) -> Result<Vec<FrameResult<T>>> {
         if self.finished {
             return Err(Error::Invalid("push after finish".into()));
         }
@@ -160,7 +170,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             Some(_) => {}
         }
         self.images.insert(index, image.to_owned());
-        self.pending.insert(index, PendingFrame::new());
+        self.pending.insert(index, (PendingFrame::new(), tag));
         self.stats.frames_pushed += 1;
         match self.schedule.on_arrival(self.stats.frames_pushed) {
             Some(window) => self.run_window(&window, None),
@@ -169,7 +179,7 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
     }
 
     /// Ends the sequence: runs the padded windows left and returns every frame not yet final.
-    pub fn finish(&mut self) -> Result<Vec<FrameResult>> {
+    pub fn finish(&mut self) -> Result<Vec<FrameResult<T>>> {
         if self.finished {
             return Ok(Vec::new());
         }
@@ -225,7 +235,11 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         Ok(elapsed)
     }
 
-    fn run_window(&mut self, window: &Window, n_known: Option<usize>) -> Result<Vec<FrameResult>> {
+    fn run_window(
+        &mut self,
+        window: &Window,
+        n_known: Option<usize>,
+    ) -> Result<Vec<FrameResult<T>>> {
         let start = Instant::now();
         let mut in_graphs = self.encode_new(window)?;
         let views: Vec<ArrayView3<f32>> = window
@@ -309,11 +323,12 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
             self.pending
                 .get_mut(&frame)
                 .ok_or_else(|| missing(frame, "pending slot list"))?
+                .0
                 .add(slot, points, conf, pose)?;
         }
         if window.index == 0 {
             // Frame 0 appears only in window 0: its raw pose is the anchor of every pose.
-            self.anchor = self.pending.get(&0).and_then(|p| p.pose());
+            self.anchor = self.pending.get(&0).and_then(|(p, _)| p.pose());
         }
         self.stats.windows += 1;
         let next_start = (window.index + 1) * self.spec.stride;
@@ -328,18 +343,18 @@ impl<'g, G: Graphs + ?Sized> Stream<'g, G> {
         Ok(out)
     }
 
-    fn emit_upto(&mut self, upto: usize) -> Result<Vec<FrameResult>> {
+    fn emit_upto(&mut self, upto: usize) -> Result<Vec<FrameResult<T>>> {
         let mut out = Vec::new();
         let Some(anchor) = self.anchor else {
             return Ok(out);
         };
         while self.next_emit < upto.min(self.stats.frames_pushed) {
             let f = self.next_emit;
-            let pending = self
+            let (pending, tag) = self
                 .pending
                 .remove(&f)
                 .ok_or_else(|| missing(f, "pending slot list"))?;
-            out.push(pending.finish(f, &anchor)?);
+            out.push(pending.finish(f, &anchor)?.with_tag(tag));
             self.next_emit += 1;
             self.stats.frames_emitted += 1;
         }
@@ -352,7 +367,7 @@ fn missing(frame: usize, what: &str) -> Error {
 }
 
 /// A view of the carried state (for tests and diagnostics).
-impl<G: Graphs + ?Sized> Stream<'_, G> {
+impl<G: Graphs + ?Sized, T> Stream<'_, G, T> {
     pub fn state(&self) -> ArrayView2<'_, f32> {
         self.state.view()
     }

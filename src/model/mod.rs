@@ -198,8 +198,8 @@ impl Model {
         &self.report
     }
 
-    /// A new sequence.
-    pub fn stream(&self) -> Result<Stream<'_, OrtGraphs>> {
+    /// A new sequence, whose frames are pushed with tags of type `T` (see [`Stream::push`]).
+    pub fn stream<T>(&self) -> Result<Stream<'_, OrtGraphs, T>> {
         Stream::new(&self.graphs, &self.spec)
     }
 

@@ -64,6 +64,7 @@ pub(crate) fn frame(i: usize, h: usize, w: usize) -> FrameResult {
             window: i / 2 + 1,
             position: i % 2,
         },
+        tag: (),
     }
 }
 

@@ -180,7 +180,7 @@ pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64, slots: Slots) {
     let mut results = Vec::new();
     for rgb in &g.inputs {
         let tensor = wint3r::preprocess::normalise(rgb.view());
-        results.extend(stream.push(tensor.view()).expect("push"));
+        results.extend(stream.push(tensor.view(), ()).expect("push"));
     }
     results.extend(stream.finish().expect("finish"));
     assert_eq!(results.len(), g.meta.frames, "{name}: frames out");
