@@ -1,9 +1,10 @@
 """Measure the runtime and write this CPU class's section of docs/performance.md (`make bench-report`).
 
-docs/performance.md keeps one section per CPU class (classes.py: AMX Xeon, AVX-512 without AMX,
-AVX2 without AVX-512); a run rewrites its own class's section and that class's row of README.md's
-Performance table (full model only), and keeps the rest of both files byte for byte (splice.py).
-Everything in a section is measured by this package in one run, on that machine:
+docs/performance.md keeps one section per CPU class and core (classes.py: AMX Xeon, AVX-512
+without AMX, AVX2 without AVX-512); a run rewrites the tables of its own section and its row of
+README.md's summary table (full model only), and keeps every other byte of both files, the text
+written by hand around the tables included (splice.py). Every table of a section is measured by
+this package on that machine:
 
 - the Rust criterion benches (benches/stages.rs) for the fp32 model, its int8 variant and its
   OpenVINO bf16 export: milliseconds per stage, steady state per frame, the orchestration share;
@@ -21,14 +22,14 @@ Without models/full it says how to export it and reports the committed tiny mode
 Heavy measurements run in subprocesses (`--worker ...`), one at a time; the results
 (schema.py: `wint3r.perf-results`) go beside the report, one file per section
 (docs/performance-results/KEY.json, committed with it), so a later run with `--only` keeps the
-other steps' figures on a fresh checkout, and `--render-only` rewrites the markdown from them
-(render.py).
+other steps' figures on a fresh checkout, and `--render-only` rewrites the tables from them.
 
-Layout: steps/ (one module per measurement), schema.py (the results documents), flops.py (the
-FLOP model), derived.py (numbers computed from the results), classes.py (the CPU classes),
-render.py (the markdown of a class's section and of its README row), sections/ (the parts of a
-section, one module per topic), splice.py (putting them in
-place).
+Measure → JSON → tables: steps/ (one module per measurement) write the results; tables.py turns
+them into markdown tables, one function each, with the numbers derived.py computes from them
+(flops.py: the FLOP model; classes.py: the CPU classes and cores); render.py puts the tables of
+a section in place between their markers (splice.py) and keeps the text written by hand around
+them. Modules import downwards only: common, schema, flops ← classes ← derived, splice ← tables
+← render ← __main__, the steps beside the renderer (scripts/tests/test_imports.py).
 """
 
 import sys

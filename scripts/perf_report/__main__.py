@@ -28,141 +28,57 @@ from .common import (
     unfinished_path,
 )
 from .render import readme, render
-from .splice import SpliceError, class_blocks
+from .splice import SpliceError, sections
 from .steps import ORDER, STEPS, WORKERS, coverage, env
 from .steps.env import cpu_flags
 
+# (flag, type, default, help); type None: a string, bool: a switch.
+OPTIONS = (
+    ("--models", Path, REPO / "models" / "full", "fp32 model directory"),
+    ("--int8", Path, None, "its int8 variant (default: DIR-int8, made if missing)"),
+    ("--openvino", Path, None, "its OpenVINO bf16 export (default: DIR-openvino)"),
+    ("--out", Path, REPORT, "the report, whose section's tables a run rewrites"),
+    ("--readme", Path, None, "the README that gets the row (default: README.md)"),
+    ("--results", Path, None, "the results (default: OUT's results folder's)"),
+    ("--threads", int, 2, "intra-op threads of every measurement"),
+    ("--torch-frames", int, 32, "frames of the PyTorch reference run"),
+    ("--torch-warmup", int, 4, "frames of its untimed warm-up call"),
+    ("--interleave-every", int, 3, "PyTorch windows between Rust streams (0: none)"),
+    ("--interleave-modes", None, "fp32,int8,bf16", "the modes streamed between them"),
+    ("--soak-frames", int, 10000, "frames of the tiny model's soak"),
+    ("--bench-secs", int, 20, "criterion measurement time, full-size benches"),
+    ("--gemm-repeats", int, 11, "runs of each GEMM graph"),
+    ("--quant-rounds", int, 3, "timed rounds per stage of step quant's study"),
+    ("--open-rounds", int, 3, "rounds of steps open and weights (medians, ranges)"),
+    ("--int8-recipe", None, "auto", "a missing int8 directory's recipe (or auto)"),
+    ("--ov-rounds", int, 3, "rounds of step openvino"),
+    ("--profile-runs", int, 2, "profiled runs of each graph, after a warm-up run"),
+    ("--quiet-wait-heavy", float, 300, "max s to wait for a low load: bench, PyTorch"),
+    ("--quiet-wait", float, 60, "max s to wait for a low load before a step"),
+    ("--quiet-load", float, 2.5, "1-min load average counted as quiet"),
+    ("--only", None, None, "comma-separated steps to measure, keeping the rest"),
+    ("--restart", bool, False, "discard an unfinished run of this section"),
+    ("--render-only", bool, False, "rewrite the tables from the kept results"),
+)
 
-def main(argv=None) -> int:
+
+def parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(
         description=DOC, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument(
-        "--models",
-        type=Path,
-        default=REPO / "models" / "full",
-        help="fp32 model directory",
-    )
-    ap.add_argument(
-        "--int8",
-        type=Path,
-        help="its int8 variant (default: DIR-int8, quantized if missing)",
-    )
-    ap.add_argument(
-        "--openvino",
-        type=Path,
-        help="its OpenVINO bf16 export (default: DIR-openvino, measured if present)",
-    )
-    ap.add_argument(
-        "--out",
-        type=Path,
-        default=REPORT,
-        help="the report: its CPU class's section is replaced, the rest kept (a new file if missing)",
-    )
-    ap.add_argument(
-        "--readme",
-        type=Path,
-        help="the README whose Performance table gets the class's row (default: README.md when "
-        "--out is docs/performance.md, else none)",
-    )
-    ap.add_argument(
-        "--results",
-        type=Path,
-        help="the results document written by the steps and read by --only and --render-only "
-        "(default: this machine's section's file in OUT's results folder, e.g. "
-        "docs/performance-results/KEY.json; --render-only without it renders every file there)",
-    )
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument(
-        "--torch-frames",
-        type=int,
-        default=32,
-        help="frames of the PyTorch reference run",
-    )
-    ap.add_argument(
-        "--torch-warmup", type=int, default=4, help="frames of its untimed warm-up call"
-    )
-    ap.add_argument(
-        "--interleave-every",
-        type=int,
-        default=3,
-        help="PyTorch windows between two interleaved Rust streams (0: none)",
-    )
-    ap.add_argument(
-        "--interleave-modes",
-        default="fp32,int8,bf16",
-        help="the modes streamed between the PyTorch windows (those without a model directory are left out)",
-    )
-    ap.add_argument("--soak-frames", type=int, default=10000)
-    ap.add_argument(
-        "--bench-secs",
-        type=int,
-        default=20,
-        help="criterion measurement time, full-size benches",
-    )
-    ap.add_argument("--gemm-repeats", type=int, default=11)
-    ap.add_argument(
-        "--quant-rounds",
-        type=int,
-        default=3,
-        help="timed rounds per stage of the int8 scheme study (step quant)",
-    )
-    ap.add_argument(
-        "--open-rounds",
-        type=int,
-        default=3,
-        help="rounds of step open (each mode's first, later and uncached run once per round, "
-        "every round with an empty cache); the report gives medians and ranges",
-    )
-    ap.add_argument(
-        "--int8-recipe",
-        default="auto",
-        help="the recipe of a missing int8 directory: auto (step quant's choice for this CPU), "
-        "or a name of wint3r_export.quantize.RECIPES",
-    )
-    ap.add_argument(
-        "--ov-rounds",
-        type=int,
-        default=3,
-        help="rounds of step openvino (each OpenVINO runtime and graph once per round, a fresh "
-        "process each)",
-    )
-    ap.add_argument("--profile-runs", type=int, default=2)
-    ap.add_argument(
-        "--quiet-wait-heavy",
-        type=float,
-        default=300,
-        help="max s to wait for a low load before the bench and the PyTorch run",
-    )
-    ap.add_argument(
-        "--quiet-wait",
-        type=float,
-        default=60,
-        help="max s to wait for a low load before a step",
-    )
-    ap.add_argument(
-        "--quiet-load",
-        type=float,
-        default=2.5,
-        help="1-min load average counted as quiet",
-    )
-    ap.add_argument(
-        "--only",
-        help=f"comma-separated steps to (re)measure, the rest from the section's results: {','.join(STEPS)}",
-    )
-    ap.add_argument(
-        "--restart",
-        action="store_true",
-        help="discard the steps of an unfinished run of this section (kept in the results "
-        "folder's unfinished/) instead of continuing it",
-    )
-    ap.add_argument(
-        "--render-only",
-        action="store_true",
-        help="rewrite the markdown from the kept results, measuring nothing",
-    )
+    for flag, kind, default, what in OPTIONS:
+        if kind is bool:
+            ap.add_argument(flag, action="store_true", help=what)
+        else:
+            ap.add_argument(flag, type=kind, default=default, help=what)
+    ap.epilog = f"steps (--only): {', '.join(STEPS)}"
     ap.add_argument("--worker", choices=sorted(WORKERS), help=argparse.SUPPRESS)
     ap.add_argument("--params", help=argparse.SUPPRESS)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = parser()
     args = ap.parse_args(argv)
 
     if args.worker:
@@ -347,7 +263,7 @@ def missing_steps(res: dict) -> list[str]:
 
 def has_section(out: Path, sec) -> bool:
     return out.is_file() and any(
-        k == sec.key for k, _, _ in class_blocks(out.read_text(), str(out))
+        b.key == sec.key for b in sections(out.read_text(), str(out))
     )
 
 

@@ -1,31 +1,62 @@
-"""Replacing one section's part of a file and keeping the rest byte for byte.
+"""Replacing the generated parts of a file and keeping every other byte.
 
-docs/performance.md holds one block per section (a CPU class and core: classes.Section), each
-between two marker lines,
+docs/performance.md marks what the report writes with one scheme of marker lines,
+`<!-- perf:NAME:begin -->` … `<!-- perf:NAME:end -->`, where NAME is
 
-    <!-- perf-class:KEY:begin -->
-    ...
-    <!-- perf-class:KEY:end -->
+- `index`: the table of the sections, above them;
+- `KEY` (a classes.Section key: the class, or `class@core`): a whole section, its tables and the
+  text written by hand around them; the sections in the order of classes.CLASSES, a class's
+  cores in the order they were added;
+- `KEY:TABLE`: one table of section KEY, inside that section's block.
 
-(KEY: the class, or `class@core`), the classes in the order of classes.CLASSES and a class's
-cores in the order they were added; README.md holds one table between `<!-- perf-summary:begin -->`
-and `<!-- perf-summary:end -->`, one row per section, told by the link to its section in the
-row's first cell. A run replaces its own section's block (or row), or inserts it after the last of
-its class (a new class at its place in the order); everything else is kept as it is. A marker
-line is a whole line; markers that do not pair up, repeat, name an unknown class or come out of
-order are a SpliceError.
+A run rewrites the table blocks of its own section (or writes the section anew where the report
+has none, or only a section kept as text) and the index. README.md holds one table between
+`<!-- perf-summary:begin -->` and `<!-- perf-summary:end -->`, one row per section, told by the
+link in its first cell. Markers that do not pair up, repeat, nest wrongly, name an unknown class
+or come out of order are a SpliceError.
 """
 
 from __future__ import annotations
 
 import re
+from typing import NamedTuple
 
 from .classes import BY_KEY, CLASSES, class_of_key, section_of_anchor
 
 ORDER = [c.key for c in CLASSES]
-CLASS_MARK = re.compile(r"<!-- perf-class:([^ :]+):(begin|end) -->")
+MARK = re.compile(r"<!-- perf:([^ :]+)(?::([^ :]+))?:(begin|end) -->")
+INDEX = "index"
 SUMMARY_BEGIN = "<!-- perf-summary:begin -->"
 SUMMARY_END = "<!-- perf-summary:end -->"
+
+
+class SpliceError(ValueError):
+    """A file whose markers do not say where a generated part goes."""
+
+
+class Block(NamedTuple):
+    key: str  # `index` or a section's key
+    table: str | None  # a table of the section, or None: the section (or index) itself
+    begin: int  # 0-based line of its begin marker
+    end: int  # and of its end marker
+
+
+def name(key: str, table: str | None = None) -> str:
+    return key if table is None else f"{key}:{table}"
+
+
+def begin(key: str, table: str | None = None) -> str:
+    return f"<!-- perf:{name(key, table)}:begin -->"
+
+
+def end(key: str, table: str | None = None) -> str:
+    return f"<!-- perf:{name(key, table)}:end -->"
+
+
+def block(key: str, body: str, table: str | None = None) -> str:
+    """`body` (given its last newline) between the markers of `key` (or of its `table`)."""
+    body = body if body.endswith("\n") else body + "\n"
+    return f"{begin(key, table)}\n{body}{end(key, table)}\n"
 
 
 def rank(key: str) -> int:
@@ -33,104 +64,132 @@ def rank(key: str) -> int:
     return ORDER.index(class_of_key(key))
 
 
-def insert_after(keys: list[str], key: str) -> int | None:
-    """The index in `keys` (present sections, in order, `key` not among them) after which a new
-    section `key` goes: after the last of its class or of a class before it; None: first."""
-    before = [i for i, k in enumerate(keys) if rank(k) <= rank(key)]
-    return before[-1] if before else None
-
-
-class SpliceError(ValueError):
-    """A file whose markers do not say where a class's part goes."""
-
-
-def begin(key: str) -> str:
-    return f"<!-- perf-class:{key}:begin -->"
-
-
-def end(key: str) -> str:
-    return f"<!-- perf-class:{key}:end -->"
-
-
-def block(key: str, body: str) -> str:
-    """A class's block: its markers around `body` (which ends with a newline)."""
-    if not body.endswith("\n"):
-        body += "\n"
-    return f"{begin(key)}\n{body}{end(key)}\n"
-
-
-def class_blocks(text: str, source: str = "document") -> list[tuple[str, int, int]]:
-    """The class blocks of `text`: (key, line of its begin marker, line of its end marker),
-    0-based, in file order. Raises SpliceError for markers that do not pair up, a class twice,
-    an unknown class or classes out of order."""
-    out: list[tuple[str, int, int]] = []
-    open_: tuple[str, int] | None = None
+def blocks(text: str, source: str = "document") -> list[Block]:
+    """Every marked block of `text` in file order (a section before its tables), checked."""
+    out: list[Block] = []
+    open_: list[tuple[str, str | None, int]] = []
     for i, line in enumerate(text.splitlines()):
-        m = CLASS_MARK.fullmatch(line.strip())
+        m = MARK.fullmatch(line.strip())
         if not m:
             continue
-        key, what = m.groups()
+        key, table, what = m.groups()
         where = f"{source}, line {i + 1}"
-        if class_of_key(key) not in BY_KEY:
+        if key != INDEX and class_of_key(key) not in BY_KEY:
             raise SpliceError(
                 f"{where}: unknown CPU class {class_of_key(key)!r} in a marker "
                 f"(known: {', '.join(ORDER)})"
             )
         if what == "begin":
-            if open_:
+            inside = open_[-1] if open_ else None
+            fits = (
+                inside is None
+                if table is None
+                else inside is not None and inside[:2] == (key, None)
+            )
+            if not fits or key == INDEX and table is not None:
                 raise SpliceError(
-                    f"{where}: {key} begins inside the {open_[0]} block (begun on line "
-                    f"{open_[1] + 1}, no {end(open_[0])} before)"
+                    f"{where}: {begin(key, table)} "
+                    + (
+                        f"inside the {name(*inside[:2])} block (begun on line {inside[2] + 1})"
+                        if inside
+                        else f"outside the block of section {key}"
+                    )
                 )
-            if any(k == key for k, _, _ in out):
-                raise SpliceError(f"{where}: a second {begin(key)}")
-            open_ = (key, i)
+            if any((b.key, b.table) == (key, table) for b in out):
+                raise SpliceError(f"{where}: a second {begin(key, table)}")
+            open_.append((key, table, i))
+            out.append(Block(key, table, i, -1))
         else:
-            if not open_ or open_[0] != key:
+            if not open_ or open_[-1][:2] != (key, table):
                 raise SpliceError(
-                    f"{where}: {end(key)} without its {begin(key)}"
-                    + (f" (the {open_[0]} block is open)" if open_ else "")
+                    f"{where}: {end(key, table)} without its {begin(key, table)}"
+                    + (f" (the {name(*open_[-1][:2])} block is open)" if open_ else "")
                 )
-            out.append((key, open_[1], i))
-            open_ = None
+            _, _, b = open_.pop()
+            at = next(j for j, x in enumerate(out) if x.begin == b)
+            out[at] = out[at]._replace(end=i)
     if open_:
+        key, table, b = open_[-1]
         raise SpliceError(
-            f"{source}, line {open_[1] + 1}: {begin(open_[0])} without its {end(open_[0])}"
+            f"{source}, line {b + 1}: {begin(key, table)} without its {end(key, table)}"
         )
-    keys = [k for k, _, _ in out]
+    keys = [b.key for b in out if b.table is None and b.key != INDEX]
     if keys != sorted(keys, key=rank):
         raise SpliceError(
-            f"{source}: class blocks in the order {', '.join(keys)}; the report keeps them in "
+            f"{source}: sections in the order {', '.join(keys)}; the report keeps them in "
             f"the order {', '.join(ORDER)}"
         )
     return out
 
 
-def splice_class(text: str, key: str, body: str, source: str = "document") -> str:
-    """`text` with the block of section `key` replaced by `body` (between its markers), or
-    inserted after the last section of its class (at its class's place in the order when it has
-    none; a blank line from its neighbour); every other byte kept. A text with no class block
-    at all is a SpliceError: it is not a per-class report, and nothing says where the block
-    goes."""
-    blocks = class_blocks(text, source)
-    if not blocks:
-        raise SpliceError(
-            f"{source}: no {begin('KEY')} … {end('KEY')} markers: not a per-class report "
-            f"(classes: {', '.join(ORDER)})"
-        )
+def sections(text: str, source: str = "document") -> list[Block]:
+    """The section blocks of `text`, in file order."""
+    return [b for b in blocks(text, source) if b.table is None and b.key != INDEX]
+
+
+def tables_of(text: str, key: str, source: str = "document") -> list[str]:
+    """The names of section `key`'s table blocks, in file order."""
+    return [b.table for b in blocks(text, source) if b.key == key and b.table]
+
+
+def _lines(text: str) -> list[str]:
     lines = text.splitlines(keepends=True)
     if lines and not lines[-1].endswith("\n"):
         lines[-1] += "\n"
+    return lines
+
+
+def splice_tables(
+    text: str, key: str, bodies: dict[str, str], source: str = "document"
+) -> str:
+    """`text` with each table block of section `key` holding its body in `bodies`; a table
+    block `bodies` does not name is a SpliceError (the report writes no such table)."""
+    lines = _lines(text)
+    found = [b for b in blocks(text, source) if b.key == key and b.table]
+    for b in reversed(found):
+        if b.table not in bodies:
+            raise SpliceError(
+                f"{source}, line {b.begin + 1}: {begin(key, b.table)} names no table the "
+                f"report writes (its tables: {', '.join(bodies)})"
+            )
+        new = block(key, bodies[b.table], b.table).splitlines(keepends=True)
+        lines[b.begin : b.end + 1] = new
+    return "".join(lines)
+
+
+def splice_section(text: str, key: str, body: str, source: str = "document") -> str:
+    """`text` with the block of section `key` replaced by `body`, or inserted after the last
+    section of its class (at its class's place when it has none; after the index when there is
+    no section yet), a blank line from its neighbour; every other byte kept. A text with neither
+    a section nor the index is a SpliceError: nothing says where the section goes."""
+    found = blocks(text, source)
+    lines = _lines(text)
     new = block(key, body).splitlines(keepends=True)
-    for k, b, e in blocks:
-        if k == key:
-            return "".join(lines[:b] + new + lines[e + 1 :])
-    after = insert_after([k for k, _, _ in blocks], key)
-    if after is not None:
-        at = blocks[after][2] + 1
+    secs = [b for b in found if b.table is None and b.key != INDEX]
+    for b in secs:
+        if b.key == key:
+            return "".join(lines[: b.begin] + new + lines[b.end + 1 :])
+    before = [b for b in secs if rank(b.key) <= rank(key)]
+    index = [b for b in found if b.key == INDEX]
+    if before or (index and not secs):
+        at = (before or index)[-1].end + 1
         return "".join(lines[:at] + ["\n"] + new + lines[at:])
-    at = blocks[0][1]
-    return "".join(lines[:at] + new + ["\n"] + lines[at:])
+    if secs:
+        at = secs[0].begin
+        return "".join(lines[:at] + new + ["\n"] + lines[at:])
+    raise SpliceError(
+        f"{source}: no {begin('KEY')} … {end('KEY')} section and no {begin(INDEX)}: not "
+        f"the per-class report (classes: {', '.join(ORDER)})"
+    )
+
+
+def splice_index(text: str, body: str, source: str = "document") -> str:
+    """`text` with its index block holding `body` (a text without one is kept as it is)."""
+    lines = _lines(text)
+    for b in blocks(text, source):
+        if b.key == INDEX:
+            lines[b.begin : b.end + 1] = block(INDEX, body).splitlines(keepends=True)
+    return "".join(lines)
 
 
 LINK = re.compile(r"\(docs/performance\.md#([^)\s]+)\)")
@@ -156,7 +215,7 @@ def splice_row(text: str, key: str, row: str, source: str = "README") -> str:
     for m, at in marks.items():
         if not at:
             raise SpliceError(
-                f"{source}: no `{m}` line: nowhere to put the CPU class's row"
+                f"{source}: no `{m}` line: nowhere to put the section's row"
             )
         if len(at) > 1:
             raise SpliceError(
@@ -174,7 +233,7 @@ def splice_row(text: str, key: str, row: str, source: str = "README") -> str:
             f"{source}, lines {b + 1}–{e + 1}: expected one table (a header row and its `---` "
             "row, then one row per section) between the summary markers"
         )
-    rows = []
+    rows: list[tuple[str, int]] = []
     for i in table[2:]:
         k = row_key(lines[i])
         if k is None:
@@ -194,6 +253,6 @@ def splice_row(text: str, key: str, row: str, source: str = "README") -> str:
     for k, i in rows:
         if k == key:
             return "".join(lines[:i] + [new] + lines[i + 1 :])
-    after = insert_after(keys, key)
-    at = rows[after][1] + 1 if after is not None else table[1] + 1
+    before = [i for k, i in rows if rank(k) <= rank(key)]
+    at = before[-1] + 1 if before else table[1] + 1
     return "".join(lines[:at] + [new] + lines[at:])

@@ -1,6 +1,6 @@
-"""The int8 ceiling of the Why section: a frame with every product in int8 at the best rate the
-run measured for its kind. Checked on the committed kept results of a full-model run (whose
-int8 decoder step was profiled) and on the tiny fixture (whose was not)."""
+"""The int8 ceiling: a frame with every product in int8 at the best rate the run measured for its
+kind. Checked on the committed kept results of a full-model run (whose int8 decoder step was
+profiled) and on the tiny fixture (whose was not)."""
 
 import copy
 from pathlib import Path
@@ -8,9 +8,9 @@ from pathlib import Path
 import pytest
 from perf_report import schema
 from perf_report.common import REPO, results_dir
-from perf_report.derived import derived
+from perf_report.derived import derived, int8_ceiling, kind_flops
 from perf_report.flops import flops_per_frame
-from perf_report.sections.ceiling import ceiling_line, int8_ceiling, kind_flops
+from perf_report.tables import ceiling
 
 FIXTURES = Path(__file__).parent / "fixtures" / "perf"
 
@@ -60,14 +60,24 @@ def test_the_ceiling_is_faster_than_every_measured_int8_frame(full):
     assert c["kinds"]["convolution"]["gain"] >= 1
 
 
+def last_row(res: dict) -> str:
+    return ceiling(res, derived(res))[-1]
+
+
 def test_the_verdict_follows_the_target(full):
     d = derived(full)
     ms = int8_ceiling(full, d)["ms"]
     tpf = full["torch"]["seconds_per_frame"]
     speed = tpf / (ms / 1e3)
-    assert "no int8 recipe reaches" in ceiling_line(full, d, tpf, speed * 1.01)
-    assert "lies within it" in ceiling_line(full, d, tpf, speed * 0.99)
-    assert f"{speed:.2f}× the PyTorch loop" in ceiling_line(full, d, tpf, 2.5)
+    assert (
+        f"| {speed:.2f}× the PyTorch loop's {tpf:.2f} s/frame; the target, 2.5×,"
+        in last_row(full)
+    )
+    res = copy.deepcopy(full)
+    res["torch"]["seconds_per_frame"] = tpf * 2.5 / speed * 1.01
+    assert "is within reach |" in last_row(res)
+    res["torch"]["seconds_per_frame"] = tpf * 2.5 / speed * 0.99
+    assert "is out of any int8 recipe's reach |" in last_row(res)
 
 
 def test_no_ceiling_without_a_profiled_int8_graph_with_attention(full):
@@ -80,4 +90,4 @@ def test_no_ceiling_without_a_profiled_int8_graph_with_attention(full):
         p for p in res["profile"]["profiles"] if p["precision"] != "int8"
     ]
     assert int8_ceiling(res, derived(res)) is None
-    assert ceiling_line(res, derived(res), 18.0, 2.5) is None
+    assert ceiling(res, derived(res)) is None

@@ -20,7 +20,7 @@ from perf_report.common import (
     unfinished_path,
 )
 from perf_report.render import render
-from perf_report.splice import class_blocks
+from perf_report.splice import sections, tables_of
 from perf_report.steps import ORDER, STEPS, env
 
 FIXTURES = Path(__file__).parent / "fixtures" / "perf"
@@ -102,8 +102,7 @@ def test_render_only_rewrites_every_section_that_has_results(tmp_path, results):
         )
     assert render_kept(out, None, None) == 0
     text = out.read_text()
-    assert f"<!-- perf-class:{CORE.key}:begin -->" in text
-    assert f"<!-- perf-class:{OTHER.key}:begin -->" in text
+    assert [b.key for b in sections(text)] == [CORE.key, OTHER.key]
     assert main(["--render-only", "--out", str(out)]) == 0
     assert out.read_text() == text, "rendering the same results twice changes nothing"
 
@@ -134,12 +133,13 @@ def test_dirty_ignores_what_the_report_writes(tmp_path):
 
 def test_the_committed_sections_are_their_kept_results():
     """Each results file under docs/performance-results/ renders to its section of the
-    committed report, byte for byte: the figures a later --only run keeps are the ones shown."""
+    committed report, byte for byte: the figures a later --only run keeps are the ones shown.
+    Every section with tables has its file; the others are kept as text."""
     report = REPO / "docs" / "performance.md"
-    files = sorted(results_dir(report).glob("*.json"))
-    if not files:
-        pytest.skip("no section of docs/performance.md has kept results yet")
     text = report.read_text()
+    files = sorted(results_dir(report).glob("*.json"))
+    rendered = [b.key for b in sections(text) if tables_of(text, b.key)]
+    assert [f.stem for f in files] == rendered
     for f in files:
         res = schema.load(f, schema.RESULTS)
         assert render(res, text) == text, f"{f.name} does not render to its section"
@@ -228,7 +228,7 @@ def test_a_stopped_run_is_continued_by_the_next(tmp_path, fake_steps):
     assert not unfinished.exists(), "a finished run keeps its results as the section's"
     res = schema.load(kept, schema.RESULTS)
     assert not missing_steps(res)
-    assert here.key in [k for k, _, _ in class_blocks(out.read_text(), str(out))]
+    assert here.key in [b.key for b in sections(out.read_text(), str(out))]
     assert render(res, out.read_text()) == out.read_text()
 
 

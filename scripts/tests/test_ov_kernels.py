@@ -1,5 +1,5 @@
 """Step openvino: finding the attentions in OpenVINO's compiled graph, splitting its profile, and
-the section rendered from the results (the runs themselves need the OpenVINO runtime wheels and
+the table rendered from the results (the runs themselves need the OpenVINO runtime wheels and
 the full model: they are the report's, not a test's)."""
 
 import copy
@@ -7,8 +7,9 @@ from pathlib import Path
 
 import pytest
 from perf_report import schema
-from perf_report.render import section
+from perf_report.derived import derived
 from perf_report.steps.ov_kernels import attention_layers, time_shares
+from perf_report.tables import ov_kernels
 
 FIXTURES = Path(__file__).parent / "fixtures" / "perf"
 
@@ -77,11 +78,21 @@ def with_step(results, rounds):
     return res
 
 
-def test_the_section_compares_the_versions_round_by_round(results):
-    assert "OpenVINO's kernels" not in section(results)
-    chain = {"Softmax": 8}
-    sdpa = {"ScaledDotProductAttention": 8}
-    fused = {"Subgraph": 8}
+def table(res: dict) -> list[str] | None:
+    return ov_kernels(res, derived(res))
+
+
+def cells(row: str) -> list[str]:
+    return [c.strip() for c in row.strip("|").split(" | ")]
+
+
+def test_the_table_compares_the_versions_round_by_round(results):
+    assert table(results) is None
+    chain, sdpa, fused = (
+        {"Softmax": 8},
+        {"ScaledDotProductAttention": 8},
+        {"Subgraph": 8},
+    )
     rounds = [
         {
             "2025.4.1 opset18": sample([2.0, 2.0, 2.2], chain, fused),
@@ -95,38 +106,25 @@ def test_the_section_compares_the_versions_round_by_round(results):
             "2026.4.1 opset23": sample([5.0, 5.0, 5.0], sdpa, fused),
         },
     ]
-    res = with_step(results, rounds)
-    res["env"]["cpu_core"] = "AMD family 25 model 1"
-    text = section(res)
-    assert "### OpenVINO's kernels for the decoder step — AVX2" in text
-    assert "plugin, which offers no device on AMD CPUs such as this one" in text
-    lines = text.splitlines()
-    row = next(x for x in lines if x.startswith("| 2026.4.1 | opset 18"))
-    cells = [c.strip() for c in row.split("|")[1:-1]]
-    assert cells[2:7] == [
+    lines = table(with_step(results, rounds))
+    row = cells(next(x for x in lines if x.startswith("| 2026.4.1 | opset 18")))
+    assert row[2:8] == [
         "8 `Softmax`",
         "8 in `Subgraph`",
+        "0",
         "10.0 (10.0–10.0)",
         "2.40 (1.60–3.20)",
         "1.25× (1.25–1.25)",
     ]
-    assert cells[9] == "75"
-    opset23 = next(x for x in lines if x.startswith("| 2026.4.1 | opset 23"))
-    assert "| 8 `ScaledDotProductAttention` | 8 in `Subgraph` |" in opset23
-    assert "0.80× (0.80–0.80)" in opset23
-    assert "No run has a `ScaledDotProductAttention` layer" in text
-    assert (
-        "ops (2026.4.1 opset 23), the CPU plugin decomposed them into the same kind of `Subgraph`"
-        in text
-    )
-    assert (
-        "- OpenVINO 2026.4.1 opset 18 against 2025.4 on opset 18: 1.25× (1.25–1.25)"
-        in text
-    )
-    assert "the attention takes 37% of the profiled step" in text
+    assert row[10] == "75"
+    # 400 of 600 + 400 + 75 ms: the attention's share; its rate against the linear layers'.
+    assert row[11] == "37%"
+    opset23 = cells(next(x for x in lines if x.startswith("| 2026.4.1 | opset 23")))
+    assert opset23[2:4] == ["8 `ScaledDotProductAttention`", "8 in `Subgraph`"]
+    assert opset23[7] == "0.80× (0.80–0.80)"
 
 
-def test_the_section_says_so_when_an_attention_is_not_fused(results):
+def test_the_table_says_so_when_an_attention_is_not_fused(results):
     rounds = [
         {
             "2025.4.1 opset18": sample([2.0], {"Softmax": 8}, {"Subgraph": 6}),
@@ -138,7 +136,9 @@ def test_the_section_says_so_when_an_attention_is_not_fused(results):
             ),
         }
     ]
-    text = section(with_step(results, rounds))
-    assert "6 in `Subgraph`, 2 not found" in text
-    assert "No run has a `ScaledDotProductAttention` layer" not in text
-    assert "2 `ScaledDotProductAttention` layers over all runs" in text
+    lines = table(with_step(results, rounds))
+    assert cells(lines[2])[3:5] == ["6 in `Subgraph`, 2 not found", "0"]
+    assert cells(lines[3])[3:5] == [
+        "2 in `ScaledDotProductAttention`, 6 in `Subgraph`",
+        "2",
+    ]

@@ -1,56 +1,90 @@
-"""Splicing one CPU class's block into the report, and its row into the README's table: the
-class's part replaced or inserted at its place, every other byte kept, bad markers refused."""
+"""Splicing the report's generated parts: a section (a CPU class and core) replaced or inserted
+at its place, its tables filled, the index rewritten, a row put in the README's table; every
+other byte kept, bad markers refused."""
 
 from pathlib import Path
 
 import pytest
-from perf_report.render import SUMMARY_HEAD, header
+from perf_report.render import index
 from perf_report.splice import (
+    INDEX,
     SUMMARY_BEGIN,
     SUMMARY_END,
     SpliceError,
     begin,
     block,
-    class_blocks,
     end,
-    splice_class,
+    sections,
+    splice_index,
     splice_row,
+    splice_section,
+    splice_tables,
+    tables_of,
 )
 
 REPO = Path(__file__).resolve().parents[2]
+SUMMARY_HEAD = (
+    "| CPU class | steady state per new frame: fp32 / int8 / OpenVINO bf16 "
+    "| vs the PyTorch loop: fp32 / int8 / OpenVINO bf16 | PyTorch loop per frame | measured |\n"
+    "| --- | --- | --- | ---: | --- |\n"
+)
 
 
 def doc(*keys: str, tail: str = "trailing text, kept\n") -> str:
-    """A report with the blocks of `keys`, each with recognisable, irregular content."""
-    parts = ["# Report\n\nheader text  \n\n"]
+    """A report: a header, the index, then the sections of `keys`, each with a table block
+    between irregular text written by hand."""
+    parts = ["# Report\n\nheader text  \n\n", block(INDEX, "old index\n"), "\n"]
     for k in keys:
-        parts.append(
-            block(k, f"## {k} section\n\nold {k} body\n\n\n  indented {k}\t\n")
-        )
+        table = block(k, "| old |\n", "stages")
+        parts.append(block(k, f"## {k} section\n\nby hand {k}\t\n\n{table}\n  after\n"))
         parts.append("\n")
     return "".join(parts) + tail
 
 
+def keys(text: str) -> list[str]:
+    return [b.key for b in sections(text)]
+
+
 def part(text: str, key: str) -> str:
-    """The lines of a class's block, its markers included."""
-    (b, e) = next((b, e) for k, b, e in class_blocks(text) if k == key)
-    return "".join(text.splitlines(keepends=True)[b : e + 1])
+    """The lines of a section's block, its markers included."""
+    b = next(b for b in sections(text) if b.key == key)
+    return "".join(text.splitlines(keepends=True)[b.begin : b.end + 1])
 
 
 def outside(text: str, key: str) -> str:
-    """Everything but the class's block."""
     return text.replace(part(text, key), "<block>")
 
 
-def test_the_own_block_is_replaced_and_every_other_byte_kept():
+def test_the_own_section_is_replaced_and_every_other_byte_kept():
     old = doc("amx", "avx512", "avx2")
-    new = splice_class(old, "avx512", "## new avx512\n\nnew body\n")
+    new = splice_section(old, "avx512", "## new avx512\n\nnew body\n")
     assert part(new, "avx512") == block("avx512", "## new avx512\n\nnew body\n")
     assert outside(new, "avx512") == outside(old, "avx512")
-    for k in ("amx", "avx2"):
-        assert part(new, k) == part(old, k)
-    # Rendering the same section again changes nothing.
-    assert splice_class(new, "avx512", "## new avx512\n\nnew body\n") == new
+    assert splice_section(new, "avx512", "## new avx512\n\nnew body\n") == new
+
+
+def test_a_sections_tables_are_filled_and_its_text_kept():
+    old = doc("amx", "avx2")
+    new = splice_tables(old, "avx2", {"stages": "| new |\n", "gemm": "| unused |\n"})
+    assert new == old.replace(
+        block("avx2", "| old |\n", "stages"), block("avx2", "| new |\n", "stages")
+    )
+    assert part(new, "amx") == part(old, "amx"), "another section's table is its own"
+    assert tables_of(new, "avx2") == ["stages"]
+    with pytest.raises(
+        SpliceError, match="line 26: <!-- perf:avx2:stages:begin --> names no table"
+    ):
+        splice_tables(old, "avx2", {"gemm": "x\n"})
+
+
+def test_the_index_is_rewritten_and_a_text_without_one_kept():
+    old = doc("amx")
+    new = splice_index(old, "| new index |\n")
+    assert new == old.replace(
+        block(INDEX, "old index\n"), block(INDEX, "| new index |\n")
+    )
+    text = "no index here\n"
+    assert splice_index(text, "x\n") == text
 
 
 @pytest.mark.parametrize(
@@ -59,21 +93,21 @@ def test_the_own_block_is_replaced_and_every_other_byte_kept():
         (("amx", "avx2"), "avx512", ["amx", "avx512", "avx2"]),  # between two
         (("avx512", "avx2"), "amx", ["amx", "avx512", "avx2"]),  # before the first
         (("amx", "avx512"), "avx2", ["amx", "avx512", "avx2"]),  # after the last
-        (("avx512",), "avx2", ["avx512", "avx2"]),
-        (("avx2",), "amx", ["amx", "avx2"]),
+        ((), "avx2", ["avx2"]),  # after the index
     ],
 )
 def test_a_new_class_is_inserted_at_its_place(present, key, order):
     old = doc(*present)
-    new = splice_class(old, key, f"## {key} now\n")
-    assert [k for k, _, _ in class_blocks(new)] == order
+    new = splice_section(old, key, f"## {key} now\n")
+    assert keys(new) == order
     assert part(new, key) == block(key, f"## {key} now\n")
-    for k in present:
-        assert part(new, k) == part(old, k)
     # Taking the new block out again, with the blank line that parts it from its neighbour
     # (after the block before it, else before the block after it), gives the old text.
-    after_one = order.index(key) > 0
-    piece = "\n" + part(new, key) if after_one else part(new, key) + "\n"
+    piece = (
+        "\n" + part(new, key)
+        if order.index(key) > 0 or not present
+        else part(new, key) + "\n"
+    )
     assert new.count(piece) == 1
     assert new.replace(piece, "") == old
 
@@ -98,44 +132,33 @@ def test_a_new_core_is_inserted_after_its_class_and_no_other_core_replaced(
     present, key, order
 ):
     old = doc(*present)
-    new = splice_class(old, key, f"## {key} now\n")
-    keys = [k for k, _, _ in class_blocks(new)]
-    assert keys == order
-    assert part(new, key) == block(key, f"## {key} now\n")
+    new = splice_section(old, key, f"## {key} now\n")
+    assert keys(new) == order
     for k in present:
         assert part(new, k) == part(old, k)
-    # Its own core's block, and only that one, is replaced the next time.
-    again = splice_class(new, key, "## again\n")
+    again = splice_section(new, key, "## again\n")
     assert outside(again, key) == outside(new, key)
 
 
-def test_a_body_without_its_last_newline_gets_one():
-    new = splice_class(doc("avx2"), "avx2", "## avx2\n\nno newline at the end")
+def test_a_body_without_its_last_newline_gets_one_and_so_does_the_file():
+    new = splice_section(doc("avx2"), "avx2", "## avx2\n\nno newline at the end")
     assert (
         part(new, "avx2")
         == f"{begin('avx2')}\n## avx2\n\nno newline at the end\n{end('avx2')}\n"
     )
-
-
-def test_a_file_without_a_trailing_newline_keeps_its_text():
     old = doc("amx", tail="") + block("avx2", "x\n").rstrip("\n")
-    new = splice_class(old, "amx", "y\n")
-    assert new.endswith(f"x\n{end('avx2')}\n")
-    assert part(new, "amx") == block("amx", "y\n")
+    assert splice_section(old, "amx", "y\n").endswith(f"x\n{end('avx2')}\n")
 
 
 def test_markers_inside_a_line_are_text_not_markers():
     old = doc("amx").replace(
         "header text", f"the lines between `{begin('KEY')}` and `{end('avx2')}`"
     )
-    assert [k for k, _, _ in class_blocks(old)] == ["amx"]
-    assert [k for k, _, _ in class_blocks(splice_class(old, "avx2", "z\n"))] == [
-        "amx",
-        "avx2",
-    ]
+    assert keys(old) == ["amx"]
+    assert keys(splice_section(old, "avx2", "z\n")) == ["amx", "avx2"]
 
 
-N1 = len(doc("amx").splitlines())  # lines of a report with one block, two blocks
+N1 = len(doc("amx").splitlines())  # lines of a report with one section, two sections
 N2 = len(doc("amx", "avx2").splitlines())
 
 
@@ -144,7 +167,7 @@ N2 = len(doc("amx", "avx2").splitlines())
     [
         (
             "# Performance\n\nthe old single report\n",
-            "no <!-- perf-class:KEY:begin --> .* markers",
+            "no <!-- perf:KEY:begin --> .* section and no",
         ),
         (
             doc("amx") + begin("avx2") + "\nno end\n",
@@ -156,7 +179,7 @@ N2 = len(doc("amx", "avx2").splitlines())
         ),
         (
             f"{begin('amx')}\n{begin('avx2')}\n{end('avx2')}\n{end('amx')}\n",
-            "line 2: avx2 begins inside the amx block",
+            r"line 2: <!-- perf:avx2:begin --> inside the amx block \(begun on line 1\)",
         ),
         (
             f"{begin('amx')}\n{end('avx2')}\n",
@@ -176,23 +199,35 @@ N2 = len(doc("amx", "avx2").splitlines())
             f"in the order {ZEN1}, amx; the report keeps them in the order amx, avx512, avx2",
         ),
         (doc("avx2", ZEN1, ZEN1), f"a second {begin(ZEN1)}"),
+        # A table outside its section, in another's, or in a table.
         (
-            doc("avx2", "amx"),
-            "in the order avx2, amx; the report keeps them in the order amx, avx512, avx2",
+            doc("amx") + block("avx2", "x\n", "stages"),
+            "perf:avx2:stages:begin --> outside the block of section avx2",
+        ),
+        (
+            block("amx", block("avx2", "x\n", "stages")),
+            "avx2:stages:begin --> inside the amx block",
+        ),
+        (
+            block("amx", block("amx", block("amx", "x\n", "b"), "a")),
+            "amx:b:begin --> inside the amx:a block",
+        ),
+        (
+            block(INDEX, block(INDEX, "x\n", "t")),
+            "index:t:begin --> inside the index block",
         ),
     ],
 )
-def test_markers_that_do_not_say_where_the_block_goes_are_refused(text, message):
+def test_markers_that_do_not_say_where_a_part_goes_are_refused(text, message):
     with pytest.raises(SpliceError, match=message):
-        splice_class(text, "avx512", "new\n", "perf.md")
+        splice_section(text, "avx512", "new\n", "perf.md")
     with pytest.raises(SpliceError, match="^perf.md"):
-        splice_class(text, "avx512", "new\n", "perf.md")
+        splice_section(text, "avx512", "new\n", "perf.md")
 
 
-def test_the_committed_report_has_every_class_in_order_under_the_header():
+def test_the_committed_report_has_every_class_in_order_and_its_index():
     text = (REPO / "docs" / "performance.md").read_text()
-    blocks = class_blocks(text)
-    assert [k for k, _, _ in blocks] == [
+    assert keys(text) == [
         "amx",
         "avx512@amd-family-26-model-2",
         "avx512@amd-family-25-model-17",
@@ -200,10 +235,12 @@ def test_the_committed_report_has_every_class_in_order_under_the_header():
         "avx2@amd-family-23-model-1",
         "avx2@amd-family-25-model-1",
     ]
-    # The header of these blocks, a blank line, then the first block: nothing else before it.
-    first = blocks[0][1]
-    body = "".join(text.splitlines(keepends=True)[first:])
-    assert "".join(text.splitlines(keepends=True)[:first]) == header(body) + "\n"
+    # The index says which sections are kept as text: those without a table.
+    assert splice_index(text, index(text)) == text
+    assert [k for k in keys(text) if tables_of(text, k)] == [
+        "avx2@amd-family-25-model-1"
+    ]
+    assert index(text).count("(as text)") == 5
 
 
 def table(*rows: str) -> str:

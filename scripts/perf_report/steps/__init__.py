@@ -3,9 +3,9 @@
 A step is a module with `measure(args, dirs, res) -> dict` (its results go to `res[name]`); one
 that runs heavy work in a fresh interpreter also has `work(params) -> dict`, listed in WORKERS
 and started through `common.worker(name, ...)`. A new step: a module here, an entry in STEPS
-and ORDER, and a part in sections/ listed in sections.SECTIONS (reading `res[name]`,
-rendering nothing when the step did not run). `env` (the Setup table) and `coverage` (the int8
-graphs' contents) are not steps: every measuring run records them.
+and ORDER, and its tables in tables.TABLES (reading `res[name]`, None when the step did not
+run). `env` (the Setup table) and `coverage` (the int8 graphs' contents) are not steps: every
+measuring run records them.
 """
 
 from . import (
