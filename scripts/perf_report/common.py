@@ -16,6 +16,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 SCRIPTS = REPO / "scripts"
 WORK = REPO / "target" / "perf-report"
+WINT3R = REPO / "target" / "release" / "wint3r"
 REPORT = REPO / "docs" / "performance.md"
 ORT_LIB = REPO / ".cache" / "onnxruntime" / "libonnxruntime.so.1.31.1"
 # `scripts/fetch-onnxruntime.sh openvino`: the unpacked onnxruntime-openvino wheel, both the
@@ -240,9 +241,17 @@ def ort_session(
     return ort.InferenceSession(path, o, providers=["CPUExecutionProvider"])
 
 
-def ort_lib(res: dict) -> str:
-    """The ONNX Runtime library of this run (recorded relative to the repository)."""
-    return str(REPO / res["env"]["ort_lib"])
+def ort_lib(res: dict, mode: str = "fp32") -> str:
+    """The ONNX Runtime library a mode runs on: the OpenVINO one for bf16, else this run's
+    (recorded relative to the repository)."""
+    return str(OPENVINO_LIB if mode == "bf16" else REPO / res["env"]["ort_lib"])
+
+
+def quiet(args, heavy: bool = False) -> float:
+    """Waits for a quiet machine before a step (longer before the heavy ones); the load."""
+    return wait_for_quiet(
+        args.quiet_wait_heavy if heavy else args.quiet_wait, args.quiet_load
+    )
 
 
 def max_rss_child(
@@ -289,7 +298,7 @@ def reconstruct_measured(
     its run.json (`run`), peak RSS (`max_rss_kib`, measured `how`) and wall time (`wall_s`)."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [
-            REPO / "target" / "release" / "wint3r", "reconstruct", REPO / "samples" / "scene",
+            WINT3R, "reconstruct", REPO / "samples" / "scene",
             "--models", models, "--out", tmp, "--outputs", "run", "--quiet",
             "--threads", threads, "--ort-lib", lib, *extra,
         ]  # fmt: skip

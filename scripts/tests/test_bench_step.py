@@ -70,7 +70,7 @@ def fake_bench(root: Path, medians: dict[str, float], orchestration: dict[str, f
 def step(tmp_path, monkeypatch):
     monkeypatch.setattr(bench, "REPO", tmp_path)
     monkeypatch.setattr(bench, "WORK", tmp_path / "work")
-    monkeypatch.setattr(bench, "wait_for_quiet", lambda *a: 0.5)
+    monkeypatch.setattr(bench, "quiet", lambda *a, **k: 0.5)
     args = SimpleNamespace(threads=2, bench_secs=1, quiet_wait_heavy=0, quiet_load=99)
     dirs = {"fp32": tmp_path / "tiny", "int8": tmp_path / "tiny-int8"}
     res = {"env": {"tiny_only": True, "ort_lib": "lib.so"}}

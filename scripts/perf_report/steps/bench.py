@@ -9,7 +9,7 @@ import subprocess
 import time
 
 from .. import schema
-from ..common import OPENVINO_LIB, REPO, WORK, loadavg, ort_lib, run, wait_for_quiet
+from ..common import REPO, WORK, loadavg, ort_lib, quiet, run
 
 # A file's mtime comes from the kernel's coarse clock, which may lag time.time() by a tick: a file
 # written just after `since` can carry an mtime a few ms before it.
@@ -44,47 +44,33 @@ def _criterion(bench_id: str, since: float) -> dict | None:
 
 
 def measure(args, dirs, res):
-    extra = [dirs["fp32"]] if not res["env"]["tiny_only"] else []
-    extra.append(dirs["int8"])
-    env = {
-        "ORT_DYLIB_PATH": ort_lib(res),
-        "WINT3R_BENCH_MODELS": os.pathsep.join(str(d) for d in extra),
-        "WINT3R_BENCH_THREADS": str(args.threads),
-        "WINT3R_BENCH_SECS": str(args.bench_secs),
-        "WINT3R_BENCH_JSON": str(WORK / "bench.json"),
-    }
-    load0 = wait_for_quiet(args.quiet_wait_heavy, args.quiet_load)
+    models = [dirs["fp32"]] if not res["env"]["tiny_only"] else []
+    # One ONNX Runtime library per process: the OpenVINO one (1.24.1) in a second run, which
+    # skips the tiny group (measured in the first on the default library).
+    runs = [("bench", ort_lib(res), [*models, dirs["int8"]], "1")]
+    if "bf16" in dirs:
+        runs.append(("bench-openvino", ort_lib(res, "bf16"), [dirs["bf16"]], "0"))
+    load0 = quiet(args, heavy=True)
     since = time.time()
     WORK.mkdir(parents=True, exist_ok=True)
-    for f in ("bench.json", "bench-openvino.json"):
-        (WORK / f).unlink(missing_ok=True)
-    p = run(
-        ["cargo", "bench", "--bench", "stages"], 4 * 3600, env, stdout=subprocess.PIPE
-    )
-    (WORK / "bench.stdout").write_text(p.stdout)
-    if p.returncode != 0:
-        raise RuntimeError("cargo bench --bench stages failed")
-    docs = [schema.load(WORK / "bench.json", schema.BENCH)]
-    if "bf16" in dirs:
-        # One ONNX Runtime library per process: the OpenVINO one (1.24.1) in a second run, which
-        # skips the tiny group (measured above on the default library).
+    docs = []
+    for name, lib, group, tiny in runs:
+        doc = WORK / f"{name}.json"
+        doc.unlink(missing_ok=True)
         env = {
-            **env,
-            "ORT_DYLIB_PATH": str(OPENVINO_LIB),
-            "WINT3R_BENCH_MODELS": str(dirs["bf16"]),
-            "WINT3R_BENCH_TINY": "0",
-            "WINT3R_BENCH_JSON": str(WORK / "bench-openvino.json"),
+            "ORT_DYLIB_PATH": lib,
+            "WINT3R_BENCH_MODELS": os.pathsep.join(str(d) for d in group),
+            "WINT3R_BENCH_THREADS": str(args.threads),
+            "WINT3R_BENCH_SECS": str(args.bench_secs),
+            "WINT3R_BENCH_JSON": str(doc),
+            "WINT3R_BENCH_TINY": tiny,
         }
-        p = run(
-            ["cargo", "bench", "--bench", "stages"],
-            4 * 3600,
-            env,
-            stdout=subprocess.PIPE,
-        )
-        (WORK / "bench-openvino.stdout").write_text(p.stdout)
+        cmd = ["cargo", "bench", "--bench", "stages"]
+        p = run(cmd, 4 * 3600, env, stdout=subprocess.PIPE)
+        (WORK / f"{name}.stdout").write_text(p.stdout)
         if p.returncode != 0:
-            raise RuntimeError("cargo bench --bench stages (OpenVINO) failed")
-        docs.append(schema.load(WORK / "bench-openvino.json", schema.BENCH))
+            raise RuntimeError(f"{' '.join(cmd)} ({name}) failed")
+        docs.append(schema.load(doc, schema.BENCH))
     measured = {m["group"]: m for doc in docs for m in doc["models"]}
     groups = {"tiny": "tiny", **{k: d.name for k, d in dirs.items()}}
     if res["env"]["tiny_only"]:

@@ -16,7 +16,7 @@ from ..common import (
     WIDTH,
     loadavg,
     ort_session,
-    wait_for_quiet,
+    quiet,
     worker,
 )
 
@@ -154,7 +154,7 @@ def measure(args, dirs, res, when: str = "start"):
     shapes = [[2048, 2048, 2048], [t, c["dec_dim"], c["mlp_ratio"] * c["dec_dim"]]]
     params = {"threads": args.threads, "repeats": args.gemm_repeats, "shapes": shapes}
     runs = res["gemm"]["runs"] if when == "end" else []
-    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    quiet(args)
     runs.append({"when": when, "load": loadavg(), **worker("gemm", params, 1800)})
     if "bf16" in dirs:
         # A second interpreter: the onnxruntime with OpenVINO is another build (1.24.1).

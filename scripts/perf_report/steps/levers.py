@@ -7,7 +7,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..common import HEIGHT, WIDTH, loadavg, ort_session, wait_for_quiet, worker
+from ..common import HEIGHT, WIDTH, loadavg, ort_session, quiet, worker
 
 
 def work(params: dict) -> dict:
@@ -79,7 +79,7 @@ def work(params: dict) -> dict:
 
 def measure(args, dirs, res):
     """Levers measured here rather than kept: the transformer optimizer on the fp32 encoder."""
-    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    quiet(args)
     params = {
         "model_dir": str(dirs["fp32"]),
         "graph": "encoder",

@@ -14,7 +14,7 @@ from __future__ import annotations
 import statistics
 import tempfile
 
-from ..common import OPENVINO_LIB, STAGES, ort_lib, reconstruct_measured, wait_for_quiet
+from ..common import STAGES, ort_lib, quiet, reconstruct_measured
 
 # (name, extra reconstruct flags; CACHE is the run's cache folder)
 RUNS = (
@@ -29,7 +29,7 @@ TIMED = ("wall_s", "max_rss_kib", "load", "first_frame_s", "open_s", "sessions_s
 
 
 def one_run(d, lib, args, flags) -> dict:
-    load = wait_for_quiet(args.quiet_wait, args.quiet_load)
+    load = quiet(args)
     r = reconstruct_measured(d, lib, args.threads, flags)
     run_json, o = r["run"], r["run"].get("open") or {}
     return {
@@ -68,7 +68,7 @@ def measure(args, dirs, res):
     samples = {key: {name: [] for name, _ in RUNS} for key in dirs}
     for _ in range(max(1, args.open_rounds)):
         for key, d in dirs.items():
-            lib = OPENVINO_LIB if key == "bf16" else ort_lib(res)
+            lib = ort_lib(res, key)
             with tempfile.TemporaryDirectory() as cache:
                 for name, extra in RUNS:
                     flags = [

@@ -10,7 +10,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from ..common import HEIGHT, STAGES, WIDTH, ort_session, rel, wait_for_quiet, worker
+from ..common import HEIGHT, STAGES, WIDTH, ort_session, quiet, rel, worker
 from ..derived import derived
 from ..flops import node_flops
 
@@ -149,7 +149,7 @@ def measure(args, dirs, res):
             break
     out = []
     for why, key, graph, pool in plan:
-        wait_for_quiet(args.quiet_wait, args.quiet_load)
+        quiet(args)
         params = {
             "model_dir": str(dirs[key]),
             "graph": graph,

@@ -8,14 +8,14 @@ Runs before the bench: the int8 directory the later steps measure is the recipe 
 
 from __future__ import annotations
 
-from ..common import WORK, log, wait_for_quiet, worker
+from ..common import WORK, log, quiet, worker
 
 # The quantized graphs of every scheme, kept between runs (a few minutes to write for `full`).
 GRAPHS = WORK / "quant-graphs"
 
 
 def measure(args, dirs, res):
-    wait_for_quiet(args.quiet_wait_heavy, args.quiet_load)
+    quiet(args, heavy=True)
     params = {
         "models": str(dirs["fp32"]),
         "work": str(GRAPHS),

@@ -7,7 +7,7 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-from ..common import OPENVINO_LIB, REPO, STAGES, loadavg, ort_lib, run, wait_for_quiet
+from ..common import REPO, STAGES, WINT3R, loadavg, ort_lib, quiet, run
 
 # `wint3r reconstruct --size`: the long edges measured, upstream's 512 first.
 SIZES = (512, 384, 256)
@@ -18,13 +18,13 @@ def measure(args, dirs, res):
     the other (fp32, and OpenVINO bf16 when measured), the sizes of a mode back to back."""
     out = {}
     for key in [k for k in ("fp32", "bf16") if k in dirs]:
-        lib = OPENVINO_LIB if key == "bf16" else ort_lib(res)
+        lib = ort_lib(res, key)
         runs = []
         for size in SIZES:
-            wait_for_quiet(args.quiet_wait, args.quiet_load)
+            quiet(args)
             with tempfile.TemporaryDirectory() as tmp:
                 cmd = [
-                    REPO / "target" / "release" / "wint3r", "reconstruct", REPO / "samples" / "scene",
+                    WINT3R, "reconstruct", REPO / "samples" / "scene",
                     "--models", dirs[key], "--out", tmp, "--skip-hash-check", "--outputs", "run,cameras",
                     "--quiet", "--threads", args.threads, "--ort-lib", lib, "--size", size,
                 ]  # fmt: skip

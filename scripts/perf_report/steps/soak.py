@@ -6,11 +6,11 @@ from __future__ import annotations
 import subprocess
 
 from .. import schema
-from ..common import REPO, WORK, ort_lib, run, wait_for_quiet
+from ..common import REPO, WORK, ort_lib, quiet, run
 
 
 def measure(args, dirs, res):
-    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    quiet(args)
     WORK.mkdir(parents=True, exist_ok=True)
     out = WORK / "soak.json"
     out.unlink(missing_ok=True)

@@ -14,13 +14,12 @@ from pathlib import Path
 from .. import schema
 from ..common import (
     HEIGHT,
-    OPENVINO_LIB,
     REPO,
     WIDTH,
     loadavg,
     ort_lib,
+    quiet,
     rel,
-    wait_for_quiet,
     worker,
 )
 
@@ -160,7 +159,7 @@ def measure(args, dirs, res):
         "warmup_frames": args.torch_warmup,
         "interleave": _interleave(args, dirs, res),
     }
-    wait_for_quiet(args.quiet_wait_heavy, args.quiet_load)
+    quiet(args, heavy=True)
     load0 = loadavg()
     r = worker("torch", params, 6 * 3600)
     r["load_before"], r["load_after"] = load0, loadavg()
@@ -182,7 +181,7 @@ def _interleave(args, dirs, res) -> dict | None:
     for mode in args.interleave_modes.split(","):
         if mode not in dirs:
             continue
-        lib = OPENVINO_LIB if mode == "bf16" else ort_lib(res)
+        lib = ort_lib(res, mode)
         cmd = [
             REPO / "target" / "release" / "examples" / "soak",
             "--models", rel(dirs[mode]), "--frames", 10, "--height", HEIGHT, "--width", WIDTH,

@@ -8,7 +8,7 @@ import subprocess
 import time
 from pathlib import Path
 
-from ..common import OPENVINO_PY, PY, REPO, WORK, run, wait_for_quiet
+from ..common import OPENVINO_PY, PY, REPO, WORK, quiet, run
 
 ROW = re.compile(
     r"^(?P<check>.*?\S)\s+(?P<output>\S+)\s+max_abs\s+(?P<abs>\S+)\s+rel\s+(?P<rel>\S+)\s+\(tol (?P<tol>\S+)\)\s+(?P<flag>ok|FAIL)$"
@@ -27,7 +27,7 @@ def measure(args, dirs, res):
 def run_verify(args, model_dir: Path, key: str, openvino: bool) -> dict:
     """`verify --quick` of `model_dir` (through the OpenVINO wheel's onnxruntime where
     `openvino`), its stdout kept as verify-KEY.stdout."""
-    wait_for_quiet(args.quiet_wait, args.quiet_load)
+    quiet(args)
     t0 = time.time()
     cmd = [
         PY,

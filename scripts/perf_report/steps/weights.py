@@ -9,8 +9,9 @@ from __future__ import annotations
 
 import json
 import tempfile
+from pathlib import Path
 
-from ..common import OPENVINO_LIB, REPO, WORK, rel, run
+from ..common import OPENVINO_LIB, WORK, rel
 from . import accuracy, open_time, verify
 
 FRAMES = 8
@@ -60,46 +61,11 @@ def measure(args, dirs, res):
         for k, d in models.items()
     }
     fp32_room = WORK / "room-fp32"
-    out["room"] = (
-        _room(args, models["bf16_int8w"], fp32_room)
-        if (fp32_room / "run.json").is_file()
-        else None
-    )
+    if (fp32_room / "run.json").is_file():
+        with tempfile.TemporaryDirectory() as tmp:
+            lib = str(OPENVINO_LIB)
+            ran = accuracy.room(args, models["bf16_int8w"], lib, Path(tmp) / "run")
+            out["room"] = accuracy.score(ran, fp32_room, Path(tmp) / "eval.json")
+    else:
+        out["room"] = None
     return out
-
-
-def _room(args, models, fp32_room):
-    """The shared room through `models`, scored against the accuracy step's fp32 run."""
-    exe = REPO / "target" / "release" / "wint3r"
-    with tempfile.TemporaryDirectory() as tmp:
-        cmd = [
-            exe, "reconstruct", accuracy.ROOM / "rgb", "--models", models, "--out", f"{tmp}/run",
-            "--no-edge-filter", "--skip-hash-check", "--quiet", "--threads", args.threads,
-            "--ort-lib", OPENVINO_LIB,
-        ]  # fmt: skip
-        if run(cmd, 7200).returncode != 0:
-            raise RuntimeError(
-                f"wint3r reconstruct of the room with {rel(models)} failed"
-            )
-        report = f"{tmp}/eval.json"
-        if (
-            run(
-                [
-                    exe,
-                    "eval",
-                    "--run",
-                    f"{tmp}/run",
-                    "--gt",
-                    fp32_room,
-                    "--out",
-                    report,
-                ],
-                3600,
-            ).returncode
-            != 0
-        ):
-            raise RuntimeError(
-                "wint3r eval of the int8-weights run against fp32 failed"
-            )
-        with open(report) as f:
-            return accuracy.scores_of(json.load(f), fp32_room)
