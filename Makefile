@@ -27,7 +27,7 @@ venv:
 ffmpeg:
 	scripts/setup-ffmpeg.sh
 
-## Debian's chromium, for the browser test of view.html (tests/viewer.rs).
+## Debian's chromium, for the browser test of view.html (tests/it/viewer.rs).
 chromium:
 	scripts/setup-chromium.sh
 

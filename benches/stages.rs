@@ -30,7 +30,7 @@ use wint3r::fs::atomic;
 use wint3r::runtime::SessionOptions;
 use wint3r::{Model, ModelOptions};
 
-#[path = "../tests/common/noise.rs"]
+#[path = "../tests/it/common/noise.rs"]
 mod synthetic;
 use synthetic::noise;
 

@@ -47,7 +47,7 @@ use wint3r::{Model, ModelOptions};
 
 #[path = "common/memory.rs"]
 mod memory;
-#[path = "../tests/common/noise.rs"]
+#[path = "../tests/it/common/noise.rs"]
 mod synthetic;
 use memory::*;
 use synthetic::noise;

@@ -29,7 +29,7 @@ use wint3r::{Model, ModelOptions};
 
 #[path = "common/memory.rs"]
 mod memory;
-#[path = "../tests/common/noise.rs"]
+#[path = "../tests/it/common/noise.rs"]
 mod synthetic;
 use synthetic::noise;
 

@@ -6,6 +6,7 @@
 //! provider setting or cache binding is off by O(1)), and each run prints the figures.
 //! A process loads one ONNX Runtime library, so this file is its own test binary.
 
+#[path = "it/common/mod.rs"]
 mod common;
 
 use std::ffi::OsString;

@@ -1,5 +1,5 @@
 //! This process's memory from `/proc/self/status` (Linux), for the examples that report it;
-//! included by path, like the noise of `tests/common/noise.rs`.
+//! included by path, like the noise of `tests/it/common/noise.rs`.
 
 /// VmHWM (peak resident) and VmRSS (resident now) of this process in KiB; 0 where unknown.
 pub fn memory_kib() -> (u64, u64) {

@@ -1,7 +1,7 @@
 //! Step 1: decode PNG or JPEG, apply the EXIF orientation and convert to RGB8 exactly as Pillow
 //! does (see the module docs of [`super`]). The EXIF/XMP orientation walk stays hand-written: it
 //! follows Pillow's `getexif` choice of segment and tag, which EXIF crates do not (the `exif_o*`
-//! fixtures of tests/preprocess_parity.rs pin it).
+//! fixtures of tests/it/preprocess_parity.rs pin it).
 
 use std::io::Cursor;
 use std::path::Path;

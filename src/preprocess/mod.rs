@@ -51,7 +51,7 @@
 //!
 //! **Exactness.** PNG and JPEG input give exactly Pillow 13's bytes (libjpeg-turbo 3.2 inside
 //! it): the decoded RGB, and so the resized, cropped and normalised result. Checked on every
-//! fixture of tests/preprocess_parity.rs and on the samples/ frames; the zune-jpeg decoder of
+//! fixture of tests/it/preprocess_parity.rs and on the samples/ frames; the zune-jpeg decoder of
 //! the `image` crate, used before, was off by up to 4-9 levels of 255 after the resize.
 //!
 //! **Layout.** One step a file: `decode.rs` (step 1), `bucket.rs` (steps 2-4) over
@@ -472,7 +472,7 @@ mod tests {
 
     /// Hand values of `(v / 255 - mean) / std` (exact decimal arithmetic) and the channel-first
     /// layout; the float32 bits are pinned to the Python reference by the preprocessing
-    /// fixtures (`normalise_f32_bits`, tests/preprocess_parity.rs).
+    /// fixtures (`normalise_f32_bits`, tests/it/preprocess_parity.rs).
     #[test]
     fn normalise_against_hand_values() {
         let mut rgb = Array3::<u8>::zeros((2, 3, 3));

@@ -1,6 +1,6 @@
 //! Pillow 13's `ImagingResample`, bit for bit: separable Lanczos and bicubic passes through an
 //! 8-bit intermediate with 22-bit fixed-point coefficients. Hand-written on purpose: no crate
-//! reproduces Pillow's fixed-point passes (`fixtures_match_pillow` in tests/preprocess_parity.rs
+//! reproduces Pillow's fixed-point passes (`fixtures_match_pillow` in tests/it/preprocess_parity.rs
 //! pins it).
 
 use rayon::prelude::*;

@@ -80,6 +80,19 @@ fn candidates(explicit: Option<&Path>) -> Vec<(PathBuf, &'static str)> {
 /// Loads the library and builds the environment once per process; later calls return it.
 /// `explicit` wins over `ORT_DYLIB_PATH`, which wins over a library next to the executable.
 pub fn environment(explicit: Option<&Path>) -> Result<&'static Environment> {
+    // One library per process: asking for another one once a library is loaded is an error,
+    // not a silent use of the first.
+    if let (Some(want), Some((loaded, origin))) = (explicit, LOADED.get()) {
+        let same = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| p.to_path_buf());
+        if same(want) != same(loaded) {
+            return Err(Error::Runtime(format!(
+                "ONNX Runtime is already loaded in this process from {} (from {origin}); {} \
+                 cannot be loaded beside it: use one library per process",
+                loaded.display(),
+                want.display()
+            )));
+        }
+    }
     let env = ENV.get_or_init(|| {
         let found = candidates(explicit);
         let Some((path, origin)) = found.into_iter().next() else {

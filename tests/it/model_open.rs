@@ -3,7 +3,7 @@
 //! remembered digests give the same results bit for bit, and a changed graph file is refused
 //! however much is cached.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -510,4 +510,26 @@ fn a_matmul_nbits_graph_is_cached_without_its_packed_weights() {
         };
         assert_eq!(weights, expect, "{g}");
     }
+}
+
+/// ONNX Runtime is loaded once per process: a later open that names another library file is
+/// refused, naming both, rather than run on the library already loaded.
+#[test]
+fn a_second_library_in_one_process_is_refused() {
+    open(&common::tiny_dir(), &options(SessionOptions::default()));
+    let dir = tempfile::tempdir().unwrap();
+    let other = dir.path().join(common::ort_lib().file_name().unwrap());
+    std::fs::copy(common::ort_lib(), &other).unwrap();
+    let opts = ModelOptions {
+        ort_lib: Some(other.clone()),
+        ..options(SessionOptions::default())
+    };
+    let msg = Model::open(&common::tiny_dir(), &opts)
+        .err()
+        .expect("another library")
+        .to_string();
+    assert!(
+        msg.contains("already loaded") && msg.contains(&other.display().to_string()),
+        "{msg}"
+    );
 }

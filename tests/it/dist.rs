@@ -5,7 +5,7 @@
 //! targets pass the release build), then run with an empty environment, from a folder that
 //! holds nothing of the project.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};

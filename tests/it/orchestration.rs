@@ -1,6 +1,6 @@
 //! The stream over a fake graph set that records every call: windows, padding, slots, carry-over
 //! of the state, camera-pool growth, emission order and timing, each frame encoded once.
-//! No ONNX file is involved; the real graphs are exercised by `tests/parity.rs`.
+//! No ONNX file is involved; the real graphs are exercised by `tests/it/parity.rs`.
 
 use std::sync::Mutex;
 

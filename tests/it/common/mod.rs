@@ -270,3 +270,32 @@ pub fn check_golden(model: &wint3r::Model, name: &str, tol: f64, slots: Slots) {
         );
     }
 }
+
+/// Whether to run the calling test's body here: true in a process of this test binary started
+/// to run only the test `path` (its path in the binary, e.g. `video::some_test`); false in the
+/// test harness's process, after that process ran it and passed (a failure fails here, with its
+/// output). For tests that measure the process itself (resident memory), which the other tests of
+/// the binary, running beside them, would disturb.
+pub fn in_own_process(path: &str) -> bool {
+    const ALONE: &str = "WINT3R_TEST_ALONE";
+    if std::env::var(ALONE).as_deref() == Ok(path) {
+        return true;
+    }
+    let exe = std::env::current_exe().expect("the test binary");
+    let out = std::process::Command::new(exe)
+        .args([path, "--exact", "--test-threads", "1", "--nocapture"])
+        .env(ALONE, path)
+        .output()
+        .expect("run the test binary");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // "1 passed": the test ran there, not a filter that matched nothing.
+    assert!(
+        out.status.success() && text.contains("1 passed"),
+        "{path} in its own process:\n{text}"
+    );
+    false
+}

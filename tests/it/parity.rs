@@ -3,7 +3,7 @@
 //! For every golden sequence: the same chosen slots, and max relative difference
 //! (max |Δ| / max |reference|) ≤ 1e-4 on local points, confidence, poses and world points.
 
-mod common;
+use crate::common;
 
 use common::*;
 

@@ -3,7 +3,7 @@
 //! growths in between), and it does read them. And the float16 cache of a `half-cache` model
 //! directory: its only deviation is the rounding of what it stores.
 
-mod common;
+use crate::common;
 
 use common::noise::noise;
 use ndarray::{Array2, Array3, Array4, Axis};

@@ -7,7 +7,7 @@
 //! CMYK JPEG (tests/fixtures/bad_inputs/cmyk.jpg, written by make_cmyk.py there: the `image`
 //! crate cannot write CMYK). Model directories are copies of onnx/tiny in a temporary folder.
 
-mod common;
+use crate::common;
 
 use common::cli::{Run, full_layout, read_json, reconstruct, reconstruct_with, tree, wint3r};
 

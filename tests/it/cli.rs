@@ -6,7 +6,7 @@
 //! point: the runs that check point counts use `--no-edge-filter` with a depth and a confidence
 //! threshold, so that both filters bite and the kept count is neither 0 nor everything.
 
-mod common;
+use crate::common;
 
 use common::cli::{
     DEADLINE, Run, full_layout, read_json, reconstruct, tree, wait_with_deadline, wint3r,

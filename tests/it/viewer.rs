@@ -6,7 +6,7 @@
 //! plane 4–5.6 in front of it; the left half of every image is yellow, the right half magenta,
 //! and confidence grows from left to right.
 
-mod common;
+use crate::common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};

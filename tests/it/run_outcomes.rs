@@ -1,7 +1,7 @@
 //! What a run reports and keeps, through the real binary: the point filters' counts, a
 //! trajectory-only run that skips the point head, and a failed checkpoint write mid-run.
 
-mod common;
+use crate::common;
 
 use common::cli::{read_json, reconstruct};
 

@@ -3,7 +3,7 @@
 //! The disk is a 3 MB tmpfs mounted for the test (the tests run as root on the project's
 //! machines; a failed mount fails the test with the reason rather than skipping it).
 
-mod common;
+use crate::common;
 
 use std::path::Path;
 use std::process::Command;

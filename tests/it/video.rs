@@ -3,7 +3,7 @@
 //! (frames, numbers, times, sampling, memory) and reconstructed by the real binary on the tiny
 //! model at `--size 64` (outputs, timestamps, the source record, bad input, live behaviour).
 
-mod common;
+use crate::common;
 
 use common::cli::{DEADLINE, Run, read_json, reconstruct, wait_with_deadline};
 
@@ -341,6 +341,9 @@ fn rss_kib() -> u64 {
 /// 10,000-frame clip (the reader holds at most one frame in its queue).
 #[test]
 fn decoding_memory_stays_flat_over_10000_frames() {
+    if !common::in_own_process("video::decoding_memory_stays_flat_over_10000_frames") {
+        return;
+    }
     let dir = tempfile::tempdir().unwrap();
     let path = clip(dir.path(), "long.mp4", 100, 10_000, &["-c:v", "mpeg4"]);
     let mut source = sources::open(&path, &every(1)).unwrap();

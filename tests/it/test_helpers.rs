@@ -2,7 +2,7 @@
 //! would hide a broken output (a NaN or an infinity on either side, an array of the wrong
 //! length), and the synthetic noise is deterministic.
 
-mod common;
+use crate::common;
 
 use std::panic::catch_unwind;
 

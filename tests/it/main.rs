@@ -1,0 +1,21 @@
+//! The integration tests, one binary with a module per topic: built and linked once, where
+//! fifteen binaries each linked the crate and its dependencies again. `tests/openvino.rs` stays a
+//! binary of its own: ONNX Runtime is loaded once per process, and it loads the build with the
+//! OpenVINO execution provider.
+
+mod common;
+
+mod bad_inputs;
+mod camera_head_cache;
+mod cli;
+mod disk_full;
+mod dist;
+mod eval;
+mod model_open;
+mod orchestration;
+mod parity;
+mod preprocess_parity;
+mod run_outcomes;
+mod test_helpers;
+mod video;
+mod viewer;
