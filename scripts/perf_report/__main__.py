@@ -12,7 +12,7 @@ from pathlib import Path
 
 from . import __doc__ as DOC
 from . import schema
-from .classes import check_same_section, results_section
+from .classes import check_same_section, native_bf16, results_section
 from .common import (
     OPENVINO_LIB,
     ORT_LIB,
@@ -124,11 +124,10 @@ def main(argv=None) -> int:
         int8 = (args.int8 or fp32.with_name(fp32.name + "-int8")).resolve()
         bf16 = (args.openvino or fp32.with_name(fp32.name + "-openvino")).resolve()
     dirs = {"fp32": fp32, "int8": int8}
-    native_bf16 = "avx512_bf16" in cpu_flags()
-    if not native_bf16:
+    if not native_bf16(cpu_flags()):
         log(
-            "OpenVINO bf16 mode not measured: this CPU has no avx512_bf16, and OpenVINO would "
-            "emulate bf16 (the runtime refuses such a run)."
+            "OpenVINO bf16 mode not measured: this CPU has no bf16 instructions, and OpenVINO "
+            "would emulate bf16 (the runtime refuses such a run)."
         )
     elif (bf16 / "manifest.json").is_file() and OPENVINO_LIB.is_file():
         dirs["bf16"] = bf16

@@ -62,6 +62,12 @@ def cpu_class(flags: Iterable[str]) -> str:
     )
 
 
+def native_bf16(flags: Iterable[str]) -> bool:
+    """Whether the CPU multiplies bf16 itself (AVX512-BF16 or AMX-BF16); elsewhere OpenVINO
+    would emulate it, and the runtime refuses such a run."""
+    return bool({"avx512_bf16", "amx_bf16"} & set(flags))
+
+
 def results_class(res: dict) -> CpuClass:
     """The class of the machine a results document was measured on: its env's `cpu_class`, or
     (results written before it was recorded) the class of its recorded `cpu_flags`. A class

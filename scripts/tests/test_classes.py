@@ -11,6 +11,7 @@ from perf_report.classes import (
     class_of_key,
     core_name,
     cpu_class,
+    native_bf16,
     results_class,
     results_section,
     section_of_anchor,
@@ -58,6 +59,14 @@ def test_a_cpu_without_avx2_is_no_class():
         cpu_class(flags("fpu sse4_2 avx"))
     with pytest.raises(ValueError, match="no avx2 flag"):
         cpu_class([])
+
+
+def test_bf16_is_native_with_avx512_bf16_or_amx_bf16_only():
+    assert native_bf16(SAPPHIRE_RAPIDS) and native_bf16(CASCADE_LAKE + ["avx512_bf16"])
+    assert native_bf16(["avx2", "amx_bf16"])
+    assert not native_bf16(CASCADE_LAKE) and not native_bf16(ZEN3 + ["avx512f"])
+    # The flags the results record are enough to tell it again.
+    assert {"avx512_bf16", "amx_bf16"} <= set(RECORDED_FLAGS)
 
 
 def test_flag_names_are_whole_words():

@@ -15,6 +15,7 @@ import tempfile
 from collections import Counter
 from pathlib import Path
 
+from ..classes import native_bf16
 from ..common import HEIGHT, REPO, WIDTH, log, rel, run, worker
 from .env import cpu_flags
 
@@ -172,9 +173,7 @@ def measure(args, dirs, res):
             f"{rel(opset18)} is missing: export it with --openvino (see How to reproduce)"
         )
     graphs = {"opset18": opset18 / f"{GRAPH}.onnx", "opset23": fp32 / f"{GRAPH}.onnx"}
-    flags = cpu_flags()
-    # bf16 where the CPU has bf16 instructions; elsewhere OpenVINO would emulate it.
-    precision = "bf16" if {"avx512_bf16", "amx_bf16"} & set(flags) else "f32"
+    precision = "bf16" if native_bf16(cpu_flags()) else "f32"
     cfg = res["config"]
     p = cfg["patch_size"]
     base = {
