@@ -1,6 +1,6 @@
 """The `wint3r` binary's outputs read back by independent Python readers.
 
-The Rust tests (tests/cli.rs) parse the outputs with hand-written readers; this test reads them the
+The Rust tests (tests/it/cli.rs) parse the outputs with hand-written readers; this test reads them the
 way users will: points.ply with plyfile, the .npy maps with numpy, the 16-bit preview with Pillow,
 run.json / cameras.json with json, trajectory.tum with numpy, the COLMAP model with COLMAP's own
 library (pycolmap), preview.png with Pillow. The binary is the one cargo built

@@ -1,6 +1,6 @@
 """Reference image preprocessing: upstream `load_images_for_eval(size=512, crop=True)`, step by step.
 
-Per image (the Rust crate's `preprocess` module does the same, and `tests/preprocess_parity.rs`
+Per image (the Rust crate's `preprocess` module does the same, and `tests/it/preprocess_parity.rs`
 checks it against the fixtures this module writes):
 
 1. `ImageOps.exif_transpose`, then `convert("RGB")`. Alpha is dropped, not composited; 16-bit
