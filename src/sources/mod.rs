@@ -11,6 +11,7 @@
 
 pub mod images;
 pub mod live_queue;
+pub mod paths;
 pub mod sampling;
 pub mod video;
 
@@ -122,8 +123,8 @@ pub enum InputKind {
 
 /// Classifies an input by its name and file type, without opening it.
 pub fn input_kind(input: &Path) -> InputKind {
-    let s = input.to_string_lossy();
-    if s == "-" || s.contains("://") || s.starts_with("/dev/") {
+    // Stdin, a URL or a device (see [`paths`]); a local path by its file type.
+    if !matches!(paths::Media::of(input), paths::Media::Local(_)) {
         return InputKind::Live;
     }
     match std::fs::metadata(input) {

@@ -16,6 +16,7 @@
 //! keeping the newest frame (see [`super::live_queue`]). Every wait is bounded: no frame for
 //! `read_timeout` ends the run with an error saying the stream stalled.
 
+use std::ffi::OsStr;
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Child, ChildStderr, ChildStdout, Command, Stdio};
@@ -26,6 +27,7 @@ use std::time::{Duration, Instant};
 use serde_json::{Value, json};
 
 use super::live_queue::{Policy, Popped, Queue};
+use super::paths::Media;
 use super::sampling::{Sampler, Sampling};
 use super::{Frame, Source, SourceOptions};
 use crate::{Error, Result};
@@ -105,6 +107,11 @@ fn number(v: &Value) -> Option<f64> {
 
 /// Runs ffprobe on a file, for at most 30 s.
 pub fn probe(path: &Path) -> Result<Probe> {
+    probe_arg(&Media::of(path).ffmpeg_arg()?, path)
+}
+
+/// [`probe`] on `arg`, ffprobe's argument for `path` ([`Media::ffmpeg_arg`]).
+fn probe_arg(arg: &OsStr, path: &Path) -> Result<Probe> {
     let mut cmd = Command::new(program("ffprobe"));
     cmd.args([
         "-v",
@@ -114,7 +121,7 @@ pub fn probe(path: &Path) -> Result<Probe> {
         "-show_format",
         "-show_streams",
     ])
-    .arg(path)
+    .arg(arg)
     .stdin(Stdio::null())
     .stdout(Stdio::piped())
     .stderr(Stdio::piped());
@@ -316,8 +323,15 @@ impl VideoSource {
         {
             return Err(Error::Invalid(format!("--duration {d}: must be above 0")));
         }
-        let probe = if live { None } else { Some(probe(input)?) };
-        let stdin = input.as_os_str() == "-";
+        // What ffmpeg opens, decided once from the argument as given (see [`super::paths`]).
+        let media = Media::of(input);
+        let arg = media.ffmpeg_arg()?;
+        let probe = if live {
+            None
+        } else {
+            Some(probe_arg(&arg, input)?)
+        };
+        let stdin = media == Media::Stdin;
         let mut cmd = Command::new(program("ffmpeg"));
         if !stdin {
             cmd.arg("-nostdin");
@@ -335,7 +349,7 @@ impl VideoSource {
         }
         let rotation = probe.as_ref().map_or(0.0, |p| p.rotation);
         let filters = format!("{}showinfo", upright_filters(rotation));
-        cmd.arg("-noautorotate").arg("-i").arg(input).args([
+        cmd.arg("-noautorotate").arg("-i").arg(&arg).args([
             "-map",
             "0:v:0",
             "-vf",
