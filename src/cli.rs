@@ -90,12 +90,15 @@ pub struct ReconstructArgs {
     /// Folder, glob (e.g. 'frames/*.jpg'), text file with one image path per line, video
     /// file (.mp4 .mov .mkv .webm .avi …, any codec the installed ffmpeg decodes), or a live
     /// source: /dev/video0, rtsp://…, udp://…, a named pipe, or - (stdin). Video and live
-    /// sources are decoded by the `ffmpeg` program
+    /// sources are decoded by the `ffmpeg` program. Any other name is a local path, even one
+    /// ffmpeg would read as an option or protocol (`-- -x.mp4`, pipe:1.mp4); a local file named
+    /// like a URL is given with a folder in front (./rtsp://…)
     pub input: PathBuf,
     /// Model directory (manifest.json and four graphs), e.g. onnx/tiny
     #[arg(long)]
     pub models: PathBuf,
-    /// Output directory (created if needed)
+    /// Output directory (created if needed); not one the input reads (the input folder, a
+    /// folder a glob reaches): the pictures written there would become frames
     #[arg(long)]
     pub out: PathBuf,
     /// ONNX Runtime intra-op threads [default: one per physical core this process may use, and

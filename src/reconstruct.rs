@@ -131,6 +131,8 @@ pub fn run(
     stop: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
+    // Before anything is opened: a bad --out is a bad argument, not a failed run.
+    crate::writers::check_out_dir(&opts.input, &opts.out)?;
     let mut source = sources::open(&opts.input, &opts.source)?;
     for w in source.warnings() {
         progress.warning(&w);

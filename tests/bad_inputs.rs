@@ -1190,7 +1190,8 @@ fn wrong_file_as_onnx_runtime_library() {
 }
 
 /// An output directory that cannot be made (its parent is a regular file; tests run as root,
-/// so permissions would not stop the write): exit 1, the path named, nothing left behind.
+/// so permissions would not stop the write): a bad argument (exit 2) naming the file, nothing
+/// left behind.
 #[test]
 fn unwritable_output_directory() {
     let dir = tempfile::tempdir().unwrap();
@@ -1198,11 +1199,11 @@ fn unwritable_output_directory() {
     let file = dir.path().join("plain-file");
     std::fs::write(&file, "x").unwrap();
     let out = file.join("out");
-    reconstruct(&input, &out, &[])
-        .assert_fails(1, &[&out.display().to_string(), "Not a directory"]);
+    let is_a_file = format!("{} is a file, not a folder", file.display());
+    reconstruct(&input, &out, &[]).assert_fails(2, &[&out.display().to_string(), &is_a_file]);
     // --out naming the regular file itself.
     let run = reconstruct(&input, &file, &[]);
-    run.assert_fails(1, &[&file.display().to_string()]);
+    run.assert_fails(2, &[&format!("{}: a file, not a folder", file.display())]);
     assert_eq!(
         std::fs::read_to_string(&file).unwrap(),
         "x",

@@ -2,3 +2,4 @@
 //! neither layer depends on the other.
 
 pub mod atomic;
+pub mod resolve;
