@@ -7,7 +7,8 @@
 //! Every entry named like an image is listed, whatever it is: a dangling symlink or a file that
 //! cannot be read reaches the frame loader and fails there as a bad frame (`--on-bad-frame`),
 //! rather than silently shortening the sequence and so changing every later pose. Only a
-//! folder named like an image is left out, with a warning for the caller to show.
+//! folder named like an image, and a picture wint3r itself wrote (an output folder inside the
+//! input: [`crate::sources::own_outputs`]), are left out, with a warning for the caller to show.
 
 use std::cmp::Ordering;
 use std::path::{Path, PathBuf};
@@ -21,7 +22,8 @@ pub const EXTENSIONS: [&str; 3] = ["jpg", "jpeg", "png"];
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub struct Listing {
     pub files: Vec<PathBuf>,
-    /// One line per entry named like an image but left out (a folder), for stderr.
+    /// One line per entry named like an image but left out (a folder, or what wint3r wrote:
+    /// [`crate::sources::own_outputs`]), for stderr.
     pub warnings: Vec<String>,
 }
 
@@ -106,6 +108,10 @@ fn images(paths: impl IntoIterator<Item = PathBuf>) -> (Listing, usize) {
             listing.files.push(p);
         }
     }
+    // What wint3r wrote (an output folder inside the input) is never a frame.
+    listing
+        .warnings
+        .extend(crate::sources::own_outputs::leave_out(&mut listing.files));
     listing.files.sort_by(|a, b| path_cmp(a, b));
     listing.warnings.sort();
     (listing, others)
@@ -134,10 +140,7 @@ fn folder(dir: &Path) -> Result<Listing> {
 fn folders_note(listing: &Listing) -> String {
     match listing.warnings.len() {
         0 => String::new(),
-        n => format!(
-            " ({n} folder(s) named like images: {})",
-            listing.warnings[0]
-        ),
+        n => format!(" ({n} left out: {})", listing.warnings[0]),
     }
 }
 
