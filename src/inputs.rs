@@ -151,6 +151,13 @@ fn glob(pattern: &str) -> Result<Listing> {
     let paths = matches
         .map(|m| m.map_err(|e| Error::io(e.path().to_path_buf(), std::io::Error::from(e))))
         .collect::<Result<Vec<_>>>()?;
+    if let Some(p) = crate::sources::names::glob_passes_over(pattern) {
+        return Err(Error::Invalid(format!(
+            "{}: the name is not UTF-8, which a glob cannot match ({pattern} would pass it over \
+             and shorten the sequence): give the folder, or a list of the files",
+            p.display()
+        )));
+    }
     let (listing, others) = images(paths);
     if listing.files.is_empty() {
         let what = if others == 0 && listing.warnings.is_empty() {

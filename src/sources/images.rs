@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use super::{Frame, Source, SourceOptions};
+use super::{Frame, Source, SourceOptions, names};
 use crate::{Error, Result, inputs, preprocess};
 
 pub struct ImageSource {
@@ -34,17 +34,19 @@ impl ImageSource {
             return Err(Error::Invalid("--max-frames must be at least 1".into()));
         }
         let listed = paths.len();
+        let mut warnings = listing.warnings;
         let mut paths: Vec<PathBuf> = paths.into_iter().step_by(every).collect();
         if let Some(m) = opts.max_frames {
             paths.truncate(m);
         }
+        warnings.extend(names::warnings(&paths));
         Ok(ImageSource {
             input: input.to_path_buf(),
             kept: paths.len(),
             paths: paths.into_iter(),
             listed,
             decoded: 0,
-            warnings: listing.warnings,
+            warnings,
         })
     }
 }
@@ -81,10 +83,7 @@ impl Source for ImageSource {
         self.decoded += 1;
         Some(Ok(Frame {
             image,
-            name: path
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_else(|| path.display().to_string()),
+            name: names::frame_name(&path),
             label: path.display().to_string(),
             frame_number: None,
             timestamp: None,

@@ -11,6 +11,7 @@
 
 pub mod images;
 pub mod live_queue;
+pub mod names;
 pub mod own_outputs;
 pub mod paths;
 pub mod sampling;

@@ -297,8 +297,8 @@ impl Colmap {
 }
 
 /// COLMAP splits an images.txt line at spaces, so whitespace inside a name would corrupt
-/// the line; it becomes '_'.
-fn colmap_name(name: &str) -> String {
+/// the line; it becomes '_' (said on stderr before the run: [`crate::sources::names`]).
+pub(crate) fn colmap_name(name: &str) -> String {
     name.chars()
         .map(|c| if c.is_whitespace() { '_' } else { c })
         .collect()

@@ -52,6 +52,7 @@ use crate::{Error, FrameResult, Result};
 pub use crate::frame::CropGeometry;
 pub use cameras_json::CamerasJson;
 pub use colmap::Colmap;
+pub(crate) use colmap::colmap_name;
 pub use depth::DepthMaps;
 pub use glb::SceneGlb;
 pub use html::WebViewer;
