@@ -77,17 +77,16 @@ impl Sink for WebViewer {
             "centre": [centre.x, centre.y, centre.z],
             "radius": radius,
         });
-        // Inside <script>, "</" could end the element early; JSON allows "<\/" for it.
-        let scene = serde_json::to_string(&scene)
-            .map_err(|e| Error::Invalid(e.to_string()))?
-            .replace("</", "<\\/");
-        let page = TEMPLATE
+        let scene =
+            script_json(&serde_json::to_string(&scene).map_err(|e| Error::Invalid(e.to_string()))?);
+        // Split first: a frame's name that spells a placeholder is only text.
+        let (head, tail) = TEMPLATE
+            .split_once("{{POINTS}}")
+            .ok_or_else(|| Error::Invalid("viewer template has no {{POINTS}}".into()))?;
+        let head = head
             .replacen("{{THREE}}", &base64(THREE.as_bytes()), 1)
             .replacen("{{ORBIT}}", &base64(ORBIT_CONTROLS.as_bytes()), 1)
             .replacen("{{SCENE}}", &scene, 1);
-        let (head, tail) = page
-            .split_once("{{POINTS}}")
-            .ok_or_else(|| Error::Invalid("viewer template has no {{POINTS}}".into()))?;
         let mut points = cloud.points()?;
         let mut failure = None;
         let res = atomic::write_with(&self.path, |w| {
@@ -119,6 +118,15 @@ impl Sink for WebViewer {
             None => res,
         }
     }
+}
+
+/// JSON text made safe inside a `<script>` element: with no `<` in it, no name can end the
+/// element (`</script>`) or turn on the parser's escaped states (`<!--`, `<script`); `>` and
+/// `&` go the same way. `\u003c` and the others read back as the same characters.
+fn script_json(json: &str) -> String {
+    json.replace('<', r"\u003c")
+        .replace('>', r"\u003e")
+        .replace('&', r"\u0026")
 }
 
 const ALPHABET: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
@@ -217,6 +225,15 @@ mod tests {
         }
         w.finish().unwrap();
         assert_eq!(String::from_utf8(out).unwrap(), base64(&data));
+    }
+
+    #[test]
+    fn names_in_the_scene_cannot_leave_its_script_element() {
+        let name = "</script><!--<script>{{POINTS}}&\"'\n.png";
+        let text = script_json(&serde_json::to_string(&json!({ "name": name })).unwrap());
+        assert!(!text.contains(['<', '>', '&']), "{text}");
+        let back: serde_json::Value = serde_json::from_str(&text).unwrap();
+        assert_eq!(back["name"], name);
     }
 
     #[test]
