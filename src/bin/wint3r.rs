@@ -175,6 +175,8 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
 /// Scores a run; the table goes to stderr, the JSON to `out`, the plots into `plot`, one
 /// summary line to stdout.
 fn eval(opts: &EvalOptions, out: Option<PathBuf>, plot: Option<PathBuf>) -> Result<u8, Error> {
+    let (run, gt, times) = (&opts.run, &opts.gt, opts.frame_times.as_deref());
+    wint3r::eval::out_paths::check(out.as_deref(), plot.as_deref(), run, gt, times)?;
     let report = wint3r::eval::evaluate(opts)?;
     eprint!("{}", report.table());
     if let Some(path) = &out {

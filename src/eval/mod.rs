@@ -9,6 +9,7 @@ pub mod associate;
 pub mod cloud;
 pub mod depth;
 pub mod gt;
+pub mod out_paths;
 pub mod plot;
 pub mod ply;
 pub mod report;
