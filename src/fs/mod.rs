@@ -1,5 +1,7 @@
-//! File-system helpers shared by the model loader and the output writers, so that neither
-//! layer depends on the other: atomic writes ([`atomic`]) and float32 `.npy` files (`npy`).
+//! File-system helpers shared by the model loader, the sources and the output writers, so that
+//! no layer depends on another: atomic writes ([`atomic`]), float32 `.npy` files (`npy`) and
+//! resolving paths ([`resolve`]).
 
 pub mod atomic;
 pub(crate) mod npy;
+pub mod resolve;

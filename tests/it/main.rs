@@ -11,6 +11,7 @@ mod cli;
 mod disk_full;
 mod dist;
 mod eval;
+mod file_names;
 mod model_open;
 mod orchestration;
 mod parity;
