@@ -14,6 +14,7 @@ use std::time::Duration;
 use clap::{CommandFactory, Parser};
 use wint3r::cli::{Cli, Command, ReconstructArgs};
 use wint3r::eval::EvalOptions;
+use wint3r::model::info::ModelInfo;
 use wint3r::reconstruct::{self, Progress};
 use wint3r::runtime::SessionOptions;
 use wint3r::{Error, Model, ModelOptions};
@@ -79,95 +80,9 @@ fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
     for note in &model.open_report().notes {
         eprintln!("warning: {note}");
     }
-    let m = model.manifest();
     let mut out = std::io::stdout().lock();
-    let w =
-        |out: &mut dyn Write, s: String| writeln!(out, "{s}").map_err(|e| Error::io("stdout", e));
-    w(&mut out, format!("model directory  {}", models.display()))?;
-    w(
-        &mut out,
-        format!("schema           {} v{}", m.schema, m.schema_version),
-    )?;
-    w(
-        &mut out,
-        format!(
-            "config           {} (precision {})",
-            m.config.name, m.precision
-        ),
-    )?;
-    w(&mut out, format!("source           {}", m.source))?;
-    w(
-        &mut out,
-        format!(
-            "window           {} frames, stride {}",
-            m.window.size, m.window.stride
-        ),
-    )?;
-    w(
-        &mut out,
-        format!("onnx runtime     {}", wint3r::runtime::version()),
-    )?;
-    w(
-        &mut out,
-        format!("cpu              {}", wint3r::runtime::cpu::describe()),
-    )?;
-    let spec = model.spec();
-    w(
-        &mut out,
-        format!(
-            "camera cache     {}, {} bytes per slot, {} slots per frame ({:.1} KiB per frame), \
-             allocated ahead by at most a quarter",
-            spec.cache_dtype.name(),
-            spec.cache_bytes_per_slot(),
-            spec.window / spec.stride.max(1),
-            (spec.window / spec.stride.max(1) * spec.cache_bytes_per_slot()) as f64 / 1024.0
-        ),
-    )?;
-    for (name, g) in &m.graphs {
-        // A graph with its weights beside it: both files, and their size together.
-        let files: Vec<&str> = g.files().collect();
-        let size: u64 = files
-            .iter()
-            .map(|f| std::fs::metadata(models.join(f)).map_or(0, |md| md.len()))
-            .sum();
-        w(
-            &mut out,
-            format!(
-                "graph {name:<13} {} ({:.1} MB, opset {}, {} on {}{}, sha256 {})",
-                files.join(" + "),
-                size as f64 / 1e6,
-                g.opset,
-                g.precision,
-                g.provider.as_deref().unwrap_or("cpu"),
-                g.quantization
-                    .as_deref()
-                    .map(|q| format!(", quantization {q}"))
-                    .unwrap_or_default(),
-                g.sha256.get(..12).unwrap_or(&g.sha256)
-            ),
-        )?;
-        for t in &g.inputs {
-            w(
-                &mut out,
-                format!(
-                    "  in   {:<15} {} {}",
-                    t.name,
-                    t.dtype,
-                    serde_json::to_string(&t.shape).unwrap_or_default()
-                ),
-            )?;
-        }
-        for t in &g.outputs {
-            w(
-                &mut out,
-                format!(
-                    "  out  {:<15} {} {}",
-                    t.name,
-                    t.dtype,
-                    serde_json::to_string(&t.shape).unwrap_or_default()
-                ),
-            )?;
-        }
+    for line in ModelInfo::of(&model).lines() {
+        writeln!(out, "{line}").map_err(|e| Error::io("stdout", e))?;
     }
     Ok(())
 }

@@ -1,7 +1,9 @@
-//! A model directory: its contract ([`contract`]), the check of its files ([`verify`]), and
-//! [`Model`], the checked directory with its four sessions, immutable once opened.
+//! A model directory: its contract ([`contract`]), the check of its files ([`verify`]), what
+//! `wint3r info` tells of it ([`info`]), and [`Model`], the checked directory with its four
+//! sessions, immutable once opened.
 
 pub mod contract;
+pub mod info;
 pub mod verify;
 
 use std::collections::BTreeMap;
