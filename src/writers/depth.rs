@@ -35,6 +35,11 @@ impl DepthMaps {
     }
 }
 
+/// The local z of the point map: the depth map written.
+pub(crate) fn depth_of<T>(f: &FrameResult<T>) -> Array2<f32> {
+    f.points_local.index_axis(Axis(2), 2).to_owned()
+}
+
 /// The 16-bit preview values of a depth map (see the module docs).
 pub(crate) fn preview(depth: &Array2<f32>) -> Array2<u16> {
     let valid = |d: f32| d.is_finite() && d > 0.0;
@@ -84,7 +89,7 @@ impl Sink for DepthMaps {
     fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()> {
         check_frame(f, ctx)?;
         let stem = frame_stem(f.index);
-        let depth = f.points_local.index_axis(Axis(2), 2).to_owned();
+        let depth = depth_of(f);
         npy::write_f32(
             &self.depth_dir.join(format!("{stem}.npy")),
             depth.view().into_dyn(),

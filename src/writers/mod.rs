@@ -64,6 +64,19 @@ pub use preview::Preview;
 pub use run_json::RunJson;
 pub use tum::Trajectory;
 
+/// A frame's camera-to-world transform as cameras.json writes it: the row-major 4×4 matrix and
+/// the unit quaternion (x, y, z, w) with w ≥ 0. `index` names the frame in the error for a pose
+/// that is no rigid transform.
+pub fn camera_to_world(pose: &crate::Pose, index: usize) -> Result<([[f64; 4]; 4], [f64; 4])> {
+    let c2w = pose::Rigid::from_pose(pose, index)?;
+    Ok((c2w.matrix_rows(), c2w.xyzw()))
+}
+
+/// A frame's depth map as depth/NNNNNN.npy holds it: the local z of its point map (H×W).
+pub fn depth_map<T>(f: &FrameResult<T>) -> Array2<f32> {
+    depth::depth_of(f)
+}
+
 /// A consumer of the frame stream. Calls come in the order `begin`, `frame`* (interleaved with
 /// any number of `checkpoint`s), `finish`.
 pub trait Sink {
