@@ -8,7 +8,9 @@ OPENVINO_LIB := .cache/onnxruntime-openvino/onnxruntime/capi/libonnxruntime.so.1
 PY := .venv/bin/python
 CARGO ?= cargo
 
-.PHONY: demo test test-rust test-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
+WHEELS := target/wheels
+
+.PHONY: demo test test-rust test-python test-wheel wheel lint fixtures check-fixtures bench ci venv ort ort-openvino \
 	ffmpeg build install dist chromium docs-viewer
 PREFIX ?= /usr/local
 
@@ -62,8 +64,15 @@ install: build
 dist: build
 	python3 scripts/package.py dist dist
 
-## Every test: Rust (unit, orchestration, parity, CLI) and Python (model, export, parity).
-test: test-rust test-python
+## target/wheels/wint3r-VERSION-cp310-abi3-*.whl: the Python package (python/), one wheel for
+## every CPython from 3.10 on; it loads the onnxruntime wheel's library at run time.
+wheel: venv
+	rm -f $(WHEELS)/wint3r-*.whl
+	cd python && ../$(PY) -m maturin build --release --quiet -o ../$(WHEELS)
+
+## Every test: Rust (unit, orchestration, parity, CLI), Python (model, export, parity) and the
+## wheel's.
+test: test-rust test-python test-wheel
 
 test-rust: ort ort-openvino ffmpeg chromium
 	$(CARGO) test --all-targets
@@ -71,12 +80,17 @@ test-rust: ort ort-openvino ffmpeg chromium
 test-python: venv ort
 	$(PY) -m pytest -q export/tests scripts/tests
 
+## The wheel installed into an empty venv, against the release binary's files.
+test-wheel: wheel build
+	WINT3R_WHEEL=$$(ls $(WHEELS)/wint3r-*.whl) $(PY) -m pytest -q python/tests
+
 lint: venv
 	$(CARGO) fmt --check
 	$(CARGO) clippy --all-targets -- -D warnings
+	$(CARGO) clippy -p wint3r-python --all-targets -- -D warnings
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --no-deps --quiet
-	.venv/bin/ruff check export scripts
-	.venv/bin/ruff format --check export scripts
+	.venv/bin/ruff check export scripts python
+	.venv/bin/ruff format --check export scripts python
 
 ## Regenerate every committed fixture (samples, preprocess fixtures, onnx/tiny, its half-cache and
 ## onnx/tiny-openvino, goldens).

@@ -1,0 +1,126 @@
+"""wint3r.reconstruct and wint3r.eval from the installed wheel: the CLI's pipelines, their
+summaries as dicts, options as the CLI's flags, progress, errors, Ctrl-C."""
+
+import json
+
+import numpy as np
+
+
+def test_reconstruct_writes_the_clis_files_and_returns_run_json(
+    py, binary_run, tmp_path
+):
+    out = tmp_path / "run"
+    got = py.json(
+        """
+import json, os, sys, wint3r
+calls = []
+summary = wint3r.reconstruct(os.environ["SCENE"], sys.argv[1], models=os.environ["TINY"],
+                             outputs=["cameras", "depth", "run"], progress=lambda *a: calls.append(a))
+print(json.dumps([summary, [c[:2] for c in calls]]))
+""",
+        str(out),
+    )
+    summary, calls = got
+    assert summary == json.loads((out / "run.json").read_text())
+    assert summary["frames"] == 8 and summary["complete"] is True
+    assert calls == [[i, 8] for i in range(1, 9)]
+    mine = json.loads((out / "cameras.json").read_text())["frames"]
+    theirs = json.loads((binary_run / "cameras.json").read_text())["frames"]
+    assert [f["c2w"] for f in mine] == [f["c2w"] for f in theirs]
+    for i in range(8):
+        a = np.load(out / "depth" / f"{i:06d}.npy")
+        assert np.array_equal(a, np.load(binary_run / "depth" / f"{i:06d}.npy"))
+
+
+def test_reconstruct_options_are_the_clis_flags(py, tmp_path):
+    got = py.json(
+        """
+import json, os, sys, wint3r
+out = []
+s = wint3r.reconstruct(os.environ["SCENE"], sys.argv[1], models=os.environ["TINY"],
+                       outputs="tum,run", every=2, size=256, no_edge_filter=True)
+out.append([s["frames"], s["long_edge"], sorted(os.listdir(sys.argv[1]))])
+for bad in (dict(no_such_flag=1), dict(every="x"), dict(size=100)):
+    try:
+        wint3r.reconstruct(os.environ["SCENE"], sys.argv[1] + "-bad", models=os.environ["TINY"], **bad)
+        out.append(None)
+    except wint3r.InputError as e:
+        out.append(str(e).splitlines()[0])
+print(json.dumps(out))
+""",
+        str(tmp_path / "run"),
+    )
+    assert got[0] == [4, 256, ["run.json", "trajectory.tum"]]
+    assert "--no-such-flag" in got[1]
+    assert "'x'" in got[2] and "--every" in got[2]
+    assert "long edge 100 px" in got[3]
+
+
+def test_reconstruct_errors_are_exceptions_with_the_clis_message(py, tmp_path):
+    got = py.json(
+        """
+import json, os, sys, wint3r
+out = []
+for inp, models in ((sys.argv[1], os.environ["TINY"]), (os.environ["SCENE"], sys.argv[1])):
+    try:
+        wint3r.reconstruct(inp, sys.argv[2], models=models)
+        out.append(None)
+    except wint3r.Error as e:
+        out.append([type(e).__name__, str(e)])
+print(json.dumps(out))
+""",
+        str(tmp_path / "nothing-here"),
+        str(tmp_path / "out"),
+    )
+    assert got[0] is not None and got[0][0] in ("InputError", "IoError")
+    assert "nothing-here" in got[0][1]
+    assert got[1] is not None and got[1][0] in ("ModelError", "IoError")
+    assert "nothing-here" in got[1][1]
+
+
+def test_ctrl_c_stops_reconstruct_with_the_finished_frames_written(py, tmp_path):
+    out = tmp_path / "run"
+    got = py.json(
+        """
+import json, os, signal, sys, wint3r
+def progress(done, total, seconds):
+    if done == 3:
+        os.kill(os.getpid(), signal.SIGINT)
+try:
+    wint3r.reconstruct(os.environ["SCENE"], sys.argv[1], models=os.environ["TINY"],
+                       outputs="cameras,run", progress=progress)
+    print(json.dumps("finished"))
+except KeyboardInterrupt:
+    print(json.dumps("interrupted"))
+""",
+        str(out),
+    )
+    assert got == "interrupted"
+    run = json.loads((out / "run.json").read_text())
+    cams = json.loads((out / "cameras.json").read_text())["frames"]
+    assert run["complete"] is False and 3 <= run["frames"] < 8
+    assert [c["index"] for c in cams] == list(range(run["frames"]))
+
+
+def test_eval_returns_the_report(py, tmp_path):
+    out = tmp_path / "run"
+    got = py.json(
+        """
+import json, os, sys, wint3r
+wint3r.reconstruct(os.environ["SCENE"], sys.argv[1], models=os.environ["TINY"], outputs="tum,cameras,run")
+gt = os.path.join(sys.argv[1], "trajectory.tum")
+report = wint3r.eval(sys.argv[1], gt, out=sys.argv[2])
+try:
+    wint3r.eval(sys.argv[1], gt + ".missing")
+except wint3r.Error as e:
+    report["error"] = [type(e).__name__, str(e)]
+print(json.dumps(report))
+""",
+        str(out),
+        str(tmp_path / "eval.json"),
+    )
+    assert got["frames"]["matched"] == 8
+    assert got["trajectory"]["sim3"]["ate"]["rmse"] < 1e-6
+    written = json.loads((tmp_path / "eval.json").read_text())
+    assert written["trajectory"] == got["trajectory"]
+    assert "trajectory.tum.missing" in got["error"][1]
