@@ -80,8 +80,10 @@ test-rust: ort ort-openvino ffmpeg chromium
 test-python: venv ort
 	$(PY) -m pytest -q export/tests scripts/tests
 
-## The wheel installed into an empty venv, against the release binary's files.
+## The wheel installed into an empty venv, against the release binary's files and the
+## library's maps (examples/stream_maps.rs).
 test-wheel: wheel build
+	$(CARGO) build --release --quiet --example stream_maps
 	WINT3R_WHEEL=$$(ls $(WHEELS)/wint3r-*.whl) $(PY) -m pytest -q python/tests
 
 lint: venv

@@ -15,6 +15,7 @@ ROOT = Path(__file__).resolve().parents[2]
 TINY = ROOT / "onnx" / "tiny"
 SCENE = ROOT / "samples" / "scene"
 BINARY = ROOT / "target" / "release" / "wint3r"
+STREAM_MAPS = ROOT / "target" / "release" / "examples" / "stream_maps"
 ORT = ROOT / ".cache" / "onnxruntime" / "libonnxruntime.so.1.31.1"
 
 
@@ -122,6 +123,26 @@ def binary_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
             "cameras,depth,run",
             "--quiet",
         ],
+        check=True,
+        env=env,
+        capture_output=True,
+    )
+    return out
+
+
+@pytest.fixture(scope="session")
+def library_maps(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """examples/stream_maps.rs on samples/scene: every frame's world points, local points and
+    confidence as the library's stream gives them."""
+    if not STREAM_MAPS.is_file():
+        pytest.fail(
+            f"{STREAM_MAPS} is missing: `cargo build --release --example stream_maps`"
+        )
+    out = tmp_path_factory.mktemp("library")
+    frames = sorted(str(p) for p in SCENE.glob("*.jpg"))
+    env = dict(os.environ, ORT_DYLIB_PATH=str(ORT))
+    subprocess.run(
+        [str(STREAM_MAPS), str(TINY), str(out), *frames],
         check=True,
         env=env,
         capture_output=True,

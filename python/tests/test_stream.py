@@ -23,7 +23,9 @@ def run(frames, stream=None):
 """
 
 
-def test_poses_and_maps_equal_the_binarys_files(py, binary_run, tmp_path):
+def test_poses_and_maps_equal_the_binarys_and_the_librarys(
+    py, binary_run, library_maps, tmp_path
+):
     dump = tmp_path / "dump"
     got = py.json(
         PRE
@@ -73,6 +75,12 @@ print(json.dumps([dict(index=r.index, name=r.name, focal=r.focal, slots=r.slots)
         world = np.load(dump / f"points{i}.npy")
         assert local.shape == world.shape == (384, 512, 3) and world.dtype == np.float32
         assert np.array_equal(local[..., 2], np.load(binary_run / "depth" / stem))
+        for key in ("points", "local_points", "conf"):
+            mine, theirs = (
+                np.load(dump / f"{key}{i}.npy"),
+                np.load(library_maps / f"{key}{i}.npy"),
+            )
+            assert mine.dtype == theirs.dtype and np.array_equal(mine, theirs), (key, i)
         # World points are the local ones under the pose (computed in float32 by the engine).
         moved = local.astype(np.float64) @ pose[:3, :3].T + pose[:3, 3]
         assert np.allclose(world, moved, rtol=1e-4, atol=1e-4)
