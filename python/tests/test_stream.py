@@ -1,10 +1,15 @@
 """The stream API of the installed wheel: results equal the binary's files bit for bit, every
 kind of frame, errors as exceptions, bounded memory, threads, Ctrl-C."""
 
+import ast
 import json
+import os
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import BINARY, ORT, TINY
 
 # A script's preamble: the sample frames and a helper that runs a whole sequence.
 PRE = """
@@ -351,3 +356,74 @@ print(json.dumps([interrupted, pushed, [r.index for r in out]]))
     interrupted, pushed, indices = got
     assert interrupted and 0 < pushed < 24
     assert indices == list(range(pushed))
+
+
+def test_info_names_what_wint3r_info_prints(py):
+    text = subprocess.run(
+        [str(BINARY), "info", "--models", str(TINY)],
+        env=dict(os.environ, ORT_DYLIB_PATH=str(ORT)),
+        capture_output=True,
+        text=True,
+        check=True,
+    ).stdout
+    info = py.json(PRE + "print(json.dumps(model.info))")
+    assert f"config           {info['config']} (precision {info['precision']})" in text
+    assert f"onnx runtime     {info['onnx_runtime']}" in text
+    for name, g in info["graphs"].items():
+        line = next(l for l in text.splitlines() if l.startswith(f"graph {name} "))
+        assert " + ".join(g["files"]) in line and f"sha256 {g['sha256'][:12]}" in line
+        assert f"opset {g['opset']}" in line
+
+
+def test_one_stream_from_two_threads_at_once_raises_instead_of_crashing(py):
+    got = py.json(
+        PRE
+        + """
+import threading
+rgb = [wint3r.decode(f) for f in FRAMES]
+s = model.stream()
+errors = []
+def work():
+    for a in rgb:
+        try:
+            s.push(a)
+        except RuntimeError as e:
+            errors.append(str(e))
+threads = [threading.Thread(target=work) for _ in range(2)]
+for t in threads: t.start()
+for t in threads: t.join()
+done = s.finish()
+print(json.dumps([len(errors) + s.frames_pushed, len(errors) > 0, len(done) > 0]))
+"""
+    )
+    assert got == [16, True, True]
+
+
+def test_the_stub_names_what_the_module_has(py):
+    stub = ast.parse(
+        (Path(__file__).parents[1] / "wint3r" / "__init__.pyi").read_text()
+    )
+    classes = {n.name: n for n in stub.body if isinstance(n, ast.ClassDef)}
+    functions = {n.name for n in stub.body if isinstance(n, ast.FunctionDef)}
+    members = {
+        name: sorted(
+            getattr(m, "name", None) or getattr(getattr(m, "target", None), "id", None)
+            for m in c.body
+            if isinstance(m, ast.FunctionDef | ast.AnnAssign)
+        )
+        for name, c in classes.items()
+    }
+    got = py.json(
+        """
+import json, sys, wint3r
+want = json.loads(sys.argv[1])
+missing = [f"{c}.{m}" for c, ms in want["members"].items() for m in ms
+           if not hasattr(getattr(wint3r, c), m)]
+missing += [f for f in want["functions"] if not callable(getattr(wint3r, f, None))]
+print(json.dumps([missing, sorted(n for n in wint3r.__all__ if not n.startswith("__"))]))
+""",
+        json.dumps({"members": members, "functions": sorted(functions)}),
+    )
+    missing, public = got
+    assert missing == []
+    assert public == sorted(set(classes) | functions)
