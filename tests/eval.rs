@@ -420,18 +420,69 @@ fn plots_are_pngs_with_both_trajectories() {
     let c = Case::new(FRAMES, FRAMES, true);
     let plots = c.p("plots");
     c.report(&c.p("gt"), &["--plot", &plots]);
-    let top = image::open(c.root.join("plots/trajectory_top.png"))
-        .unwrap()
-        .to_rgb8();
-    let count = |img: &image::RgbImage, rgb: [u8; 3]| img.pixels().filter(|p| p.0 == rgb).count();
-    // The estimate (red) is drawn over the ground truth (near black); both must show.
-    assert!(count(&top, [220, 40, 30]) > 50 && count(&top, [30, 30, 30]) > 0);
-    let errors = image::open(c.root.join("plots/per_frame_error.png"))
-        .unwrap()
-        .to_rgb8();
-    // Two panels (ATE and Abs Rel) with their series in blue.
-    assert_eq!(errors.height(), 2 * 380);
-    assert!(count(&errors, [30, 90, 200]) > 50);
+    let open = |name: &str| {
+        image::open(c.root.join("plots").join(name))
+            .unwrap()
+            .to_rgb8()
+    };
+    // The pixels of one colour, as (x, y).
+    let ink = |img: &image::RgbImage, rgb: [u8; 3]| -> Vec<(u32, u32)> {
+        img.enumerate_pixels()
+            .filter(|(_, _, p)| p.0 == rgb)
+            .map(|(x, y, _)| (x, y))
+            .collect()
+    };
+    let bounds = |px: &[(u32, u32)]| {
+        let xs = px.iter().map(|p| p.0);
+        let ys = px.iter().map(|p| p.1);
+        (
+            xs.clone().min().unwrap(),
+            xs.max().unwrap(),
+            ys.clone().min().unwrap(),
+            ys.max().unwrap(),
+        )
+    };
+
+    let top = open("trajectory_top.png");
+    assert_eq!(top.dimensions(), (900, 800));
+    // The aligned estimate (red) lies on the ground truth (near black) and is drawn over it:
+    // the truth shows in the legend. Red in the legend's corner is left out below.
+    assert!(!ink(&top, [30, 30, 30]).is_empty());
+    let path: Vec<(u32, u32)> = ink(&top, [220, 40, 30])
+        .into_iter()
+        .filter(|p| p.0 > 300 || p.1 > 200)
+        .collect();
+    assert!(path.len() > 50, "{} red pixels", path.len());
+    // Seen from above at equal scales: x from 0 to 2 while z goes from 0 to 5 (x = 0.4 i,
+    // z = 0.2 i²), the ends with 3-pixel dots.
+    let (x0, x1, y0, y1) = bounds(&path);
+    let aspect = f64::from(x1 - x0 - 6) / f64::from(y1 - y0 - 6);
+    assert!((aspect - 0.4).abs() < 0.04, "x/z extent {aspect}");
+    // Up (z) and to the right (x) together: the top end is the right one.
+    let end = |y: u32| path.iter().filter(|p| p.1 == y).map(|p| p.0).sum::<u32>();
+    let count = |y: u32| path.iter().filter(|p| p.1 == y).count() as u32;
+    assert!(end(y0) / count(y0) > end(y1) / count(y1) + 100);
+
+    let errors = open("per_frame_error.png");
+    // Two panels (ATE and Abs Rel) of 380 pixels, each with its series in blue.
+    assert_eq!(errors.dimensions(), (900, 2 * 380));
+    let blue = ink(&errors, [30, 90, 200]);
+    for panel in 0..2 {
+        let own: Vec<(u32, u32)> = blue
+            .iter()
+            .copied()
+            .filter(|p| p.1 / 380 == panel)
+            .collect();
+        assert!(own.len() > 50, "panel {panel}: {} blue pixels", own.len());
+        let (x0, x1, _, y1) = bounds(&own);
+        // Frames 0 to 5 across the 760-pixel plotting area, which spans 5.5 frames.
+        let across = f64::from(x1 - x0 - 6) / 760.0;
+        assert!((across - 5.0 / 5.5).abs() < 0.02, "panel {panel}: {across}");
+        // Both errors are zero: the series lies on the x axis, the panel's lower edge.
+        let depth = |y: u32| y - 380 * panel;
+        assert!(own.iter().all(|p| depth(p.1) > 300), "panel {panel}");
+        assert!(depth(y1) < 330, "panel {panel}");
+    }
 }
 
 #[test]
