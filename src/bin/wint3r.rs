@@ -12,14 +12,32 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use clap::{CommandFactory, Parser};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use wint3r::cli::{Cli, Command, ReconstructArgs};
 use wint3r::eval::EvalOptions;
 use wint3r::reconstruct::{self, Progress};
 use wint3r::runtime::SessionOptions;
 use wint3r::{Error, Model, ModelOptions};
 
+/// The progress line, drawn by indicatif only where stderr is a terminal and `--quiet` is not
+/// given: from the first frame on, frames done of the total with the rate, the time taken and
+/// the time left, or a count where there is no total (a live source, or a video whose length is
+/// not stated).
 struct Bar {
     enabled: bool,
+    /// The line, and whether it counts frames rather than fills a bar.
+    shown: Option<(ProgressBar, bool)>,
+}
+
+fn bar_style(count: bool) -> ProgressStyle {
+    let template = if count {
+        "{spinner} {pos} frames  {msg}  {elapsed}"
+    } else {
+        "[{bar:30}] {pos}/{len} frames  {msg}  {elapsed}, {eta} left"
+    };
+    ProgressStyle::with_template(template)
+        .expect("a valid template")
+        .progress_chars("#>-")
 }
 
 impl Progress for Bar {
@@ -27,33 +45,38 @@ impl Progress for Bar {
         if !self.enabled {
             return;
         }
-        let fps = done as f64 / elapsed.as_secs_f64().max(1e-9);
         // A live source (or a video whose length is not stated) has no total.
-        if total < done || total == 0 {
-            eprint!("\r{done} frames  {fps:.2} fps ");
-            let _ = std::io::stderr().flush();
-            return;
+        let count = total < done || total == 0;
+        let (bar, counting) = self.shown.get_or_insert_with(|| {
+            let length = (!count).then_some(total as u64);
+            let bar = ProgressBar::with_draw_target(length, ProgressDrawTarget::stderr());
+            (bar.with_style(bar_style(count)), count)
+        });
+        if *counting != count {
+            bar.set_style(bar_style(count));
+            *counting = count;
         }
-        let left = (total - done) as f64 / fps.max(1e-9);
-        let width = 30;
-        let filled = (done * width).checked_div(total).unwrap_or(width);
-        eprint!(
-            "\r[{}{}] {done}/{total} frames  {fps:.2} fps  {left:.0} s left ",
-            "#".repeat(filled),
-            "-".repeat(width - filled)
-        );
-        let _ = std::io::stderr().flush();
+        if !count && bar.length() != Some(total as u64) {
+            bar.set_length(total as u64);
+        }
+        let fps = done as f64 / elapsed.as_secs_f64().max(1e-9);
+        bar.set_message(format!("{fps:.2} fps"));
+        bar.set_position(done as u64);
     }
 
     fn finish(&mut self) {
-        if self.enabled {
-            eprintln!();
+        if let Some((bar, _)) = &self.shown {
+            bar.finish();
         }
     }
 
-    /// Shown with or without the bar (`--quiet` silences progress, not warnings).
+    /// Shown with or without the bar (`--quiet` silences progress, not warnings), above it.
     fn warning(&mut self, message: &str) {
-        eprintln!("warning: {message}");
+        let print = || eprintln!("warning: {message}");
+        match &self.shown {
+            Some((bar, _)) => bar.suspend(print),
+            None => print(),
+        }
     }
 }
 
@@ -264,6 +287,7 @@ fn run_reconstruct(args: &ReconstructArgs) -> Result<u8, Error> {
     }
     let mut bar = Bar {
         enabled: !args.quiet && std::io::stderr().is_terminal(),
+        shown: None,
     };
     let report = reconstruct::run(&opts, &stop, &mut bar)?;
     let line = format!(
