@@ -52,9 +52,9 @@ const ABANDONED: Duration = Duration::from_secs(3600);
 #[derive(Clone, Debug, Default, PartialEq, Eq)]
 pub enum CacheLocation {
     /// The user's cache folder: `$XDG_CACHE_HOME/wint3r`, else `~/.cache/wint3r`; none, with a
-    /// note, if it cannot be written. Model directories are never written to: they may be
-    /// read-only, shared or under version control, and entries are keyed by content, so that
-    /// copies of a model share one.
+    /// note, if there is none or it cannot be written. Model directories are never written to:
+    /// they may be read-only, shared or under version control, and entries are keyed by
+    /// content, so that copies of a model share one.
     #[default]
     Auto,
     /// This folder (created if needed); none, with a note, if it cannot be written.
@@ -102,8 +102,9 @@ impl CacheDir {
                     return (
                         None,
                         Some(
-                            "no cache folder: neither $XDG_CACHE_HOME nor $HOME is set; the \
-                             model opens without its optimised graphs (--cache-dir DIR names one)"
+                            "no cache folder: neither $XDG_CACHE_HOME nor $HOME is set (nor a \
+                             home folder in the user database); the model opens without its \
+                             optimised graphs (--cache-dir DIR names one)"
                                 .into(),
                         ),
                     );
@@ -575,16 +576,11 @@ impl Verified {
     }
 }
 
-/// The user's cache folder for wint3r: `$XDG_CACHE_HOME/wint3r`, else `$HOME/.cache/wint3r`.
+/// The user's cache folder for wint3r: `$XDG_CACHE_HOME/wint3r`, else `~/.cache/wint3r` (the
+/// home folder from `$HOME`, else the user database); none where that is not an absolute path.
 fn user_cache_dir() -> Option<PathBuf> {
-    let absolute = |v: std::ffi::OsString| Some(PathBuf::from(v)).filter(|p| p.is_absolute());
-    std::env::var_os("XDG_CACHE_HOME")
-        .and_then(absolute)
-        .or_else(|| {
-            std::env::var_os("HOME")
-                .and_then(absolute)
-                .map(|h| h.join(".cache"))
-        })
+    dirs::cache_dir()
+        .filter(|c| c.is_absolute())
         .map(|c| c.join("wint3r"))
 }
 

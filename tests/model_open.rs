@@ -511,3 +511,35 @@ fn a_matmul_nbits_graph_is_cached_without_its_packed_weights() {
         assert_eq!(weights, expect, "{g}");
     }
 }
+
+/// With no `--cache-dir`, the cache is `$XDG_CACHE_HOME/wint3r`, else `$HOME/.cache/wint3r`; a
+/// relative `$XDG_CACHE_HOME` is not used (it would depend on the working directory).
+#[test]
+fn the_default_cache_follows_xdg_cache_home_else_home() {
+    let dir = tempfile::tempdir().unwrap();
+    let (xdg, home) = (dir.path().join("xdg"), dir.path().join("home"));
+    let info = |xdg_cache_home: &std::ffi::OsStr| {
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_wint3r"))
+            .arg("info")
+            .arg("--models")
+            .arg(common::tiny_dir())
+            .arg("--ort-lib")
+            .arg(common::ort_lib())
+            .env("XDG_CACHE_HOME", xdg_cache_home)
+            .env("HOME", &home)
+            .current_dir(dir.path())
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            out.status.success() && !stderr.contains("cache"),
+            "{stderr}"
+        );
+    };
+    info(xdg.as_os_str());
+    assert!(xdg.join("wint3r/CACHEDIR.TAG").is_file());
+    assert!(!home.join(".cache/wint3r").exists());
+    info("relative".as_ref());
+    assert!(home.join(".cache/wint3r/CACHEDIR.TAG").is_file());
+    assert!(!dir.path().join("relative").exists());
+}
