@@ -100,6 +100,9 @@ def write_licences(dest: Path, ort_licences: list[Path]) -> None:
     dest.mkdir(parents=True, exist_ok=True)
     for name in ("LICENSE-MIT", "LICENSE-APACHE"):  # wint3r's own, MIT OR Apache-2.0
         shutil.copy2(REPO / name, dest / name)
+    # The eval plots' font is compiled into the binary; its licence (SIL OFL 1.1) goes with it.
+    (dest / "fonts").mkdir(parents=True)
+    shutil.copy2(REPO / "assets/fonts/LICENSE-Liberation.txt", dest / "fonts")
     (dest / "onnxruntime").mkdir(parents=True)
     for f in ort_licences:
         shutil.copy2(f, dest / "onnxruntime" / f.name)

@@ -115,6 +115,7 @@ fn dist_tarball_runs_from_any_directory() {
         "licenses/onnxruntime/LICENSE",
         "licenses/onnxruntime/ThirdPartyNotices.txt",
         "licenses/rust-crates.md",
+        "licenses/fonts/LICENSE-Liberation.txt",
     ] {
         let len = std::fs::metadata(root.join(f))
             .map(|m| m.len())
