@@ -1,7 +1,7 @@
 //! The integration tests, one binary with a module per topic: built and linked once, where
-//! fifteen binaries each linked the crate and its dependencies again. `tests/openvino.rs` stays a
-//! binary of its own: ONNX Runtime is loaded once per process, and it loads the build with the
-//! OpenVINO execution provider.
+//! fifteen binaries each linked the crate and its dependencies again. ONNX Runtime is loaded once
+//! per process, so the tests that load its OpenVINO build in-process (`openvino`) each run in a
+//! process of their own ([`common::in_own_process`]).
 
 mod common;
 
@@ -13,6 +13,7 @@ mod dist;
 mod eval;
 mod file_names;
 mod model_open;
+mod openvino;
 mod orchestration;
 mod parity;
 mod preprocess_parity;

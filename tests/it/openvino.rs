@@ -6,8 +6,7 @@
 //! provider setting or cache binding is off by O(1)), and each run prints the figures.
 //! A process loads one ONNX Runtime library, so this file is its own test binary.
 
-#[path = "it/common/mod.rs"]
-mod common;
+use crate::common;
 
 use std::ffi::OsString;
 use std::path::PathBuf;
@@ -64,6 +63,10 @@ fn openvino_options(allow_emulated_bf16: bool) -> wint3r::ModelOptions {
 /// missing feature and the way out; where it has them, the same directory opens.
 #[test]
 fn bf16_without_native_support_is_refused_unless_allowed() {
+    // The OpenVINO build of ONNX Runtime, loaded in this process: a process of its own.
+    if !common::in_own_process("openvino::bf16_without_native_support_is_refused_unless_allowed") {
+        return;
+    }
     let opened = wint3r::Model::open(&openvino_dir(), &openvino_options(false));
     if wint3r::runtime::cpu::native_bf16() {
         assert!(opened.is_ok(), "{:?}", opened.err());
@@ -83,6 +86,10 @@ fn bf16_without_native_support_is_refused_unless_allowed() {
 
 #[test]
 fn goldens_at_bf16() {
+    // The OpenVINO build of ONNX Runtime, loaded in this process: a process of its own.
+    if !common::in_own_process("openvino::goldens_at_bf16") {
+        return;
+    }
     let model = open_openvino();
     for name in GOLDEN_SEQUENCES {
         check_golden(&model, name, TOL_BF16, Slots::PaddedTwinMaySwap);
@@ -98,6 +105,10 @@ const TOL_INT8_WEIGHTS: f64 = 3e-1;
 
 #[test]
 fn goldens_with_int8_weights() {
+    // The OpenVINO build of ONNX Runtime, loaded in this process: a process of its own.
+    if !common::in_own_process("openvino::goldens_with_int8_weights") {
+        return;
+    }
     let model = wint3r::Model::open(&int8_weights_dir(), &openvino_options(true))
         .expect("open onnx/tiny-openvino-int8-weights");
     for name in GOLDEN_SEQUENCES {
@@ -188,6 +199,10 @@ fn openvino_directory_on_the_default_library_is_refused() {
 /// through it.
 #[test]
 fn openvino_compiles_without_its_cache_by_default() {
+    // The OpenVINO build of ONNX Runtime, loaded in this process: a process of its own.
+    if !common::in_own_process("openvino::openvino_compiles_without_its_cache_by_default") {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let mut options = openvino_options(true);
     options.session.cache =
@@ -211,6 +226,10 @@ fn openvino_compiles_without_its_cache_by_default() {
 /// opened through it.
 #[test]
 fn openvino_compiles_through_its_cache_folder_when_asked() {
+    // The OpenVINO build of ONNX Runtime, loaded in this process: a process of its own.
+    if !common::in_own_process("openvino::openvino_compiles_through_its_cache_folder_when_asked") {
+        return;
+    }
     let tmp = tempfile::tempdir().unwrap();
     let mut options = openvino_options(true);
     options.session.cache =
