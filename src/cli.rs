@@ -83,6 +83,38 @@ pub enum Command {
     Eval(EvalArgs),
     /// Print a model directory's contract and each graph's inputs, outputs and size.
     Info(InfoArgs),
+    /// Reconstruct many sequences, one output folder each, with one model open: a manifest
+    /// of inputs and names (CSV or JSON lines), shardable across jobs (docs/batch.md).
+    Batch(BatchArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct BatchArgs {
+    /// CSV with the header `input,name` and further columns named like reconstruct's long
+    /// flags (per-sequence options), or JSON lines {"input": …, "name": …, "options": {…}}
+    pub manifest: PathBuf,
+    /// Each sequence is written to DIR/NAME; DIR/batch.json records each one's state
+    #[arg(long, value_name = "DIR")]
+    pub out_root: PathBuf,
+    /// Model directory, opened once for all the sequences
+    #[arg(long)]
+    pub models: PathBuf,
+    /// Run every N-th sequence from the I-th (0-based): I/N, or `auto` for
+    /// JOB_COMPLETION_INDEX (Kubernetes Indexed Job, with WINT3R_SHARD_COUNT) or
+    /// SLURM_ARRAY_TASK_ID and SLURM_ARRAY_TASK_COUNT
+    #[arg(long, value_name = "I/N|auto")]
+    pub shard: Option<String>,
+    /// Skip the sequences whose folder holds a complete run (its run.json says so)
+    #[arg(long)]
+    pub resume: bool,
+    /// Options of `reconstruct` for every sequence, after the batch's own (e.g. --threads 2
+    /// --max-depth 2); a manifest's column overrides its value for its sequence
+    #[arg(
+        trailing_var_arg = true,
+        allow_hyphen_values = true,
+        value_name = "RECONSTRUCT_OPTIONS"
+    )]
+    pub options: Vec<std::ffi::OsString>,
 }
 
 #[derive(Args, Debug)]

@@ -95,6 +95,15 @@ impl Error {
         text
     }
 
+    /// The CLI's exit code for this error: 2 for bad input or arguments; 1 for the rest: the
+    /// model, the runtime, I/O, internal bugs.
+    pub fn exit_code(&self) -> u8 {
+        match self {
+            Error::Invalid(_) | Error::Image { .. } => 2,
+            _ => 1,
+        }
+    }
+
     pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Error {
         Error::Io {
             path: path.into(),

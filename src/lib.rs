@@ -43,6 +43,7 @@
 //! that for a model directory made by `half-cache` (a float16 cache). Finished frames are handed
 //! to the caller and dropped.
 
+pub mod batch;
 pub mod cli;
 pub mod engine;
 pub mod error;

@@ -142,7 +142,24 @@ pub fn run(
     run_source(source.as_mut(), opts, stop, progress)
 }
 
-/// Reconstructs the frames of `source` (`opts.input` only names it in messages).
+/// [`run`] on a model the caller opened (and may reuse for further sequences: `wint3r batch`);
+/// `opts.models` and `opts.model` are not read, only recorded.
+pub fn run_with(
+    model: &Model,
+    opts: &ReconstructOptions,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Result<RunReport> {
+    crate::writers::check_out_dir(&opts.input, &opts.out)?;
+    let mut source = sources::open(&opts.input, &opts.source)?;
+    for w in source.warnings() {
+        progress.warning(&w);
+    }
+    run_source_with(model, source.as_mut(), opts, stop, progress)
+}
+
+/// Reconstructs the frames of `source` (`opts.input` only names it in messages), opening the
+/// model of `opts.models`; the open counts in the run's wall time.
 pub fn run_source(
     source: &mut dyn Source,
     opts: &ReconstructOptions,
@@ -150,18 +167,43 @@ pub fn run_source(
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
     let start = Instant::now();
-    let total = source.expected_frames();
     let model = Model::open(&opts.models, &opts.model)?;
     for note in &model.open_report().notes {
         progress.warning(note);
     }
+    run_frames(&model, source, opts, stop, progress, start)
+}
+
+/// [`run_source`] on a model the caller opened. Its graph times in `run.json` are this run's
+/// alone, however many runs the model served before.
+pub fn run_source_with(
+    model: &Model,
+    source: &mut dyn Source,
+    opts: &ReconstructOptions,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Result<RunReport> {
+    run_frames(model, source, opts, stop, progress, Instant::now())
+}
+
+fn run_frames(
+    model: &Model,
+    source: &mut dyn Source,
+    opts: &ReconstructOptions,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+    start: Instant,
+) -> Result<RunReport> {
+    let total = source.expected_frames();
+    let times_before = model.run_times();
     let points = opts.outputs.needs_point_maps();
     let stream = model.stream()?;
     // Outputs that need no point map (a trajectory) skip the point head.
     let mut stream = if points { stream } else { stream.poses_only() };
     let mut run = Run {
         opts,
-        model: &model,
+        model,
+        times_before,
         sinks: Writers::new(&opts.out, &opts.outputs)?,
         jsonl: opts
             .emit_jsonl
@@ -301,6 +343,8 @@ pub fn run_source(
 struct Run<'a> {
     opts: &'a ReconstructOptions,
     model: &'a Model,
+    /// The model's graph times when this run began (a reused model has served others).
+    times_before: crate::engine::RunTimes,
     sinks: Writers,
     jsonl: Option<JsonLines>,
     /// Whether the stream runs the point head (else frames come with empty maps).
@@ -387,7 +431,8 @@ impl Run<'_> {
             .map(|(k, v)| (k.clone(), v.as_secs_f64()))
             .collect();
         for kind in GraphKind::ALL {
-            stages.insert(kind.name().into(), times.of(kind).as_secs_f64());
+            let own = times.of(kind).saturating_sub(self.times_before.of(kind));
+            stages.insert(kind.name().into(), own.as_secs_f64());
         }
         RunSummary {
             frames: self.written,

@@ -12,7 +12,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use clap::{CommandFactory, Parser};
-use wint3r::cli::{Cli, Command, ReconstructArgs};
+use wint3r::cli::{BatchArgs, Cli, Command, ReconstructArgs};
 use wint3r::eval::EvalOptions;
 use wint3r::model::info::ModelInfo;
 use wint3r::reconstruct::{self, Progress};
@@ -60,10 +60,7 @@ impl Progress for Bar {
 
 /// 2 for bad input or arguments; 1 for the rest: the model, the runtime, I/O, internal bugs.
 fn exit_code(e: &Error) -> u8 {
-    match e {
-        Error::Invalid(_) | Error::Image { .. } => 2,
-        _ => 1,
-    }
+    e.exit_code()
 }
 
 fn info(models: PathBuf, ort_lib: Option<PathBuf>) -> Result<(), Error> {
@@ -147,7 +144,7 @@ fn main() -> ExitCode {
         Cli::command()
             .error(
                 clap::error::ErrorKind::MissingSubcommand,
-                "a subcommand is required: `reconstruct`, `info` or `eval` (see --help)",
+                "a subcommand is required: `reconstruct`, `batch`, `info` or `eval` (see --help)",
             )
             .exit();
     };
@@ -155,6 +152,7 @@ fn main() -> ExitCode {
         Command::Info(a) => info(a.models, a.ort_lib).map(|_| 0u8),
         Command::Eval(a) => eval(&EvalOptions::from(&a), a.out, a.plot),
         Command::Reconstruct(a) => run_reconstruct(&a),
+        Command::Batch(a) => run_batch(&a),
     };
     match result {
         Ok(code) => ExitCode::from(code),
@@ -165,12 +163,11 @@ fn main() -> ExitCode {
     }
 }
 
-fn run_reconstruct(args: &ReconstructArgs) -> Result<u8, Error> {
-    let opts = args.options()?;
+/// The stop flag that SIGINT/SIGTERM set: the first finishes the frames pushed so far and writes
+/// them; a second one exits at once (every file already written is complete: writes are atomic).
+fn stop_on_signal() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
-    // The first Ctrl-C finishes the frames pushed so far and writes them; a second one exits
-    // at once (every file already written is complete: writes are atomic).
     if let Err(e) = ctrlc::set_handler(move || {
         if flag.swap(true, Ordering::SeqCst) {
             eprintln!("\ninterrupted again: exiting without the last window");
@@ -179,6 +176,12 @@ fn run_reconstruct(args: &ReconstructArgs) -> Result<u8, Error> {
     }) {
         eprintln!("warning: cannot handle Ctrl-C: {e}");
     }
+    stop
+}
+
+fn run_reconstruct(args: &ReconstructArgs) -> Result<u8, Error> {
+    let opts = args.options()?;
+    let stop = stop_on_signal();
     let mut bar = Bar {
         enabled: !args.quiet && std::io::stderr().is_terminal(),
     };
@@ -203,4 +206,30 @@ fn run_reconstruct(args: &ReconstructArgs) -> Result<u8, Error> {
         println!("{line}");
     }
     Ok(if report.complete { 0 } else { 130 })
+}
+
+/// `wint3r batch`: one line per sequence on stderr, the summary on stdout; the exit code says
+/// whether every sequence succeeded (see `BatchRecord::exit_code`).
+fn run_batch(args: &BatchArgs) -> Result<u8, Error> {
+    let shard = match &args.shard {
+        None => wint3r::batch::Shard::ALL,
+        Some(s) => wint3r::batch::Shard::parse(s, &|k| std::env::var(k).ok())?,
+    };
+    let opts = wint3r::batch::BatchOptions {
+        manifest: args.manifest.clone(),
+        out_root: args.out_root.clone(),
+        models: args.models.clone(),
+        shard,
+        resume: args.resume,
+        common: args.options.clone(),
+    };
+    let stop = stop_on_signal();
+    let mut bar = Bar { enabled: false };
+    let record = wint3r::batch::run(&opts, &stop, &mut bar, &mut |line| eprintln!("{line}"))?;
+    println!(
+        "{} -> {}",
+        record.summary(),
+        wint3r::batch::record_path(&opts.out_root, shard).display()
+    );
+    Ok(record.exit_code())
 }
