@@ -424,6 +424,32 @@ fn clap_message(e: &clap::Error) -> String {
     first.strip_prefix("error: ").unwrap_or(first).to_string()
 }
 
+/// `common` less every flag (and its value) that one of `own` (`--flag` or `--flag=value`)
+/// sets: a list flag such as `--outputs` would otherwise add to the batch's list, not replace it.
+fn without_flags(common: &[OsString], own: &[String], flags: &[(String, bool)]) -> Vec<OsString> {
+    let key = |a: &str| -> Option<String> {
+        let k = a.strip_prefix("--")?;
+        Some(k.split('=').next().unwrap_or(k).to_string())
+    };
+    let own: Vec<String> = own.iter().filter_map(|a| key(a)).collect();
+    let mut out = Vec::new();
+    let mut it = common.iter();
+    while let Some(a) = it.next() {
+        let text = a.to_string_lossy();
+        let Some(k) = key(&text) else {
+            out.push(a.clone());
+            continue;
+        };
+        let takes = flags.iter().any(|(f, t)| *f == k && *t);
+        let value = (takes && !text.contains('=')).then(|| it.next()).flatten();
+        if !own.contains(&k) {
+            out.push(a.clone());
+            out.extend(value.cloned());
+        }
+    }
+    out
+}
+
 /// `reconstruct`'s options for `input` into `out`, from the batch-wide arguments and then the
 /// sequence's own (which win: each flag is taken at its last occurrence).
 pub fn sequence_options(
@@ -441,7 +467,7 @@ pub fn sequence_options(
         "--out".into(),
         out.into(),
     ];
-    argv.extend(common.iter().cloned());
+    argv.extend(without_flags(common, own, &reconstruct_flags()));
     argv.extend(own.iter().map(OsString::from));
     // The input last, after `--`: an input named like a flag stays an input.
     argv.extend(["--".into(), input.into()]);
@@ -913,6 +939,14 @@ mod tests {
         .unwrap();
         assert_eq!(o.filter.max_depth, Some(3.0));
         assert_eq!(o.source.every, Some(2));
+        // A list replaces the batch's list.
+        let common: Vec<OsString> = ["--outputs", "cameras,tum", "--every=3"]
+            .map(OsString::from)
+            .into();
+        let own = ["--outputs=run".to_string()];
+        let o = sequence_options("f", Path::new("m"), Path::new("o"), &common, &own).unwrap();
+        assert!(o.outputs.run_json && !o.outputs.cameras_json && !o.outputs.trajectory_tum);
+        assert_eq!(o.source.every, Some(3));
         let e = sequence_options(
             "f",
             Path::new("m"),

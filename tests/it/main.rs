@@ -6,6 +6,7 @@
 mod common;
 
 mod bad_inputs;
+mod batch;
 mod camera_head_cache;
 mod cli;
 mod disk_full;
