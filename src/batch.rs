@@ -623,6 +623,27 @@ fn swap_in(partial: &Path, dest: &Path, old: &Path) -> Result<()> {
     Ok(())
 }
 
+/// A sequence's progress: its warnings name it.
+struct Named<'a> {
+    name: &'a str,
+    inner: &'a mut dyn Progress,
+}
+
+impl Progress for Named<'_> {
+    fn start(&mut self, total: usize) {
+        self.inner.start(total);
+    }
+    fn frame_done(&mut self, done: usize, total: usize, elapsed: std::time::Duration) {
+        self.inner.frame_done(done, total, elapsed);
+    }
+    fn finish(&mut self) {
+        self.inner.finish();
+    }
+    fn warning(&mut self, message: &str) {
+        self.inner.warning(&format!("{}: {message}", self.name));
+    }
+}
+
 /// Runs the shard's sequences of the manifest. An error here (the manifest, the options, the
 /// model, the output root) stops the batch before any sequence runs; a sequence's own failure
 /// is recorded and the batch goes on. `log` gets a line as each sequence starts and ends.
@@ -728,7 +749,11 @@ pub fn run(
         let result = remove_stale(&opts.out_root, &e.name).and_then(|()| {
             let mut o = o.clone();
             o.out = partial.clone();
-            reconstruct::run_with(model, &o, stop, progress)
+            let mut named = Named {
+                name: &e.name,
+                inner: &mut *progress,
+            };
+            reconstruct::run_with(model, &o, stop, &mut named)
         });
         let r = &mut record.sequences[i];
         r.seconds = Some(t.elapsed().as_secs_f64());
