@@ -335,3 +335,88 @@ fn bad_manifests_are_refused_naming_the_line_before_anything_runs() {
         assert!(!root.exists(), "nothing written for {text:?}");
     }
 }
+
+/// A batch killed (SIGKILL) in the middle of a sequence leaves the finished ones whole and a
+/// `batch.json` that says which was running; `--resume` skips the first and redoes the other.
+/// The second sequence is a named pipe that nobody writes, so the kill lands inside it.
+#[test]
+fn a_killed_batch_resumes_from_the_sequence_it_was_in() {
+    let dir = tempfile::tempdir().unwrap();
+    let a = sequence(dir.path(), "in-a", 0..3);
+    let pipe = dir.path().join("in-b");
+    let made = Command::new("mkfifo").arg(&pipe).status().expect("mkfifo");
+    assert!(made.success());
+    let manifest = dir.path().join("m.csv");
+    std::fs::write(
+        &manifest,
+        format!(
+            "input,name,read-timeout\n{},a,\n{},b,120\n",
+            a.display(),
+            pipe.display()
+        ),
+    )
+    .unwrap();
+    let root = dir.path().join("out");
+    let args = batch_args(&manifest, &root, &[], &["--outputs", "tum,run"]);
+    let mut child = common::cli::spawn(&args);
+    let record = root.join("batch.json");
+    let start = std::time::Instant::now();
+    loop {
+        let running = std::fs::read(&record)
+            .ok()
+            .and_then(|b| serde_json::from_slice::<Value>(&b).ok())
+            .is_some_and(|r| r["sequences"][1]["state"] == "running");
+        if running {
+            break;
+        }
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the batch ended before its second sequence ran"
+        );
+        assert!(start.elapsed() < common::cli::DEADLINE, "b never started");
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    std::thread::sleep(std::time::Duration::from_millis(300));
+    child.kill().unwrap();
+    child.wait().unwrap();
+    // Unblocks the ffmpeg reading the pipe, if it opened it, so that it ends too.
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        let _ = std::fs::OpenOptions::new()
+            .write(true)
+            .custom_flags(libc::O_NONBLOCK)
+            .open(&pipe);
+    }
+    let killed = read_json(&record);
+    assert_eq!(
+        states(&killed),
+        [
+            ("a".to_string(), "done".to_string()),
+            ("b".into(), "running".into())
+        ]
+    );
+    assert_eq!(killed["finished"], false);
+    assert!(!root.join("b").exists(), "b is not in place half-done");
+    let a_tum = bytes(&root.join("a/trajectory.tum"));
+
+    // The pipe becomes a folder of frames; the batch resumes.
+    std::fs::remove_file(&pipe).unwrap();
+    sequence(dir.path(), "in-b", 3..6);
+    let run = batch(&manifest, &root, &["--resume"], &["--outputs", "tum,run"]);
+    assert_eq!(run.code, Some(0), "{}", run.describe());
+    assert_eq!(
+        states(&read_json(&record)),
+        [
+            ("a".to_string(), "skipped".to_string()),
+            ("b".into(), "done".into())
+        ]
+    );
+    assert_eq!(bytes(&root.join("a/trajectory.tum")), a_tum);
+    assert_eq!(read_json(&root.join("b/run.json"))["frames"], 3);
+    let hidden: Vec<String> = std::fs::read_dir(&root)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(hidden.is_empty(), "left behind: {hidden:?}");
+}
