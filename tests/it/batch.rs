@@ -96,24 +96,32 @@ fn csv_batch_matches_separate_runs_and_a_bad_sequence_fails_alone() {
     let a = sequence(dir.path(), "in-a", 0..4);
     let b = sequence(dir.path(), "in-b", 3..8);
     let missing = dir.path().join("no-such-folder");
+    // Not a video: bytes with no container in them.
+    let broken = dir.path().join("broken.mp4");
+    let junk: Vec<u8> = (0..5000u32)
+        .map(|i| (i.wrapping_mul(2654435761) >> 13) as u8)
+        .collect();
+    std::fs::write(&broken, junk).unwrap();
     let manifest = dir.path().join("m.csv");
     std::fs::write(
         &manifest,
         format!(
-            "input,name,every,no-edge-filter\n{},kitchen,,\n{},missing,,\n\"{}\",hall 2,2,true\n",
+            "input,name,every,no-edge-filter\n{},kitchen,,\n{},missing,,\n\"{}\",hall 2,2,true\n{},video,,\n",
             a.display(),
             missing.display(),
-            b.display()
+            b.display(),
+            broken.display()
         ),
     )
     .unwrap();
     let root = dir.path().join("out");
     let common_opts = ["--outputs", "cameras,tum,run", "--max-depth", "2"];
     let run = batch(&manifest, &root, &[], &common_opts);
-    // A missing input is a bad input: exit 2, as `reconstruct` gives it, after the others ran.
+    // A missing input and a corrupt video are bad inputs: exit 2, as `reconstruct` gives them,
+    // after the others ran.
     assert_eq!(run.code, Some(2), "{}", run.describe());
     assert!(
-        run.stdout.contains("2 done") && run.stdout.contains("1 failed"),
+        run.stdout.contains("2 done") && run.stdout.contains("2 failed"),
         "{}",
         run.describe()
     );
@@ -123,9 +131,16 @@ fn csv_batch_matches_separate_runs_and_a_bad_sequence_fails_alone() {
         [
             ("kitchen".to_string(), "done".to_string()),
             ("missing".into(), "failed".into()),
-            ("hall 2".into(), "done".into())
+            ("hall 2".into(), "done".into()),
+            ("video".into(), "failed".into())
         ]
     );
+    let video = &record["sequences"][3];
+    assert!(
+        video["error"].as_str().unwrap().contains("broken.mp4"),
+        "{video}"
+    );
+    assert_eq!(video["exit_code"], 2);
     let failed = &record["sequences"][1];
     assert_eq!(failed["line"], 3);
     assert!(
