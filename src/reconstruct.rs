@@ -133,13 +133,19 @@ pub fn run(
     stop: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
-    // Before anything is opened: a bad --out is a bad argument, not a failed run.
+    let mut source = open_source(opts, progress)?;
+    run_source(source.as_mut(), opts, stop, progress)
+}
+
+/// The source of `opts.input`, its warnings told; before it, a bad --out is a bad argument,
+/// not a failed run.
+fn open_source(opts: &ReconstructOptions, progress: &mut dyn Progress) -> Result<Box<dyn Source>> {
     crate::writers::check_out_dir(&opts.input, &opts.out)?;
-    let mut source = sources::open(&opts.input, &opts.source)?;
+    let source = sources::open(&opts.input, &opts.source)?;
     for w in source.warnings() {
         progress.warning(&w);
     }
-    run_source(source.as_mut(), opts, stop, progress)
+    Ok(source)
 }
 
 /// [`run`] on a model the caller opened (and may reuse for further sequences: `wint3r batch`);
@@ -150,11 +156,7 @@ pub fn run_with(
     stop: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
-    crate::writers::check_out_dir(&opts.input, &opts.out)?;
-    let mut source = sources::open(&opts.input, &opts.source)?;
-    for w in source.warnings() {
-        progress.warning(&w);
-    }
+    let mut source = open_source(opts, progress)?;
     run_source_with(model, source.as_mut(), opts, stop, progress)
 }
 

@@ -56,30 +56,6 @@ pub struct FrameResult<T = ()> {
 }
 
 impl<T> FrameResult<T> {
-    /// The result with another tag.
-    pub fn with_tag<U>(self, tag: U) -> FrameResult<U> {
-        let FrameResult {
-            index,
-            points_local,
-            conf,
-            points_world,
-            pose,
-            point_slot,
-            pose_slot,
-            tag: _,
-        } = self;
-        FrameResult {
-            index,
-            points_local,
-            conf,
-            points_world,
-            pose,
-            point_slot,
-            pose_slot,
-            tag,
-        }
-    }
-
     /// The result without its tag (what the writers take), and the tag.
     pub fn split(self) -> (FrameResult, T) {
         let tag_less = FrameResult {

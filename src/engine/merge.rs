@@ -156,7 +156,7 @@ impl PendingFrame {
     /// re-anchored to `anchor` (frame 0's raw pose) and applied to it.
     ///
     /// Fails when no slot was added, which means the engine finalised too early.
-    pub fn finish(self, index: usize, anchor: &Pose) -> Result<FrameResult> {
+    pub fn finish<T>(self, index: usize, anchor: &Pose, tag: T) -> Result<FrameResult<T>> {
         let Some(kept) = self.kept else {
             return Err(Error::Frame {
                 index,
@@ -173,7 +173,7 @@ impl PendingFrame {
             pose,
             point_slot: kept.best.slot,
             pose_slot: kept.pose_slot,
-            tag: (),
+            tag,
         })
     }
 }
@@ -214,7 +214,7 @@ mod tests {
     }
 
     fn kept_tag(frame: PendingFrame) -> f32 {
-        let result = frame.finish(1, &Pose::IDENTITY).expect("has slots");
+        let result = frame.finish(1, &Pose::IDENTITY, ()).expect("has slots");
         result.points_local[[0, 0, 0]]
     }
 
@@ -225,7 +225,7 @@ mod tests {
         add(&mut frame, slot(1, 0), 2.0, 24.0);
         add(&mut frame, slot(2, 0), 3.0, 18.0);
         assert_eq!(frame.point_slot(), Some(slot(1, 0)));
-        let result = frame.finish(3, &Pose::IDENTITY).expect("has slots");
+        let result = frame.finish(3, &Pose::IDENTITY, ()).expect("has slots");
         assert_eq!(result.point_slot, slot(1, 0));
         assert_eq!(result.points_local, points(2.0));
         assert_eq!(result.conf, conf(24.0));
@@ -255,7 +255,7 @@ mod tests {
         let mut frame = PendingFrame::new();
         add(&mut frame, slots[4][0], 1.0, 12.0);
         add(&mut frame, slots[4][1], 2.0, 12.0);
-        let result = frame.finish(4, &Pose::IDENTITY).expect("has slots");
+        let result = frame.finish(4, &Pose::IDENTITY, ()).expect("has slots");
         assert_eq!(result.point_slot, slot(1, 2));
         assert_eq!(result.pose_slot, slot(1, 3));
         assert_eq!(result.pose.t[0], 2.0);
@@ -281,7 +281,7 @@ mod tests {
         assert_eq!(frame.pose_slot(), Some(slot(1, 0)));
         // An older slot added late does not replace the newest pose.
         add(&mut frame, slot(0, 3), 3.0, 10.0);
-        let result = frame.finish(2, &Pose::IDENTITY).expect("has slots");
+        let result = frame.finish(2, &Pose::IDENTITY, ()).expect("has slots");
         assert_eq!(result.pose_slot, slot(1, 0));
         assert_eq!(result.pose.t, [2.0, 0.0, 0.0]);
         assert_eq!(result.point_slot, slot(0, 2));
@@ -325,7 +325,7 @@ mod tests {
             .add(slot(0, 0), local.clone(), conf(12.0), raw)
             .expect("valid slot");
         let anchor = frame.pose().expect("has a pose");
-        let result = frame.finish(0, &anchor).expect("has slots");
+        let result = frame.finish(0, &anchor, ()).expect("has slots");
         assert_eq!(result.pose.t, [0.0; 3]);
         assert_eq!(&result.pose.q[..3], &[0.0; 3]);
         assert_eq!(result.points_world, local);
@@ -346,7 +346,7 @@ mod tests {
         frame
             .add(slot(0, 1), points(1.0), conf(12.0), raw)
             .expect("valid slot");
-        let result = frame.finish(1, &anchor).expect("has slots");
+        let result = frame.finish(1, &anchor, ()).expect("has slots");
         // (1, 1, 1) rotated to (−1, 1, 1), then moved by (0, 2, 0).
         let expected = [-1.0f32, 3.0, 1.0];
         for (c, e) in expected.into_iter().enumerate() {
@@ -384,6 +384,6 @@ mod tests {
         assert_eq!(kept_tag(frame), 1.0);
 
         let empty = PendingFrame::new();
-        assert!(empty.finish(0, &Pose::IDENTITY).is_err());
+        assert!(empty.finish(0, &Pose::IDENTITY, ()).is_err());
     }
 }

@@ -354,7 +354,7 @@ impl<'g, G: Graphs + ?Sized, T> Stream<'g, G, T> {
                 .pending
                 .remove(&f)
                 .ok_or_else(|| missing(f, "pending slot list"))?;
-            out.push(pending.finish(f, &anchor)?.with_tag(tag));
+            out.push(pending.finish(f, &anchor, tag)?);
             self.next_emit += 1;
             self.stats.frames_emitted += 1;
         }
