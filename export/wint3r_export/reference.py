@@ -124,6 +124,12 @@ class _Merger:
 
 
 @torch.no_grad()
+def _np(x: torch.Tensor) -> np.ndarray:
+    """As float32 numpy: under bf16 autocast the heads return bf16, which numpy cannot hold (in
+    fp32 `.float()` is a no-op)."""
+    return x.float().numpy()
+
+
 def run_torch(model: WinT3R, images: torch.Tensor) -> SequenceResult:
     """Upstream's online loop on the PyTorch model. images (N, 3, H, W) normalised."""
     cfg = model.cfg
@@ -143,7 +149,7 @@ def run_torch(model: WinT3R, images: torch.Tensor) -> SequenceResult:
     for t, (frames, pts, conf) in enumerate(outputs):
         for j, f in enumerate(frames):
             slot = t * cfg.window_size + j
-            merger.offer(f, (t, j), pts[j].numpy(), conf[j].numpy(), poses[slot].numpy())
+            merger.offer(f, (t, j), _np(pts[j]), _np(conf[j]), _np(poses[slot]))
     return merger.result()
 
 

@@ -10,7 +10,9 @@ this package on that machine:
   OpenVINO bf16 export: milliseconds per stage, steady state per frame, the orchestration share;
 - FLOPs per stage from the manifest's dims (flops.py, formulas in the report) and the achieved rates;
 - the fp32, int8 and OpenVINO bf16 GEMM rates of ONNX Runtime (a MatMul graph, same threads);
-- the PyTorch reference loop (wint3r_export.reference.run_torch) on the same frames size;
+- the PyTorch reference loop (wint3r_export.reference.run_torch) on the same frames size, in
+  fp32 and, on a CPU with native bf16, under bf16 autocast (the strongest PyTorch there: the
+  targets and the README's row quote ratios against both), with that loop's deviation from fp32;
 - peak RSS of `wint3r reconstruct` (under /usr/bin/time -v) and its run.json;
 - a 10,000-frame soak of the tiny model (examples/soak.rs): RSS growth and time per frame;
 - the int8 and bf16 deviation from fp32 (`wint3r_export.cli verify --quick`);

@@ -71,21 +71,42 @@ def per_frame(cfg: dict, stage: str) -> float:
     return 1 if stage == "encoder" else 1 / (cfg["window_size"] // cfg["window_stride"])
 
 
-def interleaved(res: dict) -> dict[str, dict]:
-    """Per mode, the Rust steady windows streamed between the PyTorch windows: the median ms per
-    new frame and how many windows it is the median of."""
+# The PyTorch loops a run may measure (steps/torch_ref.py), by results key.
+TORCH_LOOPS = {"torch": "PyTorch fp32", "torch_bf16": "PyTorch bf16 autocast"}
+
+
+def torch_loops(res: dict) -> dict[str, float]:
+    """Each PyTorch loop measured, by results key: its s per frame."""
+    return {
+        k: t["seconds_per_frame"]
+        for k in TORCH_LOOPS
+        if (t := res.get(k)) and t.get("seconds_per_frame")
+    }
+
+
+def strongest_torch(res: dict) -> str | None:
+    """The results key of the fastest PyTorch loop measured (None: none was)."""
+    loops = torch_loops(res)
+    return min(loops, key=loops.get) if loops else None
+
+
+def interleaved(res: dict, loop: str = "torch") -> dict[str, dict]:
+    """Per mode, the Rust steady windows streamed between the windows of the PyTorch `loop`:
+    the median ms per new frame and how many windows it is the median of."""
     out = {}
-    for mode, chunks in ((res.get("torch") or {}).get("interleaved") or {}).items():
+    for mode, chunks in ((res.get(loop) or {}).get("interleaved") or {}).items():
         ms = [x for c in chunks for x in c["ms_per_frame"]]
         if ms:
             out[mode] = {"ms": statistics.median(ms), "windows": len(ms)}
     return out
 
 
-def rust_frame_ms(res: dict, d: dict, mode: str) -> tuple[float | None, str]:
-    """A mode's ms per frame for the comparison with PyTorch: interleaved with the PyTorch run
+def rust_frame_ms(
+    res: dict, d: dict, mode: str, loop: str = "torch"
+) -> tuple[float | None, str]:
+    """A mode's ms per frame for the comparison with the PyTorch `loop`: interleaved with it
     where measured (both saw the same machine), else the criterion steady state."""
-    il = interleaved(res).get(mode)
+    il = interleaved(res, loop).get(mode)
     if il:
         return il["ms"], f"streamed between its windows, median of {il['windows']}"
     return d["times"][mode].get("frame"), "criterion steady state"

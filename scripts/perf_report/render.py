@@ -12,9 +12,9 @@ header and the index.
 
 from __future__ import annotations
 
-from .classes import CLASSES, anchor, class_of_key, results_section
+from .classes import CLASSES, anchor, class_of_key, native_bf16, results_section
 from .common import MODES
-from .derived import derived, rust_frame_ms
+from .derived import TORCH_LOOPS, derived, rust_frame_ms, torch_loops
 from .splice import (
     INDEX,
     block,
@@ -115,22 +115,35 @@ def _append(text: str, sec, tables: dict[str, str], source: str) -> str:
 
 def readme_row(res: dict) -> str:
     """The results' row of README.md's Performance table: per mode the criterion steady state
-    per new frame and the ratio to the PyTorch loop (interleaved where the run streamed the
-    mode between PyTorch's windows, else marked *), the PyTorch loop's s/frame, the date."""
+    per new frame and the ratio to each PyTorch loop (interleaved where the run streamed the
+    mode between that loop's windows, else marked *): fp32, and bf16 autocast where the CPU
+    multiplies bf16 natively (elsewhere fp32 is the strongest PyTorch); the loops' s/frame, the
+    date."""
     sec, d = results_section(res), derived(res)
-    tpf = (res.get("torch") or {}).get("seconds_per_frame")
+    loops = torch_loops(res)
     steady = " / ".join(
         f"{ms / 1e3:.2f} s" if (ms := d["times"][k].get("frame")) else "–"
         for k in MODES
     )
-    ratios = []
-    for k in MODES:
-        ms, how = rust_frame_ms(res, d, k)
-        star = "*" if how == "criterion steady state" else ""
-        ratios.append(f"{tpf / (ms / 1e3):.2f}×{star}" if tpf and ms else "–")
+
+    def ratios(loop: str) -> str:
+        tpl, out = loops.get(loop), []
+        for k in MODES:
+            ms, how = rust_frame_ms(res, d, k, loop)
+            star = "*" if how == "criterion steady state" else ""
+            out.append(f"{tpl / (ms / 1e3):.2f}×{star}" if tpl and ms else "–")
+        return " / ".join(out)
+
+    if "torch_bf16" in loops:
+        vs_bf16 = ratios("torch_bf16")
+    elif not native_bf16(res["env"].get("cpu_flags", [])):
+        vs_bf16 = "no native bf16: fp32 is the strongest"
+    else:
+        vs_bf16 = "not measured"
     link = f"[{sec.title}](docs/performance.md#{anchor(sec.title)})"
-    torch = f"{tpf:.2f} s" if tpf else "–"
-    return f"| {link} | {steady} | {' / '.join(ratios)} | {torch} | {res['env']['date'][:10]} |"
+    torch = " / ".join(f"{loops[k]:.2f} s" if k in loops else "–" for k in TORCH_LOOPS)
+    cells = (link, steady, ratios("torch"), vs_bf16, torch, res["env"]["date"][:10])
+    return "| " + " | ".join(cells) + " |"
 
 
 def readme(res: dict, existing: str, source: str = "README.md") -> str:

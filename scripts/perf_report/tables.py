@@ -18,6 +18,7 @@ from .common import HEIGHT, MODE_LABEL, MODES, STAGES, WIDTH
 from .derived import (
     CAM_POOLS,
     POINTS_LIMIT,
+    TORCH_LOOPS,
     cache_bytes,
     deviation,
     int8_ceiling,
@@ -28,6 +29,8 @@ from .derived import (
     ratio,
     read_rate,
     rust_frame_ms,
+    strongest_torch,
+    torch_loops,
     torch_work,
 )
 from .flops import flop_terms, flops
@@ -176,7 +179,7 @@ def setup(res, d):
                 ", ".join(steal),
             )
         )
-    heavy = ("bench", "torch", "gemm", "gemm (again)")
+    heavy = ("bench", "torch", "torch_bf16", "gemm", "gemm (again)")
     busy = [
         f"`{k}` {v['load_mean']:.1f}"
         for k, v in steps.items()
@@ -218,11 +221,20 @@ def targets(res, d):
         target = "fp32 ≥ 1.2× faster per frame than the PyTorch loop"
         rows.append((target, got, verdict(sp >= 1.2, speed_by(sp, 1.2))))
     modes = {k: ms for k in MODES if (ms := rust_frame_ms(res, d, k)[0])}
-    if tpf and modes:
+    loops, strongest = torch_loops(res), strongest_torch(res)
+    if loops and modes:
         best = min(modes, key=modes.get)
-        sp = tpf / (modes[best] / 1e3)
-        got = f"{MODE_LABEL[best]} {x2(sp)}: {f1(modes[best] / 1e3, 2)} s/frame "
-        got += f"({rust_frame_ms(res, d, best)[1]})"
+        # Against each PyTorch loop measured; the verdict against the strongest.
+        against = {}
+        for loop, tpl in loops.items():
+            ms, how = rust_frame_ms(res, d, best, loop)
+            against[loop] = (tpl / (ms / 1e3), ms, how)
+        sp, ms, how = against[strongest]
+        got = f"{MODE_LABEL[best]} {f1(ms / 1e3, 2)} s/frame ({how}): " + ", ".join(
+            f"{x2(x)} {TORCH_LOOPS[k]} ({f1(loops[k], 2)} s/frame)"
+            + (", the strongest" if k == strongest and len(loops) > 1 else "")
+            for k, (x, _, _) in against.items()
+        )
         ok = verdict(sp >= cls.fastest, speed_by(sp, cls.fastest))
         stretch = f", stretch {cls.stretch:g}×" if cls.stretch else ""
         if cls.stretch:
@@ -231,9 +243,7 @@ def targets(res, d):
                 if sp >= cls.stretch
                 else f"{sp / cls.stretch:.0%} of it reached"
             )
-        target = (
-            f"fastest mode ≥ {cls.fastest:g}× faster per frame than the PyTorch loop"
-        )
+        target = f"fastest mode ≥ {cls.fastest:g}× faster per frame than the strongest PyTorch loop"
         rows.append((f"{target} ({cls.title}{stretch})", got, ok))
     pts, acc = points_deviation(res, "int8"), (res.get("quant") or {}).get("accurate")
     if pts:
@@ -520,9 +530,14 @@ def read(res, d):
     return md("when|load:|MB read:|ms:|GB/s:", rows) if rows else None
 
 
-def torch(res, d):
-    t = res.get("torch")
-    if not t:
+def torch_loop(key: str):
+    """The table of the PyTorch loop `key` (`torch`: fp32, `torch_bf16`: bf16 autocast)."""
+    return lambda res, d: torch_table(res, key)
+
+
+def torch_table(res, key):
+    t = res.get(key)
+    if not t or "skipped" in t:
         return None
     seed, ws = t["weights"].split(":")[-1].split()[0], t.get("window_seconds") or []
     model = f"`randomize(WinT3R({res['config']['name'].upper()}), {seed})`"
@@ -559,6 +574,17 @@ def torch(res, d):
     if any((t.get("interleaved") or {}).values()):
         every = f"every {t['interleave_every']} windows, paused {f1(t['paused_seconds'], 0)} s"
         rows.append(("interleaved streams", every))
+    if t.get("autocast"):
+        rows.append(("precision", '`torch.autocast("cpu", dtype=torch.bfloat16)`'))
+        rows.append(("patch needed", t["patch"]))
+    for r in t.get("deviation") or []:
+        rel = f", {r['rel']:.1e} of fp32's largest" if r["rel"] is not None else ""
+        rows.append(
+            (
+                f"against the fp32 loop: {r['output']}",
+                f"max abs {r['max_abs']:.2e}{rel}",
+            )
+        )
     return md("|", rows)
 
 
@@ -577,21 +603,20 @@ def interleaved_runs(res, d):
 
 
 def vs_torch(res, d):
-    t = res.get("torch")
-    if not t:
+    t, loops = res.get("torch"), torch_loops(res)
+    if not t or "torch" not in loops:
         return None
-    tpf = t["seconds_per_frame"]
     rows = [
         (
-            f"PyTorch reference ({t['frames']} frames, {f1(t['seconds'], 0)} s)",
-            f1(tpf, 2),
+            f"{TORCH_LOOPS[k]} ({res[k]['frames']} frames, {f1(res[k]['seconds'], 0)} s)",
+            tpl,
         )
+        for k, tpl in loops.items()
     ]
-    for k, il in interleaved(res).items():
-        label = (
-            f"Rust {MODE_LABEL[k]}, streamed between the PyTorch windows (median of "
-        )
-        rows.append((label + f"{il['windows']})", il["ms"] / 1e3))
+    for loop in loops:
+        for k, il in interleaved(res, loop).items():
+            label = f"Rust {MODE_LABEL[k]}, streamed between the {TORCH_LOOPS[loop]} windows "
+            rows.append((label + f"(median of {il['windows']})", il["ms"] / 1e3))
     for k in MODES:
         if d["times"][k].get("frame"):
             rows.append(
@@ -611,8 +636,13 @@ def vs_torch(res, d):
         label = f"Rust {MODE_LABEL[k]} `wint3r reconstruct`, {run['frames']} frames with load "
         label += f"and end padding ({f1(run['wall_seconds'], 0)} s){skip}"
         rows.append((label, run["wall_seconds"] / run["frames"]))
-    rows = [rows[0] + ("1.00×",)] + [(lb, f1(s, 2), x2(tpf / s)) for lb, s in rows[1:]]
-    return md("|s/frame:|vs PyTorch:", rows)
+    cols = "|s/frame:|" + "|".join(f"vs {TORCH_LOOPS[k]}:" for k in loops)
+    if len(loops) == 1:
+        cols = "|s/frame:|vs PyTorch:"
+    return md(
+        cols,
+        [(lb, f1(s, 2), *(x2(tpl / s) for tpl in loops.values())) for lb, s in rows],
+    )
 
 
 def memory(res, d):
@@ -1291,7 +1321,8 @@ TABLES = (
     ("criterion", "Criterion's estimates", criterion),
     ("gemm", "GEMM reference (ONNX Runtime, Python)", gemm),
     ("read", "Memory read rate", read),
-    ("torch", "PyTorch reference", torch),
+    ("torch", "PyTorch reference", torch_loop("torch")),
+    ("torch-bf16", "PyTorch under bf16 autocast", torch_loop("torch_bf16")),
     (
         "interleaved",
         "Streamed between the PyTorch windows, s per new frame",

@@ -76,7 +76,7 @@ def test_a_new_section_has_each_measured_table_under_its_heading(results):
     # The tiny fixture measured neither OpenVINO nor step accuracy, and no step failed.
     assert {n for n, b in got.items() if b is None} == {
         "ceiling", "interleaved", "ladder", "verify-bf16", "weights", "weights-verify",
-        "weights-room", "ov-kernels", "accuracy", "errors",
+        "weights-room", "ov-kernels", "accuracy", "errors", "torch-bf16",
     }  # fmt: skip
     assert (
         "| AVX2 without AVX-512 | `avx2`, no `avx512f` | [core not recorded](#avx2-without-avx-512) |"
@@ -173,12 +173,48 @@ def test_the_readme_row_of_the_results(results):
         "| [AVX2 without AVX-512](docs/performance.md#avx2-without-avx-512) | "
         f"{fr['fp32']:.2f} s / {fr['int8']:.2f} s / – | "
         # The fixture streamed no Rust windows between PyTorch's: ratios of the steady state.
-        f"{tpf / fr['fp32']:.2f}×* / {tpf / fr['int8']:.2f}×* / – | {tpf:.2f} s | 2026-12-18 |"
+        f"{tpf / fr['fp32']:.2f}×* / {tpf / fr['int8']:.2f}×* / – | "
+        f"no native bf16: fp32 is the strongest | {tpf:.2f} s / – | 2026-12-18 |"
     )
     results["torch"]["interleaved"] = {
         "int8": [{"ms_per_frame": [400.0, 500.0, 600.0]}]
     }
     assert f" / {tpf / 0.5:.2f}× / – | " in readme_row(results)
+
+
+def with_bf16_loop(results: dict, speedup: float) -> dict:
+    """`results` as if measured on a CPU with native bf16, with a bf16-autocast loop
+    `speedup`× faster than its fp32 loop."""
+    res = copy.deepcopy(results)
+    res["env"]["cpu_flags"] = [*res["env"]["cpu_flags"], "avx512f", "avx512_bf16"]
+    loop = copy.deepcopy(res["torch"])
+    loop["seconds_per_frame"] /= speedup
+    loop["autocast"], loop["patch"] = "bf16", "none"
+    loop["deviation"] = [{"output": "points_world", "max_abs": 0.5, "rel": 1e-2}]
+    res["torch_bf16"] = loop
+    return res
+
+
+def test_the_bf16_autocast_loop_is_compared_and_the_strongest_decides(results):
+    fr = results["bench"]["fp32"]["benches"]["steady_state_2_frames"]["median_ms"] / 2e3
+    tpf = results["torch"]["seconds_per_frame"]
+    res = with_bf16_loop(results, 2.0)
+    row = readme_row(res)
+    assert f"| {tpf / fr:.2f}×* / " in row  # fp32 against the fp32 loop
+    assert f"| {tpf / 2 / fr:.2f}×* / " in row  # and against the bf16-autocast loop
+    assert f"| {tpf:.2f} s / {tpf / 2:.2f} s |" in row
+    tables = render_tables(res, derived(res))
+    assert "vs PyTorch fp32" in tables["vs-torch"]
+    assert "vs PyTorch bf16 autocast" in tables["vs-torch"]
+    assert "points_world" in tables["torch-bf16"] and "1.0e-02" in tables["torch-bf16"]
+    fastest = next(ln for ln in tables["targets"].splitlines() if "fastest mode" in ln)
+    assert "PyTorch bf16 autocast" in fastest and "the strongest" in fastest
+    # The verdict follows the strongest loop: a bf16 loop slower than fp32 changes nothing.
+    slow = render_tables(with_bf16_loop(results, 0.5), derived(results))
+    plain = render_tables(results, derived(results))
+    verdict = [ln.rsplit("|", 2)[-2] for ln in (slow["targets"], plain["targets"])]
+    assert verdict[0] == verdict[1]
+    assert plain["torch-bf16"] is None
 
 
 def test_the_readme_gets_the_row_of_its_section_only(results):
@@ -216,14 +252,14 @@ def test_the_fastest_mode_target_is_the_classs(results):
     avx2 = target(results, "fastest mode")
     assert (
         avx2[0]
-        == "fastest mode ≥ 2.5× faster per frame than the PyTorch loop (AVX2 without AVX-512)"
+        == "fastest mode ≥ 2.5× faster per frame than the strongest PyTorch loop (AVX2 without AVX-512)"
     )
     # The fixture's fastest mode reaches 7.17×: above 5×, below the AMX stretch of 8×.
     assert avx2[2] == "**met**, margin 2.87×"
     amx = target(with_class(results, "amx"), "fastest mode")
     assert (
         amx[0]
-        == "fastest mode ≥ 5× faster per frame than the PyTorch loop (AMX Xeon, stretch 8×)"
+        == "fastest mode ≥ 5× faster per frame than the strongest PyTorch loop (AMX Xeon, stretch 8×)"
     )
     assert amx[2] == "**met**, margin 1.43×; stretch 8×: 90% of it reached"
     assert render(with_class(results, "avx512")).count("\n### Setup — AVX-512\n") == 1
@@ -233,7 +269,7 @@ def test_the_targets_and_their_verdicts(results):
     assert [cells(r)[0] for r in rows(results, "targets")] == [
         "fp32 per-frame pipeline ≥ 85% of the fp32 GEMM rate",
         "fp32 ≥ 1.2× faster per frame than the PyTorch loop",
-        "fastest mode ≥ 2.5× faster per frame than the PyTorch loop (AVX2 without AVX-512)",
+        "fastest mode ≥ 2.5× faster per frame than the strongest PyTorch loop (AVX2 without AVX-512)",
         "int8 deviation from fp32 on points ≤ 5e-02 max relative",
         "orchestration ≤ 1% of wall time",
         "RSS growth ≤ 0.5 MB/frame over 2,000 frames (tiny)",

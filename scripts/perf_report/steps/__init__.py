@@ -32,6 +32,7 @@ STEPS = {
     "gemm": gemm.measure,
     "bench": bench.measure,
     "torch": torch_ref.measure,
+    "torch_bf16": torch_ref.measure_bf16,
     "soak": soak.measure,
     "rss": rss.measure,
     "open": open_time.measure,
@@ -43,14 +44,16 @@ STEPS = {
     "weights": weights.measure,
     "openvino": ov_kernels.measure,
 }
-# `quant` first: it picks the int8 recipe the later steps measure. The GEMM graphs run twice: before the bench and after the PyTorch run (the two timed
-# comparisons), the rest (memory, deviation, op profiles) after.
+# `quant` first: it picks the int8 recipe the later steps measure. The GEMM graphs run twice:
+# before the bench and after the PyTorch runs (the timed comparisons), the rest (memory,
+# deviation, op profiles) after.
 ORDER = (
     "build",
     "quant",
     "gemm",
     "bench",
     "torch",
+    "torch_bf16",
     "gemm",
     "soak",
     "rss",

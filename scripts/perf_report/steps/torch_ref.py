@@ -1,5 +1,8 @@
 """The PyTorch reference loop (upstream's online inference), optionally interleaved with Rust
-streams of `examples/soak` so that both sides of the speed-up ran on the same machine."""
+streams of `examples/soak` so that both sides of the speed-up ran on the same machine; in fp32
+(`torch`) and, on a CPU that multiplies bf16 natively, under `torch.autocast("cpu",
+dtype=torch.bfloat16)` (`torch_bf16`): the one line a PyTorch user adds, and the strongest PyTorch
+baseline there."""
 
 from __future__ import annotations
 
@@ -12,6 +15,7 @@ import time
 from pathlib import Path
 
 from .. import schema
+from ..classes import native_bf16
 from ..common import (
     HEIGHT,
     REPO,
@@ -48,7 +52,8 @@ def work(params: dict) -> dict:
     warm_s = 0.0
     if warm:
         t0 = time.perf_counter()
-        run_torch(model, images[:warm])
+        with _precision(params):
+            run_torch(model, images[:warm])
         warm_s = time.perf_counter() - t0
     # Window boundaries: run_torch calls model.encode once per window, then the camera head
     # once over the whole pool. Wrapping the two (instance attributes) times every window
@@ -81,7 +86,8 @@ def work(params: dict) -> dict:
     model.encode = mark("window", model.encode)
     model.cam_head.forward_pool = mark("pool", model.cam_head.forward_pool)
     t0 = clock()
-    run_torch(model, images)
+    with _precision(params):
+        run_torch(model, images)
     seconds = clock() - t0
     windows = len(schedule(n, cfg.window_size, cfg.window_stride))
     starts = [t for name, t in marks if name == "window"]
@@ -89,8 +95,11 @@ def work(params: dict) -> dict:
     window_s = [b - a for a, b in zip(starts, [*starts[1:], pool_start], strict=True)]
     rest = seconds - sum(window_s)
     median_based = (statistics.median(window_s) * windows + rest) / n
+    deviation = _deviation(model, images, params) if params.get("autocast") else None
     return {
         "torch": torch.__version__,
+        "autocast": params.get("autocast"),
+        "deviation": deviation,
         "threads": torch.get_num_threads(),
         "config": cfg.name,
         "frames": n,
@@ -111,6 +120,60 @@ def work(params: dict) -> dict:
         "interleave_every": inter.get("every"),
         "paused_seconds": paused[0],
     }
+
+
+AUTOCAST_PATCH = (
+    "none to the model; `run_torch` widens the heads' bf16 outputs with `.float()` before "
+    "`.numpy()`. Upstream's loop also needs its pure-PyTorch RoPE (`RoPE2D.forward`) run "
+    'inside `torch.autocast("cpu", enabled=False)`: its `torch.cat` raises '
+    '"Unexpected floating ScalarType in at::autocast::prioritize" under CPU autocast'
+)
+# The deviation from fp32 is measured on this many of the timed frames (two runs more).
+DEVIATION_FRAMES = 8
+
+
+def _precision(params: dict):
+    """The loop's precision context: bf16 autocast where `params["autocast"]` asks for it."""
+    import contextlib
+
+    import torch
+
+    if params.get("autocast") == "bf16":
+        return torch.autocast("cpu", dtype=torch.bfloat16)
+    return contextlib.nullcontext()
+
+
+def _deviation(model, images, params: dict) -> list[dict]:
+    """The autocast loop against the fp32 loop on the first frames, output by output, with
+    the measures `verify` prints for the runtime's modes (max abs, and max abs over the fp32
+    output's largest magnitude), plus the poses' translation and rotation."""
+    import numpy as np
+    from wint3r_export.parity import compare
+    from wint3r_export.reference import run_torch
+
+    x = images[:DEVIATION_FRAMES]
+    ref = run_torch(model, x)
+    with _precision(params):
+        got = run_torch(model, x)
+    check = f"bf16 autocast vs fp32 loop ({len(x)} frames)"
+    rows = [
+        compare(check, name, getattr(got, name), getattr(ref, name), np.inf)
+        for name in ("points_world", "points_local", "conf")
+    ]
+    rows.append(
+        compare(check, "translation", got.poses[:, :3], ref.poses[:, :3], np.inf)
+    )
+    dots = np.abs(np.sum(_unit(got.poses[:, 3:]) * _unit(ref.poses[:, 3:]), axis=1))
+    angle = float(np.degrees(2 * np.arccos(np.clip(dots, 0, 1))).max())
+    out = [{"output": r.output, "max_abs": r.max_abs, "rel": r.rel} for r in rows]
+    return out + [{"output": "rotation (deg)", "max_abs": angle, "rel": None}]
+
+
+def _unit(q):
+    import numpy as np
+
+    q = np.asarray(q, np.float64)
+    return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
 def _rust_chunk(cmd: list, env: dict, after_window: int) -> dict:
@@ -146,6 +209,22 @@ def _rust_chunk(cmd: list, env: dict, after_window: int) -> dict:
 
 
 def measure(args, dirs, res):
+    return _measure(args, dirs, res, autocast=None)
+
+
+def measure_bf16(args, dirs, res):
+    """The loop under bf16 autocast, on a CPU with native bf16 only (elsewhere autocast
+    emulates bf16 and is slower than fp32: fp32 is the strongest PyTorch there)."""
+    if not native_bf16(res["env"].get("cpu_flags", [])):
+        return {
+            "skipped": "no native bf16 (avx512_bf16 or amx_bf16): fp32 is the strongest"
+        }
+    r = _measure(args, dirs, res, autocast="bf16")
+    r["patch"] = AUTOCAST_PATCH
+    return r
+
+
+def _measure(args, dirs, res, autocast: str | None):
     m = json.loads((dirs["fp32"] / "manifest.json").read_text())
     src = m.get("source", {}).get("checkpoint", "random:0")
     seed = int(src.split(":", 1)[1]) if src.startswith("random:") else 0
@@ -158,6 +237,7 @@ def measure(args, dirs, res):
         "threads": args.threads,
         "warmup_frames": args.torch_warmup,
         "interleave": _interleave(args, dirs, res),
+        "autocast": autocast,
     }
     quiet(args, heavy=True)
     load0 = loadavg()
