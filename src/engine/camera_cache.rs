@@ -20,6 +20,8 @@
 //! window's float32 keys and values are then rounded to nearest on append, and one beyond
 //! float16's range is refused rather than stored as an infinity.
 
+use std::ops::Range;
+
 use half::f16;
 use ndarray::{Array3, ArrayView3, ArrayView4};
 use serde::Serialize;
@@ -69,11 +71,23 @@ impl CacheDtype {
 trait Element: Copy + Default {
     /// `x` as stored, or None where `x` is finite and the type cannot hold it.
     fn store(x: f32) -> Option<Self>;
+    /// Appends the little-endian bytes of `self`.
+    fn put_le(self, out: &mut Vec<u8>);
+    /// From `size_of::<Self>()` little-endian bytes.
+    fn get_le(b: &[u8]) -> Self;
 }
 
 impl Element for f32 {
     fn store(x: f32) -> Option<f32> {
         Some(x)
+    }
+
+    fn put_le(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+
+    fn get_le(b: &[u8]) -> f32 {
+        f32::from_le_bytes([b[0], b[1], b[2], b[3]])
     }
 }
 
@@ -81,6 +95,14 @@ impl Element for f16 {
     fn store(x: f32) -> Option<f16> {
         let h = f16::from_f32(x); // round to nearest, ties to even
         (h.is_finite() || !x.is_finite()).then_some(h)
+    }
+
+    fn put_le(self, out: &mut Vec<u8>) {
+        out.extend_from_slice(&self.to_le_bytes());
+    }
+
+    fn get_le(b: &[u8]) -> f16 {
+        f16::from_le_bytes([b[0], b[1]])
     }
 }
 
@@ -322,6 +344,90 @@ impl CameraCache {
     }
 }
 
+impl CameraCache {
+    /// Slots `from..to` of every layer, as raw little-endian bytes in the cache's dtype: for
+    /// each layer its keys then its values, each head by head, slot by slot. What a saved
+    /// stream keeps of the cache ([`crate::engine::snapshot`]), exact in either dtype; read
+    /// back by [`CameraCache::append_slot_bytes`].
+    ///
+    /// Panics if `from > to` or `to > len()`, like slice indexing.
+    pub fn slot_bytes(&self, from: usize, to: usize) -> Vec<u8> {
+        assert!(
+            from <= to && to <= self.len,
+            "slots {from}..{to} of {}",
+            self.len
+        );
+        let size = self.dtype().size();
+        let mut out =
+            Vec::with_capacity(2 * self.layers * self.heads * (to - from) * self.head_dim * size);
+        let (cap, hd) = (self.capacity, self.head_dim);
+        match &self.store {
+            Store::Float32(b) => b.raw(cap, hd, self.heads, from..to, &mut out),
+            Store::Float16(b) => b.raw(cap, hd, self.heads, from..to, &mut out),
+        }
+        out
+    }
+
+    /// Appends `slots` slots from the bytes [`CameraCache::slot_bytes`] gave for them, growing
+    /// the buffers as [`CameraCache::append`] does. On an error the cache is unchanged.
+    pub fn append_slot_bytes(&mut self, slots: usize, bytes: &[u8]) -> Result<()> {
+        let size = self.dtype().size();
+        let want = 2 * self.layers * self.heads * slots * self.head_dim * size;
+        if bytes.len() != want {
+            return Err(Error::Invalid(format!(
+                "camera cache: {} bytes for {slots} slots; expected {want}",
+                bytes.len()
+            )));
+        }
+        let end = self
+            .len
+            .checked_add(slots)
+            .ok_or_else(|| Error::Invalid("camera cache: slot count overflows".into()))?;
+        if end > self.capacity {
+            self.grow(end)?;
+        }
+        let (cap, hd, heads, start) = (self.capacity, self.head_dim, self.heads, self.len);
+        match &mut self.store {
+            Store::Float32(b) => b.unraw(cap, hd, heads, start..start + slots, bytes),
+            Store::Float16(b) => b.unraw(cap, hd, heads, start..start + slots, bytes),
+        }
+        self.len = end;
+        Ok(())
+    }
+}
+
+impl<T: Element> Layers<T> {
+    /// Appends `slots` of every (layer, head) to `out`, keys then values per layer.
+    fn raw(&self, cap: usize, hd: usize, heads: usize, slots: Range<usize>, out: &mut Vec<u8>) {
+        for (k, v) in self.keys.iter().zip(&self.values) {
+            for buf in [k, v] {
+                for head in 0..heads {
+                    let at = head * cap * hd;
+                    for x in &buf[at + slots.start * hd..at + slots.end * hd] {
+                        x.put_le(out);
+                    }
+                }
+            }
+        }
+    }
+
+    /// Writes `slots` of every (layer, head) from bytes laid out as `raw` gives them (their
+    /// length checked by the caller).
+    fn unraw(&mut self, cap: usize, hd: usize, heads: usize, slots: Range<usize>, bytes: &[u8]) {
+        let mut chunks = bytes.chunks_exact(size_of::<T>());
+        for (k, v) in self.keys.iter_mut().zip(self.values.iter_mut()) {
+            for buf in [k, v] {
+                for head in 0..heads {
+                    let at = head * cap * hd;
+                    for o in &mut buf[at + slots.start * hd..at + slots.end * hd] {
+                        *o = T::get_le(chunks.next().expect("length checked"));
+                    }
+                }
+            }
+        }
+    }
+}
+
 impl<T: Element> Layers<T> {
     fn new(layers: usize) -> Layers<T> {
         Layers {
@@ -458,6 +564,35 @@ mod tests {
                     }
                 }
             }
+        }
+    }
+
+    #[test]
+    fn slot_bytes_read_back_exactly_in_either_dtype() {
+        for dtype in [CacheDtype::Float32, CacheDtype::Float16] {
+            let mut c = CameraCache::with_dtype(L, H, D, dtype);
+            for _ in 0..30 {
+                let (k, v) = window_in(dtype, c.len(), 4);
+                c.append(k.view(), v.view()).unwrap();
+            }
+            // Read out in two ranges, as a save every few windows does, into a cache reserved
+            // to the same capacity.
+            let (a, b) = (c.slot_bytes(0, 52), c.slot_bytes(52, 120));
+            assert_eq!(a.len(), 2 * L * H * 52 * D * dtype.size());
+            let mut r = CameraCache::with_dtype(L, H, D, dtype);
+            r.reserve(c.capacity()).unwrap();
+            r.append_slot_bytes(52, &a).unwrap();
+            r.append_slot_bytes(68, &b).unwrap();
+            assert_eq!((r.len(), r.capacity()), (c.len(), c.capacity()));
+            check(&r);
+            for l in 0..L {
+                assert_eq!(r.keys(l).to_f32(), c.keys(l).to_f32());
+                assert_eq!(r.values(l).to_f32(), c.values(l).to_f32());
+            }
+            assert_eq!(r.slot_bytes(0, 120), c.slot_bytes(0, 120));
+            // A length that does not fit the slots changes nothing.
+            assert!(r.append_slot_bytes(4, &a[..10]).is_err());
+            assert_eq!(r.len(), 120);
         }
     }
 

@@ -14,25 +14,26 @@ use crate::error::{Error, Result};
 /// The slot outputs of one frame that is not final yet.
 #[derive(Debug, Default)]
 pub struct PendingFrame {
-    kept: Option<Kept>,
+    // Visible to the engine's snapshot, which saves and restores them as they are.
+    pub(super) kept: Option<Kept>,
     /// Every slot added, to refuse one added twice; a handful per frame.
-    seen: Vec<Slot>,
+    pub(super) seen: Vec<Slot>,
 }
 
 /// What is kept of the slots so far: one point map and one pose.
 #[derive(Debug)]
-struct Kept {
-    best: Candidate,
-    pose_slot: Slot,
-    pose: Pose,
+pub(super) struct Kept {
+    pub(super) best: Candidate,
+    pub(super) pose_slot: Slot,
+    pub(super) pose: Pose,
 }
 
 #[derive(Debug)]
-struct Candidate {
-    slot: Slot,
-    points: Array3<f32>,
-    conf: Array2<f32>,
-    conf_sum: f64,
+pub(super) struct Candidate {
+    pub(super) slot: Slot,
+    pub(super) points: Array3<f32>,
+    pub(super) conf: Array2<f32>,
+    pub(super) conf_sum: f64,
 }
 
 impl Candidate {

@@ -12,8 +12,10 @@ pub mod geometry;
 pub mod graphs;
 pub mod merge;
 pub mod schedule;
+pub mod snapshot;
 pub mod stream;
 
 pub use frame::{CropGeometry, FrameResult, Pose, Slot};
 pub use graphs::{CameraOut, DecoderOut, GRAPH_NAMES, GraphKind, Graphs, PointsOut, RunTimes};
+pub use snapshot::{SavedStream, Snapshot};
 pub use stream::{Stream, StreamSpec, StreamStats};

@@ -18,6 +18,7 @@ use crate::engine::graphs::GraphKind;
 use crate::engine::graphs::Graphs;
 use crate::engine::merge::PendingFrame;
 use crate::engine::schedule::{Schedule, Window};
+use crate::engine::snapshot::{Counters, SavedStream, Snapshot};
 use crate::{Error, Result};
 
 /// The per-model constants a stream needs (from the manifest).
@@ -359,6 +360,131 @@ impl<'g, G: Graphs + ?Sized, T> Stream<'g, G, T> {
             self.stats.frames_emitted += 1;
         }
         Ok(out)
+    }
+}
+
+/// Saving and restoring the carried state (see [`crate::engine::snapshot`]).
+impl<'g, G: Graphs + ?Sized, T> Stream<'g, G, T> {
+    /// The stream's carried state, borrowed: what [`Stream::restore`] needs to go on exactly
+    /// as this stream would from here. Between any two calls, before [`Stream::finish`].
+    pub fn snapshot(&self) -> Result<Snapshot<'_, T>> {
+        if self.finished {
+            return Err(Error::Invalid("snapshot of a finished stream".into()));
+        }
+        Ok(Snapshot {
+            counters: Counters {
+                frames_pushed: self.stats.frames_pushed,
+                frames_encoded: self.stats.frames_encoded,
+                windows: self.stats.windows,
+                frames_emitted: self.next_emit,
+            },
+            shape: self.shape,
+            points: self.points,
+            state: self.state.view(),
+            images: self.images.iter().map(|(f, a)| (*f, a.view())).collect(),
+            tokens: self.tokens.iter().map(|(f, a)| (*f, a.view())).collect(),
+            cache: &self.cache,
+            pending: self.pending.iter().map(|(f, (p, t))| (*f, p, t)).collect(),
+            anchor: self.anchor,
+        })
+    }
+
+    /// A stream that goes on from a saved one: the next frame pushed is frame
+    /// `frames_pushed` of the saved sequence. Refused, naming what does not fit, when the saved
+    /// state is not one this model's stream can be in (another model's sizes, a cache short of
+    /// its slots, counters off the schedule, frames missing).
+    pub fn restore(
+        graphs: &'g G,
+        spec: &'g StreamSpec,
+        saved: SavedStream<T>,
+    ) -> Result<Stream<'g, G, T>> {
+        let mut s = Stream::new(graphs, spec)?;
+        let bad = |reason: String| Error::Invalid(format!("saved stream: {reason}"));
+        let c = saved.counters;
+        if saved.state.dim() != spec.initial_state.dim() {
+            return Err(bad(format!(
+                "state tokens {:?}; this model's are {:?}",
+                saved.state.dim(),
+                spec.initial_state.dim()
+            )));
+        }
+        let cache = &saved.cache;
+        let want = (spec.cache_layers, spec.cache_heads, spec.cache_head_dim);
+        let got = (cache.layers(), cache.heads(), cache.head_dim());
+        if got != want || cache.dtype() != spec.cache_dtype {
+            return Err(bad(format!(
+                "camera cache of (layers, heads, head_dim) {got:?} in {}; this model's is \
+                 {want:?} in {}",
+                cache.dtype().name(),
+                spec.cache_dtype.name()
+            )));
+        }
+        if cache.len() != saved.cache_len || saved.cache_len != c.windows * spec.window {
+            return Err(bad(format!(
+                "camera cache has {} slots of {} saved, for {} windows of {}",
+                cache.len(),
+                saved.cache_len,
+                c.windows,
+                spec.window
+            )));
+        }
+        if s.schedule.on_finish(c.frames_pushed, c.windows).is_err()
+            || c.frames_emitted > c.frames_pushed
+            || c.frames_encoded > c.frames_pushed
+        {
+            return Err(bad(format!(
+                "{} windows, {} frames pushed, {} encoded and {} final is no place in the \
+                 schedule",
+                c.windows, c.frames_pushed, c.frames_encoded, c.frames_emitted
+            )));
+        }
+        let pending: Vec<usize> = saved.pending.iter().map(|(f, _, _)| *f).collect();
+        if pending != (c.frames_emitted..c.frames_pushed).collect::<Vec<_>>() {
+            return Err(bad(format!(
+                "frames {pending:?} pending; expected {}..{}",
+                c.frames_emitted, c.frames_pushed
+            )));
+        }
+        if saved.shape.is_some() != (c.frames_pushed > 0)
+            || saved.anchor.is_some() != (c.windows > 0)
+        {
+            return Err(bad(
+                "the sequence's size or anchor does not fit its counters".into(),
+            ));
+        }
+        let (h, w) = saved.shape.unwrap_or((0, 0));
+        let p = spec.patch_size;
+        for (f, a) in &saved.images {
+            if *f >= c.frames_pushed || a.dim() != (3, h, w) {
+                return Err(bad(format!("image of frame {f} is {:?}", a.dim())));
+            }
+        }
+        for (f, a) in &saved.tokens {
+            if *f >= c.frames_pushed || (a.dim().0, a.dim().1) != (h / p, w / p) {
+                return Err(bad(format!("tokens of frame {f} are {:?}", a.dim())));
+            }
+        }
+        s.shape = saved.shape;
+        s.points = saved.points;
+        s.state = saved.state;
+        s.images = saved.images.into_iter().collect();
+        s.tokens = saved.tokens.into_iter().collect();
+        s.cache = saved.cache;
+        s.pending = saved
+            .pending
+            .into_iter()
+            .map(|(f, p, t)| (f, (p, t)))
+            .collect();
+        s.anchor = saved.anchor;
+        s.next_emit = c.frames_emitted;
+        s.stats = StreamStats {
+            frames_pushed: c.frames_pushed,
+            frames_encoded: c.frames_encoded,
+            windows: c.windows,
+            frames_emitted: c.frames_emitted,
+            ..StreamStats::default()
+        };
+        Ok(s)
     }
 }
 

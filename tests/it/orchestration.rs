@@ -7,6 +7,7 @@ use std::sync::Mutex;
 use ndarray::{Array2, Array3, Array4, ArrayView2, ArrayView4};
 use wint3r::engine::camera_cache::CameraCache;
 use wint3r::engine::graphs::{CameraOut, DecoderOut, Graphs, PointsOut};
+use wint3r::engine::snapshot::SavedStream;
 use wint3r::engine::stream::{Stream, StreamSpec};
 
 const ROWS: usize = 1;
@@ -606,4 +607,192 @@ fn a_poses_only_stream_skips_the_point_head_and_keeps_every_pose() {
             assert_eq!((r.conf.dim(), r.points_world.dim()), ((0, 0), (0, 0, 3)));
         }
     }
+}
+
+/// Saves `stream` as bytes and restores it on `graphs`: the stream's bytes, and the cache's
+/// slots in two ranges (as a saver that writes every few windows appends them).
+fn save_and_restore<'g>(
+    stream: &Stream<'_, Fake, String>,
+    graphs: &'g Fake,
+    spec: &'g StreamSpec,
+) -> (Stream<'g, Fake, String>, Vec<u8>, Vec<u8>) {
+    let snap = stream.snapshot().unwrap();
+    let bytes = snap.encode(|t, w| w.str(t));
+    let len = snap.cache_len();
+    let mid = len / 2;
+    let (a, b) = (snap.cache_slots(0, mid), snap.cache_slots(mid, len));
+    let mut saved = SavedStream::decode(&bytes, |r| r.string()).unwrap();
+    saved.append_cache(mid, &a).unwrap();
+    saved.append_cache(len - mid, &b).unwrap();
+    let restored = Stream::restore(graphs, spec, saved).unwrap();
+    (restored, bytes, snap.cache_slots(0, len))
+}
+
+/// A stream saved after any number of frames and restored on a fresh graph set goes on exactly
+/// as the saved one: the same graph calls (windows, states, cache lengths and capacities, the
+/// fake checking every cached slot), each frame encoded once over both, the same results with
+/// their tags; and the restored stream's own snapshot is the saved one, byte for byte.
+#[test]
+fn a_restored_snapshot_goes_on_as_the_stream_it_was_taken_from() {
+    let spec = spec();
+    for n in [1, 2, 3, 4, 5, 8, 9, 13] {
+        let whole = run(n);
+        for cut in 0..=n {
+            let before = Fake::default();
+            let mut stream = Stream::new(&before, &spec).unwrap();
+            let mut results = Vec::new();
+            for i in 0..cut {
+                results.extend(stream.push(frame(i).view(), format!("frame-{i}")).unwrap());
+            }
+            let after = Fake::default();
+            let (mut restored, bytes, cache) = save_and_restore(&stream, &after, &spec);
+            let again = restored.snapshot().unwrap();
+            assert_eq!(again.encode(|t, w| w.str(t)), bytes, "N={n} cut {cut}");
+            assert_eq!(again.cache_slots(0, again.cache_len()), cache);
+            assert_eq!(
+                restored.camera_cache().capacity(),
+                stream.camera_cache().capacity()
+            );
+            drop(again);
+            drop(stream);
+            for i in cut..n {
+                results.extend(
+                    restored
+                        .push(frame(i).view(), format!("frame-{i}"))
+                        .unwrap(),
+                );
+            }
+            results.extend(restored.finish().unwrap());
+            drop(restored);
+
+            let (b, a) = (
+                before.calls.into_inner().unwrap(),
+                after.calls.into_inner().unwrap(),
+            );
+            let at = b.windows.len();
+            assert_eq!(
+                [b.windows, a.windows].concat(),
+                whole.calls.windows,
+                "N={n} cut {cut}"
+            );
+            assert_eq!([b.states_in, a.states_in].concat(), whole.calls.states_in);
+            assert_eq!(
+                [b.past_lengths, a.past_lengths].concat(),
+                whole.calls.past_lengths
+            );
+            assert_eq!(
+                [b.capacities, a.capacities].concat(),
+                whole.calls.capacities,
+                "N={n} cut {cut}: the restored cache has the capacity the graph saw"
+            );
+            let mut encoded = [b.encoded, a.encoded].concat().concat();
+            encoded.sort();
+            assert_eq!(encoded, (0..n).collect::<Vec<_>>(), "N={n} cut {cut}");
+            assert!(at <= whole.calls.windows.len());
+
+            assert_eq!(results.len(), n, "N={n} cut {cut}");
+            for (r, w) in results.iter().zip(&whole.results) {
+                let what = format!("N={n} cut {cut} frame {}", w.index);
+                assert_eq!(r.index, w.index, "{what}");
+                assert_eq!(r.tag, w.tag, "{what}");
+                assert_eq!(r.points_local, w.points_local, "{what}");
+                assert_eq!(r.conf, w.conf, "{what}");
+                assert_eq!(r.points_world, w.points_world, "{what}");
+                assert_eq!(r.pose, w.pose, "{what}");
+                assert_eq!(
+                    (r.point_slot, r.pose_slot),
+                    (w.point_slot, w.pose_slot),
+                    "{what}"
+                );
+            }
+        }
+    }
+}
+
+/// Saved state that does not fit is refused, naming what: another layout version, bytes cut
+/// short or trailing, a cache short of its slots, another model's sizes, a finished stream.
+#[test]
+fn a_saved_stream_that_does_not_fit_is_refused() {
+    let spec = spec();
+    let fake = Fake::default();
+    let mut stream = Stream::new(&fake, &spec).unwrap();
+    for i in 0..7 {
+        stream.push(frame(i).view(), format!("frame-{i}")).unwrap();
+    }
+    let snap = stream.snapshot().unwrap();
+    let bytes = snap.encode(|t, w| w.str(t));
+    let cache = snap.cache_slots(0, snap.cache_len());
+    let slots = snap.cache_len();
+    let first = snap.cache_slots(0, slots - 4);
+    drop(snap);
+    let decode = |b: &[u8]| {
+        SavedStream::decode(b, |r| r.string())
+            .map(|_| ())
+            .unwrap_err()
+            .to_string()
+    };
+
+    let mut other = bytes.clone();
+    other[8] = 9; // the version follows the 8 magic bytes
+    let err = decode(&other);
+    assert!(
+        err.contains("layout version 9") && err.contains("reads version 1"),
+        "{err}"
+    );
+    let err = decode(&bytes[..bytes.len() - 3]);
+    assert!(err.contains("cut short"), "{err}");
+    let err = decode(&[bytes.as_slice(), &[0]].concat());
+    assert!(err.contains("after the end"), "{err}");
+    let err = decode(b"not a stream at all");
+    assert!(err.contains("magic"), "{err}");
+
+    // The cache short of a window's slots.
+    let mut saved = SavedStream::decode(&bytes, |r| r.string()).unwrap();
+    saved.append_cache(slots - 4, &first).unwrap();
+    let err = Stream::restore(&fake, &spec, saved)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("camera cache has 4 slots of 8 saved"), "{err}");
+    let mut saved = SavedStream::decode(&bytes, |r| r.string()).unwrap();
+    let err = saved
+        .append_cache(slots + 4, &cache)
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("slots"), "{err}");
+    let err = Stream::restore(&fake, &spec, saved)
+        .err()
+        .unwrap()
+        .to_string();
+    assert!(err.contains("camera cache has 0 slots of 8 saved"), "{err}");
+
+    // Another model: other cache sizes, another state.
+    for other in [
+        StreamSpec {
+            cache_heads: KV.1 + 1,
+            ..spec.clone()
+        },
+        StreamSpec {
+            initial_state: Array2::zeros((4, 2)),
+            ..spec.clone()
+        },
+    ] {
+        let mut saved = SavedStream::decode(&bytes, |r| r.string()).unwrap();
+        if saved.cache_len() > 0 && other.cache_heads == KV.1 {
+            saved.append_cache(slots, &cache).unwrap();
+        }
+        let err = Stream::restore(&fake, &other, saved)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            err.contains("camera cache of") || err.contains("state tokens"),
+            "{err}"
+        );
+    }
+    stream.finish().unwrap();
+    assert!(
+        stream.snapshot().is_err(),
+        "a finished stream has nothing to go on with"
+    );
 }
