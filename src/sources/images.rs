@@ -94,6 +94,20 @@ impl Source for ImageSource {
         Some(self.kept)
     }
 
+    /// Skips the files without reading them: those that were read count as decoded.
+    fn skip(&mut self, n: usize, unreadable: usize, _stop: &AtomicBool) -> Result<()> {
+        for k in 0..n {
+            if self.paths.next().is_none() {
+                return Err(Error::Invalid(format!(
+                    "{}: the input has {k} frames; the saved run had read {n}",
+                    self.input.display()
+                )));
+            }
+        }
+        self.decoded += n.saturating_sub(unreadable);
+        Ok(())
+    }
+
     fn warnings(&self) -> Vec<String> {
         self.warnings.clone()
     }

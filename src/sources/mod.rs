@@ -57,6 +57,21 @@ pub trait Source {
     fn warnings(&self) -> Vec<String> {
         Vec::new()
     }
+    /// Moves past the next `n` frames without giving them: a resumed run's source skips what
+    /// the run it resumes had read. `unreadable` of them could not be read then; the record
+    /// counts them as then. The default reads the frames and drops them (a video is decoded:
+    /// its frames are only known by decoding); an error when the source ends before.
+    fn skip(&mut self, n: usize, unreadable: usize, stop: &AtomicBool) -> Result<()> {
+        let _ = unreadable;
+        for k in 0..n {
+            if self.next_frame(stop).is_none() {
+                return Err(crate::Error::Invalid(format!(
+                    "the input ended after {k} frames; the saved run had read {n}"
+                )));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl<S: Source + ?Sized> Source for Box<S> {
@@ -74,6 +89,10 @@ impl<S: Source + ?Sized> Source for Box<S> {
 
     fn warnings(&self) -> Vec<String> {
         (**self).warnings()
+    }
+
+    fn skip(&mut self, n: usize, unreadable: usize, stop: &AtomicBool) -> Result<()> {
+        (**self).skip(n, unreadable, stop)
     }
 }
 
