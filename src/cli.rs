@@ -131,8 +131,17 @@ pub struct ReconstructArgs {
     pub models: PathBuf,
     /// Output directory (created if needed); not one the input reads (the input folder, a
     /// folder a glob reaches): the pictures written there would become frames
-    #[arg(long)]
-    pub out: PathBuf,
+    #[arg(long, required_unless_present = "resume")]
+    pub out: Option<PathBuf>,
+    /// Save the run's state every K windows (into OUT/.resume/, removed when the run
+    /// completes), so that a run that is killed can go on from there with --resume
+    #[arg(long, value_name = "K", value_parser = clap::value_parser!(u64).range(1..))]
+    pub state_every: Option<u64>,
+    /// Go on with the run killed in OUT from its last saved state (see --state-every), in
+    /// place of --out, with the same input, model and options; it ends with the outputs the
+    /// run would have written uninterrupted
+    #[arg(long, value_name = "OUT", conflicts_with = "out")]
+    pub resume: Option<PathBuf>,
     /// ONNX Runtime intra-op threads [default: one per physical core this process may use, and
     /// at least 2 where 2 CPUs are usable]
     #[arg(long)]
@@ -270,7 +279,14 @@ impl ReconstructArgs {
                 self.read_timeout
             )));
         }
-        let mut opts = ReconstructOptions::new(&self.input, &self.models, &self.out);
+        let out = self
+            .out
+            .as_ref()
+            .or(self.resume.as_ref())
+            .ok_or_else(|| Error::Invalid("--out or --resume is required".into()))?;
+        let mut opts = ReconstructOptions::new(&self.input, &self.models, out);
+        opts.resume = self.resume.is_some();
+        opts.state_every = self.state_every.map(|k| k as usize);
         opts.model = ModelOptions {
             ort_lib: self.ort_lib.clone(),
             session: SessionOptions {

@@ -6,6 +6,13 @@
 //! be read (`--on-bad-frame fail`; a damaged video always): the frames pushed so far are flushed
 //! as the end of the sequence and written, so the outputs are exactly those of a run on the
 //! frames before the stop.
+//!
+//! With `state_every` a run saves its state every few windows, and a killed one goes on from
+//! there with `resume` ([`resume`]).
+
+mod resume;
+
+pub use resume::{FORMAT_VERSION as STATE_FORMAT_VERSION, STATE_DIR};
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -54,6 +61,10 @@ pub struct ReconstructOptions {
     /// run.json), so that a long run does not spend its time rewriting them. The first
     /// finished window always checkpoints.
     pub checkpoint_interval: Duration,
+    /// `--state-every K`: save the run's state into `out/.resume/` every K windows.
+    pub state_every: Option<usize>,
+    /// `--resume`: go on from the state saved in `out` (same input, model and options).
+    pub resume: bool,
 }
 
 impl ReconstructOptions {
@@ -77,6 +88,8 @@ impl ReconstructOptions {
             size: preprocess::Size::default(),
             emit_jsonl: false,
             checkpoint_interval: Duration::from_secs(1),
+            state_every: None,
+            resume: false,
         }
     }
 }
@@ -202,6 +215,8 @@ fn run_frames(
     let stream = model.stream()?;
     // Outputs that need no point map (a trajectory) skip the point head.
     let mut stream = if points { stream } else { stream.poses_only() };
+    // Before the writers exist: a resumed run clears what the killed one left half-written.
+    let start_from = resume::start(opts, model)?;
     let mut run = Run {
         opts,
         model,
@@ -219,8 +234,35 @@ fn run_frames(
         first_frame: None,
         first_written: None,
         last_checkpoint: None,
+        saver: None,
     };
     progress.start(total.unwrap_or(0));
+    let (mut target, mut began) = (None, false);
+    let mut i = 0usize;
+    match start_from {
+        resume::Start::Fresh(saver) => run.saver = saver.map(|s| *s),
+        resume::Start::Resumed(r) => {
+            // The stream, the writers and the source as the saved run left them: the frames
+            // final then go through the writers again, as they did then.
+            for w in &r.warnings {
+                progress.warning(w);
+            }
+            stream = crate::Stream::restore(model.graphs(), model.spec(), r.saved)?;
+            let (w, h) = r.model_size;
+            (target, began) = (Some((w, h)), true);
+            run.begin(w, h, total)?;
+            run.skipped = r.skipped;
+            let jsonl = run.jsonl.take();
+            let mut replay = r.replay;
+            while let Some(f) = replay.next_frame()? {
+                run.emit(vec![f])?;
+            }
+            run.jsonl = jsonl;
+            source.skip(r.source_items, run.skipped.len(), stop)?;
+            i = r.source_items;
+            run.saver = Some(r.saver);
+        }
+    }
 
     let mut complete = true;
     let mut failure = None;
@@ -228,8 +270,6 @@ fn run_frames(
     // A frame that cannot be read, or a stop request, leaves both sound, and the frames already
     // pushed are flushed as the end of the sequence (what a run on just those frames gives).
     let mut sound = true;
-    let (mut target, mut began) = (None, false);
-    let mut i = 0usize;
     loop {
         if stop.load(Ordering::SeqCst) {
             complete = false;
@@ -285,12 +325,23 @@ fn run_frames(
             timestamp: decoded.timestamp,
             original: keep_original.then_some(decoded.image),
         };
+        let windows = stream.stats().windows;
         let written = stream
             .push(frame.tensor.view(), tag)
             .and_then(|results| run.emit(results));
         let checkpointed =
             written.and_then(|got| run.checkpoint(got, stream.stats().windows, &*source));
-        if let Err(e) = checkpointed {
+        let ran = stream.stats().windows > windows;
+        let saved = checkpointed.and_then(|()| match run.saver.as_mut() {
+            Some(s) if s.due(stream.stats().windows, ran) => s.save(
+                &stream.snapshot()?,
+                i,
+                &run.skipped,
+                target.unwrap_or_default(),
+            ),
+            _ => Ok(()),
+        });
+        if let Err(e) = saved {
             (failure, sound) = (Some(e), false);
             break;
         }
@@ -301,6 +352,23 @@ fn run_frames(
     // A live source also ends when asked to stop.
     if stop.load(Ordering::SeqCst) {
         complete = false;
+    }
+    // The flush below ends the sequence here, which a resumed run must not see: a stopped run
+    // saves where it stopped, and nothing after.
+    let mut saver = run.saver.take();
+    if let Some(s) = saver.as_mut()
+        && !complete
+        && sound
+        && began
+        && failure.is_none()
+        && s.moved(stream.stats().frames_pushed)
+    {
+        let saved = stream
+            .snapshot()
+            .and_then(|snap| s.save(&snap, i, &run.skipped, target.unwrap_or_default()));
+        if let Err(e) = saved {
+            failure = Some(e);
+        }
     }
     if sound && began {
         let flushed = stream.finish().and_then(|results| run.emit(results));
@@ -331,6 +399,16 @@ fn run_frames(
     if let Some(e) = failure.or(finished.err()) {
         return Err(e);
     }
+    match saver {
+        // Complete: the outputs are whole, and the state would only describe them again.
+        Some(s) if complete => s.remove()?,
+        Some(_) => progress.warning(&format!(
+            "the run can go on from where it stopped: the same command with --resume {} \
+             in place of --out",
+            opts.out.display()
+        )),
+        None => {}
+    }
     Ok(RunReport {
         frames_written: run.written,
         windows,
@@ -360,6 +438,8 @@ struct Run<'a> {
     /// From the run's start (the model's open included) to the first frame written.
     first_written: Option<Duration>,
     last_checkpoint: Option<Instant>,
+    /// Saves the run's state (`state_every`), and each frame as it becomes final.
+    saver: Option<resume::Saver>,
 }
 
 impl Run<'_> {
@@ -378,6 +458,9 @@ impl Run<'_> {
     fn emit(&mut self, results: Vec<FrameResult<Pushed>>) -> Result<bool> {
         let got = !results.is_empty();
         for r in results {
+            if let Some(s) = self.saver.as_mut() {
+                s.frame(&r)?;
+            }
             let (r, meta) = r.split();
             let t = Instant::now();
             let (keep, counts) =
