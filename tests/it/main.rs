@@ -18,6 +18,7 @@ mod openvino;
 mod orchestration;
 mod parity;
 mod preprocess_parity;
+mod resume;
 mod run_outcomes;
 mod test_helpers;
 mod video;
