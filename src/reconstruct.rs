@@ -332,6 +332,7 @@ fn run_frames(
         let checkpointed =
             written.and_then(|got| run.checkpoint(got, stream.stats().windows, &*source));
         let ran = stream.stats().windows > windows;
+        let t = Instant::now();
         let saved = checkpointed.and_then(|()| match run.saver.as_mut() {
             Some(s) if s.due(stream.stats().windows, ran) => s.save(
                 &stream.snapshot()?,
@@ -341,6 +342,9 @@ fn run_frames(
             ),
             _ => Ok(()),
         });
+        if run.saver.is_some() {
+            run.clock.add("save_state", t.elapsed());
+        }
         if let Err(e) = saved {
             (failure, sound) = (Some(e), false);
             break;
