@@ -38,6 +38,18 @@ const BATCH_WIDE: [&str; 11] = [
     "quiet",
 ];
 
+/// A single run's state saves: a batch keeps none, it redoes an unfinished sequence from its start.
+const NOT_IN_BATCH: [&str; 2] = ["resume", "state-every"];
+
+fn not_in_batch(flag: &str) -> Option<String> {
+    NOT_IN_BATCH.contains(&flag).then(|| {
+        format!(
+            "`{flag}` is a single run's: a batch redoes an unfinished sequence from its start, \
+             and `wint3r batch --resume` skips the finished ones"
+        )
+    })
+}
+
 /// Which part of the manifest one process runs: sequences `index`, `index + count`, …
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 pub struct Shard {
@@ -169,6 +181,9 @@ fn option_arg(
     value: &str,
 ) -> Result<Option<String>> {
     let key = key.strip_prefix("--").unwrap_or(key);
+    if let Some(why) = not_in_batch(key) {
+        return Err(at(path, line, why));
+    }
     if BATCH_WIDE.contains(&key) {
         return Err(at(
             path,
@@ -665,6 +680,13 @@ pub fn run(
             "batch: {a}: the batch sets each sequence's --out, --models is the batch's own, and \
              --emit would interleave the sequences' lines"
         )));
+    }
+    if let Some(why) = opts.common.iter().find_map(|a| {
+        let a = a.to_string_lossy();
+        let flag = a.split('=').next().unwrap_or("").trim_start_matches('-');
+        a.starts_with("--").then(|| not_in_batch(flag)).flatten()
+    }) {
+        return Err(Error::Invalid(format!("batch: {why}")));
     }
     // Every sequence's options are checked before the model opens.
     let mut planned = Vec::new();

@@ -302,7 +302,7 @@ fn bad_manifests_are_refused_naming_the_line_before_anything_runs() {
     let dir = tempfile::tempdir().unwrap();
     let a = sequence(dir.path(), "in-a", 0..2);
     let a = a.display();
-    let cases: [(&str, String, &[&str]); 7] = [
+    let cases: [(&str, String, &[&str]); 8] = [
         (
             "m.csv",
             format!("input,name,colour\n{a},x,red\n"),
@@ -334,6 +334,15 @@ fn bad_manifests_are_refused_naming_the_line_before_anything_runs() {
             &["line 1", "`threads`", "changes how the model opens"],
         ),
         (
+            "m.csv",
+            format!("input,name,state-every\n{a},x,2\n"),
+            &[
+                "line 1",
+                "`state-every` is a single run's",
+                "from its start",
+            ],
+        ),
+        (
             "m.jsonl",
             format!(
                 "{{\"input\": \"{a}\", \"name\": \"x\"}}\n{{\"input\": \"{a}\", \"name\": \"\"}}\n"
@@ -349,6 +358,13 @@ fn bad_manifests_are_refused_naming_the_line_before_anything_runs() {
         run.assert_fails(2, needles);
         assert!(!root.exists(), "nothing written for {text:?}");
     }
+    // Nor for the whole batch: a sequence's state saves would die with its temporary folder.
+    let manifest = dir.path().join("ok.csv");
+    std::fs::write(&manifest, format!("input,name\n{a},x\n")).unwrap();
+    let root = dir.path().join("out");
+    let run = batch(&manifest, &root, &[], &["--state-every", "2"]);
+    run.assert_fails(2, &["`state-every` is a single run's"]);
+    assert!(!root.exists());
 }
 
 /// A batch killed (SIGKILL) in the middle of a sequence leaves the finished ones whole and a
