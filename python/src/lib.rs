@@ -189,7 +189,7 @@ impl PyModel {
             stream,
             held: Vec::new(),
             size,
-            target: None,
+            first: None,
             finished: false,
             _model: self.model.clone(),
         })
@@ -227,11 +227,36 @@ struct PyStream {
     /// Frames that became final in a push interrupted by a signal: handed out first next time.
     held: Finished,
     size: Size,
-    /// The first frame's model size (W, H): every later frame is resized to it.
-    target: Option<(usize, usize)>,
+    /// The first frame's size and model size: every later frame must have that size.
+    first: Option<FirstFrame>,
     finished: bool,
     /// Keeps the model the stream borrows alive; declared last, so dropped last.
     _model: Arc<Model>,
+}
+
+/// What the first frame fixes for the rest of a stream.
+#[derive(Clone, Copy)]
+struct FirstFrame {
+    /// Its size as given (W, H), EXIF orientation applied.
+    original: (u32, u32),
+    /// Its model size (W, H).
+    target: (usize, usize),
+}
+
+/// Refuses a frame whose size is not the first frame's. A folder given to `wint3r reconstruct`
+/// may mix sizes (each frame is resized to the first's model size), but a stream's frames are
+/// one camera's: another size mid-stream is a caller's mistake, not something to crop silently.
+fn check_size(index: usize, got: (u32, u32), first: Option<FirstFrame>) -> Result<(), Error> {
+    match first {
+        Some(f) if f.original != got => Err(Error::Frame {
+            index,
+            reason: format!(
+                "{}×{} (W×H), but this stream's frames are {}×{} (frame 0's size): every frame                  of a stream has one size; resize it first, or start a new stream",
+                got.0, got.1, f.original.0, f.original.1
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// A frame as the stream takes it: decoded pixels, or a file to decode.
@@ -288,20 +313,25 @@ fn frame_input(frame: &Bound<'_, PyAny>) -> PyResult<Input> {
     Ok(Input::Rgb(img))
 }
 
-/// Preprocesses a frame as `wint3r reconstruct` does and pushes it.
+/// Preprocesses a frame as `wint3r reconstruct` does and pushes it; a frame of another size
+/// than the first is refused before it reaches the stream.
 fn push_one(
     stream: &mut Stream<'static, OrtGraphs, Tag>,
     input: Input,
     size: Size,
-    target: Option<(usize, usize)>,
-) -> Result<(Finished, (usize, usize)), Error> {
+    first: Option<FirstFrame>,
+) -> Result<(Finished, FirstFrame), Error> {
     let index = stream.stats().frames_pushed;
+    let target = first.map(|f| f.target);
     let (p, name) = match input {
         Input::File(path) => {
             let p = preprocess::load(&path, size, target)?;
+            let g = p.geometry;
+            check_size(index, (g.orig_w, g.orig_h), first)?;
             (p, path.display().to_string())
         }
         Input::Rgb(img) => {
+            check_size(index, img.dimensions(), first)?;
             let name = format!("frame {index}");
             (
                 preprocess::from_rgb(&img, name.as_ref(), size, target)?,
@@ -309,12 +339,13 @@ fn push_one(
             )
         }
     };
-    let tag = Tag {
-        name,
-        geometry: p.geometry,
+    let g = p.geometry;
+    let fixed = FirstFrame {
+        original: (g.orig_w, g.orig_h),
+        target: p.target(),
     };
-    let t = p.target();
-    Ok((stream.push(p.tensor.view(), tag)?, t))
+    let tag = Tag { name, geometry: g };
+    Ok((stream.push(p.tensor.view(), tag)?, fixed))
 }
 
 #[pymethods]
@@ -327,11 +358,11 @@ impl PyStream {
             return Err(to_py(Error::Invalid("push after finish".into())));
         }
         let input = frame_input(frame)?;
-        let (stream, size, target) = (&mut self.stream, self.size, self.target);
-        let (done, t) = py
-            .detach(move || push_one(stream, input, size, target))
+        let (stream, size, first) = (&mut self.stream, self.size, self.first);
+        let (done, fixed) = py
+            .detach(move || push_one(stream, input, size, first))
             .map_err(to_py)?;
-        self.target.get_or_insert(t);
+        self.first.get_or_insert(fixed);
         self.hand_out(py, done)
     }
 

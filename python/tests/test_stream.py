@@ -151,22 +151,46 @@ except wint3r.Error as e:
     assert got[2:] == [1, 0]
 
 
-def test_mid_stream_size_change_and_push_after_finish(py):
+def test_a_frame_of_another_size_mid_stream_raises_input_error(py):
+    """A stream's frames are one camera's: an array or a path of another size than frame 0 is
+    refused with both sizes, before it reaches the engine, and the stream goes on."""
+    got = py.json(
+        PRE
+        + """
+PORTRAIT = os.path.join(os.path.dirname(os.environ["SCENE"]), "portrait", "000000.jpg")
+s = model.stream()
+a = wint3r.decode(FRAMES[0])
+s.push(a)
+out = []
+for bad in (np.ascontiguousarray(a[:240, :200]), a[:, :-2], PORTRAIT):
+    try:
+        s.push(bad)
+        out.append("accepted")
+    except wint3r.Error as e:
+        out.append([type(e).__name__, str(e), s.frames_pushed])
+# The same size again, as an array and as a path: accepted, numbered on from frame 1.
+res = s.push(wint3r.decode(FRAMES[1])) + s.push(FRAMES[2]) + s.finish()
+out.append([r.index for r in res])
+print(json.dumps(out))
+"""
+    )
+    head = "(W×H), but this stream's frames are 640×480 (frame 0's size)"
+    sizes = ["200×240", "638×480", "480×640"]
+    for g, size in zip(got[:3], sizes, strict=True):
+        assert g[0] == "InputError" and g[1].startswith(f"frame 1: {size} {head}"), g
+        assert "resize it first" in g[1] and g[2] == 1, g
+    assert got[3] == [0, 1, 2]
+
+
+def test_push_after_finish_raises_input_error(py):
     got = py.json(
         PRE
         + """
 s = model.stream()
 a = wint3r.decode(FRAMES[0])
 s.push(a)
-out = []
-try:
-    # A frame of another size is resized to the first frame's model size, as the CLI does
-    # for a folder: it is accepted. A tensor of another size cannot reach the engine.
-    s.push(np.ascontiguousarray(a[:240, :200]))
-    out.append("accepted")
-except wint3r.InputError as e:
-    out.append(str(e))
 s.finish()
+out = []
 try:
     s.push(a)
 except wint3r.InputError as e:
@@ -175,7 +199,7 @@ out.append(s.finish())
 print(json.dumps(out))
 """
     )
-    assert got == ["accepted", "push after finish", []]
+    assert got == ["push after finish", []]
 
 
 def test_a_broken_model_directory_raises_model_error(py, tmp_path):

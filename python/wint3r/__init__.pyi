@@ -68,9 +68,10 @@ class Stream:
 
     def push(self, frame: npt.NDArray[np.uint8] | _Path) -> list[Frame]:
         """Adds the next frame, an H×W×3 uint8 RGB array (any strides) or an image path;
-        returns the frames that became final. Frames after the first are resized to its model
-        size. The GIL is released while the graphs run. Ctrl-C raises KeyboardInterrupt
-        before the next frame; frames finished meanwhile come with the next call."""
+        returns the frames that became final. Every frame has the first one's size: another
+        size raises InputError and is not pushed. The GIL is released while the graphs run.
+        Ctrl-C raises KeyboardInterrupt before the next frame; frames finished meanwhile come
+        with the next call."""
 
     def finish(self) -> list[Frame]:
         """Ends the sequence; returns every frame not final yet."""
