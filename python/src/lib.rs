@@ -21,7 +21,7 @@ use wint3r::cli::{Cli, Command};
 use wint3r::engine::geometry;
 use wint3r::model::info::ModelInfo;
 use wint3r::preprocess::{self, CropGeometry, Size};
-use wint3r::reconstruct::Progress;
+use wint3r::reconstruct::{Progress, RunReport};
 use wint3r::runtime::graph_cache::CacheLocation;
 use wint3r::runtime::{OrtGraphs, SessionOptions};
 use wint3r::{Error, FrameResult, Model, ModelOptions, Stream};
@@ -63,6 +63,20 @@ create_exception!(
     WintError,
     "A bug of wint3r, not of its input."
 );
+
+/// Flags that change how a model opens, or that `Model.reconstruct` sets itself.
+const MODEL_WIDE: [&str; 10] = [
+    "models",
+    "out",
+    "threads",
+    "ort-lib",
+    "cache-dir",
+    "no-cache",
+    "openvino-cache",
+    "skip-hash-check",
+    "allow-emulated-bf16",
+    "emit",
+];
 
 /// The exception of a library error, with the message the command line prints.
 fn to_py(e: Error) -> PyErr {
@@ -130,6 +144,8 @@ fn to_json<T: serde::Serialize>(value: &T) -> PyResult<String> {
 #[pyclass(name = "Model", module = "wint3r", frozen)]
 struct PyModel {
     model: Arc<Model>,
+    /// How it was opened: `run.json` of [`PyModel::reconstruct`] records them.
+    opts: ModelOptions,
 }
 
 #[pymethods]
@@ -162,6 +178,7 @@ impl PyModel {
         warn_all(py, &model.open_report().notes)?;
         Ok(PyModel {
             model: Arc::new(model),
+            opts,
         })
     }
 
@@ -192,6 +209,48 @@ impl PyModel {
             first: None,
             finished: false,
             _model: self.model.clone(),
+        })
+    }
+
+    /// Runs `wint3r reconstruct INPUT --out OUT` on this model, as `wint3r batch` runs each
+    /// sequence: no second open. `options` are the command's flags as for
+    /// `wint3r.reconstruct`, `common` more of them as command-line words (a batch's), and
+    /// `args` the sequence's own words (a manifest entry's `args`), which win over both, a
+    /// list such as `--outputs` included. Returns run.json.
+    #[pyo3(signature = (input, out, args=None, common=None, progress=None, **options))]
+    #[allow(clippy::too_many_arguments)]
+    fn reconstruct<'py>(
+        &self,
+        py: Python<'py>,
+        input: PathBuf,
+        out: PathBuf,
+        args: Option<Vec<String>>,
+        common: Option<Vec<String>>,
+        progress: Option<Bound<'py, PyAny>>,
+        options: Option<&Bound<'py, PyDict>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let own = args.unwrap_or_default();
+        let common = cli_args(common.unwrap_or_default(), options)?;
+        for a in common.iter().chain(&own) {
+            let flag = a.strip_prefix("--").unwrap_or("");
+            let flag = flag.split('=').next().unwrap_or(flag);
+            if MODEL_WIDE.contains(&flag) {
+                return Err(InputError::new_err(format!(
+                    "Model.reconstruct: `{}` is not a sequence's option: it is how the model \
+                     opens (give it to wint3r.Model) or the call sets it",
+                    flag.replace('-', "_")
+                )));
+            }
+        }
+        let common: Vec<std::ffi::OsString> = common.into_iter().map(Into::into).collect();
+        let input = input.display().to_string();
+        let mut opts =
+            wint3r::batch::sequence_options(&input, self.model.dir(), &out, &common, &own)
+                .map_err(InputError::new_err)?;
+        opts.model = self.opts.clone();
+        let model: &Model = &self.model;
+        run_pipeline(py, progress, |stop, watcher| {
+            wint3r::reconstruct::run_with(model, &opts, stop, watcher)
         })
     }
 
@@ -585,6 +644,18 @@ fn reconstruct<'py>(
     if opts.model.ort_lib.is_none() {
         opts.model.ort_lib = Some(ort_lib_or_default(py, ort_lib)?);
     }
+    run_pipeline(py, progress, |stop, watcher| {
+        wint3r::reconstruct::run(&opts, stop, watcher)
+    })
+}
+
+/// Runs a reconstruction with `progress` (a callback, or `True` for a line on stderr) and
+/// Ctrl-C watched; returns run.json (or the report's counts when `run` was not an output).
+fn run_pipeline<'py>(
+    py: Python<'py>,
+    progress: Option<Bound<'py, PyAny>>,
+    run: impl FnOnce(&AtomicBool, &mut dyn Progress) -> Result<RunReport, Error> + Send,
+) -> PyResult<Bound<'py, PyAny>> {
     let (callback, bar) = match progress {
         None => (None, false),
         Some(p) => match p.cast::<pyo3::types::PyBool>() {
@@ -599,7 +670,7 @@ fn reconstruct<'py>(
         stop: &stop,
         error: None,
     };
-    let result = py.detach(|| wint3r::reconstruct::run(&opts, &stop, &mut watcher));
+    let result = py.detach(|| run(&stop, &mut watcher));
     // An exception raised during the run (Ctrl-C, the callback's) comes first: the frames
     // finished before it were written.
     if let Some(e) = watcher.error {
@@ -618,6 +689,24 @@ fn reconstruct<'py>(
             Ok(d.into_any())
         }
     }
+}
+
+/// The sequences of a `wint3r batch` manifest (CSV or JSON lines), checked as the batch checks
+/// them: each a dict of `line`, `input`, `name` and `args` (its options as command-line words,
+/// for `Model.reconstruct(..., args=)`).
+#[pyfunction]
+fn read_manifest<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyList>> {
+    let entries = wint3r::batch::read_manifest(&path).map_err(to_py)?;
+    let list = PyList::empty(py);
+    for e in entries {
+        let d = PyDict::new(py);
+        d.set_item("line", e.line)?;
+        d.set_item("input", e.input)?;
+        d.set_item("name", e.name)?;
+        d.set_item("args", e.args)?;
+        list.append(d)?;
+    }
+    Ok(list)
 }
 
 /// Runs `wint3r eval --run RUN --gt GT [options]`; returns the report.
@@ -672,6 +761,7 @@ fn _wint3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(reconstruct, m)?)?;
     m.add_function(wrap_pyfunction!(eval, m)?)?;
     m.add_function(wrap_pyfunction!(decode, m)?)?;
+    m.add_function(wrap_pyfunction!(read_manifest, m)?)?;
     m.add("Error", py.get_type::<WintError>())?;
     m.add("InputError", py.get_type::<InputError>())?;
     m.add("ModelError", py.get_type::<ModelError>())?;

@@ -63,6 +63,34 @@ def venv_python(wheel: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
     return python
 
 
+# Ray for examples/ray_batch.py's test: from PyPI, kept in pip's cache after the first download.
+RAY = "ray==2.60.1"
+
+
+@pytest.fixture(scope="session")
+def ray_python(wheel: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A venv of its own with the wheel and Ray (the wheel's venv must hold only what the
+    wheel brings: test_wheel.py checks it), made once per session."""
+    venv = tmp_path_factory.mktemp("ray-venv")
+    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
+    python = venv / "bin" / "python"
+    subprocess.run(
+        [
+            str(python),
+            "-m",
+            "pip",
+            "install",
+            "--quiet",
+            "--disable-pip-version-check",
+            str(wheel),
+            RAY,
+        ],
+        check=True,
+        timeout=900,
+    )
+    return python
+
+
 class Py:
     """Runs a script in the wheel's venv, from an empty folder, without the environment's
     ORT_DYLIB_PATH (the package must find the onnxruntime wheel's library by itself)."""

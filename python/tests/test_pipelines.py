@@ -4,6 +4,7 @@ summaries as dicts, options as the CLI's flags, progress, errors, Ctrl-C."""
 import json
 
 import numpy as np
+from conftest import SCENE
 
 
 def test_reconstruct_writes_the_clis_files_and_returns_run_json(
@@ -124,3 +125,50 @@ print(json.dumps(report))
     written = json.loads((tmp_path / "eval.json").read_text())
     assert written["trajectory"] == got["trajectory"]
     assert "trajectory.tum.missing" in got["error"][1]
+
+
+def test_a_manifest_entry_runs_on_the_open_model(py, tmp_path):
+    """read_manifest reads `wint3r batch`'s manifest; Model.reconstruct runs an entry on the
+    model already open, its own options over the common ones, as the batch does."""
+    manifest = tmp_path / "m.csv"
+    manifest.write_text(
+        f'input,name,every,outputs\n{tmp_path.parent},skip,,\n{SCENE},halves,2,"tum,run"\n'
+    )
+    bad = tmp_path / "bad.csv"
+    bad.write_text("input,name,threads\nx,a,2\n")
+    got = py.json(
+        """
+import json, os, sys, wint3r
+entries = wint3r.read_manifest(sys.argv[1])
+model = wint3r.Model(os.environ["TINY"], threads=1)
+e = entries[1]
+out = os.path.join(sys.argv[3], "halves")
+summary = model.reconstruct(e["input"], out, args=e["args"],
+                            common=["--outputs", "cameras,depth,run"], no_edge_filter=True)
+errors = []
+for call in (lambda: wint3r.read_manifest(sys.argv[2]),
+             lambda: model.reconstruct(e["input"], out + "2", threads=2),
+             lambda: model.reconstruct(e["input"], out + "3", args=["--every=often"])):
+    try:
+        call()
+        errors.append(None)
+    except wint3r.Error as err:
+        errors.append([type(err).__name__, str(err)])
+print(json.dumps([entries, summary["frames"], summary["threads"], sorted(os.listdir(out)),
+                  errors]))
+""",
+        str(manifest),
+        str(bad),
+        str(tmp_path),
+    )
+    entries, frames, threads, files, errors = got
+    assert [(e["line"], e["name"]) for e in entries] == [(2, "skip"), (3, "halves")]
+    assert entries[1]["args"] == ["--every=2", "--outputs=tum,run"]
+    assert frames == 4 and threads == 1
+    # The entry's outputs, not the common ones.
+    assert files == ["run.json", "trajectory.tum"]
+    # The column that names a batch-wide option is refused at the header.
+    assert errors[0][0] == "InputError" and "bad.csv line 1" in errors[0][1]
+    assert "`threads`" in errors[0][1]
+    assert errors[1][0] == "InputError" and "give it to wint3r.Model" in errors[1][1]
+    assert errors[2][0] == "InputError" and "often" in errors[2][1]

@@ -26,6 +26,7 @@ from wint3r._wint3r import (
     __version__,
     decode,
     eval,
+    read_manifest,
     reconstruct,
 )
 
@@ -43,5 +44,6 @@ __all__ = [
     "__version__",
     "decode",
     "eval",
+    "read_manifest",
     "reconstruct",
 ]

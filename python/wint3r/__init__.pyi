@@ -99,6 +99,22 @@ class Model:
         """A new sequence. `poses_only` skips the point head (frames come with empty maps);
         `size`: the long edge frames are resized to, as `--size`."""
 
+    def reconstruct(
+        self,
+        input: _Path,
+        out: _Path,
+        args: list[str] | None = None,
+        common: list[str] | None = None,
+        progress: bool | Callable[[int, int, float], object] | None = None,
+        **options: Any,
+    ) -> dict[str, Any]:
+        """Runs `wint3r reconstruct INPUT --out OUT` on this model, without opening it again
+        (as `wint3r batch` runs each sequence), and returns run.json as a dict. `options` as
+        for `wint3r.reconstruct`; `common`: more flags as command-line words (a batch's);
+        `args`: the sequence's own words (a manifest entry's `args`), which win over both.
+        The flags of how the model opens (`threads`, `ort_lib`, `cache_dir` …) are the
+        Model's: giving them raises InputError."""
+
 def reconstruct(
     input: _Path,
     out: _Path,
@@ -116,6 +132,12 @@ def reconstruct(
 def eval(run: _Path, gt: _Path, **options: Any) -> dict[str, Any]:
     """Runs `wint3r eval --run RUN --gt GT` and returns the report as a dict; `options` are
     the command's flags as for reconstruct (`out=`, `plot=`, `max_time_diff=` …)."""
+
+def read_manifest(path: _Path) -> list[dict[str, Any]]:
+    """The sequences of a `wint3r batch` manifest (CSV or JSON lines), checked as the batch
+    checks them (names, options, each name once): dicts of `line`, `input`, `name` and
+    `args`, the sequence's options as command-line words for `Model.reconstruct(args=)`.
+    A bad manifest raises InputError naming its line."""
 
 def decode(path: _Path) -> npt.NDArray[np.uint8]:
     """The H×W×3 RGB pixels of an image file as the stream decodes them (EXIF applied)."""
