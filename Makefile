@@ -10,7 +10,7 @@ CARGO ?= cargo
 
 WHEELS := target/wheels
 
-.PHONY: demo test test-rust test-python test-wheel wheel lint fixtures check-fixtures bench ci venv ort ort-openvino \
+.PHONY: demo test test-rust test-python test-wheel wheel bench-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
 	ffmpeg build install dist chromium docs-viewer
 PREFIX ?= /usr/local
 
@@ -81,10 +81,24 @@ test-python: venv ort
 	$(PY) -m pytest -q export/tests scripts/tests
 
 ## The wheel installed into an empty venv, against the release binary's files and the
-## library's maps (examples/stream_maps.rs).
+## library's maps (examples/stream_maps.rs); examples/ray_batch.py on a local Ray cluster
+## (Ray from PyPI into a venv of its own, once a session; pip's cache keeps the download).
 test-wheel: wheel build
 	$(CARGO) build --release --quiet --example stream_maps
 	WINT3R_WHEEL=$$(ls $(WHEELS)/wint3r-*.whl) $(PY) -m pytest -q python/tests
+
+## Benchmarks, not tests (not in `make test`): Python's overhead per pushed frame against the
+## crate's stream (python/bench/push_overhead.py, the wheel in a venv of its own), and
+## `wint3r batch` against as many `wint3r reconstruct` runs (python/bench/batch_throughput.py).
+## ~10 min on 2 cores; figures in docs/python.md and docs/batch.md.
+BENCH_VENV := target/bench-venv
+bench-python: wheel build
+	$(CARGO) build --release --quiet -p wint3r-python --example push_bench
+	test -x $(BENCH_VENV)/bin/python || $(PY) -m venv $(BENCH_VENV)
+	$(BENCH_VENV)/bin/pip install --quiet --disable-pip-version-check --force-reinstall --no-deps $(WHEELS)/wint3r-*.whl
+	$(BENCH_VENV)/bin/pip install --quiet --disable-pip-version-check $(WHEELS)/wint3r-*.whl
+	$(BENCH_VENV)/bin/python python/bench/push_overhead.py
+	$(PY) python/bench/batch_throughput.py
 
 lint: venv
 	$(CARGO) fmt --check

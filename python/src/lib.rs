@@ -5,13 +5,16 @@
 //! writes, bit for bit.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use clap::Parser;
 use ndarray::{Array1, Array2, ArrayView3};
-use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
@@ -461,29 +464,39 @@ impl PyStream {
 }
 
 /// One final frame: its pose and maps as numpy arrays.
-#[pyclass(name = "Frame", module = "wint3r", frozen, get_all)]
+#[pyclass(name = "Frame", module = "wint3r", frozen)]
 struct PyFrame {
     /// Position in the sequence (0-based).
+    #[pyo3(get)]
     index: usize,
     /// The image path, or "frame N" for an array.
+    #[pyo3(get)]
     name: String,
     /// 4×4 float64 camera-to-world (world = the first frame's camera), as cameras.json.
+    #[pyo3(get)]
     pose: Py<PyAny>,
     /// Unit quaternion x, y, z, w (w ≥ 0) of the pose's rotation, float64.
+    #[pyo3(get)]
     quaternion: Py<PyAny>,
-    /// Focal length in model pixels estimated from the point map; None without one.
-    focal: Option<f64>,
+    /// The focal length, once read (see [`PyFrame::focal`]).
+    focal: OnceLock<Option<f64>>,
     /// World points (H×W×3 float32).
+    #[pyo3(get)]
     points: Py<PyAny>,
     /// Camera points (H×W×3 float32).
+    #[pyo3(get)]
     local_points: Py<PyAny>,
     /// Local z of the point map (H×W float32), as depth/NNNNNN.npy.
+    #[pyo3(get)]
     depth: Py<PyAny>,
     /// Confidence (H×W float32), as conf/NNNNNN.npy.
+    #[pyo3(get)]
     conf: Py<PyAny>,
     /// {"pose": (window, position), "points": (window, position)}: the slots that gave them.
+    #[pyo3(get)]
     slots: Py<PyAny>,
     /// Crop of the original image: resized size, crop offset, original size.
+    #[pyo3(get)]
     crop: Py<PyAny>,
 }
 
@@ -491,7 +504,6 @@ impl PyFrame {
     fn new(py: Python<'_>, r: FrameResult<Tag>) -> PyResult<PyFrame> {
         let (matrix, quaternion) =
             wint3r::writers::camera_to_world(&r.pose, r.index).map_err(to_py)?;
-        let focal = geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()));
         let depth = wint3r::writers::depth_map(&r);
         let pose = Array2::from_shape_fn((4, 4), |(i, j)| matrix[i][j]);
         let slots = PyDict::new(py);
@@ -510,7 +522,7 @@ impl PyFrame {
                 .into_pyarray(py)
                 .into_any()
                 .unbind(),
-            focal,
+            focal: OnceLock::new(),
             points: r.points_world.into_pyarray(py).into_any().unbind(),
             local_points: r.points_local.into_pyarray(py).into_any().unbind(),
             depth: depth.into_pyarray(py).into_any().unbind(),
@@ -523,6 +535,25 @@ impl PyFrame {
 
 #[pymethods]
 impl PyFrame {
+    /// Focal length in model pixels estimated from the point map, as cameras.json's
+    /// `model_intrinsics.fx`; None without one. Computed when first read (its robust fit
+    /// costs about what the tiny model's graphs cost a frame: a push does not pay it), from
+    /// `local_points` and `conf` as they are then.
+    #[getter]
+    fn focal(&self, py: Python<'_>) -> PyResult<Option<f64>> {
+        if let Some(f) = self.focal.get() {
+            return Ok(*f);
+        }
+        let points = self
+            .local_points
+            .bind(py)
+            .cast::<PyArray3<f32>>()?
+            .readonly();
+        let conf = self.conf.bind(py).cast::<PyArray2<f32>>()?.readonly();
+        let f = geometry::estimate_focal(points.as_array(), Some(conf.as_array()));
+        Ok(*self.focal.get_or_init(|| f))
+    }
+
     fn __repr__(&self) -> String {
         format!("wint3r.Frame(index={}, name={:?})", self.index, self.name)
     }

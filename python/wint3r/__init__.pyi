@@ -43,8 +43,11 @@ class Frame:
     """4×4 camera-to-world (world = the first frame's camera), as cameras.json's c2w."""
     quaternion: npt.NDArray[np.float64]
     """Unit quaternion x, y, z, w (w ≥ 0) of the pose's rotation."""
-    focal: float | None
-    """Focal length in model pixels estimated from the point map; None without one."""
+    @property
+    def focal(self) -> float | None:
+        """Focal length in model pixels estimated from the point map (cameras.json's
+        model_intrinsics.fx); None without one. Computed when first read, from local_points
+        and conf as they are then: a push does not pay for it."""
     points: npt.NDArray[np.float32]
     """World points, H×W×3 (0×0×3 for a poses-only stream)."""
     local_points: npt.NDArray[np.float32]
