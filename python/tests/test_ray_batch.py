@@ -144,7 +144,7 @@ def test_a_worker_killed_mid_sequence_is_retried_and_every_sequence_finishes_onc
     manifest, ref, names = reference
     out = tmp_path / "out"
     # Ray's sockets live under its temporary folder: a short path keeps them under the limit.
-    ray_tmp = Path(tempfile.mkdtemp(prefix="wr", dir="/tmp"))
+    ray_tmp = Path(tempfile.mkdtemp(prefix="wr"))
     env = {
         k: v for k, v in os.environ.items() if k not in ("ORT_DYLIB_PATH", "PYTHONPATH")
     }
