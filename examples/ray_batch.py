@@ -131,9 +131,6 @@ class Worker:
                 ray.get_runtime_context().was_current_actor_reconstructed
             )
 
-    def pid(self) -> int:
-        return os.getpid()
-
     def run(self, entry, out_root, common, before):
         result = run_sequence(self.model, entry, Path(out_root), common, before)
         return result | {"actor_restarted": self.restarted}
