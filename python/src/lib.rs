@@ -5,13 +5,16 @@
 //! writes, bit for bit.
 
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, OnceLock};
 use std::time::Duration;
 
 use clap::Parser;
 use ndarray::{Array1, Array2, ArrayView3};
-use numpy::{IntoPyArray, PyArrayDyn, PyArrayMethods, PyUntypedArray, PyUntypedArrayMethods};
+use numpy::{
+    IntoPyArray, PyArray2, PyArray3, PyArrayDyn, PyArrayMethods, PyUntypedArray,
+    PyUntypedArrayMethods,
+};
 use pyo3::create_exception;
 use pyo3::exceptions::PyException;
 use pyo3::prelude::*;
@@ -21,7 +24,7 @@ use wint3r::cli::{Cli, Command};
 use wint3r::engine::geometry;
 use wint3r::model::info::ModelInfo;
 use wint3r::preprocess::{self, CropGeometry, Size};
-use wint3r::reconstruct::Progress;
+use wint3r::reconstruct::{Progress, RunReport};
 use wint3r::runtime::graph_cache::CacheLocation;
 use wint3r::runtime::{OrtGraphs, SessionOptions};
 use wint3r::{Error, FrameResult, Model, ModelOptions, Stream};
@@ -63,6 +66,20 @@ create_exception!(
     WintError,
     "A bug of wint3r, not of its input."
 );
+
+/// Flags that change how a model opens, or that `Model.reconstruct` sets itself.
+const MODEL_WIDE: [&str; 10] = [
+    "models",
+    "out",
+    "threads",
+    "ort-lib",
+    "cache-dir",
+    "no-cache",
+    "openvino-cache",
+    "skip-hash-check",
+    "allow-emulated-bf16",
+    "emit",
+];
 
 /// The exception of a library error, with the message the command line prints.
 fn to_py(e: Error) -> PyErr {
@@ -130,6 +147,8 @@ fn to_json<T: serde::Serialize>(value: &T) -> PyResult<String> {
 #[pyclass(name = "Model", module = "wint3r", frozen)]
 struct PyModel {
     model: Arc<Model>,
+    /// How it was opened: `run.json` of [`PyModel::reconstruct`] records them.
+    opts: ModelOptions,
 }
 
 #[pymethods]
@@ -162,6 +181,7 @@ impl PyModel {
         warn_all(py, &model.open_report().notes)?;
         Ok(PyModel {
             model: Arc::new(model),
+            opts,
         })
     }
 
@@ -189,9 +209,51 @@ impl PyModel {
             stream,
             held: Vec::new(),
             size,
-            target: None,
+            first: None,
             finished: false,
             _model: self.model.clone(),
+        })
+    }
+
+    /// Runs `wint3r reconstruct INPUT --out OUT` on this model, as `wint3r batch` runs each
+    /// sequence: no second open. `options` are the command's flags as for
+    /// `wint3r.reconstruct`, `common` more of them as command-line words (a batch's), and
+    /// `args` the sequence's own words (a manifest entry's `args`), which win over both, a
+    /// list such as `--outputs` included. Returns run.json.
+    #[pyo3(signature = (input, out, args=None, common=None, progress=None, **options))]
+    #[allow(clippy::too_many_arguments)]
+    fn reconstruct<'py>(
+        &self,
+        py: Python<'py>,
+        input: PathBuf,
+        out: PathBuf,
+        args: Option<Vec<String>>,
+        common: Option<Vec<String>>,
+        progress: Option<Bound<'py, PyAny>>,
+        options: Option<&Bound<'py, PyDict>>,
+    ) -> PyResult<Bound<'py, PyAny>> {
+        let own = args.unwrap_or_default();
+        let common = cli_args(common.unwrap_or_default(), options)?;
+        for a in common.iter().chain(&own) {
+            let flag = a.strip_prefix("--").unwrap_or("");
+            let flag = flag.split('=').next().unwrap_or(flag);
+            if MODEL_WIDE.contains(&flag) {
+                return Err(InputError::new_err(format!(
+                    "Model.reconstruct: `{}` is not a sequence's option: it is how the model \
+                     opens (give it to wint3r.Model) or the call sets it",
+                    flag.replace('-', "_")
+                )));
+            }
+        }
+        let common: Vec<std::ffi::OsString> = common.into_iter().map(Into::into).collect();
+        let input = input.display().to_string();
+        let mut opts =
+            wint3r::batch::sequence_options(&input, self.model.dir(), &out, &common, &own)
+                .map_err(InputError::new_err)?;
+        opts.model = self.opts.clone();
+        let model: &Model = &self.model;
+        run_pipeline(py, progress, |stop, watcher| {
+            wint3r::reconstruct::run_with(model, &opts, stop, watcher)
         })
     }
 
@@ -227,11 +289,36 @@ struct PyStream {
     /// Frames that became final in a push interrupted by a signal: handed out first next time.
     held: Finished,
     size: Size,
-    /// The first frame's model size (W, H): every later frame is resized to it.
-    target: Option<(usize, usize)>,
+    /// The first frame's size and model size: every later frame must have that size.
+    first: Option<FirstFrame>,
     finished: bool,
     /// Keeps the model the stream borrows alive; declared last, so dropped last.
     _model: Arc<Model>,
+}
+
+/// What the first frame fixes for the rest of a stream.
+#[derive(Clone, Copy)]
+struct FirstFrame {
+    /// Its size as given (W, H), EXIF orientation applied.
+    original: (u32, u32),
+    /// Its model size (W, H).
+    target: (usize, usize),
+}
+
+/// Refuses a frame whose size is not the first frame's. A folder given to `wint3r reconstruct`
+/// may mix sizes (each frame is resized to the first's model size), but a stream's frames are
+/// one camera's: another size mid-stream is a caller's mistake, not something to crop silently.
+fn check_size(index: usize, got: (u32, u32), first: Option<FirstFrame>) -> Result<(), Error> {
+    match first {
+        Some(f) if f.original != got => Err(Error::Frame {
+            index,
+            reason: format!(
+                "{}×{} (W×H), but this stream's frames are {}×{} (frame 0's size): every frame                  of a stream has one size; resize it first, or start a new stream",
+                got.0, got.1, f.original.0, f.original.1
+            ),
+        }),
+        _ => Ok(()),
+    }
 }
 
 /// A frame as the stream takes it: decoded pixels, or a file to decode.
@@ -288,20 +375,25 @@ fn frame_input(frame: &Bound<'_, PyAny>) -> PyResult<Input> {
     Ok(Input::Rgb(img))
 }
 
-/// Preprocesses a frame as `wint3r reconstruct` does and pushes it.
+/// Preprocesses a frame as `wint3r reconstruct` does and pushes it; a frame of another size
+/// than the first is refused before it reaches the stream.
 fn push_one(
     stream: &mut Stream<'static, OrtGraphs, Tag>,
     input: Input,
     size: Size,
-    target: Option<(usize, usize)>,
-) -> Result<(Finished, (usize, usize)), Error> {
+    first: Option<FirstFrame>,
+) -> Result<(Finished, FirstFrame), Error> {
     let index = stream.stats().frames_pushed;
+    let target = first.map(|f| f.target);
     let (p, name) = match input {
         Input::File(path) => {
             let p = preprocess::load(&path, size, target)?;
+            let g = p.geometry;
+            check_size(index, (g.orig_w, g.orig_h), first)?;
             (p, path.display().to_string())
         }
         Input::Rgb(img) => {
+            check_size(index, img.dimensions(), first)?;
             let name = format!("frame {index}");
             (
                 preprocess::from_rgb(&img, name.as_ref(), size, target)?,
@@ -309,12 +401,13 @@ fn push_one(
             )
         }
     };
-    let tag = Tag {
-        name,
-        geometry: p.geometry,
+    let g = p.geometry;
+    let fixed = FirstFrame {
+        original: (g.orig_w, g.orig_h),
+        target: p.target(),
     };
-    let t = p.target();
-    Ok((stream.push(p.tensor.view(), tag)?, t))
+    let tag = Tag { name, geometry: g };
+    Ok((stream.push(p.tensor.view(), tag)?, fixed))
 }
 
 #[pymethods]
@@ -327,11 +420,11 @@ impl PyStream {
             return Err(to_py(Error::Invalid("push after finish".into())));
         }
         let input = frame_input(frame)?;
-        let (stream, size, target) = (&mut self.stream, self.size, self.target);
-        let (done, t) = py
-            .detach(move || push_one(stream, input, size, target))
+        let (stream, size, first) = (&mut self.stream, self.size, self.first);
+        let (done, fixed) = py
+            .detach(move || push_one(stream, input, size, first))
             .map_err(to_py)?;
-        self.target.get_or_insert(t);
+        self.first.get_or_insert(fixed);
         self.hand_out(py, done)
     }
 
@@ -371,29 +464,39 @@ impl PyStream {
 }
 
 /// One final frame: its pose and maps as numpy arrays.
-#[pyclass(name = "Frame", module = "wint3r", frozen, get_all)]
+#[pyclass(name = "Frame", module = "wint3r", frozen)]
 struct PyFrame {
     /// Position in the sequence (0-based).
+    #[pyo3(get)]
     index: usize,
     /// The image path, or "frame N" for an array.
+    #[pyo3(get)]
     name: String,
     /// 4×4 float64 camera-to-world (world = the first frame's camera), as cameras.json.
+    #[pyo3(get)]
     pose: Py<PyAny>,
     /// Unit quaternion x, y, z, w (w ≥ 0) of the pose's rotation, float64.
+    #[pyo3(get)]
     quaternion: Py<PyAny>,
-    /// Focal length in model pixels estimated from the point map; None without one.
-    focal: Option<f64>,
+    /// The focal length, once read (see [`PyFrame::focal`]).
+    focal: OnceLock<Option<f64>>,
     /// World points (H×W×3 float32).
+    #[pyo3(get)]
     points: Py<PyAny>,
     /// Camera points (H×W×3 float32).
+    #[pyo3(get)]
     local_points: Py<PyAny>,
     /// Local z of the point map (H×W float32), as depth/NNNNNN.npy.
+    #[pyo3(get)]
     depth: Py<PyAny>,
     /// Confidence (H×W float32), as conf/NNNNNN.npy.
+    #[pyo3(get)]
     conf: Py<PyAny>,
     /// {"pose": (window, position), "points": (window, position)}: the slots that gave them.
+    #[pyo3(get)]
     slots: Py<PyAny>,
     /// Crop of the original image: resized size, crop offset, original size.
+    #[pyo3(get)]
     crop: Py<PyAny>,
 }
 
@@ -401,7 +504,6 @@ impl PyFrame {
     fn new(py: Python<'_>, r: FrameResult<Tag>) -> PyResult<PyFrame> {
         let (matrix, quaternion) =
             wint3r::writers::camera_to_world(&r.pose, r.index).map_err(to_py)?;
-        let focal = geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()));
         let depth = wint3r::writers::depth_map(&r);
         let pose = Array2::from_shape_fn((4, 4), |(i, j)| matrix[i][j]);
         let slots = PyDict::new(py);
@@ -420,7 +522,7 @@ impl PyFrame {
                 .into_pyarray(py)
                 .into_any()
                 .unbind(),
-            focal,
+            focal: OnceLock::new(),
             points: r.points_world.into_pyarray(py).into_any().unbind(),
             local_points: r.points_local.into_pyarray(py).into_any().unbind(),
             depth: depth.into_pyarray(py).into_any().unbind(),
@@ -433,6 +535,25 @@ impl PyFrame {
 
 #[pymethods]
 impl PyFrame {
+    /// Focal length in model pixels estimated from the point map, as cameras.json's
+    /// `model_intrinsics.fx`; None without one. Computed when first read (its robust fit
+    /// costs about what the tiny model's graphs cost a frame: a push does not pay it), from
+    /// `local_points` and `conf` as they are then.
+    #[getter]
+    fn focal(&self, py: Python<'_>) -> PyResult<Option<f64>> {
+        if let Some(f) = self.focal.get() {
+            return Ok(*f);
+        }
+        let points = self
+            .local_points
+            .bind(py)
+            .cast::<PyArray3<f32>>()?
+            .readonly();
+        let conf = self.conf.bind(py).cast::<PyArray2<f32>>()?.readonly();
+        let f = geometry::estimate_focal(points.as_array(), Some(conf.as_array()));
+        Ok(*self.focal.get_or_init(|| f))
+    }
+
     fn __repr__(&self) -> String {
         format!("wint3r.Frame(index={}, name={:?})", self.index, self.name)
     }
@@ -554,6 +675,18 @@ fn reconstruct<'py>(
     if opts.model.ort_lib.is_none() {
         opts.model.ort_lib = Some(ort_lib_or_default(py, ort_lib)?);
     }
+    run_pipeline(py, progress, |stop, watcher| {
+        wint3r::reconstruct::run(&opts, stop, watcher)
+    })
+}
+
+/// Runs a reconstruction with `progress` (a callback, or `True` for a line on stderr) and
+/// Ctrl-C watched; returns run.json (or the report's counts when `run` was not an output).
+fn run_pipeline<'py>(
+    py: Python<'py>,
+    progress: Option<Bound<'py, PyAny>>,
+    run: impl FnOnce(&AtomicBool, &mut dyn Progress) -> Result<RunReport, Error> + Send,
+) -> PyResult<Bound<'py, PyAny>> {
     let (callback, bar) = match progress {
         None => (None, false),
         Some(p) => match p.cast::<pyo3::types::PyBool>() {
@@ -568,7 +701,7 @@ fn reconstruct<'py>(
         stop: &stop,
         error: None,
     };
-    let result = py.detach(|| wint3r::reconstruct::run(&opts, &stop, &mut watcher));
+    let result = py.detach(|| run(&stop, &mut watcher));
     // An exception raised during the run (Ctrl-C, the callback's) comes first: the frames
     // finished before it were written.
     if let Some(e) = watcher.error {
@@ -587,6 +720,24 @@ fn reconstruct<'py>(
             Ok(d.into_any())
         }
     }
+}
+
+/// The sequences of a `wint3r batch` manifest (CSV or JSON lines), checked as the batch checks
+/// them: each a dict of `line`, `input`, `name` and `args` (its options as command-line words,
+/// for `Model.reconstruct(..., args=)`).
+#[pyfunction]
+fn read_manifest<'py>(py: Python<'py>, path: PathBuf) -> PyResult<Bound<'py, PyList>> {
+    let entries = wint3r::batch::read_manifest(&path).map_err(to_py)?;
+    let list = PyList::empty(py);
+    for e in entries {
+        let d = PyDict::new(py);
+        d.set_item("line", e.line)?;
+        d.set_item("input", e.input)?;
+        d.set_item("name", e.name)?;
+        d.set_item("args", e.args)?;
+        list.append(d)?;
+    }
+    Ok(list)
 }
 
 /// Runs `wint3r eval --run RUN --gt GT [options]`; returns the report.
@@ -641,6 +792,7 @@ fn _wint3r(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(reconstruct, m)?)?;
     m.add_function(wrap_pyfunction!(eval, m)?)?;
     m.add_function(wrap_pyfunction!(decode, m)?)?;
+    m.add_function(wrap_pyfunction!(read_manifest, m)?)?;
     m.add("Error", py.get_type::<WintError>())?;
     m.add("InputError", py.get_type::<InputError>())?;
     m.add("ModelError", py.get_type::<ModelError>())?;

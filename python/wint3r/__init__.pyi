@@ -43,8 +43,11 @@ class Frame:
     """4×4 camera-to-world (world = the first frame's camera), as cameras.json's c2w."""
     quaternion: npt.NDArray[np.float64]
     """Unit quaternion x, y, z, w (w ≥ 0) of the pose's rotation."""
-    focal: float | None
-    """Focal length in model pixels estimated from the point map; None without one."""
+    @property
+    def focal(self) -> float | None:
+        """Focal length in model pixels estimated from the point map (cameras.json's
+        model_intrinsics.fx); None without one. Computed when first read, from local_points
+        and conf as they are then: a push does not pay for it."""
     points: npt.NDArray[np.float32]
     """World points, H×W×3 (0×0×3 for a poses-only stream)."""
     local_points: npt.NDArray[np.float32]
@@ -68,9 +71,10 @@ class Stream:
 
     def push(self, frame: npt.NDArray[np.uint8] | _Path) -> list[Frame]:
         """Adds the next frame, an H×W×3 uint8 RGB array (any strides) or an image path;
-        returns the frames that became final. Frames after the first are resized to its model
-        size. The GIL is released while the graphs run. Ctrl-C raises KeyboardInterrupt
-        before the next frame; frames finished meanwhile come with the next call."""
+        returns the frames that became final. Every frame has the first one's size: another
+        size raises InputError and is not pushed. The GIL is released while the graphs run.
+        Ctrl-C raises KeyboardInterrupt before the next frame; frames finished meanwhile come
+        with the next call."""
 
     def finish(self) -> list[Frame]:
         """Ends the sequence; returns every frame not final yet."""
@@ -98,6 +102,22 @@ class Model:
         """A new sequence. `poses_only` skips the point head (frames come with empty maps);
         `size`: the long edge frames are resized to, as `--size`."""
 
+    def reconstruct(
+        self,
+        input: _Path,
+        out: _Path,
+        args: list[str] | None = None,
+        common: list[str] | None = None,
+        progress: bool | Callable[[int, int, float], object] | None = None,
+        **options: Any,
+    ) -> dict[str, Any]:
+        """Runs `wint3r reconstruct INPUT --out OUT` on this model, without opening it again
+        (as `wint3r batch` runs each sequence), and returns run.json as a dict. `options` as
+        for `wint3r.reconstruct`; `common`: more flags as command-line words (a batch's);
+        `args`: the sequence's own words (a manifest entry's `args`), which win over both.
+        The flags of how the model opens (`threads`, `ort_lib`, `cache_dir` …) are the
+        Model's: giving them raises InputError."""
+
 def reconstruct(
     input: _Path,
     out: _Path,
@@ -115,6 +135,12 @@ def reconstruct(
 def eval(run: _Path, gt: _Path, **options: Any) -> dict[str, Any]:
     """Runs `wint3r eval --run RUN --gt GT` and returns the report as a dict; `options` are
     the command's flags as for reconstruct (`out=`, `plot=`, `max_time_diff=` …)."""
+
+def read_manifest(path: _Path) -> list[dict[str, Any]]:
+    """The sequences of a `wint3r batch` manifest (CSV or JSON lines), checked as the batch
+    checks them (names, options, each name once): dicts of `line`, `input`, `name` and
+    `args`, the sequence's options as command-line words for `Model.reconstruct(args=)`.
+    A bad manifest raises InputError naming its line."""
 
 def decode(path: _Path) -> npt.NDArray[np.uint8]:
     """The H×W×3 RGB pixels of an image file as the stream decodes them (EXIF applied)."""
