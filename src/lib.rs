@@ -49,6 +49,7 @@ pub mod engine;
 pub mod error;
 pub mod eval;
 pub mod fs;
+pub mod fuse;
 pub mod model;
 pub mod preprocess;
 pub mod reconstruct;
