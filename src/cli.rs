@@ -176,6 +176,10 @@ pub struct ReconstructArgs {
     /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (seeded uniform random sample)
     #[arg(long)]
     pub max_points: Option<usize>,
+    /// Keep one point per kept pixel of every frame, each seen once, instead of the fused
+    /// cloud (each surface point once, with every frame that saw it as a COLMAP track)
+    #[arg(long)]
+    pub no_fuse: bool,
     /// Long edge frames are resized to: a multiple of 16 from 64 to 512. 512 is upstream's
     /// and the checkpoint's training size; lower is faster, at an accuracy not measured here
     #[arg(long, default_value_t = Size::default(), value_parser = size_arg)]
@@ -304,6 +308,9 @@ impl ReconstructArgs {
         };
         opts.emit_jsonl = self.emit == Some(Emit::Jsonl);
         opts.outputs = selection(self.outputs.clone(), self.max_points);
+        if self.no_fuse {
+            opts.outputs.fuse = None;
+        }
         // transforms.json names the images inside an input folder.
         opts.outputs.images_dir = opts.input.is_dir().then(|| opts.input.clone());
         opts.on_bad_frame = match self.on_bad_frame {

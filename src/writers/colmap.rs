@@ -2,18 +2,22 @@
 //!
 //! One PINHOLE camera per image (CAMERA_ID = IMAGE_ID = frame index + 1), sized to the
 //! original image. Poses are world-to-camera with the quaternion w first, as COLMAP stores
-//! them. Every point has a track of one observation: the frame and original-image pixel it
-//! comes from (its POINTS2D entry in images.txt), so COLMAP can refine the model (bundle
-//! adjustment, point filtering) and 3DGS trainers can filter by track. Its ERROR is the
-//! reprojection error in pixels through the written camera: a model's point map is not
-//! exactly pinhole-consistent, and the mean over all points (in points3D.txt's header and
-//! run.json's `colmap`) says how far. A point behind its own camera cannot be
-//! projected: it keeps an empty track and ERROR -1, as COLMAP writes a point without one.
-//! Comment headers are the ones COLMAP itself writes.
+//! them. Every point's track lists each frame that observed it with its original-image pixel
+//! (POINT2D_IDX into that image's POINTS2D in images.txt, which points back with the
+//! POINT3D_ID): several frames for a fused cloud ([`crate::fuse`]), its own frame alone for a
+//! per-frame one (`--no-fuse`). So COLMAP can refine the model (bundle adjustment, point
+//! filtering) and 3DGS trainers can filter by track. A point's ERROR is the mean reprojection
+//! error in pixels of its observations through the written cameras: a model's point maps are
+//! not exactly pinhole-consistent, and the mean over all observations (in points3D.txt's
+//! header and run.json's `colmap`) says how far. An observation whose camera has the point
+//! behind it cannot be projected and is left out of the track; a point left with none keeps
+//! an empty track and ERROR -1, as COLMAP writes a point without one. Each image's POINTS2D
+//! are gathered in one read of the cloud per batch of images (all at once up to 8 M
+//! observations), so memory does not grow with the run. Comment headers are the ones COLMAP
+//! itself writes.
 
 use std::collections::BTreeMap;
 use std::io::Write;
-use std::iter::Peekable;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
@@ -21,20 +25,35 @@ use nalgebra::Vector3;
 
 use super::intrinsics::{Intrinsics, model_intrinsics};
 use super::ply::Vertex;
-use super::points::{CloudHandoff, Observation};
+use super::points::{CloudHandoff, FinishedCloud, Observation};
 use super::pose::Rigid;
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
 use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
 /// What run.json says of the COLMAP model.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
 pub(crate) struct ColmapReport {
     pub points: u64,
-    /// Points with a track (one observation each).
+    /// Observations over all tracks (those that project into their image).
     pub observations: u64,
+    pub mean_track_length: f64,
     /// Mean over the observations, in pixels of the original images.
     pub mean_reprojection_error_px: f64,
+    /// The fusion's counts; absent for a per-frame cloud (`--no-fuse`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fused: Option<FusedReport>,
+}
+
+/// Points before and after fusion.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub(crate) struct FusedReport {
+    /// Kept pixels that went in.
+    pub pixels: u64,
+    /// Tracks that came out (before `--max-points`).
+    pub points: u64,
+    /// `track_lengths[n]`: tracks of n observations.
+    pub track_lengths: Vec<u64>,
 }
 
 /// Where the COLMAP sink leaves its [`ColmapReport`] for run.json.
@@ -43,7 +62,7 @@ pub(crate) struct ColmapReportSlot(Arc<Mutex<Option<ColmapReport>>>);
 
 impl ColmapReportSlot {
     pub fn get(&self) -> Option<ColmapReport> {
-        *self.0.lock().unwrap_or_else(|e| e.into_inner())
+        self.0.lock().unwrap_or_else(|e| e.into_inner()).clone()
     }
 
     fn set(&self, r: ColmapReport) {
@@ -76,8 +95,8 @@ impl ImageRecord {
     }
 }
 
-/// Per point: the track's observation and reprojection error, or None (behind its camera).
-fn track(
+/// An observation's reprojection error, or None (the point is behind that camera).
+fn error_of(
     images: &BTreeMap<usize, ImageRecord>,
     v: &Vertex,
     o: &Observation,
@@ -133,16 +152,12 @@ impl Colmap {
         })
     }
 
-    /// images.txt; with `points`, each image's POINTS2D from the cloud (grouped by frame in
-    /// ascending order, as the stream delivers them), else empty lines.
-    fn write_images(
-        &self,
-        tracked: u64,
-        mut points: Option<Peekable<impl Iterator<Item = Result<(u64, Vertex, Observation)>>>>,
-    ) -> Result<()> {
+    /// images.txt; with `model`, each image's POINTS2D from the cloud, else empty lines.
+    fn write_images(&self, model: Option<(&FinishedCloud, &Tally)>) -> Result<()> {
         let path = self.dir.join("images.txt");
         let mut failure = None;
         let res = atomic::write_with(&path, |w| {
+            let tracked = model.map_or(0, |(_, t)| t.observations);
             let per_image = if self.images.is_empty() {
                 0.0
             } else {
@@ -159,50 +174,59 @@ impl Colmap {
                 "# Number of images: {}, mean observations per image: {per_image}",
                 self.images.len()
             )?;
-            for (&index, im) in &self.images {
-                let [qw, qx, qy, qz] = im.w2c.wxyz();
-                let [tx, ty, tz] = im.w2c.translation();
-                let id = index + 1;
-                writeln!(
-                    w,
-                    "{id} {qw} {qx} {qy} {qz} {tx} {ty} {tz} {id} {}",
-                    im.name
-                )?;
-                let mut first = true;
-                while let Some(points) = points.as_mut() {
-                    match points.peek() {
-                        Some(Ok((_, _, o))) if (o.frame as usize) < index => {
-                            failure = Some(Error::Invalid(format!(
-                                "COLMAP: the points of frame {} are not grouped by frame",
-                                o.frame
-                            )));
-                            return Err(std::io::Error::other("points out of order"));
-                        }
-                        Some(Ok((_, _, o))) if o.frame as usize == index => {}
-                        Some(Err(_)) => {
-                            if let Some(Err(e)) = points.next() {
-                                failure = Some(e);
-                            }
-                            return Err(std::io::Error::other("point cloud unreadable"));
-                        }
-                        _ => break,
+            // Images in batches whose 2D points fit OBSERVATIONS_PER_PASS, one read of the
+            // cloud per batch (one in all for any but a very long run).
+            let ids: Vec<usize> = self.images.keys().copied().collect();
+            let mut first = 0;
+            while first < ids.len() {
+                let (mut last, mut held) = (first, 0u64);
+                while last < ids.len() {
+                    let n = model.map_or(0, |(_, t)| t.per_image(ids[last]));
+                    if last > first && held + n > OBSERVATIONS_PER_PASS {
+                        break;
                     }
-                    if let Some(Ok((id, v, o))) = points.next()
-                        && track(&self.images, &v, &o).ok().flatten().is_some()
-                    {
-                        let sep = if first { "" } else { " " };
-                        write!(w, "{sep}{} {} {id}", o.x, o.y)?;
-                        first = false;
+                    held += n;
+                    last += 1;
+                }
+                let batch = &ids[first..last];
+                let mut points2d: BTreeMap<usize, Vec<(f32, f32, u64)>> =
+                    batch.iter().map(|&i| (i, Vec::new())).collect();
+                if let Some((cloud, _)) = model {
+                    let mut gather = || -> Result<()> {
+                        for (p, id) in cloud.points()?.zip(1u64..) {
+                            let (v, track) = p?;
+                            for o in track {
+                                if let Some(list) = points2d.get_mut(&(o.frame as usize))
+                                    && error_of(&self.images, &v, &o)?.is_some()
+                                {
+                                    list.push((o.x, o.y, id));
+                                }
+                            }
+                        }
+                        Ok(())
+                    };
+                    if let Err(e) = gather() {
+                        failure = Some(e);
+                        return Err(std::io::Error::other("point cloud unreadable"));
                     }
                 }
-                writeln!(w)?;
-            }
-            if let Some(Some(Ok((_, _, o)))) = points.as_mut().map(|p| p.next()) {
-                failure = Some(Error::Invalid(format!(
-                    "COLMAP: a point comes from frame {}, which has no camera",
-                    o.frame
-                )));
-                return Err(std::io::Error::other("point without camera"));
+                for (&index, list) in &points2d {
+                    let im = &self.images[&index];
+                    let [qw, qx, qy, qz] = im.w2c.wxyz();
+                    let [tx, ty, tz] = im.w2c.translation();
+                    let id = index + 1;
+                    writeln!(
+                        w,
+                        "{id} {qw} {qx} {qy} {qz} {tx} {ty} {tz} {id} {}",
+                        im.name
+                    )?;
+                    for (k, (x, y, p)) in list.iter().enumerate() {
+                        let sep = if k == 0 { "" } else { " " };
+                        write!(w, "{sep}{x} {y} {p}")?;
+                    }
+                    writeln!(w)?;
+                }
+                first = last;
             }
             Ok(())
         });
@@ -212,24 +236,25 @@ impl Colmap {
         }
     }
 
-    /// points3D.txt with one-observation tracks; returns (points with a track, mean error).
-    fn write_points3d(&self) -> Result<(u64, f64)> {
-        let cloud = self.handoff.get("colmap/sparse/0/points3D.txt")?;
-        let path = self.dir.join("points3D.txt");
-        // First pass: the figures the header states.
-        let (mut tracked, mut sum) = (0u64, 0.0f64);
+    /// The figures of the model: observations that project (per image), their errors.
+    fn tally(&self, cloud: &FinishedCloud) -> Result<Tally> {
+        let mut t = Tally::default();
         for p in cloud.points()? {
-            let (v, o) = p?;
-            if let Some(e) = track(&self.images, &v, &o)? {
-                tracked += 1;
-                sum += e;
+            let (v, track) = p?;
+            for o in &track {
+                if let Some(e) = error_of(&self.images, &v, o)? {
+                    t.observations += 1;
+                    t.error_sum += e;
+                    *t.images.entry(o.frame as usize).or_default() += 1;
+                }
             }
         }
-        let mean = if tracked == 0 {
-            0.0
-        } else {
-            sum / tracked as f64
-        };
+        Ok(t)
+    }
+
+    /// points3D.txt: every point with its track (each observation that projects).
+    fn write_points3d(&self, cloud: &FinishedCloud, tally: &Tally) -> Result<()> {
+        let path = self.dir.join("points3D.txt");
         let mut failure = None;
         let mut points = cloud.points()?;
         let res = atomic::write_with(&path, |w| {
@@ -237,7 +262,7 @@ impl Colmap {
             let mean_track = if count == 0 {
                 0.0
             } else {
-                tracked as f64 / count as f64
+                tally.observations as f64 / count as f64
             };
             writeln!(w, "# 3D point list with one line of data per point:")?;
             writeln!(
@@ -248,11 +273,13 @@ impl Colmap {
                 w,
                 "# Number of points: {count}, mean track length: {mean_track}"
             )?;
-            writeln!(w, "# Mean reprojection error: {mean} px")?;
-            // POINT2D_IDX counts the tracked points of the current image.
-            let (mut frame, mut idx) = (u32::MAX, 0u64);
+            writeln!(w, "# Mean reprojection error: {} px", tally.mean_error())?;
+            // POINT2D_IDX counts the observations of each image in point order, as
+            // images.txt lists them.
+            let mut next_idx: BTreeMap<u32, u64> = BTreeMap::new();
+            let mut line = Vec::new();
             for n in 1..=count {
-                let (v, o) = match points.next() {
+                let (v, track) = match points.next() {
                     Some(Ok(p)) => p,
                     Some(Err(e)) => {
                         failure = Some(e);
@@ -261,38 +288,83 @@ impl Colmap {
                     None => return Err(std::io::Error::other("point cloud ended early")),
                 };
                 let ([x, y, z], [r, g, b]) = (v.xyz, v.rgb);
-                match track(&self.images, &v, &o).ok().flatten() {
-                    Some(e) => {
-                        if o.frame != frame {
-                            (frame, idx) = (o.frame, 0);
-                        }
-                        writeln!(w, "{n} {x} {y} {z} {r} {g} {b} {e} {} {idx}", o.frame + 1)?;
-                        idx += 1;
+                line.clear();
+                let (mut sum, mut seen) = (0.0, 0u64);
+                for o in &track {
+                    if let Some(e) = error_of(&self.images, &v, o).ok().flatten() {
+                        let idx = next_idx.entry(o.frame).or_default();
+                        line.push((o.frame + 1, *idx));
+                        *idx += 1;
+                        sum += e;
+                        seen += 1;
                     }
-                    None => writeln!(w, "{n} {x} {y} {z} {r} {g} {b} -1")?,
                 }
+                if seen == 0 {
+                    writeln!(w, "{n} {x} {y} {z} {r} {g} {b} -1")?;
+                    continue;
+                }
+                write!(w, "{n} {x} {y} {z} {r} {g} {b} {}", sum / seen as f64)?;
+                for (image, idx) in &line {
+                    write!(w, " {image} {idx}")?;
+                }
+                writeln!(w)?;
             }
             Ok(())
         });
         match failure {
             Some(e) => Err(e),
-            None => res.map(|()| (tracked, mean)),
+            None => res,
         }
     }
 
     fn finish_model(&mut self) -> Result<()> {
-        let (tracked, mean) = self.write_points3d()?;
-        let cloud = self.handoff.get("colmap/sparse/0/images.txt")?;
+        let cloud = self.handoff.get("colmap/sparse/0/points3D.txt")?;
+        let tally = self.tally(&cloud)?;
+        self.write_points3d(&cloud, &tally)?;
+        let track_lengths = cloud.fused.as_ref().map(|f| f.track_lengths.clone());
         self.report.set(ColmapReport {
             points: cloud.count,
-            observations: tracked,
-            mean_reprojection_error_px: mean,
+            observations: tally.observations,
+            mean_track_length: if cloud.count == 0 {
+                0.0
+            } else {
+                tally.observations as f64 / cloud.count as f64
+            },
+            mean_reprojection_error_px: tally.mean_error(),
+            fused: cloud.fused.as_ref().map(|f| FusedReport {
+                pixels: f.observations,
+                points: f.points,
+                track_lengths: track_lengths.unwrap_or_default(),
+            }),
         });
-        let numbered = cloud
-            .points()?
-            .zip(1u64..)
-            .map(|(p, id)| p.map(|(v, o)| (id, v, o)));
-        self.write_images(tracked, Some(numbered.peekable()))
+        self.write_images(Some((&cloud, &tally)))
+    }
+}
+
+/// The most 2D points images.txt gathers in memory per read of the cloud (16 bytes each).
+const OBSERVATIONS_PER_PASS: u64 = 8 << 20;
+
+/// What the first read of the cloud finds.
+#[derive(Default)]
+struct Tally {
+    /// Observations that project into their image.
+    observations: u64,
+    error_sum: f64,
+    /// Frame index → its observations that project.
+    images: BTreeMap<usize, u64>,
+}
+
+impl Tally {
+    fn per_image(&self, index: usize) -> u64 {
+        self.images.get(&index).copied().unwrap_or(0)
+    }
+
+    fn mean_error(&self) -> f64 {
+        if self.observations == 0 {
+            0.0
+        } else {
+            self.error_sum / self.observations as f64
+        }
     }
 }
 
@@ -327,8 +399,7 @@ impl Sink for Colmap {
 
     fn checkpoint(&mut self, _summary: &RunSummary) -> Result<()> {
         self.write_cameras()?;
-        let none: Option<Peekable<std::iter::Empty<_>>> = None;
-        self.write_images(0, none)
+        self.write_images(None)
     }
 
     fn finish(&mut self, _summary: &RunSummary) -> Result<()> {
@@ -336,8 +407,7 @@ impl Sink for Colmap {
         let model = self.finish_model();
         if model.is_err() {
             // Still leave the cameras and poses usable without the points.
-            let none: Option<Peekable<std::iter::Empty<_>>> = None;
-            let _ = self.write_images(0, none);
+            let _ = self.write_images(None);
         }
         model
     }
@@ -488,7 +558,7 @@ pub(crate) mod tests {
 
     /// A finished cloud with no points.
     fn empty_cloud(dir: &std::path::Path, handoff: &CloudHandoff) {
-        let mut pc = PointCloud::new(dir, None, None, handoff.clone()).unwrap();
+        let mut pc = PointCloud::new(dir, None, None, None, handoff.clone()).unwrap();
         pc.finish(&RunSummary::default()).unwrap();
     }
 
@@ -496,7 +566,7 @@ pub(crate) mod tests {
     /// pixels) instead of the points' own focal.
     fn model(dir: &std::path::Path, frames: usize, focal_1: f64) -> (String, String, String) {
         let handoff = CloudHandoff::default();
-        let mut pc = PointCloud::new(dir, None, None, handoff.clone()).unwrap();
+        let mut pc = PointCloud::new(dir, None, None, None, handoff.clone()).unwrap();
         let mut c = Colmap::new(dir.to_path_buf(), handoff);
         for i in 0..frames {
             let (f, mut ctx) = (frame(i, 6, 8), context(i, 6, 8));
@@ -617,7 +687,7 @@ pub(crate) mod tests {
     fn a_point_behind_its_camera_keeps_no_track() {
         let dir = tempfile::tempdir().unwrap();
         let handoff = CloudHandoff::default();
-        let mut pc = PointCloud::new(dir.path(), None, None, handoff.clone()).unwrap();
+        let mut pc = PointCloud::new(dir.path(), None, None, None, handoff.clone()).unwrap();
         let mut c = Colmap::new(dir.path().to_path_buf(), handoff);
         let mut f = frame(0, 2, 2);
         // Behind frame 0's camera (identity pose): negative z.

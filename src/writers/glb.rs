@@ -245,7 +245,7 @@ fn write_glb(path: &std::path::Path, cloud: &FinishedCloud, cams: &SceneCameras)
         ))
     };
     let total = u32::try_from(total).map_err(|_| too_big("the file"))?;
-    let mut points = cloud.points()?;
+    let mut points = cloud.vertices()?;
     let mut failure = None;
     let res = atomic::write_with(path, |w| {
         w.write_all(b"glTF")?;
@@ -262,7 +262,7 @@ fn write_glb(path: &std::path::Path, cloud: &FinishedCloud, cams: &SceneCameras)
         w.write_all(b"BIN\0")?;
         let mut rec = [0u8; POINT_STRIDE];
         for _ in 0..cloud.count {
-            let (v, _) = match points.next() {
+            let v = match points.next() {
                 Some(Ok(p)) => p,
                 Some(Err(e)) => {
                     failure = Some(e);

@@ -87,7 +87,7 @@ impl Sink for WebViewer {
             .replacen("{{THREE}}", &base64(THREE.as_bytes()), 1)
             .replacen("{{ORBIT}}", &base64(ORBIT_CONTROLS.as_bytes()), 1)
             .replacen("{{SCENE}}", &scene, 1);
-        let mut points = cloud.points()?;
+        let mut points = cloud.vertices()?;
         let mut failure = None;
         let res = atomic::write_with(&self.path, |w| {
             w.write_all(head.as_bytes())?;
@@ -95,7 +95,7 @@ impl Sink for WebViewer {
             let mut rec = [0u8; 20];
             for p in points.by_ref() {
                 let v = match p {
-                    Ok((v, _)) => v,
+                    Ok(v) => v,
                     Err(e) => {
                         failure = Some(e);
                         return Err(io::Error::other("point cloud unreadable"));

@@ -4,13 +4,13 @@
 //! Layout of an output directory (each output can be switched off in [`OutputSelection`]):
 //!
 //! ```text
-//! points.ply                 kept world points of all frames (binary little-endian PLY)
+//! points.ply                 the fused cloud: one point per multi-view track (binary PLY)
 //! cameras.json               per-frame pose, intrinsics of the original image, slots
 //! trajectory.tum             timestamp tx ty tz qx qy qz qw, camera-to-world
 //! depth/NNNNNN.npy           float32 H×W local z, model resolution
 //! depth/NNNNNN.png           16-bit preview of the same depth (mapping in `depth.rs`)
 //! conf/NNNNNN.npy            float32 H×W confidence
-//! colmap/sparse/0/{cameras,images,points3D}.txt   points with one-observation tracks
+//! colmap/sparse/0/{cameras,images,points3D}.txt   the same points, each with its track
 //! scene.glb                  points, camera frustums and path (glTF 2.0 binary, y up)
 //! view.html                  self-contained web viewer of the same (three.js embedded)
 //! preview.png                a rendered oblique view of the points and the camera path
@@ -189,7 +189,7 @@ pub struct RunSummary {
 }
 
 /// Which outputs to write.
-#[derive(Clone, Debug, PartialEq, Eq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct OutputSelection {
     pub points_ply: bool,
     pub cameras_json: bool,
@@ -211,6 +211,9 @@ pub struct OutputSelection {
     /// Cap on the points of every output made from the cloud (a seeded uniform random
     /// subsample, see [`PointCloud`]). None: all kept points.
     pub max_points: Option<usize>,
+    /// Fuse the frames' points into multi-view tracks ([`crate::fuse`]); None: one point per
+    /// kept pixel of every frame, as it comes (`--no-fuse`).
+    pub fuse: Option<crate::fuse::FuseOptions>,
 }
 
 impl OutputSelection {
@@ -231,6 +234,7 @@ impl OutputSelection {
             run_json: _,
             images_dir: _,
             max_points: _,
+            fuse: _,
         } = *self;
         points_ply || cameras_json || depth || colmap || glb || html || nerfstudio || preview
     }
@@ -249,6 +253,7 @@ impl OutputSelection {
             run_json: true,
             images_dir: None,
             max_points: None,
+            fuse: Some(crate::fuse::FuseOptions::default()),
         }
     }
 
@@ -282,6 +287,7 @@ impl OutputSelection {
             run_json: false,
             images_dir: None,
             max_points: None,
+            fuse: Some(crate::fuse::FuseOptions::default()),
         }
     }
 }
@@ -323,6 +329,7 @@ impl Writers {
                 dir,
                 ply,
                 selection.max_points,
+                selection.fuse,
                 cloud.clone(),
             )?));
         }

@@ -2,16 +2,23 @@
 //! finish, and hands the finished cloud to the sinks made from it (COLMAP, GLB, web viewer,
 //! preview, nerfstudio), which finish after it (see [`CloudHandoff`]).
 //!
+//! The points are, in this order: the pixels the filters kept (the frame's keep mask), fused
+//! into multi-view tracks when fusion is on ([`crate::fuse`]: one point per track, with
+//! every observation), then capped by `max_points`. So the filters decide which pixels take
+//! part at all, and `--max-points` caps what the outputs hold, fused or not. Without fusion
+//! each kept pixel is a point with one observation, as it comes.
+//!
 //! Without a cap, points are streamed to a file that already has the final PLY layout (a
 //! header of fixed length, then 19-byte records), so memory stays flat and finishing only
-//! rewrites the header and renames. Beside it goes a second body: each point's
-//! [`Observation`] (its frame and pixel), 12 bytes a point, which COLMAP's tracks need and the
-//! PLY does not hold. A crash leaves the previous points.ply alone and orphan `.….tmp` files.
+//! rewrites the header and renames. Beside it goes a second body: each point's track (a u32
+//! count, then per [`Observation`] its frame and pixel, 12 bytes), which COLMAP's tracks
+//! need and the PLY does not hold. A crash leaves the previous points.ply alone and orphan
+//! `.….tmp` files.
 //!
 //! With a cap (`max_points`), a uniform random sample without replacement of
-//! `min(N, max_points)` of the N kept points is held in memory (reservoir sampling, Vitter's
+//! `min(N, max_points)` of the N points is held in memory (reservoir sampling, Vitter's
 //! Algorithm R, driven by SplitMix64 seeded with [`SUBSAMPLE_SEED`]) and written in arrival
-//! order. The sample depends only on the sequence of kept points, so the same run gives the
+//! order. The sample depends only on the sequence of points, so the same run gives the
 //! same file.
 
 use std::fs::File;
@@ -21,46 +28,48 @@ use std::sync::{Arc, Mutex};
 
 use tempfile::NamedTempFile;
 
+use super::intrinsics::model_intrinsics;
 use super::ply::{self, RECORD, RESERVED_HEADER, Vertex};
+use super::pose::Rigid;
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
 use crate::fs::atomic::AtomicFile;
+use crate::fuse::{Camera, FuseFrame, FuseOptions, FuseStats, FusedPoint, Fuser};
 use crate::{Error, FrameResult, Result};
 
 /// Seed of the subsampling generator.
 pub const SUBSAMPLE_SEED: u64 = 0x5749_4E54_3352_5345; // "WINT3RSE"
 
-/// Where a kept point was seen: its frame and its pixel centre in the original image's
+/// Where a point was seen: its frame and its pixel centre in the original image's
 /// continuous coordinates (the COLMAP convention, see [`super::CropGeometry`]).
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub(crate) struct Observation {
-    pub frame: u32,
-    pub x: f32,
-    pub y: f32,
-}
+pub(crate) use crate::fuse::Obs as Observation;
 
 const OBS_RECORD: usize = 12;
 
-impl Observation {
-    fn encode(&self, out: &mut Vec<u8>) {
-        out.extend_from_slice(&self.frame.to_le_bytes());
-        out.extend_from_slice(&self.x.to_le_bytes());
-        out.extend_from_slice(&self.y.to_le_bytes());
-    }
-
-    fn decode(b: &[u8; OBS_RECORD]) -> Observation {
-        let w = |i: usize| [b[i], b[i + 1], b[i + 2], b[i + 3]];
-        Observation {
-            frame: u32::from_le_bytes(w(0)),
-            x: f32::from_le_bytes(w(4)),
-            y: f32::from_le_bytes(w(8)),
-        }
+/// A track as the observations body holds it: its length, then each observation.
+fn encode_track(track: &[Observation], out: &mut Vec<u8>) {
+    out.extend_from_slice(&(track.len() as u32).to_le_bytes());
+    for o in track {
+        out.extend_from_slice(&o.frame.to_le_bytes());
+        out.extend_from_slice(&o.x.to_le_bytes());
+        out.extend_from_slice(&o.y.to_le_bytes());
     }
 }
 
-/// The finished cloud on disk: a body with the points.ply layout and the observations.
+fn decode_observation(b: &[u8; OBS_RECORD]) -> Observation {
+    let w = |i: usize| [b[i], b[i + 1], b[i + 2], b[i + 3]];
+    Observation {
+        frame: u32::from_le_bytes(w(0)),
+        x: f32::from_le_bytes(w(4)),
+        y: f32::from_le_bytes(w(8)),
+    }
+}
+
+/// The finished cloud on disk: a body with the points.ply layout and the tracks.
 /// Temp files are removed when the last holder drops it.
 pub(crate) struct FinishedCloud {
     pub count: u64,
+    /// The fusion's counts, when the cloud was fused.
+    pub fused: Option<FuseStats>,
     body: PathBuf,
     obs: PathBuf,
     /// Some when the body is the committed points.ply.
@@ -74,31 +83,46 @@ impl FinishedCloud {
         self.ply.as_deref()
     }
 
-    /// Every point with its observation, in file order (one read of both bodies).
-    pub fn points(&self) -> Result<impl Iterator<Item = Result<(Vertex, Observation)>> + '_> {
-        let open = |p: &Path, skip: u64| -> Result<BufReader<File>> {
-            let mut f = File::open(p).map_err(|e| Error::io(p, e))?;
-            f.seek(SeekFrom::Start(skip)).map_err(|e| Error::io(p, e))?;
-            Ok(BufReader::with_capacity(1 << 20, f))
-        };
-        let mut body = open(&self.body, RESERVED_HEADER as u64)?;
-        let mut obs = open(&self.obs, 0)?;
+    /// Every point with its track, in file order (one read of both bodies).
+    pub fn points(&self) -> Result<impl Iterator<Item = Result<(Vertex, Vec<Observation>)>> + '_> {
+        let mut body = open_at(&self.body, RESERVED_HEADER as u64)?;
+        let mut obs = open_at(&self.obs, 0)?;
         Ok((0..self.count).map(move |_| {
             let mut v = [0u8; RECORD];
-            let mut o = [0u8; OBS_RECORD];
             body.read_exact(&mut v)
                 .map_err(|e| Error::io(&self.body, e))?;
-            obs.read_exact(&mut o)
-                .map_err(|e| Error::io(&self.obs, e))?;
-            Ok((Vertex::decode(&v), Observation::decode(&o)))
+            let read = |obs: &mut BufReader<File>| -> std::io::Result<Vec<Observation>> {
+                let mut n = [0u8; 4];
+                obs.read_exact(&mut n)?;
+                let mut o = [0u8; OBS_RECORD];
+                (0..u32::from_le_bytes(n))
+                    .map(|_| {
+                        obs.read_exact(&mut o)?;
+                        Ok(decode_observation(&o))
+                    })
+                    .collect()
+            };
+            let track = read(&mut obs).map_err(|e| Error::io(&self.obs, e))?;
+            Ok((Vertex::decode(&v), track))
+        }))
+    }
+
+    /// Every point without its track (one read of the PLY body only).
+    pub fn vertices(&self) -> Result<impl Iterator<Item = Result<Vertex>> + '_> {
+        let mut body = open_at(&self.body, RESERVED_HEADER as u64)?;
+        Ok((0..self.count).map(move |_| {
+            let mut v = [0u8; RECORD];
+            body.read_exact(&mut v)
+                .map_err(|e| Error::io(&self.body, e))?;
+            Ok(Vertex::decode(&v))
         }))
     }
 
     /// Axis-aligned bounds of the points (None for an empty cloud), in one read.
     pub fn bounds(&self) -> Result<Option<([f32; 3], [f32; 3])>> {
         let mut b: Option<([f32; 3], [f32; 3])> = None;
-        for p in self.points()? {
-            let xyz = p?.0.xyz;
+        for p in self.vertices()? {
+            let xyz = p?.xyz;
             let (lo, hi) = b.get_or_insert((xyz, xyz));
             for i in 0..3 {
                 lo[i] = lo[i].min(xyz[i]);
@@ -107,6 +131,12 @@ impl FinishedCloud {
         }
         Ok(b)
     }
+}
+
+fn open_at(p: &Path, skip: u64) -> Result<BufReader<File>> {
+    let mut f = File::open(p).map_err(|e| Error::io(p, e))?;
+    f.seek(SeekFrom::Start(skip)).map_err(|e| Error::io(p, e))?;
+    Ok(BufReader::with_capacity(1 << 20, f))
 }
 
 /// Passes the finished cloud from [`PointCloud`] to the sinks that finish after it.
@@ -145,6 +175,8 @@ pub struct PointCloud {
     handoff: CloudHandoff,
     /// None once finished.
     store: Option<Store>,
+    /// Some when the points are fused.
+    fuser: Option<Fuser>,
     scratch: Vec<u8>,
     obs_scratch: Vec<u8>,
 }
@@ -172,28 +204,139 @@ impl Body {
 }
 
 enum Store {
-    /// Every kept point, in a file laid out as the final points.ply, and its observations.
+    /// Every point, in a file laid out as the final points.ply, and its track; `obs_len` is
+    /// the observations body's length in bytes.
     All {
         body: Body,
         obs: NamedTempFile,
         count: u64,
+        obs_len: u64,
     },
     /// A reservoir of at most `cap` points, each with its arrival number.
     Sample {
         cap: usize,
         seen: u64,
         rng: SplitMix64,
-        kept: Vec<(u64, Vertex, Observation)>,
+        kept: Vec<(u64, Vertex, Vec<Observation>)>,
     },
+}
+
+/// Points of one frame call, encoded, before they go to the bodies in one write each.
+struct Batch<'a> {
+    body: &'a mut Vec<u8>,
+    obs: &'a mut Vec<u8>,
+    count: u64,
+}
+
+impl Store {
+    /// Adds a point: encoded into `batch` (all points), or offered to the reservoir.
+    fn add(&mut self, batch: &mut Batch, v: Vertex, track: Vec<Observation>) {
+        match self {
+            Store::All { .. } => {
+                v.encode(batch.body);
+                encode_track(&track, batch.obs);
+                batch.count += 1;
+            }
+            Store::Sample {
+                cap,
+                seen,
+                rng,
+                kept,
+            } => {
+                if kept.len() < *cap {
+                    kept.push((*seen, v, track));
+                } else {
+                    let j = rng.below(*seen + 1);
+                    if let Some(slot) = kept.get_mut(j as usize) {
+                        *slot = (*seen, v, track);
+                    }
+                }
+                *seen += 1;
+            }
+        }
+    }
+
+    /// Writes a batch to the bodies; on failure cuts both back to the points before it, so
+    /// that the run may carry on without them.
+    fn write(&mut self, batch: Batch) -> Result<()> {
+        let Store::All {
+            body,
+            obs,
+            count,
+            obs_len,
+        } = self
+        else {
+            return Ok(());
+        };
+        let written = body.file().write_all(batch.body).map_err(|e| (e, true));
+        let written = written.and_then(|()| {
+            obs.as_file_mut()
+                .write_all(batch.obs)
+                .map_err(|e| (e, false))
+        });
+        if let Err((e, in_body)) = written {
+            let good = RESERVED_HEADER as u64 + *count * RECORD as u64;
+            let b = body.file();
+            let _ = b.set_len(good).and_then(|()| b.seek(SeekFrom::Start(good)));
+            let o = obs.as_file_mut();
+            let _ = o
+                .set_len(*obs_len)
+                .and_then(|()| o.seek(SeekFrom::Start(*obs_len)));
+            let path = if in_body { body.path() } else { obs.path() };
+            return Err(Error::io(path, e));
+        }
+        *count += batch.count;
+        *obs_len += batch.obs.len() as u64;
+        Ok(())
+    }
+}
+
+fn fused_vertex(p: FusedPoint) -> (Vertex, Vec<Observation>) {
+    let v = Vertex {
+        xyz: p.xyz,
+        rgb: p.rgb,
+        conf: p.conf,
+    };
+    (v, p.track)
+}
+
+/// The frame as the fusion takes it: its camera is the one every output writes (the pose's
+/// inverse, the frame's pinhole at model resolution).
+fn fuse_frame<'a>(f: &'a FrameResult, ctx: &'a FrameContext) -> Result<FuseFrame<'a>> {
+    let w2c = Rigid::from_pose(&f.pose, f.index)?.inverse();
+    let (k, _) = model_intrinsics(f, ctx);
+    let r = w2c.rotation();
+    let index = u32::try_from(f.index).map_err(|_| Error::Frame {
+        index: f.index,
+        reason: "frame index does not fit the point observations' 32 bits".into(),
+    })?;
+    Ok(FuseFrame {
+        index,
+        points_world: f.points_world.view(),
+        conf: f.conf.view(),
+        colors: ctx.colors.view(),
+        keep: ctx.keep.as_ref().map(|k| k.view()),
+        camera: Camera {
+            r: [0, 1, 2].map(|i| [r[(i, 0)], r[(i, 1)], r[(i, 2)]]),
+            t: w2c.translation(),
+            fx: k.fx,
+            fy: k.fy,
+            cx: k.cx,
+            cy: k.cy,
+        },
+        crop: ctx.crop,
+    })
 }
 
 impl PointCloud {
     /// `ply` is the output path of points.ply (None: not written, the body lives in a temp
     /// file in `dir` until every sink has finished); `handoff` receives the finished cloud.
+    /// With `fuse`, the points are fused into tracks (see the module docs).
     pub(crate) fn new(
         dir: &Path,
         ply: Option<PathBuf>,
         max_points: Option<usize>,
+        fuse: Option<FuseOptions>,
         handoff: CloudHandoff,
     ) -> Result<PointCloud> {
         let store = match max_points {
@@ -215,6 +358,7 @@ impl PointCloud {
                     body,
                     obs,
                     count: 0,
+                    obs_len: 0,
                 }
             }
         };
@@ -223,6 +367,7 @@ impl PointCloud {
             dir: dir.to_path_buf(),
             handoff,
             store: Some(store),
+            fuser: fuse.map(Fuser::new),
             scratch: Vec::new(),
             obs_scratch: Vec::new(),
         })
@@ -243,11 +388,13 @@ impl PointCloud {
             .and_then(|_| f.write_all(&ply::header(count, Some(RESERVED_HEADER))))
             .map_err(|e| Error::io(&path, e))?;
         let obs_path = obs.path().to_path_buf();
+        let fused = self.fuser.as_ref().map(|f| f.stats().clone());
         let cloud = match body {
             Body::Ply(file) => {
                 file.commit()?;
                 FinishedCloud {
                     count,
+                    fused,
                     body: path.clone(),
                     obs: obs_path,
                     ply: Some(path),
@@ -256,6 +403,7 @@ impl PointCloud {
             }
             Body::Temp(temp) => FinishedCloud {
                 count,
+                fused,
                 body: path,
                 obs: obs_path,
                 ply: None,
@@ -266,7 +414,7 @@ impl PointCloud {
         Ok(())
     }
 
-    fn finish_sample(&mut self, mut kept: Vec<(u64, Vertex, Observation)>) -> Result<()> {
+    fn finish_sample(&mut self, mut kept: Vec<(u64, Vertex, Vec<Observation>)>) -> Result<()> {
         kept.sort_unstable_by_key(|&(n, ..)| n);
         let count = kept.len() as u64;
         let mut body = Self::body(&self.dir, self.ply.as_deref())?;
@@ -285,7 +433,7 @@ impl PointCloud {
                 v.encode(&mut rec);
                 bw.write_all(&rec).map_err(|e| Error::io(&path, e))?;
                 rec.clear();
-                o.encode(&mut rec);
+                encode_track(o, &mut rec);
                 ow.write_all(&rec).map_err(|e| Error::io(&opath, e))?;
             }
             bw.flush().map_err(|e| Error::io(&path, e))?;
@@ -307,7 +455,7 @@ fn temp_in(dir: &Path, stem: &str) -> Result<NamedTempFile> {
 
 /// The frame's kept points in row-major pixel order: inside the keep mask (if any) and with
 /// finite coordinates, each with the original-image pixel centre it was seen at.
-fn kept_vertices<'a>(
+pub(crate) fn kept_vertices<'a>(
     f: &'a FrameResult,
     ctx: &'a FrameContext,
 ) -> impl Iterator<Item = (Vertex, Observation)> + 'a {
@@ -352,67 +500,56 @@ impl Sink for PointCloud {
                 reason: "frame index does not fit the point observations' 32 bits".into(),
             });
         }
-        match self.store.as_mut() {
-            None => Err(Error::Invalid(format!(
+        let Some(store) = self.store.as_mut() else {
+            return Err(Error::Invalid(format!(
                 "point cloud: frame {} arrived after finish",
                 f.index
-            ))),
-            Some(Store::All { body, obs, count }) => {
-                self.scratch.clear();
-                self.obs_scratch.clear();
-                let mut n = 0u64;
-                for (v, o) in kept_vertices(f, ctx) {
-                    v.encode(&mut self.scratch);
-                    o.encode(&mut self.obs_scratch);
-                    n += 1;
-                }
-                let written = body.file().write_all(&self.scratch).map_err(|e| (e, true));
-                let written = written.and_then(|()| {
-                    obs.as_file_mut()
-                        .write_all(&self.obs_scratch)
-                        .map_err(|e| (e, false))
-                });
-                if let Err((e, in_body)) = written {
-                    // Cut a partly written frame off both bodies again so that they stay
-                    // exactly `count` records; the run may carry on without this frame's points.
-                    let good = RESERVED_HEADER as u64 + *count * RECORD as u64;
-                    let b = body.file();
-                    let _ = b.set_len(good).and_then(|()| b.seek(SeekFrom::Start(good)));
-                    let good = *count * OBS_RECORD as u64;
-                    let o = obs.as_file_mut();
-                    let _ = o.set_len(good).and_then(|()| o.seek(SeekFrom::Start(good)));
-                    let path = if in_body { body.path() } else { obs.path() };
-                    return Err(Error::io(path, e));
-                }
-                *count += n;
+            )));
+        };
+        self.scratch.clear();
+        self.obs_scratch.clear();
+        let mut batch = Batch {
+            body: &mut self.scratch,
+            obs: &mut self.obs_scratch,
+            count: 0,
+        };
+        match self.fuser.as_mut() {
+            Some(fuser) => fuser.push(&fuse_frame(f, ctx)?, &mut |p| {
+                let (v, track) = fused_vertex(p);
+                store.add(&mut batch, v, track);
                 Ok(())
-            }
-            Some(Store::Sample {
-                cap,
-                seen,
-                rng,
-                kept,
-            }) => {
+            })?,
+            None => {
                 for (v, o) in kept_vertices(f, ctx) {
-                    if kept.len() < *cap {
-                        kept.push((*seen, v, o));
-                    } else {
-                        let j = rng.below(*seen + 1);
-                        if let Some(slot) = kept.get_mut(j as usize) {
-                            *slot = (*seen, v, o);
-                        }
-                    }
-                    *seen += 1;
+                    store.add(&mut batch, v, vec![o]);
                 }
-                Ok(())
             }
         }
+        store.write(batch)
     }
 
     fn finish(&mut self, _summary: &RunSummary) -> Result<()> {
+        // The tracks still open come out first.
+        if let (Some(fuser), Some(store)) = (self.fuser.as_mut(), self.store.as_mut()) {
+            self.scratch.clear();
+            self.obs_scratch.clear();
+            let mut batch = Batch {
+                body: &mut self.scratch,
+                obs: &mut self.obs_scratch,
+                count: 0,
+            };
+            fuser.finish(&mut |p| {
+                let (v, track) = fused_vertex(p);
+                store.add(&mut batch, v, track);
+                Ok(())
+            })?;
+            store.write(batch)?;
+        }
         match self.store.take() {
             None => Ok(()),
-            Some(Store::All { body, obs, count }) => self.seal(body, obs, count),
+            Some(Store::All {
+                body, obs, count, ..
+            }) => self.seal(body, obs, count),
             Some(Store::Sample { kept, .. }) => self.finish_sample(kept),
         }
     }
@@ -447,7 +584,7 @@ mod tests {
     fn run(dir: &Path, ply: bool, cap: Option<usize>, frames: usize) -> CloudHandoff {
         let ply = ply.then(|| dir.join("points.ply"));
         let handoff = CloudHandoff::default();
-        let mut pc = PointCloud::new(dir, ply, cap, handoff.clone()).unwrap();
+        let mut pc = PointCloud::new(dir, ply, cap, None, handoff.clone()).unwrap();
         pc.begin(&SequenceInfo::default()).unwrap();
         for i in 0..frames {
             pc.frame(&frame(i, 3, 4), &context(i, 3, 4)).unwrap();
@@ -467,8 +604,17 @@ mod tests {
 
     fn handed(h: &CloudHandoff) -> Vec<(Vertex, Observation)> {
         let cloud = h.get("test").unwrap();
-        let got: Vec<_> = cloud.points().unwrap().map(|p| p.unwrap()).collect();
+        let got: Vec<_> = cloud
+            .points()
+            .unwrap()
+            .map(|p| {
+                let (v, track) = p.unwrap();
+                assert_eq!(track.len(), 1, "unfused: one observation a point");
+                (v, track[0])
+            })
+            .collect();
         assert_eq!(got.len() as u64, cloud.count);
+        assert!(cloud.fused.is_none());
         got
     }
 
@@ -514,7 +660,7 @@ mod tests {
     fn keep_mask_and_non_finite_points_are_dropped() {
         let dir = tempfile::tempdir().unwrap();
         let ply = Some(dir.path().join("points.ply"));
-        let mut pc = PointCloud::new(dir.path(), ply, None, CloudHandoff::default()).unwrap();
+        let mut pc = PointCloud::new(dir.path(), ply, None, None, CloudHandoff::default()).unwrap();
         let mut f = frame(0, 3, 4);
         f.points_world[(0, 0, 1)] = f32::NAN;
         let mut ctx = context(0, 3, 4);
@@ -584,7 +730,7 @@ mod tests {
         let h = CloudHandoff::default();
         {
             let ply = Some(other.path().join("points.ply"));
-            let mut pc = PointCloud::new(other.path(), ply, None, h.clone()).unwrap();
+            let mut pc = PointCloud::new(other.path(), ply, None, None, h.clone()).unwrap();
             pc.frame(&frame(0, 3, 4), &context(0, 3, 4)).unwrap();
         }
         assert!(names(other.path()).is_empty());

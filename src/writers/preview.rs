@@ -137,8 +137,8 @@ pub(crate) fn render(
 
     let mut image = RgbImage::from_pixel(WIDTH, HEIGHT, image::Rgb(BACKGROUND));
     let mut depth = vec![f64::INFINITY; (WIDTH * HEIGHT) as usize];
-    for p in cloud.points()? {
-        let v = p?.0;
+    for p in cloud.vertices()? {
+        let v = p?;
         let (x, y, z) = view.pixel(gl(v.xyz));
         if !(x.is_finite() && y.is_finite()) {
             continue;

@@ -136,10 +136,10 @@ pub(crate) fn central_box(
 ) -> Result<(Vector3<f64>, Vector3<f64>)> {
     let stride = cloud.count.div_ceil(100_000).max(1);
     let mut sample = Vec::new();
-    for (i, p) in cloud.points()?.enumerate() {
+    for (i, p) in cloud.vertices()?.enumerate() {
         let p = p?;
         if (i as u64).is_multiple_of(stride) {
-            sample.push(Vector3::from(gl_point(p.0.xyz).map(f64::from)));
+            sample.push(Vector3::from(gl_point(p.xyz).map(f64::from)));
         }
     }
     if sample.is_empty() {
