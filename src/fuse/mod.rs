@@ -387,7 +387,8 @@ impl Fuser {
                 let kept = f.keep.is_none_or(|k| k[(v, u)]) && p.iter().all(|x| x.is_finite());
                 let z = f.camera.to_camera(p)[2];
                 held.xyz.push(p);
-                held.depth.push(if kept && z > 0.0 { z as f32 } else { f32::NAN });
+                held.depth
+                    .push(if kept && z > 0.0 { z as f32 } else { f32::NAN });
                 held.conf.push(f.conf[(v, u)]);
                 held.rgb.push([0, 1, 2].map(|c| f.colors[(v, u, c)]));
                 held.parent.push(base + (v * w + u) as u32);

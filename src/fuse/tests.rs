@@ -47,7 +47,10 @@ fn render(i: usize) -> Rendered {
     };
     for v in 0..H {
         for u in 0..W {
-            let (rx, ry) = ((u as f64 + 0.5 - W as f64 / 2.0) / F, (v as f64 + 0.5 - H as f64 / 2.0) / F);
+            let (rx, ry) = (
+                (u as f64 + 0.5 - W as f64 / 2.0) / F,
+                (v as f64 + 0.5 - H as f64 / 2.0) / F,
+            );
             let hit = PLANES
                 .iter()
                 .enumerate()
@@ -185,7 +188,10 @@ fn a_small_neighbourhood_still_chains_tracks_across_it() {
     assert_eq!(pieces, all);
     for t in &got {
         assert!(t.windows(2).all(|w| w[1].0 == w[0].0 + 1), "{t:?}");
-        assert!(want.iter().any(|w| t.iter().all(|o| w.contains(o))), "{t:?}");
+        assert!(
+            want.iter().any(|w| t.iter().all(|o| w.contains(o))),
+            "{t:?}"
+        );
     }
     let longest = got.iter().map(Vec::len).max().unwrap();
     assert_eq!(longest, 6);
