@@ -13,6 +13,7 @@ mod disk_full;
 mod dist;
 mod eval;
 mod file_names;
+mod fuse;
 mod model_open;
 mod openvino;
 mod orchestration;
