@@ -426,7 +426,9 @@ fn pixel_formats_convert_to_rgb() {
     let dir = tempfile::tempdir().unwrap();
     let input = folder_with(dir.path(), &files);
     let out = dir.path().join("out");
-    let all = ["--no-edge-filter", "--max-depth", "0"];
+    // The per-frame cloud: every pixel of every frame, frame by frame (identical frames
+    // would fuse).
+    let all = ["--no-fuse", "--no-edge-filter", "--max-depth", "0"];
     reconstruct(
         &input,
         &out,
@@ -488,6 +490,7 @@ fn exif_orientations_are_applied() {
     let input = folder_with(dir.path(), &files);
     let out = dir.path().join("out");
     let args = [
+        "--no-fuse",
         "--no-edge-filter",
         "--max-depth",
         "0",

@@ -24,10 +24,12 @@ use serde_json::Value;
 use wint3r::preprocess::Size;
 
 /// Filters of the runs that count points: depth < 2 and confidence >= 1.5 (about half the
-/// pixels of the tiny model's output), no edge filter.
+/// pixels of the tiny model's output), no edge filter; the per-frame cloud, whose points are
+/// the kept pixels frame by frame (the fused one: tests/it/fuse.rs).
 const MAX_DEPTH: f32 = 2.0;
 const MIN_CONF: f32 = 1.5;
-const FILTER_ARGS: [&str; 5] = [
+const FILTER_ARGS: [&str; 6] = [
+    "--no-fuse",
     "--no-edge-filter",
     "--max-depth",
     "2",

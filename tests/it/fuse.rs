@@ -384,3 +384,51 @@ fn pycolmap_reads_the_fused_model_and_its_bundle_adjustment_converges_at_zero_er
     );
     assert_eq!(r["usable"], true);
 }
+
+/// The CLI on the tiny model, fused (the default) and `--no-fuse`: the fusion takes exactly the
+/// per-frame cloud's points, every one of them ends in one track, and points.ply, points3D.txt
+/// and run.json agree on the counts. (The tiny model's random weights make point maps that no
+/// pinhole describes, so next to nothing fuses there: the counts, not the merging, are checked.)
+#[test]
+fn the_cli_fuses_the_per_frame_cloud_and_reports_its_counts() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = common::repo().join("samples/scene");
+    let args = ["--size", "128", "--max-frames", "5", "--no-edge-filter"];
+    let fused = dir.path().join("fused");
+    common::cli::reconstruct(&input, &fused, &args).assert_ok();
+    let per_frame = dir.path().join("per-frame");
+    let no_fuse = [&args[..], &["--no-fuse"]].concat();
+    common::cli::reconstruct(&input, &per_frame, &no_fuse).assert_ok();
+    let count = |out: &Path| {
+        let ply = std::fs::read(out.join("points.ply")).unwrap();
+        let head = String::from_utf8_lossy(&ply[..512]).into_owned();
+        let n = head
+            .lines()
+            .find_map(|l| l.strip_prefix("element vertex "))
+            .unwrap();
+        n.parse::<u64>().unwrap()
+    };
+    let run = common::cli::read_json(&fused.join("run.json"));
+    let f = &run["colmap"]["fused"];
+    let pixels = f["pixels"].as_u64().unwrap();
+    assert_eq!(pixels, count(&per_frame));
+    assert_eq!(f["points"].as_u64().unwrap(), count(&fused));
+    let lengths: Vec<u64> = serde_json::from_value(f["track_lengths"].clone()).unwrap();
+    assert_eq!(lengths.iter().sum::<u64>(), count(&fused));
+    let observations: u64 = lengths.iter().enumerate().map(|(n, c)| n as u64 * c).sum();
+    assert_eq!(observations, pixels);
+    let p3d = std::fs::read_to_string(fused.join("colmap/sparse/0/points3D.txt")).unwrap();
+    let tracks = points3d(&p3d);
+    assert_eq!(tracks.len() as u64, count(&fused));
+    let listed: usize = tracks.iter().map(|t| t.2.len()).sum();
+    assert_eq!(
+        listed as u64,
+        run["colmap"]["observations"].as_u64().unwrap()
+    );
+    let per_frame_run = common::cli::read_json(&per_frame.join("run.json"));
+    assert!(per_frame_run["colmap"].get("fused").is_none());
+    eprintln!(
+        "tiny model: {pixels} pixels fused into {} points; {lengths:?}",
+        count(&fused)
+    );
+}

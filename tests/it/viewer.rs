@@ -341,6 +341,8 @@ fn transforms_json_reprojects_every_point_to_its_pixel() {
     sel.points_ply = true;
     sel.nerfstudio = true;
     sel.images_dir = Some(images.clone());
+    // Frame by frame, so that each point's pixel is known.
+    sel.fuse = None;
     write_scene(&out, &sel);
     let doc: serde_json::Value =
         serde_json::from_slice(&std::fs::read(out.join("transforms.json")).unwrap()).unwrap();
