@@ -74,7 +74,8 @@ wheel: venv
 ## wheel's.
 test: test-rust test-python test-wheel
 
-test-rust: ort ort-openvino ffmpeg chromium
+# venv: tests/it/fuse.rs bundle-adjusts its COLMAP model with the venv's pycolmap.
+test-rust: ort ort-openvino ffmpeg chromium venv
 	$(CARGO) test --all-targets
 
 test-python: venv ort

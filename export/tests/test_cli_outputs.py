@@ -89,6 +89,9 @@ def run(tmp_path_factory):
         "--no-edge-filter",
         "--max-depth",
         "0",
+        # The per-frame cloud, whose points are the pixels frame by frame, each seen once (the
+        # fused cloud's tracks are checked in tests/it/fuse.rs).
+        "--no-fuse",
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S)
     assert proc.returncode == 0, f"{cmd} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}"
