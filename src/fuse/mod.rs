@@ -70,7 +70,7 @@ pub struct Camera {
 
 impl Camera {
     /// The point in camera coordinates.
-    fn to_camera(&self, p: [f32; 3]) -> [f64; 3] {
+    fn camera_point(&self, p: [f32; 3]) -> [f64; 3] {
         let p = p.map(f64::from);
         let r = &self.r;
         [0, 1, 2].map(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + self.t[i])
@@ -79,8 +79,8 @@ impl Camera {
     /// The pixel (column, row) a point falls in and its depth, if it is in front of the camera
     /// and inside a `w` × `h` image.
     fn pixel(&self, p: [f32; 3], w: usize, h: usize) -> Option<(usize, f64)> {
-        let [x, y, z] = self.to_camera(p);
-        if !(z > 0.0) {
+        let [x, y, z] = self.camera_point(p);
+        if z.is_nan() || z <= 0.0 {
             return None;
         }
         let u = (self.fx * x / z + self.cx).floor();
@@ -385,7 +385,7 @@ impl Fuser {
             for u in 0..w {
                 let p = [0, 1, 2].map(|c| f.points_world[(v, u, c)]);
                 let kept = f.keep.is_none_or(|k| k[(v, u)]) && p.iter().all(|x| x.is_finite());
-                let z = f.camera.to_camera(p)[2];
+                let z = f.camera.camera_point(p)[2];
                 held.xyz.push(p);
                 held.depth
                     .push(if kept && z > 0.0 { z as f32 } else { f32::NAN });
@@ -429,15 +429,17 @@ impl Fuser {
         }
     }
 
-    /// The observations of the track rooted at `root`: a record's, or a singleton's own.
-    fn observations(&self, root: u32) -> std::borrow::Cow<'_, [Obs]> {
+    /// The track rooted at `root`: its record, or (a singleton) its one observation.
+    fn observations(&self, root: u32) -> (u32, Obs) {
         let (pos, pix) = self.locate(root);
-        match self.held[pos].track[pix] {
-            NONE => {
-                let w = self.size.map_or(1, |s| s.1);
-                vec![self.held[pos].obs(pix, w)].into()
-            }
-            t => self.tracks[t as usize].obs.as_slice().into(),
+        let w = self.size.map_or(1, |s| s.1);
+        (self.held[pos].track[pix], self.held[pos].obs(pix, w))
+    }
+
+    fn slice<'a>(&'a self, view: &'a (u32, Obs)) -> &'a [Obs] {
+        match view.0 {
+            NONE => std::slice::from_ref(&view.1),
+            t => &self.tracks[t as usize].obs,
         }
     }
 
@@ -448,8 +450,9 @@ impl Fuser {
         if ra == rb {
             return;
         }
-        let (oa, ob) = (self.observations(ra), self.observations(rb));
-        if oa.len() + ob.len() > self.opts.max_track || !disjoint(&oa, &ob) {
+        let (va, vb) = (self.observations(ra), self.observations(rb));
+        let (oa, ob) = (self.slice(&va), self.slice(&vb));
+        if oa.len() + ob.len() > self.opts.max_track || !disjoint(oa, ob) {
             return;
         }
         // The root stays at the newest observation: `rb`'s frame is the newest held one.
@@ -559,21 +562,32 @@ fn single(held: &Held, pix: usize, w: usize) -> Track {
     }
 }
 
-fn merge(a: Track, b: Track) -> Track {
+fn merge(mut a: Track, mut b: Track) -> Track {
     let best = if b.conf > a.conf { &b } else { &a };
     let (conf, rgb) = (best.conf, best.rgb);
-    let mut obs = Vec::with_capacity(a.obs.len() + b.obs.len());
-    let (mut i, mut j) = (0, 0);
-    while i < a.obs.len() || j < b.obs.len() {
-        let take_a = j == b.obs.len() || (i < a.obs.len() && a.obs[i].frame < b.obs[j].frame);
-        if take_a {
-            obs.push(a.obs[i]);
-            i += 1;
-        } else {
-            obs.push(b.obs[j]);
-            j += 1;
+    let frame = |o: Option<&Obs>| o.map(|o| o.frame);
+    let obs = if frame(a.obs.last()) < frame(b.obs.first()) {
+        // The common case, a track growing by the newest frame: appended in place.
+        a.obs.append(&mut b.obs);
+        a.obs
+    } else if frame(b.obs.last()) < frame(a.obs.first()) {
+        b.obs.append(&mut a.obs);
+        b.obs
+    } else {
+        let mut obs = Vec::with_capacity(a.obs.len() + b.obs.len());
+        let (mut i, mut j) = (0, 0);
+        while i < a.obs.len() || j < b.obs.len() {
+            let take_a = j == b.obs.len() || (i < a.obs.len() && a.obs[i].frame < b.obs[j].frame);
+            if take_a {
+                obs.push(a.obs[i]);
+                i += 1;
+            } else {
+                obs.push(b.obs[j]);
+                j += 1;
+            }
         }
-    }
+        obs
+    };
     Track {
         sum: [0, 1, 2].map(|k| a.sum[k] + b.sum[k]),
         weight: a.weight + b.weight,

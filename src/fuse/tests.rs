@@ -61,8 +61,8 @@ fn render(i: usize) -> Rendered {
                 .min_by(|a, b| a.0.total_cmp(&b.0));
             let (z, k, x) = hit.expect("the wall fills the view");
             let p = [x, z * ry, z];
-            for c in 0..3 {
-                r.world[(v, u, c)] = p[c] as f32;
+            for (c, x) in p.iter().enumerate() {
+                r.world[(v, u, c)] = *x as f32;
             }
             r.conf[(v, u)] = 1.0 + (u % 3) as f32 + i as f32;
             r.colors[(v, u, 0)] = (k * 100) as u8;
@@ -105,9 +105,12 @@ fn fuse(n: usize, opts: FuseOptions) -> (Vec<FusedPoint>, FuseStats, Vec<Rendere
     (out, fuser.stats().clone(), frames)
 }
 
+/// (frame, column, row) of an observation.
+type Seen = (u32, usize, usize);
+
 /// The expected tracks: the (frame, pixel) sets that see one surface point.
-fn expected(frames: &[Rendered]) -> Vec<Vec<(u32, usize, usize)>> {
-    let mut by_point: BTreeMap<(usize, i64), Vec<(u32, usize, usize)>> = BTreeMap::new();
+fn expected(frames: &[Rendered]) -> Vec<Vec<Seen>> {
+    let mut by_point: BTreeMap<(usize, i64), Vec<Seen>> = BTreeMap::new();
     for (i, r) in frames.iter().enumerate() {
         for ((v, u), &id) in r.seen.indexed_iter() {
             by_point.entry(id).or_default().push((i as u32, u, v));
@@ -118,8 +121,8 @@ fn expected(frames: &[Rendered]) -> Vec<Vec<(u32, usize, usize)>> {
     tracks
 }
 
-fn got(points: &[FusedPoint]) -> Vec<Vec<(u32, usize, usize)>> {
-    let mut tracks: Vec<Vec<(u32, usize, usize)>> = points
+fn got(points: &[FusedPoint]) -> Vec<Vec<Seen>> {
+    let mut tracks: Vec<Vec<Seen>> = points
         .iter()
         .map(|p| {
             p.track

@@ -251,8 +251,10 @@ fn points2d(text: &str) -> BTreeMap<usize, Vec<(f64, f64, usize)>> {
         .collect()
 }
 
-/// points3D.txt → per point: id, error, track of (IMAGE_ID, POINT2D_IDX).
-fn points3d(text: &str) -> Vec<(usize, f64, Vec<(usize, usize)>)> {
+/// A points3D.txt line: id, error, track of (IMAGE_ID, POINT2D_IDX).
+type Point3d = (usize, f64, Vec<(usize, usize)>);
+
+fn points3d(text: &str) -> Vec<Point3d> {
     text.lines()
         .filter(|l| !l.starts_with('#'))
         .map(|l| {
