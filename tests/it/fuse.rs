@@ -309,9 +309,15 @@ fn fused_tracks_are_exactly_the_scene_correspondences() {
     let (got, errors) = model_tracks(&dir.path().join("colmap/sparse/0"));
     assert_eq!(got.len(), want.len());
     assert_eq!(got, want);
-    // Each plane occludes the one behind in some frames and not in others, and all three
-    // have long tracks: the z-buffer test was needed, and it kept what it should.
+    // Each plane hides part of the one behind in some frames and not in others: a hidden
+    // point's track skips those frames, and points seen throughout have tracks of all frames.
+    // (Here the two-way test alone already rejects a hidden point, as the planes move by
+    // different steps; src/fuse/tests.rs has the depth test reject what the pixels accept.)
     assert!(want.iter().any(|t| t.len() == FRAMES));
+    assert!(want.iter().any(|t| {
+        let frames: Vec<usize> = t.iter().map(|s| s.0).collect();
+        frames.windows(2).any(|w| w[1] > w[0] + 1)
+    }));
     assert!(errors.iter().all(|e| *e >= 0.0 && *e < 1e-3), "{errors:?}");
     // The PLY and the GLB hold the fused points too.
     let ply = std::fs::read(dir.path().join("points.ply")).unwrap();
