@@ -230,11 +230,11 @@ struct Batch<'a> {
 
 impl Store {
     /// Adds a point: encoded into `batch` (all points), or offered to the reservoir.
-    fn add(&mut self, batch: &mut Batch, v: Vertex, track: Vec<Observation>) {
+    fn add(&mut self, batch: &mut Batch, v: Vertex, track: &[Observation]) {
         match self {
             Store::All { .. } => {
                 v.encode(batch.body);
-                encode_track(&track, batch.obs);
+                encode_track(track, batch.obs);
                 batch.count += 1;
             }
             Store::Sample {
@@ -244,11 +244,11 @@ impl Store {
                 kept,
             } => {
                 if kept.len() < *cap {
-                    kept.push((*seen, v, track));
+                    kept.push((*seen, v, track.to_vec()));
                 } else {
                     let j = rng.below(*seen + 1);
                     if let Some(slot) = kept.get_mut(j as usize) {
-                        *slot = (*seen, v, track);
+                        *slot = (*seen, v, track.to_vec());
                     }
                 }
                 *seen += 1;
@@ -455,7 +455,7 @@ fn temp_in(dir: &Path, stem: &str) -> Result<NamedTempFile> {
 
 /// The frame's kept points in row-major pixel order: inside the keep mask (if any) and with
 /// finite coordinates, each with the original-image pixel centre it was seen at.
-pub(crate) fn kept_vertices<'a>(
+fn kept_vertices<'a>(
     f: &'a FrameResult,
     ctx: &'a FrameContext,
 ) -> impl Iterator<Item = (Vertex, Observation)> + 'a {
@@ -516,12 +516,12 @@ impl Sink for PointCloud {
         match self.fuser.as_mut() {
             Some(fuser) => fuser.push(&fuse_frame(f, ctx)?, &mut |p| {
                 let (v, track) = fused_vertex(p);
-                store.add(&mut batch, v, track);
+                store.add(&mut batch, v, &track);
                 Ok(())
             })?,
             None => {
                 for (v, o) in kept_vertices(f, ctx) {
-                    store.add(&mut batch, v, vec![o]);
+                    store.add(&mut batch, v, &[o]);
                 }
             }
         }
@@ -540,7 +540,7 @@ impl Sink for PointCloud {
             };
             fuser.finish(&mut |p| {
                 let (v, track) = fused_vertex(p);
-                store.add(&mut batch, v, track);
+                store.add(&mut batch, v, &track);
                 Ok(())
             })?;
             store.write(batch)?;
