@@ -10,7 +10,9 @@ use std::time::Duration;
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
 
+use crate::calib::{KnownIntrinsics, ScaleSpec, UserInputs};
 use crate::eval::EvalOptions;
+use crate::masks::MaskDir;
 use crate::model::ModelOptions;
 use crate::preprocess::Size;
 use crate::reconstruct::{BadFrame, ReconstructOptions};
@@ -78,7 +80,7 @@ pub enum OnBadFrame {
 pub enum Command {
     /// Reconstruct a sequence: a folder of images (natural order), a glob, a text file of
     /// paths, a video file, or a live source (camera, stream URL, named pipe, `-` for stdin).
-    Reconstruct(ReconstructArgs),
+    Reconstruct(Box<ReconstructArgs>),
     /// Score a reconstruction against ground truth: trajectory (ATE, RPE), depth, point cloud.
     Eval(EvalArgs),
     /// Print a model directory's contract and each graph's inputs, outputs and size.
@@ -180,9 +182,45 @@ pub struct ReconstructArgs {
     /// and the checkpoint's training size; lower is faster, at an accuracy not measured here
     #[arg(long, default_value_t = Size::default(), value_parser = size_arg)]
     pub size: Size,
-    /// What to do with an unreadable image in the middle of the sequence
+    /// What to do with an unreadable image in the middle of the sequence (or a missing or
+    /// mis-sized mask)
     #[arg(long, value_enum, default_value_t = OnBadFrame::Fail)]
     pub on_bad_frame: OnBadFrame,
+    /// The camera you know, in original-image pixels (centre of the top-left pixel at 0.5,
+    /// 0.5): fx,fy,cx,cy for every frame, or a file: COLMAP cameras.txt (one pinhole camera),
+    /// a 3×3 matrix, or a line per frame `[image name] fx fy cx cy`. It replaces the estimate
+    /// in every output
+    #[arg(long, value_name = "fx,fy,cx,cy|FILE")]
+    pub intrinsics: Option<String>,
+    /// Point maps keep the model's depth and take their directions from --intrinsics: each
+    /// point projects exactly onto its own pixel
+    #[arg(long, requires = "intrinsics")]
+    pub rays_from_intrinsics: bool,
+    /// Outputs in metres: the camera centres of frames I and J (cameras.json's indices) are
+    /// METRES apart
+    #[arg(long, value_name = "I,J,METRES", conflicts_with = "scale_to")]
+    pub scale_distance: Option<String>,
+    /// Outputs in metres: Sim(3) fit (Umeyama) of the camera centres to this TUM trajectory
+    /// (odometry, GPS), matched by timestamp (the frame's time, else its index)
+    #[arg(long, value_name = "REF.tum")]
+    pub scale_to: Option<PathBuf>,
+    /// With --scale-to: also move the world onto the reference's (rotation and translation);
+    /// else only its scale is taken and frame 0 stays at the origin
+    #[arg(long, requires = "scale_to")]
+    pub align_to_reference: bool,
+    /// With --scale-to: the largest timestamp difference, in seconds, of a frame and the
+    /// reference pose it is matched to
+    #[arg(
+        long,
+        value_name = "SECONDS",
+        default_value_t = 0.02,
+        requires = "scale_to"
+    )]
+    pub scale_max_time_diff: f64,
+    /// Folder of masks, one PNG per frame named <frame stem>.png at the frame's size: non-zero
+    /// pixels are dropped from every point output (the model still sees the whole frame)
+    #[arg(long, value_name = "DIR")]
+    pub masks: Option<PathBuf>,
     /// Do not hash the graph files against manifest.json at load (faster for large models)
     #[arg(long)]
     pub skip_hash_check: bool,
@@ -310,7 +348,33 @@ impl ReconstructArgs {
             OnBadFrame::Skip => BadFrame::Skip,
             OnBadFrame::Fail => BadFrame::Fail,
         };
+        opts.user = self.user_inputs()?;
         Ok(opts)
+    }
+
+    /// --intrinsics, --scale-distance / --scale-to and --masks, read and checked.
+    fn user_inputs(&self) -> Result<UserInputs> {
+        let scale = match (&self.scale_distance, &self.scale_to) {
+            (Some(d), _) => Some(ScaleSpec::distance(d)?),
+            (None, Some(p)) => Some(ScaleSpec::reference(
+                p,
+                self.align_to_reference,
+                self.scale_max_time_diff,
+            )?),
+            (None, None) => None,
+        };
+        let user = UserInputs {
+            intrinsics: self
+                .intrinsics
+                .as_deref()
+                .map(KnownIntrinsics::parse)
+                .transpose()?,
+            rays_from_intrinsics: self.rays_from_intrinsics,
+            scale,
+            masks: self.masks.as_deref().map(MaskDir::new).transpose()?,
+        };
+        user.check(None)?;
+        Ok(user)
     }
 }
 

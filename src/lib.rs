@@ -44,11 +44,13 @@
 //! to the caller and dropped.
 
 pub mod batch;
+pub mod calib;
 pub mod cli;
 pub mod engine;
 pub mod error;
 pub mod eval;
 pub mod fs;
+pub mod masks;
 pub mod model;
 pub mod preprocess;
 pub mod reconstruct;

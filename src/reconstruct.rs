@@ -14,6 +14,7 @@ use std::time::{Duration, Instant};
 
 use ndarray::Array3;
 
+use crate::calib;
 use crate::engine::GraphKind;
 use crate::engine::geometry;
 use crate::model::{Model, ModelOptions};
@@ -54,6 +55,8 @@ pub struct ReconstructOptions {
     /// run.json), so that a long run does not spend its time rewriting them. The first
     /// finished window always checkpoints.
     pub checkpoint_interval: Duration,
+    /// Known intrinsics, a metric scale, masks ([`crate::calib`]).
+    pub user: calib::UserInputs,
 }
 
 impl ReconstructOptions {
@@ -77,6 +80,7 @@ impl ReconstructOptions {
             size: preprocess::Size::default(),
             emit_jsonl: false,
             checkpoint_interval: Duration::from_secs(1),
+            user: calib::UserInputs::default(),
         }
     }
 }
@@ -113,6 +117,8 @@ struct Pushed {
     timestamp: Option<f64>,
     /// The decoded frame, kept only where an output writes it (see FrameContext::original).
     original: Option<image::RgbImage>,
+    /// Its camera and mask from the user, at model resolution.
+    user: calib::FrameInputs,
 }
 
 #[derive(Default)]
@@ -199,6 +205,7 @@ fn run_frames(
     let total = source.expected_frames();
     let times_before = model.run_times();
     let points = opts.outputs.needs_point_maps();
+    opts.user.check(total)?;
     let stream = model.stream()?;
     // Outputs that need no point map (a trajectory) skip the point head.
     let mut stream = if points { stream } else { stream.poses_only() };
@@ -219,6 +226,7 @@ fn run_frames(
         first_frame: None,
         first_written: None,
         last_checkpoint: None,
+        stage: calib::Stage::new(&opts.user, &opts.out),
     };
     progress.start(total.unwrap_or(0));
 
@@ -242,10 +250,12 @@ fn run_frames(
         run.first_frame.get_or_insert(t);
         let frame = item.and_then(|f| {
             let p = preprocess::from_rgb(&f.image, f.label.as_ref(), opts.size, target)?;
-            Ok((f, p))
+            let (h, w, _) = p.rgb.dim();
+            let user = run.stage.frame(i, &f.name, &p.geometry, (w, h))?;
+            Ok((f, p, user))
         });
         i += 1;
-        let (decoded, frame) = match frame {
+        let (decoded, frame, user) = match frame {
             Ok(f) => f,
             // Only a single unreadable image can be left out; a failed video ends the input.
             Err(e @ Error::Image { .. }) if opts.on_bad_frame == BadFrame::Skip => {
@@ -284,6 +294,7 @@ fn run_frames(
             frame_number: decoded.frame_number,
             timestamp: decoded.timestamp,
             original: keep_original.then_some(decoded.image),
+            user,
         };
         let written = stream
             .push(frame.tensor.view(), tag)
@@ -324,6 +335,12 @@ fn run_frames(
     if let Some(w) = run.filter_warning() {
         progress.warning(&w);
     }
+    // Frames that waited for a scale: moved by it, or as they are with why not.
+    let (held, unscaled) = run.stage.finish();
+    let delivered = held
+        .into_iter()
+        .try_for_each(|(r, ctx)| run.write(&r, &ctx));
+    failure = failure.or(unscaled).or(delivered.err());
     let complete = complete && failure.is_none();
     // Whatever happened, the frames already finished get valid, complete files.
     let windows = stream.stats().windows;
@@ -360,6 +377,7 @@ struct Run<'a> {
     /// From the run's start (the model's open included) to the first frame written.
     first_written: Option<Duration>,
     last_checkpoint: Option<Instant>,
+    stage: calib::Stage,
 }
 
 impl Run<'_> {
@@ -378,11 +396,13 @@ impl Run<'_> {
     fn emit(&mut self, results: Vec<FrameResult<Pushed>>) -> Result<bool> {
         let got = !results.is_empty();
         for r in results {
-            let (r, meta) = r.split();
+            let (mut r, meta) = r.split();
             let t = Instant::now();
-            let (keep, counts) =
+            self.stage.points(&mut r, &meta.user)?;
+            let (mut keep, counts) =
                 keep_mask_counted(r.points_local.view(), r.conf.view(), &self.opts.filter);
             self.filtered += counts;
+            self.stage.keep(&mut keep, &meta.user);
             let focal = geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()));
             self.clock.add("filter", t.elapsed());
             let t = Instant::now();
@@ -398,16 +418,25 @@ impl Run<'_> {
             ctx.timestamp = meta.timestamp;
             ctx.frame_number = meta.frame_number;
             ctx.original = meta.original;
-            self.sinks.frame(&r, &ctx)?;
-            if let Some(j) = self.jsonl.as_mut() {
-                j.frame(&r, &ctx)?;
+            self.stage.context(&mut ctx, &meta.user);
+            for (r, ctx) in self.stage.deliver(r, ctx)? {
+                self.write(&r, &ctx)?;
             }
             self.clock.add("write", t.elapsed());
-            self.written += 1;
-            self.first_written
-                .get_or_insert_with(|| self.start.elapsed());
         }
         Ok(got)
+    }
+
+    /// Hands one final frame to the writers.
+    fn write(&mut self, r: &FrameResult, ctx: &FrameContext) -> Result<()> {
+        self.sinks.frame(r, ctx)?;
+        if let Some(j) = self.jsonl.as_mut() {
+            j.frame(r, ctx)?;
+        }
+        self.written += 1;
+        self.first_written
+            .get_or_insert_with(|| self.start.elapsed());
+        Ok(())
     }
 
     /// Rewrites the checkpointed files after frames were written, at most once per
@@ -451,6 +480,7 @@ impl Run<'_> {
             filtered: self.points.then_some(self.filtered),
             open: serde_json::to_value(self.model.open_report()).ok(),
             first_frame_seconds: self.first_written.map(|d| d.as_secs_f64()),
+            inputs: self.stage.record(),
         }
     }
 

@@ -1,5 +1,5 @@
-//! Pinhole intrinsics per frame: in model pixels (supplied focal, or estimated from the local
-//! point map) and rescaled to the original image through the crop geometry.
+//! Pinhole intrinsics per frame: in model pixels (the user's camera, a supplied focal, or
+//! estimated from the local point map) and rescaled to the original image through the crop geometry.
 
 use super::{CropGeometry, FrameContext};
 use crate::FrameResult;
@@ -20,6 +20,8 @@ pub struct Intrinsics {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
 #[serde(rename_all = "snake_case")]
 pub enum FocalSource {
+    /// `FrameContext::intrinsics`: the camera the user gave (`--intrinsics`).
+    Given,
     /// `FrameContext::focal`.
     Supplied,
     /// Least squares over the frame's local points, principal point at the image centre:
@@ -33,6 +35,9 @@ pub enum FocalSource {
 
 /// The frame's intrinsics at model resolution, principal point at the model image centre.
 pub(crate) fn model_intrinsics(f: &FrameResult, ctx: &FrameContext) -> (Intrinsics, FocalSource) {
+    if let Some(k) = ctx.intrinsics {
+        return (k, FocalSource::Given);
+    }
     let (h, w, _) = f.points_local.dim();
     let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
     let (focal, source) = match ctx.focal.filter(|v| v.is_finite() && *v > 0.0) {

@@ -115,6 +115,9 @@ pub struct FrameContext {
     /// Focal length in model pixels. When absent, it is estimated from the frame's local point
     /// map (see [`FocalSource`]).
     pub focal: Option<f64>,
+    /// The camera the user gave (`--intrinsics`), in model pixels; when present it is every
+    /// output's camera, before `focal`.
+    pub intrinsics: Option<Intrinsics>,
     /// Pixels whose points go into the point cloud (H, W). Absent: all pixels with finite
     /// points. Also restricts the pixels used to estimate a missing focal length.
     pub keep: Option<Array2<bool>>,
@@ -139,6 +142,7 @@ impl FrameContext {
             crop,
             colors,
             focal: None,
+            intrinsics: None,
             keep: None,
             timestamp: None,
             original: None,
@@ -186,6 +190,9 @@ pub struct RunSummary {
     pub open: Option<serde_json::Value>,
     /// Seconds from the run's start (the model's open included) to the first frame written.
     pub first_frame_seconds: Option<f64>,
+    /// What the user brought besides the frames (`intrinsics`, `scale`, `masks`), by run.json
+    /// key; each is written only where given.
+    pub inputs: BTreeMap<String, serde_json::Value>,
 }
 
 /// Which outputs to write.

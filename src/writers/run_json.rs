@@ -50,6 +50,9 @@ struct File<'a> {
     /// The COLMAP model's observations and mean reprojection error, once written.
     #[serde(skip_serializing_if = "Option::is_none")]
     colmap: Option<ColmapReport>,
+    /// The user's intrinsics, scale and masks, each under its own key.
+    #[serde(flatten)]
+    inputs: &'a BTreeMap<String, serde_json::Value>,
 }
 
 impl RunJson {
@@ -87,6 +90,7 @@ impl RunJson {
             source: s.source.as_ref(),
             filtered: s.filtered,
             colmap: self.colmap.as_ref().and_then(ColmapReportSlot::get),
+            inputs: &s.inputs,
         };
         let mut bytes = serde_json::to_vec_pretty(&file)
             .map_err(|e| Error::io(&self.path, std::io::Error::other(e.to_string())))?;
@@ -149,6 +153,7 @@ mod tests {
             }),
             open: None,
             first_frame_seconds: None,
+            inputs: BTreeMap::new(),
         };
         r.checkpoint(&s).unwrap();
         let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
@@ -183,6 +188,11 @@ mod tests {
         let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
         assert_eq!(v["source"]["kind"], "video");
         assert_eq!(v["source"]["frames_dropped"], 7);
+        assert!(v.get("scale").is_none());
+        s.inputs.insert("scale".into(), json!({"scale": 2.0}));
+        r.finish(&s).unwrap();
+        let v: Value = serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+        assert_eq!(v["scale"]["scale"], 2.0);
         assert_eq!(std::fs::read_dir(dir.path()).unwrap().count(), 1);
     }
 }
