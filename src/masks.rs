@@ -35,6 +35,13 @@ impl MaskDir {
         })
     }
 
+    /// The folder as recorded by a run, not checked (it may be gone since).
+    pub fn at(dir: &Path) -> MaskDir {
+        MaskDir {
+            dir: dir.to_path_buf(),
+        }
+    }
+
     pub fn dir(&self) -> &Path {
         &self.dir
     }
@@ -66,22 +73,28 @@ impl MaskDir {
                 "missing (--masks wants one PNG per frame, named <frame stem>.png)".into(),
             ));
         }
-        let bytes = std::fs::read(&path).map_err(|e| bad(e.to_string()))?;
-        let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
-            .map_err(|e| bad(format!("not a readable PNG: {e}")))?
-            .to_rgb16();
-        let (w, h) = img.dimensions();
-        if (w, h) != crop.original_size() {
+        let original = read_original(&path).map_err(bad)?;
+        let (h, w) = original.dim();
+        if (w as u32, h as u32) != crop.original_size() {
             return Err(bad(format!(
                 "{w}×{h}, the frame is {}×{}",
                 crop.orig_w, crop.orig_h
             )));
         }
-        let original = Array2::from_shape_fn((h as usize, w as usize), |(y, x)| {
-            img.get_pixel(x as u32, y as u32).0.iter().any(|&c| c != 0)
-        });
         Ok(to_model(&original, crop, size))
     }
+}
+
+/// A mask file at its own size (H, W): true where any colour channel is non-zero.
+pub fn read_original(path: &Path) -> std::result::Result<Array2<bool>, String> {
+    let bytes = std::fs::read(path).map_err(|e| e.to_string())?;
+    let img = image::load_from_memory_with_format(&bytes, image::ImageFormat::Png)
+        .map_err(|e| format!("not a readable PNG: {e}"))?
+        .to_rgb16();
+    let (w, h) = img.dimensions();
+    Ok(Array2::from_shape_fn((h as usize, w as usize), |(y, x)| {
+        img.get_pixel(x as u32, y as u32).0.iter().any(|&c| c != 0)
+    }))
 }
 
 /// The mask of the original image (H, W) at the model pixels (`size` = (W, H)) of `crop`:

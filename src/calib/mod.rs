@@ -194,7 +194,11 @@ impl Stage {
             out.insert(
                 "masks".into(),
                 serde_json::json!({
-                    "dir": m.dir().display().to_string(),
+                    // Absolute, for `eval` run from another folder.
+                    "dir": std::fs::canonicalize(m.dir())
+                        .unwrap_or_else(|_| m.dir().to_path_buf())
+                        .display()
+                        .to_string(),
                     "frames": self.masks_read,
                     "masked_pixels": self.masked_pixels,
                     "masked_points": self.masked_points,

@@ -266,7 +266,7 @@ pub fn evaluate(opts: &EvalOptions) -> Result<Report> {
             "point cloud not scored: {} has no points.ply",
             opts.run.display()
         ));
-    } else if let Some(gt_cloud) = gt_cloud(&gt, &pairs, opts, &mut notes)? {
+    } else if let Some(gt_cloud) = gt_cloud(&gt, &run, &pairs, opts, &mut notes)? {
         let sim = sim3.similarity();
         let mut pred = run.cloud()?;
         for p in &mut pred.points {
@@ -429,6 +429,7 @@ fn model_pixels(
 /// the ground truth has neither.
 fn gt_cloud(
     gt: &GroundTruth,
+    run: &RunDir,
     pairs: &[(usize, usize)],
     opts: &EvalOptions,
     notes: &mut Vec<String>,
@@ -457,14 +458,30 @@ fn gt_cloud(
         max => max.div_ceil(frames.len().max(1)),
     };
     let mut points = Vec::new();
+    let masks = run.masks.as_deref().map(crate::masks::MaskDir::at);
+    let (mut masked, mut unmasked) = (0u64, Vec::new());
     for &&(i, j) in &frames {
         let Some(k) = gt.intrinsics(i) else { continue };
         let d = gt.depth(i)?.expect("index below depth_frames");
         let c2w = gt.poses[j].1;
+        // The run's mask of this frame, where it has one of the depth's size.
+        let mask = masks.as_ref().and_then(|m| {
+            let got = crate::masks::read_original(&m.path_for(&run.frames[i].image))
+                .ok()
+                .filter(|a| a.dim() == d.dim());
+            if got.is_none() {
+                unmasked.push(i);
+            }
+            got
+        });
         let mut frame = Vec::new();
         for ((v, u), &z) in d.indexed_iter() {
             let z = f64::from(z);
             if !(z.is_finite() && z > 0.0 && opts.max_depth.is_none_or(|m| z < m)) {
+                continue;
+            }
+            if mask.as_ref().is_some_and(|m| m[(v, u)]) {
+                masked += 1;
                 continue;
             }
             // OpenCV intrinsics: pixel (u, v) has its centre at integer coordinates.
@@ -482,6 +499,18 @@ fn gt_cloud(
             budget,
         );
         points.extend(sub.points);
+    }
+    if let Some(m) = &masks {
+        notes.push(format!(
+            "point cloud: {masked} ground-truth pixels under the run's masks ({}) left out",
+            m.dir().display()
+        ));
+        if !unmasked.is_empty() {
+            notes.push(format!(
+                "point cloud: frames {unmasked:?} have no readable mask of their ground-truth \
+                 depth's size: their ground truth is scored whole"
+            ));
+        }
     }
     Ok(Some((
         Cloud {

@@ -31,6 +31,13 @@ pub struct CameraRecord {
 #[derive(Deserialize)]
 struct RunFile {
     complete: bool,
+    #[serde(default)]
+    masks: Option<MasksRecord>,
+}
+
+#[derive(Deserialize)]
+struct MasksRecord {
+    dir: PathBuf,
 }
 
 pub struct RunDir {
@@ -38,6 +45,8 @@ pub struct RunDir {
     /// run.json's `complete` (false when it is missing: nothing says the run finished).
     pub complete: bool,
     pub frames: Vec<CameraRecord>,
+    /// The folder of the masks the run dropped pixels by (run.json's `masks`), if any.
+    pub masks: Option<PathBuf>,
 }
 
 fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T> {
@@ -63,7 +72,13 @@ impl RunDir {
             )));
         }
         let run = dir.join("run.json");
-        let complete = run.is_file() && read_json::<RunFile>(&run)?.complete;
+        let (complete, masks) = match run.is_file() {
+            true => {
+                let f = read_json::<RunFile>(&run)?;
+                (f.complete, f.masks.map(|m| m.dir))
+            }
+            false => (false, None),
+        };
         for (i, f) in file.frames.iter().enumerate() {
             if f.index != i {
                 return Err(Error::Invalid(format!(
@@ -83,6 +98,7 @@ impl RunDir {
             dir: dir.to_path_buf(),
             complete,
             frames: file.frames,
+            masks,
         })
     }
 

@@ -25,7 +25,7 @@ const ARGS: [&str; 7] = [
     "--max-depth",
     "0",
     "--outputs",
-    "ply,colmap,tum,run",
+    "ply,colmap,tum,cameras,run",
 ];
 
 fn run(input: &Path, out: &Path, extra: &[&str]) -> common::cli::Run {
@@ -128,4 +128,69 @@ fn a_missing_or_mis_sized_mask_is_a_bad_frame() {
 
     run(&input, &out, &["--masks", "/no/such/folder"])
         .assert_fails(2, &["--masks", "not a folder"]);
+}
+
+/// `eval` scores the run's cloud, which holds no masked point, against a ground-truth cloud
+/// whose pixels under the run's masks are left out too: counted to the pixel.
+#[test]
+fn eval_leaves_the_masked_pixels_out_of_the_ground_truth_cloud() {
+    let room = common::repo().join("../shared/data/room");
+    let npz = room.join("condition.npz");
+    assert!(
+        npz.is_file(),
+        "{}: missing (shared/data/room)",
+        npz.display()
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let (input, masks) = (dir.path().join("in"), dir.path().join("masks"));
+    std::fs::create_dir_all(&input).unwrap();
+    std::fs::create_dir_all(&masks).unwrap();
+    let frames = 4;
+    let gt = wint3r::eval::gt::GroundTruth::open(&npz, 1000.0).unwrap();
+    let mut want = 0;
+    for i in 0..frames {
+        let name = format!("{i}.png");
+        std::fs::copy(room.join("rgb").join(&name), input.join(&name)).unwrap();
+        // 434×350: a band on the left, wider each frame.
+        let band = 40 + 30 * i as u32;
+        let img = image::GrayImage::from_fn(434, 350, |x, _| image::Luma([u8::from(x < band)]));
+        img.save(masks.join(&name)).unwrap();
+        let d = gt.depth(i).unwrap().unwrap();
+        want += d
+            .indexed_iter()
+            .filter(|((_, u), z)| (*u as u32) < band && z.is_finite() && **z > 0.0)
+            .count();
+    }
+    assert!(want > 0);
+    let out = dir.path().join("out");
+    run(&input, &out, &["--masks", masks.to_str().unwrap()]).assert_ok();
+    let report = dir.path().join("report.json");
+    let e = common::cli::wint3r([
+        "eval",
+        "--run",
+        out.to_str().unwrap(),
+        "--gt",
+        npz.to_str().unwrap(),
+        "--cloud-max-points",
+        "2000",
+        "--out",
+        report.to_str().unwrap(),
+    ]);
+    assert_eq!(e.code, Some(0), "{}", e.describe());
+    let r = read_json(&report);
+    let notes: Vec<&str> = r["notes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|n| n.as_str().unwrap())
+        .collect();
+    let note = format!("point cloud: {want} ground-truth pixels under the run's masks");
+    assert!(
+        notes.iter().any(|n| n.starts_with(&note)),
+        "{notes:?}, want {note}"
+    );
+    assert!(
+        r["point_cloud"]["chamfer"].as_f64().unwrap().is_finite(),
+        "{r}"
+    );
 }
