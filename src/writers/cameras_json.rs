@@ -28,6 +28,8 @@ struct File<'a> {
     /// Camera axes of every pose and intrinsics below.
     axes: &'static str,
     pose: &'static str,
+    /// Of translations and of nothing else: "metres" once a scale put them there.
+    units: &'static str,
     quaternion_order: &'static str,
     pixel_convention: &'static str,
     frames: Vec<&'a CameraRecord>,
@@ -65,12 +67,25 @@ impl CamerasJson {
         }
     }
 
-    fn write(&self) -> Result<()> {
+    fn write(&self, summary: &RunSummary) -> Result<()> {
+        // run.json's `scale` (reconstruct --scale-distance / --scale-to) says what the world is.
+        let scale = summary.inputs.get("scale");
+        let metric = scale.is_some_and(|s| s["scale"].is_number());
+        let moved = metric && scale.is_some_and(|s| s["moved_world"] == true);
         let file = File {
             format: "wint3r-cameras",
             version: 1,
             axes: "OpenCV: x right, y down, z forward",
-            pose: "camera-to-world; world = camera of the first frame",
+            pose: if moved {
+                "camera-to-world; world = the reference trajectory's (run.json: scale)"
+            } else {
+                "camera-to-world; world = camera of the first frame"
+            },
+            units: if metric {
+                "metres (run.json: scale)"
+            } else {
+                "the model's own, of arbitrary scale"
+            },
             quaternion_order: "xyzw",
             pixel_convention: "continuous pixel coordinates, image spans [0, width] x [0, height]",
             frames: self.frames.values().collect(),
@@ -110,12 +125,12 @@ impl Sink for CamerasJson {
         Ok(())
     }
 
-    fn checkpoint(&mut self, _summary: &RunSummary) -> Result<()> {
-        self.write()
+    fn checkpoint(&mut self, summary: &RunSummary) -> Result<()> {
+        self.write(summary)
     }
 
-    fn finish(&mut self, _summary: &RunSummary) -> Result<()> {
-        self.write()
+    fn finish(&mut self, summary: &RunSummary) -> Result<()> {
+        self.write(summary)
     }
 }
 

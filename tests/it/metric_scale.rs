@@ -78,6 +78,10 @@ fn two_cameras_end_up_metres_apart_and_every_output_scales_with_them() {
     );
     assert!(rec["residual_m"].as_f64().unwrap() < 1e-5, "{rec}");
     assert_eq!(rec["frames"], serde_json::json!([0, 3]));
+    let cams = |d: &Path| read_json(&d.join("cameras.json"));
+    assert_eq!(cams(&scaled)["units"], "metres (run.json: scale)");
+    assert_eq!(cams(&plain)["units"], "the model's own, of arbitrary scale");
+    assert_eq!(cams(&scaled)["pose"], cams(&plain)["pose"]);
     // Depth maps and points in metres too.
     for i in 0..4 {
         let name = format!("depth/{i:06}.npy");
@@ -160,12 +164,17 @@ fn a_reference_that_is_a_known_similarity_of_the_run_is_recovered() {
     run_writing(
         &input,
         &moved,
-        "tum,run",
+        "tum,cameras,run",
         &["--scale-to", reference, "--align-to-reference"],
     )
     .assert_ok();
     let rec = &read_json(&moved.join("run.json"))["scale"];
     assert_eq!(rec["moved_world"], true, "{rec}");
+    let pose = &read_json(&moved.join("cameras.json"))["pose"];
+    assert_eq!(
+        pose,
+        "camera-to-world; world = the reference trajectory's (run.json: scale)"
+    );
     let rot: Vec<f64> = rec["rotation"]
         .as_array()
         .unwrap()
