@@ -336,10 +336,12 @@ fn run_frames(
         progress.warning(&w);
     }
     // Frames that waited for a scale: moved by it, or as they are with why not.
+    let t = Instant::now();
     let (held, unscaled) = run.stage.finish();
     let delivered = held
         .into_iter()
-        .try_for_each(|(r, ctx)| run.write(&r, &ctx));
+        .try_for_each(|frame| frame.and_then(|(r, ctx)| run.write(&r, &ctx)));
+    run.clock.add("write", t.elapsed());
     failure = failure.or(unscaled).or(delivered.err());
     let complete = complete && failure.is_none();
     // Whatever happened, the frames already finished get valid, complete files.
@@ -419,7 +421,8 @@ impl Run<'_> {
             ctx.frame_number = meta.frame_number;
             ctx.original = meta.original;
             self.stage.context(&mut ctx, &meta.user);
-            for (r, ctx) in self.stage.deliver(r, ctx)? {
+            for frame in self.stage.deliver(r, ctx)? {
+                let (r, ctx) = frame?;
                 self.write(&r, &ctx)?;
             }
             self.clock.add("write", t.elapsed());

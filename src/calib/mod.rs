@@ -64,6 +64,23 @@ pub struct FrameInputs {
     pub masked: Option<Array2<bool>>,
 }
 
+/// Frames on their way to the writers.
+pub(crate) enum Delivery {
+    Now(Option<(FrameResult, FrameContext)>),
+    Scaled(scale::Release),
+}
+
+impl Iterator for Delivery {
+    type Item = Result<(FrameResult, FrameContext)>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        match self {
+            Delivery::Now(f) => f.take().map(Ok),
+            Delivery::Scaled(r) => r.next(),
+        }
+    }
+}
+
 /// A run's use of [`UserInputs`].
 pub(crate) struct Stage {
     inputs: UserInputs,
@@ -150,23 +167,23 @@ impl Stage {
         }
     }
 
-    /// The frames ready for the writers once `f` is final (all of them, unless a scale waits).
-    pub fn deliver(
-        &mut self,
-        f: FrameResult,
-        ctx: FrameContext,
-    ) -> Result<Vec<(FrameResult, FrameContext)>> {
+    /// The frames ready for the writers once `f` is final (it alone, unless a scale waits),
+    /// each read back as it is taken.
+    pub fn deliver(&mut self, f: FrameResult, ctx: FrameContext) -> Result<Delivery> {
         match self.rescaler.as_mut() {
-            Some(r) => r.push(f, ctx),
-            None => Ok(vec![(f, ctx)]),
+            Some(r) => Ok(Delivery::Scaled(r.push(f, ctx)?)),
+            None => Ok(Delivery::Now(Some((f, ctx)))),
         }
     }
 
     /// At the end: the frames still waiting for the scale, and why it could not be found.
-    pub fn finish(&mut self) -> (Vec<(FrameResult, FrameContext)>, Option<crate::Error>) {
+    pub fn finish(&mut self) -> (Delivery, Option<crate::Error>) {
         match self.rescaler.as_mut() {
-            Some(r) => r.finish(),
-            None => (Vec::new(), None),
+            Some(r) => {
+                let (frames, failed) = r.finish();
+                (Delivery::Scaled(frames), failed)
+            }
+            None => (Delivery::Now(None), None),
         }
     }
 

@@ -202,14 +202,15 @@ impl Rescaler {
         matches!(self.spec, ScaleSpec::Reference { align: true, .. })
     }
 
-    /// Takes a final frame; returns the frames ready to write (moved), in order.
-    pub fn push(
-        &mut self,
-        f: FrameResult,
-        ctx: FrameContext,
-    ) -> Result<Vec<(FrameResult, FrameContext)>> {
+    /// Takes a final frame; returns the frames ready to write (moved), in order, read back
+    /// one at a time as the caller takes them.
+    pub fn push(&mut self, f: FrameResult, ctx: FrameContext) -> Result<Release> {
         if let Some(sim) = self.sim {
-            return Ok(vec![(apply(&sim, f, self.rotate())?, ctx)]);
+            let ready = (apply(&sim, f, self.rotate())?, ctx);
+            return Ok(Release {
+                ready: Some(ready),
+                ..Release::empty(&self.dir)
+            });
         }
         let centre = Vector3::from(f.pose.t.map(f64::from));
         let time = ctx.timestamp.unwrap_or(f.index as f64);
@@ -233,17 +234,13 @@ impl Rescaler {
                 translation: Vector3::zeros(),
             };
             self.sim = Some(sim);
-            let out = self.release()?;
-            let pos = |k: usize| {
-                out.iter()
-                    .find(|(f, _)| f.index == k)
-                    .map(|(f, _)| Vector3::from(f.pose.t.map(f64::from)))
-                    .unwrap_or_default()
-            };
+            // The centres as the outputs hold them (f32).
+            let pos = |c: &Vector3<f64>| (scale * c).map(|x| f64::from(x as f32));
+            let (a, b) = (pos(&a.0), pos(&b.0));
             self.record = Some(ScaleRecord {
                 method: "distance",
                 scale,
-                residual_m: ((pos(i) - pos(j)).norm() - metres).abs(),
+                residual_m: ((a - b).norm() - metres).abs(),
                 frames: Some([i, j]),
                 metres: Some(metres),
                 reference: None,
@@ -252,33 +249,26 @@ impl Rescaler {
                 rotation: None,
                 translation: None,
             });
-            return Ok(out);
+            return Ok(self.release());
         }
-        Ok(Vec::new())
+        Ok(Release::empty(&self.dir))
     }
 
     /// At the end of the sequence: the waiting frames, moved where the similarity can be
     /// found, else as they are with the reason it cannot (the run then fails, its frames
     /// written in the model's units).
-    pub fn finish(&mut self) -> (Vec<(FrameResult, FrameContext)>, Option<Error>) {
+    pub fn finish(&mut self) -> (Release, Option<Error>) {
+        let mut failed = None;
         if self.sim.is_none() && !self.held.is_empty() {
             match self.fit() {
                 Ok((sim, record)) => {
                     self.sim = Some(sim);
                     self.record = Some(record);
                 }
-                Err(e) => {
-                    return match self.release() {
-                        Ok(frames) => (frames, Some(e)),
-                        Err(read) => (Vec::new(), Some(read)),
-                    };
-                }
+                Err(e) => failed = Some(e),
             }
         }
-        match self.release() {
-            Ok(frames) => (frames, None),
-            Err(e) => (Vec::new(), Some(e)),
-        }
+        (self.release(), failed)
     }
 
     fn fit(&self) -> Result<(Similarity, ScaleRecord)> {
@@ -402,22 +392,42 @@ impl Rescaler {
         Ok(())
     }
 
-    /// The waiting frames read back, moved by the similarity if it is known, in order.
-    fn release(&mut self) -> Result<Vec<(FrameResult, FrameContext)>> {
-        let held = std::mem::take(&mut self.held);
-        let mut out = Vec::with_capacity(held.len());
-        for h in held {
-            let (f, ctx) = self.restore(h)?;
-            let f = match &self.sim {
-                Some(sim) => apply(sim, f, self.rotate())?,
-                None => f,
-            };
-            out.push((f, ctx));
+    /// The waiting frames, to be read back one at a time, moved by the similarity if it is
+    /// known.
+    fn release(&mut self) -> Release {
+        Release {
+            held: std::mem::take(&mut self.held).into_iter(),
+            spill: self.spill.take(),
+            dir: self.dir.clone(),
+            sim: self.sim,
+            rotate: self.rotate(),
+            ready: None,
         }
-        if self.held.is_empty() {
-            self.spill = None;
+    }
+}
+
+/// Frames on their way to the writers: read back from the spill file one at a time, so that
+/// a sequence's worth of frames is never in memory at once.
+pub(crate) struct Release {
+    held: std::vec::IntoIter<Held>,
+    spill: Option<File>,
+    dir: PathBuf,
+    sim: Option<Similarity>,
+    rotate: bool,
+    /// A frame that never waited.
+    ready: Option<(FrameResult, FrameContext)>,
+}
+
+impl Release {
+    fn empty(dir: &Path) -> Release {
+        Release {
+            held: Vec::new().into_iter(),
+            spill: None,
+            dir: dir.to_path_buf(),
+            sim: None,
+            rotate: false,
+            ready: None,
         }
-        Ok(out)
     }
 
     fn restore(&mut self, h: Held) -> Result<(FrameResult, FrameContext)> {
@@ -438,7 +448,7 @@ impl Rescaler {
         let read = file
             .seek(SeekFrom::Start(offset))
             .and_then(|_| file.read_exact(&mut bytes));
-        read.map_err(|e| self.spill_error(e))?;
+        read.map_err(|e| Error::io(&self.dir, e))?;
         let floats = |b: &[u8]| -> Vec<f32> {
             b.chunks_exact(4)
                 .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
@@ -464,6 +474,22 @@ impl Rescaler {
             ctx.original = image::RgbImage::from_raw(w, h, rest.to_vec());
         }
         Ok((frame, ctx))
+    }
+}
+
+impl Iterator for Release {
+    type Item = Result<(FrameResult, FrameContext)>;
+
+    fn next(&mut self) -> Option<Self::Item> {
+        if let Some(r) = self.ready.take() {
+            return Some(Ok(r));
+        }
+        let h = self.held.next()?;
+        let frame = self.restore(h).and_then(|(f, ctx)| match &self.sim {
+            Some(sim) => Ok((apply(sim, f, self.rotate)?, ctx)),
+            None => Ok((f, ctx)),
+        });
+        Some(frame)
     }
 }
 
@@ -505,6 +531,10 @@ mod tests {
         (f, ctx)
     }
 
+    fn all(r: Release) -> Vec<(FrameResult, FrameContext)> {
+        r.collect::<Result<Vec<_>>>().unwrap()
+    }
+
     #[test]
     fn distance_values_are_refused_by_name() {
         for (v, needle) in [
@@ -538,23 +568,16 @@ mod tests {
         let frames: Vec<_> = (0..4)
             .map(|i| frame(i, [i as f32 * 0.5, 0.0, 0.0]))
             .collect();
-        assert!(
-            r.push(frames[0].0.clone(), frames[0].1.clone())
-                .unwrap()
-                .is_empty()
-        );
-        assert!(
-            r.push(frames[1].0.clone(), frames[1].1.clone())
-                .unwrap()
-                .is_empty()
-        );
+        for f in &frames[..2] {
+            assert!(all(r.push(f.0.clone(), f.1.clone()).unwrap()).is_empty());
+        }
         // Frames 0 and 2 are 1.0 apart: scale 3, and the first three come out together.
-        let out = r.push(frames[2].0.clone(), frames[2].1.clone()).unwrap();
+        let out = all(r.push(frames[2].0.clone(), frames[2].1.clone()).unwrap());
         assert_eq!(out.len(), 3);
         let rec = r.record().unwrap();
         assert_eq!((rec.method, rec.scale), ("distance", 3.0));
         assert!(rec.residual_m < 1e-6, "{rec:?}");
-        let later = r.push(frames[3].0.clone(), frames[3].1.clone()).unwrap();
+        let later = all(r.push(frames[3].0.clone(), frames[3].1.clone()).unwrap());
         assert_eq!(later.len(), 1);
         for ((f, ctx), (f0, ctx0)) in out.iter().chain(&later).zip(&frames) {
             assert_eq!(f.index, f0.index);
@@ -568,7 +591,7 @@ mod tests {
             }
         }
         let (rest, err) = r.finish();
-        assert!(rest.is_empty() && err.is_none());
+        assert!(all(rest).is_empty() && err.is_none());
     }
 
     #[test]
@@ -577,10 +600,10 @@ mod tests {
         let mut r = Rescaler::new(ScaleSpec::distance("0,5,1").unwrap(), dir.path());
         for i in 0..3 {
             let (f, c) = frame(i, [i as f32, 0.0, 0.0]);
-            assert!(r.push(f, c).unwrap().is_empty());
+            assert!(all(r.push(f, c).unwrap()).is_empty());
         }
         let (rest, err) = r.finish();
-        assert_eq!(rest.len(), 3);
+        assert_eq!(all(rest).len(), 3);
         let e = err.unwrap().to_string();
         assert!(
             e.contains("frame 5 is out of range: the run has 3 frames (0 to 2)"),
@@ -589,11 +612,11 @@ mod tests {
 
         let mut r = Rescaler::new(ScaleSpec::distance("0,1,1").unwrap(), dir.path());
         let (f, c) = frame(0, [1.0, 2.0, 3.0]);
-        r.push(f, c).unwrap();
+        assert!(all(r.push(f, c).unwrap()).is_empty());
         let (f, c) = frame(1, [1.0, 2.0, 3.0]);
-        let e = r.push(f, c).unwrap_err().to_string();
+        let e = r.push(f, c).err().unwrap().to_string();
         assert!(e.contains("frames 0 and 1 are at the same place"), "{e}");
-        assert_eq!(r.finish().0.len(), 2);
+        assert_eq!(all(r.finish().0).len(), 2);
     }
 
     #[test]
@@ -628,9 +651,10 @@ mod tests {
             let mut r = Rescaler::new(spec, dir.path());
             for (i, c) in centres.iter().enumerate() {
                 let (f, ctx) = frame(i, *c);
-                assert!(r.push(f, ctx).unwrap().is_empty());
+                assert!(all(r.push(f, ctx).unwrap()).is_empty());
             }
             let (out, err) = r.finish();
+            let out = all(out);
             assert!(err.is_none(), "{err:?}");
             let rec = r.record().unwrap();
             assert!((rec.scale - s).abs() < 1e-5, "{rec:?}");
@@ -656,10 +680,10 @@ mod tests {
         let mut r = Rescaler::new(spec, dir.path());
         for (i, c) in centres.iter().enumerate() {
             let (f, ctx) = frame(i, *c);
-            r.push(f, ctx).unwrap();
+            assert!(all(r.push(f, ctx).unwrap()).is_empty());
         }
         let (out, err) = r.finish();
-        assert_eq!(out.len(), 6);
+        assert_eq!(all(out).len(), 6);
         let e = err.unwrap().to_string();
         assert!(e.contains("2 of the run's 6 frames matched"), "{e}");
         assert!(e.contains("at least 3 are needed"), "{e}");
