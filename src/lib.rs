@@ -44,12 +44,14 @@
 //! to the caller and dropped.
 
 pub mod batch;
+pub mod calib;
 pub mod cli;
 pub mod engine;
 pub mod error;
 pub mod eval;
 pub mod fs;
 pub mod fuse;
+pub mod masks;
 pub mod model;
 pub mod preprocess;
 pub mod reconstruct;

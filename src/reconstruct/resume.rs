@@ -44,7 +44,7 @@ use crate::fs::resolve::resolve;
 use crate::model::Model;
 use crate::preprocess::CropGeometry;
 use crate::sources::{self, InputKind};
-use crate::writers::SkippedFrame;
+use crate::writers::{Intrinsics, SkippedFrame};
 use crate::{Error, FrameResult, Result};
 
 /// The name of the state folder inside the output folder.
@@ -306,6 +306,10 @@ fn result_options(opts: &ReconstructOptions) -> BTreeMap<String, String> {
             BadFrame::Fail => "fail".into(),
             BadFrame::Skip => "skip".into(),
         },
+    );
+    m.insert(
+        "--intrinsics, --scale-*, --masks".into(),
+        format!("{:?}", opts.user),
     );
     m.insert("~all".into(), format!("{neutral:?}"));
     m
@@ -848,6 +852,19 @@ fn encode_tag(t: &Pushed, w: &mut ByteWriter) {
         w.u32(img.height());
         w.blob(img.as_raw());
     }
+    let user = &t.user;
+    w.bool(user.intrinsics.is_some());
+    if let Some(k) = &user.intrinsics {
+        w.u32(k.width);
+        w.u32(k.height);
+        for v in [k.fx, k.fy, k.cx, k.cy] {
+            w.f64(v);
+        }
+    }
+    w.bool(user.masked.is_some());
+    if let Some(m) = &user.masked {
+        w.u8_array(&m.mapv(u8::from).view());
+    }
 }
 
 fn decode_tag(r: &mut ByteReader<'_>) -> Result<Pushed> {
@@ -873,6 +890,23 @@ fn decode_tag(r: &mut ByteReader<'_>) -> Result<Pushed> {
     } else {
         None
     };
+    let intrinsics = if r.bool()? {
+        Some(Intrinsics {
+            width: r.u32()?,
+            height: r.u32()?,
+            fx: r.f64()?,
+            fy: r.f64()?,
+            cx: r.f64()?,
+            cy: r.f64()?,
+        })
+    } else {
+        None
+    };
+    let masked = if r.bool()? {
+        Some(r.u8_array::<Ix2>()?.mapv(|v| v != 0))
+    } else {
+        None
+    };
     Ok(Pushed {
         name,
         rgb,
@@ -880,6 +914,7 @@ fn decode_tag(r: &mut ByteReader<'_>) -> Result<Pushed> {
         frame_number,
         timestamp,
         original,
+        user: crate::calib::FrameInputs { intrinsics, masked },
     })
 }
 

@@ -445,3 +445,52 @@ fn an_interrupted_run_saves_where_it_stopped_and_goes_on_from_there() {
     resume(&input, &tiny, &cache, &out, &[]).assert_ok();
     assert_same_outputs(&whole, &out);
 }
+
+/// What the user brings travels with each saved frame: a run with known intrinsics, rays from
+/// them and masks, stopped and resumed, ends with the outputs of one that was not.
+#[test]
+fn a_run_with_intrinsics_and_masks_resumes_to_the_same_outputs() {
+    let dir = tempfile::tempdir().unwrap();
+    let input = write_frames(dir.path(), 40);
+    let masks = dir.path().join("masks");
+    std::fs::create_dir_all(&masks).unwrap();
+    for i in 0..40u32 {
+        let img = image::GrayImage::from_fn(64, 48, |x, y| {
+            image::Luma([u8::from((x + i) % 16 < 4 && y > 10)])
+        });
+        img.save(masks.join(format!("{i:04}.png"))).unwrap();
+    }
+    let user = [
+        "--intrinsics",
+        "58,57,32.5,24.5",
+        "--rays-from-intrinsics",
+        "--masks",
+        masks.to_str().unwrap(),
+    ];
+    let (cache, tiny) = (dir.path().join("cache"), tiny_dir());
+    let whole = dir.path().join("whole");
+    wint3r(args(&input, &tiny, &cache, "--out", &whole, &user)).assert_ok();
+    let masked = read_json(&whole.join("run.json"))["masks"]["masked_points"].clone();
+    assert!(
+        masked.as_u64().unwrap_or(0) > 0,
+        "the masks removed points: {masked}"
+    );
+
+    let out = dir.path().join("killed");
+    let mut extra = user.to_vec();
+    extra.extend(["--state-every", "1"]);
+    let first = args(&input, &tiny, &cache, "--out", &out, &extra);
+    let mut child = spawn(&first);
+    let t = Instant::now();
+    while saved_frames(&out).unwrap_or(0) < 10 {
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "the run ended before its kill"
+        );
+        assert!(t.elapsed() < Duration::from_secs(120), "no state saved");
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    kill(child, "the run with intrinsics and masks");
+    resume(&input, &tiny, &cache, &out, &user).assert_ok();
+    assert_same_outputs(&whole, &out);
+}
