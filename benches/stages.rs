@@ -12,6 +12,10 @@
 //! `camera_head_pool/{8,512,4096}`, `steady_state_2_frames` (one window's two new frames in a running stream),
 //! plus `orchestration_share` printed once per model (wall time outside `Session::run`).
 //!
+//! Group `host/*` (module `host_work`): the CLI's own per-frame work outside the graphs
+//! (preprocessing, filters, focal estimation, writers) on real tiny-model maps; run it alone
+//! with `cargo bench --bench stages -- host/`.
+//!
 //! WINT3R_BENCH_JSON=PATH also writes the run's results document (schema `wint3r.bench`, defined
 //! in `scripts/perf_report/schema.py`): per model its directory, the criterion ids of its benches
 //! (their estimates are in `target/criterion/<id>/new/estimates.json`) and the orchestration
@@ -261,5 +265,7 @@ fn benches(c: &mut Criterion) {
     }
 }
 
+mod host_work;
+
 criterion_group!(stages, benches);
-criterion_main!(stages);
+criterion_main!(stages, host_work::host);
