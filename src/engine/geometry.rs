@@ -8,6 +8,7 @@
 //! The writers' clean unit rotations (f64, nalgebra) live in `writers::pose`.
 
 use ndarray::{Array3, ArrayView2, ArrayView3, Axis, Zip};
+use rayon::prelude::*;
 
 use crate::engine::frame::Pose;
 use crate::error::{Error, Result};
@@ -86,18 +87,29 @@ pub fn transform_points(pose: &Pose, local: ArrayView3<f32>) -> Result<Array3<f3
     }
     let r = quat_to_mat(pose.q);
     let t = pose.t;
+    let apply = |p: [f32; 3]| {
+        let rotated = mat_vec(&r, p);
+        [0, 1, 2].map(|i| rotated[i] + t[i])
+    };
+    // Standard layout (what the point head gives): plain slices.
+    if let Some(src) = local.to_slice() {
+        let mut world = vec![0f32; src.len()];
+        for (out, p) in world.chunks_exact_mut(3).zip(src.chunks_exact(3)) {
+            out.copy_from_slice(&apply([p[0], p[1], p[2]]));
+        }
+        return Ok(Array3::from_shape_vec((h, w, 3), world).expect("h × w × 3 values"));
+    }
     let mut world = Array3::<f32>::zeros((h, w, 3));
     Zip::from(world.lanes_mut(Axis(2)))
         .and(local.lanes(Axis(2)))
         .for_each(|mut out, p| {
-            let rotated = mat_vec(&r, [p[0], p[1], p[2]]);
+            let q = apply([p[0], p[1], p[2]]);
             for i in 0..3 {
-                out[i] = rotated[i] + t[i];
+                out[i] = q[i];
             }
         });
     Ok(world)
 }
-
 /// Fewest usable pixels for a focal estimate; below this the fit means little.
 pub const MIN_FOCAL_PIXELS: usize = 16;
 
@@ -120,7 +132,9 @@ const WEISZFELD_TOLERANCE: f64 = 1e-9;
 /// with finite coordinates and `z > 0` take part (DUSt3R also fits points behind the camera).
 ///
 /// `conf`, when given, must be (H, W); it multiplies each pixel's weight, and pixels whose
-/// confidence is not finite and positive are left out. Computed in f64.
+/// confidence is not finite and positive are left out. Computed in f64; the sums add the
+/// pixels' terms one after the other in row-major order, so the result does not depend on how
+/// the terms themselves are computed (vectorised, in parallel blocks).
 ///
 /// None when the shapes do not fit, fewer than [`MIN_FOCAL_PIXELS`] pixels are usable, or the
 /// fit is degenerate (all points on the optical axis, or a focal that is not positive).
@@ -129,61 +143,307 @@ pub fn estimate_focal(points: ArrayView3<f32>, conf: Option<ArrayView2<f32>>) ->
     if c != 3 || conf.is_some_and(|conf| conf.dim() != (h, w)) {
         return None;
     }
-    let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
-
-    // Per usable pixel: its centred pixel coordinates, the ray (x/z, y/z) and its weight.
-    struct Sample {
-        px: [f64; 2],
-        ray: [f64; 2],
-        weight: f64,
-    }
-    let mut samples = Vec::new();
-    Zip::indexed(points.lanes(Axis(2))).for_each(|(v, u), p| {
-        let weight = match conf {
-            Some(conf) => f64::from(conf[[v, u]]),
-            None => 1.0,
-        };
-        let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
-        let usable = x.is_finite() && y.is_finite() && z.is_finite() && z > 0.0;
-        if usable && weight.is_finite() && weight > 0.0 {
-            samples.push(Sample {
-                px: [u as f64 - cx, v as f64 - cy],
-                ray: [x / z, y / z],
-                weight,
-            });
-        }
-    });
+    let samples = Samples::collect(points, conf);
     if samples.len() < MIN_FOCAL_PIXELS {
         return None;
     }
-
-    let dot = |a: [f64; 2], b: [f64; 2]| a[0] * b[0] + a[1] * b[1];
-    // The weighted L2 solution of min Σ w |px − f ray|²: f = Σ w ray·px / Σ w ray·ray.
-    let solve = |residual_weight: &dyn Fn(&Sample) -> f64| {
-        let (mut num, mut den) = (0.0, 0.0);
-        for s in &samples {
-            let k = s.weight * residual_weight(s);
-            num += k * dot(s.ray, s.px);
-            den += k * dot(s.ray, s.ray);
-        }
-        num / den
-    };
-    let mut focal = solve(&|_| 1.0);
+    let mut terms = [Vec::new(), Vec::new()];
+    let mut focal = samples.solve(None, &mut terms);
     for iteration in 1..=WEISZFELD_MAX_ITERATIONS {
         if !focal.is_finite() {
             break;
         }
         let f = focal;
-        focal = solve(&|s| {
-            let residual = (s.px[0] - f * s.ray[0]).hypot(s.px[1] - f * s.ray[1]);
-            1.0 / residual.max(1e-8)
-        });
+        focal = samples.solve(Some(f), &mut terms);
         let settled = (focal - f).abs() <= WEISZFELD_TOLERANCE * f.abs();
         if iteration >= WEISZFELD_MIN_ITERATIONS && settled {
             break;
         }
     }
     (focal.is_finite() && focal > 0.0).then_some(focal)
+}
+
+/// The usable pixels of a focal fit, one array per quantity (so that the per-pixel terms of
+/// an iteration vectorise): centred pixel coordinates `px`, the ray `(x/z, y/z)`, the weight,
+/// and the two dot products every iteration needs, `ray·px` and `ray·ray`.
+struct Samples {
+    px: [Vec<f64>; 2],
+    ray: [Vec<f64>; 2],
+    weight: Vec<f64>,
+    ray_px: Vec<f64>,
+    ray_ray: Vec<f64>,
+}
+
+/// Pixels per parallel task of [`Samples::solve`].
+const BLOCK: usize = 4096;
+
+impl Samples {
+    fn collect(points: ArrayView3<f32>, conf: Option<ArrayView2<f32>>) -> Samples {
+        let (h, w, _) = points.dim();
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        let n = h * w;
+        let mut s = Samples {
+            px: [Vec::with_capacity(n), Vec::with_capacity(n)],
+            ray: [Vec::with_capacity(n), Vec::with_capacity(n)],
+            weight: Vec::with_capacity(n),
+            ray_px: Vec::with_capacity(n),
+            ray_ray: Vec::with_capacity(n),
+        };
+        let mut push = |(v, u): (usize, usize), p: [f32; 3], weight: f64| {
+            let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            let usable = x.is_finite() && y.is_finite() && z.is_finite() && z > 0.0;
+            if usable && weight.is_finite() && weight > 0.0 {
+                let px = [u as f64 - cx, v as f64 - cy];
+                let ray = [x / z, y / z];
+                s.px[0].push(px[0]);
+                s.px[1].push(px[1]);
+                s.ray[0].push(ray[0]);
+                s.ray[1].push(ray[1]);
+                s.weight.push(weight);
+                s.ray_px.push(ray[0] * px[0] + ray[1] * px[1]);
+                s.ray_ray.push(ray[0] * ray[0] + ray[1] * ray[1]);
+            }
+        };
+        match (points.to_slice(), conf.map(|c| c.to_slice())) {
+            // The common case, standard layout: plain slices, row-major as the other path.
+            (Some(p), None | Some(Some(_))) if w > 0 => {
+                let c = conf.and_then(|c| c.to_slice());
+                for (v, row) in p.chunks_exact(3 * w).enumerate() {
+                    for (u, p) in row.chunks_exact(3).enumerate() {
+                        let weight = c.map_or(1.0, |c| f64::from(c[v * w + u]));
+                        push((v, u), [p[0], p[1], p[2]], weight);
+                    }
+                }
+            }
+            _ => Zip::indexed(points.lanes(Axis(2))).for_each(|(v, u), p| {
+                let weight = conf.map_or(1.0, |c| f64::from(c[[v, u]]));
+                push((v, u), [p[0], p[1], p[2]], weight);
+            }),
+        }
+        s
+    }
+
+    fn len(&self) -> usize {
+        self.weight.len()
+    }
+
+    /// The weighted L2 solution of `min Σ w |px − f ray|²`: `f = Σ w ray·px / Σ w ray·ray`,
+    /// with each pixel's weight times `1 / max(|px − f₀ ray|, 1e-8)` given the previous focal
+    /// `f₀` (a Weiszfeld step), or times 1 without one. The pixels' terms are computed in
+    /// parallel blocks into `terms`; both sums then add them one after the other in pixel
+    /// order, so the result is the same bits however the blocks were scheduled.
+    fn solve(&self, previous: Option<f64>, terms: &mut [Vec<f64>; 2]) -> f64 {
+        let [tn, td] = terms;
+        tn.resize(self.len(), 0.0);
+        td.resize(self.len(), 0.0);
+        tn.par_chunks_mut(BLOCK)
+            .zip(td.par_chunks_mut(BLOCK))
+            .enumerate()
+            .for_each(|(b, (tn, td))| {
+                let range = b * BLOCK..b * BLOCK + tn.len();
+                match previous {
+                    None => {
+                        for (i, (tn, td)) in range.zip(tn.iter_mut().zip(td.iter_mut())) {
+                            // `weight · 1`, as the reweighted step with unit residual weights.
+                            let k = self.weight[i] * 1.0;
+                            *tn = k * self.ray_px[i];
+                            *td = k * self.ray_ray[i];
+                        }
+                    }
+                    Some(f) => self.weiszfeld_terms(f, range, tn, td),
+                }
+            });
+        let (mut num, mut den) = (0.0, 0.0);
+        for (&n, &d) in tn.iter().zip(td.iter()) {
+            num += n;
+            den += d;
+        }
+        num / den
+    }
+
+    /// The Weiszfeld step's terms `k · ray·px` and `k · ray·ray` of the pixels `range`, where
+    /// `k = weight / max(|px − f ray|, 1e-8)` and `|·|` is libm's `hypot` (see [`hypot`]).
+    fn weiszfeld_terms(
+        &self,
+        f: f64,
+        range: std::ops::Range<usize>,
+        tn: &mut [f64],
+        td: &mut [f64],
+    ) {
+        let lanes = Lanes {
+            px: [&self.px[0][range.clone()], &self.px[1][range.clone()]],
+            ray: [&self.ray[0][range.clone()], &self.ray[1][range.clone()]],
+            weight: &self.weight[range.clone()],
+            ray_px: &self.ray_px[range.clone()],
+            ray_ray: &self.ray_ray[range],
+        };
+        if !hypot::port_matches_libm() {
+            return lanes.terms_libm(f, tn, td);
+        }
+        // Lanes the port does not cover (see `hypot::common`) are redone with libm's hypot.
+        if !lanes.terms_dispatch(f, tn, td) {
+            lanes.terms_libm_uncommon(f, tn, td);
+        }
+    }
+}
+
+/// One block of [`Samples`].
+struct Lanes<'a> {
+    px: [&'a [f64]; 2],
+    ray: [&'a [f64]; 2],
+    weight: &'a [f64],
+    ray_px: &'a [f64],
+    ray_ray: &'a [f64],
+}
+
+impl Lanes<'_> {
+    /// The residual components `px − f ray` of lane `i`.
+    #[inline(always)]
+    fn residual(&self, f: f64, i: usize) -> (f64, f64) {
+        (
+            self.px[0][i] - f * self.ray[0][i],
+            self.px[1][i] - f * self.ray[1][i],
+        )
+    }
+
+    #[inline(always)]
+    fn store(&self, i: usize, residual: f64, tn: &mut [f64], td: &mut [f64]) {
+        let k = self.weight[i] * (1.0 / residual.max(1e-8));
+        tn[i] = k * self.ray_px[i];
+        td[i] = k * self.ray_ray[i];
+    }
+
+    /// Every lane through libm's hypot.
+    fn terms_libm(&self, f: f64, tn: &mut [f64], td: &mut [f64]) {
+        for i in 0..tn.len() {
+            let (a, b) = self.residual(f, i);
+            self.store(i, a.hypot(b), tn, td);
+        }
+    }
+
+    /// The lanes outside the port's range through libm's hypot.
+    fn terms_libm_uncommon(&self, f: f64, tn: &mut [f64], td: &mut [f64]) {
+        for i in 0..tn.len() {
+            let (a, b) = self.residual(f, i);
+            if !hypot::common(a, b) {
+                self.store(i, a.hypot(b), tn, td);
+            }
+        }
+    }
+
+    /// Every lane through the port, written so that it vectorises; true when all lanes were in
+    /// its range.
+    #[inline(always)]
+    fn terms_port(&self, f: f64, tn: &mut [f64], td: &mut [f64]) -> bool {
+        let mut all_common = true;
+        for i in 0..tn.len() {
+            let (a, b) = self.residual(f, i);
+            all_common &= hypot::common(a, b);
+            self.store(i, hypot::kernel(a, b), tn, td);
+        }
+        all_common
+    }
+
+    /// [`Lanes::terms_port`] compiled for the widest vectors this CPU has (same bits on every
+    /// path: Rust neither fuses nor reorders float operations, whatever the target features).
+    fn terms_dispatch(&self, f: f64, tn: &mut [f64], td: &mut [f64]) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        {
+            #[target_feature(enable = "avx512f")]
+            fn avx512(l: &Lanes, f: f64, tn: &mut [f64], td: &mut [f64]) -> bool {
+                l.terms_port(f, tn, td)
+            }
+            #[target_feature(enable = "avx2")]
+            fn avx2(l: &Lanes, f: f64, tn: &mut [f64], td: &mut [f64]) -> bool {
+                l.terms_port(f, tn, td)
+            }
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F, checked on the line above.
+                return unsafe { avx512(self, f, tn, td) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2, checked on the line above.
+                return unsafe { avx2(self, f, tn, td) };
+            }
+        }
+        self.terms_port(f, tn, td)
+    }
+}
+
+/// glibc's `hypot` (2.35 and later, `sysdeps/ieee754/dbl-64/e_hypot.c`, the build without
+/// FMA that x86-64 uses), operation for operation, for the arguments where it takes neither
+/// its scaling nor its non-finite branches; written without branches so that it vectorises.
+/// Its results are libm's only where libm is that code: the first use compares the two on
+/// fixed arguments (`port_matches_libm`), and where they differ libm's hypot is used for all.
+mod hypot {
+    use std::sync::OnceLock;
+
+    /// Bounds of the port's range, well inside glibc's unscaled one (`2^-511 ≤ ay`,
+    /// `ax ≤ 2^511`), so that no intermediate underflows or overflows.
+    const LOW: f64 = f64::from_bits((1023 - 400) << 52);
+    const HIGH: f64 = f64::from_bits((1023 + 400) << 52);
+    /// glibc's `EPS`, 2^-54: below `ax · EPS` the smaller argument does not change the sum.
+    const EPS: f64 = f64::from_bits((1023 - 54) << 52);
+
+    /// Whether `(a, b)` is in the port's range: both finite, the larger at most 2^400, the
+    /// smaller at least 2^-400 in magnitude.
+    #[inline(always)]
+    pub(super) fn common(a: f64, b: f64) -> bool {
+        let (x, y) = (a.abs(), b.abs());
+        let (ax, ay) = if x < y { (y, x) } else { (x, y) };
+        // Also false for NaN.
+        ax <= HIGH && ay >= LOW
+    }
+
+    /// glibc's `__hypot` for arguments in the port's range (anything for others).
+    #[inline(always)]
+    pub(super) fn kernel(a: f64, b: f64) -> f64 {
+        let (x, y) = (a.abs(), b.abs());
+        let (ax, ay) = if x < y { (y, x) } else { (x, y) };
+        let h = (ax * ax + ay * ay).sqrt();
+        // The two branches of glibc's kernel, both computed, one chosen.
+        let near = h <= 2.0 * ay;
+        let delta = if near { h - ay } else { h - ax };
+        let t1_near = ax * (2.0 * delta - ax);
+        let t2_near = (delta - 2.0 * (ax - ay)) * delta;
+        let t1_far = 2.0 * delta * (ax - 2.0 * ay);
+        let t2_far = (4.0 * delta - ay) * ay + delta * delta;
+        let (t1, t2) = if near {
+            (t1_near, t2_near)
+        } else {
+            (t1_far, t2_far)
+        };
+        let corrected = h - (t1 + t2) / (2.0 * h);
+        if ay <= ax * EPS { ax + ay } else { corrected }
+    }
+
+    /// Whether the port gives libm's bits on a fixed set of arguments in its range: both
+    /// kernel branches, the `EPS` cut, magnitudes from 2^-400 to 2^400 (decided once).
+    pub(super) fn port_matches_libm() -> bool {
+        static MATCHES: OnceLock<bool> = OnceLock::new();
+        *MATCHES.get_or_init(|| {
+            let mut state = 0x9E37_79B9_7F4A_7C15u64;
+            let mut next = move || {
+                state ^= state << 13;
+                state ^= state >> 7;
+                state ^= state << 17;
+                state
+            };
+            (0..4096).all(|i| {
+                let unit = |r: u64| (r >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0;
+                let scale = |e: i32| 2f64.powi(e);
+                let e = (next() % 60) as i32 - 30;
+                let e = if i % 8 == 0 { e * 12 } else { e };
+                let de = if i % 4 == 0 {
+                    (next() % 64) as i32
+                } else {
+                    (next() % 8) as i32
+                };
+                let (a, b) = (unit(next()) * scale(e), unit(next()) * scale(e - de));
+                !common(a, b) || kernel(a, b).to_bits() == a.hypot(b).to_bits()
+            })
+        })
+    }
 }
 
 #[cfg(test)]
@@ -419,6 +679,129 @@ mod tests {
             }
         }
         map
+    }
+
+    /// The focal fit as first written (one struct per pixel, libm's hypot): the bits the
+    /// blocked, vectorised version must give.
+    fn estimate_focal_direct(
+        points: ArrayView3<f32>,
+        conf: Option<ArrayView2<f32>>,
+    ) -> Option<f64> {
+        let (h, w, _) = points.dim();
+        let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
+        struct Sample {
+            px: [f64; 2],
+            ray: [f64; 2],
+            weight: f64,
+        }
+        let mut samples = Vec::new();
+        Zip::indexed(points.lanes(Axis(2))).for_each(|(v, u), p| {
+            let weight = conf.map_or(1.0, |c| f64::from(c[[v, u]]));
+            let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
+            let usable = x.is_finite() && y.is_finite() && z.is_finite() && z > 0.0;
+            if usable && weight.is_finite() && weight > 0.0 {
+                samples.push(Sample {
+                    px: [u as f64 - cx, v as f64 - cy],
+                    ray: [x / z, y / z],
+                    weight,
+                });
+            }
+        });
+        if samples.len() < MIN_FOCAL_PIXELS {
+            return None;
+        }
+        let dot = |a: [f64; 2], b: [f64; 2]| a[0] * b[0] + a[1] * b[1];
+        let solve = |residual_weight: &dyn Fn(&Sample) -> f64| {
+            let (mut num, mut den) = (0.0, 0.0);
+            for s in &samples {
+                let k = s.weight * residual_weight(s);
+                num += k * dot(s.ray, s.px);
+                den += k * dot(s.ray, s.ray);
+            }
+            num / den
+        };
+        let mut focal = solve(&|_| 1.0);
+        for iteration in 1..=WEISZFELD_MAX_ITERATIONS {
+            if !focal.is_finite() {
+                break;
+            }
+            let f = focal;
+            focal = solve(&|s| {
+                let residual = (s.px[0] - f * s.ray[0]).hypot(s.px[1] - f * s.ray[1]);
+                1.0 / residual.max(1e-8)
+            });
+            let settled = (focal - f).abs() <= WEISZFELD_TOLERANCE * f.abs();
+            if iteration >= WEISZFELD_MIN_ITERATIONS && settled {
+                break;
+            }
+        }
+        (focal.is_finite() && focal > 0.0).then_some(focal)
+    }
+
+    #[test]
+    fn focal_gives_the_direct_fits_bits() {
+        let bits = |f: Option<f64>| f.map(f64::to_bits);
+        for (i, (h, w)) in [(384, 512), (48, 64), (7, 5)].into_iter().enumerate() {
+            for (outliers, wild) in [(0.0, false), (0.05, false), (0.2, true)] {
+                let mut map = pinhole_map(h, w, 300.0, outliers, wild, 41 + i as u64);
+                // A point on the optical axis at the centre pixel: a residual of exactly 0 in
+                // both components (outside the vectorised range, through libm).
+                map[[h / 2, w / 2, 0]] = 0.0;
+                map[[h / 2, w / 2, 1]] = 0.0;
+                map[[0, 0, 2]] = f32::NAN;
+                let mut rng = Rng(5 + i as u64);
+                let conf = Array2::from_shape_fn((h, w), |(v, u)| match (v * w + u) % 11 {
+                    0 => 0.0,
+                    1 => f32::NAN,
+                    _ => rng.range(1.0, 5.0),
+                });
+                for c in [None, Some(conf.view())] {
+                    let got = estimate_focal(map.view(), c);
+                    assert_eq!(bits(got), bits(estimate_focal_direct(map.view(), c)));
+                    assert!(got.is_some() || h * w < 64, "{h}x{w}");
+                }
+                // Stored transposed: the generic path, same visiting order, same bits.
+                let stored = map.view().permuted_axes([1, 0, 2]).to_owned();
+                let strided = stored.view().permuted_axes([1, 0, 2]);
+                assert_eq!(
+                    bits(estimate_focal(strided, Some(conf.view()))),
+                    bits(estimate_focal_direct(map.view(), Some(conf.view())))
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn hypot_port_gives_libms_bits_where_it_is_used() {
+        // Where the first-use comparison found libm to be another algorithm, the port is not
+        // used and there is nothing to compare.
+        if !hypot::port_matches_libm() {
+            return;
+        }
+        let mut rng = Rng(99);
+        let mut compared = 0;
+        for i in 0..1_000_000 {
+            let e = (rng.next_f32() * 80.0) as i32 - 40;
+            let de = if i % 3 == 0 {
+                (rng.next_f32() * 70.0) as i32
+            } else {
+                (rng.next_f32() * 6.0) as i32
+            };
+            let a =
+                f64::from(rng.range(-1.0, 1.0)) * 2f64.powi(e) + f64::from(rng.next_f32()) * 1e-9;
+            let b = f64::from(rng.range(-1.0, 1.0)) * 2f64.powi(e - de);
+            if hypot::common(a, b) {
+                compared += 1;
+                assert_eq!(
+                    hypot::kernel(a, b).to_bits(),
+                    a.hypot(b).to_bits(),
+                    "hypot({a:e}, {b:e})"
+                );
+            }
+        }
+        assert!(compared > 900_000, "{compared}");
+        assert!(!hypot::common(0.0, 1.0) && !hypot::common(f64::NAN, 1.0));
+        assert!(!hypot::common(f64::INFINITY, 1.0) && hypot::common(-3.0, 4.0));
     }
 
     #[test]
