@@ -205,18 +205,24 @@ pub(super) fn vertical_pass(
 ) -> Vec<u8> {
     let stride = w * 3;
     let mut out = vec![0u8; out_h * stride];
+    // Row by row: each tap adds a whole source row into the accumulators. Wrapping integer
+    // sums do not depend on their order, so this is the per-byte loop's result.
     out.par_chunks_mut(stride)
         .enumerate()
-        .for_each(|(yy, line)| {
+        .for_each_init(Vec::new, |acc, (yy, line)| {
             let (ymin, n) = c.bounds[yy];
             let k = &c.kk[yy * c.ksize..yy * c.ksize + n];
             let base = (ymin - offset) * stride;
-            for (i, px) in line.iter_mut().enumerate() {
-                let mut acc = HALF;
-                for (j, &ky) in k.iter().enumerate() {
-                    acc = acc.wrapping_add((src[base + j * stride + i] as i32).wrapping_mul(ky));
+            acc.clear();
+            acc.resize(stride, HALF);
+            for (j, &ky) in k.iter().enumerate() {
+                let row = &src[base + j * stride..base + (j + 1) * stride];
+                for (a, &p) in acc.iter_mut().zip(row) {
+                    *a = a.wrapping_add((p as i32).wrapping_mul(ky));
                 }
-                *px = clip8(acc);
+            }
+            for (px, &a) in line.iter_mut().zip(acc.iter()) {
+                *px = clip8(a);
             }
         });
     out
