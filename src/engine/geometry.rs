@@ -370,11 +370,13 @@ impl Lanes<'_> {
     }
 }
 
-/// glibc's `hypot` (2.35 and later, `sysdeps/ieee754/dbl-64/e_hypot.c`, the build without
-/// FMA that x86-64 uses), operation for operation, for the arguments where it takes neither
-/// its scaling nor its non-finite branches; written without branches so that it vectorises.
-/// Its results are libm's only where libm is that code: the first use compares the two on
-/// fixed arguments (`port_matches_libm`), and where they differ libm's hypot is used for all.
+/// `hypot` by C. F. Borges' corrected algorithm ("An Improved Algorithm for hypot(a, b)", 2019:
+/// `h = sqrt(ax² + ay²)`, then one correction step), in the operation order glibc (2.35 and
+/// later, its build without FMA, which x86-64 uses) evaluates it, for the arguments where glibc
+/// takes neither its scaling nor its non-finite branches; written without branches so that it
+/// vectorises. Its results are libm's only where libm is that code: the first use compares the
+/// two on fixed arguments (`port_matches_libm`), and where they differ libm's hypot is used
+/// for all.
 mod hypot {
     use std::sync::OnceLock;
 
