@@ -173,7 +173,7 @@ pub fn run_source(
     for note in &model.open_report().notes {
         progress.warning(note);
     }
-    run_frames(&model, source, opts, stop, progress, start)
+    run_frames(&model, source, opts, stop, progress, start, None)
 }
 
 /// [`run_source`] on a model the caller opened. Its graph times in `run.json` are this run's
@@ -185,7 +185,29 @@ pub fn run_source_with(
     stop: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
-    run_frames(model, source, opts, stop, progress, Instant::now())
+    run_frames(model, source, opts, stop, progress, Instant::now(), None)
+}
+
+/// [`run_source_with`] that also hands every final frame to `sink`, after the selected
+/// outputs, and runs the point head whatever the selection (a service's live session, whose
+/// frames go to a client).
+pub fn run_source_into(
+    model: &Model,
+    source: &mut dyn Source,
+    opts: &ReconstructOptions,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+    sink: Box<dyn Sink + Send>,
+) -> Result<RunReport> {
+    run_frames(
+        model,
+        source,
+        opts,
+        stop,
+        progress,
+        Instant::now(),
+        Some(sink),
+    )
 }
 
 fn run_frames(
@@ -195,10 +217,15 @@ fn run_frames(
     stop: &AtomicBool,
     progress: &mut dyn Progress,
     start: Instant,
+    extra: Option<Box<dyn Sink + Send>>,
 ) -> Result<RunReport> {
     let total = source.expected_frames();
     let times_before = model.run_times();
-    let points = opts.outputs.needs_point_maps();
+    let points = opts.outputs.needs_point_maps() || extra.is_some();
+    let mut sinks = Writers::new(&opts.out, &opts.outputs)?;
+    if let Some(sink) = extra {
+        sinks.push(sink);
+    }
     let stream = model.stream()?;
     // Outputs that need no point map (a trajectory) skip the point head.
     let mut stream = if points { stream } else { stream.poses_only() };
@@ -206,7 +233,7 @@ fn run_frames(
         opts,
         model,
         times_before,
-        sinks: Writers::new(&opts.out, &opts.outputs)?,
+        sinks,
         jsonl: opts
             .emit_jsonl
             .then(|| JsonLines::new(Box::new(std::io::stdout()))),

@@ -41,27 +41,44 @@ impl JsonLines {
     }
 
     pub fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()> {
-        // The same normalised pose, matrix and quaternion as cameras.json's.
-        let c2w = Rigid::from_pose(&f.pose, f.index)?;
-        let points = ctx.keep.as_ref().map_or_else(
-            || f.points_world.len() / 3,
-            |k| k.iter().filter(|&&b| b).count(),
-        );
-        let line = Line {
-            index: f.index,
-            image: &ctx.image_name,
-            frame_number: ctx.frame_number,
-            time: ctx.timestamp,
-            c2w: c2w.matrix_rows(),
-            quaternion: c2w.xyzw(),
-            focal: ctx.focal,
-            points,
-            window: f.pose_slot.window,
-        };
         let io = |e: std::io::Error| Error::io("stdout (--emit jsonl)", e);
-        let mut text = serde_json::to_vec(&line).map_err(|e| io(std::io::Error::other(e)))?;
+        let mut text =
+            serde_json::to_vec(&line(f, ctx)?).map_err(|e| io(std::io::Error::other(e)))?;
         text.push(b'\n');
         self.out.write_all(&text).map_err(io)?;
         self.out.flush().map_err(io)
     }
+}
+
+/// A final frame's `--emit jsonl` object, for a caller that sends it elsewhere than a line
+/// (the service adds its own fields to it).
+pub fn object(
+    f: &FrameResult,
+    ctx: &FrameContext,
+) -> Result<serde_json::Map<String, serde_json::Value>> {
+    match serde_json::to_value(line(f, ctx)?) {
+        Ok(serde_json::Value::Object(m)) => Ok(m),
+        Ok(_) => Err(Error::Internal("a JSON line is not an object".into())),
+        Err(e) => Err(Error::Internal(format!("a JSON line: {e}"))),
+    }
+}
+
+fn line<'a>(f: &FrameResult, ctx: &'a FrameContext) -> Result<Line<'a>> {
+    // The same normalised pose, matrix and quaternion as cameras.json's.
+    let c2w = Rigid::from_pose(&f.pose, f.index)?;
+    let points = ctx.keep.as_ref().map_or_else(
+        || f.points_world.len() / 3,
+        |k| k.iter().filter(|&&b| b).count(),
+    );
+    Ok(Line {
+        index: f.index,
+        image: &ctx.image_name,
+        frame_number: ctx.frame_number,
+        time: ctx.timestamp,
+        c2w: c2w.matrix_rows(),
+        quaternion: c2w.xyzw(),
+        focal: ctx.focal,
+        points,
+        window: f.pose_slot.window,
+    })
 }

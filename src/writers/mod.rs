@@ -58,7 +58,7 @@ pub use depth::DepthMaps;
 pub use glb::SceneGlb;
 pub use html::WebViewer;
 pub use intrinsics::{FocalSource, Intrinsics};
-pub use jsonl::JsonLines;
+pub use jsonl::{JsonLines, object as jsonl_object};
 pub use nerfstudio::Transforms;
 pub use out_dir::{check_folder, check_out_dir};
 use points::CloudHandoff;
