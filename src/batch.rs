@@ -143,7 +143,7 @@ fn at(path: &Path, line: usize, what: impl std::fmt::Display) -> Error {
 }
 
 /// The long flags of `reconstruct`, with whether each takes a value.
-fn reconstruct_flags() -> Vec<(String, bool)> {
+pub(crate) fn reconstruct_flags() -> Vec<(String, bool)> {
     let cmd = Cli::command();
     let sub = cmd
         .find_subcommand("reconstruct")

@@ -86,6 +86,127 @@ pub enum Command {
     /// Reconstruct many sequences, one output folder each, with one model open: a manifest
     /// of inputs and names (CSV or JSON lines), shardable across jobs (docs/batch.md).
     Batch(BatchArgs),
+    /// Serve the model over HTTP and WebSocket: live sessions streaming frames in and final
+    /// frames out, reconstruction jobs on uploads, health and metrics (docs/serve.md).
+    Serve(ServeArgs),
+}
+
+#[derive(Args, Debug)]
+pub struct ServeArgs {
+    /// Model directory, opened once at start (`--workers` instances) and kept warm
+    #[arg(long)]
+    pub models: PathBuf,
+    /// Address to listen on; one beyond loopback needs --token. Port 0 picks a free one (the
+    /// address is printed)
+    #[arg(long, default_value = "127.0.0.1:8080")]
+    pub addr: std::net::SocketAddr,
+    /// Bearer token every request must carry (`Authorization: Bearer TOKEN`, or
+    /// `?access_token=TOKEN` where a browser's WebSocket cannot set headers); also read from
+    /// WINT3R_TOKEN
+    #[arg(long, env = "WINT3R_TOKEN", hide_env_values = true)]
+    pub token: Option<String>,
+    /// Model instances; a session's or job's windows all run on one [default: one per 4
+    /// cores this process may use]
+    #[arg(long)]
+    pub workers: Option<usize>,
+    /// ONNX Runtime intra-op threads per instance [default: the cores shared out among them]
+    #[arg(long)]
+    pub threads: Option<usize>,
+    /// Folder for jobs' uploads and outputs, one folder per job
+    #[arg(long, value_name = "DIR", default_value = "wint3r-jobs")]
+    pub jobs_dir: PathBuf,
+    /// Live sessions open at once; beyond, HTTP 503 with Retry-After
+    #[arg(long, default_value_t = 4)]
+    pub max_sessions: usize,
+    /// Largest WebSocket message (one frame) in bytes
+    #[arg(long, default_value_t = 16 << 20)]
+    pub max_message_bytes: usize,
+    /// Largest frame in pixels (width × height)
+    #[arg(long, default_value_t = 7680 * 4320)]
+    pub max_frame_pixels: u64,
+    /// Largest job upload in bytes
+    #[arg(long, default_value_t = 2 << 30)]
+    pub max_upload_bytes: u64,
+    /// Disk the jobs folder may take, in bytes; uploads beyond are refused with 507
+    #[arg(long, default_value_t = 20 << 30)]
+    pub max_job_bytes: u64,
+    /// Jobs waiting to start; beyond, HTTP 503
+    #[arg(long, default_value_t = 64)]
+    pub max_queued_jobs: usize,
+    /// Close a live session with no message from its client (and no result to send) for
+    /// this long
+    #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+    pub idle_timeout: f64,
+    /// Frames a live session queues: a recording's client waits beyond (backpressure); a
+    /// live camera's (`?live=1`) oldest frame is dropped, counted
+    #[arg(long, default_value_t = 4)]
+    pub queue_frames: usize,
+    /// Largest point budget a client may ask per frame (`?points=N`)
+    #[arg(long, default_value_t = 200_000)]
+    pub max_points: usize,
+    /// On SIGTERM, how long to wait for sessions and jobs to finish
+    #[arg(long, value_name = "SECONDS", default_value_t = 120.0)]
+    pub shutdown_grace: f64,
+    /// The ONNX Runtime library (else ORT_DYLIB_PATH, else next to this executable)
+    #[arg(long)]
+    pub ort_lib: Option<PathBuf>,
+    /// Do not hash the graph files against manifest.json at load
+    #[arg(long)]
+    pub skip_hash_check: bool,
+    /// Options of `reconstruct` for every session and job (e.g. --size 384 --max-depth 2);
+    /// a job's fields override them
+    #[arg(
+        trailing_var_arg = true,
+        allow_hyphen_values = true,
+        value_name = "RECONSTRUCT_OPTIONS"
+    )]
+    pub options: Vec<std::ffi::OsString>,
+}
+
+impl ServeArgs {
+    /// The service's options; a value clap cannot check is refused here.
+    pub fn options(&self) -> Result<crate::serve::ServeOptions> {
+        let seconds = |flag: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(Duration::from_secs_f64(v))
+            } else {
+                Err(Error::Invalid(format!("--{flag} {v}: must be above 0")))
+            }
+        };
+        let cores = crate::runtime::cpu::default_threads();
+        let workers = self
+            .workers
+            .unwrap_or_else(|| crate::serve::default_workers(cores).0);
+        let threads = self.threads.unwrap_or((cores / workers.max(1)).max(1));
+        Ok(crate::serve::ServeOptions {
+            models: self.models.clone(),
+            addr: self.addr,
+            token: self.token.clone().filter(|t| !t.is_empty()),
+            workers,
+            model: ModelOptions {
+                ort_lib: self.ort_lib.clone(),
+                session: SessionOptions {
+                    intra_threads: threads.max(1),
+                    ..SessionOptions::default()
+                },
+                skip_hash_check: self.skip_hash_check,
+            },
+            jobs_dir: self.jobs_dir.clone(),
+            limits: crate::serve::Limits {
+                max_sessions: self.max_sessions,
+                max_message_bytes: self.max_message_bytes,
+                max_frame_pixels: self.max_frame_pixels,
+                max_upload_bytes: self.max_upload_bytes,
+                idle_timeout: seconds("idle-timeout", self.idle_timeout)?,
+                max_job_bytes: self.max_job_bytes,
+                queue_frames: self.queue_frames.max(1),
+                max_points: self.max_points,
+                max_queued_jobs: self.max_queued_jobs,
+            },
+            reconstruct_args: self.options.clone(),
+            shutdown_grace: seconds("shutdown-grace", self.shutdown_grace)?,
+        })
+    }
 }
 
 #[derive(Args, Debug)]

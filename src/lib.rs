@@ -53,6 +53,7 @@ pub mod model;
 pub mod preprocess;
 pub mod reconstruct;
 pub mod runtime;
+pub mod serve;
 pub mod sources;
 pub mod writers;
 

@@ -1,5 +1,5 @@
 //! The `wint3r` command line: `reconstruct` a sequence of images, `info` about a model directory,
-//! `eval` a reconstruction against ground truth.
+//! `eval` a reconstruction against ground truth, `batch` many sequences, `serve` the model.
 //!
 //! Exit codes: 0 done, 1 the run failed (model, runtime, I/O), 2 bad arguments or inputs,
 //! 130 stopped by SIGINT/SIGTERM (outputs valid for every finished frame, `run.json` incomplete).
@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use clap::{CommandFactory, Parser};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-use wint3r::cli::{BatchArgs, Cli, Command, ReconstructArgs};
+use wint3r::cli::{BatchArgs, Cli, Command, ReconstructArgs, ServeArgs};
 use wint3r::eval::EvalOptions;
 use wint3r::model::info::ModelInfo;
 use wint3r::reconstruct::{self, Progress};
@@ -167,7 +167,7 @@ fn main() -> ExitCode {
         Cli::command()
             .error(
                 clap::error::ErrorKind::MissingSubcommand,
-                "a subcommand is required: `reconstruct`, `batch`, `info` or `eval` (see --help)",
+                "a subcommand is required: `reconstruct`, `batch`, `serve`, `info` or `eval` (see --help)",
             )
             .exit();
     };
@@ -176,6 +176,7 @@ fn main() -> ExitCode {
         Command::Eval(a) => eval(&EvalOptions::from(&a), a.out, a.plot),
         Command::Reconstruct(a) => run_reconstruct(&a),
         Command::Batch(a) => run_batch(&a),
+        Command::Serve(a) => run_serve(&a),
     };
     match result {
         Ok(code) => ExitCode::from(code),
@@ -259,4 +260,15 @@ fn run_batch(args: &BatchArgs) -> Result<u8, Error> {
         wint3r::batch::record_path(&opts.out_root, shard).display()
     );
     Ok(record.exit_code())
+}
+
+/// `wint3r serve`: the listening address on stdout once bound (port 0 picks one), warnings on
+/// stderr; SIGTERM or Ctrl-C drains and exits 0.
+fn run_serve(args: &ServeArgs) -> Result<u8, Error> {
+    let opts = args.options()?;
+    wint3r::serve::run(opts, |addr| {
+        println!("listening on http://{addr}");
+        let _ = std::io::stdout().flush();
+    })?;
+    Ok(0)
 }
