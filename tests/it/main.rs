@@ -19,6 +19,7 @@ mod orchestration;
 mod parity;
 mod preprocess_parity;
 mod run_outcomes;
+mod serve;
 mod test_helpers;
 mod video;
 mod viewer;
