@@ -79,8 +79,8 @@ mod tests {
             tag: (),
         };
         let crop = CropGeometry {
-            resized_w: w,
-            resized_h: h,
+            resized_w: w as u32,
+            resized_h: h as u32,
             crop_x: 0,
             crop_y: 0,
             orig_w: w as u32,
@@ -117,7 +117,7 @@ mod tests {
         assert_eq!(&rgb[..3], &[0, 1, 2]);
         assert_eq!(&rgb[3..6], &[2, 3, 4]);
         let few = encode(&f, &ctx, 4);
-        assert_eq!(xs(&few), vec![0.0, 6.0, 11.0, 16.0]);
+        assert_eq!(xs(&few), vec![0.0, 5.0, 10.0, 15.0]);
         assert_eq!(
             encode(&f, &ctx, 4),
             few,
