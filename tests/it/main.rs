@@ -24,6 +24,7 @@ mod parity;
 mod preprocess_parity;
 mod resume;
 mod run_outcomes;
+mod serve;
 mod test_helpers;
 mod video;
 mod viewer;
