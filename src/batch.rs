@@ -23,8 +23,10 @@ use crate::cli::{Cli, ReconstructArgs};
 use crate::reconstruct::{self, Progress, ReconstructOptions};
 use crate::{Error, Model, Result};
 
-/// Options that change how the model opens, or that the batch sets itself: refused per sequence.
-const BATCH_WIDE: [&str; 11] = [
+/// Flags a run on an already-open model cannot take: they change how the model opens, where
+/// the outputs go, or would interleave runs' lines on stdout. The batch, the server's jobs and
+/// the Python binding's `Model.reconstruct` refuse them per run.
+pub const OPEN_MODEL_FLAGS: [&str; 10] = [
     "models",
     "out",
     "threads",
@@ -35,7 +37,6 @@ const BATCH_WIDE: [&str; 11] = [
     "skip-hash-check",
     "allow-emulated-bf16",
     "emit",
-    "quiet",
 ];
 
 /// A single run's state saves: a batch keeps none, it redoes an unfinished sequence from its start.
@@ -184,7 +185,7 @@ fn option_arg(
     if let Some(why) = not_in_batch(key) {
         return Err(at(path, line, why));
     }
-    if BATCH_WIDE.contains(&key) {
+    if OPEN_MODEL_FLAGS.contains(&key) || key == "quiet" {
         return Err(at(
             path,
             line,

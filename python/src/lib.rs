@@ -67,20 +67,6 @@ create_exception!(
     "A bug of wint3r, not of its input."
 );
 
-/// Flags that change how a model opens, or that `Model.reconstruct` sets itself.
-const MODEL_WIDE: [&str; 10] = [
-    "models",
-    "out",
-    "threads",
-    "ort-lib",
-    "cache-dir",
-    "no-cache",
-    "openvino-cache",
-    "skip-hash-check",
-    "allow-emulated-bf16",
-    "emit",
-];
-
 /// The exception of a library error, with the message the command line prints.
 fn to_py(e: Error) -> PyErr {
     let msg = e.chain();
@@ -237,7 +223,7 @@ impl PyModel {
         for a in common.iter().chain(&own) {
             let flag = a.strip_prefix("--").unwrap_or("");
             let flag = flag.split('=').next().unwrap_or(flag);
-            if MODEL_WIDE.contains(&flag) {
+            if wint3r::batch::OPEN_MODEL_FLAGS.contains(&flag) {
                 return Err(InputError::new_err(format!(
                     "Model.reconstruct: `{}` is not a sequence's option: it is how the model \
                      opens (give it to wint3r.Model) or the call sets it",

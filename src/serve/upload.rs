@@ -18,22 +18,6 @@ use super::app::App;
 use super::jobs::InputFile;
 use crate::sources::VIDEO_EXTENSIONS;
 
-/// Flags a job may not set: the server opens the models and places the outputs.
-const SERVER_WIDE: [&str; 12] = [
-    "input",
-    "models",
-    "out",
-    "threads",
-    "ort-lib",
-    "cache-dir",
-    "no-cache",
-    "openvino-cache",
-    "skip-hash-check",
-    "allow-emulated-bf16",
-    "emit",
-    "quiet",
-];
-
 /// Options whose value names a file or folder: on a server that would be the server's own
 /// (client names never reach a path). `--intrinsics` is taken in its `fx,fy,cx,cy` form only.
 const SERVER_PATHS: [&str; 3] = ["masks", "scale-to", "intrinsics"];
@@ -87,7 +71,9 @@ fn kind_of(head: &[u8], client_name: Option<&str>) -> Option<(Kind, String)> {
 /// A field `key` = `value` as a `reconstruct` flag.
 fn flag(key: &str, value: &str, flags: &[(String, bool)]) -> Result<Option<String>, Refusal> {
     let key = key.trim_start_matches("--").replace('_', "-");
-    if SERVER_WIDE.contains(&key.as_str()) {
+    // The server opens the models, places the outputs and takes the input from the upload.
+    let key_str = key.as_str();
+    if crate::batch::OPEN_MODEL_FLAGS.contains(&key_str) || ["input", "quiet"].contains(&key_str) {
         return Err(bad(format!(
             "option `{key}` is the server's to set, not a job's"
         )));
