@@ -106,8 +106,8 @@ lint: venv
 	$(CARGO) clippy --all-targets -- -D warnings
 	$(CARGO) clippy -p wint3r-python --all-targets -- -D warnings
 	RUSTDOCFLAGS="-D warnings" $(CARGO) doc --no-deps --quiet
-	.venv/bin/ruff check export scripts python
-	.venv/bin/ruff format --check export scripts python
+	.venv/bin/ruff check export scripts python examples tests
+	.venv/bin/ruff format --check export scripts python examples tests
 
 ## Regenerate every committed fixture (samples, preprocess fixtures, onnx/tiny, its half-cache and
 ## onnx/tiny-openvino, goldens).

@@ -351,7 +351,7 @@ pub struct ReconstructArgs {
         requires = "scale_to"
     )]
     pub scale_max_time_diff: f64,
-    /// Folder of masks, one PNG per frame named <frame stem>.png at the frame's size: non-zero
+    /// Folder of masks, one PNG per frame named `<frame stem>.png` at the frame's size: non-zero
     /// pixels are dropped from every point output (the model still sees the whole frame)
     #[arg(long, value_name = "DIR")]
     pub masks: Option<PathBuf>,

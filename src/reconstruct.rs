@@ -8,7 +8,7 @@
 //! frames before the stop.
 //!
 //! With `state_every` a run saves its state every few windows, and a killed one goes on from
-//! there with `resume` ([`resume`]).
+//! there with `resume` (`resume`).
 
 mod resume;
 

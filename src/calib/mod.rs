@@ -1,7 +1,7 @@
 //! What the user brings besides the frames, and what a run does with it: known intrinsics
 //! ([`intrinsics`]), a metric scale ([`scale`]) and masks ([`crate::masks`]).
 //!
-//! [`Stage`] is the one place a run consults them: before the model (each frame's camera and
+//! `Stage` is the one place a run consults them: before the model (each frame's camera and
 //! mask, through the frame's resize and crop), after it (rays from the camera, masked pixels
 //! out of the keep mask) and before the writers (the frames moved into metres). run.json gets
 //! its record of each.

@@ -4,7 +4,7 @@
 //! to every frame before any output sees it.
 //!
 //! The similarity is known only once the frames that define it are final, so the frames before
-//! that wait ([`Rescaler`]): their maps in an unnamed temporary file in the output folder (it
+//! that wait (`Rescaler`): their maps in an unnamed temporary file in the output folder (it
 //! vanishes with the process), the rest in memory. With `--scale-distance I,J` the frames up to
 //! the later of I and J wait, the ones after pass straight through; with `--scale-to` every
 //! frame waits for the end of the sequence.
