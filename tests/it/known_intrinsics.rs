@@ -12,20 +12,7 @@ use std::path::{Path, PathBuf};
 
 use nalgebra::{Matrix3, Quaternion, UnitQuaternion, Vector3};
 
-/// The first `n` frames of the committed sample sequence (640×480), in a folder of their own.
-pub fn scene_frames(dir: &Path, n: usize) -> PathBuf {
-    let input = dir.join("in");
-    std::fs::create_dir_all(&input).unwrap();
-    for i in 0..n {
-        let name = format!("{i:06}.jpg");
-        std::fs::copy(
-            common::repo().join("samples/scene").join(&name),
-            input.join(&name),
-        )
-        .unwrap();
-    }
-    input
-}
+use crate::common::scene_frames;
 
 /// The room frames and their intrinsics, beside the repository.
 fn room() -> PathBuf {

@@ -3,7 +3,7 @@
 //! and a missing or mis-sized mask is a bad frame under `--on-bad-frame`.
 
 use crate::common;
-use crate::known_intrinsics::scene_frames;
+use crate::common::scene_frames;
 
 use common::cli::{read_json, reconstruct};
 

@@ -4,7 +4,7 @@
 //! a residual of ~0; bad values are refused naming them.
 
 use crate::common;
-use crate::known_intrinsics::scene_frames;
+use crate::common::scene_frames;
 
 use common::cli::{read_json, reconstruct};
 

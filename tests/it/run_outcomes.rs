@@ -4,23 +4,9 @@
 use crate::common;
 
 use common::cli::{read_json, reconstruct};
+use common::scene_frames;
 
-use std::path::{Path, PathBuf};
-
-/// The first `n` frames of the committed sample sequence, in a folder of their own.
-fn frames(dir: &Path, n: usize) -> PathBuf {
-    let input = dir.join("in");
-    std::fs::create_dir_all(&input).unwrap();
-    for i in 0..n {
-        let name = format!("{i:06}.jpg");
-        std::fs::copy(
-            common::repo().join("samples/scene").join(&name),
-            input.join(&name),
-        )
-        .unwrap();
-    }
-    input
-}
+use std::path::Path;
 
 fn tum_rows(path: &Path) -> Vec<String> {
     std::fs::read_to_string(path)
@@ -36,7 +22,7 @@ fn tum_rows(path: &Path) -> Vec<String> {
 #[test]
 fn filters_that_keep_no_point_say_so_and_are_counted() {
     let dir = tempfile::tempdir().unwrap();
-    let input = frames(dir.path(), 3);
+    let input = scene_frames(dir.path(), 3);
     let out = dir.path().join("out");
     let run = reconstruct(&input, &out, &["--outputs", "ply,run"]);
     run.assert_ok();
@@ -76,7 +62,7 @@ fn filters_that_keep_no_point_say_so_and_are_counted() {
 #[test]
 fn a_trajectory_only_run_skips_the_point_head() {
     let dir = tempfile::tempdir().unwrap();
-    let input = frames(dir.path(), 6);
+    let input = scene_frames(dir.path(), 6);
     let (full, poses) = (dir.path().join("full"), dir.path().join("poses"));
     reconstruct(&input, &full, &["--outputs", "tum,run,ply"]).assert_ok();
     reconstruct(&input, &poses, &["--outputs", "tum,run"]).assert_ok();
@@ -100,7 +86,7 @@ fn a_trajectory_only_run_skips_the_point_head() {
 #[test]
 fn a_failed_checkpoint_still_finishes_the_frames_written() {
     let dir = tempfile::tempdir().unwrap();
-    let input = frames(dir.path(), 6);
+    let input = scene_frames(dir.path(), 6);
     let out = dir.path().join("out");
     std::fs::create_dir_all(out.join("run.json")).unwrap();
     let run = reconstruct(

@@ -20,6 +20,17 @@ pub fn repo() -> PathBuf {
 
 /// The ONNX Runtime library for tests: ORT_DYLIB_PATH, else the one `scripts/fetch-onnxruntime.sh`
 /// puts in `.cache/onnxruntime/`. Missing is a failure with the command that fixes it.
+/// The first `n` frames of the committed sample sequence (640×480), in a folder of their own.
+pub fn scene_frames(dir: &Path, n: usize) -> PathBuf {
+    let input = dir.join("in");
+    std::fs::create_dir_all(&input).unwrap();
+    for i in 0..n {
+        let name = format!("{i:06}.jpg");
+        std::fs::copy(repo().join("samples/scene").join(&name), input.join(&name)).unwrap();
+    }
+    input
+}
+
 pub fn ort_lib() -> PathBuf {
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
         return PathBuf::from(p);
