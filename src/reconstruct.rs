@@ -519,7 +519,11 @@ impl Run<'_> {
                 keep_mask_counted(r.points_local.view(), r.conf.view(), &self.opts.filter);
             self.filtered += counts;
             self.stage.keep(&mut keep, &meta.user);
-            let focal = geometry::estimate_focal(r.points_local.view(), Some(r.conf.view()));
+            // A given camera replaces the estimate (Stage::context): no fit to throw away.
+            let focal = match meta.user.intrinsics {
+                Some(_) => None,
+                None => geometry::estimate_focal(r.points_local.view(), Some(r.conf.view())),
+            };
             self.clock.add("filter", t.elapsed());
             let t = Instant::now();
             // Without point maps the colours have nothing to colour.
