@@ -201,8 +201,11 @@ async fn session(mut socket: WebSocket, app: Arc<App>, lease: Lease, live: bool,
             }
             () = &mut shutdown, if !ended => {
                 ended = true;
-                pending = None;
-                shared.queue.end();
+                // A frame read but still waiting for room is queued first: the client sent
+                // it before the stop, so it is finished too.
+                if pending.is_none() {
+                    shared.queue.end();
+                }
                 farewell = (GOING_AWAY, "the server is shutting down".into());
                 let note = json!({"type": "shutdown", "message": "the server is shutting down: \
                     the frames queued are finished and sent, then the session closes"});
@@ -211,6 +214,9 @@ async fn session(mut socket: WebSocket, app: Arc<App>, lease: Lease, live: bool,
             () = shared.queue.room(), if pending.is_some() => {
                 if let Some(item) = pending.take() {
                     pending = offer(&shared, &app, item);
+                }
+                if ended && pending.is_none() {
+                    shared.queue.end();
                 }
             }
             () = tokio::time::sleep_until(idle_at), if !ended => {
