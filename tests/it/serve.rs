@@ -20,9 +20,9 @@ use wint3r::serve::{Limits, ServeOptions};
 
 use crate::common;
 
-const SESSION_DEADLINE: Duration = Duration::from_secs(240);
+pub(crate) const SESSION_DEADLINE: Duration = Duration::from_secs(240);
 
-fn room_dir() -> PathBuf {
+pub(crate) fn room_dir() -> PathBuf {
     let d = common::repo().join("../shared/data/room/rgb");
     assert!(
         d.join("0.png").is_file(),
@@ -33,7 +33,7 @@ fn room_dir() -> PathBuf {
 }
 
 /// The room's frames in order, as files.
-fn room_files() -> Vec<PathBuf> {
+pub(crate) fn room_files() -> Vec<PathBuf> {
     let d = room_dir();
     let mut files: Vec<PathBuf> = std::fs::read_dir(&d)
         .unwrap()
@@ -48,7 +48,7 @@ fn room_files() -> Vec<PathBuf> {
     files
 }
 
-fn room_frames(n: usize) -> Vec<Vec<u8>> {
+pub(crate) fn room_frames(n: usize) -> Vec<Vec<u8>> {
     room_files()
         .iter()
         .take(n)
@@ -56,7 +56,7 @@ fn room_frames(n: usize) -> Vec<Vec<u8>> {
         .collect()
 }
 
-fn runtime() -> tokio::runtime::Runtime {
+pub(crate) fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -67,9 +67,9 @@ fn runtime() -> tokio::runtime::Runtime {
 // ---------------------------------------------------------------------------------------------
 // The server, in this process
 
-struct TestServer {
-    addr: SocketAddr,
-    jobs: PathBuf,
+pub(crate) struct TestServer {
+    pub(crate) addr: SocketAddr,
+    pub(crate) jobs: PathBuf,
     stop: Option<tokio::sync::oneshot::Sender<()>>,
     thread: Option<std::thread::JoinHandle<wint3r::Result<()>>>,
     _dir: tempfile::TempDir,
@@ -97,12 +97,12 @@ fn options(dir: &Path, limits: Limits, token: Option<&str>) -> ServeOptions {
 }
 
 impl TestServer {
-    fn start(limits: Limits, token: Option<&str>) -> TestServer {
+    pub(crate) fn start(limits: Limits, token: Option<&str>) -> TestServer {
         TestServer::start_with(limits, token, &[])
     }
 
     /// With `reconstruct` options for every session and job.
-    fn start_with(limits: Limits, token: Option<&str>, args: &[&str]) -> TestServer {
+    pub(crate) fn start_with(limits: Limits, token: Option<&str>, args: &[&str]) -> TestServer {
         let dir = tempfile::tempdir().unwrap();
         let mut opts = options(dir.path(), limits, token);
         opts.reconstruct_args = args.iter().map(Into::into).collect();
@@ -139,15 +139,15 @@ impl TestServer {
         server
     }
 
-    fn url(&self, query: &str) -> String {
+    pub(crate) fn url(&self, query: &str) -> String {
         format!("ws://{}/v1/stream{query}", self.addr)
     }
 
-    fn healthy(&self) {
+    pub(crate) fn healthy(&self) {
         assert_eq!(http(self.addr, "GET", "/healthz", &[], &[]).status, 200);
     }
 
-    fn metric(&self, name: &str) -> f64 {
+    pub(crate) fn metric(&self, name: &str) -> f64 {
         let m = http(self.addr, "GET", "/metrics", &[], &[]);
         let text = String::from_utf8(m.body).unwrap();
         text.lines()
@@ -172,27 +172,27 @@ impl Drop for TestServer {
 // ---------------------------------------------------------------------------------------------
 // A plain HTTP/1.1 client
 
-struct Resp {
-    status: u16,
-    headers: Vec<(String, String)>,
-    body: Vec<u8>,
+pub(crate) struct Resp {
+    pub(crate) status: u16,
+    pub(crate) headers: Vec<(String, String)>,
+    pub(crate) body: Vec<u8>,
 }
 
 impl Resp {
-    fn header(&self, name: &str) -> Option<&str> {
+    pub(crate) fn header(&self, name: &str) -> Option<&str> {
         self.headers
             .iter()
             .find(|(k, _)| k.eq_ignore_ascii_case(name))
             .map(|(_, v)| v.as_str())
     }
 
-    fn json(&self) -> Value {
+    pub(crate) fn json(&self) -> Value {
         serde_json::from_slice(&self.body)
             .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&self.body)))
     }
 }
 
-fn http(
+pub(crate) fn http(
     addr: SocketAddr,
     method: &str,
     path: &str,
@@ -260,7 +260,7 @@ fn http(
 const BOUNDARY: &str = "wint3r-test-7f3a9c";
 
 /// A multipart/form-data body: fields, then files (field `file`).
-fn multipart(fields: &[(&str, &str)], files: &[(&str, &[u8])]) -> Vec<u8> {
+pub(crate) fn multipart(fields: &[(&str, &str)], files: &[(&str, &[u8])]) -> Vec<u8> {
     let mut b = Vec::new();
     for (k, v) in fields {
         b.extend_from_slice(
@@ -283,7 +283,7 @@ fn multipart(fields: &[(&str, &str)], files: &[(&str, &[u8])]) -> Vec<u8> {
     b
 }
 
-fn post_job(addr: SocketAddr, body: &[u8], extra: &[(&str, String)]) -> Resp {
+pub(crate) fn post_job(addr: SocketAddr, body: &[u8], extra: &[(&str, String)]) -> Resp {
     let mut h = vec![(
         "Content-Type",
         format!("multipart/form-data; boundary={BOUNDARY}"),
@@ -293,7 +293,7 @@ fn post_job(addr: SocketAddr, body: &[u8], extra: &[(&str, String)]) -> Resp {
 }
 
 /// Polls a job until it is no longer queued or running.
-fn wait_job(addr: SocketAddr, id: &str) -> Value {
+pub(crate) fn wait_job(addr: SocketAddr, id: &str) -> Value {
     let t = Instant::now();
     loop {
         let r = http(addr, "GET", &format!("/v1/reconstructions/{id}"), &[], &[]);
@@ -415,7 +415,7 @@ fn frames_then_end(frames: &[Vec<u8>]) -> Vec<Send> {
 
 /// A frame message as `--emit jsonl` prints it: without the session's own fields, nor the
 /// image name (the command line names files; a session, `frame_NNNNNN`).
-fn pose_fields(v: &Value) -> Value {
+pub(crate) fn pose_fields(v: &Value) -> Value {
     let mut v = v.clone();
     let m = v.as_object_mut().unwrap();
     for k in ["type", "final", "dropped", "latency_seconds", "image"] {
@@ -425,7 +425,7 @@ fn pose_fields(v: &Value) -> Value {
 }
 
 /// `wint3r reconstruct INPUT --emit jsonl` on the tiny model, the lines as they came.
-fn reference(input: &Path, extra: &[&str]) -> Vec<Value> {
+pub(crate) fn reference(input: &Path, extra: &[&str]) -> Vec<Value> {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     let mut args: Vec<std::ffi::OsString> = vec![
@@ -747,7 +747,7 @@ fn a_non_loopback_address_without_a_token_is_refused() {
 // ---------------------------------------------------------------------------------------------
 // Jobs
 
-fn ffmpeg(args: &[&str]) {
+pub(crate) fn ffmpeg(args: &[&str]) {
     let out = Command::new("ffmpeg")
         .args(["-nostdin", "-hide_banner", "-loglevel", "error", "-y"])
         .args(args)
@@ -1014,10 +1014,10 @@ fn client_file_names_never_reach_a_path_and_bad_uploads_are_refused() {
 
 /// SIGTERM to the real binary while a job runs: it exits 0, and the job's outputs are those of
 /// `reconstruct` on the frames it finished.
-#[test]
-fn sigterm_during_a_job_leaves_complete_outputs_for_its_finished_frames() {
-    let dir = tempfile::tempdir().unwrap();
-    let video = dir.path().join("long.mkv");
+/// `DIR/long.mkv`: 120 frames of ffmpeg's test pattern at 160×120, lossless (a job that runs
+/// long enough to be caught running).
+pub(crate) fn long_video(dir: &Path) -> PathBuf {
+    let video = dir.join("long.mkv");
     ffmpeg(&[
         "-f",
         "lavfi",
@@ -1029,42 +1029,107 @@ fn sigterm_during_a_job_leaves_complete_outputs_for_its_finished_frames() {
         "ffv1",
         video.to_str().unwrap(),
     ]);
-    let jobs = dir.path().join("jobs");
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
-        .args([
-            "serve",
-            "--addr",
-            "127.0.0.1:0",
-            "--workers",
-            "1",
-            "--threads",
-            "2",
-        ])
-        .arg("--models")
-        .arg(common::tiny_dir())
-        .arg("--jobs-dir")
-        .arg(&jobs)
-        .arg("--ort-lib")
-        .arg(common::ort_lib())
-        .stdin(Stdio::null())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
-    let mut line = String::new();
-    std::io::BufRead::read_line(&mut stdout, &mut line).unwrap();
-    let addr: SocketAddr = line
-        .trim()
-        .strip_prefix("listening on http://")
-        .unwrap_or_else(|| panic!("{line:?}"))
-        .parse()
-        .unwrap();
-    let t = Instant::now();
-    while http(addr, "GET", "/readyz", &[], &[]).status != 200 {
-        assert!(t.elapsed() < Duration::from_secs(120));
-        std::thread::sleep(Duration::from_millis(50));
+    video
+}
+
+/// `wint3r serve` in a process of its own (a signal is for the whole process), on the tiny
+/// model, one worker, a free port on 127.0.0.1; killed on drop if it is still running.
+pub(crate) struct ChildServer {
+    pub(crate) addr: SocketAddr,
+    child: std::process::Child,
+}
+
+impl ChildServer {
+    pub(crate) fn spawn(jobs: &Path, extra: &[&str]) -> ChildServer {
+        let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
+            .args([
+                "serve",
+                "--addr",
+                "127.0.0.1:0",
+                "--workers",
+                "1",
+                "--threads",
+                "2",
+            ])
+            .arg("--models")
+            .arg(common::tiny_dir())
+            .arg("--jobs-dir")
+            .arg(jobs)
+            .arg("--ort-lib")
+            .arg(common::ort_lib())
+            .args(extra)
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        let mut stdout = std::io::BufReader::new(child.stdout.take().unwrap());
+        let mut line = String::new();
+        std::io::BufRead::read_line(&mut stdout, &mut line).unwrap();
+        let addr: SocketAddr = line
+            .trim()
+            .strip_prefix("listening on http://")
+            .unwrap_or_else(|| panic!("{line:?}"))
+            .parse()
+            .unwrap();
+        let server = ChildServer { addr, child };
+        let t = Instant::now();
+        while http(addr, "GET", "/readyz", &[], &[]).status != 200 {
+            assert!(t.elapsed() < Duration::from_secs(120), "not ready in 120 s");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        server
     }
+
+    pub(crate) fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    /// Waits (at most 120 s) for the process to exit, after a signal; its status and stderr.
+    pub(crate) fn wait(&mut self) -> (std::process::ExitStatus, String) {
+        let t = Instant::now();
+        let status = loop {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                break s;
+            }
+            if t.elapsed() > Duration::from_secs(120) {
+                let _ = self.child.kill();
+                panic!("no exit 120 s after SIGTERM");
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        };
+        let mut err = String::new();
+        self.child
+            .stderr
+            .take()
+            .unwrap()
+            .read_to_string(&mut err)
+            .unwrap();
+        (status, err)
+    }
+
+    pub(crate) fn sigterm_and_wait(&mut self) -> (std::process::ExitStatus, String) {
+        unsafe { libc::kill(self.pid(), libc::SIGTERM) };
+        self.wait()
+    }
+}
+
+impl Drop for ChildServer {
+    fn drop(&mut self) {
+        if self.child.try_wait().ok().flatten().is_none() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+#[test]
+fn sigterm_during_a_job_leaves_complete_outputs_for_its_finished_frames() {
+    let dir = tempfile::tempdir().unwrap();
+    let video = long_video(dir.path());
+    let jobs = dir.path().join("jobs");
+    let mut server = ChildServer::spawn(&jobs, &[]);
+    let addr = server.addr;
     let bytes = std::fs::read(&video).unwrap();
     let body = multipart(&[("every", "1"), ("size", "160")], &[("long.mkv", &bytes)]);
     let r = post_job(addr, &body, &[]);
@@ -1083,25 +1148,7 @@ fn sigterm_during_a_job_leaves_complete_outputs_for_its_finished_frames() {
         assert!(t.elapsed() < Duration::from_secs(120));
         std::thread::sleep(Duration::from_millis(20));
     }
-    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
-    let t = Instant::now();
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if t.elapsed() > Duration::from_secs(120) {
-            let _ = child.kill();
-            panic!("no exit 120 s after SIGTERM");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let mut err = String::new();
-    child
-        .stderr
-        .take()
-        .unwrap()
-        .read_to_string(&mut err)
-        .unwrap();
+    let (status, err) = server.sigterm_and_wait();
     assert!(status.success(), "{status:?}\n{err}");
 
     let record: Value =
