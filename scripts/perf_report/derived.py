@@ -72,7 +72,12 @@ def per_frame(cfg: dict, stage: str) -> float:
 
 
 # The PyTorch loops a run may measure (steps/torch_ref.py), by results key.
-TORCH_LOOPS = {"torch": "PyTorch fp32", "torch_bf16": "PyTorch bf16 autocast"}
+TORCH_LOOPS = {
+    "torch": "PyTorch fp32",
+    "torch_bf16": "PyTorch bf16 autocast",
+    "torch_compile": "PyTorch fp32 compiled",
+    "torch_bf16_compile": "PyTorch bf16 autocast compiled",
+}
 
 
 def torch_loops(res: dict) -> dict[str, float]:

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from .classes import CLASSES, anchor, class_of_key, native_bf16, results_section
 from .common import MODES
-from .derived import TORCH_LOOPS, derived, rust_frame_ms, torch_loops
+from .derived import TORCH_LOOPS, derived, rust_frame_ms, strongest_torch, torch_loops
 from .splice import (
     INDEX,
     block,
@@ -115,10 +115,10 @@ def _append(text: str, sec, tables: dict[str, str], source: str) -> str:
 
 def readme_row(res: dict) -> str:
     """The results' row of README.md's Performance table: per mode the criterion steady state
-    per new frame and the ratio to each PyTorch loop (interleaved where the run streamed the
-    mode between that loop's windows, else marked *): fp32, and bf16 autocast where the CPU
-    multiplies bf16 natively (elsewhere fp32 is the strongest PyTorch); the loops' s/frame, the
-    date."""
+    per new frame and the ratio to PyTorch fp32 and to the strongest PyTorch loop measured
+    (interleaved where the run streamed the mode between that loop's windows, else marked *),
+    named: bf16 autocast where the CPU multiplies bf16 natively, each loop also compiled; the
+    loops' s/frame, the date."""
     sec, d = results_section(res), derived(res)
     loops = torch_loops(res)
     steady = " / ".join(
@@ -134,15 +134,19 @@ def readme_row(res: dict) -> str:
             out.append(f"{tpl / (ms / 1e3):.2f}×{star}" if tpl and ms else "–")
         return " / ".join(out)
 
-    if "torch_bf16" in loops:
-        vs_bf16 = ratios("torch_bf16")
-    elif not native_bf16(res["env"].get("cpu_flags", [])):
-        vs_bf16 = "no native bf16: fp32 is the strongest"
+    strongest = strongest_torch(res)
+    bf16 = native_bf16(res["env"].get("cpu_flags", []))
+    if strongest and strongest != "torch":
+        vs_best = f"{ratios(strongest)} ({TORCH_LOOPS[strongest]})"
+    elif len(loops) > 1:
+        vs_best = "PyTorch fp32 is the strongest measured"
+    elif bf16:
+        vs_best = "not measured"
     else:
-        vs_bf16 = "not measured"
+        vs_best = "compiled: not measured (no native bf16)"
     link = f"[{sec.title}](docs/performance.md#{anchor(sec.title)})"
     torch = " / ".join(f"{loops[k]:.2f} s" if k in loops else "–" for k in TORCH_LOOPS)
-    cells = (link, steady, ratios("torch"), vs_bf16, torch, res["env"]["date"][:10])
+    cells = (link, steady, ratios("torch"), vs_best, torch, res["env"]["date"][:10])
     return "| " + " | ".join(cells) + " |"
 
 

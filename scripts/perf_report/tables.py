@@ -531,7 +531,8 @@ def read(res, d):
 
 
 def torch_loop(key: str):
-    """The table of the PyTorch loop `key` (`torch`: fp32, `torch_bf16`: bf16 autocast)."""
+    """The table of the PyTorch loop `key` (derived.TORCH_LOOPS: fp32, bf16 autocast, each
+    also compiled)."""
     return lambda res, d: torch_table(res, key)
 
 
@@ -577,6 +578,9 @@ def torch_table(res, key):
     if t.get("autocast"):
         rows.append(("precision", '`torch.autocast("cpu", dtype=torch.bfloat16)`'))
         rows.append(("patch needed", t["patch"]))
+    if t.get("compile"):
+        rows.append(("compiled", t["compile"]))
+        rows.append(("compile (the warm-up call)", f"{f1(t['warmup_seconds'], 0)} s"))
     for r in t.get("deviation") or []:
         rel = f", {r['rel']:.1e} of fp32's largest" if r["rel"] is not None else ""
         rows.append(
@@ -1323,6 +1327,12 @@ TABLES = (
     ("read", "Memory read rate", read),
     ("torch", "PyTorch reference", torch_loop("torch")),
     ("torch-bf16", "PyTorch under bf16 autocast", torch_loop("torch_bf16")),
+    ("torch-compile", "PyTorch compiled", torch_loop("torch_compile")),
+    (
+        "torch-bf16-compile",
+        "PyTorch under bf16 autocast, compiled",
+        torch_loop("torch_bf16_compile"),
+    ),
     (
         "interleaved",
         "Streamed between the PyTorch windows, s per new frame",

@@ -76,7 +76,8 @@ def test_a_new_section_has_each_measured_table_under_its_heading(results):
     # The tiny fixture measured neither OpenVINO nor step accuracy, and no step failed.
     assert {n for n, b in got.items() if b is None} == {
         "ceiling", "interleaved", "ladder", "verify-bf16", "weights", "weights-verify",
-        "weights-room", "ov-kernels", "accuracy", "errors", "torch-bf16",
+        "weights-room", "ov-kernels", "accuracy", "errors", "torch-bf16", "torch-compile",
+        "torch-bf16-compile",
     }  # fmt: skip
     assert (
         "| AVX2 without AVX-512 | `avx2`, no `avx512f` | [core not recorded](#avx2-without-avx-512) |"
@@ -174,7 +175,7 @@ def test_the_readme_row_of_the_results(results):
         f"{fr['fp32']:.2f} s / {fr['int8']:.2f} s / – | "
         # The fixture streamed no Rust windows between PyTorch's: ratios of the steady state.
         f"{tpf / fr['fp32']:.2f}×* / {tpf / fr['int8']:.2f}×* / – | "
-        f"no native bf16: fp32 is the strongest | {tpf:.2f} s / – | 2026-12-18 |"
+        f"compiled: not measured (no native bf16) | {tpf:.2f} s / – / – / – | 2026-12-18 |"
     )
     results["torch"]["interleaved"] = {
         "int8": [{"ms_per_frame": [400.0, 500.0, 600.0]}]
@@ -202,7 +203,8 @@ def test_the_bf16_autocast_loop_is_compared_and_the_strongest_decides(results):
     row = readme_row(res)
     assert f"| {tpf / fr:.2f}×* / " in row  # fp32 against the fp32 loop
     assert f"| {tpf / 2 / fr:.2f}×* / " in row  # and against the bf16-autocast loop
-    assert f"| {tpf:.2f} s / {tpf / 2:.2f} s |" in row
+    assert f"| {tpf:.2f} s / {tpf / 2:.2f} s / – / – |" in row
+    assert "(PyTorch bf16 autocast) |" in row
     tables = render_tables(res, derived(res))
     assert "vs PyTorch fp32" in tables["vs-torch"]
     assert "vs PyTorch bf16 autocast" in tables["vs-torch"]
@@ -215,6 +217,30 @@ def test_the_bf16_autocast_loop_is_compared_and_the_strongest_decides(results):
     verdict = [ln.rsplit("|", 2)[-2] for ln in (slow["targets"], plain["targets"])]
     assert verdict[0] == verdict[1]
     assert plain["torch-bf16"] is None
+
+
+def test_a_compiled_loop_faster_than_the_others_is_the_strongest(results):
+    fr = results["bench"]["fp32"]["benches"]["steady_state_2_frames"]["median_ms"] / 2e3
+    tpf = results["torch"]["seconds_per_frame"]
+    res = with_bf16_loop(results, 2.0)
+    loop = copy.deepcopy(res["torch"])
+    loop["seconds_per_frame"] = tpf / 3
+    loop["compile"], loop["warmup_seconds"] = "compiled in the warm-up call", 321.0
+    res["torch_compile"] = loop
+    row = readme_row(res)
+    assert f"| {tpf / 3 / fr:.2f}×* / " in row and "(PyTorch fp32 compiled) |" in row
+    assert f"| {tpf:.2f} s / {tpf / 2:.2f} s / {tpf / 3:.2f} s / – |" in row
+    tables = render_tables(res, derived(res))
+    assert "vs PyTorch fp32 compiled" in tables["vs-torch"]
+    assert "321 s" in tables["torch-compile"]
+    fastest = next(ln for ln in tables["targets"].splitlines() if "fastest mode" in ln)
+    assert "PyTorch fp32 compiled" in fastest and "the strongest" in fastest
+    assert tables["torch-bf16-compile"] is None
+    # Measured but slower than fp32: fp32 stays the strongest, and the row says so.
+    res = copy.deepcopy(results)
+    loop["seconds_per_frame"] = tpf * 2
+    res["torch_compile"] = loop
+    assert "PyTorch fp32 is the strongest measured" in readme_row(res)
 
 
 def test_the_readme_gets_the_row_of_its_section_only(results):

@@ -25,8 +25,8 @@ from perf_report.splice import (
 REPO = Path(__file__).resolve().parents[2]
 SUMMARY_HEAD = (
     "| CPU class | steady state per new frame: fp32 / int8 / OpenVINO bf16 "
-    "| vs PyTorch fp32: fp32 / int8 / OpenVINO bf16 | vs PyTorch bf16 autocast "
-    "| PyTorch loop per frame: fp32 / bf16 autocast | measured |\n"
+    "| vs PyTorch fp32: fp32 / int8 / OpenVINO bf16 | vs the strongest PyTorch measured "
+    "| PyTorch loop per frame: fp32 / bf16 autocast / compiled / bf16 compiled | measured |\n"
     "| --- | --- | --- | --- | ---: | --- |\n"
 )
 

@@ -1,8 +1,9 @@
 """The PyTorch reference loop (upstream's online inference), optionally interleaved with Rust
 streams of `examples/soak` so that both sides of the speed-up ran on the same machine; in fp32
 (`torch`) and, on a CPU that multiplies bf16 natively, under `torch.autocast("cpu",
-dtype=torch.bfloat16)` (`torch_bf16`): the one line a PyTorch user adds, and the strongest PyTorch
-baseline there."""
+dtype=torch.bfloat16)` (`torch_bf16`): the one line a PyTorch user adds. Each also compiled with
+`torch.compile` (`torch_compile`, `torch_bf16_compile`), the other line a PyTorch user tries:
+the report takes the fastest of the four as the strongest PyTorch baseline."""
 
 from __future__ import annotations
 
@@ -45,6 +46,8 @@ def work(params: dict) -> dict:
     t0 = time.perf_counter()
     model = randomize(WinT3R(cfg), params["seed"]).eval()
     build_s = time.perf_counter() - t0
+    if params.get("compile"):
+        _compile(model)
     gen = torch.Generator().manual_seed(5)
     n, h, w = params["frames"], params["height"], params["width"]
     images = torch.randn(n, 3, h, w, generator=gen)
@@ -95,10 +98,12 @@ def work(params: dict) -> dict:
     window_s = [b - a for a, b in zip(starts, [*starts[1:], pool_start], strict=True)]
     rest = seconds - sum(window_s)
     median_based = (statistics.median(window_s) * windows + rest) / n
-    deviation = _deviation(model, images, params) if params.get("autocast") else None
+    variant = params.get("autocast") or params.get("compile")
+    deviation = _deviation(model, images, params) if variant else None
     return {
         "torch": torch.__version__,
         "autocast": params.get("autocast"),
+        "compile": COMPILE if params.get("compile") else None,
         "deviation": deviation,
         "threads": torch.get_num_threads(),
         "config": cfg.name,
@@ -130,6 +135,21 @@ AUTOCAST_PATCH = (
 )
 # The deviation from fp32 is measured on this many of the timed frames (two runs more).
 DEVIATION_FRAMES = 8
+COMPILE = (
+    "`torch.compile` (inductor, default mode) of `encode`, `decode_window` and `pts_head` (one "
+    "shape each: a window's) and of `cam_head.forward_pool` with `dynamic=True` (the pool grows); "
+    "compiled in the warm-up call, whose time is the compile time"
+)
+
+
+def _compile(model) -> None:
+    """The loop's four calls compiled in place (the loop itself is unchanged)."""
+    import torch
+
+    for name in ("encode", "decode_window", "pts_head"):
+        setattr(model, name, torch.compile(getattr(model, name)))
+    head = model.cam_head
+    head.forward_pool = torch.compile(head.forward_pool, dynamic=True)
 
 
 def _precision(params: dict):
@@ -144,18 +164,34 @@ def _precision(params: dict):
 
 
 def _deviation(model, images, params: dict) -> list[dict]:
-    """The autocast loop against the fp32 loop on the first frames, output by output, with
-    the measures `verify` prints for the runtime's modes (max abs, and max abs over the fp32
-    output's largest magnitude), plus the poses' translation and rotation."""
+    """The variant's loop (autocast, compiled, or both) against the eager fp32 loop on the
+    first frames, output by output, with the measures `verify` prints for the runtime's modes
+    (max abs, and max abs over the fp32 output's largest magnitude), plus the poses'
+    translation and rotation."""
     import numpy as np
+    from wint3r_export.config import get_config
+    from wint3r_export.init import randomize
+    from wint3r_export.model import WinT3R
     from wint3r_export.parity import compare
     from wint3r_export.reference import run_torch
 
     x = images[:DEVIATION_FRAMES]
-    ref = run_torch(model, x)
+    eager = model
+    if params.get("compile"):
+        eager = randomize(WinT3R(get_config(params["config"])), params["seed"]).eval()
+    ref = run_torch(eager, x)
+    del eager
     with _precision(params):
         got = run_torch(model, x)
-    check = f"bf16 autocast vs fp32 loop ({len(x)} frames)"
+    what = " + ".join(
+        w
+        for w, on in (
+            ("bf16 autocast", params.get("autocast")),
+            ("torch.compile", params.get("compile")),
+        )
+        if on
+    )
+    check = f"{what} vs eager fp32 loop ({len(x)} frames)"
     rows = [
         compare(check, name, getattr(got, name), getattr(ref, name), np.inf)
         for name in ("points_world", "points_local", "conf")
@@ -224,7 +260,23 @@ def measure_bf16(args, dirs, res):
     return r
 
 
-def _measure(args, dirs, res, autocast: str | None):
+def measure_compile(args, dirs, res):
+    """The fp32 loop with its calls compiled by `torch.compile`."""
+    return _measure(args, dirs, res, autocast=None, compile=True)
+
+
+def measure_bf16_compile(args, dirs, res):
+    """The bf16 autocast loop compiled, on a CPU with native bf16 only (as `torch_bf16`)."""
+    if not native_bf16(res["env"].get("cpu_flags", [])):
+        return {
+            "skipped": "no native bf16 (avx512_bf16 or amx_bf16): see torch_compile"
+        }
+    r = _measure(args, dirs, res, autocast="bf16", compile=True)
+    r["patch"] = AUTOCAST_PATCH
+    return r
+
+
+def _measure(args, dirs, res, autocast: str | None, compile: bool = False):
     m = json.loads((dirs["fp32"] / "manifest.json").read_text())
     src = m.get("source", {}).get("checkpoint", "random:0")
     seed = int(src.split(":", 1)[1]) if src.startswith("random:") else 0
@@ -238,7 +290,11 @@ def _measure(args, dirs, res, autocast: str | None):
         "warmup_frames": args.torch_warmup,
         "interleave": _interleave(args, dirs, res),
         "autocast": autocast,
+        "compile": compile,
     }
+    if compile and params["warmup_frames"] < m["window"]["size"]:
+        # The warm-up call compiles the window's calls: it must run one.
+        params["warmup_frames"] = m["window"]["size"]
     quiet(args, heavy=True)
     load0 = loadavg()
     r = worker("torch", params, 6 * 3600)
