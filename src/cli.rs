@@ -302,6 +302,17 @@ pub struct ReconstructArgs {
     /// focal, point count and window. The summary line then goes to stderr
     #[arg(long, value_enum)]
     pub emit: Option<Emit>,
+    /// Serve the live page for this run: the points, cameras and path drawn in a browser as
+    /// frames become final (read-only; a viewer that connects late gets the frames so far).
+    /// ADDR defaults to 127.0.0.1:0, a free port; the address is printed on stderr ("live
+    /// view on http://ADDR") and the server stops when the run ends. Loopback only
+    #[arg(
+        long,
+        value_name = "ADDR",
+        num_args = 0..=1,
+        default_missing_value = "127.0.0.1:0"
+    )]
+    pub live_view: Option<std::net::SocketAddr>,
     /// Outputs to write (comma-separated); default all but html and nerfstudio
     #[arg(long, value_delimiter = ',', value_enum)]
     pub outputs: Option<Vec<Output>>,
@@ -482,6 +493,7 @@ impl ReconstructArgs {
             read_timeout: Duration::from_secs_f64(self.read_timeout),
         };
         opts.emit_jsonl = self.emit == Some(Emit::Jsonl);
+        opts.live_view = self.live_view;
         opts.outputs = selection(self.outputs.clone(), self.max_points);
         if self.no_fuse {
             opts.outputs.fuse = None;

@@ -68,6 +68,10 @@ pub struct ReconstructOptions {
     pub resume: bool,
     /// Known intrinsics, a metric scale, masks ([`crate::calib`]).
     pub user: calib::UserInputs,
+    /// `--live-view ADDR`: serve the live page for this run there ([`crate::serve::LiveView`]),
+    /// until the run ends. Only [`run`] and [`run_source`] take it, which open the model for
+    /// one run.
+    pub live_view: Option<std::net::SocketAddr>,
 }
 
 impl ReconstructOptions {
@@ -94,6 +98,7 @@ impl ReconstructOptions {
             state_every: None,
             resume: false,
             user: calib::UserInputs::default(),
+            live_view: None,
         }
     }
 }
@@ -188,11 +193,33 @@ pub fn run_source(
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
     let start = Instant::now();
+    // Before the model opens, so that a viewer can connect while it does; it stops when the
+    // run returns.
+    let view = opts
+        .live_view
+        .map(crate::serve::LiveView::start)
+        .transpose()?;
+    if let Some(v) = &view {
+        eprintln!("live view on http://{}", v.addr());
+    }
     let model = Model::open(&opts.models, &opts.model)?;
     for note in &model.open_report().notes {
         progress.warning(note);
     }
-    run_frames(&model, source, opts, stop, progress, start, None)
+    let sink = view.as_ref().map(crate::serve::LiveView::sink);
+    run_frames(&model, source, opts, stop, progress, start, sink)
+}
+
+/// `--live-view` serves one run of the command line; a run on a model the caller opened (a
+/// batch's sequence, a server's job or session, Python's `Model.reconstruct`) refuses it.
+fn one_run_only(opts: &ReconstructOptions) -> Result<()> {
+    match opts.live_view {
+        Some(addr) => Err(Error::Invalid(format!(
+            "--live-view {addr}: only `wint3r reconstruct` serves a live view; here the model \
+             serves other runs too (`wint3r serve` has the live page at `/`)"
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// [`run_source`] on a model the caller opened. Its graph times in `run.json` are this run's
@@ -204,6 +231,7 @@ pub fn run_source_with(
     stop: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
+    one_run_only(opts)?;
     run_frames(model, source, opts, stop, progress, Instant::now(), None)
 }
 
@@ -218,6 +246,7 @@ pub fn run_source_into(
     progress: &mut dyn Progress,
     sink: Box<dyn Sink + Send>,
 ) -> Result<RunReport> {
+    one_run_only(opts)?;
     run_frames(
         model,
         source,

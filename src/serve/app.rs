@@ -1,5 +1,6 @@
 //! The service's shared state ([`App`]), its routes, the bearer-token check in front of every
-//! one of them, and the plain endpoints: `/healthz`, `/readyz`, `/metrics`.
+//! one of them, and the plain endpoints: `/healthz`, `/readyz`, `/metrics`; `/` is the live
+//! page (`page`).
 
 use std::collections::HashMap;
 use std::path::PathBuf;
@@ -18,6 +19,7 @@ use super::jobs::{self, Jobs};
 use super::limits::{Limits, RETRY_AFTER_SECONDS};
 use super::live;
 use super::metrics::{Gauges, Metrics, add};
+use super::page;
 use super::shutdown::Drain;
 use super::workers::Workers;
 use crate::reconstruct::ReconstructOptions;
@@ -156,6 +158,7 @@ pub fn router(app: Arc<App>) -> Router {
         .unwrap_or(usize::MAX)
         .saturating_add(1 << 20);
     Router::new()
+        .merge(page::routes(page::Mode::Stream))
         .route("/healthz", get(healthz))
         .route("/readyz", get(readyz))
         .route("/metrics", get(metrics))

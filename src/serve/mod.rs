@@ -13,10 +13,12 @@ mod jobs;
 mod limits;
 mod live;
 mod metrics;
+mod page;
 pub mod points;
 mod queue;
 mod shutdown;
 mod upload;
+mod watch;
 mod workers;
 
 use std::ffi::OsString;
@@ -29,6 +31,7 @@ use std::time::Duration;
 pub use limits::Limits;
 pub use live::DEFAULT_POINTS;
 pub use shutdown::signal;
+pub use watch::LiveView;
 
 use crate::{Error, ModelOptions, Result};
 
@@ -89,6 +92,12 @@ where
         crate::batch::sequence_options("live", &opts.models, &std::env::temp_dir(), common, &[])
             .map_err(|why| Error::Invalid(format!("serve: the reconstruct options: {why}")))?;
     let mut session = session;
+    if session.live_view.is_some() {
+        return Err(Error::Invalid(
+            "serve: --live-view is for `wint3r reconstruct`; the server's own live page is at `/`"
+                .into(),
+        ));
+    }
     session.outputs = crate::writers::OutputSelection::none();
     session.emit_jsonl = false;
     let settings = app::Settings {

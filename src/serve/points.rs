@@ -52,6 +52,34 @@ pub fn encode(f: &FrameResult, ctx: &FrameContext, budget: usize) -> Vec<u8> {
     out
 }
 
+/// The same message with every other point (the first kept): half the bytes, the same frame
+/// seen at half the density. A message that is not one is given back as it is.
+pub fn halve(msg: &[u8]) -> Vec<u8> {
+    let count = |at: usize| {
+        msg.get(at..at + 4)
+            .map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+    };
+    let Some(n) = count(8).map(|n| n as usize) else {
+        return msg.to_vec();
+    };
+    if msg[..4] != MAGIC || msg.len() != HEADER_BYTES + 15 * n {
+        return msg.to_vec();
+    }
+    let keep = n.div_ceil(2);
+    let mut out = Vec::with_capacity(HEADER_BYTES + 15 * keep);
+    out.extend_from_slice(&msg[..8]);
+    out.extend_from_slice(&(keep as u32).to_le_bytes());
+    out.extend_from_slice(&msg[12..HEADER_BYTES]);
+    let (xyz, rgb) = msg[HEADER_BYTES..].split_at(12 * n);
+    for i in (0..n).step_by(2) {
+        out.extend_from_slice(&xyz[12 * i..12 * i + 12]);
+    }
+    for i in (0..n).step_by(2) {
+        out.extend_from_slice(&rgb[3 * i..3 * i + 3]);
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -125,6 +153,19 @@ mod tests {
         );
         let none = encode(&f, &ctx, 0);
         assert_eq!(none.len(), HEADER_BYTES);
+    }
+
+    #[test]
+    fn halving_keeps_every_other_point_and_its_colour() {
+        let (f, ctx) = frame(1, 5);
+        let all = encode(&f, &ctx, 100);
+        let half = halve(&all);
+        assert_eq!(xs(&half), vec![0.0, 2.0, 4.0]);
+        assert_eq!(&half[4..8], &all[4..8], "the frame index");
+        assert_eq!(&half[12..16], &all[12..16], "the frame's own count");
+        assert_eq!(&half[HEADER_BYTES + 36..], &[0, 1, 2, 2, 3, 4, 4, 5, 6]);
+        assert_eq!(halve(&encode(&f, &ctx, 0)).len(), HEADER_BYTES);
+        assert_eq!(halve(b"nonsense"), b"nonsense");
     }
 
     #[test]
