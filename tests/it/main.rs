@@ -25,6 +25,7 @@ mod preprocess_parity;
 mod resume;
 mod run_outcomes;
 mod serve;
+mod serve_page;
 mod test_helpers;
 mod video;
 mod viewer;
