@@ -11,7 +11,7 @@ CARGO ?= cargo
 WHEELS := target/wheels
 
 .PHONY: demo test test-rust test-python test-wheel wheel bench-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
-	ffmpeg build install dist chromium docs-viewer
+	ffmpeg build install dist chromium docs-viewer docs-live
 PREFIX ?= /usr/local
 
 ort: $(ORT_LIB)
@@ -53,6 +53,12 @@ docs-viewer: build chromium
 	scripts/chromium-headless.sh --screenshot=$(abspath docs/viewer.png) --window-size=1024,768 \
 		file://$(abspath out/docs-viewer/view.html)
 	cp out/docs-viewer/preview.png docs/preview.png
+
+## Regenerate docs/live.png: `wint3r serve`'s live page mid-stream in headless Chromium, its
+## fake camera playing the sample frames (taken through the DevTools protocol by
+## tests/it/serve_page.rs).
+docs-live: ort ffmpeg chromium
+	$(CARGO) test --test it serve_page::docs_live_png -- --ignored --exact
 
 ## $(PREFIX)/lib/wint3r/ (the binary and its ONNX Runtime library side by side),
 ## $(PREFIX)/bin/wint3r linking to it, $(PREFIX)/share/doc/wint3r/ (README, licences).
