@@ -41,6 +41,21 @@ struct Browser {
     profile: tempfile::TempDir,
 }
 
+/// A WebSocket client on loopback whose reads give up after half a second (to be tried
+/// again), once its handshake is done (within a minute).
+fn websocket(url: &str) -> tungstenite::WebSocket<TcpStream> {
+    let host = url.split('/').nth(2).unwrap();
+    let stream = TcpStream::connect(host).unwrap_or_else(|e| panic!("{url}: {e}"));
+    stream
+        .set_read_timeout(Some(Duration::from_secs(60)))
+        .unwrap();
+    let (ws, _) = tungstenite::client(url, stream).unwrap_or_else(|e| panic!("{url}: {e}"));
+    ws.get_ref()
+        .set_read_timeout(Some(Duration::from_millis(500)))
+        .unwrap();
+    ws
+}
+
 fn chromium_installed() {
     let has = Command::new("sh")
         .args(["-c", "command -v chromium"])
@@ -120,12 +135,7 @@ impl Browser {
             );
             std::thread::sleep(Duration::from_millis(100));
         };
-        let stream = TcpStream::connect(("127.0.0.1", port)).unwrap();
-        stream
-            .set_read_timeout(Some(Duration::from_millis(500)))
-            .unwrap();
-        let url = format!("ws://127.0.0.1:{port}{path}");
-        let (ws, _) = tungstenite::client(url.as_str(), stream).expect("the DevTools WebSocket");
+        let ws = websocket(&format!("ws://127.0.0.1:{port}{path}"));
         let mut b = Browser {
             child,
             ws,
@@ -325,14 +335,20 @@ fn decode_base64(text: &str) -> Vec<u8> {
 
 /// The sample frames as a Y4M clip at 320×240 (what Chromium's fake camera plays, in a loop).
 fn camera_clip(dir: &Path) -> PathBuf {
-    let clip = dir.join("camera.y4m");
+    sample_clip(&dir.join("camera.y4m"), 5, &[])
+}
+
+/// The eight sample frames at `rate` frames per second and 320×240, in `clip` (its extension
+/// names the container), with ffmpeg's further `args`.
+fn sample_clip(clip: &Path, rate: u32, args: &[&str]) -> PathBuf {
     let pattern = common::repo().join("samples/scene/%06d.jpg");
     let out = Command::new("ffmpeg")
         .args(["-nostdin", "-hide_banner", "-loglevel", "error", "-y"])
-        .args(["-framerate", "5", "-start_number", "0", "-i"])
+        .args(["-framerate", &rate.to_string(), "-start_number", "0", "-i"])
         .arg(&pattern)
         .args(["-vf", "scale=320:240", "-pix_fmt", "yuv420p"])
-        .arg(&clip)
+        .args(args)
+        .arg(clip)
         .output()
         .expect("ffmpeg: install it with scripts/setup-ffmpeg.sh (or `make test`)");
     assert!(
@@ -340,7 +356,7 @@ fn camera_clip(dir: &Path) -> PathBuf {
         "ffmpeg: {}",
         String::from_utf8_lossy(&out.stderr)
     );
-    clip
+    clip.to_path_buf()
 }
 
 /// `wint3r serve` on a free loopback port, killed when dropped.
@@ -495,6 +511,39 @@ fn the_live_page_streams_the_webcam_and_draws_each_final_frame() {
     assert!(server.metric("wint3r_frames_received_total") >= n as f64);
     assert!(server.metric("wint3r_frames_final_total") >= n as f64);
     assert!(server.metric("wint3r_sessions_started_total") >= 1.0);
+
+    // Stop: the session ends with the frames sent.
+    b.eval("document.getElementById('stop').click()");
+    let ended = b.wait_live("the camera's session ends", PAGE_DEADLINE, |v| {
+        !v["end"].is_null()
+    });
+    assert!(ended["end"]["frames"].as_u64() >= Some(n), "{ended}");
+
+    // A video file: a new session of every frame in order at the page's rate of its time
+    // (2 per second of a 4-second clip), none dropped.
+    let video = sample_clip(
+        &dir.path().join("clip.webm"),
+        2,
+        &["-c:v", "libvpx", "-b:v", "2M"],
+    );
+    let root = b.call("DOM.getDocument", json!({}))["root"]["nodeId"].clone();
+    let input = b.call(
+        "DOM.querySelector",
+        json!({"nodeId": root, "selector": "#file"}),
+    )["nodeId"]
+        .clone();
+    b.call(
+        "DOM.setFileInputFiles",
+        json!({"nodeId": input, "files": [video.to_str().unwrap()]}),
+    );
+    let done = b.wait_live("the video's session ends", PAGE_DEADLINE, |v| {
+        !v["end"].is_null() || !v["errors"].as_array().is_none_or(Vec::is_empty)
+    });
+    assert_eq!(done["errors"], json!([]), "{done}\n{}", b.log());
+    assert_eq!(done["sent"], 8, "{done}");
+    assert_eq!(done["end"]["frames"], 8, "{done}");
+    assert_eq!(done["end"]["dropped"], 0, "{done}");
+    assert_eq!(done["framesFinal"], 8, "{done}");
 }
 
 /// docs/live.png: the page mid-stream (`make docs-live`).
@@ -519,12 +568,7 @@ fn docs_live_png() {
 
 /// Reads a watch socket to its `end`: the frame messages and the points messages.
 fn watch_all(addr: SocketAddr, within: Duration) -> (Value, Vec<Value>, Vec<Vec<u8>>, Value) {
-    let stream = TcpStream::connect(addr).unwrap();
-    stream
-        .set_read_timeout(Some(Duration::from_millis(500)))
-        .unwrap();
-    let (mut ws, _) =
-        tungstenite::client(format!("ws://{addr}/v1/watch").as_str(), stream).unwrap();
+    let mut ws = websocket(&format!("ws://{addr}/v1/watch"));
     let (mut ready, mut frames, mut points) = (Value::Null, Vec::new(), Vec::new());
     let t = Instant::now();
     loop {
@@ -782,6 +826,16 @@ fn the_read_only_page_draws_a_run_in_chromium() {
         v["framesFinal"].as_u64() >= Some(4)
     });
     assert_eq!(first["mode"], "watch");
+    // A provisional pose of the next frame (as `wint3r serve` may send) is drawn as one until
+    // the final one replaces it, and is no result.
+    let c2w = "[[1,0,0,1.2],[0,1,0,0],[0,0,1,0],[0,0,0,1]]";
+    b.eval(&format!(
+        "wint3rLive.receive({{type: 'frame', final: false, index: 4, c2w: {c2w}}})"
+    ));
+    let during = b.wait_live("a provisional camera", PAGE_DEADLINE, |v| {
+        v["provisional"] == 1
+    });
+    assert_eq!(during["framesFinal"], 4);
     assert_eq!(
         b.eval("document.getElementById('camera').offsetParent === null"),
         true,
@@ -791,6 +845,10 @@ fn the_read_only_page_draws_a_run_in_chromium() {
     sink.finish(&RunSummary::default()).unwrap();
     let done = b.wait_live("the run's end", PAGE_DEADLINE, |v| !v["end"].is_null());
     assert_eq!(done["framesFinal"], 6);
+    assert_eq!(
+        done["provisional"], 0,
+        "the final frame 4 replaced its provisional one"
+    );
     assert_eq!(done["pointsDrawn"], 6 * 1200);
     assert_eq!(done["dropped"], 0);
     assert_eq!(done["errors"], json!([]), "{}", b.log());
