@@ -136,6 +136,10 @@ impl Browser {
             std::thread::sleep(Duration::from_millis(100));
         };
         let ws = websocket(&format!("ws://127.0.0.1:{port}{path}"));
+        eprintln!(
+            "chromium: DevTools up {:.1} s after its start",
+            t.elapsed().as_secs_f64()
+        );
         let mut b = Browser {
             child,
             ws,
@@ -464,15 +468,23 @@ fn stream_camera(server: &Server, b: &mut Browser, frames: u64) -> Value {
         "http://{}/?access_token={}#camera&rate=2",
         server.addr, server.token
     );
+    let t = Instant::now();
     b.navigate(&page);
     b.wait_live("the page opens a session", PAGE_DEADLINE, |v| {
         matches!(v["state"].as_str(), Some("open" | "streaming"))
             || !v["errors"].as_array().is_none_or(Vec::is_empty)
     });
-    b.wait_live("final frames drawn", PAGE_DEADLINE, |v| {
+    let opened = t.elapsed();
+    let v = b.wait_live("final frames drawn", PAGE_DEADLINE, |v| {
         v["framesFinal"].as_u64() >= Some(frames)
             || !v["errors"].as_array().is_none_or(Vec::is_empty)
-    })
+    });
+    eprintln!(
+        "the page: session open {:.1} s, {frames} frames final {:.1} s after it loaded",
+        opened.as_secs_f64(),
+        t.elapsed().as_secs_f64()
+    );
+    v
 }
 
 #[test]
