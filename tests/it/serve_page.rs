@@ -31,8 +31,31 @@ const PAGE_DEADLINE: Duration = Duration::from_secs(300);
 // ---------------------------------------------------------------------------------------------
 // Headless Chromium over the DevTools protocol
 
+/// A process started in a group of its own, killed with everything it started when dropped
+/// (a test that fails half-way leaves nothing running).
+struct Group(Child);
+
+impl Group {
+    fn spawn(cmd: &mut Command, what: &str) -> Group {
+        Group(
+            cmd.process_group(0)
+                .spawn()
+                .unwrap_or_else(|e| panic!("spawn {what}: {e}")),
+        )
+    }
+}
+
+impl Drop for Group {
+    fn drop(&mut self) {
+        if self.0.try_wait().ok().flatten().is_none() {
+            unsafe { libc::kill(-(self.0.id() as i32), libc::SIGKILL) };
+        }
+        let _ = self.0.wait();
+    }
+}
+
 struct Browser {
-    child: Child,
+    _process: Group,
     ws: tungstenite::WebSocket<TcpStream>,
     session: Option<String>,
     next_id: u64,
@@ -108,15 +131,14 @@ impl Browser {
             ));
         }
         let stderr = std::fs::File::create(profile.path().join("chromium.log")).unwrap();
-        let mut child = cmd
-            .arg("about:blank")
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(stderr)
-            // Its own process group: the renderer and GPU processes go with it.
-            .process_group(0)
-            .spawn()
-            .expect("spawn chromium");
+        // Its own process group: the renderer and GPU processes go with it.
+        let mut child = Group::spawn(
+            cmd.arg("about:blank")
+                .stdin(Stdio::null())
+                .stdout(Stdio::null())
+                .stderr(stderr),
+            "chromium",
+        );
         let port_file = profile.path().join("DevToolsActivePort");
         let t = Instant::now();
         let (port, path) = loop {
@@ -125,7 +147,7 @@ impl Browser {
             if let (Some(p), Some(path)) = (lines.next(), lines.next()) {
                 break (p.parse::<u16>().unwrap(), path.to_string());
             }
-            if let Some(status) = child.try_wait().unwrap() {
+            if let Some(status) = child.0.try_wait().unwrap() {
                 let log = std::fs::read_to_string(profile.path().join("chromium.log"));
                 panic!("chromium exited ({status}) before it listened: {log:?}");
             }
@@ -141,7 +163,7 @@ impl Browser {
             t.elapsed().as_secs_f64()
         );
         let mut b = Browser {
-            child,
+            _process: child,
             ws,
             session: None,
             next_id: 1,
@@ -304,14 +326,6 @@ impl Browser {
     }
 }
 
-impl Drop for Browser {
-    fn drop(&mut self) {
-        // The whole group: the browser and every process it started.
-        unsafe { libc::kill(-(self.child.id() as i32), libc::SIGKILL) };
-        let _ = self.child.wait();
-    }
-}
-
 fn decode_base64(text: &str) -> Vec<u8> {
     let value = |c: u8| match c {
         b'A'..=b'Z' => c - b'A',
@@ -365,7 +379,7 @@ fn sample_clip(clip: &Path, rate: u32, args: &[&str]) -> PathBuf {
 
 /// `wint3r serve` on a free loopback port, killed when dropped.
 struct Server {
-    child: Child,
+    _child: Group,
     addr: SocketAddr,
     token: String,
     _dir: tempfile::TempDir,
@@ -375,8 +389,8 @@ impl Server {
     fn start() -> Server {
         let dir = tempfile::tempdir().unwrap();
         let token = "page-test-token".to_string();
-        let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
-            .arg("serve")
+        let mut cmd = Command::new(env!("CARGO_BIN_EXE_wint3r"));
+        cmd.arg("serve")
             .arg("--models")
             .arg(common::tiny_dir())
             .arg("--ort-lib")
@@ -388,11 +402,10 @@ impl Server {
             .args(["--size", "256", "--no-edge-filter"])
             .stdin(Stdio::null())
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
-            .spawn()
-            .expect("spawn wint3r serve");
+            .stderr(Stdio::inherit());
+        let mut child = Group::spawn(&mut cmd, "wint3r serve");
         let (tx, rx) = mpsc::channel();
-        let stdout = child.stdout.take().unwrap();
+        let stdout = child.0.stdout.take().unwrap();
         std::thread::spawn(move || {
             for line in BufReader::new(stdout).lines().map_while(Result::ok) {
                 let _ = tx.send(line);
@@ -407,7 +420,7 @@ impl Server {
             .parse()
             .unwrap();
         let server = Server {
-            child,
+            _child: child,
             addr,
             token,
             _dir: dir,
@@ -432,13 +445,6 @@ impl Server {
             .unwrap_or_else(|| panic!("{name} not in /metrics"))
             .parse()
             .unwrap()
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.child.kill();
-        let _ = self.child.wait();
     }
 }
 
@@ -632,8 +638,8 @@ fn as_jsonl(v: &Value) -> Value {
 #[test]
 fn live_view_sends_every_final_frame_of_a_run_with_the_json_of_emit_jsonl() {
     let dir = tempfile::tempdir().unwrap();
-    let mut child = Command::new(env!("CARGO_BIN_EXE_wint3r"))
-        .arg("reconstruct")
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_wint3r"));
+    cmd.arg("reconstruct")
         .arg(common::repo().join("samples/scene"))
         .arg("--models")
         .arg(common::tiny_dir())
@@ -652,17 +658,16 @@ fn live_view_sends_every_final_frame_of_a_run_with_the_json_of_emit_jsonl() {
         .args(["--live-view", "127.0.0.1:0"])
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawn wint3r reconstruct");
-    let stdout = child.stdout.take().unwrap();
+        .stderr(Stdio::piped());
+    let mut child = Group::spawn(&mut cmd, "wint3r reconstruct");
+    let stdout = child.0.stdout.take().unwrap();
     let out = std::thread::spawn(move || {
         let mut s = String::new();
         let _ = BufReader::new(stdout).read_to_string(&mut s);
         s
     });
     let (tx, rx) = mpsc::channel();
-    let stderr = child.stderr.take().unwrap();
+    let stderr = child.0.stderr.take().unwrap();
     std::thread::spawn(move || {
         for line in BufReader::new(stderr).lines().map_while(Result::ok) {
             let _ = tx.send(line);
@@ -681,13 +686,10 @@ fn live_view_sends_every_final_frame_of_a_run_with_the_json_of_emit_jsonl() {
     let (ready, frames, points, end) = watch_all(addr, PAGE_DEADLINE);
     let t = Instant::now();
     let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
+        if let Some(s) = child.0.try_wait().unwrap() {
             break s;
         }
-        if t.elapsed() > PAGE_DEADLINE {
-            let _ = child.kill();
-            panic!("the run did not end");
-        }
+        assert!(t.elapsed() < PAGE_DEADLINE, "the run did not end");
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(
