@@ -79,6 +79,24 @@ fn websocket(url: &str) -> tungstenite::WebSocket<TcpStream> {
     ws
 }
 
+/// The next message of a [`websocket`], or none when half a second passed without one.
+fn next_message(
+    ws: &mut tungstenite::WebSocket<TcpStream>,
+) -> tungstenite::Result<Option<Message>> {
+    match ws.read() {
+        Ok(m) => Ok(Some(m)),
+        Err(tungstenite::Error::Io(e))
+            if matches!(
+                e.kind(),
+                std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+            ) =>
+        {
+            Ok(None)
+        }
+        Err(e) => Err(e),
+    }
+}
+
 fn chromium_installed() {
     let has = Command::new("sh")
         .args(["-c", "command -v chromium"])
@@ -259,8 +277,8 @@ impl Browser {
             if t.elapsed() > Duration::from_secs(60) {
                 panic!("{method}: no answer in 60 s\n{}", self.log());
             }
-            match self.ws.read() {
-                Ok(Message::Text(text)) => {
+            match next_message(&mut self.ws) {
+                Ok(Some(Message::Text(text))) => {
                     let v: Value = serde_json::from_str(&text).unwrap();
                     if v["id"] == id {
                         if let Some(e) = v.get("error") {
@@ -271,11 +289,6 @@ impl Browser {
                     self.event(&v);
                 }
                 Ok(_) => {}
-                Err(tungstenite::Error::Io(e))
-                    if matches!(
-                        e.kind(),
-                        std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                    ) => {}
                 Err(e) => panic!("{method}: the DevTools connection: {e}\n{}", self.log()),
             }
         }
@@ -595,8 +608,8 @@ fn watch_all(addr: SocketAddr, within: Duration) -> (Value, Vec<Value>, Vec<Vec<
             "no `end` in {within:?}: {} frames",
             frames.len()
         );
-        match ws.read() {
-            Ok(Message::Text(text)) => {
+        match next_message(&mut ws) {
+            Ok(Some(Message::Text(text))) => {
                 let v: Value = serde_json::from_str(&text).unwrap();
                 match v["type"].as_str() {
                     Some("ready") => ready = v,
@@ -605,13 +618,8 @@ fn watch_all(addr: SocketAddr, within: Duration) -> (Value, Vec<Value>, Vec<Vec<
                     _ => panic!("unexpected {v}"),
                 }
             }
-            Ok(Message::Binary(b)) => points.push(b.to_vec()),
+            Ok(Some(Message::Binary(b))) => points.push(b.to_vec()),
             Ok(_) => {}
-            Err(tungstenite::Error::Io(e))
-                if matches!(
-                    e.kind(),
-                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
-                ) => {}
             Err(e) => panic!("the watch socket: {e}"),
         }
     }
