@@ -26,6 +26,7 @@ mod resume;
 mod run_outcomes;
 mod serve;
 mod serve_limits;
+mod serve_page;
 mod test_helpers;
 mod video;
 mod viewer;
