@@ -24,9 +24,9 @@ use crate::reconstruct::{self, Progress, ReconstructOptions};
 use crate::{Error, Model, Result};
 
 /// Flags a run on an already-open model cannot take: they change how the model opens, where
-/// the outputs go, or would interleave runs' lines on stdout. The batch, the server's jobs and
+/// the outputs go, would interleave runs' lines on stdout, or serve one run's live view. The batch, the server's jobs and
 /// the Python binding's `Model.reconstruct` refuse them per run.
-pub const OPEN_MODEL_FLAGS: [&str; 10] = [
+pub const OPEN_MODEL_FLAGS: [&str; 11] = [
     "models",
     "out",
     "threads",
@@ -37,6 +37,7 @@ pub const OPEN_MODEL_FLAGS: [&str; 10] = [
     "skip-hash-check",
     "allow-emulated-bf16",
     "emit",
+    "live-view",
 ];
 
 /// A single run's state saves: a batch keeps none, it redoes an unfinished sequence from its start.

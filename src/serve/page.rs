@@ -15,9 +15,9 @@ use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use axum::routing::get;
 
+use crate::writers::html::{ORBIT_CONTROLS, THREE};
+
 const TEMPLATE: &str = include_str!("../../viewer/live.html");
-const THREE: &str = include_str!("../../viewer/three.module.min.js");
-const ORBIT_CONTROLS: &str = include_str!("../../viewer/OrbitControls.js");
 
 /// Who feeds the page.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

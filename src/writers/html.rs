@@ -22,8 +22,10 @@ use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
 
 const TEMPLATE: &str = include_str!("../../viewer/view.html");
-const THREE: &str = include_str!("../../viewer/three.module.min.js");
-const ORBIT_CONTROLS: &str = include_str!("../../viewer/OrbitControls.js");
+/// The vendored three.js and its orbit controls, also inlined by the live page
+/// (`serve::page`): one copy in the binary.
+pub(crate) const THREE: &str = include_str!("../../viewer/three.module.min.js");
+pub(crate) const ORBIT_CONTROLS: &str = include_str!("../../viewer/OrbitControls.js");
 
 /// Writes view.html at finish.
 pub struct WebViewer {

@@ -29,7 +29,7 @@ mod colmap;
 mod depth;
 pub mod filter;
 mod glb;
-mod html;
+pub(crate) mod html;
 mod intrinsics;
 mod jsonl;
 mod nerfstudio;
