@@ -3,8 +3,9 @@
 //! The stream keeps the encoder tokens of frames a later window still needs (each frame is
 //! encoded exactly once), the carried state, the camera head's key/value cache (the only thing
 //! that grows: one entry per slot) and the frames not final yet, each with the caller's tag.
-//! `push` returns the frames that became final, `finish` the rest. It knows nothing of files or
-//! formats.
+//! `push` returns the frames that became final, `finish` the rest; [`Stream::provisional`] gives
+//! the frames whose first window has just run their pose from it, a window before they are final.
+//! It knows nothing of files or formats.
 
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
@@ -13,7 +14,8 @@ use ndarray::{Array2, Array3, ArrayView2, ArrayView3, Axis};
 
 use crate::engine::camera_cache::{CacheDtype, CameraCache};
 use crate::engine::finite::Site;
-use crate::engine::frame::{FrameResult, Pose};
+use crate::engine::frame::{FrameResult, Pose, Slot};
+use crate::engine::geometry::relative_to;
 use crate::engine::graphs::GraphKind;
 use crate::engine::graphs::Graphs;
 use crate::engine::merge::PendingFrame;
@@ -54,6 +56,22 @@ pub struct StreamStats {
     /// Wall time of the stream's own work outside the graph calls (stacking, caching, merge).
     pub orchestration: Duration,
     pub merge: Duration,
+}
+
+/// A frame's pose from the first window it is in, before the frame is final (see
+/// [`Stream::provisional`]); upstream's first prediction of a frame.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Provisional<'a, T> {
+    /// Position of the frame in the input sequence (0-based).
+    pub index: usize,
+    /// Camera-to-world pose relative to frame 0, anchored exactly as a final pose is: the
+    /// camera head's output for the frame in `slot`, re-anchored to frame 0's raw pose.
+    pub pose: Pose,
+    /// The slot that gave it, in the window run last (for a frame of a window's last
+    /// positions).
+    pub slot: Slot,
+    /// What the caller pushed with the frame.
+    pub tag: &'a T,
 }
 
 /// One sequence, fed one frame at a time; `T` is what the caller pushes with each frame and
@@ -177,6 +195,38 @@ impl<'g, G: Graphs + ?Sized, T> Stream<'g, G, T> {
             Some(window) => self.run_window(&window, None),
             None => Ok(Vec::new()),
         }
+    }
+
+    /// The frames the window run last gave their first slot and that are not final: each with
+    /// that window's pose for it. The pose a frame ends with comes from its newest window, a
+    /// window later (or this one, for the last frames of a sequence that ends where no padded
+    /// window follows); this one is there as soon as its first window ran, for a caller that
+    /// shows a pose before the frame is final.
+    ///
+    /// The list describes the stream as it is: it holds the same frames until the next window
+    /// runs, so a caller takes it after a [`Stream::push`] that ran a window (`stats().windows`
+    /// grew). Empty before the first window and after [`Stream::finish`] (every frame is final
+    /// then). Frames that only one window has, frame 0 and 1 of window 0 with upstream's
+    /// schedule, are final at once and never in it.
+    pub fn provisional(&self) -> Vec<Provisional<'_, T>> {
+        let (Some(anchor), Some(last)) = (self.anchor, self.stats.windows.checked_sub(1)) else {
+            return Vec::new();
+        };
+        self.pending
+            .iter()
+            .filter_map(|(&index, (pending, tag))| {
+                let first = pending.slots().first()?;
+                if first.window != last {
+                    return None;
+                }
+                Some(Provisional {
+                    index,
+                    pose: relative_to(&anchor, &pending.pose()?),
+                    slot: pending.pose_slot()?,
+                    tag,
+                })
+            })
+            .collect()
     }
 
     /// Ends the sequence: runs the padded windows left and returns every frame not yet final.
@@ -505,5 +555,235 @@ impl<G: Graphs + ?Sized, T> Stream<'_, G, T> {
 
     pub fn pending_frames(&self) -> usize {
         self.pending.len()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Mutex;
+
+    use ndarray::{Array4, ArrayView4};
+
+    use super::*;
+    use crate::engine::graphs::{CameraOut, DecoderOut, PointsOut};
+    use crate::engine::snapshot::SavedStream;
+
+    const P: usize = 16;
+
+    /// Graphs that carry each frame's index from its image to its camera token, and give every
+    /// (window, position) its own pose, rotation included; the camera head's outputs are kept.
+    #[derive(Default)]
+    struct Fake {
+        poses: Mutex<Vec<Array2<f32>>>,
+    }
+
+    impl Graphs for Fake {
+        fn encode(&self, images: ArrayView4<'_, f32>) -> Result<Array4<f32>> {
+            let n = images.shape()[0];
+            Ok(Array4::from_shape_fn((n, 1, 1, 1), |(i, ..)| {
+                images[[i, 0, 0, 0]]
+            }))
+        }
+
+        fn decode(
+            &self,
+            tokens: ArrayView4<'_, f32>,
+            state: ArrayView2<'_, f32>,
+        ) -> Result<DecoderOut> {
+            let w = tokens.shape()[0];
+            let feat = Array4::from_shape_fn((w, 1, 1, 1), |(j, ..)| tokens[[j, 0, 0, 0]]);
+            Ok(DecoderOut {
+                state: state.to_owned() + 1.0,
+                feat_final: feat.clone(),
+                feat_global: feat,
+                camera: Array2::from_shape_fn((w, 2), |(j, c)| {
+                    if c == 0 {
+                        tokens[[j, 0, 0, 0]]
+                    } else {
+                        state[[0, 0]]
+                    }
+                }),
+            })
+        }
+
+        fn point_head(
+            &self,
+            fg: ArrayView4<'_, f32>,
+            _ff: ArrayView4<'_, f32>,
+        ) -> Result<PointsOut> {
+            let f = fg.shape()[0];
+            Ok(PointsOut {
+                points: Array4::from_elem((f, P, P, 3), 1.0),
+                conf: ndarray::Array3::from_shape_fn((f, P, P), |(j, ..)| 1.0 + fg[[j, 0, 0, 0]]),
+            })
+        }
+
+        fn camera_head(
+            &self,
+            camera: ArrayView2<'_, f32>,
+            _cache: &CameraCache,
+        ) -> Result<CameraOut> {
+            let w = camera.nrows();
+            // A pose that differs with the frame, the window and the position.
+            let poses = Array2::from_shape_fn((w, 7), |(j, c)| {
+                let (f, t) = (camera[[j, 0]], camera[[j, 1]]);
+                let x = f * 0.37 + t * 0.11 + j as f32 * 0.05 + c as f32 * 0.29;
+                if c == 6 { 1.0 + 0.5 * x.cos() } else { x.sin() }
+            });
+            self.poses.lock().unwrap().push(poses.clone());
+            Ok(CameraOut {
+                poses,
+                keys: Array4::zeros((1, 1, w, 2)),
+                values: Array4::zeros((1, 1, w, 2)),
+            })
+        }
+    }
+
+    fn spec() -> StreamSpec {
+        StreamSpec {
+            window: 4,
+            stride: 2,
+            patch_size: P,
+            cache_layers: 1,
+            cache_heads: 1,
+            cache_head_dim: 2,
+            cache_dtype: CacheDtype::default(),
+            initial_state: Array2::zeros((1, 2)),
+        }
+    }
+
+    fn image(i: usize) -> Array3<f32> {
+        Array3::from_elem((3, P, P), i as f32)
+    }
+
+    /// The camera head's raw pose for window `t`, position `j`.
+    fn raw(fake: &Fake, t: usize, j: usize) -> Pose {
+        Pose::from_slice(&fake.poses.lock().unwrap()[t].row(j).to_vec())
+    }
+
+    /// What `provisional` lists, owned.
+    fn listed(s: &Stream<'_, Fake, String>) -> Vec<(usize, Pose, Slot, String)> {
+        s.provisional()
+            .into_iter()
+            .map(|p| (p.index, p.pose, p.slot, p.tag.clone()))
+            .collect()
+    }
+
+    /// Each frame is provisional once, right after its first window, with that window's camera
+    /// head output for it re-anchored to frame 0, bit for bit; frames in their second window,
+    /// and frames 0 and 1 (final after window 0, their only one), never are; a final pose is its
+    /// last window's.
+    #[test]
+    fn a_provisional_pose_is_the_first_windows_anchored() {
+        let (fake, spec) = (Fake::default(), spec());
+        for n in [1, 3, 4, 5, 8, 9] {
+            fake.poses.lock().unwrap().clear();
+            let mut s: Stream<'_, Fake, String> = Stream::new(&fake, &spec).unwrap();
+            let mut seen: Vec<(usize, Pose, Slot)> = Vec::new();
+            let mut finals = Vec::new();
+            for i in 0..n {
+                let windows = s.stats().windows;
+                finals.extend(s.push(image(i).view(), format!("f{i}")).unwrap());
+                if s.stats().windows == windows {
+                    continue;
+                }
+                let t = s.stats().windows - 1;
+                let anchor = raw(&fake, 0, 0);
+                let got = listed(&s);
+                // Window t holds frames 2t..2t+4; the last two are new to it.
+                let want: Vec<usize> = (2 * t + 2..2 * t + 4).collect();
+                assert_eq!(
+                    got.iter().map(|g| g.0).collect::<Vec<_>>(),
+                    want,
+                    "n {n}, window {t}"
+                );
+                for (index, pose, slot, tag) in got {
+                    let j = index - 2 * t;
+                    assert_eq!(
+                        slot,
+                        Slot {
+                            window: t,
+                            position: j
+                        }
+                    );
+                    assert_eq!(pose, relative_to(&anchor, &raw(&fake, t, j)));
+                    assert_eq!(tag, format!("f{index}"));
+                    assert!(!finals.iter().any(|f| f.index == index));
+                    assert!(!seen.iter().any(|p| p.0 == index), "frame {index} twice");
+                    seen.push((index, pose, slot));
+                }
+            }
+            finals.extend(s.finish().unwrap());
+            assert!(
+                s.provisional().is_empty(),
+                "nothing is provisional after finish"
+            );
+            assert_eq!(finals.len(), n);
+            assert!(
+                seen.iter().all(|p| p.0 >= 2),
+                "frames 0 and 1 are never provisional"
+            );
+            // Frame 0's newest slot is the anchor (its last padded copy for n < 4).
+            let a = finals[0].pose_slot;
+            let anchor = raw(&fake, a.window, a.position);
+            for f in &finals {
+                let last = f.pose_slot;
+                assert_eq!(
+                    f.pose,
+                    relative_to(&anchor, &raw(&fake, last.window, last.position))
+                );
+                // A later window gives the final pose, except where none comes: with n a
+                // multiple of the stride no padded window follows, and the last two frames end
+                // with the pose of their one window, their provisional pose.
+                if let Some((_, pose, slot)) = seen.iter().find(|p| p.0 == f.index) {
+                    if n % 2 == 0 && f.index + 2 >= n {
+                        assert_eq!((last, f.pose), (*slot, *pose), "n {n}, frame {}", f.index);
+                    } else {
+                        assert!(last.window > slot.window, "n {n}, frame {}", f.index);
+                        assert_ne!(*pose, f.pose);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn nothing_is_provisional_before_the_first_window() {
+        let (fake, spec) = (Fake::default(), spec());
+        let mut s: Stream<'_, Fake, String> = Stream::new(&fake, &spec).unwrap();
+        for i in 0..3 {
+            assert!(s.push(image(i).view(), String::new()).unwrap().is_empty());
+            assert!(s.provisional().is_empty());
+        }
+    }
+
+    /// A stream restored from its snapshot lists the same provisional frames, and goes on to the
+    /// same ones.
+    #[test]
+    fn a_restored_stream_lists_the_same_provisional_frames() {
+        let spec = spec();
+        for cut in [4, 5, 6, 7] {
+            let fake = Fake::default();
+            let mut s: Stream<'_, Fake, String> = Stream::new(&fake, &spec).unwrap();
+            for i in 0..cut {
+                s.push(image(i).view(), format!("f{i}")).unwrap();
+            }
+            let snap = s.snapshot().unwrap();
+            let bytes = snap.encode(|t, w| w.str(t));
+            let cache = snap.cache_slots(0, snap.cache_len());
+            let slots = snap.cache_len();
+            drop(snap);
+            let mut saved = SavedStream::decode(&bytes, |r| r.string()).unwrap();
+            saved.append_cache(slots, &cache).unwrap();
+            let other = Fake::default();
+            *other.poses.lock().unwrap() = fake.poses.lock().unwrap().clone();
+            let mut r = Stream::restore(&other, &spec, saved).unwrap();
+            assert_eq!(listed(&r), listed(&s), "cut {cut}");
+            for i in cut..cut + 4 {
+                s.push(image(i).view(), format!("f{i}")).unwrap();
+                r.push(image(i).view(), format!("f{i}")).unwrap();
+                assert_eq!(listed(&r), listed(&s), "cut {cut}, frame {i}");
+            }
+        }
     }
 }
