@@ -22,8 +22,8 @@ use std::time::{Duration, Instant};
 use ndarray::Array3;
 
 use crate::calib;
-use crate::engine::GraphKind;
 use crate::engine::geometry;
+use crate::engine::{GraphKind, Provisional};
 use crate::model::{Model, ModelOptions};
 use crate::preprocess::{self, CropGeometry};
 use crate::runtime::SessionOptions;
@@ -105,6 +105,10 @@ pub trait Progress {
     fn finish(&mut self) {}
     /// Something the user should know that does not stop the run (e.g. an input left out).
     fn warning(&mut self, _message: &str) {}
+    /// A frame's provisional pose, as soon as its first window ran, a window before it is
+    /// final ([`crate::Stream::provisional`]); the tag is the frame's name. Not called in a run
+    /// with a metric scale, whose final poses are moved by a scale not known then.
+    fn provisional(&mut self, _frame: &Provisional<'_, String>) {}
 }
 
 pub struct NoProgress;
@@ -367,9 +371,19 @@ fn run_frames(
         let written = stream
             .push(frame.tensor.view(), tag)
             .and_then(|results| run.emit(results));
+        let ran = stream.stats().windows > windows;
+        if ran && written.is_ok() && opts.user.scale.is_none() {
+            for p in stream.provisional() {
+                progress.provisional(&Provisional {
+                    index: p.index,
+                    pose: p.pose,
+                    slot: p.slot,
+                    tag: &p.tag.name,
+                });
+            }
+        }
         let checkpointed =
             written.and_then(|got| run.checkpoint(got, stream.stats().windows, &*source));
-        let ran = stream.stats().windows > windows;
         let t = Instant::now();
         let saved = checkpointed.and_then(|()| match run.saver.as_mut() {
             Some(s) if s.due(stream.stats().windows, ran) => s.save(

@@ -1,7 +1,9 @@
 //! A live session: `GET /v1/stream` upgraded to a WebSocket. The client sends frames (one JPEG
-//! or PNG per binary message) and `{"type":"end"}`; the server answers each frame as it becomes
-//! final with a text message, the `--emit jsonl` object plus `"type": "frame"` and
-//! `"final": true`, and then a binary message of the frame's points ([`super::points`]).
+//! or PNG per binary message) and `{"type":"end"}`; the server answers each frame as soon as its
+//! first window ran with its provisional pose (`"final": false`, unless the client asked for
+//! none), and as it becomes final with a text message, the `--emit jsonl` object plus
+//! `"type": "frame"` and `"final": true`, and then a binary message of the frame's points
+//! ([`super::points`]).
 //!
 //! The socket's task never runs model work: it checks each frame's header against the limits
 //! and queues it ([`FrameQueue`]); the session's windows run on one worker instance, on a
@@ -28,9 +30,10 @@ use super::metrics::{Stage, add};
 use super::points;
 use super::queue::{FrameQueue, Offer, Policy, Taken};
 use super::workers::Lease;
+use crate::engine::Provisional;
 use crate::reconstruct::{self, Progress, ReconstructOptions};
 use crate::sources::{Frame, Source};
-use crate::writers::{FrameContext, RunSummary, SequenceInfo, Sink, jsonl_object};
+use crate::writers::{FrameContext, RunSummary, SequenceInfo, Sink, camera_to_world, jsonl_object};
 use crate::{Error, FrameResult, Result};
 
 /// Points per frame when the client names no budget.
@@ -53,6 +56,8 @@ pub struct StreamQuery {
     live: Option<String>,
     /// Points per frame in the binary message; 0: no binary messages.
     points: Option<usize>,
+    /// `0` or `false`: no provisional poses, only final frames.
+    provisional: Option<String>,
 }
 
 /// A frame on its way from the socket to the worker.
@@ -100,6 +105,7 @@ pub async fn stream(
         );
     }
     let live = matches!(q.live.as_deref(), Some("1" | "true" | "yes"));
+    let provisional = !matches!(q.provisional.as_deref(), Some("0" | "false" | "no"));
     let Some(running) = app.drain.enter() else {
         add(&app.metrics.sessions_refused, 1);
         return unavailable("the server is shutting down");
@@ -116,7 +122,12 @@ pub async fn stream(
         .max_frame_size(max)
         .on_upgrade(move |socket| async move {
             let lease = workers.lease();
-            session(socket, app, lease, live, budget).await;
+            let wants = Wants {
+                live,
+                budget,
+                provisional,
+            };
+            session(socket, app, lease, wants).await;
             drop((slot, running));
         })
         .into_response()
@@ -137,7 +148,18 @@ fn error_message(code: &str, message: &str, frame: Option<usize>) -> String {
     v.to_string()
 }
 
-async fn session(mut socket: WebSocket, app: Arc<App>, lease: Lease, live: bool, budget: usize) {
+/// What the client asked for at connect.
+#[derive(Clone, Copy)]
+struct Wants {
+    live: bool,
+    /// Points per frame in the binary message.
+    budget: usize,
+    /// Provisional poses as well as final frames.
+    provisional: bool,
+}
+
+async fn session(mut socket: WebSocket, app: Arc<App>, lease: Lease, wants: Wants) {
+    let Wants { live, budget, .. } = wants;
     let id = app.next_session_id();
     let limits = app.settings.limits.clone();
     let policy = if live {
@@ -162,6 +184,7 @@ async fn session(mut socket: WebSocket, app: Arc<App>, lease: Lease, live: bool,
         "worker": lease.index(),
         "live": live,
         "points": budget,
+        "provisional": wants.provisional,
         "queue_frames": limits.queue_frames,
         "max_message_bytes": limits.max_message_bytes,
         "max_frame_pixels": limits.max_frame_pixels,
@@ -171,7 +194,7 @@ async fn session(mut socket: WebSocket, app: Arc<App>, lease: Lease, live: bool,
     let worker = {
         let (shared, app) = (shared.clone(), app.clone());
         let opts = app.session_options(id);
-        tokio::task::spawn_blocking(move || work(&lease, &shared, &app, opts, budget, tx))
+        tokio::task::spawn_blocking(move || work(&lease, &shared, &app, opts, wants, tx))
     };
     let mut client_gone = socket
         .send(Message::Text(hello.to_string().into()))
@@ -318,7 +341,7 @@ fn work(
     shared: &Arc<Shared>,
     app: &Arc<App>,
     opts: ReconstructOptions,
-    budget: usize,
+    wants: Wants,
     tx: mpsc::Sender<Out>,
 ) {
     let mut source = NetSource {
@@ -332,9 +355,13 @@ fn work(
         shared: shared.clone(),
         app: app.clone(),
         tx: tx.clone(),
-        budget,
+        budget: wants.budget,
     };
-    let mut progress = Warnings { tx: tx.clone() };
+    let mut progress = ToClient {
+        shared: shared.clone(),
+        tx: tx.clone(),
+        provisional: wants.provisional,
+    };
     let never = AtomicBool::new(false);
     let result = reconstruct::run_source_into(
         lease.model(),
@@ -484,14 +511,45 @@ impl Sink for FrameSink {
     }
 }
 
-/// The run's warnings, to the client.
-struct Warnings {
+/// The run's warnings and provisional poses, to the client.
+struct ToClient {
+    shared: Arc<Shared>,
     tx: mpsc::Sender<Out>,
+    /// Whether the client takes provisional poses.
+    provisional: bool,
 }
 
-impl Progress for Warnings {
+impl Progress for ToClient {
     fn warning(&mut self, message: &str) {
         let text = json!({"type": "warning", "message": message}).to_string();
         let _ = self.tx.blocking_send(Out::Text(text));
+    }
+
+    /// The pose only: the frame's focal length and points come from the point map its final
+    /// message is made from, a window later.
+    fn provisional(&mut self, p: &Provisional<'_, String>) {
+        if !self.provisional {
+            return;
+        }
+        // A pose that is no rigid transform fails the frame when it is final; nothing to show.
+        let Ok((c2w, quaternion)) = camera_to_world(&p.pose, p.index) else {
+            return;
+        };
+        let arrived = self
+            .shared
+            .arrivals
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(p.tag.as_str())
+            .copied();
+        let mut v = json!({
+            "type": "frame", "final": false, "index": p.index, "image": p.tag,
+            "c2w": c2w, "quaternion": quaternion, "window": p.slot.window,
+            "dropped": self.shared.queue.dropped(),
+        });
+        if let Some(t) = arrived {
+            v["latency_seconds"] = json!(t.elapsed().as_secs_f64());
+        }
+        let _ = self.tx.blocking_send(Out::Text(v.to_string()));
     }
 }

@@ -321,7 +321,12 @@ enum Send {
 #[derive(Debug, Default)]
 struct Session {
     ready: Option<Value>,
+    /// The final frames.
     frames: Vec<Value>,
+    /// The provisional poses (`"final": false`).
+    provisional: Vec<Value>,
+    /// (final, index) of every frame message, in the order they came.
+    order: Vec<(bool, u64)>,
     points: Vec<Vec<u8>>,
     errors: Vec<Value>,
     end: Option<Value>,
@@ -364,7 +369,15 @@ async fn run_session(url: &str, token: Option<&str>, sends: Vec<Send>) -> Sessio
                         let v: Value = serde_json::from_str(&t).unwrap();
                         match v["type"].as_str() {
                             Some("ready") => out.ready = Some(v),
-                            Some("frame") => out.frames.push(v),
+                            Some("frame") => {
+                                let last = v["final"] != false;
+                                out.order.push((last, v["index"].as_u64().unwrap()));
+                                if last {
+                                    out.frames.push(v);
+                                } else {
+                                    out.provisional.push(v);
+                                }
+                            }
                             Some("error") => out.errors.push(v),
                             Some("end") => out.end = Some(v),
                             _ => {}
@@ -1141,4 +1154,207 @@ fn sigterm_during_a_job_leaves_complete_outputs_for_its_finished_frames() {
             "{name} differs from reconstruct on the first {n} frames"
         );
     }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Provisional poses
+
+/// The model's graphs, keeping each window's camera-head poses.
+struct Recording<'g> {
+    inner: &'g wint3r::runtime::OrtGraphs,
+    poses: std::sync::Mutex<Vec<ndarray::Array2<f32>>>,
+}
+
+impl wint3r::engine::Graphs for Recording<'_> {
+    fn encode(&self, images: ndarray::ArrayView4<'_, f32>) -> wint3r::Result<ndarray::Array4<f32>> {
+        self.inner.encode(images)
+    }
+
+    fn decode(
+        &self,
+        tokens: ndarray::ArrayView4<'_, f32>,
+        state: ndarray::ArrayView2<'_, f32>,
+    ) -> wint3r::Result<wint3r::engine::DecoderOut> {
+        self.inner.decode(tokens, state)
+    }
+
+    fn point_head(
+        &self,
+        feat_global: ndarray::ArrayView4<'_, f32>,
+        feat_final: ndarray::ArrayView4<'_, f32>,
+    ) -> wint3r::Result<wint3r::engine::PointsOut> {
+        self.inner.point_head(feat_global, feat_final)
+    }
+
+    fn camera_head(
+        &self,
+        camera: ndarray::ArrayView2<'_, f32>,
+        cache: &wint3r::engine::camera_cache::CameraCache,
+    ) -> wint3r::Result<wint3r::engine::CameraOut> {
+        let out = self.inner.camera_head(camera, cache)?;
+        self.poses.lock().unwrap().push(out.poses.clone());
+        Ok(out)
+    }
+}
+
+/// The room's first `n` frames through the tiny model in this process: each window's raw
+/// camera-head poses.
+fn camera_head_poses(n: usize) -> Vec<ndarray::Array2<f32>> {
+    let opts = wint3r::ModelOptions {
+        ort_lib: Some(common::ort_lib()),
+        session: wint3r::runtime::SessionOptions {
+            intra_threads: 2,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let model = wint3r::Model::open(&common::tiny_dir(), &opts).unwrap();
+    let graphs = Recording {
+        inner: model.graphs(),
+        poses: Default::default(),
+    };
+    let mut stream: wint3r::Stream<'_, Recording<'_>> =
+        wint3r::Stream::new(&graphs, model.spec()).unwrap();
+    let files = room_files();
+    let frames = wint3r::preprocess::load_sequence(&files[..n], Default::default()).unwrap();
+    for f in &frames {
+        stream.push(f.tensor.view(), ()).unwrap();
+    }
+    stream.finish().unwrap();
+    drop(stream);
+    graphs.poses.into_inner().unwrap()
+}
+
+/// A message's (c2w, quaternion) as numbers.
+fn c2w_of(v: &Value) -> ([[f64; 4]; 4], [f64; 4]) {
+    (
+        serde_json::from_value(v["c2w"].clone()).unwrap(),
+        serde_json::from_value(v["quaternion"].clone()).unwrap(),
+    )
+}
+
+/// (translation distance, rotation angle in degrees) between two camera-to-world poses.
+fn pose_distance(a: &Value, b: &Value) -> (f64, f64) {
+    let ((ma, qa), (mb, qb)) = (c2w_of(a), c2w_of(b));
+    let d: f64 = (0..3)
+        .map(|i| (ma[i][3] - mb[i][3]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    let dot: f64 = (0..4).map(|i| qa[i] * qb[i]).sum::<f64>().abs().min(1.0);
+    (d, 2.0 * dot.acos().to_degrees())
+}
+
+/// A session on the room's 8 frames sends, for each frame whose first window ran before its
+/// last, its pose from that window before its final message, then the final one, whose fields
+/// are `reconstruct`'s as before. Exactly: the provisional pose is the camera head's output for
+/// the frame in its first window, re-anchored to frame 0 as cameras.json does, and the final
+/// pose its last window's. Prints how far the provisional poses are from the final ones.
+#[test]
+fn a_live_session_sends_each_frames_first_window_pose_before_its_final_one() {
+    let server = TestServer::start(Limits::default(), None);
+    let frames = room_frames(8);
+    let got = session(&server.url("?points=0"), None, frames_then_end(&frames));
+    assert_eq!(got.ready.as_ref().unwrap()["provisional"], true);
+    assert_eq!(poses(&got), reference(&room_dir(), &[]), "finals unchanged");
+    assert!(got.points.is_empty());
+
+    // Windows run on arrival at frames 3, 5, 7: frames 2..8 each get a provisional pose.
+    let indices: Vec<u64> = got
+        .provisional
+        .iter()
+        .map(|v| v["index"].as_u64().unwrap())
+        .collect();
+    assert_eq!(indices, (2..8).collect::<Vec<u64>>());
+    let mut keys: Vec<String> = got.provisional[0]
+        .as_object()
+        .unwrap()
+        .keys()
+        .cloned()
+        .collect();
+    keys.sort();
+    let want_keys = [
+        "c2w",
+        "dropped",
+        "final",
+        "image",
+        "index",
+        "latency_seconds",
+    ];
+    let want_keys: Vec<&str> = want_keys
+        .into_iter()
+        .chain(["quaternion", "type", "window"])
+        .collect();
+    assert_eq!(keys, want_keys);
+    for (i, &index) in indices.iter().enumerate() {
+        let p = got.order.iter().position(|o| *o == (false, index)).unwrap();
+        let f = got.order.iter().position(|o| *o == (true, index)).unwrap();
+        assert!(p < f, "frame {index}: provisional before final");
+        let v = &got.provisional[i];
+        assert_eq!(v["image"], format!("frame_{index:06}"));
+        assert_eq!(v["window"], (index - 2) / 2);
+        assert!(v["latency_seconds"].as_f64().unwrap() >= 0.0);
+    }
+
+    // Against the camera head's own outputs, through the same anchoring and normalisation.
+    let windows = camera_head_poses(8);
+    let raw = |t: usize, j: usize| wint3r::Pose::from_slice(&windows[t].row(j).to_vec());
+    let anchor = raw(0, 0);
+    // Compared as JSON text read back, as the messages were: equal text, equal numbers.
+    let expect = |t: usize, index: usize| {
+        let pose = wint3r::engine::geometry::relative_to(&anchor, &raw(t, index - 2 * t));
+        let (c2w, q) = wint3r::writers::camera_to_world(&pose, index).unwrap();
+        let text = serde_json::json!({"c2w": c2w, "quaternion": q}).to_string();
+        serde_json::from_str::<Value>(&text).unwrap()
+    };
+    let fields = |v: &Value| serde_json::json!({"c2w": v["c2w"], "quaternion": v["quaternion"]});
+    for v in &got.provisional {
+        let index = v["index"].as_u64().unwrap() as usize;
+        let want = expect((index - 2) / 2, index);
+        assert_eq!(fields(v), want, "provisional {index}");
+    }
+    for v in &got.frames {
+        let index = v["index"].as_u64().unwrap() as usize;
+        let last = v["window"].as_u64().unwrap() as usize;
+        assert_eq!(last, (index / 2).min(2), "frame {index}: its last window");
+        assert_eq!(fields(v), expect(last, index), "final {index}");
+    }
+
+    // How far: the translation against the trajectory's extent (the largest distance between
+    // two final camera centres), and the rotation angle.
+    let extent = got
+        .frames
+        .iter()
+        .flat_map(|a| got.frames.iter().map(move |b| pose_distance(a, b).0))
+        .fold(0.0, f64::max);
+    for v in &got.provisional {
+        let index = v["index"].as_u64().unwrap() as usize;
+        let (d, angle) = pose_distance(v, &got.frames[index]);
+        println!(
+            "frame {index}: provisional (window {}) to final (window {}): {d:.4} ({:.1}% of the \
+             extent {extent:.4}), {angle:.3} deg",
+            v["window"],
+            got.frames[index]["window"],
+            100.0 * d / extent
+        );
+        // The last two frames end with the window they began in (no padded window follows 8).
+        if index >= 6 {
+            assert_eq!((d, angle), (0.0, 0.0), "frame {index}");
+        }
+    }
+}
+
+/// `?provisional=0`: only the final frames, as before provisional poses.
+#[test]
+fn provisional_0_sends_only_final_frames() {
+    let server = TestServer::start(Limits::default(), None);
+    let frames = room_frames(6);
+    let got = session(
+        &server.url("?points=0&provisional=0"),
+        None,
+        frames_then_end(&frames),
+    );
+    assert_eq!(got.ready.as_ref().unwrap()["provisional"], false);
+    assert!(got.provisional.is_empty(), "{:?}", got.provisional);
+    assert_eq!(got.frames.len(), 6);
+    assert!(got.order.iter().all(|(last, _)| *last));
 }
