@@ -1,6 +1,8 @@
 //! Load on `wint3r serve`: concurrent live sessions on loopback, each streaming the same
 //! frames; every session's poses must equal those of one session alone, and the latency of each
-//! frame (sent → its final message) is reported as p50/p99.
+//! frame, sent → its provisional pose and sent → its final message, is reported as p50/p90/p99;
+//! so is how far each provisional pose is from the final one of the same frame (in the session
+//! alone).
 //!
 //! ```sh
 //! cargo run --release --example serve_load -- --models onnx/tiny --frames-dir ../shared/data/room/rgb \
@@ -8,7 +10,8 @@
 //! ```
 //!
 //! The server runs in this process on 127.0.0.1 with a port the OS picks; frames are the
-//! folder's PNG/JPEG files in name order, repeated to `--frames`. Prints one JSON object.
+//! folder's PNG/JPEG files in name order, repeated to `--frames`. `--sessions 0` runs the
+//! session alone only. Prints one JSON object.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -44,8 +47,20 @@ struct Args {
     ort_lib: Option<PathBuf>,
 }
 
-/// One session: the poses (without the session's own fields) and each frame's latency.
-async fn session(url: String, frames: Vec<Vec<u8>>, fps: f64) -> (Vec<Value>, Vec<f64>) {
+/// What one session got.
+#[derive(Default)]
+struct Got {
+    /// The final poses, without the session's own fields.
+    poses: Vec<Value>,
+    /// Seconds from each frame's send to its final message.
+    latency: Vec<f64>,
+    /// The provisional messages as they came, and the seconds from send to each.
+    provisional: Vec<Value>,
+    provisional_latency: Vec<f64>,
+}
+
+/// One session at `fps` (0: as fast as taken).
+async fn session(url: String, frames: Vec<Vec<u8>>, fps: f64) -> Got {
     let (ws, _) = tokio_tungstenite::connect_async(url)
         .await
         .expect("connect");
@@ -66,7 +81,7 @@ async fn session(url: String, frames: Vec<Vec<u8>>, fps: f64) -> (Vec<Value>, Ve
             .expect("end");
         tx
     });
-    let (mut poses, mut latency) = (Vec::new(), Vec::new());
+    let mut got = Got::default();
     while let Some(Ok(msg)) = rx.next().await {
         match msg {
             Message::Text(t) => {
@@ -74,12 +89,18 @@ async fn session(url: String, frames: Vec<Vec<u8>>, fps: f64) -> (Vec<Value>, Ve
                 match v["type"].as_str() {
                     Some("frame") => {
                         let i = v["index"].as_u64().unwrap() as usize;
-                        latency.push(sent.lock().unwrap()[i].elapsed().as_secs_f64());
+                        let s = sent.lock().unwrap()[i].elapsed().as_secs_f64();
+                        if v["final"] == false {
+                            got.provisional_latency.push(s);
+                            got.provisional.push(v);
+                            continue;
+                        }
+                        got.latency.push(s);
                         let m = v.as_object_mut().unwrap();
                         for k in ["type", "final", "dropped", "latency_seconds"] {
                             m.remove(k);
                         }
-                        poses.push(v);
+                        got.poses.push(v);
                     }
                     Some("error") => panic!("{v}"),
                     _ => {}
@@ -90,11 +111,65 @@ async fn session(url: String, frames: Vec<Vec<u8>>, fps: f64) -> (Vec<Value>, Ve
         }
     }
     drop(sender.await);
-    (poses, latency)
+    got
 }
 
 fn quantile(sorted: &[f64], q: f64) -> f64 {
     sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// p50/p90/p99 (null for no samples).
+fn quantiles(samples: impl IntoIterator<Item = f64>) -> Value {
+    let mut v: Vec<f64> = samples.into_iter().collect();
+    if v.is_empty() {
+        return Value::Null;
+    }
+    v.sort_by(f64::total_cmp);
+    json!({"n": v.len(), "p50_s": quantile(&v, 0.5), "p90_s": quantile(&v, 0.9), "p99_s": quantile(&v, 0.99)})
+}
+
+/// A message's camera centre and unit quaternion (x, y, z, w).
+fn centre_and_rotation(v: &Value) -> ([f64; 3], [f64; 4]) {
+    let m: [[f64; 4]; 4] = serde_json::from_value(v["c2w"].clone()).unwrap();
+    let q: [f64; 4] = serde_json::from_value(v["quaternion"].clone()).unwrap();
+    ([m[0][3], m[1][3], m[2][3]], q)
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f64>().sqrt()
+}
+
+/// How far each provisional pose is from the final pose of the same frame: the translation,
+/// alone and against the trajectory's extent (the largest distance between two final camera
+/// centres), and the rotation angle.
+fn provisional_to_final(got: &Got) -> Value {
+    let finals: Vec<([f64; 3], [f64; 4])> = got.poses.iter().map(centre_and_rotation).collect();
+    let extent = finals
+        .iter()
+        .flat_map(|a| finals.iter().map(move |b| distance(a.0, b.0)))
+        .fold(0.0, f64::max);
+    let frames: Vec<Value> = got
+        .provisional
+        .iter()
+        .map(|p| {
+            let i = p["index"].as_u64().unwrap() as usize;
+            let ((tp, qp), (tf, qf)) = (centre_and_rotation(p), finals[i]);
+            let d = distance(tp, tf);
+            let dot = (0..4).map(|k| qp[k] * qf[k]).sum::<f64>().abs().min(1.0);
+            json!({
+                "index": i, "windows": [p["window"].clone(), got.poses[i]["window"].clone()],
+                "translation": d, "translation_of_extent": d / extent,
+                "rotation_deg": 2.0 * dot.acos().to_degrees(),
+            })
+        })
+        .collect();
+    json!({"extent": extent, "frames": frames})
+}
+
+fn load_average() -> String {
+    std::fs::read_to_string("/proc/loadavg")
+        .map(|s| s.split_whitespace().take(3).collect::<Vec<_>>().join(" "))
+        .unwrap_or_default()
 }
 
 fn main() {
@@ -128,7 +203,8 @@ fn main() {
         },
         jobs_dir: jobs.path().to_path_buf(),
         limits: Limits {
-            max_sessions: a.sessions.max(1),
+            // One more for the probe that waits for the models, which may not have closed yet.
+            max_sessions: a.sessions.max(1) + 1,
             idle_timeout: Duration::from_secs(600),
             ..Limits::default()
         },
@@ -154,7 +230,8 @@ fn main() {
     let report = rt.block_on(async {
         // Ready once one session alone ran: its poses are the reference.
         let start = Instant::now();
-        let (alone, alone_latency) = loop {
+        let load_before = load_average();
+        let alone = loop {
             match tokio_tungstenite::connect_async(url.clone()).await {
                 Ok((ws, _)) => {
                     drop(ws);
@@ -166,28 +243,37 @@ fn main() {
                 Err(e) => panic!("the server never took a session: {e}"),
             }
         };
+        let load_alone = load_average();
         let t = Instant::now();
         let runs = futures_util::future::join_all(
             (0..a.sessions).map(|_| session(url.clone(), frames.clone(), a.fps)),
         )
         .await;
         let wall = t.elapsed().as_secs_f64();
-        let equal = runs.iter().filter(|(p, _)| *p == alone).count();
-        let mut lat: Vec<f64> = runs.iter().flat_map(|(_, l)| l.iter().copied()).collect();
-        lat.sort_by(f64::total_cmp);
-        let mut one = alone_latency.clone();
-        one.sort_by(f64::total_cmp);
+        let equal = runs.iter().filter(|r| r.poses == alone.poses).count();
+        let concurrent = (a.sessions > 0).then(|| {
+            json!({
+                "wall_s": wall,
+                "frames_per_s": (a.sessions * a.frames) as f64 / wall,
+                "final": quantiles(runs.iter().flat_map(|r| r.latency.iter().copied())),
+                "provisional": quantiles(runs.iter().flat_map(|r| r.provisional_latency.iter().copied())),
+                "load_average_after": load_average(),
+            })
+        });
         json!({
             "cpu": wint3r::runtime::cpu::describe(),
+            "models": a.models,
             "sessions": a.sessions, "frames": a.frames, "workers": a.workers,
             "threads": a.threads, "size": a.size, "fps_per_session": a.fps,
             "sessions_equal_to_alone": equal,
-            "alone": {"p50_s": quantile(&one, 0.5), "p99_s": quantile(&one, 0.99)},
-            "concurrent": {
-                "wall_s": wall,
-                "frames_per_s": (a.sessions * a.frames) as f64 / wall,
-                "p50_s": quantile(&lat, 0.5), "p99_s": quantile(&lat, 0.99),
+            "load_average_before": load_before,
+            "alone": {
+                "final": quantiles(alone.latency.iter().copied()),
+                "provisional": quantiles(alone.provisional_latency.iter().copied()),
+                "load_average_after": load_alone,
+                "provisional_to_final": provisional_to_final(&alone),
             },
+            "concurrent": concurrent,
         })
     });
     let _ = stop_tx.send(());
