@@ -45,6 +45,10 @@ struct Args {
     size: usize,
     #[arg(long)]
     ort_lib: Option<PathBuf>,
+    /// Frames of a first session, as fast as taken and not measured, so that the measured ones
+    /// find the model warm (a large model's first window is slow)
+    #[arg(long, default_value_t = 0)]
+    warmup: usize,
 }
 
 /// What one session got.
@@ -235,6 +239,10 @@ fn main() {
             match tokio_tungstenite::connect_async(url.clone()).await {
                 Ok((ws, _)) => {
                     drop(ws);
+                    if a.warmup > 0 {
+                        let first = frames.iter().cycle().take(a.warmup).cloned().collect();
+                        session(url.clone(), first, 0.0).await;
+                    }
                     break session(url.clone(), frames.clone(), a.fps).await;
                 }
                 Err(_) if start.elapsed() < Duration::from_secs(300) => {
@@ -264,7 +272,7 @@ fn main() {
             "cpu": wint3r::runtime::cpu::describe(),
             "models": a.models,
             "sessions": a.sessions, "frames": a.frames, "workers": a.workers,
-            "threads": a.threads, "size": a.size, "fps_per_session": a.fps,
+            "threads": a.threads, "size": a.size, "fps_per_session": a.fps, "warmup": a.warmup,
             "sessions_equal_to_alone": equal,
             "load_average_before": load_before,
             "alone": {
