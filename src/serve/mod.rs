@@ -1,9 +1,9 @@
 //! `wint3r serve`: the models opened once and kept warm behind HTTP and WebSocket (axum on
-//! tokio). Live sessions stream frames in and final frames out (`live`); jobs take a whole
-//! upload and leave the outputs of `wint3r reconstruct` (`jobs`); `/healthz`, `/readyz` and
-//! `/metrics` are for the orchestrator (`app`, `metrics`). What a client may ask is bounded
-//! (`limits`); SIGTERM drains (`shutdown`). The service is a caller of the library's run,
-//! [`crate::reconstruct`], never a second copy of the pipeline.
+//! tokio). Live sessions stream frames in and provisional poses and final frames out (`live`);
+//! jobs take a whole upload and leave the outputs of `wint3r reconstruct` (`jobs`); `/healthz`,
+//! `/readyz` and `/metrics` are for the orchestrator (`app`, `metrics`). What a client may ask
+//! is bounded (`limits`); SIGTERM drains (`shutdown`). The service is a caller of the library's
+//! run, [`crate::reconstruct`], never a second copy of the pipeline.
 //!
 //! Threads: the async runtime only moves bytes; each live session's windows and each job run
 //! on a blocking thread, on one model instance (`workers`) for all its windows.
