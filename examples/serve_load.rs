@@ -159,11 +159,21 @@ fn provisional_to_final(got: &Got) -> Value {
             let i = p["index"].as_u64().unwrap() as usize;
             let ((tp, qp), (tf, qf)) = (centre_and_rotation(p), finals[i]);
             let d = distance(tp, tf);
-            let dot = (0..4).map(|k| qp[k] * qf[k]).sum::<f64>().abs().min(1.0);
+            // The rotation angle, 4 atan2(|p − q|, |p + q|) with q's sign taken to p's side:
+            // exact 0 for equal rotations, where the arccosine of a dot product rounded just
+            // below 1 is not.
+            let s = (0..4).map(|k| qp[k] * qf[k]).sum::<f64>().signum();
+            let norm = |sign: f64| {
+                (0..4)
+                    .map(|k| (qp[k] + sign * s * qf[k]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+            };
+            let angle = 2.0 * 2.0 * norm(-1.0).atan2(norm(1.0));
             json!({
                 "index": i, "windows": [p["window"].clone(), got.poses[i]["window"].clone()],
                 "translation": d, "translation_of_extent": d / extent,
-                "rotation_deg": 2.0 * dot.acos().to_degrees(),
+                "rotation_deg": angle.to_degrees(),
             })
         })
         .collect();

@@ -1240,8 +1240,16 @@ fn pose_distance(a: &Value, b: &Value) -> (f64, f64) {
         .map(|i| (ma[i][3] - mb[i][3]).powi(2))
         .sum::<f64>()
         .sqrt();
-    let dot: f64 = (0..4).map(|i| qa[i] * qb[i]).sum::<f64>().abs().min(1.0);
-    (d, 2.0 * dot.acos().to_degrees())
+    // 2 atan2(|p − q|, |p + q|) is the angle between the quaternions; twice that, the
+    // rotations'. Exact 0 for equal ones (an arccosine near 1 is not).
+    let s = (0..4).map(|i| qa[i] * qb[i]).sum::<f64>().signum();
+    let norm = |sign: f64| {
+        (0..4)
+            .map(|i| (qa[i] + sign * s * qb[i]).powi(2))
+            .sum::<f64>()
+            .sqrt()
+    };
+    (d, (4.0 * norm(-1.0).atan2(norm(1.0))).to_degrees())
 }
 
 /// A session on the room's 8 frames sends, for each frame whose first window ran before its
