@@ -26,9 +26,8 @@
 //! union-find keeps each track's root at its newest observation, so no live node ever points
 //! into a frame that has left, and the frames' buffers are reused.
 
-use std::collections::VecDeque;
-
 use ndarray::{ArrayView2, ArrayView3};
+use rayon::prelude::*;
 
 use crate::engine::frame::CropGeometry;
 use crate::{Error, Result};
@@ -69,23 +68,31 @@ pub struct Camera {
 }
 
 impl Camera {
-    /// The point in camera coordinates.
-    fn camera_point(&self, p: [f32; 3]) -> [f64; 3] {
+    /// The depth of a point in the camera: the third row of `R p + t`, in the same operations
+    /// (and so the same bits) as [`Camera::pixel`]'s.
+    fn depth(&self, p: [f32; 3]) -> f64 {
         let p = p.map(f64::from);
-        let r = &self.r;
-        [0, 1, 2].map(|i| r[i][0] * p[0] + r[i][1] * p[1] + r[i][2] * p[2] + self.t[i])
+        let r = &self.r[2];
+        r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + self.t[2]
     }
 
-    /// The pixel (column, row) a point falls in and its depth, if it is in front of the camera
-    /// and inside a `w` × `h` image.
-    fn pixel(&self, p: [f32; 3], w: usize, h: usize) -> Option<(usize, f64)> {
-        let [x, y, z] = self.camera_point(p);
+    /// The pixel (row-major index in a `w` × `h` image; `wf`, `hf` the same as f64) a point
+    /// falls in and its depth, if it is in front of the camera and inside the image. The pixel
+    /// is the floor of the projection: for the non-negative values inside, the cast truncates
+    /// to it, and `floor(x) < w` exactly when `x < w` for a whole `w`.
+    #[inline(always)]
+    fn pixel(&self, p: [f32; 3], w: usize, wf: f64, hf: f64) -> Option<(usize, f64)> {
+        let p = p.map(f64::from);
+        let (r, t) = (&self.r, &self.t);
+        let x = r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + t[0];
+        let y = r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + t[1];
+        let z = r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + t[2];
         if z.is_nan() || z <= 0.0 {
             return None;
         }
-        let u = (self.fx * x / z + self.cx).floor();
-        let v = (self.fy * y / z + self.cy).floor();
-        let inside = u >= 0.0 && v >= 0.0 && u < w as f64 && v < h as f64;
+        let u = self.fx * x / z + self.cx;
+        let v = self.fy * y / z + self.cy;
+        let inside = u >= 0.0 && v >= 0.0 && u < wf && v < hf;
         inside.then(|| (v as usize * w + u as usize, z))
     }
 }
@@ -153,6 +160,9 @@ impl FuseStats {
 
 const NONE: u32 = u32::MAX;
 
+/// Pixels per parallel block of a frame pair's comparison (a few rows at 512×384).
+const BLOCK: usize = 4096;
+
 /// A track of more than one observation, held at its root (its newest observation).
 struct Track {
     sum: [f64; 3],
@@ -163,9 +173,18 @@ struct Track {
     obs: Vec<Obs>,
 }
 
-/// A frame inside the neighbourhood.
+/// What a merge takes from each side: a track's totals and best observation, or a single
+/// pixel's.
+#[derive(Clone, Copy)]
+struct Totals {
+    sum: [f64; 3],
+    weight: f64,
+    conf: f32,
+    rgb: [u8; 3],
+}
+
+/// A frame inside the neighbourhood, its maps row-major.
 struct Held {
-    seq: u64,
     index: u32,
     camera: Camera,
     crop: CropGeometry,
@@ -174,10 +193,6 @@ struct Held {
     depth: Vec<f32>,
     conf: Vec<f32>,
     rgb: Vec<[u8; 3]>,
-    /// Union-find parent of each pixel's node (itself when a root).
-    parent: Vec<u32>,
-    /// The [`Track`] of a root with more than one observation, else [`NONE`].
-    track: Vec<u32>,
 }
 
 impl Held {
@@ -190,17 +205,49 @@ impl Held {
             y: y as f32,
         }
     }
+
+    /// The one-observation totals of a pixel. The weight is the confidence, or 1 where that
+    /// is not a positive finite number (so that the mean stays defined).
+    fn single(&self, pix: usize) -> Totals {
+        let c = self.conf[pix];
+        let weight = if c.is_finite() && c > 0.0 {
+            f64::from(c)
+        } else {
+            1.0
+        };
+        let p = self.xyz[pix].map(f64::from);
+        Totals {
+            sum: p.map(|x| x * weight),
+            weight,
+            conf: c,
+            rgb: self.rgb[pix],
+        }
+    }
 }
 
 /// The streaming fusion; see the module docs.
+///
+/// Frame number `seq` (its arrival number) lives in ring slot `seq % ring`, where the ring has
+/// a slot for each frame of the neighbourhood and one for the frame being added; node
+/// `slot · H·W + pixel` is that pixel's union-find node, and the union-find is two flat arrays
+/// over all nodes.
 pub struct Fuser {
     opts: FuseOptions,
     /// (H, W) of the first frame; all must match.
     size: Option<(usize, usize)>,
-    held: VecDeque<Held>,
-    spare: Vec<Held>,
+    /// The ring's frames, by slot (allocated as first used, then reused).
+    frames: Vec<Held>,
+    /// The arrival number of the oldest held frame, and how many are held.
+    first_seq: u64,
+    held: usize,
+    /// Union-find parent of each node (itself when a root).
+    parent: Vec<u32>,
+    /// The [`Track`] of a root with more than one observation, else [`NONE`].
+    track: Vec<u32>,
     tracks: Vec<Track>,
     free_tracks: Vec<u32>,
+    /// The agreeing pixel pairs of one frame pair, per block of pixels (reused).
+    pairs: Vec<Vec<(u32, u32)>>,
     next_seq: u64,
     stats: FuseStats,
 }
@@ -214,10 +261,14 @@ impl Fuser {
                 ..opts
             },
             size: None,
-            held: VecDeque::new(),
-            spare: Vec::new(),
+            frames: Vec::new(),
+            first_seq: 0,
+            held: 0,
+            parent: Vec::new(),
+            track: Vec::new(),
             tracks: Vec::new(),
             free_tracks: Vec::new(),
+            pairs: Vec::new(),
             next_seq: 0,
             stats: FuseStats::default(),
         }
@@ -227,63 +278,42 @@ impl Fuser {
         &self.stats
     }
 
-    /// Bytes held now: the frames of the neighbourhood and the open tracks.
+    /// Bytes held now: the frames of the neighbourhood, the union-find and the open tracks.
     pub fn held_bytes(&self) -> usize {
-        let per_pixel = 12 + 4 + 4 + 3 + 4 + 4;
+        let per_pixel = 12 + 4 + 4 + 3;
         let frames: usize = self
-            .held
+            .frames
             .iter()
-            .chain(&self.spare)
             .map(|h| h.xyz.capacity() * per_pixel)
             .sum();
+        let nodes = (self.parent.capacity() + self.track.capacity()) * 4;
+        let pairs: usize = self.pairs.iter().map(|p| p.capacity() * 8).sum();
         let tracks: usize = self
             .tracks
             .iter()
             .map(|t| std::mem::size_of::<Track>() + t.obs.capacity() * 12)
             .sum();
-        frames + tracks
+        frames + nodes + pairs + tracks
     }
 
-    /// Slots of the node ring: the neighbourhood and the frame being added.
-    fn ring(&self) -> u64 {
-        self.opts.neighbours as u64 + 1
+    /// Slots of the ring: the neighbourhood and the frame being added.
+    fn ring(&self) -> usize {
+        self.opts.neighbours + 1
+    }
+
+    fn slot(&self, seq: u64) -> usize {
+        (seq % self.ring() as u64) as usize
     }
 
     fn pixels(&self) -> usize {
         self.size.map_or(0, |(h, w)| h * w)
     }
 
-    /// Node id of pixel `pix` of the frame with sequence number `seq`.
-    fn node(&self, seq: u64, pix: usize) -> u32 {
-        ((seq % self.ring()) as usize * self.pixels() + pix) as u32
-    }
-
-    /// Position in `held` and pixel of a node.
-    fn locate(&self, node: u32) -> (usize, usize) {
+    /// The frame and pixel of a node.
+    fn locate(&self, node: u32) -> (&Held, usize) {
         let hw = self.pixels();
         let (slot, pix) = (node as usize / hw, node as usize % hw);
-        let first = self.held[0].seq;
-        let ring = self.ring();
-        let pos = (slot as u64 + ring - first % ring) % ring;
-        (pos as usize, pix)
-    }
-
-    fn parent(&self, node: u32) -> u32 {
-        let (pos, pix) = self.locate(node);
-        self.held[pos].parent[pix]
-    }
-
-    fn find(&mut self, mut node: u32) -> u32 {
-        loop {
-            let p = self.parent(node);
-            if p == node {
-                return node;
-            }
-            let gp = self.parent(p);
-            let (pos, pix) = self.locate(node);
-            self.held[pos].parent[pix] = gp;
-            node = p;
-        }
+        (&self.frames[slot], pix)
     }
 
     /// Adds a frame; every point that can grow no more goes to `out`. Frames must come in
@@ -314,6 +344,8 @@ impl Fuser {
                     )));
                 }
                 self.size = Some((h, w));
+                self.parent = vec![0; nodes as usize];
+                self.track = vec![NONE; nodes as usize];
             }
             Some(s) if s != (h, w) => {
                 return Err(bad(format!(
@@ -323,25 +355,28 @@ impl Fuser {
             }
             Some(_) => {}
         }
-        if let Some(last) = self.held.back()
-            && frame.index <= last.index
-        {
-            return Err(bad(format!(
-                "fusion: frame {} came after frame {}",
-                frame.index, last.index
-            )));
+        if self.held > 0 {
+            let last = &self.frames[self.slot(self.next_seq - 1)];
+            if frame.index <= last.index {
+                return Err(bad(format!(
+                    "fusion: frame {} came after frame {}",
+                    frame.index, last.index
+                )));
+            }
         }
         let seq = self.next_seq;
         self.next_seq += 1;
-        let held = self.hold(frame, seq);
-        self.stats.frames += 1;
-        self.stats.observations += held.depth.iter().filter(|d| !d.is_nan()).count() as u64;
-        self.held.push_back(held);
-        let newest = self.held.len() - 1;
-        for older in (0..newest).rev() {
-            self.match_pair(older, newest);
+        if self.held == 0 {
+            self.first_seq = seq;
         }
-        while self.held.len() > self.opts.neighbours {
+        let kept = self.hold(frame, seq);
+        self.held += 1;
+        self.stats.frames += 1;
+        self.stats.observations += kept;
+        for older in (self.first_seq..seq).rev() {
+            self.match_pair(older, seq);
+        }
+        while self.held > self.opts.neighbours {
             self.evict(out)?;
         }
         Ok(())
@@ -349,28 +384,41 @@ impl Fuser {
 
     /// Every point still open goes to `out`; the fuser is empty again.
     pub fn finish(&mut self, out: &mut dyn FnMut(FusedPoint) -> Result<()>) -> Result<()> {
-        while !self.held.is_empty() {
+        while self.held > 0 {
             self.evict(out)?;
         }
         Ok(())
     }
 
-    /// The frame's buffers, filled (reusing a spare frame's allocation).
-    fn hold(&mut self, f: &FuseFrame, seq: u64) -> Held {
+    /// Fills the frame's slot (reusing its buffers) and its nodes; returns how many pixels it
+    /// keeps.
+    fn hold(&mut self, f: &FuseFrame, seq: u64) -> u64 {
         let (h, w, _) = f.points_world.dim();
-        let mut held = self.spare.pop().unwrap_or_else(|| Held {
-            seq,
-            index: 0,
-            camera: f.camera,
-            crop: f.crop,
-            xyz: Vec::new(),
-            depth: Vec::new(),
-            conf: Vec::new(),
-            rgb: Vec::new(),
-            parent: Vec::new(),
-            track: Vec::new(),
-        });
-        held.seq = seq;
+        let hw = h * w;
+        let slot = self.slot(seq);
+        if slot == self.frames.len() {
+            self.frames.push(Held {
+                index: f.index,
+                camera: f.camera,
+                crop: f.crop,
+                xyz: Vec::with_capacity(hw),
+                depth: Vec::with_capacity(hw),
+                conf: Vec::with_capacity(hw),
+                rgb: Vec::with_capacity(hw),
+            });
+        }
+        let points = f.points_world.as_standard_layout();
+        let conf = f.conf.as_standard_layout();
+        let colors = f.colors.as_standard_layout();
+        let keep = f.keep.as_ref().map(|k| k.as_standard_layout());
+        // Standard layout: every one is a contiguous slice.
+        let (points, conf, colors) = (
+            points.as_slice().unwrap_or_default(),
+            conf.as_slice().unwrap_or_default(),
+            colors.as_slice().unwrap_or_default(),
+        );
+        let keep = keep.as_ref().map(|k| k.as_slice().unwrap_or_default());
+        let held = &mut self.frames[slot];
         held.index = f.index;
         held.camera = f.camera;
         held.crop = f.crop;
@@ -378,67 +426,88 @@ impl Fuser {
         held.depth.clear();
         held.conf.clear();
         held.rgb.clear();
-        held.parent.clear();
-        held.track.clear();
-        let base = self.node(seq, 0);
-        for v in 0..h {
-            for u in 0..w {
-                let p = [0, 1, 2].map(|c| f.points_world[(v, u, c)]);
-                let kept = f.keep.is_none_or(|k| k[(v, u)]) && p.iter().all(|x| x.is_finite());
-                let z = f.camera.camera_point(p)[2];
-                held.xyz.push(p);
-                held.depth
-                    .push(if kept && z > 0.0 { z as f32 } else { f32::NAN });
-                held.conf.push(f.conf[(v, u)]);
-                held.rgb.push([0, 1, 2].map(|c| f.colors[(v, u, c)]));
-                held.parent.push(base + (v * w + u) as u32);
-                held.track.push(NONE);
-            }
+        let mut kept_pixels = 0;
+        for pix in 0..hw {
+            let p = [points[3 * pix], points[3 * pix + 1], points[3 * pix + 2]];
+            let kept = keep.is_none_or(|k| k[pix]) && p.iter().all(|x| x.is_finite());
+            let z = f.camera.depth(p);
+            let depth = if kept && z > 0.0 { z as f32 } else { f32::NAN };
+            kept_pixels += u64::from(!depth.is_nan());
+            held.xyz.push(p);
+            held.depth.push(depth);
+            held.rgb
+                .push([colors[3 * pix], colors[3 * pix + 1], colors[3 * pix + 2]]);
         }
-        held
+        held.conf.extend_from_slice(&conf[..hw]);
+        let base = slot * hw;
+        for (pix, (parent, track)) in self.parent[base..base + hw]
+            .iter_mut()
+            .zip(&mut self.track[base..base + hw])
+            .enumerate()
+        {
+            *parent = (base + pix) as u32;
+            *track = NONE;
+        }
+        kept_pixels
     }
 
-    /// Matches the pixels of two held frames (one to one, both ways) and joins their tracks.
-    fn match_pair(&mut self, older: usize, newer: usize) {
+    /// Matches the pixels of two held frames (one to one, both ways) and joins their tracks:
+    /// the pairs are found in parallel blocks of pixels and joined in pixel order.
+    fn match_pair(&mut self, older: u64, newer: u64) {
         let (h, w) = self.size.unwrap_or((0, 0));
         let rtol = f64::from(self.opts.depth_rtol);
-        let agree = |z: f64, d: f32| (z - f64::from(d)).abs() <= rtol * f64::from(d);
-        let mut pairs = Vec::new();
+        let (sa, sb) = (self.slot(older), self.slot(newer));
+        let hw = h * w;
+        let blocks = hw.div_ceil(BLOCK);
+        self.pairs.resize_with(blocks, Vec::new);
         {
-            let (a, b) = (&self.held[older], &self.held[newer]);
-            for p in 0..h * w {
-                if a.depth[p].is_nan() {
-                    continue;
-                }
-                let Some((q, z)) = b.camera.pixel(a.xyz[p], w, h) else {
-                    continue;
+            let (a, b) = (&self.frames[sa], &self.frames[sb]);
+            self.pairs[..blocks]
+                .par_iter_mut()
+                .enumerate()
+                .for_each(|(k, out)| {
+                    out.clear();
+                    let start = k * BLOCK;
+                    agreeing(a, b, start..(start + BLOCK).min(hw), (w, h), rtol, out);
+                });
+        }
+        let pairs = std::mem::take(&mut self.pairs);
+        let (ba, bb) = ((sa * hw) as u32, (sb * hw) as u32);
+        for &(p, q) in pairs[..blocks].iter().flatten() {
+            self.union(ba + p, bb + q);
+        }
+        self.pairs = pairs;
+    }
+
+    /// The totals and observation count of the track rooted at `root`.
+    fn totals(&self, root: u32) -> (Totals, usize) {
+        match self.track[root as usize] {
+            NONE => {
+                let (held, pix) = self.locate(root);
+                (held.single(pix), 1)
+            }
+            t => {
+                let t = &self.tracks[t as usize];
+                let totals = Totals {
+                    sum: t.sum,
+                    weight: t.weight,
+                    conf: t.conf,
+                    rgb: t.rgb,
                 };
-                if b.depth[q].is_nan() || !agree(z, b.depth[q]) {
-                    continue;
-                }
-                match a.camera.pixel(b.xyz[q], w, h) {
-                    Some((back, z)) if back == p && agree(z, a.depth[p]) => pairs.push((p, q)),
-                    _ => {}
-                }
+                (totals, t.obs.len())
             }
         }
-        let (sa, sb) = (self.held[older].seq, self.held[newer].seq);
-        for (p, q) in pairs {
-            let (na, nb) = (self.node(sa, p), self.node(sb, q));
-            self.union(na, nb);
-        }
     }
 
-    /// The track rooted at `root`: its record, or (a singleton) its one observation.
-    fn observations(&self, root: u32) -> (u32, Obs) {
-        let (pos, pix) = self.locate(root);
-        let w = self.size.map_or(1, |s| s.1);
-        (self.held[pos].track[pix], self.held[pos].obs(pix, w))
-    }
-
-    fn slice<'a>(&'a self, view: &'a (u32, Obs)) -> &'a [Obs] {
-        match view.0 {
-            NONE => std::slice::from_ref(&view.1),
+    /// The frame-ordered observations of the track rooted at `root`: its record's, or (a
+    /// singleton) its one observation.
+    fn observations<'s>(&'s self, root: u32, one: &'s mut Obs) -> &'s [Obs] {
+        match self.track[root as usize] {
+            NONE => {
+                let (held, pix) = self.locate(root);
+                *one = held.obs(pix, self.size.map_or(1, |s| s.1));
+                std::slice::from_ref(one)
+            }
             t => &self.tracks[t as usize].obs,
         }
     }
@@ -446,68 +515,100 @@ impl Fuser {
     /// Joins the tracks of `a` (older frame) and `b` (the newest frame) unless that would put
     /// two observations of one frame, or more than `max_track`, into one track.
     fn union(&mut self, a: u32, b: u32) {
-        let (ra, rb) = (self.find(a), self.find(b));
+        let (ra, rb) = (find(&mut self.parent, a), find(&mut self.parent, b));
         if ra == rb {
             return;
         }
-        let (va, vb) = (self.observations(ra), self.observations(rb));
-        let (oa, ob) = (self.slice(&va), self.slice(&vb));
-        if oa.len() + ob.len() > self.opts.max_track || !disjoint(oa, ob) {
+        let (ta, la) = self.totals(ra);
+        let (tb, lb) = self.totals(rb);
+        if la + lb > self.opts.max_track {
             return;
         }
+        let (mut one_a, mut one_b) = (EMPTY_OBS, EMPTY_OBS);
+        {
+            let oa = self.observations(ra, &mut one_a);
+            let ob = self.observations(rb, &mut one_b);
+            if !disjoint(oa, ob) {
+                return;
+            }
+        }
+        let (ida, idb) = (self.track[ra as usize], self.track[rb as usize]);
+        let mut take = |id: u32| std::mem::take(&mut self.tracks[id as usize].obs);
+        let obs = match (ida, idb) {
+            (NONE, NONE) if one_a.frame < one_b.frame => vec![one_a, one_b],
+            (NONE, NONE) => vec![one_b, one_a],
+            (NONE, ib) => insert(take(ib), one_a),
+            (ia, NONE) => insert(take(ia), one_b),
+            (ia, ib) => merge(take(ia), take(ib)),
+        };
+        let best = if tb.conf > ta.conf { tb } else { ta };
+        let track = Track {
+            sum: [0, 1, 2].map(|k| ta.sum[k] + tb.sum[k]),
+            weight: ta.weight + tb.weight,
+            conf: best.conf,
+            rgb: best.rgb,
+            obs,
+        };
+        let id = match (ida, idb) {
+            (NONE, NONE) => self.new_track(track),
+            (id, NONE) | (NONE, id) => {
+                self.tracks[id as usize] = track;
+                id
+            }
+            (ia, ib) => {
+                self.free_tracks.push(ia);
+                self.tracks[ib as usize] = track;
+                ib
+            }
+        };
         // The root stays at the newest observation: `rb`'s frame is the newest held one.
-        let ta = self.take_track(ra);
-        let tb = self.take_track(rb);
-        let merged = merge(ta, tb);
-        let (pa, xa) = self.locate(ra);
-        self.held[pa].parent[xa] = rb;
-        let id = match self.free_tracks.pop() {
+        self.parent[ra as usize] = rb;
+        self.track[ra as usize] = NONE;
+        self.track[rb as usize] = id;
+    }
+
+    fn new_track(&mut self, track: Track) -> u32 {
+        match self.free_tracks.pop() {
             Some(id) => {
-                self.tracks[id as usize] = merged;
+                self.tracks[id as usize] = track;
                 id
             }
             None => {
-                self.tracks.push(merged);
+                self.tracks.push(track);
                 (self.tracks.len() - 1) as u32
             }
-        };
-        let (pb, xb) = self.locate(rb);
-        self.held[pb].track[xb] = id;
-    }
-
-    /// The track at a root, as an owned record (a singleton's made from its pixel); the slot
-    /// it had is freed.
-    fn take_track(&mut self, root: u32) -> Track {
-        let (pos, pix) = self.locate(root);
-        let w = self.size.map_or(1, |s| s.1);
-        let held = &mut self.held[pos];
-        let t = std::mem::replace(&mut held.track[pix], NONE);
-        if t != NONE {
-            self.free_tracks.push(t);
-            return std::mem::replace(&mut self.tracks[t as usize], EMPTY_TRACK);
         }
-        single(held, pix, w)
     }
 
     /// Sends out every track whose newest observation is in the oldest held frame, and drops
     /// that frame.
     fn evict(&mut self, out: &mut dyn FnMut(FusedPoint) -> Result<()>) -> Result<()> {
-        let Some(seq) = self.held.front().map(|h| h.seq) else {
+        if self.held == 0 {
             return Ok(());
-        };
-        let w = self.size.map_or(1, |s| s.1);
+        }
+        let slot = self.slot(self.first_seq);
+        let (hw, w) = (self.pixels(), self.size.map_or(1, |s| s.1));
+        let base = slot * hw;
         let mut result = Ok(());
-        for pix in 0..self.held[0].depth.len() {
-            if self.held[0].depth[pix].is_nan() {
+        for pix in 0..hw {
+            if self.frames[slot].depth[pix].is_nan() {
                 continue;
             }
-            let node = self.node(seq, pix);
-            if self.find(node) != node {
+            let node = (base + pix) as u32;
+            if find(&mut self.parent, node) != node {
                 continue;
             }
-            let t = std::mem::replace(&mut self.held[0].track[pix], NONE);
+            let t = std::mem::replace(&mut self.track[node as usize], NONE);
             let track = if t == NONE {
-                single(&self.held[0], pix, w)
+                let held = &self.frames[slot];
+                let s = held.single(pix);
+                Track {
+                    sum: s.sum,
+                    weight: s.weight,
+                    conf: s.conf,
+                    rgb: s.rgb,
+                    obs: vec![held.obs(pix, w)],
+                }
             } else {
                 self.free_tracks.push(t);
                 std::mem::replace(&mut self.tracks[t as usize], EMPTY_TRACK)
@@ -524,16 +625,67 @@ impl Fuser {
                 result = out(point);
             }
         }
-        if let Some(h) = self.held.pop_front() {
-            self.spare.push(h);
-        }
-        if self.held.is_empty() {
+        self.held -= 1;
+        self.first_seq += 1;
+        if self.held == 0 {
             self.tracks.clear();
             self.free_tracks.clear();
         }
         result
     }
 }
+
+/// The root of a node's set, halving the path on the way.
+fn find(parent: &mut [u32], mut node: u32) -> u32 {
+    loop {
+        let p = parent[node as usize];
+        if p == node {
+            return node;
+        }
+        let gp = parent[p as usize];
+        parent[node as usize] = gp;
+        node = p;
+    }
+}
+
+/// The pixels of `a` in `pixels` that agree with a pixel of `b` both ways, with that pixel, in
+/// order; see the module docs.
+fn agreeing(
+    a: &Held,
+    b: &Held,
+    pixels: std::ops::Range<usize>,
+    (w, h): (usize, usize),
+    rtol: f64,
+    out: &mut Vec<(u32, u32)>,
+) {
+    let (wf, hf) = (w as f64, h as f64);
+    let agree = |z: f64, d: f32| (z - f64::from(d)).abs() <= rtol * f64::from(d);
+    let start = pixels.start;
+    let (depth, xyz) = (&a.depth[pixels.clone()], &a.xyz[pixels]);
+    for (i, (&dp, &xp)) in depth.iter().zip(xyz).enumerate() {
+        if dp.is_nan() {
+            continue;
+        }
+        let Some((q, z)) = b.camera.pixel(xp, w, wf, hf) else {
+            continue;
+        };
+        let dq = b.depth[q];
+        if dq.is_nan() || !agree(z, dq) {
+            continue;
+        }
+        let p = start + i;
+        match a.camera.pixel(b.xyz[q], w, wf, hf) {
+            Some((back, z)) if back == p && agree(z, dp) => out.push((p as u32, q as u32)),
+            _ => {}
+        }
+    }
+}
+
+const EMPTY_OBS: Obs = Obs {
+    frame: 0,
+    x: 0.0,
+    y: 0.0,
+};
 
 const EMPTY_TRACK: Track = Track {
     sum: [0.0; 3],
@@ -543,62 +695,50 @@ const EMPTY_TRACK: Track = Track {
     obs: Vec::new(),
 };
 
-/// The one-observation track of a pixel. The weight is the confidence, or 1 where that is not
-/// a positive finite number (so that the mean stays defined).
-fn single(held: &Held, pix: usize, w: usize) -> Track {
-    let c = held.conf[pix];
-    let weight = if c.is_finite() && c > 0.0 {
-        f64::from(c)
+/// A frame-ordered list with one more observation, of a frame it does not have.
+fn insert(mut obs: Vec<Obs>, o: Obs) -> Vec<Obs> {
+    if obs.last().is_none_or(|l| l.frame < o.frame) {
+        // The common case, a track growing by the newest frame.
+        obs.push(o);
     } else {
-        1.0
-    };
-    let p = held.xyz[pix].map(f64::from);
-    Track {
-        sum: p.map(|x| x * weight),
-        weight,
-        conf: c,
-        rgb: held.rgb[pix],
-        obs: vec![held.obs(pix, w)],
+        let at = obs.partition_point(|x| x.frame < o.frame);
+        obs.insert(at, o);
     }
+    obs
 }
 
-fn merge(mut a: Track, mut b: Track) -> Track {
-    let best = if b.conf > a.conf { &b } else { &a };
-    let (conf, rgb) = (best.conf, best.rgb);
+/// Two frame-ordered lists of no common frame as one.
+fn merge(mut a: Vec<Obs>, mut b: Vec<Obs>) -> Vec<Obs> {
     let frame = |o: Option<&Obs>| o.map(|o| o.frame);
-    let obs = if frame(a.obs.last()) < frame(b.obs.first()) {
-        // The common case, a track growing by the newest frame: appended in place.
-        a.obs.append(&mut b.obs);
-        a.obs
-    } else if frame(b.obs.last()) < frame(a.obs.first()) {
-        b.obs.append(&mut a.obs);
-        b.obs
+    if frame(a.last()) < frame(b.first()) {
+        a.append(&mut b);
+        a
+    } else if frame(b.last()) < frame(a.first()) {
+        b.append(&mut a);
+        b
     } else {
-        let mut obs = Vec::with_capacity(a.obs.len() + b.obs.len());
+        let mut obs = Vec::with_capacity(a.len() + b.len());
         let (mut i, mut j) = (0, 0);
-        while i < a.obs.len() || j < b.obs.len() {
-            let take_a = j == b.obs.len() || (i < a.obs.len() && a.obs[i].frame < b.obs[j].frame);
+        while i < a.len() || j < b.len() {
+            let take_a = j == b.len() || (i < a.len() && a[i].frame < b[j].frame);
             if take_a {
-                obs.push(a.obs[i]);
+                obs.push(a[i]);
                 i += 1;
             } else {
-                obs.push(b.obs[j]);
+                obs.push(b[j]);
                 j += 1;
             }
         }
         obs
-    };
-    Track {
-        sum: [0, 1, 2].map(|k| a.sum[k] + b.sum[k]),
-        weight: a.weight + b.weight,
-        conf,
-        rgb,
-        obs,
     }
 }
 
 /// Whether two frame-ordered observation lists share no frame.
 fn disjoint(a: &[Obs], b: &[Obs]) -> bool {
+    let frame = |o: Option<&Obs>| o.map(|o| o.frame);
+    if frame(a.last()) < frame(b.first()) || frame(b.last()) < frame(a.first()) {
+        return true;
+    }
     let (mut i, mut j) = (0, 0);
     while i < a.len() && j < b.len() {
         match a[i].frame.cmp(&b[j].frame) {
@@ -610,5 +750,7 @@ fn disjoint(a: &[Obs], b: &[Obs]) -> bool {
     true
 }
 
+#[cfg(test)]
+mod reference;
 #[cfg(test)]
 mod tests;

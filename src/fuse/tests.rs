@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use ndarray::{Array2, Array3};
 
 use super::*;
+use crate::engine::frame::CropGeometry;
 
 const F: f64 = 8.0;
 const H: usize = 6;
@@ -270,9 +271,183 @@ fn memory_is_bounded_by_the_neighbourhood() {
     let mut peak = 0;
     for (i, r) in frames.iter().enumerate() {
         fuser.push(&frame(i, r), &mut |_| Ok(())).unwrap();
-        assert!(fuser.held.len() <= 2);
+        assert!(fuser.held <= 2);
         peak = peak.max(fuser.held_bytes());
     }
     // Three frames' buffers (two held, one spare) and the open tracks of two frames.
     assert!(peak < 3 * H * W * 31 + 2 * H * W * 200, "{peak}");
+}
+
+/// A scene no exact grid describes: cameras that turn and move, a wavy surface with steps, depth
+/// noise about the tolerance, holes in the keep mask, non-finite points, confidences with ties,
+/// zeros and NaNs, and a crop.
+fn rough_frames(n: usize, h: usize, w: usize) -> Vec<(Rendered, Camera, Array2<bool>)> {
+    let mut state = 0x9e37_79b9_7f4a_7c15u64;
+    let mut rand = move || {
+        state = state.wrapping_add(0x9e37_79b9_7f4a_7c15);
+        let mut z = state;
+        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
+        ((z ^ (z >> 31)) >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let f = 0.9 * w as f64;
+    (0..n)
+        .map(|i| {
+            let a = 0.012 * i as f64;
+            let (s, c) = a.sin_cos();
+            let r = [[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]];
+            let centre = [0.03 * i as f64, 0.005 * i as f64, 0.01 * i as f64];
+            let t = [0, 1, 2].map(|k| -(0..3).map(|j| r[k][j] * centre[j]).sum::<f64>());
+            let cam = Camera {
+                r,
+                t,
+                fx: f,
+                fy: f * 1.01,
+                cx: w as f64 / 2.0 + 0.3,
+                cy: h as f64 / 2.0 - 0.2,
+            };
+            let mut rd = Rendered {
+                world: Array3::zeros((h, w, 3)),
+                conf: Array2::zeros((h, w)),
+                colors: Array3::zeros((h, w, 3)),
+                seen: Array2::from_elem((h, w), (0, 0)),
+            };
+            let mut keep = Array2::from_elem((h, w), true);
+            for v in 0..h {
+                for u in 0..w {
+                    let ray = [
+                        (u as f64 + 0.5 - cam.cx) / cam.fx,
+                        (v as f64 + 0.5 - cam.cy) / cam.fy,
+                        1.0,
+                    ];
+                    let step = if (u + 2 * i) % 17 < 5 { 0.6 } else { 0.0 };
+                    let z =
+                        (3.0 + 0.4 * (0.3 * u as f64).sin() - step) * (1.0 + 0.03 * (rand() - 0.5));
+                    let pc = ray.map(|x| x * z);
+                    // World = Rᵀ (p − t).
+                    let world: [f64; 3] =
+                        [0, 1, 2].map(|k| (0..3).map(|j| r[j][k] * (pc[j] - t[j])).sum());
+                    for (k, x) in world.iter().enumerate() {
+                        rd.world[(v, u, k)] = *x as f32;
+                    }
+                    let roll = rand();
+                    if roll < 0.01 {
+                        rd.world[(v, u, 1)] = f32::NAN;
+                    } else if roll < 0.02 {
+                        rd.world[(v, u, 2)] = f32::INFINITY;
+                    }
+                    keep[(v, u)] = rand() > 0.05;
+                    rd.conf[(v, u)] = match (rand() * 20.0) as u32 {
+                        0 => 0.0,
+                        1 => f32::NAN,
+                        2 => -1.0,
+                        k => (k % 4) as f32 + 0.5,
+                    };
+                    for k in 0..3 {
+                        rd.colors[(v, u, k)] = (rand() * 255.0) as u8;
+                    }
+                }
+            }
+            (rd, cam, keep)
+        })
+        .collect()
+}
+
+/// (xyz, rgb, conf, track) of every point in order, floats as bits.
+type Bits = (Vec<u32>, [u8; 3], u32, Vec<(u32, u32, u32)>);
+
+fn bits(p: &FusedPoint) -> Bits {
+    (
+        p.xyz.iter().map(|x| x.to_bits()).collect(),
+        p.rgb,
+        p.conf.to_bits(),
+        p.track
+            .iter()
+            .map(|o| (o.frame, o.x.to_bits(), o.y.to_bits()))
+            .collect(),
+    )
+}
+
+#[test]
+fn the_fusion_gives_the_reference_fusions_bits() {
+    let (h, w) = (30, 44);
+    let frames = rough_frames(23, h, w);
+    let crop = CropGeometry {
+        resized_w: 50,
+        resized_h: 36,
+        crop_x: 3,
+        crop_y: 2,
+        orig_w: 100,
+        orig_h: 72,
+    };
+    let cases = [
+        FuseOptions::default(),
+        FuseOptions {
+            depth_rtol: 0.05,
+            neighbours: 3,
+            max_track: 4,
+        },
+        FuseOptions {
+            depth_rtol: 0.01,
+            neighbours: 12,
+            max_track: 64,
+        },
+    ];
+    for opts in cases {
+        let mut fast = Fuser::new(opts);
+        let mut slow = reference::Fuser::new(opts);
+        let (mut got, mut want) = (Vec::new(), Vec::new());
+        for (i, (r, cam, keep)) in frames.iter().enumerate() {
+            // Every fifth frame is skipped in the numbering, and one in three has all pixels kept.
+            let f = FuseFrame {
+                index: (i + i / 5) as u32,
+                points_world: r.world.view(),
+                conf: r.conf.view(),
+                colors: r.colors.view(),
+                keep: (i % 3 != 0).then(|| keep.view()),
+                camera: *cam,
+                crop,
+            };
+            fast.push(&f, &mut |p| {
+                got.push(bits(&p));
+                Ok(())
+            })
+            .unwrap();
+            slow.push(&f, &mut |p| {
+                want.push(bits(&p));
+                Ok(())
+            })
+            .unwrap();
+            if i == 15 {
+                // A finish in the middle: both start afresh.
+                fast.finish(&mut |p| {
+                    got.push(bits(&p));
+                    Ok(())
+                })
+                .unwrap();
+                slow.finish(&mut |p| {
+                    want.push(bits(&p));
+                    Ok(())
+                })
+                .unwrap();
+            }
+        }
+        fast.finish(&mut |p| {
+            got.push(bits(&p));
+            Ok(())
+        })
+        .unwrap();
+        slow.finish(&mut |p| {
+            want.push(bits(&p));
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!(fast.stats(), slow.stats(), "{opts:?}");
+        assert_eq!(got.len(), want.len(), "{opts:?}");
+        assert!(got == want, "{opts:?}");
+        // The scene fuses, and hits the cap and the frame rule.
+        let s = fast.stats();
+        assert!(s.points < s.observations / 2, "{opts:?}: {s:?}");
+        assert!(s.track_lengths.len() > 3, "{opts:?}: {s:?}");
+    }
 }
