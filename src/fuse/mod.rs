@@ -69,31 +69,11 @@ pub struct Camera {
 
 impl Camera {
     /// The depth of a point in the camera: the third row of `R p + t`, in the same operations
-    /// (and so the same bits) as [`Camera::pixel`]'s.
+    /// (and so the same bits) as [`project`]'s.
     fn depth(&self, p: [f32; 3]) -> f64 {
         let p = p.map(f64::from);
         let r = &self.r[2];
         r[0] * p[0] + r[1] * p[1] + r[2] * p[2] + self.t[2]
-    }
-
-    /// The pixel (row-major index in a `w` × `h` image; `wf`, `hf` the same as f64) a point
-    /// falls in and its depth, if it is in front of the camera and inside the image. The pixel
-    /// is the floor of the projection: for the non-negative values inside, the cast truncates
-    /// to it, and `floor(x) < w` exactly when `x < w` for a whole `w`.
-    #[inline(always)]
-    fn pixel(&self, p: [f32; 3], w: usize, wf: f64, hf: f64) -> Option<(usize, f64)> {
-        let p = p.map(f64::from);
-        let (r, t) = (&self.r, &self.t);
-        let x = r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + t[0];
-        let y = r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + t[1];
-        let z = r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + t[2];
-        if z.is_nan() || z <= 0.0 {
-            return None;
-        }
-        let u = self.fx * x / z + self.cx;
-        let v = self.fy * y / z + self.cy;
-        let inside = u >= 0.0 && v >= 0.0 && u < wf && v < hf;
-        inside.then(|| (v as usize * w + u as usize, z))
     }
 }
 
@@ -248,6 +228,12 @@ pub struct Fuser {
     free_tracks: Vec<u32>,
     /// The agreeing pixel pairs of one frame pair, per block of pixels (reused).
     pairs: Vec<Vec<(u32, u32)>>,
+    /// Where the newer frame's points fall in the older (pixel, depth), and the older's in the
+    /// newer, for the pair being compared (reused).
+    to_a: Vec<u32>,
+    to_a_depth: Vec<f64>,
+    to_b: Vec<u32>,
+    to_b_depth: Vec<f64>,
     next_seq: u64,
     stats: FuseStats,
 }
@@ -269,6 +255,10 @@ impl Fuser {
             tracks: Vec::new(),
             free_tracks: Vec::new(),
             pairs: Vec::new(),
+            to_a: Vec::new(),
+            to_a_depth: Vec::new(),
+            to_b: Vec::new(),
+            to_b_depth: Vec::new(),
             next_seq: 0,
             stats: FuseStats::default(),
         }
@@ -287,7 +277,9 @@ impl Fuser {
             .map(|h| h.xyz.capacity() * per_pixel)
             .sum();
         let nodes = (self.parent.capacity() + self.track.capacity()) * 4;
-        let pairs: usize = self.pairs.iter().map(|p| p.capacity() * 8).sum();
+        let pairs: usize = self.pairs.iter().map(|p| p.capacity() * 8).sum::<usize>()
+            + (self.to_a.capacity() + self.to_b.capacity()) * 4
+            + (self.to_a_depth.capacity() + self.to_b_depth.capacity()) * 8;
         let tracks: usize = self
             .tracks
             .iter()
@@ -452,23 +444,39 @@ impl Fuser {
     }
 
     /// Matches the pixels of two held frames (one to one, both ways) and joins their tracks:
-    /// the pairs are found in parallel blocks of pixels and joined in pixel order.
+    /// the projections and pairs are computed in parallel blocks of pixels, and the pairs
+    /// joined in pixel order.
     fn match_pair(&mut self, older: u64, newer: u64) {
-        let (h, w) = self.size.unwrap_or((0, 0));
+        let size = self.size.unwrap_or((0, 0));
         let rtol = f64::from(self.opts.depth_rtol);
         let (sa, sb) = (self.slot(older), self.slot(newer));
-        let hw = h * w;
+        let hw = size.0 * size.1;
         let blocks = hw.div_ceil(BLOCK);
         self.pairs.resize_with(blocks, Vec::new);
+        for v in [&mut self.to_a, &mut self.to_b] {
+            v.resize(hw, NONE);
+        }
+        for v in [&mut self.to_a_depth, &mut self.to_b_depth] {
+            v.resize(hw, 0.0);
+        }
         {
             let (a, b) = (&self.frames[sa], &self.frames[sb]);
+            self.to_a
+                .par_chunks_mut(BLOCK)
+                .zip(self.to_a_depth.par_chunks_mut(BLOCK))
+                .zip(b.xyz.par_chunks(BLOCK))
+                .for_each(|((q, z), xyz)| project(&a.camera, xyz, size, q, z));
+            let (to_a, to_a_depth) = (&self.to_a[..], &self.to_a_depth[..]);
             self.pairs[..blocks]
                 .par_iter_mut()
+                .zip(self.to_b.par_chunks_mut(BLOCK))
+                .zip(self.to_b_depth.par_chunks_mut(BLOCK))
                 .enumerate()
-                .for_each(|(k, out)| {
-                    out.clear();
+                .for_each(|(k, ((out, q), z))| {
                     let start = k * BLOCK;
-                    agreeing(a, b, start..(start + BLOCK).min(hw), (w, h), rtol, out);
+                    project(&b.camera, &a.xyz[start..start + q.len()], size, q, z);
+                    out.clear();
+                    agreeing(a, b, start, (q, z), (to_a, to_a_depth), rtol, out);
                 });
         }
         let pairs = std::mem::take(&mut self.pairs);
@@ -648,35 +656,102 @@ fn find(parent: &mut [u32], mut node: u32) -> u32 {
     }
 }
 
-/// The pixels of `a` in `pixels` that agree with a pixel of `b` both ways, with that pixel, in
-/// order; see the module docs.
+/// Where points fall in a camera: for each point the pixel (row-major in an `h` × `w` image) or
+/// [`NONE`] where it is behind the camera or outside, and its depth. The operations are
+/// those of [`Camera::depth`] and a pinhole's division (the same bits
+/// as the first form of this code, which the tests keep), written without branches so that they vectorise.
+#[inline(always)]
+fn project_port(
+    cam: &Camera,
+    xyz: &[[f32; 3]],
+    (h, w): (usize, usize),
+    q: &mut [u32],
+    z: &mut [f64],
+) {
+    let (wf, hf) = (w as f64, h as f64);
+    let (r, t) = (&cam.r, &cam.t);
+    for ((p, q), z) in xyz.iter().zip(q).zip(z) {
+        let p = p.map(f64::from);
+        let x = r[0][0] * p[0] + r[0][1] * p[1] + r[0][2] * p[2] + t[0];
+        let y = r[1][0] * p[0] + r[1][1] * p[1] + r[1][2] * p[2] + t[1];
+        let d = r[2][0] * p[0] + r[2][1] * p[1] + r[2][2] * p[2] + t[2];
+        let u = cam.fx * x / d + cam.cx;
+        let v = cam.fy * y / d + cam.cy;
+        // Not NaN and > 0; inside, the casts truncate to the floors and `floor(x) < w` exactly when
+        // `x < w` for a whole `w`.
+        let inside = d > 0.0 && u >= 0.0 && v >= 0.0 && u < wf && v < hf;
+        let pix = (v as i32 as u32)
+            .wrapping_mul(w as u32)
+            .wrapping_add(u as i32 as u32);
+        *q = if inside { pix } else { NONE };
+        *z = d;
+    }
+}
+
+/// [`project_port`] compiled for the widest vectors this CPU has (same bits on every path: Rust
+/// neither fuses nor reorders float operations, whatever the target features).
+fn project(cam: &Camera, xyz: &[[f32; 3]], size: (usize, usize), q: &mut [u32], z: &mut [f64]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f")]
+        fn avx512(
+            cam: &Camera,
+            xyz: &[[f32; 3]],
+            size: (usize, usize),
+            q: &mut [u32],
+            z: &mut [f64],
+        ) {
+            project_port(cam, xyz, size, q, z)
+        }
+        #[target_feature(enable = "avx2")]
+        fn avx2(
+            cam: &Camera,
+            xyz: &[[f32; 3]],
+            size: (usize, usize),
+            q: &mut [u32],
+            z: &mut [f64],
+        ) {
+            project_port(cam, xyz, size, q, z)
+        }
+        if std::arch::is_x86_feature_detected!("avx512f") {
+            // SAFETY: the CPU has AVX-512F, checked on the line above.
+            return unsafe { avx512(cam, xyz, size, q, z) };
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2, checked on the line above.
+            return unsafe { avx2(cam, xyz, size, q, z) };
+        }
+    }
+    project_port(cam, xyz, size, q, z)
+}
+
+/// The pixels `p` of `a` in `block` (starting at pixel `start`) that agree with a pixel `q` of
+/// `b` both ways, as (p, q) in order; see the module docs. `to_b` and `to_b_depth`: where the
+/// block's points fall in `b` (from [`project`]); `to_a`, `to_a_depth`: where all of `b`'s
+/// points fall in `a`.
+#[allow(clippy::too_many_arguments)]
 fn agreeing(
     a: &Held,
     b: &Held,
-    pixels: std::ops::Range<usize>,
-    (w, h): (usize, usize),
+    start: usize,
+    (to_b, to_b_depth): (&[u32], &[f64]),
+    (to_a, to_a_depth): (&[u32], &[f64]),
     rtol: f64,
     out: &mut Vec<(u32, u32)>,
 ) {
-    let (wf, hf) = (w as f64, h as f64);
     let agree = |z: f64, d: f32| (z - f64::from(d)).abs() <= rtol * f64::from(d);
-    let start = pixels.start;
-    let (depth, xyz) = (&a.depth[pixels.clone()], &a.xyz[pixels]);
-    for (i, (&dp, &xp)) in depth.iter().zip(xyz).enumerate() {
-        if dp.is_nan() {
+    let depth = &a.depth[start..start + to_b.len()];
+    for (i, ((&dp, &q), &z)) in depth.iter().zip(to_b).zip(to_b_depth).enumerate() {
+        if dp.is_nan() || q == NONE {
             continue;
         }
-        let Some((q, z)) = b.camera.pixel(xp, w, wf, hf) else {
-            continue;
-        };
-        let dq = b.depth[q];
+        let dq = b.depth[q as usize];
         if dq.is_nan() || !agree(z, dq) {
             continue;
         }
-        let p = start + i;
-        match a.camera.pixel(b.xyz[q], w, wf, hf) {
-            Some((back, z)) if back == p && agree(z, dp) => out.push((p as u32, q as u32)),
-            _ => {}
+        let p = (start + i) as u32;
+        if to_a[q as usize] == p && agree(to_a_depth[q as usize], dp) {
+            out.push((p, q));
         }
     }
 }
