@@ -8,7 +8,9 @@
 //! (all default filters with their counts, as `wint3r reconstruct` runs them), `depth_edge`,
 //! `estimate_focal`, `transform_points`, `write_points`, `write_cameras`, `write_depth` (each
 //! writer alone through [`Writers`], in a fresh output folder per iteration), and
-//! `write_defaults` (the default outputs' per-frame work together). Every iteration works on the
+//! `write_defaults` (the default outputs' per-frame work together), and `write_depth_files` (the
+//! depth maps' files waited for: `write_depth` is what the run waits for, their writing going on
+//! on a thread of its own). Every iteration works on the
 //! next of the 8 frames in turn, so a median is over all of them.
 //!
 //! A module of the `stages` bench binary (its own target would need a manifest entry):
@@ -212,6 +214,22 @@ fn benches(c: &mut Criterion) {
             )
         });
     }
+    // The depth maps' files are written on a thread of their own: `write_depth` is what the
+    // run waits for, this is the whole of the writing (the frame, then waiting for its files).
+    let depth_only = only(|s| s.depth = true);
+    g.bench_function("write_depth_files", |b| {
+        b.iter_batched(
+            || (fresh_writers(scratch.path(), &depth_only, h, w), next()),
+            |((dir, mut writers), k)| {
+                writers
+                    .frame(&finished[k].result, &contexts[k])
+                    .expect("frame");
+                drop(writers);
+                dir
+            },
+            BatchSize::PerIteration,
+        )
+    });
     g.finish();
 }
 
