@@ -179,13 +179,17 @@ impl Sink for DepthMaps {
             depth: depth_of(f),
             conf: f.conf.to_owned(),
         };
-        match writer.jobs.as_ref().map(|jobs| jobs.send(job)) {
-            Some(Ok(())) => Ok(()),
-            // The thread has stopped: its failure.
-            _ => writer
-                .finish()
-                .and(Err(Error::Invalid("the depth/ writer stopped".into()))),
+        if writer
+            .jobs
+            .as_ref()
+            .is_some_and(|jobs| jobs.send(job).is_ok())
+        {
+            return Ok(());
         }
+        // The thread has stopped: its failure.
+        writer
+            .finish()
+            .and(Err(Error::Invalid("the depth/ writer stopped".into())))
     }
 
     fn finish(&mut self, _summary: &RunSummary) -> Result<()> {
