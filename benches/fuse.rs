@@ -5,7 +5,8 @@
 //! camera that slides sideways), built outside the timed loop. `fuse/push_frame` is one frame
 //! pushed into a fuser that already holds a full neighbourhood: its comparison with the eight
 //! frames before it, the unions, and the points of the frame that leaves. Printed once: the
-//! bytes the fuser holds (frames and open tracks) at its peak, and the mean track length.
+//! bytes the fuser holds (frames, union-find, scratch and open tracks) at its peak, and the mean
+//! track length. RAYON_NUM_THREADS=1 gives the one-thread cost.
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use ndarray::{Array2, Array3};
