@@ -60,6 +60,9 @@ pub enum Output {
     Nerfstudio,
     /// preview.png: a rendered view of the points and camera path
     Preview,
+    /// recording.rrd: a Rerun recording of the points, cameras and images per frame (a build
+    /// with the cargo feature `rerun`; not a default)
+    Rrd,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -305,6 +308,17 @@ pub struct ReconstructArgs {
     /// Outputs to write (comma-separated); default all but html and nerfstudio
     #[arg(long, value_delimiter = ',', value_enum)]
     pub outputs: Option<Vec<Output>>,
+    /// Stream the points, cameras and images of every frame to a running Rerun viewer at ADDR
+    /// (HOST:PORT or a rerun+http:// URL) [default: rerun+http://127.0.0.1:9876/proxy, where
+    /// `rerun` listens]; a build with the cargo feature `rerun`. A viewer that does not answer
+    /// within 3 s is warned about and the run goes on without it
+    #[arg(
+        long,
+        value_name = "ADDR",
+        num_args = 0..=1,
+        default_missing_value = DEFAULT_RERUN_URL
+    )]
+    pub rerun_connect: Option<String>,
     /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (seeded uniform random sample)
     #[arg(long)]
     pub max_points: Option<usize>,
@@ -433,9 +447,20 @@ pub struct InfoArgs {
     pub ort_lib: Option<PathBuf>,
 }
 
+/// Where a Rerun viewer listens unless told otherwise (what `rerun` prints at start).
+pub const DEFAULT_RERUN_URL: &str = "rerun+http://127.0.0.1:9876/proxy";
+
 impl ReconstructArgs {
     /// The library's options for these arguments; a value clap cannot check is refused here.
     pub fn options(&self) -> Result<ReconstructOptions> {
+        let rerun = self.rerun_connect.is_some()
+            || self
+                .outputs
+                .as_ref()
+                .is_some_and(|o| o.contains(&Output::Rrd));
+        if rerun && !cfg!(feature = "rerun") {
+            return Err(Error::Invalid(crate::writers::RERUN_UNAVAILABLE.into()));
+        }
         if !(self.read_timeout.is_finite() && self.read_timeout > 0.0) {
             return Err(Error::Invalid(format!(
                 "--read-timeout {}: must be above 0",
@@ -483,6 +508,10 @@ impl ReconstructArgs {
         };
         opts.emit_jsonl = self.emit == Some(Emit::Jsonl);
         opts.outputs = selection(self.outputs.clone(), self.max_points);
+        #[cfg(feature = "rerun")]
+        if let Some(addr) = &self.rerun_connect {
+            opts.outputs.rerun_connect = Some(crate::writers::rrd::connect_url(addr)?);
+        }
         if self.no_fuse {
             opts.outputs.fuse = None;
         }
@@ -554,6 +583,7 @@ pub fn selection(outputs: Option<Vec<Output>>, max_points: Option<usize>) -> Out
                     Output::Html => s.html = true,
                     Output::Nerfstudio => s.nerfstudio = true,
                     Output::Preview => s.preview = true,
+                    Output::Rrd => s.rrd = true,
                 }
             }
             s
@@ -579,4 +609,67 @@ pub fn size_arg(s: &str) -> Result<Size, String> {
         .parse()
         .map_err(|_| format!("{s:?} is not a whole number of pixels"))?;
     Size::new(px).map_err(|e| e.to_string())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn reconstruct_args(extra: &[&str]) -> Box<ReconstructArgs> {
+        let mut argv = vec!["wint3r", "reconstruct", "in", "--models", "m", "--out", "o"];
+        argv.extend(extra);
+        match Cli::try_parse_from(argv).unwrap().command {
+            Some(Command::Reconstruct(a)) => a,
+            _ => panic!("not reconstruct"),
+        }
+    }
+
+    #[test]
+    fn rerun_connect_takes_an_optional_address() {
+        let a = reconstruct_args(&["--rerun-connect"]);
+        assert_eq!(a.rerun_connect.as_deref(), Some(DEFAULT_RERUN_URL));
+        let a = reconstruct_args(&["--rerun-connect", "10.0.0.2:9876"]);
+        assert_eq!(a.rerun_connect.as_deref(), Some("10.0.0.2:9876"));
+        assert_eq!(reconstruct_args(&[]).rerun_connect, None);
+    }
+
+    /// A build without the feature names it and how to build with it.
+    #[cfg(not(feature = "rerun"))]
+    #[test]
+    fn rerun_outputs_without_the_feature_are_refused_naming_it() {
+        for extra in [
+            &["--outputs", "ply,rrd"][..],
+            &["--rerun-connect"],
+            &["--rerun-connect", "127.0.0.1:9876"],
+        ] {
+            let err = reconstruct_args(extra).options().err().unwrap();
+            assert!(matches!(err, Error::Invalid(_)), "{err}");
+            let msg = err.to_string();
+            assert!(
+                msg.contains("feature `rerun`")
+                    && msg.contains("cargo build --release --features rerun"),
+                "{msg}"
+            );
+        }
+        assert!(reconstruct_args(&["--outputs", "ply"]).options().is_ok());
+        let mut sel = OutputSelection::none();
+        sel.rrd = true;
+        let dir = std::env::temp_dir().join("wint3r-no-rerun-feature");
+        let err = crate::writers::Writers::new(&dir, &sel).err().unwrap();
+        assert!(err.to_string().contains("feature `rerun`"), "{err}");
+        assert!(!dir.exists());
+    }
+
+    #[cfg(feature = "rerun")]
+    #[test]
+    fn rerun_outputs_with_the_feature_are_taken() {
+        let o = reconstruct_args(&["--outputs", "ply,rrd", "--rerun-connect", "h:1"])
+            .options()
+            .unwrap();
+        assert!(o.outputs.rrd && o.outputs.points_ply);
+        assert_eq!(
+            o.outputs.rerun_connect.as_deref(),
+            Some("rerun+http://h:1/proxy")
+        );
+    }
 }

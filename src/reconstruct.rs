@@ -390,6 +390,10 @@ fn run_frames(
         // Frames per second from the first frame on: the model load is not frame time.
         let since = run.first_frame.map_or(Duration::ZERO, |f| f.elapsed());
         progress.frame_done(i, total.unwrap_or(0), since);
+        // A viewer that is not there (--rerun-connect) is told, not fatal.
+        for w in run.sinks.warnings() {
+            progress.warning(&w);
+        }
     }
     // A live source also ends when asked to stop.
     if stop.load(Ordering::SeqCst) {
@@ -446,6 +450,9 @@ fn run_frames(
     // Whatever happened, the frames already finished get valid, complete files.
     let windows = stream.stats().windows;
     let finished = run.sinks.finish(&run.summary(windows, complete, &*source));
+    for w in run.sinks.warnings() {
+        progress.warning(&w);
+    }
     if let Some(e) = failure.or(finished.err()) {
         return Err(e);
     }

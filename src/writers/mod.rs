@@ -16,6 +16,7 @@
 //! preview.png                a rendered oblique view of the points and the camera path
 //! transforms.json            nerfstudio cameras (OpenGL axes), ply_file_path = points.ply
 //! run.json                   timings, counts, contract summary, completeness
+//! recording.rrd              a Rerun recording of the frames, cameras and points (feature `rerun`)
 //! ```
 //!
 //! The point cloud is collected once ([`PointCloud`]); COLMAP, the GLB, the viewer, the
@@ -38,6 +39,8 @@ mod ply;
 mod points;
 mod pose;
 mod preview;
+#[cfg(feature = "rerun")]
+pub mod rrd;
 mod run_json;
 mod scene;
 mod tum;
@@ -91,6 +94,11 @@ pub trait Sink {
         Ok(())
     }
     fn finish(&mut self, summary: &RunSummary) -> Result<()>;
+    /// What the sink has to tell the user since it was last asked, that did not stop it (a
+    /// viewer that is not there): the run prints it as a warning.
+    fn warnings(&mut self) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// What is known about the sequence before the first frame.
@@ -213,6 +221,11 @@ pub struct OutputSelection {
     /// preview.png: a rendered picture of the result.
     pub preview: bool,
     pub run_json: bool,
+    /// recording.rrd: a Rerun recording (cargo feature `rerun`).
+    pub rrd: bool,
+    /// Stream the same to the Rerun viewer at this address (`--rerun-connect`, feature
+    /// `rerun`).
+    pub rerun_connect: Option<String>,
     /// The folder of the input images, for transforms.json's `file_path`s (None: bare names).
     pub images_dir: Option<PathBuf>,
     /// Cap on the points of every output made from the cloud (a seeded uniform random
@@ -239,13 +252,25 @@ impl OutputSelection {
             nerfstudio,
             preview,
             run_json: _,
+            rrd,
+            ref rerun_connect,
             images_dir: _,
             max_points: _,
             fuse: _,
         } = *self;
-        points_ply || cameras_json || depth || colmap || glb || html || nerfstudio || preview
+        points_ply
+            || cameras_json
+            || depth
+            || colmap
+            || glb
+            || html
+            || nerfstudio
+            || preview
+            || rrd
+            || rerun_connect.is_some()
     }
 
+    /// Every output this build always has: recording.rrd, of an optional feature, is not.
     pub fn all() -> OutputSelection {
         OutputSelection {
             points_ply: true,
@@ -258,6 +283,8 @@ impl OutputSelection {
             nerfstudio: true,
             preview: true,
             run_json: true,
+            rrd: false,
+            rerun_connect: None,
             images_dir: None,
             max_points: None,
             fuse: Some(crate::fuse::FuseOptions::default()),
@@ -292,6 +319,8 @@ impl OutputSelection {
             nerfstudio: false,
             preview: false,
             run_json: false,
+            rrd: false,
+            rerun_connect: None,
             images_dir: None,
             max_points: None,
             fuse: Some(crate::fuse::FuseOptions::default()),
@@ -324,6 +353,10 @@ impl Writers {
                  points.ply, the splats' initialisation)"
                     .into(),
             ));
+        }
+        #[cfg(not(feature = "rerun"))]
+        if selection.rrd || selection.rerun_connect.is_some() {
+            return Err(Error::Invalid(RERUN_UNAVAILABLE.into()));
         }
         create_dir(dir)?;
         let colmap_dir = dir.join("colmap").join("sparse").join("0");
@@ -383,6 +416,16 @@ impl Writers {
                 cloud.clone(),
                 selection.images_dir.as_deref(),
             )));
+        }
+        #[cfg(feature = "rerun")]
+        if selection.rrd {
+            sinks.push(Box::new(rrd::RerunRecording::file(
+                &dir.join("recording.rrd"),
+            )?));
+        }
+        #[cfg(feature = "rerun")]
+        if let Some(addr) = &selection.rerun_connect {
+            sinks.push(Box::new(rrd::RerunRecording::connect(addr)?));
         }
         if selection.run_json {
             // After the COLMAP sink, so that its figures are in at finish.
@@ -452,7 +495,15 @@ impl Sink for Writers {
         self.cloud.release();
         done
     }
+
+    fn warnings(&mut self) -> Vec<String> {
+        self.sinks.iter_mut().flat_map(|s| s.warnings()).collect()
+    }
 }
+
+/// Why `--outputs rrd` and `--rerun-connect` are refused by a build without them.
+pub const RERUN_UNAVAILABLE: &str = "--outputs rrd and --rerun-connect need a wint3r built with \
+     the cargo feature `rerun` (cargo build --release --features rerun)";
 
 fn create_dir(dir: &Path) -> Result<()> {
     fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))
