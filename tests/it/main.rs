@@ -22,6 +22,8 @@ mod openvino;
 mod orchestration;
 mod parity;
 mod preprocess_parity;
+#[cfg(feature = "rerun")]
+mod rerun;
 mod resume;
 mod run_outcomes;
 mod serve;
