@@ -10,7 +10,7 @@ CARGO ?= cargo
 
 WHEELS := target/wheels
 
-.PHONY: demo test test-rust test-python test-wheel wheel bench-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
+.PHONY: demo test test-rust test-rerun test-python test-wheel wheel bench-python lint fixtures check-fixtures bench ci venv ort ort-openvino \
 	ffmpeg build install dist chromium docs-viewer
 PREFIX ?= /usr/local
 
@@ -70,13 +70,20 @@ wheel: venv
 	rm -f $(WHEELS)/wint3r-*.whl
 	cd python && ../$(PY) -m maturin build --release --quiet -o ../$(WHEELS)
 
-## Every test: Rust (unit, orchestration, parity, CLI), Python (model, export, parity) and the
-## wheel's.
-test: test-rust test-python test-wheel
+## Every test: Rust (unit, orchestration, parity, CLI), Python (model, export, parity), the
+## wheel's, and the Rerun feature's.
+test: test-rust test-python test-wheel test-rerun
 
 # venv: tests/it/fuse.rs bundle-adjusts its COLMAP model with the venv's pycolmap.
 test-rust: ort ort-openvino ffmpeg chromium venv
 	$(CARGO) test --all-targets
+
+## The cargo feature `rerun` (recording.rrd, --rerun-connect), built only here, in a profile
+## of its own (Cargo.toml: rerun-test, unoptimised): its unit tests and tests/it/rerun.rs, which
+## reads the recording back with the Rerun SDK for Python (a venv of its own in
+## target/rerun-venv, from PyPI, made once).
+test-rerun: ort
+	$(CARGO) test --profile rerun-test --features rerun --lib --test it -- rerun rrd
 
 test-python: venv ort
 	$(PY) -m pytest -q export/tests scripts/tests
