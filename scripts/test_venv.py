@@ -27,7 +27,9 @@ def ensure(venv: Path, requirements: list[str], timeout: float = 900) -> Path:
         stamp = venv / STAMP
         if python.exists() and stamp.exists() and stamp.read_text() == want:
             return python
-        # Anything else there is a half-made or outdated venv.
+        # A half-made or outdated venv is made anew; a folder that is no venv is left alone.
+        if venv.exists() and any(venv.iterdir()) and not (venv / "pyvenv.cfg").exists():
+            sys.exit(f"{venv} is not a venv: not replacing it")
         shutil.rmtree(venv, ignore_errors=True)
         subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
         pip = [str(python), "-m", "pip", "--disable-pip-version-check"]
