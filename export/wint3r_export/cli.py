@@ -160,6 +160,20 @@ def cmd_half_cache(args) -> int:
     return _write_variant("half-cache", half_cache_dir, args)
 
 
+def cmd_mix(args) -> int:
+    from .mix import GRAPHS, mix_dir
+
+    given = {g: getattr(args, g) for g in GRAPHS}
+    sources = {g: d or args.base for g, d in given.items() if d or args.base}
+    try:
+        mix_dir(sources, args.out)
+    except (ValueError, FileNotFoundError) as e:
+        print(f"mix: {e}", file=sys.stderr)
+        return 2
+    print(f"wrote {args.out}")
+    return 0
+
+
 def cmd_verify(args) -> int:
     from . import parity
     from .reference import OnnxGraphs
@@ -280,6 +294,24 @@ def main(argv=None) -> int:
     w.add_argument("models", type=Path, help="the OpenVINO model directory (exported with --openvino)")
     w.add_argument("--out", type=Path, required=True, help="the model directory to write")
     w.set_defaults(fn=cmd_int8_weights)
+
+    x = sub.add_parser(
+        "mix",
+        help="write a model directory whose graphs come from several directories of one export (a "
+        "precision and provider per graph, e.g. an int8 encoder beside an OpenVINO bf16 point head; "
+        "files hard-linked)",
+    )
+    x.add_argument("--out", type=Path, required=True, help="the model directory to write")
+    x.add_argument("--base", type=Path, help="the directory of every graph not named below")
+    for graph in ("encoder", "decoder_step", "point_head", "camera_head"):
+        x.add_argument(
+            f"--{graph.replace('_', '-')}",
+            dest=graph,
+            type=Path,
+            metavar="DIR",
+            help=f"the {graph}'s directory",
+        )
+    x.set_defaults(fn=cmd_mix)
 
     v = sub.add_parser("verify", help="check a model directory against PyTorch")
     v.add_argument("model_dir", type=Path)
