@@ -548,13 +548,24 @@ impl Manifest {
         dir.join(name)
     }
 
-    /// A short summary for reports (`run.json`, `info`).
+    /// A short summary for reports (`run.json`, `info`). `precisions` says per graph what ran it:
+    /// a directory may mix them (`precision` is then `mixed`; `wint3r-export mix`).
     pub fn summary(&self) -> serde_json::Value {
+        let precisions: BTreeMap<&str, serde_json::Value> = self
+            .graphs
+            .iter()
+            .map(|(k, g)| {
+                let provider = g.provider.as_deref().unwrap_or("cpu");
+                let v = serde_json::json!({"precision": g.precision, "provider": provider});
+                (k.as_str(), v)
+            })
+            .collect();
         serde_json::json!({
             "schema": self.schema,
             "schema_version": self.schema_version,
             "config": self.config.name,
             "precision": self.precision,
+            "precisions": precisions,
             "camera_cache": self.camera_cache_dtype().unwrap_or_default().name(),
             "source": self.source,
             "graphs": self.graphs.iter().map(|(k, g)| (k.clone(), g.sha256.clone())).collect::<BTreeMap<_, _>>(),

@@ -17,6 +17,7 @@ mod fuse;
 mod known_intrinsics;
 mod masks;
 mod metric_scale;
+mod mixed_precision;
 mod model_open;
 mod openvino;
 mod orchestration;
