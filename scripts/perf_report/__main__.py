@@ -52,6 +52,7 @@ OPTIONS = (
     ("--open-rounds", int, 3, "rounds of steps open and weights (medians, ranges)"),
     ("--int8-recipe", None, "auto", "a missing int8 directory's recipe (or auto)"),
     ("--ov-rounds", int, 3, "rounds of step openvino"),
+    ("--mix-tries", int, 3, "mixes step mix verifies at most, fastest first"),
     ("--profile-runs", int, 2, "profiled runs of each graph, after a warm-up run"),
     ("--quiet-wait-heavy", float, 300, "max s to wait for a low load: bench, PyTorch"),
     ("--quiet-wait", float, 60, "max s to wait for a low load before a step"),

@@ -947,6 +947,99 @@ def verify(mode):
     return table
 
 
+# The mix step's timed runs besides the modes (steps/mix.py), by results key.
+MIX_RUNS = {
+    "int8_openvino": "int8 on the OpenVINO build",
+    "mixed": "**a precision per graph**",
+}
+
+
+def mix_label(mode: str) -> str:
+    return MODE_LABEL.get(mode, mode)
+
+
+def mixed(res, d):
+    """The mix chosen by measuring beside the single modes, streamed in the same rounds: per
+    graph its mode (a single mode's own for the others), the bench's prediction, the streamed
+    time and the points' deviation from fp32."""
+    m = res.get("mix")
+    if not m:
+        return None
+    if "skipped" in m:
+        return md("|", [("not measured", m["skipped"])])
+    streams, chosen = m.get("streams") or {}, m.get("chosen")
+    if chosen is None:
+        return md(
+            "|",
+            [
+                (
+                    "no choice",
+                    f"none of the {len(m['tries'])} fastest mixes kept the points within {m['limit']:.0e}",
+                )
+            ],
+        )
+    times = m["stages_ms"]
+    dev = {k: points_deviation(res, k) for k in MODES}
+    tried = {tuple(t["choice"].values()): t for t in m["tries"]}
+    t32 = (streams.get("fp32") or {}).get("ms_per_frame")
+    rows = []
+    for k, run in streams.items():
+        if k == "loads":
+            continue
+        if k == "mixed":
+            per = chosen
+        elif k == "int8_openvino":
+            per = dict.fromkeys(STAGES, "int8")
+        else:
+            per = dict.fromkeys(STAGES, k)
+        cfg = res["config"]
+        pred = sum(times[per[s]][s] * per_frame(cfg, s) for s in STAGES)
+        if k == "mixed":
+            p = tried.get(tuple(chosen.values()), {}).get("points")
+        else:
+            p = (dev.get(k) or (None,))[0] if k in MODES else None
+        lo, hi = run["range_ms"]
+        rows.append(
+            (
+                MIX_RUNS.get(k) or MODE_LABEL[k],
+                *(mix_label(per[s]) for s in STAGES),
+                f1(pred / 1e3, 2),
+                f"{run['ms_per_frame'] / 1e3:.2f} ({lo / 1e3:.2f}–{hi / 1e3:.2f}, {run['windows']} windows)",
+                x2(ratio(t32, run["ms_per_frame"])),
+                "" if p is None else f"{p:.2e}",
+            )
+        )
+    loads = [x for x in streams.get("loads") or [] if x is not None]
+    cols = "run|encoder|decoder step|point head|camera head|predicted s/frame (bench):"
+    cols += "|streamed s/frame:|vs fp32 streamed:|points vs fp32 (max rel.):"
+    lines = md(cols, rows)
+    if loads:
+        lines.append("")
+        lines.append(
+            f"Load average before the streams: {min(loads):.2f}–{max(loads):.2f}."
+        )
+    return lines
+
+
+def mix_tries(res, d):
+    """Each mix the step verified, fastest predicted first, and whether it kept the target."""
+    m = res.get("mix")
+    if not m or "skipped" in m or not m.get("tries"):
+        return None
+    rows = [
+        (
+            *(mix_label(t["choice"][s]) for s in STAGES),
+            f1(t["predicted_ms"] / 1e3, 2),
+            "" if t["points"] is None else f"{t['points']:.2e}",
+            t["where"] or "",
+            "**yes**" if t["within"] else "no",
+        )
+        for t in m["tries"]
+    ]
+    cols = "encoder|decoder step|point head|camera head|predicted s/frame:|points vs fp32:|where"
+    return md(cols + f"|within {m['limit']:.0e}", rows)
+
+
 # The outputs each stage is judged by (wint3r_export.quant_study.JUDGED).
 QUANT_JUDGED = {
     "encoder": ("tokens",),
@@ -1345,6 +1438,8 @@ TABLES = (
     ("ladder", "The accurate recipe (`--recipe accurate`)", ladder),
     ("attention", "Attention in int8", attention),
     ("verify-bf16", "OpenVINO bf16 deviation from fp32", verify("bf16")),
+    ("mix", "A precision per graph", mixed),
+    ("mix-tries", "The mixes tried", mix_tries),
     ("weights", "OpenVINO bf16 with int8 weights", weights),
     ("weights-verify", "int8 weights' deviation from fp32", weights_verify),
     ("weights-room", "int8 weights on the shared room", weights_room),

@@ -14,6 +14,7 @@ from . import (
     build,
     gemm,
     levers,
+    mix,
     open_time,
     ov_kernels,
     profile,
@@ -38,6 +39,7 @@ STEPS = {
     "open": open_time.measure,
     "size": size.measure,
     "verify": verify.measure,
+    "mix": mix.measure,
     "accuracy": accuracy.measure,
     "profile": profile.measure,
     "levers": levers.measure,
@@ -46,7 +48,7 @@ STEPS = {
 }
 # `quant` first: it picks the int8 recipe the later steps measure. The GEMM graphs run twice:
 # before the bench and after the PyTorch runs (the timed comparisons), the rest (memory,
-# deviation, op profiles) after.
+# deviation, op profiles) after; `mix` after `verify`, whose runs of the single modes it reuses.
 ORDER = (
     "build",
     "quant",
@@ -60,6 +62,7 @@ ORDER = (
     "open",
     "size",
     "verify",
+    "mix",
     "accuracy",
     "weights",
     "openvino",

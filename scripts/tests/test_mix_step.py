@@ -1,0 +1,204 @@
+"""Step mix: the choice of a precision per graph from the bench's stage medians and verify's
+deviations, and its table (no cargo, verify or soak run here: they are replaced by fakes)."""
+
+from pathlib import Path
+from types import SimpleNamespace
+
+import pytest
+from perf_report import __main__ as main
+from perf_report import tables
+from perf_report.derived import POINTS_LIMIT
+from perf_report.steps import STEPS, mix
+
+CFG = {"window_size": 4, "window_stride": 2}
+# ms per stage and mode, as a Zen 5 run might measure them: the encoder fastest in int8, the
+# point head in bf16, the decoder step about equal, the camera head fastest in fp32.
+STAGE_MS = {
+    "fp32": {
+        "encoder": 900,
+        "decoder_step": 3000,
+        "point_head": 800,
+        "camera_head": 10,
+    },
+    "int8": {
+        "encoder": 500,
+        "decoder_step": 2900,
+        "point_head": 800,
+        "camera_head": 12,
+    },
+    "bf16": {
+        "encoder": 700,
+        "decoder_step": 2950,
+        "point_head": 400,
+        "camera_head": 11,
+    },
+}
+BENCH = {
+    "encoder": "encoder_frame",
+    "decoder_step": "decoder_window",
+    "point_head": "point_head_window",
+    "camera_head": "camera_head_pool_8",
+}
+
+
+def bench_res(modes=("fp32", "int8", "bf16")) -> dict:
+    def benches(k):
+        b = {BENCH[s]: {"median_ms": ms} for s, ms in STAGE_MS[k].items()}
+        b["steady_state_2_frames"] = {"median_ms": 2 * sum(STAGE_MS[k].values())}
+        return {"benches": b}
+
+    return {"config": dict(CFG), "bench": {k: benches(k) for k in modes}}
+
+
+def rows(points: float) -> list[dict]:
+    """A verify run's rows with `points` the worst sequence deviation on points."""
+    return [
+        {
+            "check": "sequence 8 frames",
+            "output": "points_world",
+            "max_abs": 1.0,
+            "rel": points,
+        },
+        {
+            "check": "sequence 8 frames",
+            "output": "points_local",
+            "max_abs": 1.0,
+            "rel": points / 2,
+        },
+        {"check": "encoder 1x384x512", "output": "tokens", "max_abs": 1.0, "rel": 1.0},
+    ]
+
+
+def test_the_prediction_counts_the_encoder_per_frame_and_the_rest_per_window():
+    times = mix.stages_of(bench_res(), ("fp32", "int8", "bf16"))
+    fastest_ms, fastest = mix.ranked(CFG, times)[0]
+    assert fastest == {
+        "encoder": "int8",
+        "decoder_step": "int8",
+        "point_head": "bf16",
+        "camera_head": "fp32",
+    }
+    assert fastest_ms == pytest.approx(500 + (2900 + 400 + 10) / 2)
+    assert len(mix.ranked(CFG, times)) == 3**4
+    preds = [ms for ms, _ in mix.ranked(CFG, times)]
+    assert preds == sorted(preds)
+
+
+def test_the_fastest_within_the_target_is_chosen():
+    times = mix.stages_of(bench_res(), ("fp32", "int8", "bf16"))
+    ranked = [c for _, c in mix.ranked(CFG, times)]
+    # The fastest mix misses the target, the second keeps it.
+    devs = {
+        mix.name(ranked[0]): (2 * POINTS_LIMIT, "a"),
+        mix.name(ranked[1]): (POINTS_LIMIT / 2, "b"),
+    }
+    chosen, tried = mix.choose(CFG, times, lambda c: devs[mix.name(c)], tries=3)
+    assert chosen == ranked[1]
+    assert [t["within"] for t in tried] == [False, True]
+    assert tried[0]["points"] == 2 * POINTS_LIMIT and tried[1]["where"] == "b"
+    # None within the tries: no choice, every try kept.
+    chosen, tried = mix.choose(CFG, times, lambda c: (1.0, "x"), tries=2)
+    assert chosen is None and len(tried) == 2
+    # A deviation verify could not read counts as missing the target.
+    chosen, tried = mix.choose(CFG, times, lambda c: None, tries=1)
+    assert chosen is None and tried[0]["points"] is None
+
+
+def test_points_reads_the_sequences_only():
+    assert mix.points(rows(3e-2)) == (3e-2, "points_world, sequence 8 frames")
+    assert (
+        mix.points([r for r in rows(1.0) if not r["check"].startswith("sequence")])
+        is None
+    )
+
+
+def test_skipped_without_openvino_and_refused_without_the_bench():
+    args = SimpleNamespace(mix_tries=3, threads=2, open_rounds=1)
+    got = mix.measure(
+        args, {"fp32": Path("a"), "int8": Path("b")}, bench_res(("fp32", "int8"))
+    )
+    assert "OpenVINO" in got["skipped"]
+    dirs = {k: Path(k) for k in ("fp32", "int8", "bf16")}
+    with pytest.raises(RuntimeError, match=r"no stage times of bf16.*--only bench,mix"):
+        mix.measure(args, dirs, bench_res(("fp32", "int8")))
+
+
+def test_measure_verifies_the_fastest_streams_the_choice_beside_the_modes_and_renders(
+    monkeypatch, tmp_path
+):
+    monkeypatch.setattr(mix, "WORK", tmp_path)
+    dirs = {k: tmp_path / k for k in ("fp32", "int8", "bf16")}
+    res = bench_res()
+    # The verify step's runs of the single modes: reused, never run again.
+    res["verify"] = {"int8": {"rows": rows(8e-2)}, "bf16": {"rows": rows(4e-2)}}
+    verified, made, streamed = [], [], []
+
+    def run_verify(args, d, key, openvino):
+        verified.append((d.name, openvino))
+        return {"rows": rows({0: 9e-2}.get(len(verified) - 1, 3e-2))}
+
+    def mixed_dir(dirs_, choice, root):
+        made.append(dict(choice))
+        out = root / mix.name(choice)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "manifest.json").write_text('{"precision": "mixed"}')
+        return out
+
+    def soak_run(model, lib, threads):
+        streamed.append((Path(model).name, Path(lib).name))
+        ms = {"fp32": 2600, "int8": 2100, "bf16": 2200}.get(Path(model).name, 1800)
+        per = {s: [ms / 4, ms / 4] for s in mix.SOAK_STAGE}
+        return {"ms_per_frame": [ms, ms + 10], "stages_ms_per_frame": per}
+
+    monkeypatch.setattr(mix.verify, "run_verify", run_verify)
+    monkeypatch.setattr(mix, "mixed_dir", mixed_dir)
+    monkeypatch.setattr(mix, "soak_run", soak_run)
+    monkeypatch.setattr(mix, "quiet", lambda args: 0.5)
+    monkeypatch.setattr(
+        mix, "ort_lib", lambda res, k: f"/lib/{'ov' if k == 'bf16' else 'default'}.so"
+    )
+    args = SimpleNamespace(mix_tries=3, threads=2, open_rounds=2)
+    got = mix.measure(args, dirs, res)
+    # The first try misses (9e-2), the second keeps the target (3e-2).
+    assert [t["within"] for t in got["tries"]] == [False, True]
+    assert got["chosen"] == got["tries"][1]["choice"] == made[-1]
+    assert all(ov for _, ov in verified) and len(verified) == 2
+    assert got["manifest_precision"] == "mixed"
+    s = got["streams"]
+    want = ["fp32", "int8", "bf16", "int8_openvino", "mixed"]
+    assert [k for k in s if k != "loads"] == want
+    # Interleaved: each round streams every run once, in the same order.
+    names = [m for m, _ in streamed]
+    assert names[:5] == names[5:] and len(names) == 10
+    assert s["mixed"]["lib"].endswith("libonnxruntime.so.1.24.1")
+    assert s["int8_openvino"]["lib"] == s["mixed"]["lib"]
+    assert s["mixed"]["ms_per_frame"] == 1805 and s["mixed"]["windows"] == 4
+    assert s["fp32"]["stages_ms_per_frame"]["encoder"] == 650
+
+    full = {"config": CFG, "env": {}, **res, "mix": got}
+    table = tables.mixed(full, {})
+    text = "\n".join(table)
+    assert "**a precision per graph**" in text and "int8 on the OpenVINO build" in text
+    mixed_row = next(line for line in table if "precision per graph" in line)
+    chosen = got["chosen"]
+    cells = [c.strip() for c in mixed_row.strip("|").split("|")]
+    assert cells[1:5] == [tables.mix_label(chosen[g]) for g in mix.STAGES]
+    assert cells[-1] == "3.00e-02" and cells[-2] == "1.44×"
+    assert "Load average before the streams: 0.50–0.50." in text
+    tried = tables.mix_tries(full, None)
+    assert (
+        len(tried) == 2 + 2 and "**yes**" in tried[-1] and tried[-2].endswith("| no |")
+    )
+
+
+def test_the_step_is_wired_and_runs_alone_with_only():
+    assert STEPS["mix"] is mix.measure
+    assert main.plan({"mix"}, {}) == [("mix", "start")]
+    order = [n for n, _ in main.plan(None, {})]
+    assert order.index("bench") < order.index("verify") < order.index("mix")
+    names = [n for n, _, _ in tables.TABLES]
+    assert names.index("verify-bf16") < names.index("mix") < names.index("mix-tries")
+    skipped = tables.mixed({"config": CFG, "mix": {"skipped": "why"}}, {})
+    assert skipped[-1] == "| not measured | why |"
+    assert tables.mix_tries({"config": CFG, "mix": {"skipped": "why"}}, {}) is None
+    assert tables.mixed({"config": CFG}, {}) is None
