@@ -202,3 +202,43 @@ def test_the_step_is_wired_and_runs_alone_with_only():
     assert skipped[-1] == "| not measured | why |"
     assert tables.mix_tries({"config": CFG, "mix": {"skipped": "why"}}, {}) is None
     assert tables.mixed({"config": CFG}, {}) is None
+
+
+def test_a_stream_counts_its_windows_after_the_first(monkeypatch):
+    """soak_run reads examples/soak's document: the blocks after the first window's."""
+    from perf_report import schema
+
+    def block(first, ms, camera):
+        return {
+            "first_frame": first,
+            "frames": 2,
+            "ms_per_frame": ms,
+            "camera_head_ms_per_frame": camera,
+            "other_graphs_ms_per_frame": ms - camera,
+            "outside_graphs_ms_per_frame": 0.0,
+            "cache_slots": first,
+            "encoder_ms_per_frame": ms / 2,
+            "decoder_step_ms_per_frame": ms / 4,
+            "point_head_ms_per_frame": ms / 8,
+        }
+
+    def run(cmd, timeout, env, **kw):
+        assert (
+            env["ORT_DYLIB_PATH"] == "lib.so" and cmd[cmd.index("--threads") + 1] == 2
+        )
+        doc = {
+            "models": "m", "frames": 10, "height": 384, "width": 512, "threads": 2, "at": 10,
+            "rss_start_kib": 1, "rss_at_kib": 1, "rss_end_kib": 1, "cache_slots": 8,
+            "cache_bytes": 8, "cache_bytes_per_slot": 1, "cache_layers": 1, "cache_heads": 1,
+            "cache_head_dim": 1, "wall_seconds": 1.0, "samples": [], "block": 2,
+            # Frames 0-1 encode only, 2-3 hold the first window (its first runs, slow).
+            "blocks": [block(0, 500, 0.0), block(2, 9000, 5.0), block(4, 1000, 5.0), block(6, 1100, 5.0)],
+        }  # fmt: skip
+        schema.dump(Path(cmd[cmd.index("--json") + 1]), doc, schema.SOAK)
+        return SimpleNamespace(returncode=0, stderr="")
+
+    monkeypatch.setattr(mix, "run", run)
+    got = mix.soak_run(Path("m"), "lib.so", 2)
+    assert got["ms_per_frame"] == [1000, 1100]
+    assert got["stages_ms_per_frame"]["encoder"] == [500, 550]
+    assert got["stages_ms_per_frame"]["camera_head"] == [5.0, 5.0]

@@ -157,7 +157,11 @@ def soak_run(model: Path, lib, threads: int) -> dict:
                 f"soak of {rel(model)} failed (exit {p.returncode}): {p.stderr[-2000:]}"
             )
         out = schema.load(doc, schema.SOAK)
-    steady = [b for b in out["blocks"] if b["first_frame"] > 0]
+    # The first window's block (its first runs) is left out, as the PyTorch step's streams do.
+    first = min(
+        b["first_frame"] for b in out["blocks"] if b["camera_head_ms_per_frame"] > 0
+    )
+    steady = [b for b in out["blocks"] if b["first_frame"] > first]
     return {
         "ms_per_frame": [b["ms_per_frame"] for b in steady],
         "stages_ms_per_frame": {
