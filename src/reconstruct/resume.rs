@@ -295,11 +295,14 @@ fn result_options(opts: &ReconstructOptions) -> BTreeMap<String, String> {
     neutral.checkpoint_interval = Default::default();
     neutral.state_every = None;
     neutral.resume = false;
+    // Where the run is shown, not what it writes.
+    neutral.live_view = None;
+    neutral.outputs.rerun_connect = None;
     let mut m = BTreeMap::new();
     m.insert("--size".into(), opts.size.long_edge().to_string());
     m.insert("filters".into(), format!("{:?}", opts.filter));
     m.insert("frame selection".into(), format!("{:?}", neutral.source));
-    m.insert("--outputs".into(), format!("{:?}", opts.outputs));
+    m.insert("--outputs".into(), format!("{:?}", neutral.outputs));
     m.insert(
         "--on-bad-frame".into(),
         match opts.on_bad_frame {

@@ -98,7 +98,7 @@ struct Inner {
 }
 
 /// The outputs a job serves: name → path under its `out/` folder.
-const FILES: [&str; 8] = [
+const FILES: [&str; 9] = [
     "points.ply",
     "cameras.json",
     "trajectory.tum",
@@ -107,6 +107,8 @@ const FILES: [&str; 8] = [
     "preview.png",
     "view.html",
     "transforms.json",
+    // A server built with the feature rerun (`outputs=…,rrd`).
+    "recording.rrd",
 ];
 
 /// The folder outputs served as one zip each (made when the job ends): name → folders of

@@ -21,6 +21,8 @@ use crate::sources::VIDEO_EXTENSIONS;
 /// Options whose value names a file or folder: on a server that would be the server's own
 /// (client names never reach a path). `--intrinsics` is taken in its `fx,fy,cx,cy` form only.
 const SERVER_PATHS: [&str; 3] = ["masks", "scale-to", "intrinsics"];
+/// Options that would have the server connect to an address of the client's choosing.
+const SERVER_CONNECTS: [&str; 1] = ["rerun-connect"];
 
 pub type Refusal = (StatusCode, &'static str, String);
 
@@ -83,6 +85,12 @@ fn flag(key: &str, value: &str, flags: &[(String, bool)]) -> Result<Option<Strin
             "unknown option `{key}`: not a long flag of `wint3r reconstruct`"
         )));
     };
+    if SERVER_CONNECTS.contains(&key_str) {
+        return Err(bad(format!(
+            "option `{key}` would have the server connect to another address, which a job \
+             cannot: fetch `recording.rrd` (`outputs=…,rrd`) instead"
+        )));
+    }
     let value = value.trim();
     let numbers = value.split(',').all(|v| v.trim().parse::<f64>().is_ok());
     if SERVER_PATHS.contains(&key.as_str()) && !(key == "intrinsics" && numbers) {
@@ -337,6 +345,10 @@ mod tests {
             let why = flag(key, value, &flags).unwrap_err().2;
             assert!(why.contains("a file on the server"), "{key}: {why}");
         }
+        let why = flag("rerun_connect", "10.0.0.2:9876", &flags)
+            .unwrap_err()
+            .2;
+        assert!(why.contains("connect to another address"), "{why}");
         assert_eq!(
             flag("intrinsics", "500,500,320,240", &flags).unwrap(),
             Some("--intrinsics=500,500,320,240".into())
