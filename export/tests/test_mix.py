@@ -38,15 +38,17 @@ def plan(tiny, openvino, int8):
 
 
 def linked_copy(src, dst):
-    """`src` in `dst` with every file hard-linked, for a test to rewrite its manifest."""
-    shutil.copytree(src, dst, copy_function=os.link)
+    """`src` copied into `dst`, for a test to rewrite its manifest (copies, not links: pytest
+    keeps its last folders, and a link left to a committed directory's external data makes
+    onnx's checker refuse that directory)."""
+    shutil.copytree(src, dst)
     return dst
 
 
 def edit(d, change):
     m = json.loads((d / "manifest.json").read_text())
     change(m)
-    manifest_mod.write(d / "manifest.json", m)  # a new file: the linked original is kept
+    manifest_mod.write(d / "manifest.json", m)
     return d
 
 
@@ -60,7 +62,7 @@ def test_each_graph_keeps_its_entry_and_files(plan, tiny, tmp_path):
         assert m["graphs"][g] == src["graphs"][g], g
         for f in manifest_mod.graph_files(m["graphs"][g]):
             assert (out / f).read_bytes() == (plan[g] / f).read_bytes(), f
-            assert (out / f).stat().st_ino == (plan[g] / f).stat().st_ino, f"{f} not hard-linked"
+            assert (out / f).stat().st_nlink == 1, f"{f} is linked to its source"
     got = {g: (e["precision"], e.get("provider", "cpu")) for g, e in m["graphs"].items()}
     assert got == {
         "encoder": ("int8", "cpu"),

@@ -4,9 +4,10 @@ The fastest precision differs by stage and CPU class (on a Zen 5 EPYC the encode
 in int8, the point head in OpenVINO bf16), so a directory may take each of its four graphs from
 another directory of the same export: the int8 encoder on ONNX Runtime's CPU kernels beside the
 OpenVINO bf16 point head, in one process. Each graph keeps its manifest entry (file, weights
-file, sha256, opset, precision, provider, quantization) and its files are hard-linked (copied
-where links are not possible); the manifest's `precision` is the graphs' own where they agree and
-`mixed` where they do not, and `source.mixed_from` names each graph's directory.
+file, sha256, opset, precision, provider, quantization) and its files are copied (not
+hard-linked: the directory stays independent of its sources, and onnx's checker refuses
+external data with several links); the manifest's `precision` is the graphs' own where they
+agree and `mixed` where they do not, and `source.mixed_from` names each graph's directory.
 
 Refused, naming the field: sources of another config, window, preprocessing, initial state or
 checkpoint (graphs of two exports do not compose), a source whose files differ from its
@@ -16,13 +17,13 @@ directory beside a float32 one: the mix's cache would silently be the camera hea
 
 from __future__ import annotations
 
+import shutil
 from pathlib import Path
 
 import onnx
 
 from . import manifest as manifest_mod
 from .checkpoint import sha256_file
-from .files import link_or_copy
 
 GRAPHS = ("encoder", "decoder_step", "point_head", "camera_head")
 # What every source must share, as manifest fields: the graphs of two exports do not compose.
@@ -146,9 +147,9 @@ def mix_dir(sources: dict[str, Path], dst: Path, log=print, verify: bool = True)
     for g, s in srcs.items():
         log(f"{g}: {label(entries[g])} from {s}")
         for f in manifest_mod.graph_files(entries[g]):
-            link_or_copy(s / f, dst / f)
+            shutil.copyfile(s / f, dst / f)
     state = base["initial_state"]["file"]
-    link_or_copy(base_dir / state, dst / state)
+    shutil.copyfile(base_dir / state, dst / state)
     labels = {(e["precision"], e.get("provider", "cpu")) for e in entries.values()}
     precisions = {e["precision"] for e in entries.values()}
     m = dict(base)

@@ -77,7 +77,7 @@ def test_a_new_section_has_each_measured_table_under_its_heading(results):
     assert {n for n, b in got.items() if b is None} == {
         "ceiling", "interleaved", "ladder", "verify-bf16", "weights", "weights-verify",
         "weights-room", "ov-kernels", "accuracy", "errors", "torch-bf16", "torch-compile",
-        "torch-bf16-compile",
+        "torch-bf16-compile", "mix", "mix-tries",
     }  # fmt: skip
     assert (
         "| AVX2 without AVX-512 | `avx2`, no `avx512f` | [core not recorded](#avx2-without-avx-512) |"

@@ -78,11 +78,11 @@ fn export_cli(args: &[&std::ffi::OsStr]) {
     );
 }
 
-/// The mixed directory, made once per process (in a folder kept until the process ends).
+/// The mixed directory, made once per process (in the process's scratch folder).
 fn dirs() -> &'static Dirs {
     static DIRS: OnceLock<Dirs> = OnceLock::new();
     DIRS.get_or_init(|| {
-        let tmp = tempfile::tempdir().unwrap().keep();
+        let tmp = common::process_scratch("mixed-precision");
         // A copy to quantize: ONNX Runtime's quantizer writes beside the graph it reads, and the
         // tests of other processes quantize at the same time.
         let d = Dirs {

@@ -31,6 +31,25 @@ pub fn scene_frames(dir: &Path, n: usize) -> PathBuf {
     input
 }
 
+/// A scratch folder of this test process under CARGO_TARGET_TMPDIR, `PREFIX-PID`, for what a
+/// process makes once and shares between its tests (a static cannot remove it at exit): the
+/// folders of earlier, finished processes with the same prefix are removed first.
+pub fn process_scratch(prefix: &str) -> PathBuf {
+    let root = Path::new(env!("CARGO_TARGET_TMPDIR"));
+    for e in std::fs::read_dir(root).into_iter().flatten().flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if let Some(pid) = name.strip_prefix(&format!("{prefix}-"))
+            && !Path::new("/proc").join(pid).exists()
+        {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+    let dir = root.join(format!("{prefix}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
 pub fn ort_lib() -> PathBuf {
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
         return PathBuf::from(p);
@@ -66,7 +85,6 @@ pub fn tiny_dir() -> PathBuf {
     d
 }
 
-/// `onnx/tiny/` with a camera head that reads a float16 cache (`half-cache`).
 /// A copy of onnx/tiny in `dir/model`, to change.
 pub fn tiny_copy(dir: &Path) -> PathBuf {
     let m = dir.join("model");
@@ -78,6 +96,7 @@ pub fn tiny_copy(dir: &Path) -> PathBuf {
     m
 }
 
+/// `onnx/tiny/` with a camera head that reads a float16 cache (`half-cache`).
 pub fn tiny_half_cache_dir() -> PathBuf {
     let d = repo().join("onnx/tiny-half-cache");
     assert!(
