@@ -292,6 +292,17 @@ pub(crate) fn post_job(addr: SocketAddr, body: &[u8], extra: &[(&str, String)]) 
     http(addr, "POST", "/v1/reconstructions", &h, body)
 }
 
+/// `DELETE /v1/reconstructions/{id}`.
+pub(crate) fn delete_job(addr: SocketAddr, id: &str) -> Resp {
+    http(
+        addr,
+        "DELETE",
+        &format!("/v1/reconstructions/{id}"),
+        &[],
+        &[],
+    )
+}
+
 /// Polls a job until it is no longer queued or running.
 pub(crate) fn wait_job(addr: SocketAddr, id: &str) -> Value {
     let t = Instant::now();
@@ -912,14 +923,7 @@ fn a_job_on_an_uploaded_video_gives_the_files_of_the_command_line() {
         );
         assert_eq!(r.status, 404, "{bad}");
     }
-    let r = http(
-        server.addr,
-        "DELETE",
-        &format!("/v1/reconstructions/{id}"),
-        &[],
-        &[],
-    );
-    assert_eq!(r.status, 204);
+    assert_eq!(delete_job(server.addr, &id).status, 204);
     assert!(!server.jobs.join(&id).exists());
     assert_eq!(
         http(

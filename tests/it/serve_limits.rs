@@ -14,8 +14,8 @@ use wint3r::serve::Limits;
 
 use crate::common;
 use crate::serve::{
-    ChildServer, SESSION_DEADLINE, TestServer, http, long_video, multipart, pose_fields, post_job,
-    reference, room_files, runtime, wait_job,
+    ChildServer, SESSION_DEADLINE, TestServer, delete_job, http, long_video, multipart,
+    pose_fields, post_job, reference, room_files, runtime, wait_job,
 };
 
 fn sample_jpegs(n: usize) -> Vec<(String, Vec<u8>)> {
@@ -119,14 +119,7 @@ fn the_jobs_disk_quota_refuses_uploads_past_it_with_507_and_fails_a_job_that_sta
 
     // Deleting the finished job gives the room back.
     let id = first["id"].as_str().unwrap();
-    let r = http(
-        server.addr,
-        "DELETE",
-        &format!("/v1/reconstructions/{id}"),
-        &[],
-        &[],
-    );
-    assert_eq!(r.status, 204);
+    assert_eq!(delete_job(server.addr, id).status, 204);
     let fourth = upload(&server, &[("outputs", "cameras")], &sample_jpegs(1));
     assert_eq!(fourth["status"], 202, "{fourth}");
     assert_eq!(
@@ -190,13 +183,7 @@ fn jobs_past_max_queued_jobs_are_refused_with_503_and_retry_after() {
 
     // Both stopped and removed: the server is as before.
     for id in [queued["id"].as_str().unwrap(), running.as_str()] {
-        let r = http(
-            server.addr,
-            "DELETE",
-            &format!("/v1/reconstructions/{id}"),
-            &[],
-            &[],
-        );
+        let r = delete_job(server.addr, id);
         assert!(matches!(r.status, 202 | 204), "DELETE {id}: {}", r.status);
     }
     let t = Instant::now();

@@ -97,24 +97,12 @@ fn next_message(
     }
 }
 
-fn chromium_installed() {
-    let has = Command::new("sh")
-        .args(["-c", "command -v chromium"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    assert!(
-        has,
-        "chromium is missing: run scripts/setup-chromium.sh (or `make test`)"
-    );
-}
-
 impl Browser {
     /// Chromium on about:blank with the flags of `scripts/chromium-headless.sh` (no network,
     /// WebGL on SwiftShader) and, given a clip, a fake camera playing it and granted without a
     /// prompt. Attached to its page with the console captured before any page loads.
     fn launch(camera: Option<&Path>) -> Browser {
-        chromium_installed();
+        common::chromium_installed();
         let profile = tempfile::tempdir().unwrap();
         let mut cmd = Command::new("chromium");
         cmd.args([

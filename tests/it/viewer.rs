@@ -384,15 +384,7 @@ fn transforms_json_reprojects_every_point_to_its_pixel() {
 /// Runs `scripts/chromium-headless.sh` with `args`, failing after two minutes.
 fn chromium(args: &[String]) -> String {
     let script = common::repo().join("scripts/chromium-headless.sh");
-    let has = Command::new("sh")
-        .args(["-c", "command -v chromium"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    assert!(
-        has,
-        "chromium is missing: run scripts/setup-chromium.sh (or `make test`)"
-    );
+    common::chromium_installed();
     // To files, not pipes: a page's DOM outgrows a pipe's buffer while we wait.
     let logs = tempfile::tempdir().unwrap();
     let (stdout, stderr) = (logs.path().join("stdout"), logs.path().join("stderr"));

@@ -50,6 +50,19 @@ pub fn process_scratch(prefix: &str) -> PathBuf {
     dir
 }
 
+/// Fails, saying how to install it, where Debian's chromium is not on the PATH.
+pub fn chromium_installed() {
+    let has = std::process::Command::new("sh")
+        .args(["-c", "command -v chromium"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    assert!(
+        has,
+        "chromium is missing: run scripts/setup-chromium.sh (or `make test`)"
+    );
+}
+
 pub fn ort_lib() -> PathBuf {
     if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
         return PathBuf::from(p);
