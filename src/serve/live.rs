@@ -472,6 +472,18 @@ struct FrameSink {
     budget: usize,
 }
 
+/// A final frame's `frame` message: its `--emit jsonl` object with `"type": "frame"` and
+/// `"final": true` (a session adds its own fields; the live view sends it as it is).
+pub(super) fn final_frame(
+    f: &FrameResult,
+    ctx: &FrameContext,
+) -> Result<serde_json::Map<String, Value>> {
+    let mut obj = jsonl_object(f, ctx)?;
+    obj.insert("type".into(), json!("frame"));
+    obj.insert("final".into(), json!(true));
+    Ok(obj)
+}
+
 fn gone() -> Error {
     Error::io(
         "live session client",
@@ -485,9 +497,7 @@ impl Sink for FrameSink {
     }
 
     fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()> {
-        let mut obj = jsonl_object(f, ctx)?;
-        obj.insert("type".into(), json!("frame"));
-        obj.insert("final".into(), json!(true));
+        let mut obj = final_frame(f, ctx)?;
         obj.insert("dropped".into(), json!(self.shared.queue.dropped()));
         let arrived = self
             .shared

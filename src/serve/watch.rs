@@ -26,7 +26,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::page::{self, Mode};
 use super::points;
-use crate::writers::{FrameContext, RunSummary, SequenceInfo, Sink, jsonl_object};
+use crate::writers::{FrameContext, RunSummary, SequenceInfo, Sink};
 use crate::{Error, FrameResult, Result};
 
 /// Points per frame sent to viewers (a live session's default budget).
@@ -255,9 +255,7 @@ impl Sink for ViewSink {
     }
 
     fn frame(&mut self, f: &FrameResult, ctx: &FrameContext) -> Result<()> {
-        let mut obj = jsonl_object(f, ctx)?;
-        obj.insert("type".into(), json!("frame"));
-        obj.insert("final".into(), json!(true));
+        let obj = super::live::final_frame(f, ctx)?;
         self.hub.publish(Entry {
             json: Value::Object(obj).to_string(),
             points: points::encode(f, ctx, POINTS_PER_FRAME),

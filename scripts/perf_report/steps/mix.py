@@ -40,6 +40,7 @@ from ..common import (
 )
 from ..derived import POINTS_LIMIT, per_frame, stage_times
 from . import verify
+from .torch_ref import steady_blocks
 
 SOAK_FRAMES = 10
 # The soak block's per-graph fields, by stage.
@@ -158,10 +159,7 @@ def soak_run(model: Path, lib, threads: int) -> dict:
             )
         out = schema.load(doc, schema.SOAK)
     # The first window's block (its first runs) is left out, as the PyTorch step's streams do.
-    first = min(
-        b["first_frame"] for b in out["blocks"] if b["camera_head_ms_per_frame"] > 0
-    )
-    steady = [b for b in out["blocks"] if b["first_frame"] > first]
+    steady = steady_blocks(out)
     return {
         "ms_per_frame": [b["ms_per_frame"] for b in steady],
         "stages_ms_per_frame": {

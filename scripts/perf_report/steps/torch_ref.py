@@ -212,6 +212,14 @@ def _unit(q):
     return q / np.linalg.norm(q, axis=1, keepdims=True)
 
 
+def steady_blocks(soak: dict) -> list[dict]:
+    """A soak run's blocks after its first window's (the first runs of every graph)."""
+    first = min(
+        b["first_frame"] for b in soak["blocks"] if b["camera_head_ms_per_frame"] > 0
+    )
+    return [b for b in soak["blocks"] if b["first_frame"] > first]
+
+
 def _rust_chunk(cmd: list, env: dict, after_window: int) -> dict:
     """One Rust stream (`examples/soak`, a block per window) between two PyTorch windows: its
     steady windows, i.e. every window after the first, in ms per new frame."""
@@ -232,10 +240,7 @@ def _rust_chunk(cmd: list, env: dict, after_window: int) -> dict:
                 f"{cmd[0]} failed (exit {p.returncode}): {p.stderr[-2000:]}"
             )
         out = schema.load(doc, schema.SOAK)
-    first = min(
-        b["first_frame"] for b in out["blocks"] if b["camera_head_ms_per_frame"] > 0
-    )
-    steady = [b for b in out["blocks"] if b["first_frame"] > first]
+    steady = steady_blocks(out)
     return {
         "after_window": after_window,
         "wall_seconds": time.perf_counter() - t,
