@@ -52,7 +52,12 @@ OPTIONS = (
     ("--open-rounds", int, 3, "rounds of steps open and weights (medians, ranges)"),
     ("--int8-recipe", None, "auto", "a missing int8 directory's recipe (or auto)"),
     ("--ov-rounds", int, 3, "rounds of step openvino"),
-    ("--mix-tries", int, 3, "mixes step mix verifies at most, fastest first"),
+    (
+        "--mix-tries",
+        int,
+        3,
+        "whole mixes step mix verifies, fastest first (besides one-graph probes)",
+    ),
     ("--profile-runs", int, 2, "profiled runs of each graph, after a warm-up run"),
     ("--quiet-wait-heavy", float, 300, "max s to wait for a low load: bench, PyTorch"),
     ("--quiet-wait", float, 60, "max s to wait for a low load before a step"),

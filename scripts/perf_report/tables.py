@@ -973,12 +973,14 @@ def mixed(res, d):
         return md("|", [("not measured", m["skipped"])])
     streams, chosen = m.get("streams") or {}, m.get("chosen")
     if chosen is None:
+        whole = sum(t.get("role", "candidate") == "candidate" for t in m["tries"])
         return md(
             "|",
             [
                 (
                     "no choice",
-                    f"none of the {len(m['tries'])} fastest mixes kept the points within {m['limit']:.0e}",
+                    f"none of the {whole} mixes verified whole kept the points "
+                    + f"within {m['limit']:.0e}",
                 )
             ],
         )
@@ -1026,21 +1028,26 @@ def mixed(res, d):
 
 
 def mix_tries(res, d):
-    """Each mix the step verified, fastest predicted first, and whether it kept the target."""
+    """Each mix the step verified, in the order run: a probe (fp32 but one graph: that graph's
+    share of the deviation) or a candidate (predicted within the target from its graphs'
+    shares), and whether it kept the target."""
     m = res.get("mix")
     if not m or "skipped" in m or not m.get("tries"):
         return None
     rows = [
         (
+            t.get("role", "candidate"),
             *(mix_label(t["choice"][s]) for s in STAGES),
             f1(t["predicted_ms"] / 1e3, 2),
+            "" if t.get("predicted_points") is None else f"{t['predicted_points']:.2e}",
             "" if t["points"] is None else f"{t['points']:.2e}",
             t["where"] or "",
             "**yes**" if t["within"] else "no",
         )
         for t in m["tries"]
     ]
-    cols = "encoder|decoder step|point head|camera head|predicted s/frame:|points vs fp32:|where"
+    cols = "run|encoder|decoder step|point head|camera head|predicted s/frame:"
+    cols += "|predicted points (sum of shares):|points vs fp32:|where"
     return md(cols + f"|within {m['limit']:.0e}", rows)
 
 

@@ -1,6 +1,7 @@
 """Step mix: the choice of a precision per graph from the bench's stage medians and verify's
 deviations, and its table (no cargo, verify or soak run here: they are replaced by fakes)."""
 
+import json
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -87,21 +88,105 @@ def test_the_prediction_counts_the_encoder_per_frame_and_the_rest_per_window():
 def test_the_fastest_within_the_target_is_chosen():
     times = mix.stages_of(bench_res(), ("fp32", "int8", "bf16"))
     ranked = [c for _, c in mix.ranked(CFG, times)]
-    # The fastest mix misses the target, the second keeps it.
+    # Every graph's share is small: the fastest mix misses the target, the second keeps it.
     devs = {
         mix.name(ranked[0]): (2 * POINTS_LIMIT, "a"),
         mix.name(ranked[1]): (POINTS_LIMIT / 2, "b"),
     }
-    chosen, tried = mix.choose(CFG, times, lambda c: devs[mix.name(c)], tries=3)
+    runs = []
+
+    def deviation_of(c):
+        runs.append(mix.name(c))
+        return devs.get(mix.name(c), (POINTS_LIMIT / 100, "probe"))
+
+    chosen, tried = mix.choose(CFG, times, deviation_of, tries=3)
     assert chosen == ranked[1]
-    assert [t["within"] for t in tried] == [False, True]
-    assert tried[0]["points"] == 2 * POINTS_LIMIT and tried[1]["where"] == "b"
-    # None within the tries: no choice, every try kept.
-    chosen, tried = mix.choose(CFG, times, lambda c: (1.0, "x"), tries=2)
-    assert chosen is None and len(tried) == 2
-    # A deviation verify could not read counts as missing the target.
-    chosen, tried = mix.choose(CFG, times, lambda c: None, tries=1)
-    assert chosen is None and tried[0]["points"] is None
+    cands = [t for t in tried if t["role"] == "candidate"]
+    assert [t["within"] for t in cands] == [False, True]
+    assert cands[0]["points"] == 2 * POINTS_LIMIT and cands[1]["where"] == "b"
+    # Each graph's share is measured once, and before the first whole mix that needs it.
+    probes = [t for t in tried if t["role"] == "probe"]
+    assert len(runs) == len(set(runs)) == len(tried)
+    assert all(sum(m != "fp32" for m in t["choice"].values()) == 1 for t in probes)
+    first = tried.index(cands[0])
+    for g, m in cands[0]["choice"].items():
+        if m != "fp32":
+            assert tried.index(next(t for t in probes if t["choice"][g] == m)) < first
+    assert cands[0]["predicted_points"] == pytest.approx(
+        POINTS_LIMIT / 100 * sum(m != "fp32" for m in cands[0]["choice"].values())
+    )
+    # None within the tries: no choice, every run kept.
+    chosen, tried = mix.choose(
+        CFG,
+        times,
+        lambda c: (
+            (1e-3, "x") if sum(m != "fp32" for m in c.values()) == 1 else (1.0, "x")
+        ),
+        tries=2,
+    )
+    assert chosen is None
+    assert sum(t["role"] == "candidate" for t in tried) == 2
+    # A deviation verify could not read counts as missing the target: its graph is never
+    # taken again, so the choice falls back to fp32's graphs.
+    fp32 = dict.fromkeys(mix.STAGES, "fp32")
+    chosen, tried = mix.choose(
+        CFG, times, lambda c: (1e-5, "fp32") if c == fp32 else None, tries=1
+    )
+    assert chosen == fp32
+    assert [t["role"] for t in tried[:-1]] == ["probe"] * (len(tried) - 1)
+    assert tried[-1]["role"] == "candidate" and tried[-1]["choice"] == fp32
+
+
+def test_a_graph_whose_share_fails_is_left_for_the_choices_without_it():
+    times = mix.stages_of(bench_res(), ("fp32", "int8", "bf16"))
+    # int8's decoder step alone passes the limit; every other share is small.
+    bad = ("decoder_step", "int8")
+
+    def deviation_of(c):
+        if c.get(bad[0]) == bad[1]:
+            return (3 * POINTS_LIMIT, "int8 decoder")
+        return (POINTS_LIMIT / 10 * sum(m != "fp32" for m in c.values()), "fine")
+
+    chosen, tried = mix.choose(CFG, times, deviation_of, tries=3)
+    # The fastest choices share the int8 decoder step: none of them is verified whole.
+    cands = [t for t in tried if t["role"] == "candidate"]
+    assert all(t["choice"]["decoder_step"] != "int8" for t in cands)
+    assert [t["within"] for t in cands] == [True]
+    assert chosen == cands[0]["choice"]
+    assert chosen["decoder_step"] == "bf16" and chosen["encoder"] == "int8"
+    # The one probe of the int8 decoder step is the only run with it.
+    assert [t["role"] for t in tried if t["choice"]["decoder_step"] == "int8"] == [
+        "probe"
+    ]
+
+
+def test_a_graph_that_is_fp32s_own_file_is_not_ranked_twice():
+    man = {
+        "fp32": {"graphs": {s: {"sha256": s, "precision": "fp32"} for s in mix.STAGES}},
+        "int8": {
+            "graphs": {
+                s: {"sha256": s if s == "point_head" else s + "-q", "precision": "int8"}
+                | ({"precision": "fp32"} if s == "point_head" else {})
+                for s in mix.STAGES
+            }
+        },
+        "bf16": {
+            "graphs": {
+                s: {"sha256": s, "precision": "bf16", "provider": "openvino"}
+                for s in mix.STAGES
+            }
+        },
+    }
+    same = mix.same_as_fp32(man)
+    # Same bytes on another precision or provider are another graph.
+    assert same == {("point_head", "int8")}
+    times = mix.stages_of(bench_res(), ("fp32", "int8", "bf16"))
+    ranked = mix.ranked(CFG, times, same)
+    assert len(ranked) == 3**3 * 2
+    assert all(c["point_head"] != "int8" for _, c in ranked)
+    # Its share is none: no probe runs for it.
+    _, tried = mix.choose(CFG, times, lambda c: (1e-3, "x"), tries=1, same=same)
+    assert all(t["choice"]["point_head"] != "int8" for t in tried)
 
 
 def test_points_reads_the_sequences_only():
@@ -128,14 +213,27 @@ def test_measure_verifies_the_fastest_streams_the_choice_beside_the_modes_and_re
 ):
     monkeypatch.setattr(mix, "WORK", tmp_path)
     dirs = {k: tmp_path / k for k in ("fp32", "int8", "bf16")}
+    for k, d in dirs.items():
+        # int8's point head is fp32's own file, as `quantize` leaves it.
+        graphs = {
+            s: {"sha256": s if (k, s) in (("fp32", s), ("int8", "point_head")) else k + s,
+                "precision": "fp32" if (k, s) in (("fp32", s), ("int8", "point_head")) else k}
+            for s in mix.STAGES
+        }  # fmt: skip
+        d.mkdir()
+        (d / "manifest.json").write_text(json.dumps({"graphs": graphs}))
     res = bench_res()
     # The verify step's runs of the single modes: reused, never run again.
     res["verify"] = {"int8": {"rows": rows(8e-2)}, "bf16": {"rows": rows(4e-2)}}
+    fastest = mix.name(mix.ranked(CFG, mix.stages_of(res, mix.MODES))[0][1])
     verified, made, streamed = [], [], []
 
     def run_verify(args, d, key, openvino):
         verified.append((d.name, openvino))
-        return {"rows": rows({0: 9e-2}.get(len(verified) - 1, 3e-2))}
+        one_graph = sum(m != "fp32" for m in d.name.split("-")) == 1
+        return {
+            "rows": rows(1e-2 if one_graph else 9e-2 if d.name == fastest else 3e-2)
+        }
 
     def mixed_dir(dirs_, choice, root):
         made.append(dict(choice))
@@ -159,10 +257,17 @@ def test_measure_verifies_the_fastest_streams_the_choice_beside_the_modes_and_re
     )
     args = SimpleNamespace(mix_tries=3, threads=2, open_rounds=2)
     got = mix.measure(args, dirs, res)
-    # The first try misses (9e-2), the second keeps the target (3e-2).
-    assert [t["within"] for t in got["tries"]] == [False, True]
-    assert got["chosen"] == got["tries"][1]["choice"] == made[-1]
-    assert all(ov for _, ov in verified) and len(verified) == 2
+    # Each graph's share is 1e-2 (probes); the fastest whole mix misses (9e-2), the second
+    # keeps the target (3e-2).
+    cands = [t for t in got["tries"] if t["role"] == "candidate"]
+    assert [t["within"] for t in cands] == [False, True]
+    assert got["chosen"] == cands[1]["choice"] == made[-1]
+    assert all(t["points"] == 1e-2 for t in got["tries"] if t["role"] == "probe")
+    # Every run verified a mixed directory, on the OpenVINO build where it holds a bf16 graph.
+    # (and the choice's directory once more, for its streams).
+    assert len(verified) == len(got["tries"]) == len(made) - 1
+    assert all(ov == ("bf16" in d.split("-")) for d, ov in verified)
+    assert got["same_as_fp32"] == ["point_head:int8"]
     assert got["manifest_precision"] == "mixed"
     s = got["streams"]
     want = ["fp32", "int8", "bf16", "int8_openvino", "mixed"]
@@ -186,9 +291,10 @@ def test_measure_verifies_the_fastest_streams_the_choice_beside_the_modes_and_re
     assert cells[-1] == "3.00e-02" and cells[-2] == "1.44×"
     assert "Load average before the streams: 0.50–0.50." in text
     tried = tables.mix_tries(full, None)
-    assert (
-        len(tried) == 2 + 2 and "**yes**" in tried[-1] and tried[-2].endswith("| no |")
-    )
+    assert len(tried) == 2 + len(got["tries"]) and "**yes**" in tried[-1]
+    whole = [line for line in tried if line.startswith("| candidate |")]
+    assert len(whole) == 2 and whole[0].endswith("| no |") and "**yes**" in whole[1]
+    assert tried[2].startswith("| probe |")
 
 
 def test_the_step_is_wired_and_runs_alone_with_only():

@@ -2,15 +2,20 @@
 
 From the bench step's stage medians of each mode, every way of taking each graph from one mode
 is ranked by its predicted time per steady-state frame (the encoder once a frame, the other
-graphs once a window: `derived.per_frame`). The fastest are tried in that order, at most
-`--mix-tries`: each is written as a mixed model directory and run through `verify --quick` (its
-whole-sequence deviation from the fp32 PyTorch model), and the first whose points stay within
-the accuracy target (`derived.POINTS_LIMIT`) is the choice; a single mode's own verify run, where
-the verify step left one, stands for it. The choice is then streamed (`examples/soak`, 10 frames
-of 512×384, the first window not counted) in interleaved rounds with every single mode, each
-mode on its library: fp32 and int8 on this run's, OpenVINO bf16 and the mix on the OpenVINO
-build, and where the mix holds int8 graphs, int8 on the OpenVINO build too (the mix's CPU graphs
-run on that library's CPU kernels, another release than the default's).
+graphs once a window: `derived.per_frame`); a graph whose file and precision are fp32's in
+another mode's directory (int8's point head) is fp32's there, so no choice is ranked twice.
+Each graph's share of the deviation is measured once, when a choice first needs it, by a probe:
+the fp32 model with that one graph taken from the other mode, run through `verify --quick` (the
+whole-sequence deviation from the fp32 PyTorch model). Walking the ranked choices, one whose
+graphs' shares already sum past the accuracy target (`derived.POINTS_LIMIT`) is passed over
+without a run of its own, so a graph choice that failed is left for the choices without it;
+the others are verified whole, at most `--mix-tries` of them, and the first within the target
+is the choice (a single mode's own verify run, where the verify step left one, stands for
+it). The choice is then streamed (`examples/soak`, 10 frames of 512×384, the first window not
+counted) in interleaved rounds with every single mode, each mode on its library: fp32 and int8
+on this run's, OpenVINO bf16 and the mix on the OpenVINO build, and where the mix holds int8
+graphs, int8 on the OpenVINO build too (the mix's CPU graphs run on that library's CPU kernels,
+another release than the default's).
 
 Without the OpenVINO bf16 mode the step is skipped: mixing int8 and fp32 alone is what a
 `quantize` recipe already does per graph.
@@ -72,17 +77,36 @@ def predicted_ms(cfg: dict, times: dict, choice: dict[str, str]) -> float:
     return sum(times[choice[s]][s] * per_frame(cfg, s) for s in STAGES)
 
 
-def ranked(cfg: dict, times: dict) -> list[tuple[float, dict[str, str]]]:
-    """Every choice of a mode per graph, fastest predicted first (ties: the modes' order)."""
+def ranked(
+    cfg: dict, times: dict, same: frozenset = frozenset()
+) -> list[tuple[float, dict[str, str]]]:
+    """Every choice of a mode per graph, fastest predicted first (ties: the modes' order); a
+    (graph, mode) in `same` holds fp32's graph, so choices with it are left to fp32's."""
     modes = list(times)
-    out = [
-        (
-            predicted_ms(cfg, times, dict(zip(STAGES, pick, strict=True))),
-            dict(zip(STAGES, pick, strict=True)),
-        )
-        for pick in itertools.product(modes, repeat=len(STAGES))
-    ]
+    out = []
+    for pick in itertools.product(modes, repeat=len(STAGES)):
+        choice = dict(zip(STAGES, pick, strict=True))
+        if any((g, m) in same for g, m in choice.items()):
+            continue
+        out.append((predicted_ms(cfg, times, choice), choice))
     return sorted(out, key=lambda t: (t[0], [modes.index(m) for m in t[1].values()]))
+
+
+def same_as_fp32(manifests: dict[str, dict]) -> frozenset:
+    """The (graph, mode) pairs whose graph is fp32's own: same file (sha256), same precision,
+    same provider."""
+
+    def key(entry):
+        return entry["sha256"], entry["precision"], entry.get("provider", "cpu")
+
+    ref = manifests["fp32"]["graphs"]
+    return frozenset(
+        (g, m)
+        for m, man in manifests.items()
+        if m != "fp32"
+        for g in STAGES
+        if key(man["graphs"][g]) == key(ref[g])
+    )
 
 
 def single(choice: dict[str, str]) -> str | None:
@@ -109,26 +133,69 @@ def points(rows: list[dict]) -> tuple[float, str] | None:
     return r["rel"], f"{r['output']}, {r['check']}"
 
 
-def choose(cfg, times, deviation_of, tries: int) -> tuple[dict | None, list[dict]]:
-    """The fastest choice (by prediction) whose points stay within POINTS_LIMIT, trying at most
-    `tries` in ranked order; `deviation_of(choice)` measures one ((rel, where) or None). Returns
-    it (None: none of the tries was within) and every try."""
-    tried = []
-    for ms, choice in ranked(cfg, times)[: max(1, tries)]:
-        dev = deviation_of(choice)
-        ok = dev is not None and dev[0] <= POINTS_LIMIT
-        tried.append(
-            {
-                "choice": choice,
-                "predicted_ms": ms,
-                "points": dev[0] if dev else None,
-                "where": dev[1] if dev else None,
-                "within": ok,
-            }
-        )
-        if ok:
-            return choice, tried
-    return None, tried
+def probe(g: str, m: str) -> dict[str, str]:
+    """The fp32 model with graph `g` taken from mode `m`: that graph's share of a deviation."""
+    return {s: m if s == g else "fp32" for s in STAGES}
+
+
+def choose(
+    cfg, times, deviation_of, tries: int, same: frozenset = frozenset()
+) -> tuple[dict | None, list[dict]]:
+    """The fastest choice (by prediction) whose points stay within POINTS_LIMIT.
+
+    `deviation_of(choice)` measures one ((rel, where) or None: unreadable, counted as missing).
+    A choice's predicted deviation is the sum of its graphs' shares, each measured by a probe
+    when first needed (a graph of fp32, or in `same`, adds nothing); a choice whose shares pass
+    the limit is passed over, the others are verified whole in ranked order, at most `tries`.
+    Returns the choice (None: none held) and every run, probes included, in the order run:
+    each with its role (`probe` or `candidate`), predicted time and deviation, and measured
+    deviation."""
+    measured: dict[str, tuple | None] = {}
+    runs: list[dict] = []
+
+    def run(choice, role, predicted):
+        key = name(choice)
+        if key not in measured:
+            measured[key] = dev = deviation_of(choice)
+            runs.append(
+                {
+                    "choice": choice,
+                    "role": role,
+                    "predicted_ms": predicted_ms(cfg, times, choice),
+                    "predicted_points": predicted,
+                    "points": dev[0] if dev else None,
+                    "where": dev[1] if dev else None,
+                    "within": dev is not None and dev[0] <= POINTS_LIMIT,
+                }
+            )
+        elif role == "candidate":
+            # A probe that is also the next candidate: it was verified whole already.
+            r = next(r for r in runs if name(r["choice"]) == key)
+            r["role"], r["predicted_points"] = "candidate", predicted
+        return measured[key]
+
+    def share(g, m):
+        if m == "fp32" or (g, m) in same:
+            return 0.0
+        dev = run(probe(g, m), "probe", None)
+        return dev[0] if dev else float("inf")
+
+    verified = 0
+    for _, choice in ranked(cfg, times, same):
+        if verified >= max(1, tries):
+            break
+        predicted = 0.0
+        for g, m in choice.items():
+            predicted += share(g, m)
+            if predicted > POINTS_LIMIT:
+                break
+        if predicted > POINTS_LIMIT:
+            continue
+        verified += 1
+        dev = run(choice, "candidate", predicted)
+        if dev is not None and dev[0] <= POINTS_LIMIT:
+            return choice, runs
+    return None, runs
 
 
 def mixed_dir(dirs: dict, choice: dict[str, str], root: Path) -> Path:
@@ -231,9 +298,12 @@ def measure(args, dirs, res):
         )
         return points(verified[name(choice)]["rows"])
 
-    chosen, tried = choose(cfg, times, deviation_of, args.mix_tries)
+    manifests = {k: json.loads((dirs[k] / "manifest.json").read_text()) for k in modes}
+    same = same_as_fp32(manifests)
+    chosen, tried = choose(cfg, times, deviation_of, args.mix_tries, same)
     out = {
         "stages_ms": times,
+        "same_as_fp32": sorted(f"{g}:{m}" for g, m in same),
         "limit": POINTS_LIMIT,
         "tries": tried,
         "verify": verified,
