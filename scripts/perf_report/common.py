@@ -292,16 +292,23 @@ def max_rss_child(
 
 
 def reconstruct_measured(
-    models: Path, lib: Path | str, threads: int, extra: list
+    models: Path,
+    lib: Path | str,
+    threads: int,
+    extra: list,
+    outputs: str | None = "run",
 ) -> dict:
-    """`wint3r reconstruct samples/scene --outputs run` of `models` plus `extra`, a fresh process:
-    its run.json (`run`), peak RSS (`max_rss_kib`, measured `how`) and wall time (`wall_s`)."""
+    """`wint3r reconstruct samples/scene --outputs OUTPUTS` (None: the default outputs) of
+    `models` plus `extra`, a fresh process: its run.json (`run`), peak RSS (`max_rss_kib`,
+    measured `how`) and wall time (`wall_s`)."""
     with tempfile.TemporaryDirectory() as tmp:
         cmd = [
             WINT3R, "reconstruct", REPO / "samples" / "scene",
-            "--models", models, "--out", tmp, "--outputs", "run", "--quiet",
+            "--models", models, "--out", tmp, "--quiet",
             "--threads", threads, "--ort-lib", lib, *extra,
         ]  # fmt: skip
+        if outputs is not None:
+            cmd += ["--outputs", outputs]
         code, rss, wall, how, error = max_rss_child(cmd, {}, 7200)
         if code != 0:
             # The report is committed: it names files inside the repository only.

@@ -245,6 +245,26 @@ def targets(res, d):
             )
         target = f"fastest mode ≥ {cls.fastest:g}× faster per frame than the strongest PyTorch loop"
         rows.append((f"{target} ({cls.title}{stretch})", got, ok))
+    rate = fastest_rate(res, d)
+    if rate:
+        best, frac, g = rate
+        got = f"{MODE_LABEL[best]}: {f1(d['flops_frame'] / 1e9, 0)} GFLOP in "
+        got += f"{f1(d['times'][best]['frame'] / 1e3, 2)} s (criterion steady state) = "
+        got += f"{f1(frac * g)} G/s = {pct(frac)} of its GEMM rate, {f1(g)} G/s"
+        by = f"{abs(100 * (frac - 0.9)):.1f} points"
+        target = "fastest mode's whole frame ≥ 90% of its precision's GEMM rate"
+        rows.append((target, got, verdict(frac >= 0.9, by)))
+    host = host_share(res, d)
+    if host:
+        best, ms, share = host
+        got = f"{MODE_LABEL[best]}: {f1(ms, 1)} ms a frame outside the graphs = "
+        got += (
+            f"{pct(share, 2)} of its {f1(d['times'][best]['frame'] / 1e3, 2)} s frame "
+        )
+        got += "(`wint3r reconstruct`, default outputs)"
+        by = f"{abs(100 * share - 1):.2f} points"
+        target = "the CLI's own work ≤ 1% of the fastest mode's frame"
+        rows.append((target, got, verdict(share <= 0.01, by)))
     pts, acc = points_deviation(res, "int8"), (res.get("quant") or {}).get("accurate")
     if pts:
         rel, where = pts
@@ -277,6 +297,73 @@ def targets(res, d):
         target = f"RSS growth ≤ 0.5 MB/frame over {s['frames']:,} frames (tiny)"
         rows.append((target, got, verdict(g <= 0.5, by)))
     return md("target|measured|verdict", rows) if rows else None
+
+
+def fastest_rate(res, d) -> tuple[str, float, float] | None:
+    """The mode with the fastest steady-state frame, that frame's rate over its precision's
+    GEMM rate, and that GEMM rate."""
+    frames = {k: t["frame"] for k, t in d["times"].items() if t.get("frame")}
+    best = min(frames, key=frames.get) if frames else None
+    g = d["gemm"].get(best) if best else None
+    if not g:
+        return None
+    return best, d["flops_frame"] / (frames[best] / 1e3) / 1e9 / g, g
+
+
+def host_share(res, d) -> tuple[str, float, float] | None:
+    """Step host's fastest mode, its ms a frame outside the graphs, and that over its bench
+    steady-state frame."""
+    h = res.get("host") or {}
+    best = h.get("fastest")
+    run, frame = (h.get("runs") or {}).get(best), d["times"].get(best, {}).get("frame")
+    if not (run and frame):
+        return None
+    return best, run["host_ms_per_frame"], run["host_ms_per_frame"] / frame
+
+
+def host(res, d):
+    """Step host: per run, the time outside the graphs a frame and its parts, against the
+    bench's steady-state frame of the same model."""
+    h = res.get("host")
+    if not h:
+        return None
+    rows = []
+    for k, r in h["runs"].items():
+        frame = (
+            d["times"].get(k, {}).get("frame") if k in MODES else stage_times_tiny(res)
+        )
+        label = "tiny (fp32)" if k == "tiny" else MODE_LABEL[k]
+        parts = r["parts_ms_per_frame"]
+        rest = r["host_ms_per_frame"] - sum(parts.values())
+        kept = (
+            f"{r['points_kept'] / r['pixels']:.0%}"
+            if r.get("pixels") and r.get("points_kept") is not None
+            else "n/a"
+        )
+        rows.append(
+            (
+                label,
+                r["frames"],
+                kept,
+                f1(r["graphs_ms_per_frame"], 1),
+                f1(r["host_ms_per_frame"], 1),
+                pct(ratio(r["host_ms_per_frame"], frame), 2),
+                *(f1(parts[p], 1) for p in ("preprocess", "filter", "write", "finish")),
+                f1(rest, 1),
+                len(r["rounds"]),
+            )
+        )
+    cols = "model|frames:|points kept:|graphs, ms a frame:|outside the graphs:"
+    cols += (
+        "|of the bench's frame:|preprocess:|filter and focal:|write:|finish:|the rest:"
+    )
+    return md(cols + "|rounds:", rows)
+
+
+def stage_times_tiny(res) -> float | None:
+    b = (res.get("bench") or {}).get("tiny", {}).get("benches", {})
+    ss = (b.get("steady_state_2_frames") or {}).get("median_ms")
+    return ss / 2 if ss else None
 
 
 def beyond(res, d):
@@ -329,10 +416,12 @@ def work(res, d):
 
 
 def ceiling(res, d):
-    """The int8 ceiling (derived.int8_ceiling) against the PyTorch loop and the target."""
-    c, tpf = int8_ceiling(res, d), (res.get("torch") or {}).get("seconds_per_frame")
-    if not c or not tpf:
+    """The int8 ceiling (derived.int8_ceiling) against the strongest PyTorch loop measured and
+    the target."""
+    c, strongest = int8_ceiling(res, d), strongest_torch(res)
+    if not c or not strongest:
         return None
+    tpf = torch_loops(res)[strongest]
     lin, att, conv = (c["kinds"][k] for k in ("linear", "attention", "convolution"))
     target, sp = results_section(res).cls.fastest, tpf / (c["ms"] / 1e3)
     lin_from = (
@@ -345,9 +434,9 @@ def ceiling(res, d):
     conv_from = f"the fp32 point head, {conv['fp32']:.0f} GFLOPS, × {conv['gain']:.2f}"
     conv_from += f" (`{conv['scheme']}`)" if conv["scheme"] else " (no faster scheme)"
     reach = "out of any int8 recipe's reach" if sp < target else "within reach"
-    frame = (
-        f"{x2(sp)} the PyTorch loop's {tpf:.2f} s/frame; the target, {target:g}×, is "
-    )
+    frame = f"{x2(sp)} the {TORCH_LOOPS[strongest]} loop's {tpf:.2f} s/frame"
+    frame += " (the strongest measured)" if len(torch_loops(res)) > 1 else ""
+    frame += f"; the target, {target:g}×, is "
     rows = [
         (name, f1(k["flops"] / 1e9, 0), f1(k["gflops"], 0), src, f1(k["ms"], 0))
         for name, k, src in (
@@ -1446,6 +1535,7 @@ TABLES = (
     ("camera-ops", "Camera head growth by op type", camera_ops),
     ("first-frame", "Time to the first frame", first_frame),
     ("orchestration", "Orchestration", orchestration),
+    ("host", "The CLI's own work outside the graphs", host),
     ("size", "Lower resolution (`--size`)", lower_res),
     ("levers", "Levers measured and not kept", levers),
     ("coverage", "int8", coverage),

@@ -70,7 +70,7 @@ def test_the_verdict_follows_the_target(full):
     tpf = full["torch"]["seconds_per_frame"]
     speed = tpf / (ms / 1e3)
     assert (
-        f"| {speed:.2f}× the PyTorch loop's {tpf:.2f} s/frame; the target, 2.5×,"
+        f"| {speed:.2f}× the PyTorch fp32 loop's {tpf:.2f} s/frame; the target, 2.5×,"
         in last_row(full)
     )
     res = copy.deepcopy(full)

@@ -2,7 +2,8 @@
 
 fixtures/perf/results.json is a real run of the tiny model (`make bench-report` without
 models/full, at a shorter soak and fewer repeats) on the AVX2 class, with step `open` added from
-a later `--only open` run on the same class (`env` is the first run's); fixtures/perf/performance.md
+a later `--only open` run on the same class and step `host` from a run of that step alone on an
+AVX-512 Zen 5 EPYC (`env` is the first run's); fixtures/perf/performance.md
 is its rendering into a new report. After a deliberate change to a table (tables.py) or to the
 FLOP model, regenerate it with
 
@@ -296,6 +297,8 @@ def test_the_targets_and_their_verdicts(results):
         "fp32 per-frame pipeline ≥ 85% of the fp32 GEMM rate",
         "fp32 ≥ 1.2× faster per frame than the PyTorch loop",
         "fastest mode ≥ 2.5× faster per frame than the strongest PyTorch loop (AVX2 without AVX-512)",
+        "fastest mode's whole frame ≥ 90% of its precision's GEMM rate",
+        "the CLI's own work ≤ 1% of the fastest mode's frame",
         "int8 deviation from fp32 on points ≤ 5e-02 max relative",
         "orchestration ≤ 1% of wall time",
         "RSS growth ≤ 0.5 MB/frame over 2,000 frames (tiny)",
