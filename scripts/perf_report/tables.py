@@ -449,6 +449,19 @@ def ceiling(res, d):
     rows.append(
         ("**a frame at the ceiling**", total, "", frame + reach, f1(c["ms"], 0))
     )
+    g16 = d["gemm"].get("bf16")
+    if g16:
+        # The other precision a frame can reach: every product at the bf16 square GEMM's rate
+        # (the model's own shapes may beat it, as fp32's do on some classes).
+        ms16 = d["flops_frame"] / (g16 * 1e9) * 1e3
+        sp16 = tpf / (ms16 / 1e3)
+        how = (
+            f"OpenVINO bf16's 2048³ GEMM; {x2(sp16)} the {TORCH_LOOPS[strongest]} loop"
+        )
+        how += ", within reach" if sp16 >= target else ", out of reach"
+        rows.append(
+            ("*a frame at the bf16 GEMM rate*", total, f1(g16, 0), how, f1(ms16, 0))
+        )
     return md(
         "products|GFLOP per frame:|int8 rate, G/s:|the rate is|ms per frame:", rows
     )

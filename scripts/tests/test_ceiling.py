@@ -61,7 +61,8 @@ def test_the_ceiling_is_faster_than_every_measured_int8_frame(full):
 
 
 def last_row(res: dict) -> str:
-    return ceiling(res, derived(res))[-1]
+    """The int8 ceiling's row (a bf16 row may follow it)."""
+    return next(r for r in ceiling(res, derived(res)) if "a frame at the ceiling" in r)
 
 
 def test_the_verdict_follows_the_target(full):
@@ -91,3 +92,18 @@ def test_no_ceiling_without_a_profiled_int8_graph_with_attention(full):
     ]
     assert int8_ceiling(res, derived(res)) is None
     assert ceiling(res, derived(res)) is None
+
+
+def test_a_bf16_gemm_rate_adds_the_frame_at_that_rate(full):
+    """The AVX2 kept results have no bf16 GEMM: with one added, a row gives the frame at it."""
+    assert not any("bf16 GEMM rate" in r for r in ceiling(full, derived(full)))
+    res = copy.deepcopy(full)
+    for run in res["gemm"]["runs"]:
+        run["shapes"][0]["bf16"] = {"gflops": 700.0}
+    row = next(r for r in ceiling(res, derived(res)) if "bf16 GEMM rate" in r)
+    ms = flops_per_frame(res["config"], 384, 512) / 700e9 * 1e3
+    speed = res["torch"]["seconds_per_frame"] / (ms / 1e3)
+    assert row.endswith(f"| {ms:,.0f} |")
+    assert (
+        f"| 700 | OpenVINO bf16's 2048³ GEMM; {speed:.2f}× the PyTorch fp32 loop" in row
+    )
