@@ -112,7 +112,7 @@ impl App {
     /// Session `id`'s run options: no outputs, a scratch folder of its own.
     pub fn session_options(&self, id: u64) -> ReconstructOptions {
         let mut o = self.settings.session.clone();
-        o.out = std::env::temp_dir().join(format!("wint3r-session-{}-{id}", std::process::id()));
+        o.out = super::scratch::session_dir(&std::env::temp_dir(), id);
         o.input = format!("live session {id}").into();
         o
     }

@@ -16,6 +16,7 @@ mod metrics;
 mod page;
 pub mod points;
 mod queue;
+mod scratch;
 mod shutdown;
 mod upload;
 mod watch;
@@ -108,6 +109,7 @@ where
         reconstruct_args: common.clone(),
     };
     let jobs = jobs::Jobs::open(&opts.jobs_dir)?;
+    scratch::sweep_dead(&std::env::temp_dir());
     let app = Arc::new(app::App::new(settings, jobs));
     let listener = tokio::net::TcpListener::bind(opts.addr)
         .await
