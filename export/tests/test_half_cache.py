@@ -65,6 +65,8 @@ def test_the_manifest_declares_it_and_the_other_files_are_the_same(tiny, half_di
         if name != "camera_head":
             assert g == src["graphs"][name]
             assert (half_dir / g["file"]).read_bytes() == (tiny / g["file"]).read_bytes()
+            # Copied, not linked: onnx refuses external data with several links.
+            assert (half_dir / g["file"]).stat().st_nlink == 1
     assert m["source"]["camera_cache_from"] == "tiny"
     assert m["precision"] == src["precision"]
 

@@ -128,6 +128,8 @@ def test_the_manifest_names_the_scheme_and_every_file_it_lists(ov, w8):
             assert was - size > 0.7 * rewritten > 0, name
         else:
             assert (w8 / g["data"]["file"]).read_bytes() == (ov / g["data"]["file"]).read_bytes()
+            # Copied, not linked: onnx refuses external data with several links.
+            assert (w8 / g["data"]["file"]).stat().st_nlink == 1
 
 
 def test_it_refuses_a_cpu_directory_its_own_directory_and_a_graph_without_weights(repo, ov, w8, tmp_path):

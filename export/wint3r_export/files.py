@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
-import os
 import shutil
 from pathlib import Path
 
 
-def link_or_copy(src: Path, dst: Path) -> None:
-    """`dst` as a hard link to `src` (the same bytes, no second copy on disk), or a copy where
-    the file system cannot link them."""
+def copy_file(src: Path, dst: Path) -> None:
+    """`dst` as a copy of `src`. Not a hard link, although that would save the disk: onnx refuses
+    to load external data whose file has several links (a guard against reading files outside
+    the model), so a linked directory, or its source, would no longer load or check."""
     dst.unlink(missing_ok=True)
-    try:
-        os.link(src, dst)
-    except OSError:
-        shutil.copyfile(src, dst)
+    shutil.copyfile(src, dst)

@@ -12,7 +12,7 @@ float16, not bfloat16: keys and values are products of layer-normed tokens with 
 far inside float16's range, where its 11-bit significand is 8× finer than bfloat16's; the runtime
 refuses a key or value beyond float16's range rather than store an infinity.
 
-Every other file of the directory is hard-linked (copied where links are not possible).
+Every other file of the directory is copied (onnx refuses external data with several links).
 """
 
 from __future__ import annotations
@@ -24,7 +24,7 @@ import onnx
 
 from . import manifest as manifest_mod
 from .checkpoint import sha256_file
-from .files import link_or_copy
+from .files import copy_file
 
 CACHE_INPUTS = ("past_keys.", "past_values.")
 
@@ -87,7 +87,7 @@ def half_cache_dir(src: Path, dst: Path, log=print) -> dict:
     for name, g in m["graphs"].items():
         if name != "camera_head":
             for f in manifest_mod.graph_files(g):
-                link_or_copy(src / f, dst / f)
+                copy_file(src / f, dst / f)
             continue
         log(f"camera head with a float16 cache -> {dst / g['file']}")
         half_cache_graph(src / g["file"], dst / g["file"])
@@ -96,7 +96,7 @@ def half_cache_dir(src: Path, dst: Path, log=print) -> dict:
         for t in g["inputs"]:
             if _is_cache_input(t["name"]):
                 t["dtype"] = "float16"
-    link_or_copy(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
+    copy_file(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
     m["source"]["camera_cache_from"] = str(src.name)
     manifest_mod.write(dst / "manifest.json", m)
     return m

@@ -8,7 +8,7 @@ before up to the weights' rounding, and holds far less memory for them; ONNX Run
 kernels would widen the weights to fp32 and ran slower than the fp32 graph (the full decoder step
 at 512×384 on a Zen 4 EPYC: 20.6 s against 18.0 s), so only OpenVINO directories are taken.
 Attention products (activations × activations) and the point head's convolutions are left as
-they are; that graph is hard-linked.
+they are; that graph is copied.
 
 What it costs in accuracy and buys in memory is measured, per CPU class, in docs/performance.md.
 """
@@ -26,7 +26,7 @@ from onnx import numpy_helper
 
 from . import manifest as manifest_mod
 from .checkpoint import sha256_file
-from .files import link_or_copy
+from .files import copy_file
 
 SCHEME = "int8-weights"
 # The graphs whose linear layers are rewritten; the point head is convolutions.
@@ -140,7 +140,7 @@ def int8_weights_dir(src: Path, dst: Path, log=print) -> dict:
     for name, g in m["graphs"].items():
         if name not in GRAPHS:
             for f in manifest_mod.graph_files(g):
-                link_or_copy(src / f, dst / f)
+                copy_file(src / f, dst / f)
             g["quantization"] = "fp32"
             continue
         log(f"{name} with int8 weights -> {dst / g['file']}")
@@ -150,7 +150,7 @@ def int8_weights_dir(src: Path, dst: Path, log=print) -> dict:
         data = g["file"] + ".data"
         g["data"] = {"file": data, "sha256": sha256_file(dst / data)}
         g["quantization"] = SCHEME
-    link_or_copy(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
+    copy_file(src / m["initial_state"]["file"], dst / m["initial_state"]["file"])
     m["source"]["quantized_from"] = str(src.name)
     m["source"]["quantization_recipe"] = SCHEME
     manifest_mod.write(dst / "manifest.json", m)
