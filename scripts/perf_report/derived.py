@@ -45,6 +45,12 @@ def stage_times(res: dict, key: str) -> dict[str, float | None]:
     }
 
 
+def fastest_mode(res: dict, modes=MODES) -> str | None:
+    """The mode with the fastest steady-state frame in the bench (None: no bench)."""
+    frames = {k: f for k in modes if (f := stage_times(res, k).get("frame"))}
+    return min(frames, key=frames.get) if frames else None
+
+
 def derived(res: dict) -> dict:
     cfg = res["config"]
     f = flops(cfg, HEIGHT, WIDTH, 8)

@@ -21,6 +21,7 @@ from .derived import (
     TORCH_LOOPS,
     cache_bytes,
     deviation,
+    fastest_mode,
     int8_ceiling,
     interleaved,
     load_control,
@@ -29,6 +30,7 @@ from .derived import (
     ratio,
     read_rate,
     rust_frame_ms,
+    stage_times,
     strongest_torch,
     torch_loops,
     torch_work,
@@ -302,12 +304,11 @@ def targets(res, d):
 def fastest_rate(res, d) -> tuple[str, float, float] | None:
     """The mode with the fastest steady-state frame, that frame's rate over its precision's
     GEMM rate, and that GEMM rate."""
-    frames = {k: t["frame"] for k, t in d["times"].items() if t.get("frame")}
-    best = min(frames, key=frames.get) if frames else None
+    best = fastest_mode(res)
     g = d["gemm"].get(best) if best else None
     if not g:
         return None
-    return best, d["flops_frame"] / (frames[best] / 1e3) / 1e9 / g, g
+    return best, d["flops_frame"] / (d["times"][best]["frame"] / 1e3) / 1e9 / g, g
 
 
 def host_share(res, d) -> tuple[str, float, float] | None:
@@ -329,9 +330,7 @@ def host(res, d):
         return None
     rows = []
     for k, r in h["runs"].items():
-        frame = (
-            d["times"].get(k, {}).get("frame") if k in MODES else stage_times_tiny(res)
-        )
+        frame = stage_times(res, k).get("frame")
         label = "tiny (fp32)" if k == "tiny" else MODE_LABEL[k]
         parts = r["parts_ms_per_frame"]
         rest = r["host_ms_per_frame"] - sum(parts.values())
@@ -358,12 +357,6 @@ def host(res, d):
         "|of the bench's frame:|preprocess:|filter and focal:|write:|finish:|the rest:"
     )
     return md(cols + "|rounds:", rows)
-
-
-def stage_times_tiny(res) -> float | None:
-    b = (res.get("bench") or {}).get("tiny", {}).get("benches", {})
-    ss = (b.get("steady_state_2_frames") or {}).get("median_ms")
-    return ss / 2 if ss else None
 
 
 def beyond(res, d):

@@ -17,16 +17,10 @@ from __future__ import annotations
 import statistics
 
 from ..common import REPO, STAGES, ort_lib, quiet, reconstruct_measured
-from ..derived import stage_times
+from ..derived import fastest_mode
 
 FLAGS = ["--skip-hash-check", "--no-edge-filter"]
 PARTS = ("preprocess", "filter", "write")
-
-
-def fastest(res: dict, modes) -> str | None:
-    """The mode with the fastest steady-state frame in the bench (None: no bench)."""
-    frames = {k: f for k in modes if (f := stage_times(res, k).get("frame"))}
-    return min(frames, key=frames.get) if frames else None
 
 
 def one_run(d, lib, args) -> dict:
@@ -67,7 +61,7 @@ def summarise(runs: list[dict]) -> dict:
 
 
 def measure(args, dirs, res):
-    best = fastest(res, dirs)
+    best = fastest_mode(res, dirs)
     if best is None:
         raise RuntimeError("step bench has no steady state: measure it first")
     runs = {best: (dirs[best], ort_lib(res, best))}
