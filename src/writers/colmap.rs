@@ -24,6 +24,7 @@ use std::sync::{Arc, Mutex};
 use nalgebra::Vector3;
 
 use super::intrinsics::{Intrinsics, model_intrinsics};
+use super::number_text::{push_f32, push_f64, push_u64};
 use super::ply::Vertex;
 use super::points::{CloudHandoff, FinishedCloud, Observation};
 use super::pose::Rigid;
@@ -220,11 +221,11 @@ impl Colmap {
                         "{id} {qw} {qx} {qy} {qz} {tx} {ty} {tz} {id} {}",
                         im.name
                     )?;
-                    for (k, (x, y, p)) in list.iter().enumerate() {
-                        let sep = if k == 0 { "" } else { " " };
-                        write!(w, "{sep}{x} {y} {p}")?;
+                    for (b, block) in list.chunks(POINTS_PER_BLOCK).enumerate() {
+                        let offset = b * POINTS_PER_BLOCK;
+                        write_in_parallel(w, block, |out, k, p| point2d_text(out, offset + k, p))?;
                     }
-                    writeln!(w)?;
+                    w.write_all(b"\n")?;
                 }
                 first = last;
             }
@@ -277,37 +278,41 @@ impl Colmap {
             // POINT2D_IDX counts the observations of each image in point order, as
             // images.txt lists them.
             let mut next_idx: BTreeMap<u32, u64> = BTreeMap::new();
-            let mut line = Vec::new();
-            for n in 1..=count {
-                let (v, track) = match points.next() {
-                    Some(Ok(p)) => p,
-                    Some(Err(e)) => {
-                        failure = Some(e);
-                        return Err(std::io::Error::other("point cloud unreadable"));
+            let mut rows = Vec::with_capacity(POINTS_PER_BLOCK);
+            let mut n = 0;
+            while n < count {
+                // A block of points read in order, then written as text in parallel.
+                rows.clear();
+                while rows.len() < POINTS_PER_BLOCK && n < count {
+                    let (v, track) = match points.next() {
+                        Some(Ok(p)) => p,
+                        Some(Err(e)) => {
+                            failure = Some(e);
+                            return Err(std::io::Error::other("point cloud unreadable"));
+                        }
+                        None => return Err(std::io::Error::other("point cloud ended early")),
+                    };
+                    n += 1;
+                    let mut row = PointRow {
+                        id: n,
+                        vertex: v,
+                        error: None,
+                        track: Vec::with_capacity(track.len()),
+                    };
+                    let (mut sum, mut seen) = (0.0, 0u64);
+                    for o in &track {
+                        if let Some(e) = error_of(&self.images, &v, o).ok().flatten() {
+                            let idx = next_idx.entry(o.frame).or_default();
+                            row.track.push((u64::from(o.frame) + 1, *idx));
+                            *idx += 1;
+                            sum += e;
+                            seen += 1;
+                        }
                     }
-                    None => return Err(std::io::Error::other("point cloud ended early")),
-                };
-                let ([x, y, z], [r, g, b]) = (v.xyz, v.rgb);
-                line.clear();
-                let (mut sum, mut seen) = (0.0, 0u64);
-                for o in &track {
-                    if let Some(e) = error_of(&self.images, &v, o).ok().flatten() {
-                        let idx = next_idx.entry(o.frame).or_default();
-                        line.push((o.frame + 1, *idx));
-                        *idx += 1;
-                        sum += e;
-                        seen += 1;
-                    }
+                    row.error = (seen > 0).then(|| sum / seen as f64);
+                    rows.push(row);
                 }
-                if seen == 0 {
-                    writeln!(w, "{n} {x} {y} {z} {r} {g} {b} -1")?;
-                    continue;
-                }
-                write!(w, "{n} {x} {y} {z} {r} {g} {b} {}", sum / seen as f64)?;
-                for (image, idx) in &line {
-                    write!(w, " {image} {idx}")?;
-                }
-                writeln!(w)?;
+                write_in_parallel(w, &rows, |out, _, r| point_line(out, r))?;
             }
             Ok(())
         });
@@ -339,6 +344,84 @@ impl Colmap {
         });
         self.write_images(Some((&cloud, &tally)))
     }
+}
+
+/// What a points3D.txt line says of a point.
+struct PointRow {
+    id: u64,
+    vertex: Vertex,
+    /// The mean reprojection error over the track; None without a track.
+    error: Option<f64>,
+    /// (IMAGE_ID, POINT2D_IDX) of each observation that projects.
+    track: Vec<(u64, u64)>,
+}
+
+/// How many points points3D.txt (or 2D points images.txt) holds as text at once, read in
+/// order and written in parallel (about 100 and 25 bytes each).
+const POINTS_PER_BLOCK: usize = 1 << 16;
+
+/// How many items one task turns into text.
+const ITEMS_PER_TASK: usize = 4096;
+
+/// Writes the text of `items`, in order, each made by `text(out, index, item)` on rayon's
+/// threads: at the end of a run the graphs leave every core to the writers, and formatting
+/// millions of numbers is most of the COLMAP model's time.
+fn write_in_parallel<T: Sync>(
+    w: &mut dyn Write,
+    items: &[T],
+    text: impl Fn(&mut Vec<u8>, usize, &T) + Sync,
+) -> std::io::Result<()> {
+    use rayon::prelude::*;
+    let parts: Vec<Vec<u8>> = items
+        .par_chunks(ITEMS_PER_TASK)
+        .enumerate()
+        .map(|(c, chunk)| {
+            let mut out = Vec::with_capacity(chunk.len() * 32);
+            for (k, item) in chunk.iter().enumerate() {
+                text(&mut out, c * ITEMS_PER_TASK + k, item);
+            }
+            out
+        })
+        .collect();
+    parts.iter().try_for_each(|p| w.write_all(p))
+}
+
+/// A points3D.txt line: id, xyz, rgb, the mean error (-1 without one) and the track, each
+/// number as `Display` writes it.
+fn point_line(out: &mut Vec<u8>, r: &PointRow) {
+    push_u64(out, r.id);
+    for c in r.vertex.xyz {
+        out.push(b' ');
+        push_f32(out, c);
+    }
+    for c in r.vertex.rgb {
+        out.push(b' ');
+        push_u64(out, c.into());
+    }
+    out.push(b' ');
+    match r.error {
+        Some(e) => push_f64(out, e),
+        None => out.extend_from_slice(b"-1"),
+    }
+    for &(image, idx) in &r.track {
+        out.push(b' ');
+        push_u64(out, image);
+        out.push(b' ');
+        push_u64(out, idx);
+    }
+    out.push(b'\n');
+}
+
+/// The `index`th of an images.txt line's POINTS2D: X Y POINT3D_ID, after a space but the first.
+fn point2d_text(out: &mut Vec<u8>, index: usize, &(x, y, id): &(f32, f32, u64)) {
+    if index > 0 {
+        out.push(b' ');
+    }
+    push_f32(out, x);
+    out.push(b' ');
+    push_f32(out, y);
+    out.push(b' ');
+    push_u64(out, id);
 }
 
 /// The most 2D points images.txt gathers in memory per read of the cloud (16 bytes each).

@@ -34,6 +34,7 @@ pub(crate) mod html;
 mod intrinsics;
 mod jsonl;
 mod nerfstudio;
+mod number_text;
 mod out_dir;
 mod ply;
 mod points;
