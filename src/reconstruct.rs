@@ -165,6 +165,22 @@ pub fn run(
     run_source(source.as_mut(), opts, stop, progress)
 }
 
+/// [`run`] for a process that exits when it returns (`wint3r reconstruct`): the model is left
+/// open, its memory going back with the process, since nothing after the run needs it and
+/// closing the sessions costs more than the exit saves (the full model's OpenVINO graphs on
+/// a Zen 5: 1.2–1.7 s to close them, then an exit of 0.03 s, against an exit of 0.7 s with
+/// them open).
+pub fn run_then_exit(
+    opts: &ReconstructOptions,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Result<RunReport> {
+    let mut source = open_source(opts, progress)?;
+    let (report, model) = run_source_keeping_model(source.as_mut(), opts, stop, progress)?;
+    std::mem::forget(model);
+    report
+}
+
 /// The source of `opts.input`, its warnings told; before it, a bad --out is a bad argument,
 /// not a failed run.
 fn open_source(opts: &ReconstructOptions, progress: &mut dyn Progress) -> Result<Box<dyn Source>> {
@@ -196,6 +212,16 @@ pub fn run_source(
     stop: &AtomicBool,
     progress: &mut dyn Progress,
 ) -> Result<RunReport> {
+    run_source_keeping_model(source, opts, stop, progress)?.0
+}
+
+/// [`run_source`] that hands back the model it opened, with the run's outcome.
+fn run_source_keeping_model(
+    source: &mut dyn Source,
+    opts: &ReconstructOptions,
+    stop: &AtomicBool,
+    progress: &mut dyn Progress,
+) -> Result<(Result<RunReport>, Model)> {
     let start = Instant::now();
     // Before the model opens, so that a viewer can connect while it does; it stops when the
     // run returns.
@@ -211,7 +237,8 @@ pub fn run_source(
         progress.warning(note);
     }
     let sink = view.as_ref().map(crate::serve::LiveView::sink);
-    run_frames(&model, source, opts, stop, progress, start, sink)
+    let report = run_frames(&model, source, opts, stop, progress, start, sink);
+    Ok((report, model))
 }
 
 /// `--live-view` serves one run of the command line; a run on a model the caller opened (a

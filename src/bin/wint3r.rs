@@ -210,7 +210,7 @@ fn run_reconstruct(args: &ReconstructArgs) -> Result<u8, Error> {
         enabled: !args.quiet && std::io::stderr().is_terminal(),
         shown: None,
     };
-    let report = reconstruct::run(&opts, &stop, &mut bar)?;
+    let report = reconstruct::run_then_exit(&opts, &stop, &mut bar)?;
     let line = format!(
         "{} frames, {} windows, {:.1} s ({:.2} frames/s) -> {}{}",
         report.frames_written,
