@@ -266,6 +266,8 @@ def test_measure_verifies_the_fastest_streams_the_choice_beside_the_modes_and_re
     # Every run verified a mixed directory, on the OpenVINO build where it holds a bf16 graph.
     # (and the choice's directory once more, for its streams).
     assert len(verified) == len(got["tries"]) == len(made) - 1
+    # Each run's copy of the graphs is gone once verified; the choice's is written again.
+    assert [p.name for p in (tmp_path / "mixed").iterdir()] == [mix.name(got["chosen"])]
     assert all(ov == ("bf16" in d.split("-")) for d, ov in verified)
     assert got["same_as_fp32"] == ["point_head:int8"]
     assert got["manifest_precision"] == "mixed"

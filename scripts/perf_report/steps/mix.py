@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import shutil
 import statistics
 import tempfile
 from pathlib import Path
@@ -199,7 +200,7 @@ def choose(
 
 
 def mixed_dir(dirs: dict, choice: dict[str, str], root: Path) -> Path:
-    """The model directory of `choice` under `root`, written if missing (graphs hard-linked)."""
+    """The model directory of `choice` under `root`, written if missing (the graphs copied)."""
     from wint3r_export.mix import mix_dir
 
     out = root / name(choice)
@@ -293,9 +294,15 @@ def measure(args, dirs, res):
             return points(res["verify"][k]["rows"])
         d = dirs[k] if k else mixed_dir(dirs, choice, root)
         openvino = any(c == "bf16" for c in choice.values())
-        verified[name(choice)] = verify.run_verify(
-            args, d, f"mix-{name(choice)}", openvino=openvino
-        )
+        try:
+            verified[name(choice)] = verify.run_verify(
+                args, d, f"mix-{name(choice)}", openvino=openvino
+            )
+        finally:
+            if not k:
+                # Its graphs are copies (2–3 GB each for the full model, a dozen runs would
+                # fill a disk); the chosen one is written again for its streams.
+                shutil.rmtree(d, ignore_errors=True)
         return points(verified[name(choice)]["rows"])
 
     manifests = {k: json.loads((dirs[k] / "manifest.json").read_text()) for k in modes}
