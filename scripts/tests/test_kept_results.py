@@ -139,7 +139,7 @@ def test_the_committed_sections_are_their_kept_results():
     text = report.read_text()
     files = sorted(results_dir(report).glob("*.json"))
     rendered = [b.key for b in sections(text) if tables_of(text, b.key)]
-    assert [f.stem for f in files] == rendered
+    assert sorted(f.stem for f in files) == sorted(rendered)
     for f in files:
         res = schema.load(f, schema.RESULTS)
         assert render(res, text) == text, f"{f.name} does not render to its section"

@@ -239,9 +239,10 @@ def test_the_committed_report_has_every_class_in_order_and_its_index():
     # The index says which sections are kept as text: those without a table.
     assert splice_index(text, index(text)) == text
     assert [k for k in keys(text) if tables_of(text, k)] == [
-        "avx2@amd-family-25-model-1"
+        "avx512@amd-family-26-model-2",
+        "avx2@amd-family-25-model-1",
     ]
-    assert index(text).count("(as text)") == 5
+    assert index(text).count("(as text)") == 4
 
 
 def table(*rows: str) -> str:
