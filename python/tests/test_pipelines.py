@@ -84,6 +84,8 @@ def test_ctrl_c_stops_reconstruct_with_the_finished_frames_written(py, tmp_path)
     got = py.json(
         """
 import json, os, signal, sys, wint3r
+# Python's own handler, whatever this process inherited (a background job ignores SIGINT).
+signal.signal(signal.SIGINT, signal.default_int_handler)
 def progress(done, total, seconds):
     if done == 3:
         os.kill(os.getpid(), signal.SIGINT)

@@ -362,6 +362,8 @@ def test_ctrl_c_raises_at_the_next_frame_and_keeps_the_finished_ones(py):
         PRE
         + """
 import os, signal, threading
+# Python's own handler, whatever this process inherited (a background job ignores SIGINT).
+signal.signal(signal.SIGINT, signal.default_int_handler)
 rgb = [wint3r.decode(f) for f in FRAMES] * 3
 s = model.stream()
 out, interrupted = [], False
