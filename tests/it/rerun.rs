@@ -4,6 +4,7 @@
 //! cameras.json and points.ply. Everything listens on 127.0.0.1 only.
 
 use std::net::{Ipv4Addr, SocketAddr, TcpListener, TcpStream};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -165,6 +166,15 @@ fn rerun_connect_streams_the_same_to_a_running_viewer() {
         .stdin(Stdio::null())
         .stdout(Stdio::null())
         .stderr(Stdio::null());
+    // SIGINT at its default disposition, whatever this process inherited (a background job
+    // starts with it ignored, and so would the server), so that `interrupt` stops it.
+    // SAFETY: signal(2) is async-signal-safe, as pre_exec requires.
+    unsafe {
+        cmd.pre_exec(|| {
+            libc::signal(libc::SIGINT, libc::SIG_DFL);
+            Ok(())
+        });
+    }
     let mut server = sdk_env(&mut cmd, dir.path()).spawn().expect("spawn rerun");
     let start = Instant::now();
     while !listening(port) {
