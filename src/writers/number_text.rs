@@ -9,31 +9,32 @@
 
 /// A float's text as `Display` writes it.
 pub(crate) fn push_f32(out: &mut Vec<u8>, v: f32) {
-    if v.is_finite() {
-        let b = v.to_bits();
-        let (field, fraction) = ((b >> 23) & 0xff, u64::from(b & 0x7f_ffff));
-        let binary = match field {
-            0 => (fraction, -149),
-            _ => (fraction | 1 << 23, field as i32 - 150),
-        };
-        lay_out(out, ryu::Buffer::new().format_finite(v), binary);
-    } else {
-        push_non_finite(out, v.is_nan(), v.is_sign_negative());
+    if !v.is_finite() {
+        return push_non_finite(out, v.is_nan(), v.is_sign_negative());
     }
+    let b = v.to_bits();
+    let binary = magnitude(u64::from(b >> 23 & 0xff), u64::from(b & 0x7f_ffff), 23, 127);
+    lay_out(out, ryu::Buffer::new().format_finite(v), binary);
 }
 
 /// A float's text as `Display` writes it.
 pub(crate) fn push_f64(out: &mut Vec<u8>, v: f64) {
-    if v.is_finite() {
-        let b = v.to_bits();
-        let (field, fraction) = ((b >> 52) & 0x7ff, b & 0xf_ffff_ffff_ffff);
-        let binary = match field {
-            0 => (fraction, -1074),
-            _ => (fraction | 1 << 52, field as i32 - 1075),
-        };
-        lay_out(out, ryu::Buffer::new().format_finite(v), binary);
-    } else {
-        push_non_finite(out, v.is_nan(), v.is_sign_negative());
+    if !v.is_finite() {
+        return push_non_finite(out, v.is_nan(), v.is_sign_negative());
+    }
+    let b = v.to_bits();
+    let binary = magnitude(b >> 52 & 0x7ff, b & 0xf_ffff_ffff_ffff, 52, 1023);
+    lay_out(out, ryu::Buffer::new().format_finite(v), binary);
+}
+
+/// (m, k) with a finite IEEE binary's magnitude m × 2^k, from its exponent field and fraction.
+fn magnitude(field: u64, fraction: u64, fraction_bits: i32, bias: i32) -> (u64, i32) {
+    match field {
+        0 => (fraction, 1 - bias - fraction_bits),
+        _ => (
+            fraction | 1 << fraction_bits,
+            field as i32 - bias - fraction_bits,
+        ),
     }
 }
 
