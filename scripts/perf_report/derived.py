@@ -45,6 +45,16 @@ def stage_times(res: dict, key: str) -> dict[str, float | None]:
     }
 
 
+def paired_shares(res: dict, d: dict, mode: str) -> list[float]:
+    """Step paired's rounds of `mode`: each round's frame rate over the GEMM rate measured just
+    before it (empty where the step did not run)."""
+    rounds = ((res.get("paired") or {}).get("modes") or {}).get(mode) or []
+    return [
+        d["flops_frame"] / (r["ms_per_frame"] / 1e3) / 1e9 / r["gemm_gflops"]
+        for r in rounds
+    ]
+
+
 def fastest_mode(res: dict, modes=MODES) -> str | None:
     """The mode with the fastest steady-state frame in the bench (None: no bench)."""
     frames = {k: f for k in modes if (f := stage_times(res, k).get("frame"))}

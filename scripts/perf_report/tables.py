@@ -25,6 +25,7 @@ from .derived import (
     int8_ceiling,
     interleaved,
     load_control,
+    paired_shares,
     per_frame,
     points_deviation,
     ratio,
@@ -206,6 +207,7 @@ def targets(res, d):
     if frac is not None:
         got = f"{f1(d['flops_frame'] / 1e9, 0)} GFLOP in {f1(frame / 1e3, 2)} s = "
         got += f"{f1(frac * g32)} GFLOPS = {pct(frac)} of {f1(g32)}"
+        frac, got = paired_verdict(res, d, "fp32", frac, got)
         by = f"{abs(100 * (frac - 0.85)):.1f} points"
         rows.append(
             (
@@ -253,6 +255,7 @@ def targets(res, d):
         got = f"{MODE_LABEL[best]}: {f1(d['flops_frame'] / 1e9, 0)} GFLOP in "
         got += f"{f1(d['times'][best]['frame'] / 1e3, 2)} s (criterion steady state) = "
         got += f"{f1(frac * g)} G/s = {pct(frac)} of its GEMM rate, {f1(g)} G/s"
+        frac, got = paired_verdict(res, d, best, frac, got)
         by = f"{abs(100 * (frac - 0.9)):.1f} points"
         target = "fastest mode's whole frame ≥ 90% of its precision's GEMM rate"
         rows.append((target, got, verdict(frac >= 0.9, by)))
@@ -299,6 +302,53 @@ def targets(res, d):
         target = f"RSS growth ≤ 0.5 MB/frame over {s['frames']:,} frames (tiny)"
         rows.append((target, got, verdict(g <= 0.5, by)))
     return md("target|measured|verdict", rows) if rows else None
+
+
+def paired_verdict(res, d, mode: str, frac: float, got: str) -> tuple[float, str]:
+    """Where step paired measured `mode`, its median share decides (the bench's steady state and
+    the run's GEMM rate, taken apart, are kept beside it); else `frac` and `got` as they are."""
+    shares = paired_shares(res, d, mode)
+    if not shares:
+        return frac, got
+    med = statistics.median(shares)
+    paired = (
+        f"{pct(med)} of the GEMM rate measured just before each stream (step paired, "
+    )
+    paired += (
+        f"median of {len(shares)} rounds, {pct(min(shares))} to {pct(max(shares))})"
+    )
+    return med, f"{paired}; taken apart: {got}"
+
+
+def paired_rate(res, d):
+    """Step paired: per mode and round, the GEMM rate, the stream's frame just after it, and
+    the frame's share of that rate."""
+    p = res.get("paired")
+    if not p:
+        return None
+    rows = []
+    for k, rounds in p["modes"].items():
+        shares = paired_shares(res, d, k)
+        for i, (r, sh) in enumerate(zip(rounds, shares, strict=True)):
+            rate = d["flops_frame"] / (r["ms_per_frame"] / 1e3) / 1e9
+            rows.append(
+                (
+                    MODE_LABEL[k],
+                    i + 1,
+                    f1(r["gemm_gflops"]),
+                    f1(r["ms_per_frame"], 0),
+                    f1(rate),
+                    pct(sh),
+                    f1(r["load"], 1),
+                )
+            )
+        if shares:
+            med = statistics.median(shares)
+            rows.append(
+                (f"**{MODE_LABEL[k]}, median**", "", "", "", "", f"**{pct(med)}**", "")
+            )
+    cols = "mode|round:|GEMM 2048³, G/s:|frame, ms (streamed):|frame, G/s:|of the GEMM rate:"
+    return md(cols + "|load before:", rows)
 
 
 def fastest_rate(res, d) -> tuple[str, float, float] | None:
@@ -1512,6 +1562,7 @@ TABLES = (
     ("setup", "Setup", setup),
     ("targets", "Targets", targets),
     ("beyond", "Time beyond the GEMM rate", beyond),
+    ("paired", "The frame and its GEMM rate, measured together", paired_rate),
     ("work", "PyTorch's work and this runtime's", work),
     ("ceiling", "The int8 ceiling", ceiling),
     ("profile-summary", "The profiles at a glance", profile_summary),

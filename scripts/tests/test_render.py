@@ -2,8 +2,9 @@
 
 fixtures/perf/results.json is a real run of the tiny model (`make bench-report` without
 models/full, at a shorter soak and fewer repeats) on the AVX2 class, with step `open` added from
-a later `--only open` run on the same class and step `host` from a run of that step alone on an
-AVX-512 Zen 5 EPYC (`env` is the first run's); fixtures/perf/performance.md
+a later `--only open` run on the same class, step `host` from a run of that step alone on an
+AVX-512 Zen 5 EPYC and step `paired` (fp32 only) from one on the same class (`env` is the first
+run's); fixtures/perf/performance.md
 is its rendering into a new report. After a deliberate change to a table (tables.py) or to the
 FLOP model, regenerate it with
 

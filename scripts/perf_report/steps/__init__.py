@@ -18,6 +18,7 @@ from . import (
     mix,
     open_time,
     ov_kernels,
+    paired,
     profile,
     quant,
     rss,
@@ -37,6 +38,7 @@ STEPS = {
     "torch_bf16": torch_ref.measure_bf16,
     "torch_compile": torch_ref.measure_compile,
     "torch_bf16_compile": torch_ref.measure_bf16_compile,
+    "paired": paired.measure,
     "soak": soak.measure,
     "rss": rss.measure,
     "host": host.measure,
@@ -52,7 +54,8 @@ STEPS = {
 }
 # `quant` first: it picks the int8 recipe the later steps measure. The GEMM graphs run twice:
 # before the bench and after the PyTorch runs (the timed comparisons), the rest (memory,
-# deviation, op profiles) after; `mix` after `verify`, whose runs of the single modes it reuses.
+# deviation, op profiles) after; `paired` right after them (each mode's stream beside its GEMM
+# rate, the targets' shares); `mix` after `verify`, whose runs of the single modes it reuses.
 ORDER = (
     "build",
     "quant",
@@ -63,6 +66,7 @@ ORDER = (
     "torch_compile",
     "torch_bf16_compile",
     "gemm",
+    "paired",
     "soak",
     "rss",
     "host",
