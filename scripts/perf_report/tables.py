@@ -599,7 +599,8 @@ def bench_run(res, d):
         "bench run, min:|load before:|load after:|criterion time per full-size bench:"
     )
     cols += "|point head fp32 ÷ int8 (the same file: the load's drift):"
-    return md(cols, [(*row, f"{res['args']['bench_secs']} s", drift)])
+    secs = b.get("bench_secs", res["args"]["bench_secs"])
+    return md(cols, [(*row, f"{secs} s", drift)])
 
 
 def criterion(res, d):

@@ -9,7 +9,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
-from perf_report import schema
+from perf_report import schema, tables
 from perf_report.steps import bench
 
 
@@ -90,6 +90,10 @@ def test_each_mode_gets_its_groups_estimates_and_orchestration(
     )
     out = step()
     assert out["groups"] == {"tiny": "tiny", "fp32": "tiny", "int8": "tiny-int8"}
+    # Its own measurement time, which a later run of other steps does not change.
+    assert out["bench_secs"] == 1
+    res = {"args": {"bench_secs": 20}, "env": {}, "bench": out}
+    assert "| 1 s |" in "\n".join(tables.bench_run(res, {}))
     enc = out["fp32"]["benches"]["encoder_frame"]
     assert enc["median_ms"] == pytest.approx(2.0, rel=1e-12)
     assert enc["median_ci_ms"] == pytest.approx([1.8, 2.2], rel=1e-12)

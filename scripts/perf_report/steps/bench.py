@@ -80,6 +80,8 @@ def measure(args, dirs, res):
         "load_before": load0,
         "load_after": loadavg(),
         "seconds": time.time() - since,
+        # The step's own (a later run that measures other steps may pass another).
+        "bench_secs": args.bench_secs,
     }
     for key, group in groups.items():
         m = measured.get(group)
