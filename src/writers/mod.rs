@@ -48,6 +48,7 @@ mod tum;
 
 use std::collections::BTreeMap;
 use std::fs;
+use std::ops::Range;
 use std::path::{Path, PathBuf};
 
 use ndarray::{Array2, Array3};
@@ -343,6 +344,10 @@ pub struct Writers {
     model_size: (usize, usize),
     /// Released after the last sink's finish, so the cloud's temp files go with the run.
     cloud: CloudHandoff,
+    /// At finish, `sinks[..first]` (the cloud) finish first, `sinks[first..last]` at once
+    /// (each on its own files, reading the finished cloud), and the rest in order after them:
+    /// run.json, which records the others, and the sinks a caller pushed.
+    at_once: Range<usize>,
 }
 
 impl Writers {
@@ -364,6 +369,7 @@ impl Writers {
         let mut sinks: Vec<Box<dyn Sink + Send>> = Vec::new();
         // First: the sinks made from the cloud finish after it.
         let cloud = CloudHandoff::default();
+        let mut at_once = 0..0;
         if selection.needs_cloud() {
             let ply = selection.points_ply.then(|| dir.join("points.ply"));
             sinks.push(Box::new(PointCloud::new(
@@ -374,6 +380,7 @@ impl Writers {
                 cloud.clone(),
             )?));
         }
+        at_once.start = sinks.len();
         if selection.cameras_json {
             sinks.push(Box::new(CamerasJson::new(dir.join("cameras.json"))));
         }
@@ -428,6 +435,7 @@ impl Writers {
         if let Some(addr) = &selection.rerun_connect {
             sinks.push(Box::new(rrd::RerunRecording::connect(addr)?));
         }
+        at_once.end = sinks.len();
         if selection.run_json {
             // After the COLMAP sink, so that its figures are in at finish.
             let mut run = RunJson::new(dir.join("run.json"));
@@ -441,6 +449,7 @@ impl Writers {
             sinks,
             model_size: (0, 0),
             cloud,
+            at_once,
         })
     }
 
@@ -491,10 +500,25 @@ impl Sink for Writers {
         self.each(|s| s.checkpoint(summary))
     }
 
+    /// Every sink finishes even when one fails, and the first error in the sinks' order is
+    /// returned, as [`Writers::each`] does. The sinks between the cloud and run.json finish at
+    /// once on rayon's threads: the graphs are done by then, and a sink's serial parts (the
+    /// GLB, the preview, a file reaching the disk) leave a core idle beside the others.
     fn finish(&mut self, summary: &RunSummary) -> Result<()> {
-        let done = self.each(|s| s.finish(summary));
+        use rayon::prelude::*;
+        let Range { start, end } = self.at_once.clone();
+        let (cloud, rest) = self.sinks.split_at_mut(start);
+        let (middle, after) = rest.split_at_mut(end - start);
+        let mut results: Vec<Result<()>> = cloud.iter_mut().map(|s| s.finish(summary)).collect();
+        results.extend(
+            middle
+                .par_iter_mut()
+                .map(|s| s.finish(summary))
+                .collect::<Vec<_>>(),
+        );
+        results.extend(after.iter_mut().map(|s| s.finish(summary)));
         self.cloud.release();
-        done
+        results.into_iter().collect()
     }
 
     fn warnings(&mut self) -> Vec<String> {
