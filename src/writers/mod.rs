@@ -501,9 +501,10 @@ impl Sink for Writers {
     }
 
     /// Every sink finishes even when one fails, and the first error in the sinks' order is
-    /// returned, as [`Writers::each`] does. The sinks between the cloud and run.json finish at
-    /// once on rayon's threads: the graphs are done by then, and a sink's serial parts (the
-    /// GLB, the preview, a file reaching the disk) leave a core idle beside the others.
+    /// returned, as `each` does for the other calls. The sinks between the cloud and run.json
+    /// finish at once on rayon's threads: the graphs are done by then, and a sink's serial
+    /// parts (the GLB, the preview, a file reaching the disk) leave a core idle beside the
+    /// others.
     fn finish(&mut self, summary: &RunSummary) -> Result<()> {
         use rayon::prelude::*;
         let Range { start, end } = self.at_once.clone();
