@@ -49,7 +49,12 @@ OPTIONS = (
     ("--bench-secs", int, 20, "criterion measurement time, full-size benches"),
     ("--gemm-repeats", int, 11, "runs of each GEMM graph"),
     ("--quant-rounds", int, 3, "timed rounds per stage of step quant's study"),
-    ("--open-rounds", int, 3, "rounds of steps open and weights (medians, ranges)"),
+    (
+        "--open-rounds",
+        int,
+        3,
+        "rounds of steps open, weights, host and paired and of mix's streams",
+    ),
     ("--int8-recipe", None, "auto", "a missing int8 directory's recipe (or auto)"),
     ("--ov-rounds", int, 3, "rounds of step openvino"),
     (

@@ -344,7 +344,7 @@ pub struct Writers {
     model_size: (usize, usize),
     /// Released after the last sink's finish, so the cloud's temp files go with the run.
     cloud: CloudHandoff,
-    /// At finish, `sinks[..first]` (the cloud) finish first, `sinks[first..last]` at once
+    /// At finish, `sinks[..start]` (the cloud) finish first, `sinks[start..end]` at once
     /// (each on its own files, reading the finished cloud), and the rest in order after them:
     /// run.json, which records the others, and the sinks a caller pushed.
     at_once: Range<usize>,
