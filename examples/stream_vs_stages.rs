@@ -21,6 +21,7 @@ use ndarray::{Array3, Array4, Axis};
 use wint3r::engine::GraphKind;
 use wint3r::engine::camera_cache::CameraCache;
 use wint3r::engine::graphs::Graphs;
+use wint3r::eval::trajectory::median;
 use wint3r::{Model, ModelOptions};
 
 #[path = "../tests/it/common/noise.rs"]
@@ -32,16 +33,6 @@ const W: usize = 512;
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
-}
-
-fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    }
 }
 
 fn main() -> wint3r::Result<()> {
