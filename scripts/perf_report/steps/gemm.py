@@ -59,14 +59,15 @@ def work(params: dict) -> dict:
             fp32 = Path(tmp) / f"gemm_{m}_{k}_{n}.onnx"
             int8 = Path(tmp) / f"gemm_{m}_{k}_{n}_int8.onnx"
             onnx.save(model, str(fp32))
-            quantize_dynamic(
-                str(fp32),
-                str(int8),
-                weight_type=QuantType.QInt8,
-                op_types_to_quantize=["MatMul"],
-                per_channel=False,
-                extra_options={"MatMulConstBOnly": True},
-            )
+            if "int8" in modes:
+                quantize_dynamic(
+                    str(fp32),
+                    str(int8),
+                    weight_type=QuantType.QInt8,
+                    op_types_to_quantize=["MatMul"],
+                    per_channel=False,
+                    extra_options={"MatMulConstBOnly": True},
+                )
             a = rng.standard_normal((m, k)).astype(np.float32)
             row = {"m": m, "k": k, "n": n, "flop": 2.0 * m * k * n}
             files = {"fp32": fp32, "int8": int8, "bf16": fp32}
