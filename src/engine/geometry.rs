@@ -113,23 +113,65 @@ pub fn transform_points(pose: &Pose, local: ArrayView3<f32>) -> Result<Array3<f3
 /// Fewest usable pixels for a focal estimate; below this the fit means little.
 pub const MIN_FOCAL_PIXELS: usize = 16;
 
-/// Weiszfeld iterations after the closed-form start: at least DUSt3R's 10, then on until
-/// the focal settles. Ten are plenty when outliers stay near the image's field of view, but
-/// wild ones (rays far outside it) drag the L2 start so low that ten leave the estimate a
-/// few percent short; continuing changes nothing where DUSt3R has already converged.
-const WEISZFELD_MIN_ITERATIONS: usize = 10;
+/// Most Weiszfeld steps after the closed-form start. The fit goes on until the focal settles:
+/// DUSt3R stops after 10, which is plenty when outliers stay near the image's field of view,
+/// but wild ones (rays far outside it) drag the L2 start so low that ten leave the estimate a
+/// few percent short.
 const WEISZFELD_MAX_ITERATIONS: usize = 100;
 /// Relative change of the focal below which it has settled.
 const WEISZFELD_TOLERANCE: f64 = 1e-9;
+/// Most ratio of two successive Weiszfeld changes that [`settle`] extrapolates from: the
+/// extrapolation moves at most `r / (1 − r)` (99) times the last change.
+const AITKEN_MAX_RATIO: f64 = 0.99;
+
+/// The fixed point of a Weiszfeld map `step` from `start`, and the steps taken: Weiszfeld's
+/// iteration (Steffensen's variant), where each pair of steps that shrinks linearly is
+/// extrapolated to its limit by Aitken's Δ² and the iteration goes on from there. Weiszfeld
+/// converges linearly (27 steps to settle on the tiny model's maps), and every step is a pass
+/// over all pixels; the extrapolation leaves the same fixed point, so the focal is the same
+/// up to the tolerance, in about a quarter of the steps (5 to 7 there). Stops at the first
+/// step that moves the focal by at most [`WEISZFELD_TOLERANCE`] of itself (returning that
+/// step's focal), at a value that is not finite, or after [`WEISZFELD_MAX_ITERATIONS`] steps.
+fn settle(start: f64, mut step: impl FnMut(f64) -> f64) -> (f64, usize) {
+    let settled = |next: f64, f: f64| (next - f).abs() <= WEISZFELD_TOLERANCE * f.abs();
+    let (mut f, mut steps) = (start, 0);
+    while steps < WEISZFELD_MAX_ITERATIONS && f.is_finite() {
+        let f1 = step(f);
+        steps += 1;
+        if settled(f1, f) || steps == WEISZFELD_MAX_ITERATIONS || !f1.is_finite() {
+            return (f1, steps);
+        }
+        let f2 = step(f1);
+        steps += 1;
+        if settled(f2, f1) || !f2.is_finite() {
+            return (f2, steps);
+        }
+        // Two changes in one direction, the second smaller: a linear approach to the limit
+        // f2 + (f2 − f1) r / (1 − r). Otherwise (a turn, or no shrinking) plain Weiszfeld.
+        let r = (f2 - f1) / (f1 - f);
+        f = if r > 0.0 && r <= AITKEN_MAX_RATIO {
+            let limit = f2 + (f2 - f1) * r / (1.0 - r);
+            if limit.is_finite() && limit > 0.0 {
+                limit
+            } else {
+                f2
+            }
+        } else {
+            f2
+        };
+    }
+    (f, steps)
+}
 
 /// Focal length in pixels of a camera-frame point map (H, W, 3) at its own resolution.
 ///
 /// DUSt3R's `estimate_focal_knowing_depth(focal_mode="weiszfeld")`: pixel `(u, v)` is at
 /// integer coordinates `u = 0..W`, `v = 0..H`, the principal point is `(W/2, H/2)`, and `f`
 /// minimises `Σ |(u − cx, v − cy) − f · (x/z, y/z)|` by iteratively reweighted least squares,
-/// from the L2 solution, weights `1 / max(residual, 1e-8)`; at least DUSt3R's 10 iterations,
-/// more until the focal settles (see `WEISZFELD_MIN_ITERATIONS`). Unlike DUSt3R, only pixels
-/// with finite coordinates and `z > 0` take part (DUSt3R also fits points behind the camera).
+/// from the L2 solution, weights `1 / max(residual, 1e-8)`, until the focal settles (DUSt3R
+/// stops after 10 steps), the iteration accelerated by extrapolation to the same fixed point.
+/// Unlike DUSt3R, only pixels with finite coordinates and `z > 0` take part (DUSt3R also fits
+/// points behind the camera).
 ///
 /// `conf`, when given, must be (H, W); it multiplies each pixel's weight, and pixels whose
 /// confidence is not finite and positive are left out. Computed in f64; the sums add the
@@ -148,18 +190,8 @@ pub fn estimate_focal(points: ArrayView3<f32>, conf: Option<ArrayView2<f32>>) ->
         return None;
     }
     let mut terms = [Vec::new(), Vec::new()];
-    let mut focal = samples.solve(None, &mut terms);
-    for iteration in 1..=WEISZFELD_MAX_ITERATIONS {
-        if !focal.is_finite() {
-            break;
-        }
-        let f = focal;
-        focal = samples.solve(Some(f), &mut terms);
-        let settled = (focal - f).abs() <= WEISZFELD_TOLERANCE * f.abs();
-        if iteration >= WEISZFELD_MIN_ITERATIONS && settled {
-            break;
-        }
-    }
+    let start = samples.solve(None, &mut terms);
+    let (focal, _) = settle(start, |f| samples.solve(Some(f), &mut terms));
     (focal.is_finite() && focal > 0.0).then_some(focal)
 }
 
@@ -182,27 +214,30 @@ impl Samples {
         let (h, w, _) = points.dim();
         let (cx, cy) = (w as f64 / 2.0, h as f64 / 2.0);
         let n = h * w;
+        // Sized for every pixel and cut to the usable ones after: each pixel's values are
+        // written at the next free index, which moves on only for a usable pixel (no branch
+        // for the pixels, no capacity checks).
         let mut s = Samples {
-            px: [Vec::with_capacity(n), Vec::with_capacity(n)],
-            ray: [Vec::with_capacity(n), Vec::with_capacity(n)],
-            weight: Vec::with_capacity(n),
-            ray_px: Vec::with_capacity(n),
-            ray_ray: Vec::with_capacity(n),
+            px: [vec![0.0; n], vec![0.0; n]],
+            ray: [vec![0.0; n], vec![0.0; n]],
+            weight: vec![0.0; n],
+            ray_px: vec![0.0; n],
+            ray_ray: vec![0.0; n],
         };
-        let mut push = |(v, u): (usize, usize), p: [f32; 3], weight: f64| {
+        let mut k = 0;
+        let mut put = |(v, u): (usize, usize), p: [f32; 3], weight: f64| {
             let (x, y, z) = (f64::from(p[0]), f64::from(p[1]), f64::from(p[2]));
             let usable = x.is_finite() && y.is_finite() && z.is_finite() && z > 0.0;
-            if usable && weight.is_finite() && weight > 0.0 {
-                let px = [u as f64 - cx, v as f64 - cy];
-                let ray = [x / z, y / z];
-                s.px[0].push(px[0]);
-                s.px[1].push(px[1]);
-                s.ray[0].push(ray[0]);
-                s.ray[1].push(ray[1]);
-                s.weight.push(weight);
-                s.ray_px.push(ray[0] * px[0] + ray[1] * px[1]);
-                s.ray_ray.push(ray[0] * ray[0] + ray[1] * ray[1]);
-            }
+            let px = [u as f64 - cx, v as f64 - cy];
+            let ray = [x / z, y / z];
+            s.px[0][k] = px[0];
+            s.px[1][k] = px[1];
+            s.ray[0][k] = ray[0];
+            s.ray[1][k] = ray[1];
+            s.weight[k] = weight;
+            s.ray_px[k] = ray[0] * px[0] + ray[1] * px[1];
+            s.ray_ray[k] = ray[0] * ray[0] + ray[1] * ray[1];
+            k += usize::from(usable & weight.is_finite() & (weight > 0.0));
         };
         match (points.to_slice(), conf.map(|c| c.to_slice())) {
             // The common case, standard layout: plain slices, row-major as the other path.
@@ -211,14 +246,20 @@ impl Samples {
                 for (v, row) in p.chunks_exact(3 * w).enumerate() {
                     for (u, p) in row.chunks_exact(3).enumerate() {
                         let weight = c.map_or(1.0, |c| f64::from(c[v * w + u]));
-                        push((v, u), [p[0], p[1], p[2]], weight);
+                        put((v, u), [p[0], p[1], p[2]], weight);
                     }
                 }
             }
             _ => Zip::indexed(points.lanes(Axis(2))).for_each(|(v, u), p| {
                 let weight = conf.map_or(1.0, |c| f64::from(c[[v, u]]));
-                push((v, u), [p[0], p[1], p[2]], weight);
+                put((v, u), [p[0], p[1], p[2]], weight);
             }),
+        }
+        for a in [&mut s.px, &mut s.ray].into_iter().flatten() {
+            a.truncate(k);
+        }
+        for a in [&mut s.weight, &mut s.ray_px, &mut s.ray_ray] {
+            a.truncate(k);
         }
         s
     }
@@ -683,8 +724,8 @@ mod tests {
         map
     }
 
-    /// The focal fit as first written (one struct per pixel, libm's hypot): the bits the
-    /// blocked, vectorised version must give.
+    /// The focal fit as first written (one struct per pixel, libm's hypot), through the same
+    /// [`settle`]: the bits the blocked, vectorised version must give.
     fn estimate_focal_direct(
         points: ArrayView3<f32>,
         conf: Option<ArrayView2<f32>>,
@@ -722,21 +763,13 @@ mod tests {
             }
             num / den
         };
-        let mut focal = solve(&|_| 1.0);
-        for iteration in 1..=WEISZFELD_MAX_ITERATIONS {
-            if !focal.is_finite() {
-                break;
-            }
-            let f = focal;
-            focal = solve(&|s| {
+        let start = solve(&|_| 1.0);
+        let (focal, _) = settle(start, |f| {
+            solve(&|s| {
                 let residual = (s.px[0] - f * s.ray[0]).hypot(s.px[1] - f * s.ray[1]);
                 1.0 / residual.max(1e-8)
-            });
-            let settled = (focal - f).abs() <= WEISZFELD_TOLERANCE * f.abs();
-            if iteration >= WEISZFELD_MIN_ITERATIONS && settled {
-                break;
-            }
-        }
+            })
+        });
         (focal.is_finite() && focal > 0.0).then_some(focal)
     }
 
@@ -816,6 +849,42 @@ mod tests {
                 assert!(err < 1e-3, "{h}x{w} f = {f}: got {got}");
             }
         }
+    }
+
+    /// Extrapolating changes the path, not the fixed point: on maps with and without outliers
+    /// the accelerated fit lands on plain Weiszfeld's focal iterated to 1e-13, and takes no
+    /// more steps than plain Weiszfeld needs to settle at the same tolerance.
+    #[test]
+    fn settle_reaches_plain_weiszfelds_fixed_point_in_fewer_steps() {
+        let mut fewer = 0;
+        for (outliers, wild, seed) in [(0.0, false, 3), (0.05, false, 5), (0.2, true, 7)] {
+            let map = pinhole_map(96, 128, 300.0, outliers, wild, seed);
+            let samples = Samples::collect(map.view(), None);
+            let mut terms = [Vec::new(), Vec::new()];
+            let start = samples.solve(None, &mut terms);
+            let (mut f, mut steps, mut settled_after) = (start, 0, None);
+            while steps < 2000 {
+                let next = samples.solve(Some(f), &mut terms);
+                steps += 1;
+                let change = (next - f).abs() / f.abs();
+                if change <= WEISZFELD_TOLERANCE {
+                    settled_after.get_or_insert(steps);
+                }
+                f = next;
+                if change <= 1e-13 {
+                    break;
+                }
+            }
+            let (got, taken) = settle(start, |f| samples.solve(Some(f), &mut terms));
+            let plain = settled_after.expect("plain Weiszfeld settles");
+            eprintln!(
+                "outliers {outliers} wild {wild}: {taken} steps against {plain}, {got} vs {f}"
+            );
+            assert!((got - f).abs() <= 1e-8 * f, "{got} vs {f}");
+            assert!(taken <= plain, "{taken} steps against plain {plain}");
+            fewer += usize::from(taken < plain);
+        }
+        assert!(fewer >= 2, "the extrapolation saved steps on {fewer} maps");
     }
 
     #[test]
