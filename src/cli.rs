@@ -346,9 +346,9 @@ pub struct ReconstructArgs {
     #[arg(long, value_enum, default_value_t = OnBadFrame::Fail)]
     pub on_bad_frame: OnBadFrame,
     /// The camera you know, in original-image pixels (centre of the top-left pixel at 0.5,
-    /// 0.5): fx,fy,cx,cy for every frame, or a file: COLMAP cameras.txt (one pinhole camera),
-    /// a 3×3 matrix, or a line per frame `[image name] fx fy cx cy`. It replaces the estimate
-    /// in every output
+    /// 0.5): fx,fy,cx,cy for every frame, or a file: COLMAP cameras.txt or .bin (one pinhole
+    /// camera), a 3×3 matrix, or a line per frame `[image name] fx fy cx cy`. It replaces the
+    /// estimate in every output
     #[arg(long, value_name = "fx,fy,cx,cy|FILE")]
     pub intrinsics: Option<String>,
     /// Point maps keep the model's depth and take their directions from --intrinsics: each

@@ -1,6 +1,7 @@
 //! Known intrinsics (`reconstruct --intrinsics`): the camera the user already has, in pixels of
-//! the original images, read from `fx,fy,cx,cy`, a COLMAP `cameras.txt`, a 3×3 matrix, or one
-//! line per frame; checked, then mapped through each frame's resize and crop to model pixels.
+//! the original images, read from `fx,fy,cx,cy`, a COLMAP `cameras.txt` or `cameras.bin`, a 3×3
+//! matrix, or one line per frame; checked, then mapped through each frame's resize and crop to
+//! model pixels.
 //!
 //! Every value is in the convention of the outputs (cameras.json, COLMAP): the image spans
 //! `[0, W] × [0, H]` and the centre of pixel (0, 0) is (0.5, 0.5). An OpenCV matrix whose pixel
@@ -76,9 +77,24 @@ impl KnownIntrinsics {
         KnownIntrinsics::read(Path::new(value))
     }
 
-    /// Reads a COLMAP cameras.txt, a 3×3 matrix, or lines `[name] fx fy cx cy` (or `[name]`
-    /// and nine numbers, a row-major 3×3) per frame; `#` starts a comment.
+    /// Reads a COLMAP cameras.txt or cameras.bin (by its extension), a 3×3 matrix, or lines
+    /// `[name] fx fy cx cy` (or `[name]` and nine numbers, a row-major 3×3) per frame; `#`
+    /// starts a comment.
     pub fn read(path: &Path) -> Result<KnownIntrinsics> {
+        if path
+            .extension()
+            .is_some_and(|e| e.eq_ignore_ascii_case("bin"))
+        {
+            let bytes = std::fs::read(path).map_err(|e| Error::io(path, e))?;
+            let words = colmap_binary(&bytes).map_err(|r| {
+                Error::Invalid(format!(
+                    "--intrinsics {} (COLMAP cameras.bin): {r}",
+                    path.display()
+                ))
+            })?;
+            let lines = [(1, words.iter().map(String::as_str).collect())];
+            return colmap(path, ColmapFile::Binary, &lines, path.display().to_string());
+        }
         let text = std::fs::read_to_string(path).map_err(|e| Error::io(path, e))?;
         let bad = |line: usize, r: String| {
             Error::Invalid(format!("--intrinsics {}: line {line}: {r}", path.display()))
@@ -108,7 +124,7 @@ impl KnownIntrinsics {
                 && w.contains(char::is_uppercase)
         }) && lines[0].1[0].parse::<u64>().is_ok();
         if is_colmap {
-            return colmap(path, &lines, from);
+            return colmap(path, ColmapFile::Text, &lines, from);
         }
         // A 3×3 matrix: three lines of three numbers.
         if lines.len() == 3 && lines.iter().all(|(_, w)| w.len() == 3) {
@@ -297,16 +313,108 @@ fn from_matrix(m: &[f64]) -> std::result::Result<Pinhole, String> {
     pinhole(&[m[0], m[4], m[2], m[5]])
 }
 
-fn colmap(path: &Path, lines: &[(usize, Vec<&str>)], from: String) -> Result<KnownIntrinsics> {
+/// Which of COLMAP's camera files [`colmap`] reads: its errors name the file and the line,
+/// or the camera in a binary one.
+#[derive(Clone, Copy)]
+enum ColmapFile {
+    Text,
+    Binary,
+}
+
+/// COLMAP's camera model ids (its `CameraModelId`) up to FULL_OPENCV, by name; the later ones
+/// are fisheye and other models the outputs cannot hold.
+const COLMAP_MODEL_IDS: [&str; 7] = [
+    "SIMPLE_PINHOLE",
+    "PINHOLE",
+    "SIMPLE_RADIAL",
+    "RADIAL",
+    "OPENCV",
+    "OPENCV_FISHEYE",
+    "FULL_OPENCV",
+];
+
+/// A cameras.bin (COLMAP's binary cameras: the count u64, then per camera its id u32, model
+/// id i32, width and height u64 and its parameters f64, little-endian) as the words of
+/// a cameras.txt line, so that both are checked alike by [`colmap`]; a file of other than one
+/// camera is refused here.
+fn colmap_binary(bytes: &[u8]) -> std::result::Result<Vec<String>, String> {
+    let mut at = 0;
+    match u64::from_le_bytes(take(bytes, &mut at, "the camera count")?) {
+        1 => {}
+        0 => return Err("no camera in the file".into()),
+        n => {
+            return Err(format!(
+                "{n} cameras; give one for the sequence (the images' cameras in images.bin are \
+                 not read) or a text file of one line per frame"
+            ));
+        }
+    }
+    let id = u32::from_le_bytes(take(bytes, &mut at, "camera 1")?);
+    let model = i32::from_le_bytes(take(bytes, &mut at, "camera 1")?);
+    let (width, height) = (
+        u64::from_le_bytes(take(bytes, &mut at, "camera 1")?),
+        u64::from_le_bytes(take(bytes, &mut at, "camera 1")?),
+    );
+    let name = usize::try_from(model)
+        .ok()
+        .and_then(|m| COLMAP_MODEL_IDS.get(m))
+        .copied()
+        .unwrap_or("(a fisheye or other model)");
+    let mut words = vec![
+        id.to_string(),
+        name.to_string(),
+        width.to_string(),
+        height.to_string(),
+    ];
+    // An unknown model's parameters cannot be counted: `colmap` names it and refuses it.
+    if let Some(&(_, params, _)) = COLMAP_MODELS.iter().find(|m| m.0 == name) {
+        for _ in 0..params {
+            // Display's digits read back as the same f64.
+            let v = f64::from_le_bytes(take(bytes, &mut at, "camera 1's parameters")?);
+            words.push(v.to_string());
+        }
+        if at != bytes.len() {
+            return Err(format!("{} bytes after its one camera", bytes.len() - at));
+        }
+    }
+    Ok(words)
+}
+
+/// The `N` bytes of `bytes` at `*at`, which moves past them; else what the file ends inside.
+fn take<const N: usize>(
+    bytes: &[u8],
+    at: &mut usize,
+    what: &str,
+) -> std::result::Result<[u8; N], String> {
+    let got = bytes.get(*at..*at + N).ok_or_else(|| {
+        format!(
+            "the file ends inside {what} (at byte {at} of {})",
+            bytes.len()
+        )
+    })?;
+    *at += N;
+    Ok(got.try_into().expect("N bytes"))
+}
+
+fn colmap(
+    path: &Path,
+    file: ColmapFile,
+    lines: &[(usize, Vec<&str>)],
+    from: String,
+) -> Result<KnownIntrinsics> {
+    let (name, place) = match file {
+        ColmapFile::Text => ("cameras.txt", "line"),
+        ColmapFile::Binary => ("cameras.bin", "camera"),
+    };
     let bad = |line: usize, r: String| {
         Error::Invalid(format!(
-            "--intrinsics {} (COLMAP cameras.txt): line {line}: {r}",
+            "--intrinsics {} (COLMAP {name}): {place} {line}: {r}",
             path.display()
         ))
     };
     if lines.len() != 1 {
         return Err(Error::Invalid(format!(
-            "--intrinsics {} (COLMAP cameras.txt): {} cameras; give one for the sequence (the \
+            "--intrinsics {} (COLMAP {name}): {} cameras; give one for the sequence (the \
              images' cameras in images.txt are not read) or one line per frame",
             path.display(),
             lines.len()
@@ -441,6 +549,74 @@ mod tests {
             panic!()
         };
         assert_eq!((k.fx, k.fy, size), (500.0, 500.0, Some((640, 480))));
+    }
+
+    /// cameras.bin as COLMAP writes it: the count, then id, model id, width, height, params.
+    fn cameras_bin(cameras: &[(i32, &[f64])]) -> (tempfile::TempDir, PathBuf) {
+        let d = tempfile::tempdir().unwrap();
+        let p = d.path().join("cameras.bin");
+        let mut b = (cameras.len() as u64).to_le_bytes().to_vec();
+        for (id, (model, params)) in (1u32..).zip(cameras) {
+            b.extend(id.to_le_bytes());
+            b.extend(model.to_le_bytes());
+            b.extend(640u64.to_le_bytes());
+            b.extend(480u64.to_le_bytes());
+            params.iter().for_each(|v| b.extend(v.to_le_bytes()));
+        }
+        std::fs::write(&p, b).unwrap();
+        (d, p)
+    }
+
+    #[test]
+    fn a_binary_cameras_file_reads_as_its_text() {
+        for (model, params) in [
+            (1, &[500.0, 510.0, 320.0, 240.0][..]),
+            (4, &[500.0, 510.0, 320.0, 240.0, 0.0, 0.0, 0.0, 0.0][..]),
+        ] {
+            let (_d, p) = cameras_bin(&[(model, params)]);
+            let k = KnownIntrinsics::read(&p).unwrap();
+            let KnownIntrinsics::Sequence { k, size, .. } = k else {
+                panic!("{k:?}")
+            };
+            assert_eq!((k, size), (K, Some((640, 480))));
+        }
+        let (_d, p) = cameras_bin(&[(0, &[500.0, 320.0, 240.0])]);
+        let KnownIntrinsics::Sequence { k, .. } = KnownIntrinsics::read(&p).unwrap() else {
+            panic!()
+        };
+        assert_eq!((k.fx, k.fy), (500.0, 500.0));
+    }
+
+    #[test]
+    fn a_bad_binary_cameras_file_is_refused_naming_what_is_wrong() {
+        let one = [500.0, 510.0, 320.0, 240.0];
+        let two: [(i32, &[f64]); 2] = [(1, &one), (1, &one)];
+        let (_d, several) = cameras_bin(&two);
+        let (_d2, none) = cameras_bin(&[]);
+        let (_d3, fisheye) = cameras_bin(&[(5, &[500.0, 510.0, 320.0, 240.0, 0.1, 0.0, 0.0, 0.0])]);
+        let (_d4, distorted) = cameras_bin(&[(2, &[500.0, 320.0, 240.0, 0.1])]);
+        let (_d5, short) = cameras_bin(&[(1, &one[..3])]);
+        let (_d6, long) = cameras_bin(&[(1, &[500.0, 510.0, 320.0, 240.0, 1.0])]);
+        for (p, needle) in [
+            (&several, "(COLMAP cameras.bin): 2 cameras; give one"),
+            (&none, "(COLMAP cameras.bin): no camera in the file"),
+            (
+                &fisheye,
+                "camera 1: camera model OPENCV_FISHEYE is not one of",
+            ),
+            (&distorted, "camera 1: SIMPLE_RADIAL has distortion 0.1"),
+            (
+                &short,
+                "the file ends inside camera 1's parameters (at byte 56 of 56)",
+            ),
+            (&long, "8 bytes after its one camera"),
+        ] {
+            let e = KnownIntrinsics::read(p).unwrap_err().to_string();
+            assert!(
+                e.contains("cameras.bin") && e.contains(needle),
+                "{needle}: {e}"
+            );
+        }
     }
 
     #[test]
