@@ -19,8 +19,8 @@ use crate::reconstruct::{BadFrame, ReconstructOptions};
 use crate::runtime::SessionOptions;
 use crate::runtime::graph_cache::CacheLocation;
 use crate::sources::SourceOptions;
-use crate::writers::OutputSelection;
 use crate::writers::filter::FilterOptions;
+use crate::writers::{ColmapFormat, OutputSelection};
 use crate::{Error, Result};
 
 #[derive(Parser)]
@@ -48,7 +48,7 @@ pub enum Output {
     Tum,
     /// depth/ and conf/: float32 .npy maps and 16-bit PNG previews
     Depth,
-    /// colmap/sparse/0/: cameras.txt, images.txt, points3D.txt
+    /// colmap/sparse/0/: cameras, images and points3D, .bin (.txt with --colmap-format text)
     Colmap,
     /// run.json: timings, counts, model contract
     Run,
@@ -63,6 +63,16 @@ pub enum Output {
     /// recording.rrd: a Rerun recording of the points, cameras and images per frame (a build
     /// with the cargo feature `rerun`; not a default)
     Rrd,
+}
+
+/// `--colmap-format`: the two formats COLMAP reads and writes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum ColmapFormatArg {
+    /// cameras.bin, images.bin, points3D.bin (COLMAP's own default)
+    #[default]
+    Binary,
+    /// cameras.txt, images.txt, points3D.txt
+    Text,
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
@@ -330,6 +340,10 @@ pub struct ReconstructArgs {
         default_missing_value = DEFAULT_RERUN_URL
     )]
     pub rerun_connect: Option<String>,
+    /// The COLMAP model's format (output `colmap`): binary is COLMAP's default, read by
+    /// COLMAP, pycolmap, 3DGS and nerfstudio alike, and written in about half the time
+    #[arg(long, value_enum, default_value_t = ColmapFormatArg::Binary)]
+    pub colmap_format: ColmapFormatArg,
     /// Subsample the point cloud (PLY and COLMAP points) to at most this many points (seeded uniform random sample)
     #[arg(long)]
     pub max_points: Option<usize>,
@@ -520,6 +534,10 @@ impl ReconstructArgs {
         opts.emit_jsonl = self.emit == Some(Emit::Jsonl);
         opts.live_view = self.live_view;
         opts.outputs = selection(self.outputs.clone(), self.max_points);
+        opts.outputs.colmap_format = match self.colmap_format {
+            ColmapFormatArg::Binary => ColmapFormat::Binary,
+            ColmapFormatArg::Text => ColmapFormat::Text,
+        };
         #[cfg(feature = "rerun")]
         if let Some(addr) = &self.rerun_connect {
             opts.outputs.rerun_connect = Some(crate::writers::rrd::connect_url(addr)?);

@@ -69,11 +69,8 @@ def write_frames(folder: Path) -> list[Path]:
     return paths
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("cli")
-    write_frames(tmp / "input")
-    out = tmp / "out"
+def reconstruct(tmp: Path, out: Path, *extra: str) -> subprocess.CompletedProcess:
+    """`wint3r reconstruct` of tmp/input into `out` with the flags below and `extra`."""
     cmd = [
         str(wint3r_binary()),
         "reconstruct",
@@ -92,10 +89,22 @@ def run(tmp_path_factory):
         # The per-frame cloud, whose points are the pixels frame by frame, each seen once (the
         # fused cloud's tracks are checked in tests/it/fuse.rs).
         "--no-fuse",
+        *extra,
     ]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=TIMEOUT_S)
     assert proc.returncode == 0, f"{cmd} exited {proc.returncode}:\n{proc.stdout}\n{proc.stderr}"
     assert "panicked" not in proc.stderr
+    return proc
+
+
+@pytest.fixture(scope="module")
+def run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("cli")
+    write_frames(tmp / "input")
+    out = tmp / "out"
+    proc = reconstruct(tmp, out)
+    # The same run's COLMAP model as text, beside it.
+    reconstruct(tmp, tmp / "text", "--outputs", "colmap", "--colmap-format", "text")
     return out, proc
 
 
@@ -227,6 +236,40 @@ def test_colmap_model_loads_in_pycolmap_with_tracks(run):
     got, want = rec.compute_mean_reprojection_error(), report["mean_reprojection_error_px"]
     assert np.isfinite(got) and got > 0
     assert abs(got - want) <= 1e-6 * want, (got, want)
+
+
+def test_colmap_binary_and_text_models_read_the_same_in_pycolmap(run):
+    import pycolmap
+
+    out, _ = run
+    model = out / "colmap" / "sparse" / "0"
+    assert sorted(p.name for p in model.iterdir()) == ["cameras.bin", "images.bin", "points3D.bin"]
+    text_model = out.parent / "text" / "colmap" / "sparse" / "0"
+    assert sorted(p.name for p in text_model.iterdir()) == ["cameras.txt", "images.txt", "points3D.txt"]
+    b, t = pycolmap.Reconstruction(str(model)), pycolmap.Reconstruction(str(text_model))
+    assert b.num_points3D() == t.num_points3D() > 0
+    for i, cam in b.cameras.items():
+        assert cam.model == t.cameras[i].model == pycolmap.CameraModelId.PINHOLE
+        assert (cam.width, cam.height) == (t.cameras[i].width, t.cameras[i].height) == (160, 120)
+        np.testing.assert_array_equal(cam.params, t.cameras[i].params)
+    for i, im in b.images.items():
+        ti = t.images[i]
+        assert (im.name, im.camera_id) == (ti.name, ti.camera_id)
+        np.testing.assert_array_equal(im.cam_from_world().matrix(), ti.cam_from_world().matrix())
+        xy = np.array([p.xy for p in im.points2D])
+        # The text holds each f32 pixel's shortest digits, read back as f64: equal as f32.
+        np.testing.assert_array_equal(
+            xy.astype(np.float32), np.array([p.xy for p in ti.points2D], np.float32)
+        )
+        assert [p.point3D_id for p in im.points2D] == [p.point3D_id for p in ti.points2D]
+    for i, p in b.points3D.items():
+        q = t.points3D[i]
+        np.testing.assert_array_equal(p.xyz.astype(np.float32), q.xyz.astype(np.float32))
+        np.testing.assert_array_equal(p.color, q.color)
+        assert p.error == q.error
+        assert [(e.image_id, e.point2D_idx) for e in p.track.elements] == [
+            (e.image_id, e.point2D_idx) for e in q.track.elements
+        ]
 
 
 def test_preview_png(run):

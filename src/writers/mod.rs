@@ -10,7 +10,8 @@
 //! depth/NNNNNN.npy           float32 H×W local z, model resolution
 //! depth/NNNNNN.png           16-bit preview of the same depth (mapping in `depth.rs`)
 //! conf/NNNNNN.npy            float32 H×W confidence
-//! colmap/sparse/0/{cameras,images,points3D}.txt   the same points, each with its track
+//! colmap/sparse/0/*.bin       cameras, images, points3D: the same points, each with its track
+//!                            (COLMAP's binary model; .txt with --colmap-format text)
 //! scene.glb                  points, camera frustums and path (glTF 2.0 binary, y up)
 //! view.html                  self-contained web viewer of the same (three.js embedded)
 //! preview.png                a rendered oblique view of the points and the camera path
@@ -57,8 +58,8 @@ use crate::{Error, FrameResult, Result};
 
 pub use crate::engine::frame::CropGeometry;
 pub use cameras_json::CamerasJson;
-pub use colmap::Colmap;
 pub(crate) use colmap::colmap_name;
+pub use colmap::{Colmap, ColmapFormat};
 pub use depth::DepthMaps;
 pub use glb::SceneGlb;
 pub use html::WebViewer;
@@ -214,6 +215,8 @@ pub struct OutputSelection {
     /// depth/NNNNNN.{npy,png} and conf/NNNNNN.npy.
     pub depth: bool,
     pub colmap: bool,
+    /// The COLMAP model's format: binary (COLMAP's default) or text.
+    pub colmap_format: ColmapFormat,
     /// scene.glb: points, camera frustums and path.
     pub glb: bool,
     /// view.html: the self-contained web viewer.
@@ -249,6 +252,7 @@ impl OutputSelection {
             trajectory_tum: _,
             depth,
             colmap,
+            colmap_format: _,
             glb,
             html,
             nerfstudio,
@@ -280,6 +284,7 @@ impl OutputSelection {
             trajectory_tum: true,
             depth: true,
             colmap: true,
+            colmap_format: ColmapFormat::Binary,
             glb: true,
             html: true,
             nerfstudio: true,
@@ -316,6 +321,7 @@ impl OutputSelection {
             trajectory_tum: false,
             depth: false,
             colmap: false,
+            colmap_format: ColmapFormat::Binary,
             glb: false,
             html: false,
             nerfstudio: false,
@@ -396,7 +402,7 @@ impl Writers {
         let mut colmap_report = None;
         if selection.colmap {
             create_dir(&colmap_dir)?;
-            let colmap = Colmap::new(colmap_dir, cloud.clone());
+            let colmap = Colmap::new(colmap_dir, selection.colmap_format, cloud.clone());
             colmap_report = Some(colmap.report());
             sinks.push(Box::new(colmap));
         }
@@ -631,9 +637,9 @@ mod tests {
         found.sort();
         let expected = [
             "cameras.json",
-            "colmap/sparse/0/cameras.txt",
-            "colmap/sparse/0/images.txt",
-            "colmap/sparse/0/points3D.txt",
+            "colmap/sparse/0/cameras.bin",
+            "colmap/sparse/0/images.bin",
+            "colmap/sparse/0/points3D.bin",
             "conf/000000.npy",
             "conf/000001.npy",
             "depth/000000.npy",

@@ -788,8 +788,10 @@ fn non_utf8_file_names() {
     let out = dir.path().join("out");
     reconstruct(&input, &out, &["--outputs", "cameras,colmap"]).assert_ok();
     assert_eq!(frame_names(&out), ["fr\u{FFFD}me.png"]);
-    let images = std::fs::read_to_string(out.join("colmap/sparse/0/images.txt")).unwrap();
-    assert!(images.contains(" 1 fr\u{FFFD}me.png\n"), "{images}");
+    // images.bin: the name after the image's camera id (u32 1), ending in a NUL.
+    let images = std::fs::read(out.join("colmap/sparse/0/images.bin")).unwrap();
+    let want = [&1u32.to_le_bytes()[..], "fr\u{FFFD}me.png\0".as_bytes()].concat();
+    assert!(images.windows(want.len()).any(|w| w == want), "{images:?}");
 
     let bad = dir.path().join("bad");
     std::fs::create_dir(&bad).unwrap();
@@ -932,8 +934,10 @@ fn fail_stops_at_a_bad_frame_and_keeps_finished_ones() {
         ply_colours(&out.join("points.ply")).len(),
         4 * MODEL_W * MODEL_H
     );
-    let points3d = std::fs::read_to_string(out.join("colmap/sparse/0/points3D.txt")).unwrap();
-    assert!(points3d.contains(&format!("# Number of points: {}, ", 4 * MODEL_W * MODEL_H)));
+    // points3D.bin starts with its count of points (u64).
+    let points3d = std::fs::read(out.join("colmap/sparse/0/points3D.bin")).unwrap();
+    let count = u64::from_le_bytes(points3d[..8].try_into().unwrap());
+    assert_eq!(count, (4 * MODEL_W * MODEL_H) as u64);
 }
 
 // ---------------------------------------------------------------------------------------------

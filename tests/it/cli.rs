@@ -397,6 +397,21 @@ fn baseline() -> &'static Baseline {
     })
 }
 
+/// The baseline's input again with the COLMAP model as text: the text model's checks read it
+/// (its folder returned), and it must hold the numbers of the baseline's binary model.
+fn text_colmap() -> &'static Path {
+    static TEXT: OnceLock<PathBuf> = OnceLock::new();
+    TEXT.get_or_init(|| {
+        let b = baseline();
+        b.run.assert_ok();
+        let out = b.out.parent().unwrap().join("text_colmap");
+        let mut args = FILTER_ARGS.to_vec();
+        args.extend(["--outputs", "colmap", "--colmap-format", "text"]);
+        reconstruct(&b.out.parent().unwrap().join("input"), &out, &args).assert_ok();
+        out.join("colmap/sparse/0")
+    })
+}
+
 // ---------------------------------------------------------------------------------------------
 // Tests
 
@@ -633,8 +648,9 @@ fn every_output_parses_and_agrees_with_the_library() {
         assert_same(&v[3..], q, &format!("frame {i}: q (xyzw)"));
     }
 
-    // COLMAP: PINHOLE cameras of the original size, w2c poses inverse to cameras.json.
-    let colmap = out.join("colmap/sparse/0");
+    // COLMAP (its text model; the binary one holds the same numbers, checked below): PINHOLE
+    // cameras of the original size, w2c poses inverse to cameras.json.
+    let colmap = text_colmap();
     let header = [
         "# Camera list with one line of data per camera:".to_string(),
         "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]".to_string(),
@@ -829,7 +845,14 @@ fn max_points_caps_the_point_cloud() {
     let dir = tempfile::tempdir().unwrap();
     let out = dir.path().join("out");
     let mut args = FILTER_ARGS.to_vec();
-    args.extend(["--max-points", "2500", "--outputs", "ply,colmap"]);
+    args.extend([
+        "--max-points",
+        "2500",
+        "--outputs",
+        "ply,colmap",
+        "--colmap-format",
+        "text",
+    ]);
     reconstruct(&b.out.parent().unwrap().join("input"), &out, &args).assert_ok();
     let (capped, raw) = read_ply(&out.join("points.ply"));
     assert_eq!(capped.len(), 2500);
@@ -857,6 +880,34 @@ fn max_points_caps_the_point_cloud() {
         last.unwrap() > full.len() * 3 / 4,
         "sample ends at {last:?} of {}",
         full.len()
+    );
+}
+
+/// The default binary COLMAP model and `--colmap-format text`'s hold the same numbers (each
+/// text number is the shortest that reads back as the binary's), and a text model written
+/// over a binary one leaves no `.bin` behind (COLMAP would read that first).
+#[test]
+fn colmap_binary_and_text_hold_the_same_model() {
+    let b = baseline();
+    let binary = common::colmap::read_binary(&b.out.join("colmap/sparse/0"));
+    let text = common::colmap::read_text(text_colmap());
+    assert_eq!(binary.cameras.len(), 5);
+    assert_eq!(binary.images.len(), 5);
+    assert!(binary.points.len() > 1000, "{}", binary.points.len());
+    assert!(binary == text, "the binary and the text model differ");
+
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("out");
+    let input = b.out.parent().unwrap().join("input");
+    let mut args = FILTER_ARGS.to_vec();
+    args.extend(["--outputs", "colmap"]);
+    reconstruct(&input, &out, &args).assert_ok();
+    args.extend(["--colmap-format", "text"]);
+    reconstruct(&input, &out, &args).assert_ok();
+    let files: Vec<String> = tree(&out).into_iter().filter(|f| f.contains('.')).collect();
+    assert_eq!(
+        files,
+        ["cameras.txt", "images.txt", "points3D.txt"].map(|f| format!("colmap/sparse/0/{f}"))
     );
 }
 

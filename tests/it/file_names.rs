@@ -461,6 +461,8 @@ fn odd_frame_names_survive_every_text_output() {
             "64",
             "--outputs",
             "ply,cameras,tum,colmap,glb,html,run",
+            "--colmap-format",
+            "text",
             "--emit",
             "jsonl",
             // Points for every output to carry (the edge filter drops all at this size).

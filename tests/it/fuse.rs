@@ -15,7 +15,8 @@ use wint3r::engine::camera_cache::CameraCache;
 use wint3r::engine::graphs::{CameraOut, DecoderOut, Graphs, PointsOut};
 use wint3r::engine::stream::{Stream, StreamSpec};
 use wint3r::writers::{
-    CropGeometry, FrameContext, OutputSelection, RunSummary, SequenceInfo, Sink, Writers,
+    ColmapFormat, CropGeometry, FrameContext, OutputSelection, RunSummary, SequenceInfo, Sink,
+    Writers,
 };
 
 const ROWS: usize = 2;
@@ -160,12 +161,14 @@ fn spec() -> StreamSpec {
     }
 }
 
-/// Runs the scene through the stream into the writers (fused unless `fuse` is false).
-fn reconstruct(out: &Path, fuse: bool) {
+/// Runs the scene through the stream into the writers (fused unless `fuse` is false), the
+/// COLMAP model in `format`.
+fn reconstruct(out: &Path, fuse: bool, format: ColmapFormat) {
     let graphs = Scene;
     let spec = spec();
     let mut stream: Stream<_, usize> = Stream::new(&graphs, &spec).unwrap();
     let mut selection = OutputSelection::all();
+    selection.colmap_format = format;
     if !fuse {
         selection.fuse = None;
     }
@@ -304,7 +307,7 @@ fn model_tracks(dir: &Path) -> (Vec<Vec<Seen>>, Vec<f64>) {
 #[test]
 fn fused_tracks_are_exactly_the_scene_correspondences() {
     let dir = tempfile::tempdir().unwrap();
-    reconstruct(dir.path(), true);
+    reconstruct(dir.path(), true, ColmapFormat::Text);
     let want = expected_tracks();
     let (got, errors) = model_tracks(&dir.path().join("colmap/sparse/0"));
     assert_eq!(got.len(), want.len());
@@ -347,7 +350,7 @@ fn fused_tracks_are_exactly_the_scene_correspondences() {
 #[test]
 fn no_fuse_keeps_one_point_per_pixel_with_its_own_observation() {
     let dir = tempfile::tempdir().unwrap();
-    reconstruct(dir.path(), false);
+    reconstruct(dir.path(), false, ColmapFormat::Text);
     let (got, _) = model_tracks(&dir.path().join("colmap/sparse/0"));
     assert_eq!(got.len(), FRAMES * H * W);
     assert!(got.iter().all(|t| t.len() == 1));
@@ -356,7 +359,7 @@ fn no_fuse_keeps_one_point_per_pixel_with_its_own_observation() {
 #[test]
 fn pycolmap_reads_the_fused_model_and_its_bundle_adjustment_converges_at_zero_error() {
     let dir = tempfile::tempdir().unwrap();
-    reconstruct(dir.path(), true);
+    reconstruct(dir.path(), true, ColmapFormat::Binary);
     let python = common::repo().join(".venv/bin/python");
     assert!(
         python.is_file(),
@@ -401,7 +404,15 @@ fn pycolmap_reads_the_fused_model_and_its_bundle_adjustment_converges_at_zero_er
 fn the_cli_fuses_the_per_frame_cloud_and_reports_its_counts() {
     let dir = tempfile::tempdir().unwrap();
     let input = common::repo().join("samples/scene");
-    let args = ["--size", "128", "--max-frames", "5", "--no-edge-filter"];
+    let args = [
+        "--size",
+        "128",
+        "--max-frames",
+        "5",
+        "--no-edge-filter",
+        "--colmap-format",
+        "text",
+    ];
     let fused = dir.path().join("fused");
     common::cli::reconstruct(&input, &fused, &args).assert_ok();
     let per_frame = dir.path().join("per-frame");

@@ -141,6 +141,8 @@ fn the_given_camera_is_every_outputs_camera() {
             &format!("{fx},{fy},{cx},{cy}"),
             "--outputs",
             "cameras,colmap,ply,nerfstudio,glb,run",
+            "--colmap-format",
+            "text",
         ],
     )
     .assert_ok();
@@ -254,6 +256,8 @@ fn rays_from_the_room_cameras_reproject_every_point_to_its_pixel() {
             "--no-fuse",
             "--outputs",
             "cameras,colmap,run",
+            "--colmap-format",
+            "text",
         ];
         if rays {
             args.push("--rays-from-intrinsics");

@@ -19,7 +19,7 @@ fn write_mask(path: &Path, masked: impl Fn(u32, u32) -> bool) {
 /// 640×480 frames at --size 128 become 128×96: each model pixel is a 5×5 block of the
 /// original, so masks on 5-pixel boundaries give exact counts (of the per-frame cloud: a fused
 /// point stands for several pixels).
-const ARGS: [&str; 8] = [
+const ARGS: [&str; 10] = [
     "--size",
     "128",
     "--no-fuse",
@@ -28,6 +28,8 @@ const ARGS: [&str; 8] = [
     "0",
     "--outputs",
     "ply,colmap,tum,cameras,run",
+    "--colmap-format",
+    "text",
 ];
 
 fn run(input: &Path, out: &Path, extra: &[&str]) -> common::cli::Run {

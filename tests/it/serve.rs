@@ -901,9 +901,9 @@ fn a_job_on_an_uploaded_video_gives_the_files_of_the_command_line() {
     assert_eq!(
         names,
         [
-            "colmap/sparse/0/cameras.txt",
-            "colmap/sparse/0/images.txt",
-            "colmap/sparse/0/points3D.txt"
+            "colmap/sparse/0/cameras.bin",
+            "colmap/sparse/0/images.bin",
+            "colmap/sparse/0/points3D.bin"
         ]
     );
     for (n, b) in &colmap {

@@ -402,8 +402,8 @@ fn lossless_video_reconstructs_like_its_frames_as_images() {
 
     let mut same = vec![
         "points.ply".to_string(),
-        "colmap/sparse/0/cameras.txt".into(),
-        "colmap/sparse/0/points3D.txt".into(),
+        "colmap/sparse/0/cameras.bin".into(),
+        "colmap/sparse/0/points3D.bin".into(),
     ];
     for i in 0..n {
         same.push(format!("depth/{i:06}.npy"));

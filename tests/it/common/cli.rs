@@ -189,9 +189,9 @@ pub fn full_layout(frames: usize) -> BTreeSet<String> {
         "colmap/",
         "colmap/sparse/",
         "colmap/sparse/0/",
-        "colmap/sparse/0/cameras.txt",
-        "colmap/sparse/0/images.txt",
-        "colmap/sparse/0/points3D.txt",
+        "colmap/sparse/0/cameras.bin",
+        "colmap/sparse/0/images.bin",
+        "colmap/sparse/0/points3D.bin",
     ]
     .map(String::from)
     .into();

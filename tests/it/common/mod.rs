@@ -3,6 +3,7 @@
 #![allow(dead_code)]
 
 pub mod cli;
+pub mod colmap;
 pub mod compare;
 pub mod noise;
 

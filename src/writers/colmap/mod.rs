@@ -1,20 +1,26 @@
-//! COLMAP text model in `colmap/sparse/0/`: cameras.txt, images.txt and points3D.txt.
+//! The COLMAP model in `colmap/sparse/0/`: cameras, images and points3D, in COLMAP's binary
+//! format (`.bin`, the default, as COLMAP's own mapper writes it) or its text format (`.txt`,
+//! `--colmap-format text`); one encoding each ([`binary`], [`text`]), the model the same.
 //!
 //! One PINHOLE camera per image (CAMERA_ID = IMAGE_ID = frame index + 1), sized to the
 //! original image. Poses are world-to-camera with the quaternion w first, as COLMAP stores
 //! them. Every point's track lists each frame that observed it with its original-image pixel
-//! (POINT2D_IDX into that image's POINTS2D in images.txt, which points back with the
-//! POINT3D_ID): several frames for a fused cloud ([`crate::fuse`]), its own frame alone for a
-//! per-frame one (`--no-fuse`). So COLMAP can refine the model (bundle adjustment, point
-//! filtering) and 3DGS trainers can filter by track. A point's ERROR is the mean reprojection
-//! error in pixels of its observations through the written cameras: a model's point maps are
-//! not exactly pinhole-consistent, and the mean over all observations (in points3D.txt's
-//! header and run.json's `colmap`) says how far. An observation whose camera has the point
-//! behind it cannot be projected and is left out of the track; a point left with none keeps
-//! an empty track and ERROR -1, as COLMAP writes a point without one. Each image's POINTS2D
-//! are gathered in one read of the cloud per batch of images (all at once up to 8 M
-//! observations), so memory does not grow with the run. Comment headers are the ones COLMAP
-//! itself writes.
+//! (POINT2D_IDX into that image's POINTS2D, which points back with the POINT3D_ID): several
+//! frames for a fused cloud ([`crate::fuse`]), its own frame alone for a per-frame one
+//! (`--no-fuse`). So COLMAP can refine the model (bundle adjustment, point filtering) and 3DGS
+//! trainers can filter by track. A point's ERROR is the mean reprojection error in pixels of
+//! its observations through the written cameras: a model's point maps are not exactly
+//! pinhole-consistent, and the mean over all observations (in run.json's `colmap`, and in
+//! points3D.txt's header for the text model) says how far. An observation whose camera has the point behind it
+//! cannot be projected and is left out of the track; a point left with none keeps an empty
+//! track and ERROR -1, as COLMAP writes a point without one. Each image's POINTS2D are
+//! gathered in one read of the cloud per batch of images (all at once up to 8 M
+//! observations), so memory does not grow with the run. The other format's three files, left
+//! by an earlier run in the same folder, are removed when this run's first are written:
+//! COLMAP reads the binary ones first wherever both are.
+
+mod binary;
+mod text;
 
 use std::collections::BTreeMap;
 use std::io::Write;
@@ -24,13 +30,80 @@ use std::sync::{Arc, Mutex};
 use nalgebra::Vector3;
 
 use super::intrinsics::{Intrinsics, model_intrinsics};
-use super::number_text::{push_f32, push_f64, push_u64};
 use super::ply::Vertex;
 use super::points::{CloudHandoff, FinishedCloud, Observation};
 use super::pose::Rigid;
 use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
 use crate::fs::atomic;
 use crate::{Error, FrameResult, Result};
+
+/// Which of COLMAP's two model formats the sink writes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum ColmapFormat {
+    /// cameras.bin, images.bin, points3D.bin: COLMAP's default, written in about half the
+    /// text's time, at 0.84× its size.
+    #[default]
+    Binary,
+    /// cameras.txt, images.txt, points3D.txt: for reading by eye or by line.
+    Text,
+}
+
+impl ColmapFormat {
+    fn encoding(self) -> &'static dyn Encoding {
+        match self {
+            ColmapFormat::Binary => &binary::Binary,
+            ColmapFormat::Text => &text::Text,
+        }
+    }
+
+    fn other(self) -> ColmapFormat {
+        match self {
+            ColmapFormat::Binary => ColmapFormat::Text,
+            ColmapFormat::Text => ColmapFormat::Binary,
+        }
+    }
+}
+
+/// The model's files, without their extension.
+const FILES: [&str; 3] = ["cameras", "images", "points3D"];
+
+/// A 2D point of an image: x, y in original-image pixels, and its POINT3D_ID.
+type Point2d = (f32, f32, u64);
+
+/// How one format lays out the model; the sink decides what goes in.
+trait Encoding: Sync {
+    fn extension(&self) -> &'static str;
+    /// The whole cameras file: (CAMERA_ID, the image whose camera it is), by id.
+    fn cameras(&self, w: &mut dyn Write, cameras: &[(usize, &ImageRecord)]) -> std::io::Result<()>;
+    /// Before the images: how many, and their observations in all.
+    fn images_head(
+        &self,
+        w: &mut dyn Write,
+        images: usize,
+        observations: u64,
+    ) -> std::io::Result<()>;
+    /// One image's record before its `points2d` 2D points.
+    fn image_head(
+        &self,
+        w: &mut dyn Write,
+        id: usize,
+        im: &ImageRecord,
+        points2d: usize,
+    ) -> std::io::Result<()>;
+    /// The `index`th 2D point of an image.
+    fn point2d(&self, out: &mut Vec<u8>, index: usize, p: &Point2d);
+    /// After an image's 2D points.
+    fn image_tail(&self, w: &mut dyn Write) -> std::io::Result<()>;
+    /// Before the points: how many, the mean track length and the mean reprojection error.
+    fn points_head(
+        &self,
+        w: &mut dyn Write,
+        count: u64,
+        mean_track: f64,
+        mean_error: f64,
+    ) -> std::io::Result<()>;
+    fn point(&self, out: &mut Vec<u8>, r: &PointRow);
+}
 
 /// What run.json says of the COLMAP model.
 #[derive(Clone, Debug, PartialEq, serde::Serialize)]
@@ -71,10 +144,11 @@ impl ColmapReportSlot {
     }
 }
 
-/// Writes cameras.txt and images.txt (without 2D points) at each checkpoint, and the whole
-/// model at finish from the finished point cloud.
+/// Writes the cameras and images (without 2D points) at each checkpoint, and the whole model
+/// at finish from the finished point cloud.
 pub struct Colmap {
     dir: PathBuf,
+    format: ColmapFormat,
     /// By frame index; a frame delivered twice keeps its last version.
     images: BTreeMap<usize, ImageRecord>,
     handoff: CloudHandoff,
@@ -88,12 +162,34 @@ struct ImageRecord {
 }
 
 impl ImageRecord {
+    /// `p` in the camera's frame.
+    fn to_camera(&self, p: [f32; 3]) -> Vector3<f64> {
+        self.w2c.q * Vector3::from(p.map(f64::from)) + self.w2c.t
+    }
+
     /// The pixel at which the camera sees `p`, if `p` is in front of it.
     fn project(&self, p: [f32; 3]) -> Option<(f64, f64)> {
-        let x = self.w2c.q * Vector3::from(p.map(f64::from)) + self.w2c.t;
+        let x = self.to_camera(p);
         let k = &self.camera;
-        (x.z > f64::EPSILON).then(|| (k.fx * x.x / x.z + k.cx, k.fy * x.y / x.z + k.cy))
+        in_front(&x).then(|| (k.fx * x.x / x.z + k.cx, k.fy * x.y / x.z + k.cy))
     }
+}
+
+/// Whether a camera-frame point can be projected: the one test of [`ImageRecord::project`].
+fn in_front(x: &Vector3<f64>) -> bool {
+    x.z > f64::EPSILON
+}
+
+fn image_of<'a>(
+    images: &'a BTreeMap<usize, ImageRecord>,
+    o: &Observation,
+) -> Result<&'a ImageRecord> {
+    images.get(&(o.frame as usize)).ok_or_else(|| {
+        Error::Invalid(format!(
+            "COLMAP: a point comes from frame {}, which has no camera",
+            o.frame
+        ))
+    })
 }
 
 /// An observation's reprojection error, or None (the point is behind that camera).
@@ -102,13 +198,7 @@ fn error_of(
     v: &Vertex,
     o: &Observation,
 ) -> Result<Option<f64>> {
-    let image = images.get(&(o.frame as usize)).ok_or_else(|| {
-        Error::Invalid(format!(
-            "COLMAP: a point comes from frame {}, which has no camera",
-            o.frame
-        ))
-    })?;
-    Ok(image
+    Ok(image_of(images, o)?
         .project(v.xyz)
         .map(|(x, y)| (x - f64::from(o.x)).hypot(y - f64::from(o.y))))
 }
@@ -116,9 +206,10 @@ fn error_of(
 impl Colmap {
     /// `dir` is the model directory (`…/colmap/sparse/0`); it must exist. The points come
     /// from `handoff` at finish.
-    pub(crate) fn new(dir: PathBuf, handoff: CloudHandoff) -> Colmap {
+    pub(crate) fn new(dir: PathBuf, format: ColmapFormat, handoff: CloudHandoff) -> Colmap {
         Colmap {
             dir,
+            format,
             images: BTreeMap::new(),
             handoff,
             report: ColmapReportSlot::default(),
@@ -130,51 +221,46 @@ impl Colmap {
         self.report.clone()
     }
 
-    fn write_cameras(&self) -> Result<()> {
-        atomic::write_with(&self.dir.join("cameras.txt"), |w| {
-            writeln!(w, "# Camera list with one line of data per camera:")?;
-            writeln!(w, "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]")?;
-            writeln!(w, "# Number of cameras: {}", self.images.len())?;
-            for (&index, im) in &self.images {
-                let k = &im.camera;
-                writeln!(
-                    w,
-                    "{} PINHOLE {} {} {} {} {} {}",
-                    index + 1,
-                    k.width,
-                    k.height,
-                    k.fx,
-                    k.fy,
-                    k.cx,
-                    k.cy
-                )?;
-            }
-            Ok(())
-        })
+    /// One of [`FILES`] in this format: its name, and its path.
+    fn name(&self, file: &str) -> String {
+        format!("{file}.{}", self.format.encoding().extension())
     }
 
-    /// images.txt; with `model`, each image's POINTS2D from the cloud, else empty lines.
+    fn path(&self, file: &str) -> PathBuf {
+        self.dir.join(self.name(file))
+    }
+
+    /// Removes the other format's files, before each writing of this format's (there are
+    /// none after the first).
+    fn clear_other_format(&self) -> Result<()> {
+        let ext = self.format.other().encoding().extension();
+        for f in FILES {
+            let path = self.dir.join(format!("{f}.{ext}"));
+            match std::fs::remove_file(&path) {
+                Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+                    return Err(Error::io(&path, e));
+                }
+                _ => {}
+            }
+        }
+        Ok(())
+    }
+
+    fn write_cameras(&self) -> Result<()> {
+        self.clear_other_format()?;
+        let cameras: Vec<(usize, &ImageRecord)> =
+            self.images.iter().map(|(&i, im)| (i + 1, im)).collect();
+        let enc = self.format.encoding();
+        atomic::write_with(&self.path("cameras"), |w| enc.cameras(w, &cameras))
+    }
+
+    /// The images; with `model`, each image's POINTS2D from the cloud, else none.
     fn write_images(&self, model: Option<(&FinishedCloud, &Tally)>) -> Result<()> {
-        let path = self.dir.join("images.txt");
+        let enc = self.format.encoding();
         let mut failure = None;
-        let res = atomic::write_with(&path, |w| {
+        let res = atomic::write_with(&self.path("images"), |w| {
             let tracked = model.map_or(0, |(_, t)| t.observations);
-            let per_image = if self.images.is_empty() {
-                0.0
-            } else {
-                tracked as f64 / self.images.len() as f64
-            };
-            writeln!(w, "# Image list with two lines of data per image:")?;
-            writeln!(
-                w,
-                "#   IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME"
-            )?;
-            writeln!(w, "#   POINTS2D[] as (X, Y, POINT3D_ID)")?;
-            writeln!(
-                w,
-                "# Number of images: {}, mean observations per image: {per_image}",
-                self.images.len()
-            )?;
+            enc.images_head(w, self.images.len(), tracked)?;
             // Images in batches whose 2D points fit OBSERVATIONS_PER_PASS, one read of the
             // cloud per batch (one in all for any but a very long run).
             let ids: Vec<usize> = self.images.keys().copied().collect();
@@ -190,15 +276,16 @@ impl Colmap {
                     last += 1;
                 }
                 let batch = &ids[first..last];
-                let mut points2d: BTreeMap<usize, Vec<(f32, f32, u64)>> =
+                let mut points2d: BTreeMap<usize, Vec<Point2d>> =
                     batch.iter().map(|&i| (i, Vec::new())).collect();
                 if let Some((cloud, _)) = model {
                     let mut gather = || -> Result<()> {
                         for (p, id) in cloud.points()?.zip(1u64..) {
                             let (v, track) = p?;
                             for o in track {
+                                // Listed where its track keeps it: where it projects.
                                 if let Some(list) = points2d.get_mut(&(o.frame as usize))
-                                    && error_of(&self.images, &v, &o)?.is_some()
+                                    && in_front(&image_of(&self.images, &o)?.to_camera(v.xyz))
                                 {
                                     list.push((o.x, o.y, id));
                                 }
@@ -212,20 +299,12 @@ impl Colmap {
                     }
                 }
                 for (&index, list) in &points2d {
-                    let im = &self.images[&index];
-                    let [qw, qx, qy, qz] = im.w2c.wxyz();
-                    let [tx, ty, tz] = im.w2c.translation();
-                    let id = index + 1;
-                    writeln!(
-                        w,
-                        "{id} {qw} {qx} {qy} {qz} {tx} {ty} {tz} {id} {}",
-                        im.name
-                    )?;
+                    enc.image_head(w, index + 1, &self.images[&index], list.len())?;
                     for (b, block) in list.chunks(POINTS_PER_BLOCK).enumerate() {
                         let offset = b * POINTS_PER_BLOCK;
-                        write_in_parallel(w, block, |out, k, p| point2d_text(out, offset + k, p))?;
+                        write_in_parallel(w, block, |out, k, p| enc.point2d(out, offset + k, p))?;
                     }
-                    w.write_all(b"\n")?;
+                    enc.image_tail(w)?;
                 }
                 first = last;
             }
@@ -253,35 +332,26 @@ impl Colmap {
         Ok(t)
     }
 
-    /// points3D.txt: every point with its track (each observation that projects).
+    /// Every point with its track (each observation that projects).
     fn write_points3d(&self, cloud: &FinishedCloud, tally: &Tally) -> Result<()> {
-        let path = self.dir.join("points3D.txt");
+        let enc = self.format.encoding();
         let mut failure = None;
         let mut points = cloud.points()?;
-        let res = atomic::write_with(&path, |w| {
+        let res = atomic::write_with(&self.path("points3D"), |w| {
             let count = cloud.count;
             let mean_track = if count == 0 {
                 0.0
             } else {
                 tally.observations as f64 / count as f64
             };
-            writeln!(w, "# 3D point list with one line of data per point:")?;
-            writeln!(
-                w,
-                "#   POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)"
-            )?;
-            writeln!(
-                w,
-                "# Number of points: {count}, mean track length: {mean_track}"
-            )?;
-            writeln!(w, "# Mean reprojection error: {} px", tally.mean_error())?;
-            // POINT2D_IDX counts the observations of each image in point order, as
-            // images.txt lists them.
-            let mut next_idx: BTreeMap<u32, u64> = BTreeMap::new();
+            enc.points_head(w, count, mean_track, tally.mean_error())?;
+            // POINT2D_IDX counts the observations of each image in point order, as the
+            // images file lists them.
+            let mut next_idx: BTreeMap<u32, u32> = BTreeMap::new();
             let mut rows = Vec::with_capacity(POINTS_PER_BLOCK);
             let mut n = 0;
             while n < count {
-                // A block of points read in order, then written as text in parallel.
+                // A block of points read in order, then encoded in parallel.
                 rows.clear();
                 while rows.len() < POINTS_PER_BLOCK && n < count {
                     let (v, track) = match points.next() {
@@ -303,7 +373,7 @@ impl Colmap {
                     for o in &track {
                         if let Some(e) = error_of(&self.images, &v, o).ok().flatten() {
                             let idx = next_idx.entry(o.frame).or_default();
-                            row.track.push((u64::from(o.frame) + 1, *idx));
+                            row.track.push((o.frame + 1, *idx));
                             *idx += 1;
                             sum += e;
                             seen += 1;
@@ -312,7 +382,7 @@ impl Colmap {
                     row.error = (seen > 0).then(|| sum / seen as f64);
                     rows.push(row);
                 }
-                write_in_parallel(w, &rows, |out, _, r| point_line(out, r))?;
+                write_in_parallel(w, &rows, |out, _, r| enc.point(out, r))?;
             }
             Ok(())
         });
@@ -323,9 +393,16 @@ impl Colmap {
     }
 
     fn finish_model(&mut self) -> Result<()> {
-        let cloud = self.handoff.get("colmap/sparse/0/points3D.txt")?;
+        let points_file = format!("colmap/sparse/0/{}", self.name("points3D"));
+        let cloud = self.handoff.get(&points_file)?;
         let tally = self.tally(&cloud)?;
-        self.write_points3d(&cloud, &tally)?;
+        // Two files from two reads of the cloud, at once: at the end of a run the graphs
+        // leave both cores to the writers, and each file's reading is sequential.
+        let (points, images) = rayon::join(
+            || self.write_points3d(&cloud, &tally),
+            || self.write_images(Some((&cloud, &tally))),
+        );
+        points?;
         let track_lengths = cloud.fused.as_ref().map(|f| f.track_lengths.clone());
         self.report.set(ColmapReport {
             points: cloud.count,
@@ -342,34 +419,34 @@ impl Colmap {
                 track_lengths: track_lengths.unwrap_or_default(),
             }),
         });
-        self.write_images(Some((&cloud, &tally)))
+        images
     }
 }
 
-/// What a points3D.txt line says of a point.
+/// What the points file says of a point.
 struct PointRow {
     id: u64,
     vertex: Vertex,
     /// The mean reprojection error over the track; None without a track.
     error: Option<f64>,
     /// (IMAGE_ID, POINT2D_IDX) of each observation that projects.
-    track: Vec<(u64, u64)>,
+    track: Vec<(u32, u32)>,
 }
 
-/// How many points points3D.txt (or 2D points images.txt) holds as text at once, read in
-/// order and written in parallel (about 100 and 25 bytes each).
+/// How many points (or an image's 2D points) are held encoded at once, read in order and
+/// encoded in parallel (about 100 and 25 bytes each as text).
 const POINTS_PER_BLOCK: usize = 1 << 16;
 
-/// How many items one task turns into text.
+/// How many items one task encodes.
 const ITEMS_PER_TASK: usize = 4096;
 
-/// Writes the text of `items`, in order, each made by `text(out, index, item)` on rayon's
-/// threads: at the end of a run the graphs leave every core to the writers, and formatting
-/// millions of numbers is most of the COLMAP model's time.
+/// Writes the bytes of `items`, in order, each made by `encode(out, index, item)` on rayon's
+/// threads: at the end of a run the graphs leave every core to the writers, and turning
+/// millions of numbers into text is most of the text model's time.
 fn write_in_parallel<T: Sync>(
     w: &mut dyn Write,
     items: &[T],
-    text: impl Fn(&mut Vec<u8>, usize, &T) + Sync,
+    encode: impl Fn(&mut Vec<u8>, usize, &T) + Sync,
 ) -> std::io::Result<()> {
     use rayon::prelude::*;
     let parts: Vec<Vec<u8>> = items
@@ -378,7 +455,7 @@ fn write_in_parallel<T: Sync>(
         .map(|(c, chunk)| {
             let mut out = Vec::with_capacity(chunk.len() * 32);
             for (k, item) in chunk.iter().enumerate() {
-                text(&mut out, c * ITEMS_PER_TASK + k, item);
+                encode(&mut out, c * ITEMS_PER_TASK + k, item);
             }
             out
         })
@@ -386,45 +463,8 @@ fn write_in_parallel<T: Sync>(
     parts.iter().try_for_each(|p| w.write_all(p))
 }
 
-/// A points3D.txt line: id, xyz, rgb, the mean error (-1 without one) and the track, each
-/// number as `Display` writes it.
-fn point_line(out: &mut Vec<u8>, r: &PointRow) {
-    push_u64(out, r.id);
-    for c in r.vertex.xyz {
-        out.push(b' ');
-        push_f32(out, c);
-    }
-    for c in r.vertex.rgb {
-        out.push(b' ');
-        push_u64(out, c.into());
-    }
-    out.push(b' ');
-    match r.error {
-        Some(e) => push_f64(out, e),
-        None => out.extend_from_slice(b"-1"),
-    }
-    for &(image, idx) in &r.track {
-        out.push(b' ');
-        push_u64(out, image);
-        out.push(b' ');
-        push_u64(out, idx);
-    }
-    out.push(b'\n');
-}
-
-/// The `index`th of an images.txt line's POINTS2D: X Y POINT3D_ID, after a space but the first.
-fn point2d_text(out: &mut Vec<u8>, index: usize, &(x, y, id): &(f32, f32, u64)) {
-    if index > 0 {
-        out.push(b' ');
-    }
-    push_f32(out, x);
-    out.push(b' ');
-    push_f32(out, y);
-    out.push(b' ');
-    push_u64(out, id);
-}
-
-/// The most 2D points images.txt gathers in memory per read of the cloud (16 bytes each).
+/// The most 2D points the images file gathers in memory per read of the cloud (16 bytes
+/// each).
 const OBSERVATIONS_PER_PASS: u64 = 8 << 20;
 
 /// What the first read of the cloud finds.
@@ -452,7 +492,8 @@ impl Tally {
 }
 
 /// COLMAP splits an images.txt line at spaces, so whitespace inside a name would corrupt
-/// the line; it becomes '_' (said on stderr before the run: [`crate::sources::names`]).
+/// the line; it becomes '_' (said on stderr before the run: [`crate::sources::names`]), in
+/// both formats, so that a model names its images the same whichever is written.
 pub(crate) fn colmap_name(name: &str) -> String {
     name.chars()
         .map(|c| if c.is_whitespace() { '_' } else { c })
@@ -571,7 +612,11 @@ pub(crate) mod tests {
     fn cameras_and_images_round_trip() {
         let dir = tempfile::tempdir().unwrap();
         let handoff = CloudHandoff::default();
-        let mut c = Colmap::new(dir.path().to_path_buf(), handoff.clone());
+        let mut c = Colmap::new(
+            dir.path().to_path_buf(),
+            ColmapFormat::Text,
+            handoff.clone(),
+        );
         c.begin(&SequenceInfo::default()).unwrap();
         // Out of order on purpose: files list images by id.
         for i in [2, 0, 1] {
@@ -648,9 +693,20 @@ pub(crate) mod tests {
     /// The model of `frames` synthetic 6×8 frames; frame 1's camera gets `focal_1` (model
     /// pixels) instead of the points' own focal.
     fn model(dir: &std::path::Path, frames: usize, focal_1: f64) -> (String, String, String) {
+        model_in(dir, frames, focal_1, ColmapFormat::Text);
+        let read = |n: &str| std::fs::read_to_string(dir.join(n)).unwrap();
+        (
+            read("cameras.txt"),
+            read("images.txt"),
+            read("points3D.txt"),
+        )
+    }
+
+    /// [`model`] in `format`.
+    fn model_in(dir: &std::path::Path, frames: usize, focal_1: f64, format: ColmapFormat) {
         let handoff = CloudHandoff::default();
         let mut pc = PointCloud::new(dir, None, None, None, handoff.clone()).unwrap();
-        let mut c = Colmap::new(dir.to_path_buf(), handoff);
+        let mut c = Colmap::new(dir.to_path_buf(), format, handoff);
         for i in 0..frames {
             let (f, mut ctx) = (frame(i, 6, 8), context(i, 6, 8));
             if i == 1 {
@@ -661,12 +717,6 @@ pub(crate) mod tests {
         }
         pc.finish(&RunSummary::default()).unwrap();
         c.finish(&RunSummary::default()).unwrap();
-        let read = |n: &str| std::fs::read_to_string(dir.join(n)).unwrap();
-        (
-            read("cameras.txt"),
-            read("images.txt"),
-            read("points3D.txt"),
-        )
     }
 
     /// Every point's track leads to a POINTS2D entry that points back at it, and its ERROR is
@@ -771,7 +821,7 @@ pub(crate) mod tests {
         let dir = tempfile::tempdir().unwrap();
         let handoff = CloudHandoff::default();
         let mut pc = PointCloud::new(dir.path(), None, None, None, handoff.clone()).unwrap();
-        let mut c = Colmap::new(dir.path().to_path_buf(), handoff);
+        let mut c = Colmap::new(dir.path().to_path_buf(), ColmapFormat::Text, handoff);
         let mut f = frame(0, 2, 2);
         // Behind frame 0's camera (identity pose): negative z.
         f.points_world[(0, 0, 2)] = -1.0;
@@ -788,5 +838,24 @@ pub(crate) mod tests {
         );
         assert_eq!(tracked, 3);
         assert!(parse_points3d(&read("points3D.txt"))[0].track.is_empty());
+    }
+
+    #[test]
+    fn a_model_in_one_format_removes_the_others_files() {
+        let dir = tempfile::tempdir().unwrap();
+        let names = |ext: &str| FILES.map(|f| dir.path().join(format!("{f}.{ext}")));
+        model_in(dir.path(), 2, FOCAL, ColmapFormat::Text);
+        assert!(names("txt").iter().all(|p| p.is_file()));
+        model_in(dir.path(), 2, FOCAL, ColmapFormat::Binary);
+        assert!(names("bin").iter().all(|p| p.is_file()));
+        assert!(
+            names("txt").iter().all(|p| !p.exists()),
+            "stale text model left"
+        );
+        model_in(dir.path(), 2, FOCAL, ColmapFormat::Text);
+        assert!(
+            names("bin").iter().all(|p| !p.exists()),
+            "stale binary model left"
+        );
     }
 }
