@@ -339,12 +339,7 @@ impl Colmap {
         let mut points = cloud.points()?;
         let res = atomic::write_with(&self.path("points3D"), |w| {
             let count = cloud.count;
-            let mean_track = if count == 0 {
-                0.0
-            } else {
-                tally.observations as f64 / count as f64
-            };
-            enc.points_head(w, count, mean_track, tally.mean_error())?;
+            enc.points_head(w, count, tally.mean_track_length(count), tally.mean_error())?;
             // POINT2D_IDX counts the observations of each image in point order, as the
             // images file lists them.
             let mut next_idx: BTreeMap<u32, u32> = BTreeMap::new();
@@ -403,20 +398,15 @@ impl Colmap {
             || self.write_images(Some((&cloud, &tally))),
         );
         points?;
-        let track_lengths = cloud.fused.as_ref().map(|f| f.track_lengths.clone());
         self.report.set(ColmapReport {
             points: cloud.count,
             observations: tally.observations,
-            mean_track_length: if cloud.count == 0 {
-                0.0
-            } else {
-                tally.observations as f64 / cloud.count as f64
-            },
+            mean_track_length: tally.mean_track_length(cloud.count),
             mean_reprojection_error_px: tally.mean_error(),
             fused: cloud.fused.as_ref().map(|f| FusedReport {
                 pixels: f.observations,
                 points: f.points,
-                track_lengths: track_lengths.unwrap_or_default(),
+                track_lengths: f.track_lengths.clone(),
             }),
         });
         images
@@ -480,6 +470,15 @@ struct Tally {
 impl Tally {
     fn per_image(&self, index: usize) -> u64 {
         self.images.get(&index).copied().unwrap_or(0)
+    }
+
+    /// Observations per point of a cloud of `points`.
+    fn mean_track_length(&self, points: u64) -> f64 {
+        if points == 0 {
+            0.0
+        } else {
+            self.observations as f64 / points as f64
+        }
     }
 
     fn mean_error(&self) -> f64 {
