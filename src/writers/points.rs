@@ -83,28 +83,47 @@ impl FinishedCloud {
         self.ply.as_deref()
     }
 
-    /// Every point with its track, in file order (one read of both bodies).
-    pub fn points(&self) -> Result<impl Iterator<Item = Result<(Vertex, Vec<Observation>)>> + '_> {
+    /// The observations of all tracks: the tracks' body holds a count for each point and 12
+    /// bytes for each observation.
+    pub fn observations(&self) -> Result<u64> {
+        let len = std::fs::metadata(&self.obs)
+            .map_err(|e| Error::io(&self.obs, e))?
+            .len();
+        Ok(len.saturating_sub(4 * self.count) / OBS_RECORD as u64)
+    }
+
+    /// Every point in file order, with its id (counted from 1) and its track, handed to `visit`
+    /// one at a time (one read of both bodies). The track is a buffer reused from point to
+    /// point: the COLMAP model reads millions of them, and an allocation each was a fifth of
+    /// its time.
+    pub fn for_each_point(
+        &self,
+        mut visit: impl FnMut(u64, &Vertex, &[Observation]) -> Result<()>,
+    ) -> Result<()> {
         let mut body = open_at(&self.body, RESERVED_HEADER as u64)?;
         let mut obs = open_at(&self.obs, 0)?;
-        Ok((0..self.count).map(move |_| {
+        let (mut raw, mut track) = (Vec::new(), Vec::new());
+        for id in 1..=self.count {
             let mut v = [0u8; RECORD];
             body.read_exact(&mut v)
                 .map_err(|e| Error::io(&self.body, e))?;
-            let read = |obs: &mut BufReader<File>| -> std::io::Result<Vec<Observation>> {
-                let mut n = [0u8; 4];
-                obs.read_exact(&mut n)?;
-                let mut o = [0u8; OBS_RECORD];
-                (0..u32::from_le_bytes(n))
-                    .map(|_| {
-                        obs.read_exact(&mut o)?;
-                        Ok(decode_observation(&o))
-                    })
-                    .collect()
-            };
-            let track = read(&mut obs).map_err(|e| Error::io(&self.obs, e))?;
-            Ok((Vertex::decode(&v), track))
-        }))
+            let mut n = [0u8; 4];
+            obs.read_exact(&mut n)
+                .and_then(|()| {
+                    raw.resize(u32::from_le_bytes(n) as usize * OBS_RECORD, 0);
+                    obs.read_exact(&mut raw)
+                })
+                .map_err(|e| Error::io(&self.obs, e))?;
+            track.clear();
+            track.extend(
+                raw.as_chunks::<OBS_RECORD>()
+                    .0
+                    .iter()
+                    .map(decode_observation),
+            );
+            visit(id, &Vertex::decode(&v), &track)?;
+        }
+        Ok(())
     }
 
     /// Every point without its track (one read of the PLY body only).
@@ -604,15 +623,15 @@ mod tests {
 
     fn handed(h: &CloudHandoff) -> Vec<(Vertex, Observation)> {
         let cloud = h.get("test").unwrap();
-        let got: Vec<_> = cloud
-            .points()
-            .unwrap()
-            .map(|p| {
-                let (v, track) = p.unwrap();
+        let mut got = Vec::new();
+        cloud
+            .for_each_point(|id, v, track| {
+                assert_eq!(id, got.len() as u64 + 1, "ids count from 1");
                 assert_eq!(track.len(), 1, "unfused: one observation a point");
-                (v, track[0])
+                got.push((*v, track[0]));
+                Ok(())
             })
-            .collect();
+            .unwrap();
         assert_eq!(got.len() as u64, cloud.count);
         assert!(cloud.fused.is_none());
         got

@@ -20,6 +20,10 @@ impl Encoding for Binary {
         "bin"
     }
 
+    fn heads_state_figures(&self) -> bool {
+        false
+    }
+
     fn cameras(&self, w: &mut dyn Write, cameras: &[(usize, &ImageRecord)]) -> Result<()> {
         w.write_all(&(cameras.len() as u64).to_le_bytes())?;
         for &(id, im) in cameras {
@@ -86,7 +90,7 @@ impl Encoding for Binary {
         out.extend_from_slice(&r.vertex.rgb);
         out.extend_from_slice(&r.error.unwrap_or(-1.0).to_le_bytes());
         out.extend_from_slice(&(r.track.len() as u64).to_le_bytes());
-        for &(image, idx) in &r.track {
+        for &(image, idx) in r.track {
             out.extend_from_slice(&image.to_le_bytes());
             out.extend_from_slice(&idx.to_le_bytes());
         }

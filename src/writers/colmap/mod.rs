@@ -15,7 +15,9 @@
 //! cannot be projected and is left out of the track; a point left with none keeps an empty
 //! track and ERROR -1, as COLMAP writes a point without one. Each image's POINTS2D are
 //! gathered in one read of the cloud per batch of images (all at once up to 8 M
-//! observations), so memory does not grow with the run. The other format's three files, left
+//! observations), so memory does not grow with the run; the points file is written from
+//! another read at the same time. A read before both tallies the model where its figures
+//! are needed first: in the text model's heads, and to batch the images of a longer run. The other format's three files, left
 //! by an earlier run in the same folder, are removed when this run's first are written:
 //! COLMAP reads the binary ones first wherever both are.
 
@@ -73,6 +75,9 @@ type Point2d = (f32, f32, u64);
 /// How one format lays out the model; the sink decides what goes in.
 trait Encoding: Sync {
     fn extension(&self) -> &'static str;
+    /// Whether the files' heads state the model's figures (observations, means), which then
+    /// take a read of the cloud before the files are written.
+    fn heads_state_figures(&self) -> bool;
     /// The whole cameras file: (CAMERA_ID, the image whose camera it is), by id.
     fn cameras(&self, w: &mut dyn Write, cameras: &[(usize, &ImageRecord)]) -> std::io::Result<()>;
     /// Before the images: how many, and their observations in all.
@@ -153,6 +158,8 @@ pub struct Colmap {
     images: BTreeMap<usize, ImageRecord>,
     handoff: CloudHandoff,
     report: ColmapReportSlot,
+    /// The most 2D points one read of the cloud gathers ([`OBSERVATIONS_PER_PASS`]).
+    per_pass: u64,
 }
 
 struct ImageRecord {
@@ -180,27 +187,43 @@ fn in_front(x: &Vector3<f64>) -> bool {
     x.z > f64::EPSILON
 }
 
-fn image_of<'a>(
-    images: &'a BTreeMap<usize, ImageRecord>,
-    o: &Observation,
-) -> Result<&'a ImageRecord> {
-    images.get(&(o.frame as usize)).ok_or_else(|| {
-        Error::Invalid(format!(
-            "COLMAP: a point comes from frame {}, which has no camera",
-            o.frame
-        ))
-    })
-}
+/// The images by frame index, for the lookups of millions of observations.
+struct ByFrame<'a>(Vec<Option<&'a ImageRecord>>);
 
-/// An observation's reprojection error, or None (the point is behind that camera).
-fn error_of(
-    images: &BTreeMap<usize, ImageRecord>,
-    v: &Vertex,
-    o: &Observation,
-) -> Result<Option<f64>> {
-    Ok(image_of(images, o)?
-        .project(v.xyz)
-        .map(|(x, y)| (x - f64::from(o.x)).hypot(y - f64::from(o.y))))
+impl<'a> ByFrame<'a> {
+    fn new(images: &'a BTreeMap<usize, ImageRecord>) -> ByFrame<'a> {
+        let len = images.keys().next_back().map_or(0, |&i| i + 1);
+        let mut v = vec![None; len];
+        for (&i, im) in images {
+            v[i] = Some(im);
+        }
+        ByFrame(v)
+    }
+
+    fn image_of(&self, o: &Observation) -> Result<&'a ImageRecord> {
+        self.0
+            .get(o.frame as usize)
+            .copied()
+            .flatten()
+            .ok_or_else(|| {
+                Error::Invalid(format!(
+                    "COLMAP: a point comes from frame {}, which has no camera",
+                    o.frame
+                ))
+            })
+    }
+
+    /// An observation's reprojection error, or None (the point is behind that camera).
+    fn error_of(&self, v: &Vertex, o: &Observation) -> Result<Option<f64>> {
+        Ok(self
+            .image_of(o)?
+            .project(v.xyz)
+            .map(|(x, y)| (x - f64::from(o.x)).hypot(y - f64::from(o.y))))
+    }
+
+    fn frames(&self) -> usize {
+        self.0.len()
+    }
 }
 
 impl Colmap {
@@ -213,6 +236,7 @@ impl Colmap {
             images: BTreeMap::new(),
             handoff,
             report: ColmapReportSlot::default(),
+            per_pass: OBSERVATIONS_PER_PASS,
         }
     }
 
@@ -254,51 +278,56 @@ impl Colmap {
         atomic::write_with(&self.path("cameras"), |w| enc.cameras(w, &cameras))
     }
 
-    /// The images; with `model`, each image's POINTS2D from the cloud, else none.
-    fn write_images(&self, model: Option<(&FinishedCloud, &Tally)>) -> Result<()> {
+    /// The images; with `model`, each image's POINTS2D from the cloud, else none. Without a
+    /// tally every image's points are gathered in one read ([`Colmap::tally_first`] says when
+    /// they fit).
+    fn write_images(&self, model: Option<(&FinishedCloud, Option<&Tally>)>) -> Result<()> {
         let enc = self.format.encoding();
+        let by_frame = ByFrame::new(&self.images);
         let mut failure = None;
         let res = atomic::write_with(&self.path("images"), |w| {
-            let tracked = model.map_or(0, |(_, t)| t.observations);
+            let tally = model.and_then(|(_, t)| t);
+            let tracked = tally.map_or(0, |t| t.observations);
             enc.images_head(w, self.images.len(), tracked)?;
-            // Images in batches whose 2D points fit OBSERVATIONS_PER_PASS, one read of the
+            // Images in batches whose 2D points fit `per_pass`, one read of the
             // cloud per batch (one in all for any but a very long run).
             let ids: Vec<usize> = self.images.keys().copied().collect();
             let mut first = 0;
             while first < ids.len() {
                 let (mut last, mut held) = (first, 0u64);
                 while last < ids.len() {
-                    let n = model.map_or(0, |(_, t)| t.per_image(ids[last]));
-                    if last > first && held + n > OBSERVATIONS_PER_PASS {
+                    let n = tally.map_or(0, |t| t.per_image(ids[last]));
+                    if last > first && held + n > self.per_pass {
                         break;
                     }
                     held += n;
                     last += 1;
                 }
                 let batch = &ids[first..last];
-                let mut points2d: BTreeMap<usize, Vec<Point2d>> =
-                    batch.iter().map(|&i| (i, Vec::new())).collect();
+                // By frame index: Some for the batch's images.
+                let mut points2d: Vec<Option<Vec<Point2d>>> = vec![None; by_frame.frames()];
+                for &i in batch {
+                    points2d[i] = Some(Vec::new());
+                }
                 if let Some((cloud, _)) = model {
-                    let mut gather = || -> Result<()> {
-                        for (p, id) in cloud.points()?.zip(1u64..) {
-                            let (v, track) = p?;
-                            for o in track {
-                                // Listed where its track keeps it: where it projects.
-                                if let Some(list) = points2d.get_mut(&(o.frame as usize))
-                                    && in_front(&image_of(&self.images, &o)?.to_camera(v.xyz))
-                                {
-                                    list.push((o.x, o.y, id));
-                                }
+                    let gather = cloud.for_each_point(|id, v, track| {
+                        for o in track {
+                            // Listed where its track keeps it: where it projects.
+                            if let Some(Some(list)) = points2d.get_mut(o.frame as usize)
+                                && in_front(&by_frame.image_of(o)?.to_camera(v.xyz))
+                            {
+                                list.push((o.x, o.y, id));
                             }
                         }
                         Ok(())
-                    };
-                    if let Err(e) = gather() {
+                    });
+                    if let Err(e) = gather {
                         failure = Some(e);
                         return Err(std::io::Error::other("point cloud unreadable"));
                     }
                 }
-                for (&index, list) in &points2d {
+                for &index in batch {
+                    let list = points2d[index].take().unwrap_or_default();
                     enc.image_head(w, index + 1, &self.images[&index], list.len())?;
                     for (b, block) in list.chunks(POINTS_PER_BLOCK).enumerate() {
                         let offset = b * POINTS_PER_BLOCK;
@@ -316,88 +345,111 @@ impl Colmap {
         }
     }
 
+    /// The tally, read before the files where they need it: the text model's heads state its
+    /// figures, and a cloud with more observations than one images pass holds batches its
+    /// images by their counts. Otherwise the points file tallies the model as it is written.
+    fn tally_first(&self, cloud: &FinishedCloud) -> Result<Option<Tally>> {
+        let needed =
+            self.format.encoding().heads_state_figures() || cloud.observations()? > self.per_pass;
+        needed.then(|| self.tally(cloud)).transpose()
+    }
+
     /// The figures of the model: observations that project (per image), their errors.
     fn tally(&self, cloud: &FinishedCloud) -> Result<Tally> {
-        let mut t = Tally::default();
-        for p in cloud.points()? {
-            let (v, track) = p?;
-            for o in &track {
-                if let Some(e) = error_of(&self.images, &v, o)? {
+        let by_frame = ByFrame::new(&self.images);
+        let mut t = Tally {
+            images: vec![0; by_frame.frames()],
+            ..Tally::default()
+        };
+        cloud.for_each_point(|_, v, track| {
+            for o in track {
+                if let Some(e) = by_frame.error_of(v, o)? {
                     t.observations += 1;
                     t.error_sum += e;
-                    *t.images.entry(o.frame as usize).or_default() += 1;
+                    t.images[o.frame as usize] += 1;
                 }
             }
-        }
+            Ok(())
+        })?;
         Ok(t)
     }
 
-    /// Every point with its track (each observation that projects).
-    fn write_points3d(&self, cloud: &FinishedCloud, tally: &Tally) -> Result<()> {
+    /// Every point with its track (each observation that projects); the model's figures, as
+    /// [`Colmap::tally`] finds them but without the counts per image, come back. `first`: the tally read before, for the head.
+    fn write_points3d(&self, cloud: &FinishedCloud, first: Option<&Tally>) -> Result<Tally> {
         let enc = self.format.encoding();
+        let by_frame = ByFrame::new(&self.images);
+        let path = self.path("points3D");
+        // The figures alone: no pass is batched by this tally's counts per image.
+        let mut found = Tally::default();
         let mut failure = None;
-        let mut points = cloud.points()?;
-        let res = atomic::write_with(&self.path("points3D"), |w| {
+        let res = atomic::write_with(&path, |w| {
             let count = cloud.count;
-            enc.points_head(w, count, tally.mean_track_length(count), tally.mean_error())?;
+            let (track, error) =
+                first.map_or((0.0, 0.0), |t| (t.mean_track_length(count), t.mean_error()));
+            enc.points_head(w, count, track, error)?;
             // POINT2D_IDX counts the observations of each image in point order, as the
             // images file lists them.
-            let mut next_idx: BTreeMap<u32, u32> = BTreeMap::new();
-            let mut rows = Vec::with_capacity(POINTS_PER_BLOCK);
-            let mut n = 0;
-            while n < count {
-                // A block of points read in order, then encoded in parallel.
-                rows.clear();
-                while rows.len() < POINTS_PER_BLOCK && n < count {
-                    let (v, track) = match points.next() {
-                        Some(Ok(p)) => p,
-                        Some(Err(e)) => {
-                            failure = Some(e);
-                            return Err(std::io::Error::other("point cloud unreadable"));
-                        }
-                        None => return Err(std::io::Error::other("point cloud ended early")),
-                    };
-                    n += 1;
-                    let mut row = PointRow {
-                        id: n,
-                        vertex: v,
-                        error: None,
-                        track: Vec::with_capacity(track.len()),
-                    };
-                    let (mut sum, mut seen) = (0.0, 0u64);
-                    for o in &track {
-                        if let Some(e) = error_of(&self.images, &v, o).ok().flatten() {
-                            let idx = next_idx.entry(o.frame).or_default();
-                            row.track.push((o.frame + 1, *idx));
-                            *idx += 1;
-                            sum += e;
-                            seen += 1;
-                        }
+            let mut next_idx = vec![0u32; by_frame.frames()];
+            let mut block = PointBlock::default();
+            let mut write = |block: &mut PointBlock| {
+                let rows = block.rows();
+                let done = write_in_parallel(w, &rows, |out, _, r| enc.point(out, r));
+                block.clear();
+                done.map_err(|e| Error::io(&path, e))
+            };
+            // Blocks of points read in order, each then encoded in parallel.
+            let read = cloud.for_each_point(|id, v, track| {
+                let start = block.tracks.len();
+                let (mut sum, mut seen) = (0.0, 0u64);
+                for o in track {
+                    if let Some(e) = by_frame.error_of(v, o)? {
+                        let idx = &mut next_idx[o.frame as usize];
+                        block.tracks.push((o.frame + 1, *idx));
+                        *idx += 1;
+                        sum += e;
+                        seen += 1;
+                        // In the tally's order, so its sum is the tally's to the bit.
+                        found.observations += 1;
+                        found.error_sum += e;
                     }
-                    row.error = (seen > 0).then(|| sum / seen as f64);
-                    rows.push(row);
                 }
-                write_in_parallel(w, &rows, |out, _, r| enc.point(out, r))?;
+                block.heads.push(PointHead {
+                    id,
+                    vertex: *v,
+                    error: (seen > 0).then(|| sum / seen as f64),
+                    track: start..block.tracks.len(),
+                });
+                if block.heads.len() == POINTS_PER_BLOCK {
+                    write(&mut block)?;
+                }
+                Ok(())
+            });
+            match read.and_then(|()| write(&mut block)) {
+                Ok(()) => Ok(()),
+                Err(e) => {
+                    failure = Some(e);
+                    Err(std::io::Error::other("points3D not written"))
+                }
             }
-            Ok(())
         });
         match failure {
             Some(e) => Err(e),
-            None => res,
+            None => res.map(|()| found),
         }
     }
 
     fn finish_model(&mut self) -> Result<()> {
         let points_file = format!("colmap/sparse/0/{}", self.name("points3D"));
         let cloud = self.handoff.get(&points_file)?;
-        let tally = self.tally(&cloud)?;
+        let first = self.tally_first(&cloud)?;
         // Two files from two reads of the cloud, at once: at the end of a run the graphs
         // leave both cores to the writers, and each file's reading is sequential.
         let (points, images) = rayon::join(
-            || self.write_points3d(&cloud, &tally),
-            || self.write_images(Some((&cloud, &tally))),
+            || self.write_points3d(&cloud, first.as_ref()),
+            || self.write_images(Some((&cloud, first.as_ref()))),
         );
-        points?;
+        let tally = points?;
         self.report.set(ColmapReport {
             points: cloud.count,
             observations: tally.observations,
@@ -414,13 +466,48 @@ impl Colmap {
 }
 
 /// What the points file says of a point.
-struct PointRow {
+struct PointRow<'a> {
     id: u64,
     vertex: Vertex,
     /// The mean reprojection error over the track; None without a track.
     error: Option<f64>,
     /// (IMAGE_ID, POINT2D_IDX) of each observation that projects.
-    track: Vec<(u32, u32)>,
+    track: &'a [(u32, u32)],
+}
+
+/// A [`PointRow`] whose track is a range of its block's tracks.
+struct PointHead {
+    id: u64,
+    vertex: Vertex,
+    error: Option<f64>,
+    track: std::ops::Range<usize>,
+}
+
+/// Points read in order, waiting to be encoded: their tracks in one buffer, so that a
+/// point costs no allocation.
+#[derive(Default)]
+struct PointBlock {
+    heads: Vec<PointHead>,
+    tracks: Vec<(u32, u32)>,
+}
+
+impl PointBlock {
+    fn rows(&self) -> Vec<PointRow<'_>> {
+        self.heads
+            .iter()
+            .map(|h| PointRow {
+                id: h.id,
+                vertex: h.vertex,
+                error: h.error,
+                track: &self.tracks[h.track.clone()],
+            })
+            .collect()
+    }
+
+    fn clear(&mut self) {
+        self.heads.clear();
+        self.tracks.clear();
+    }
 }
 
 /// How many points (or an image's 2D points) are held encoded at once, read in order and
@@ -463,13 +550,13 @@ struct Tally {
     /// Observations that project into their image.
     observations: u64,
     error_sum: f64,
-    /// Frame index → its observations that project.
-    images: BTreeMap<usize, u64>,
+    /// By frame index: its observations that project.
+    images: Vec<u64>,
 }
 
 impl Tally {
     fn per_image(&self, index: usize) -> u64 {
-        self.images.get(&index).copied().unwrap_or(0)
+        self.images.get(index).copied().unwrap_or(0)
     }
 
     /// Observations per point of a cloud of `points`.
@@ -703,19 +790,57 @@ pub(crate) mod tests {
 
     /// [`model`] in `format`.
     fn model_in(dir: &std::path::Path, frames: usize, focal_1: f64, format: ColmapFormat) {
+        model_passes(dir, frames, focal_1, format, None);
+    }
+
+    /// [`model_in`], gathering at most `per_pass` 2D points per read of the cloud (with one
+    /// of frame 1's points behind its camera); what run.json would say of it comes back.
+    fn model_passes(
+        dir: &std::path::Path,
+        frames: usize,
+        focal_1: f64,
+        format: ColmapFormat,
+        per_pass: Option<u64>,
+    ) -> ColmapReport {
         let handoff = CloudHandoff::default();
         let mut pc = PointCloud::new(dir, None, None, None, handoff.clone()).unwrap();
         let mut c = Colmap::new(dir.to_path_buf(), format, handoff);
         for i in 0..frames {
-            let (f, mut ctx) = (frame(i, 6, 8), context(i, 6, 8));
+            let (mut f, mut ctx) = (frame(i, 6, 8), context(i, 6, 8));
             if i == 1 {
                 ctx.focal = Some(focal_1);
+            }
+            if let (1, Some(n)) = (i, per_pass) {
+                c.per_pass = n;
+                // Behind frame 1's camera: a point without a track.
+                f.points_world[(2, 3, 2)] = -1.0;
             }
             pc.frame(&f, &ctx).unwrap();
             c.frame(&f, &ctx).unwrap();
         }
         pc.finish(&RunSummary::default()).unwrap();
         c.finish(&RunSummary::default()).unwrap();
+        c.report().get().unwrap()
+    }
+
+    /// Both formats write the same bytes and figures whether the images' 2D points come from
+    /// one read of the cloud (the binary model then tallies while writing its points) or
+    /// from one read per image after a tally (a run with more than `per_pass` of them).
+    #[test]
+    fn the_model_is_the_same_in_one_pass_or_in_batches() {
+        for format in [ColmapFormat::Binary, ColmapFormat::Text] {
+            let dirs = [(); 2].map(|()| tempfile::tempdir().unwrap());
+            let one = model_passes(dirs[0].path(), 3, 2.0 * FOCAL, format, Some(1 << 20));
+            let batched = model_passes(dirs[1].path(), 3, 2.0 * FOCAL, format, Some(50));
+            assert_eq!(one, batched, "{format:?}");
+            assert_eq!(one.observations, 3 * 48 - 1, "{format:?}");
+            assert!(one.mean_reprojection_error_px > 0.0);
+            for f in FILES {
+                let name = format!("{f}.{}", format.encoding().extension());
+                let read = |d: &tempfile::TempDir| std::fs::read(d.path().join(&name)).unwrap();
+                assert_eq!(read(&dirs[0]), read(&dirs[1]), "{name}");
+            }
+        }
     }
 
     /// Every point's track leads to a POINTS2D entry that points back at it, and its ERROR is

@@ -13,6 +13,10 @@ impl Encoding for Text {
         "txt"
     }
 
+    fn heads_state_figures(&self) -> bool {
+        true
+    }
+
     fn cameras(&self, w: &mut dyn Write, cameras: &[(usize, &ImageRecord)]) -> Result<()> {
         writeln!(w, "# Camera list with one line of data per camera:")?;
         writeln!(w, "#   CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]")?;
@@ -113,7 +117,7 @@ impl Encoding for Text {
             Some(e) => push_f64(out, e),
             None => out.extend_from_slice(b"-1"),
         }
-        for &(image, idx) in &r.track {
+        for &(image, idx) in r.track {
             out.push(b' ');
             push_u64(out, image.into());
             out.push(b' ');
