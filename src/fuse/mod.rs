@@ -313,7 +313,7 @@ impl Fuser {
     pub fn push(
         &mut self,
         frame: &FuseFrame,
-        out: &mut dyn FnMut(FusedPoint) -> Result<()>,
+        out: &mut dyn FnMut(&FusedPoint) -> Result<()>,
     ) -> Result<()> {
         let (h, w, c) = frame.points_world.dim();
         let bad = |reason: String| Error::Frame {
@@ -375,7 +375,7 @@ impl Fuser {
     }
 
     /// Every point still open goes to `out`; the fuser is empty again.
-    pub fn finish(&mut self, out: &mut dyn FnMut(FusedPoint) -> Result<()>) -> Result<()> {
+    pub fn finish(&mut self, out: &mut dyn FnMut(&FusedPoint) -> Result<()>) -> Result<()> {
         while self.held > 0 {
             self.evict(out)?;
         }
@@ -590,7 +590,7 @@ impl Fuser {
 
     /// Sends out every track whose newest observation is in the oldest held frame, and drops
     /// that frame.
-    fn evict(&mut self, out: &mut dyn FnMut(FusedPoint) -> Result<()>) -> Result<()> {
+    fn evict(&mut self, out: &mut dyn FnMut(&FusedPoint) -> Result<()>) -> Result<()> {
         if self.held == 0 {
             return Ok(());
         }
@@ -598,6 +598,14 @@ impl Fuser {
         let (hw, w) = (self.pixels(), self.size.map_or(1, |s| s.1));
         let base = slot * hw;
         let mut result = Ok(());
+        // One point handed out at a time, its track's buffer reused: most tracks hold one
+        // observation, and a vector allocated for each was much of the eviction's time.
+        let mut point = FusedPoint {
+            xyz: [0.0; 3],
+            rgb: [0; 3],
+            conf: 0.0,
+            track: Vec::new(),
+        };
         for pix in 0..hw {
             if self.frames[slot].depth[pix].is_nan() {
                 continue;
@@ -607,30 +615,25 @@ impl Fuser {
                 continue;
             }
             let t = std::mem::replace(&mut self.track[node as usize], NONE);
-            let track = if t == NONE {
+            point.track.clear();
+            let (sum, weight) = if t == NONE {
                 let held = &self.frames[slot];
                 let s = held.single(pix);
-                Track {
-                    sum: s.sum,
-                    weight: s.weight,
-                    conf: s.conf,
-                    rgb: s.rgb,
-                    obs: vec![held.obs(pix, w)],
-                }
+                point.track.push(held.obs(pix, w));
+                (point.rgb, point.conf) = (s.rgb, s.conf);
+                (s.sum, s.weight)
             } else {
                 self.free_tracks.push(t);
-                std::mem::replace(&mut self.tracks[t as usize], EMPTY_TRACK)
+                let track = std::mem::replace(&mut self.tracks[t as usize], EMPTY_TRACK);
+                point.track.extend_from_slice(&track.obs);
+                (point.rgb, point.conf) = (track.rgb, track.conf);
+                (track.sum, track.weight)
             };
-            self.stats.count(track.obs.len());
-            let inv = 1.0 / track.weight;
-            let point = FusedPoint {
-                xyz: track.sum.map(|s| (s * inv) as f32),
-                rgb: track.rgb,
-                conf: track.conf,
-                track: track.obs,
-            };
+            self.stats.count(point.track.len());
+            let inv = 1.0 / weight;
+            point.xyz = sum.map(|s| (s * inv) as f32);
             if result.is_ok() {
-                result = out(point);
+                result = out(&point);
             }
         }
         self.held -= 1;

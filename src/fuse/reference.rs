@@ -157,7 +157,7 @@ impl Fuser {
     pub fn push(
         &mut self,
         frame: &FuseFrame,
-        out: &mut dyn FnMut(FusedPoint) -> Result<()>,
+        out: &mut dyn FnMut(&FusedPoint) -> Result<()>,
     ) -> Result<()> {
         let (h, w, c) = frame.points_world.dim();
         let bad = |reason: String| Error::Frame {
@@ -214,7 +214,7 @@ impl Fuser {
     }
 
     /// Every point still open goes to `out`; the fuser is empty again.
-    pub fn finish(&mut self, out: &mut dyn FnMut(FusedPoint) -> Result<()>) -> Result<()> {
+    pub fn finish(&mut self, out: &mut dyn FnMut(&FusedPoint) -> Result<()>) -> Result<()> {
         while !self.held.is_empty() {
             self.evict(out)?;
         }
@@ -357,7 +357,7 @@ impl Fuser {
 
     /// Sends out every track whose newest observation is in the oldest held frame, and drops
     /// that frame.
-    fn evict(&mut self, out: &mut dyn FnMut(FusedPoint) -> Result<()>) -> Result<()> {
+    fn evict(&mut self, out: &mut dyn FnMut(&FusedPoint) -> Result<()>) -> Result<()> {
         let Some(seq) = self.held.front().map(|h| h.seq) else {
             return Ok(());
         };
@@ -387,7 +387,7 @@ impl Fuser {
                 track: track.obs,
             };
             if result.is_ok() {
-                result = out(point);
+                result = out(&point);
             }
         }
         if let Some(h) = self.held.pop_front() {

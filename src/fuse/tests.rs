@@ -92,14 +92,14 @@ fn fuse(n: usize, opts: FuseOptions) -> (Vec<FusedPoint>, FuseStats, Vec<Rendere
     for (i, r) in frames.iter().enumerate() {
         fuser
             .push(&frame(i, r), &mut |p| {
-                out.push(p);
+                out.push(p.clone());
                 Ok(())
             })
             .unwrap();
     }
     fuser
         .finish(&mut |p| {
-            out.push(p);
+            out.push(p.clone());
             Ok(())
         })
         .unwrap();
@@ -221,7 +221,7 @@ fn tracks_never_exceed_the_cap_and_the_tolerance_decides_agreement() {
             ..FuseOptions::default()
         });
         let mut n = 0;
-        let mut out = |_p: FusedPoint| {
+        let mut out = |_p: &FusedPoint| {
             n += 1;
             Ok(())
         };
@@ -409,36 +409,36 @@ fn the_fusion_gives_the_reference_fusions_bits() {
                 crop,
             };
             fast.push(&f, &mut |p| {
-                got.push(bits(&p));
+                got.push(bits(p));
                 Ok(())
             })
             .unwrap();
             slow.push(&f, &mut |p| {
-                want.push(bits(&p));
+                want.push(bits(p));
                 Ok(())
             })
             .unwrap();
             if i == 15 {
                 // A finish in the middle: both start afresh.
                 fast.finish(&mut |p| {
-                    got.push(bits(&p));
+                    got.push(bits(p));
                     Ok(())
                 })
                 .unwrap();
                 slow.finish(&mut |p| {
-                    want.push(bits(&p));
+                    want.push(bits(p));
                     Ok(())
                 })
                 .unwrap();
             }
         }
         fast.finish(&mut |p| {
-            got.push(bits(&p));
+            got.push(bits(p));
             Ok(())
         })
         .unwrap();
         slow.finish(&mut |p| {
-            want.push(bits(&p));
+            want.push(bits(p));
             Ok(())
         })
         .unwrap();

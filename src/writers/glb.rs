@@ -224,7 +224,7 @@ fn children_is_empty(node: &Value) -> bool {
 }
 
 fn write_glb(path: &std::path::Path, cloud: &FinishedCloud, cams: &SceneCameras) -> Result<()> {
-    let raw_bounds = cloud.bounds()?;
+    let raw_bounds = cloud.extent()?.bounds;
     // F = diag(1, −1, −1) swaps the negated axes' extremes.
     let bounds = raw_bounds.map(|(lo, hi)| ([lo[0], -hi[1], -hi[2]], [hi[0], -lo[1], -lo[2]]));
     let depth = frustum_size(central_box(cloud, cams)?, cams);

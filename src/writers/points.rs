@@ -24,7 +24,7 @@
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use tempfile::NamedTempFile;
 
@@ -35,6 +35,9 @@ use super::{FrameContext, RunSummary, SequenceInfo, Sink, check_frame};
 use crate::fs::atomic::AtomicFile;
 use crate::fuse::{Camera, FuseFrame, FuseOptions, FuseStats, FusedPoint, Fuser};
 use crate::{Error, FrameResult, Result};
+
+/// Points per write of the tracks still open at finish.
+const FINISH_PIECE: u64 = 1 << 16;
 
 /// Seed of the subsampling generator.
 pub const SUBSAMPLE_SEED: u64 = 0x5749_4E54_3352_5345; // "WINT3RSE"
@@ -64,12 +67,26 @@ fn decode_observation(b: &[u8; OBS_RECORD]) -> Observation {
     }
 }
 
+/// At most how many points [`CloudExtent::sample`] holds.
+pub(crate) const SAMPLE_POINTS: u64 = 100_000;
+
+/// Where the finished cloud lies.
+#[derive(Debug, Default)]
+pub(crate) struct CloudExtent {
+    /// Every point's box (min, max); None for an empty cloud.
+    pub bounds: Option<([f32; 3], [f32; 3])>,
+    /// Every k-th point in file order from the first, k = ⌈count / [`SAMPLE_POINTS`]⌉.
+    pub sample: Vec<[f32; 3]>,
+}
+
 /// The finished cloud on disk: a body with the points.ply layout and the tracks.
 /// Temp files are removed when the last holder drops it.
 pub(crate) struct FinishedCloud {
     pub count: u64,
     /// The fusion's counts, when the cloud was fused.
     pub fused: Option<FuseStats>,
+    /// Read once, when first asked for ([`FinishedCloud::extent`]).
+    extent: OnceLock<CloudExtent>,
     body: PathBuf,
     obs: PathBuf,
     /// Some when the body is the committed points.ply.
@@ -137,18 +154,28 @@ impl FinishedCloud {
         }))
     }
 
-    /// Axis-aligned bounds of the points (None for an empty cloud), in one read.
-    pub fn bounds(&self) -> Result<Option<([f32; 3], [f32; 3])>> {
-        let mut b: Option<([f32; 3], [f32; 3])> = None;
-        for p in self.vertices()? {
+    /// The box of every point and a strided sample of them, from one read of the PLY body
+    /// shared by the sinks that frame the scene (scene.glb, preview.png, view.html), each of
+    /// which read the whole cloud for it before.
+    pub fn extent(&self) -> Result<&CloudExtent> {
+        if let Some(e) = self.extent.get() {
+            return Ok(e);
+        }
+        let stride = self.count.div_ceil(SAMPLE_POINTS).max(1);
+        let mut e = CloudExtent::default();
+        for (i, p) in self.vertices()?.enumerate() {
             let xyz = p?.xyz;
-            let (lo, hi) = b.get_or_insert((xyz, xyz));
-            for i in 0..3 {
-                lo[i] = lo[i].min(xyz[i]);
-                hi[i] = hi[i].max(xyz[i]);
+            let (lo, hi) = e.bounds.get_or_insert((xyz, xyz));
+            for a in 0..3 {
+                lo[a] = lo[a].min(xyz[a]);
+                hi[a] = hi[a].max(xyz[a]);
+            }
+            if (i as u64).is_multiple_of(stride) {
+                e.sample.push(xyz);
             }
         }
-        Ok(b)
+        // Two sinks may both read it first; they find the same.
+        Ok(self.extent.get_or_init(|| e))
     }
 }
 
@@ -275,9 +302,9 @@ impl Store {
         }
     }
 
-    /// Writes a batch to the bodies; on failure cuts both back to the points before it, so
-    /// that the run may carry on without them.
-    fn write(&mut self, batch: Batch) -> Result<()> {
+    /// Writes a batch to the bodies and empties it; on failure cuts both back to the points
+    /// before it, so that the run may carry on without them.
+    fn write(&mut self, batch: &mut Batch) -> Result<()> {
         let Store::All {
             body,
             obs,
@@ -306,17 +333,19 @@ impl Store {
         }
         *count += batch.count;
         *obs_len += batch.obs.len() as u64;
+        batch.body.clear();
+        batch.obs.clear();
+        batch.count = 0;
         Ok(())
     }
 }
 
-fn fused_vertex(p: FusedPoint) -> (Vertex, Vec<Observation>) {
-    let v = Vertex {
+fn fused_vertex(p: &FusedPoint) -> Vertex {
+    Vertex {
         xyz: p.xyz,
         rgb: p.rgb,
         conf: p.conf,
-    };
-    (v, p.track)
+    }
 }
 
 /// The frame as the fusion takes it: its camera is the one every output writes (the pose's
@@ -414,6 +443,7 @@ impl PointCloud {
                 FinishedCloud {
                     count,
                     fused,
+                    extent: OnceLock::new(),
                     body: path.clone(),
                     obs: obs_path,
                     ply: Some(path),
@@ -423,6 +453,7 @@ impl PointCloud {
             Body::Temp(temp) => FinishedCloud {
                 count,
                 fused,
+                extent: OnceLock::new(),
                 body: path,
                 obs: obs_path,
                 ply: None,
@@ -534,8 +565,7 @@ impl Sink for PointCloud {
         };
         match self.fuser.as_mut() {
             Some(fuser) => fuser.push(&fuse_frame(f, ctx)?, &mut |p| {
-                let (v, track) = fused_vertex(p);
-                store.add(&mut batch, v, &track);
+                store.add(&mut batch, fused_vertex(p), &p.track);
                 Ok(())
             })?,
             None => {
@@ -544,7 +574,7 @@ impl Sink for PointCloud {
                 }
             }
         }
-        store.write(batch)
+        store.write(&mut batch)
     }
 
     fn finish(&mut self, _summary: &RunSummary) -> Result<()> {
@@ -557,12 +587,16 @@ impl Sink for PointCloud {
                 obs: &mut self.obs_scratch,
                 count: 0,
             };
+            // Written in pieces: the frames still held come out at once, several frames'
+            // points, and a buffer grown for all of them cost its pages' faults.
             fuser.finish(&mut |p| {
-                let (v, track) = fused_vertex(p);
-                store.add(&mut batch, v, &track);
+                store.add(&mut batch, fused_vertex(p), &p.track);
+                if batch.count == FINISH_PIECE {
+                    store.write(&mut batch)?;
+                }
                 Ok(())
             })?;
-            store.write(batch)?;
+            store.write(&mut batch)?;
         }
         match self.store.take() {
             None => Ok(()),

@@ -128,20 +128,19 @@ pub(crate) fn frustum_size(central: (Vector3<f64>, Vector3<f64>), cams: &SceneCa
 }
 
 /// The box of the central 98% of the points along each axis, in glTF axes, from a strided
-/// sample of at most 100,000 (the camera centres when there are no points): (centre, half
-/// extent). Framing it keeps a few far outliers from shrinking the scene to a dot.
+/// sample of at most 100,000 ([`FinishedCloud::extent`]; the camera centres when there are no
+/// points): (centre, half extent). Framing it keeps a few far outliers from shrinking the
+/// scene to a dot.
 pub(crate) fn central_box(
     cloud: &FinishedCloud,
     cams: &SceneCameras,
 ) -> Result<(Vector3<f64>, Vector3<f64>)> {
-    let stride = cloud.count.div_ceil(100_000).max(1);
-    let mut sample = Vec::new();
-    for (i, p) in cloud.vertices()?.enumerate() {
-        let p = p?;
-        if (i as u64).is_multiple_of(stride) {
-            sample.push(Vector3::from(gl_point(p.xyz).map(f64::from)));
-        }
-    }
+    let mut sample: Vec<Vector3<f64>> = cloud
+        .extent()?
+        .sample
+        .iter()
+        .map(|&p| Vector3::from(gl_point(p).map(f64::from)))
+        .collect();
     if sample.is_empty() {
         sample = cams
             .iter()
