@@ -940,6 +940,36 @@ pub(crate) mod tests {
         assert!((mean - want).abs() <= 1e-5 * want, "{mean} vs {want}");
     }
 
+    /// A point from a frame the sink never saw is an error naming that frame, in both
+    /// formats (the binary model finds it while writing its points, the text one in its
+    /// tally), and the cameras and images are still written.
+    #[test]
+    fn a_point_from_a_frame_without_a_camera_is_an_error() {
+        for format in [ColmapFormat::Binary, ColmapFormat::Text] {
+            let dir = tempfile::tempdir().unwrap();
+            let handoff = CloudHandoff::default();
+            let mut pc = PointCloud::new(dir.path(), None, None, None, handoff.clone()).unwrap();
+            let mut c = Colmap::new(dir.path().to_path_buf(), format, handoff);
+            for i in 0..2 {
+                let (f, ctx) = (frame(i, 2, 2), context(i, 2, 2));
+                pc.frame(&f, &ctx).unwrap();
+                if i == 0 {
+                    c.frame(&f, &ctx).unwrap();
+                }
+            }
+            pc.finish(&RunSummary::default()).unwrap();
+            let e = c.finish(&RunSummary::default()).unwrap_err().to_string();
+            assert!(
+                e.contains("frame 1, which has no camera"),
+                "{format:?}: {e}"
+            );
+            let ext = format.encoding().extension();
+            for f in ["cameras", "images"] {
+                assert!(dir.path().join(format!("{f}.{ext}")).is_file(), "{f}.{ext}");
+            }
+        }
+    }
+
     #[test]
     fn a_point_behind_its_camera_keeps_no_track() {
         let dir = tempfile::tempdir().unwrap();
