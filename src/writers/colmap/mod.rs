@@ -160,6 +160,8 @@ pub struct Colmap {
     report: ColmapReportSlot,
     /// The most 2D points one read of the cloud gathers ([`OBSERVATIONS_PER_PASS`]).
     per_pass: u64,
+    /// Whether the other format's files, left by an earlier run, are gone.
+    other_cleared: bool,
 }
 
 struct ImageRecord {
@@ -237,6 +239,7 @@ impl Colmap {
             handoff,
             report: ColmapReportSlot::default(),
             per_pass: OBSERVATIONS_PER_PASS,
+            other_cleared: false,
         }
     }
 
@@ -254,9 +257,11 @@ impl Colmap {
         self.dir.join(self.name(file))
     }
 
-    /// Removes the other format's files, before each writing of this format's (there are
-    /// none after the first).
-    fn clear_other_format(&self) -> Result<()> {
+    /// Removes the other format's files before this format's are first written.
+    fn clear_other_format(&mut self) -> Result<()> {
+        if self.other_cleared {
+            return Ok(());
+        }
         let ext = self.format.other().encoding().extension();
         for f in FILES {
             let path = self.dir.join(format!("{f}.{ext}"));
@@ -267,10 +272,11 @@ impl Colmap {
                 _ => {}
             }
         }
+        self.other_cleared = true;
         Ok(())
     }
 
-    fn write_cameras(&self) -> Result<()> {
+    fn write_cameras(&mut self) -> Result<()> {
         self.clear_other_format()?;
         let cameras: Vec<(usize, &ImageRecord)> =
             self.images.iter().map(|(&i, im)| (i + 1, im)).collect();
