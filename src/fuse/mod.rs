@@ -661,8 +661,8 @@ fn find(parent: &mut [u32], mut node: u32) -> u32 {
 
 /// Where points fall in a camera: for each point the pixel (row-major in an `h` × `w` image) or
 /// [`NONE`] where it is behind the camera or outside, and its depth. The operations are
-/// those of [`Camera::depth`] and a pinhole's division (the same bits
-/// as the first form of this code, which the tests keep), written without branches so that they vectorise.
+/// those of [`Camera::depth`] and a pinhole's division (the same bits as the first form of
+/// this code, which the tests keep), written without branches so that they vectorise.
 #[inline(always)]
 fn project_port(
     cam: &Camera,

@@ -11,15 +11,16 @@
 //! trainers can filter by track. A point's ERROR is the mean reprojection error in pixels of
 //! its observations through the written cameras: a model's point maps are not exactly
 //! pinhole-consistent, and the mean over all observations (in run.json's `colmap`, and in
-//! points3D.txt's header for the text model) says how far. An observation whose camera has the point behind it
-//! cannot be projected and is left out of the track; a point left with none keeps an empty
-//! track and ERROR -1, as COLMAP writes a point without one. Each image's POINTS2D are
-//! gathered in one read of the cloud per batch of images (all at once up to 8 M
-//! observations), so memory does not grow with the run; the points file is written from
-//! another read at the same time. A read before both tallies the model where its figures
-//! are needed first: in the text model's heads, and to batch the images of a longer run. The other format's three files, left
-//! by an earlier run in the same folder, are removed when this run's first are written:
-//! COLMAP reads the binary ones first wherever both are.
+//! points3D.txt's header for the text model) says how far. An observation whose camera has
+//! the point behind it cannot be projected and is left out of the track; a point left with
+//! none keeps an empty track and ERROR -1, as COLMAP writes a point without one. Each
+//! image's POINTS2D are gathered in one read of the cloud per batch of images (all at once
+//! up to 8 M observations), so memory does not grow with the run; the points file is
+//! written from another read at the same time. A read before both tallies the model where
+//! its figures are needed first: in the text model's heads, and to batch the images of a
+//! longer run.
+//! The other format's three files, left by an earlier run in the same folder, are removed
+//! when this run's first are written: COLMAP reads the binary ones first wherever both are.
 
 mod binary;
 mod text;
@@ -381,7 +382,8 @@ impl Colmap {
     }
 
     /// Every point with its track (each observation that projects); the model's figures, as
-    /// [`Colmap::tally`] finds them but without the counts per image, come back. `first`: the tally read before, for the head.
+    /// [`Colmap::tally`] finds them but without the counts per image, come back. `first`: the
+    /// tally read before, for the head.
     fn write_points3d(&self, cloud: &FinishedCloud, first: Option<&Tally>) -> Result<Tally> {
         let enc = self.format.encoding();
         let by_frame = ByFrame::new(&self.images);
