@@ -24,7 +24,7 @@
 use std::fs::File;
 use std::io::{BufReader, BufWriter, Read, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::{Arc, Mutex};
 
 use tempfile::NamedTempFile;
 
@@ -86,7 +86,7 @@ pub(crate) struct FinishedCloud {
     /// The fusion's counts, when the cloud was fused.
     pub fused: Option<FuseStats>,
     /// Read once, when first asked for ([`FinishedCloud::extent`]).
-    extent: OnceLock<CloudExtent>,
+    extent: Mutex<Option<Arc<CloudExtent>>>,
     body: PathBuf,
     obs: PathBuf,
     /// Some when the body is the committed points.ply.
@@ -156,10 +156,12 @@ impl FinishedCloud {
 
     /// The box of every point and a strided sample of them, from one read of the PLY body
     /// shared by the sinks that frame the scene (scene.glb, preview.png, view.html), each of
-    /// which read the whole cloud for it before.
-    pub fn extent(&self) -> Result<&CloudExtent> {
-        if let Some(e) = self.extent.get() {
-            return Ok(e);
+    /// which read the whole cloud for it before. Those sinks finish at once: the first
+    /// reads, and any other waits for it rather than read again.
+    pub fn extent(&self) -> Result<Arc<CloudExtent>> {
+        let mut held = self.extent.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = held.as_ref() {
+            return Ok(e.clone());
         }
         let stride = self.count.div_ceil(SAMPLE_POINTS).max(1);
         let mut e = CloudExtent::default();
@@ -174,8 +176,7 @@ impl FinishedCloud {
                 e.sample.push(xyz);
             }
         }
-        // Two sinks may both read it first; they find the same.
-        Ok(self.extent.get_or_init(|| e))
+        Ok(held.insert(Arc::new(e)).clone())
     }
 }
 
@@ -443,7 +444,7 @@ impl PointCloud {
                 FinishedCloud {
                     count,
                     fused,
-                    extent: OnceLock::new(),
+                    extent: Mutex::default(),
                     body: path.clone(),
                     obs: obs_path,
                     ply: Some(path),
@@ -453,7 +454,7 @@ impl PointCloud {
             Body::Temp(temp) => FinishedCloud {
                 count,
                 fused,
-                extent: OnceLock::new(),
+                extent: Mutex::default(),
                 body: path,
                 obs: obs_path,
                 ply: None,
